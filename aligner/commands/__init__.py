@@ -1,0 +1,1 @@
+"""Subcommands of the `placematch` CLI (see placeenv/cli.py)."""

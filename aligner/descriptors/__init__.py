@@ -1,0 +1,47 @@
+"""Pluggable descriptor extractors behind one interface (:class:`Extractor`).
+
+``get_extractor("hog")`` returns a ready extractor; ``available()`` lists the names.
+New extractors register themselves with :func:`register`.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable
+
+import numpy as np
+
+from .base import Extractor
+
+_REGISTRY: dict[str, type[Extractor]] = {}
+
+
+def register(cls: type[Extractor]) -> type[Extractor]:
+    """Class decorator: make an extractor available under ``cls.name``."""
+    if not cls.name:
+        raise ValueError(f"{cls.__name__} has no name")
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def available() -> list[str]:
+    """Names of the registered extractors."""
+    return sorted(_REGISTRY)
+
+
+def get_extractor(name: str | Extractor, conf: dict[str, Any] | None = None) -> Extractor:
+    """An extractor by name (or the extractor itself, passed through)."""
+    if isinstance(name, Extractor):
+        return name
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown descriptor {name!r}; available: {available()}")
+    return _REGISTRY[name](conf)
+
+
+def extract(images: np.ndarray, name: str | Extractor = "hog", conf: dict[str, Any] | None = None) -> np.ndarray:
+    """Descriptors of a ``(n, H, W)`` uint8 stack with the named extractor."""
+    return get_extractor(name, conf)(images)
+
+
+# Built-in extractors register on import.
+from . import hog as _hog  # noqa: E402,F401
+
+__all__ = ["Extractor", "register", "available", "get_extractor", "extract"]

@@ -1,0 +1,1 @@
+"""placeenv: the Gymnasium environment PlaceMatch-v0, its wrappers and agents."""

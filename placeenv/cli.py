@@ -1,0 +1,71 @@
+"""The ``placematch`` command: one dispatcher, one module per subcommand.
+
+Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int``; its
+docstring's first line is the help text. Modules are imported only when their command
+runs, so ``placematch --help`` stays fast and ``align`` never loads the renderer.
+Bad arguments exit with code 2 and a message naming the argument.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from typing import Sequence
+
+#: subcommand -> module implementing it
+COMMANDS: dict[str, str] = {
+    "align": "aligner.commands.align",
+    "compare": "aligner.commands.compare",
+    "generate": "scenes.commands.generate",
+    "show": "scenes.commands.show",
+    "run-agent": "placeenv.commands.run_agent",
+    "demo": "placeenv.commands.demo",
+}
+
+# One-line help without importing the modules (kept in step with their docstrings).
+HELP: dict[str, str] = {
+    "align": "align a test sequence to one or more references with the max-flow network",
+    "compare": "run the max-flow aligner and the baselines on the same data; table + PR curves",
+    "generate": "render a dataset of runs from a named preset",
+    "show": "contact sheet and speed profiles of a generated dataset",
+    "run-agent": "run agents in PlaceMatch-v0 and print their scored summaries side by side",
+    "demo": "the main job: generate a scenario, align, compare, draw everything",
+}
+
+
+class UsageError(Exception):
+    """Raised by a subcommand for a bad argument; the dispatcher prints it and exits 2."""
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="placematch", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        p = sub.add_parser(name, help=HELP[name], description=HELP[name])
+        if name == command:
+            importlib.import_module(COMMANDS[name]).add_arguments(p)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = next((a for a in argv if not a.startswith("-")), None)
+    if command is not None and command not in COMMANDS:
+        build_parser().print_usage(sys.stderr)
+        print(f"placematch: error: unknown command {command!r}; choose from {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    parser = build_parser(command)
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    module = importlib.import_module(COMMANDS[args.command])
+    try:
+        return int(module.run(args) or 0)
+    except UsageError as e:
+        parser.exit(2, f"placematch {args.command}: error: {e}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

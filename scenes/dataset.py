@@ -1,0 +1,258 @@
+"""A dataset on disk: plain PNG frames and CSV ground truth, readable without this project.
+
+```
+<dataset>/
+  dataset.json        generator config, seed, package versions, the list of runs, which is test
+  <run>/frames/000000.png ...
+  <run>/poses.csv     frame,t,s,x,y,z,yaw,lateral_offset
+  <run>/run.json      condition, speed profile, camera
+```
+
+A run is written into a hidden temporary folder beside its final place and renamed
+when complete, so a run folder either holds a whole run or does not exist. A loader
+only accepts folders whose ``run.json`` says ``"complete": true``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+POSE_FIELDS = ("frame", "t", "s", "x", "y", "z", "yaw", "lateral_offset")
+DATASET_FILE = "dataset.json"
+RUN_FILE = "run.json"
+POSES_FILE = "poses.csv"
+FRAMES_DIR = "frames"
+
+
+class DatasetError(ValueError):
+    """A dataset folder that is missing, incomplete or inconsistent; the message names it."""
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    """Write JSON to a temporary file beside ``path`` and rename it into place."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2, sort_keys=True)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_poses(path: Path, poses: np.ndarray) -> None:
+    """Write an ``(n, 8)`` pose table (columns :data:`POSE_FIELDS`) as CSV."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.ndim != 2 or poses.shape[1] != len(POSE_FIELDS):
+        raise DatasetError(f"poses must be (n, {len(POSE_FIELDS)}), got {poses.shape}")
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(POSE_FIELDS)
+        for row in poses:
+            # repr-free fixed formatting keeps files byte-identical across runs
+            w.writerow([str(int(row[0]))] + [f"{v:.6f}" for v in row[1:]])
+
+
+def read_poses(path: Path) -> np.ndarray:
+    """Read a ``poses.csv`` into an ``(n, 8)`` float array (column order :data:`POSE_FIELDS`)."""
+    path = Path(path)
+    try:
+        with open(path, newline="") as f:
+            reader = csv.reader(f)
+            header = next(reader)
+            rows = [list(map(float, r)) for r in reader if r]
+    except (OSError, StopIteration, ValueError) as e:
+        raise DatasetError(f"poses file {path} cannot be read: {e}") from e
+    if tuple(header) != POSE_FIELDS:
+        raise DatasetError(f"poses file {path} has columns {header}, expected {list(POSE_FIELDS)}")
+    return np.asarray(rows, dtype=np.float64).reshape(-1, len(POSE_FIELDS))
+
+
+@dataclass(frozen=True)
+class Run:
+    """One traversal of the route on disk."""
+
+    name: str
+    path: Path
+    meta: dict[str, Any]
+    poses: np.ndarray  # (n, 8), columns POSE_FIELDS
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def column(self, name: str) -> np.ndarray:
+        return self.poses[:, POSE_FIELDS.index(name)]
+
+    @property
+    def s(self) -> np.ndarray:
+        """Arc length along the route (m) of every frame."""
+        return self.column("s")
+
+    @property
+    def xy(self) -> np.ndarray:
+        """``(n, 2)`` positions in metres."""
+        return self.poses[:, 3:5]
+
+    def frame_paths(self) -> list[Path]:
+        return [self.path / FRAMES_DIR / f"{int(i):06d}.png" for i in self.poses[:, 0]]
+
+    def images(self, gray: bool = False) -> np.ndarray:
+        """All frames as ``(n, H, W, 3)`` RGB uint8 (or ``(n, H, W)`` gray)."""
+        import cv2
+
+        out = []
+        for p in self.frame_paths():
+            im = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE if gray else cv2.IMREAD_COLOR)
+            if im is None:
+                raise DatasetError(f"frame {p} cannot be read")
+            out.append(im if gray else im[..., ::-1])
+        return np.ascontiguousarray(np.stack(out))
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A generated dataset: its config and its complete runs."""
+
+    root: Path
+    meta: dict[str, Any]
+    runs: dict[str, Run]
+
+    @property
+    def test(self) -> str:
+        """Name of the test run (the new experience)."""
+        return self.meta["test"]
+
+    @property
+    def references(self) -> list[str]:
+        """Names of the reference runs (the earlier experiences), in order."""
+        return [r for r in self.meta["runs"] if r != self.test]
+
+    def __getitem__(self, name: str) -> Run:
+        return self.runs[name]
+
+
+def is_complete_run(path: Path) -> bool:
+    f = Path(path) / RUN_FILE
+    if not f.is_file():
+        return False
+    try:
+        return bool(json.loads(f.read_text()).get("complete"))
+    except (OSError, ValueError):
+        return False
+
+
+def load_run(path: Path) -> Run:
+    """Load one complete run folder; an incomplete or broken one is an error naming it."""
+    path = Path(path)
+    if not is_complete_run(path):
+        raise DatasetError(f"run folder {path} is not a complete run (no run.json marked complete)")
+    meta = json.loads((path / RUN_FILE).read_text())
+    poses = read_poses(path / POSES_FILE)
+    n = int(meta.get("num_frames", len(poses)))
+    if len(poses) != n:
+        raise DatasetError(f"run {path}: poses.csv has {len(poses)} rows, run.json says {n} frames")
+    missing = [p.name for p in Run(path.name, path, meta, poses).frame_paths() if not p.is_file()]
+    if missing:
+        raise DatasetError(f"run {path}: {len(missing)} frames missing, e.g. {missing[0]}")
+    return Run(path.name, path, meta, poses)
+
+
+def load_dataset(root: str | Path) -> Dataset:
+    """Load a dataset folder written by :mod:`scenes`.
+
+    Raises:
+        DatasetError: no ``dataset.json``, or a run it lists is missing or incomplete.
+    """
+    root = Path(root)
+    f = root / DATASET_FILE
+    if not f.is_file():
+        raise DatasetError(f"dataset folder {root} has no {DATASET_FILE}")
+    try:
+        meta = json.loads(f.read_text())
+    except ValueError as e:
+        raise DatasetError(f"{f} is not valid JSON: {e}") from e
+    runs = {name: load_run(root / name) for name in meta.get("runs", [])}
+    if not runs:
+        raise DatasetError(f"dataset {root} lists no runs")
+    if meta.get("test") not in runs:
+        raise DatasetError(f"dataset {root}: test run {meta.get('test')!r} is not among its runs")
+    return Dataset(root, meta, runs)
+
+
+class RunWriter:
+    """Writes one run atomically: into ``<root>/.<name>.partial-*`` and renamed at the end.
+
+    Use as a context manager; on an exception the partial folder is removed and nothing
+    appears under the run's name::
+
+        with RunWriter(root, "day", meta) as w:
+            for frame in frames:
+                w.add_frame(rgb)
+            w.set_poses(poses)
+    """
+
+    def __init__(self, root: Path, name: str, meta: dict[str, Any]) -> None:
+        self.root = Path(root)
+        self.name = name
+        self.meta = dict(meta)
+        self.final = self.root / name
+        self.tmp: Path | None = None
+        self._count = 0
+        self._poses: np.ndarray | None = None
+
+    def __enter__(self) -> "RunWriter":
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.name}.partial-", dir=self.root))
+        (self.tmp / FRAMES_DIR).mkdir()
+        return self
+
+    def frame_path(self, index: int) -> Path:
+        assert self.tmp is not None, "RunWriter used outside its with-block"
+        return self.tmp / FRAMES_DIR / f"{index:06d}.png"
+
+    def add_frame(self, rgb: np.ndarray) -> None:
+        """Append one ``(H, W, 3)`` uint8 RGB frame as PNG."""
+        import cv2
+
+        if not cv2.imwrite(str(self.frame_path(self._count)), np.ascontiguousarray(rgb[..., ::-1])):
+            raise DatasetError(f"could not write frame {self._count} of run {self.name}")
+        self._count += 1
+
+    def set_poses(self, poses: np.ndarray) -> None:
+        self._poses = np.asarray(poses, dtype=np.float64)
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        assert self.tmp is not None
+        if exc_type is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            return
+        try:
+            if self._poses is None or len(self._poses) != self._count:
+                raise DatasetError(
+                    f"run {self.name}: {self._count} frames written but "
+                    f"{0 if self._poses is None else len(self._poses)} poses"
+                )
+            write_poses(self.tmp / POSES_FILE, self._poses)
+            meta = {**self.meta, "name": self.name, "num_frames": self._count, "complete": True}
+            write_json_atomic(self.tmp / RUN_FILE, meta)
+            if self.final.exists():
+                shutil.rmtree(self.final)
+            os.replace(self.tmp, self.final)
+        except BaseException:
+            shutil.rmtree(self.tmp, ignore_errors=True)
+            raise
+
+
+def partial_runs(root: Path) -> Iterator[Path]:
+    """Leftover temporary folders of interrupted runs (safe to delete)."""
+    yield from Path(root).glob(".*.partial-*")

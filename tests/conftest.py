@@ -1,0 +1,22 @@
+"""Shared fixtures: the real data (read-only) and a headless environment."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+ROOT = Path(__file__).resolve().parents[1]
+GARDENS_POINT = ROOT.parent / "shared" / "data" / "gardens_point_walking"
+
+
+@pytest.fixture(scope="session")
+def gardens_point() -> Path:
+    """The Gardens Point Walking folder (read-only; tests never write there)."""
+    if not (GARDENS_POINT / "day_left").is_dir():
+        pytest.fail(f"real data missing: {GARDENS_POINT} (see ../shared/data/README.md)")
+    return GARDENS_POINT
