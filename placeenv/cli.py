@@ -3,7 +3,10 @@
 Each subcommand module defines ``add_arguments(parser)`` and ``run(args) -> int``; its
 docstring's first line is the help text. Modules are imported only when their command
 runs, so ``placematch --help`` stays fast and ``align`` never loads the renderer.
-Bad arguments exit with code 2 and a message naming the argument.
+Bad arguments exit with code 2 and a message naming the argument: every input error in
+this project is a ``ValueError`` (``SequenceError``, ``DatasetError``, ...) raised before
+any work, so the dispatcher turns those (and unreadable or unwritable paths, ``OSError``)
+into ``placematch CMD: error: ...`` and exit code 2.
 """
 from __future__ import annotations
 
@@ -33,10 +36,6 @@ HELP: dict[str, str] = {
 }
 
 
-class UsageError(Exception):
-    """Raised by a subcommand for a bad argument; the dispatcher prints it and exits 2."""
-
-
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="placematch", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -62,7 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     module = importlib.import_module(COMMANDS[args.command])
     try:
         return int(module.run(args) or 0)
-    except UsageError as e:
+    except (ValueError, OSError) as e:
         parser.exit(2, f"placematch {args.command}: error: {e}\n")
     return 0
 

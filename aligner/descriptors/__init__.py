@@ -41,7 +41,17 @@ def extract(images: np.ndarray, name: str | Extractor = "hog", conf: dict[str, A
     return get_extractor(name, conf)(images)
 
 
-# Built-in extractors register on import.
-from . import hog as _hog  # noqa: E402,F401
+def _import_builtin() -> None:
+    # Every module of this folder registers its extractors on import: adding an
+    # extractor is adding a file.
+    import importlib
+    import pkgutil
+
+    for mod in pkgutil.iter_modules(__path__):
+        if mod.name != "base":
+            importlib.import_module(f"{__name__}.{mod.name}")
+
+
+_import_builtin()
 
 __all__ = ["Extractor", "register", "available", "get_extractor", "extract"]

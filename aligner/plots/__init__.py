@@ -1,0 +1,1 @@
+"""Pictures people look at: one module per figure kind (matplotlib, Agg, PNG)."""
