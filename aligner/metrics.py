@@ -1,0 +1,358 @@
+"""The field's metrics for place recognition: ground truth, PR curves, AUC, recall@K, errors.
+
+Definitions (VPR_Tutorial's, used everywhere in this project):
+
+- every query (test frame ``j``) has one best match ``(best_ref[j], best_frame[j])`` and a
+  ``score`` (lower is better); at threshold ``t`` the query is *accepted* when
+  ``score <= t``. A query with ``best_ref < 0`` or a non-finite score is never accepted;
+- an accepted query is a true positive (TP) when its match is correct under the ground
+  truth, else a false positive (FP) -- also when the query has no true match at all;
+- precision ``P = TP / (TP + FP)`` over the accepted queries, recall
+  ``R = TP / (number of queries that have a true match)``;
+- the PR curve has one point per *distinct* score (tied queries enter together, so ties
+  never produce an order-dependent staircase), preceded by the anchor point
+  ``(R = 0, P = 1)`` at threshold ``-inf`` (nothing accepted), as VPR_Tutorial does, so
+  that a perfect matcher has AUC 1;
+- ``auc``: trapezoid rule over that curve in recall order;
+- ``precision_at_full_recall`` (P@100R, the paper's headline): the best precision among
+  the points whose recall is 1; **0 when 100 % recall is unreachable** (some query with a
+  true match is never matched correctly, e.g. its best match is wrong);
+- ``recall_at_full_precision`` (R@100P): the largest recall among the non-anchor points
+  whose precision is 1; 0 when the most confident query is already wrong.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+
+from .matches import Matches
+
+#: the paper's Table I error thresholds, metres
+ERROR_THRESHOLDS_M = (7.0, 10.0, 15.0)
+
+
+class GroundTruthError(ValueError):
+    """Ground truth that cannot score the given matches (the message says why)."""
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """Where every test frame truly is in every reference.
+
+    Two kinds:
+
+    - *frame* truth: ``true_frame[i, j]`` is the frame of reference ``i`` showing test frame
+      ``j`` (``-1``: none); a match ``f`` is correct when ``|f - true_frame[i, j]| <= tolerance``
+      frames;
+    - *metric* truth: positions (``(m, d)`` for the test, ``(m_i, d)`` per reference; ``d = 1``
+      for arc length ``s``); ``true_frame`` is the reference frame nearest to each test frame,
+      and a match is correct when its position is within ``tolerance`` metres of the test
+      frame's.
+
+    Build one with :meth:`from_frames`, :meth:`identity`, :meth:`from_positions` or
+    :meth:`from_arclength`.
+    """
+
+    true_frame: np.ndarray  # (N, m) int
+    tolerance: float
+    kind: str = "frames"  # "frames" | "metric"
+    test_pos: np.ndarray | None = None  # (m, d), metric truth only
+    ref_pos: tuple[np.ndarray, ...] = field(default=())  # N x (m_i, d), metric truth only
+
+    def __post_init__(self) -> None:
+        tf = np.atleast_2d(np.asarray(self.true_frame, dtype=np.int64))
+        object.__setattr__(self, "true_frame", tf)
+        if tf.shape[1] == 0 or tf.shape[0] == 0:
+            raise GroundTruthError(f"ground truth is empty: true_frame has shape {tf.shape}")
+        if not np.isfinite(self.tolerance) or self.tolerance < 0:
+            raise GroundTruthError(f"tolerance must be a finite number >= 0, got {self.tolerance}")
+        if self.kind not in ("frames", "metric"):
+            raise GroundTruthError(f"ground truth kind must be 'frames' or 'metric', got {self.kind!r}")
+        if self.kind == "metric":
+            if self.test_pos is None or len(self.ref_pos) != tf.shape[0]:
+                raise GroundTruthError("metric ground truth needs test positions and one position array per reference")
+
+    # -- constructors -----------------------------------------------------------------
+    @classmethod
+    def from_frames(cls, true_frame: np.ndarray, tolerance: float) -> "GroundTruth":
+        """Frame-index truth: ``true_frame`` ``(N, m)`` (or ``(m,)`` for one reference), ``-1`` = none."""
+        return cls(np.atleast_2d(np.asarray(true_frame)), float(tolerance), "frames")
+
+    @classmethod
+    def identity(
+        cls, m: int, num_references: int = 1, tolerance: float = 0, ref_lengths: Sequence[int] | None = None
+    ) -> "GroundTruth":
+        """Synchronised sequences (Gardens Point, Nordland): test frame ``j`` is frame ``j``.
+
+        Frames beyond a reference's length (``ref_lengths``) have no true match there.
+        """
+        if m <= 0 or num_references <= 0:
+            raise GroundTruthError(f"identity ground truth needs m > 0 and N > 0, got m={m}, N={num_references}")
+        tf = np.tile(np.arange(m, dtype=np.int64), (num_references, 1))
+        if ref_lengths is not None:
+            if len(ref_lengths) != num_references:
+                raise GroundTruthError(f"{len(ref_lengths)} reference lengths for {num_references} references")
+            for i, n in enumerate(ref_lengths):
+                tf[i, tf[i] >= n] = -1
+        return cls(tf, float(tolerance), "frames")
+
+    @classmethod
+    def from_positions(
+        cls, test_pos: np.ndarray, ref_pos: Sequence[np.ndarray], tolerance_m: float
+    ) -> "GroundTruth":
+        """Metric truth from positions: test ``(m, d)``, references ``[(m_i, d), ...]`` (metres)."""
+        test = np.asarray(test_pos, dtype=np.float64)
+        if test.ndim == 1:
+            test = test[:, None]
+        if test.ndim != 2 or len(test) == 0:
+            raise GroundTruthError(f"test positions must be a non-empty (m, d) array, got shape {test.shape}")
+        refs = []
+        for i, r in enumerate(ref_pos):
+            r = np.asarray(r, dtype=np.float64)
+            if r.ndim == 1:
+                r = r[:, None]
+            if r.ndim != 2 or len(r) == 0 or r.shape[1] != test.shape[1]:
+                raise GroundTruthError(
+                    f"reference {i} positions must be a non-empty (m_i, {test.shape[1]}) array, got shape {r.shape}"
+                )
+            refs.append(r)
+        if not refs:
+            raise GroundTruthError("metric ground truth needs at least one reference")
+        if not np.all(np.isfinite(test)) or not all(np.all(np.isfinite(r)) for r in refs):
+            raise GroundTruthError("positions must be finite")
+        # nearest reference frame per test frame; chunked so 10k x 10k never builds a 10^8 matrix
+        true = np.empty((len(refs), len(test)), dtype=np.int64)
+        for i, r in enumerate(refs):
+            for a in range(0, len(test), 2048):
+                d = np.linalg.norm(test[a : a + 2048, None, :] - r[None, :, :], axis=2)
+                true[i, a : a + 2048] = np.argmin(d, axis=1)
+        return cls(true, float(tolerance_m), "metric", test, tuple(refs))
+
+    @classmethod
+    def from_arclength(
+        cls, test_s: np.ndarray, ref_s: Sequence[np.ndarray], tolerance_m: float
+    ) -> "GroundTruth":
+        """Metric truth from arc lengths along one route (the simulator's ``s``, metres)."""
+        return cls.from_positions(np.asarray(test_s, dtype=np.float64).reshape(-1, 1),
+                                  [np.asarray(s, dtype=np.float64).reshape(-1, 1) for s in ref_s], tolerance_m)
+
+    # -- queries ----------------------------------------------------------------------
+    @property
+    def num_queries(self) -> int:
+        return int(self.true_frame.shape[1])
+
+    @property
+    def num_references(self) -> int:
+        return int(self.true_frame.shape[0])
+
+    @property
+    def is_metric(self) -> bool:
+        return self.kind == "metric"
+
+    def true_match_mask(self) -> np.ndarray:
+        """``(N, m)`` bool: reference ``i`` holds a correct match for test frame ``j``."""
+        if not self.is_metric:
+            return self.true_frame >= 0
+        out = np.zeros(self.true_frame.shape, dtype=bool)
+        for i, r in enumerate(self.ref_pos):
+            d = np.linalg.norm(r[self.true_frame[i]] - self.test_pos, axis=1)
+            out[i] = d <= self.tolerance
+        return out
+
+    def has_true_match(self) -> np.ndarray:
+        """``(m,)`` bool: some reference holds a correct match for the query."""
+        return self.true_match_mask().any(axis=0)
+
+    def _check(self, ref: np.ndarray, frame: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ref = np.asarray(ref, dtype=np.int64).ravel()
+        frame = np.asarray(frame, dtype=np.int64).ravel()
+        if ref.shape != (self.num_queries,) or frame.shape != ref.shape:
+            raise GroundTruthError(
+                f"matches for {ref.size} queries (frames {frame.size}) but ground truth has {self.num_queries}"
+            )
+        if np.any(ref >= self.num_references):
+            raise GroundTruthError(
+                f"a match names reference {int(ref.max())}, but ground truth has {self.num_references} references"
+            )
+        return ref, frame
+
+    def error_m(self, ref: np.ndarray, frame: np.ndarray) -> np.ndarray:
+        """``(m,)`` distance (metres) between each match and its query; ``inf`` where unmatched.
+
+        Metric truth only (frame truth has no metres).
+        """
+        if not self.is_metric:
+            raise GroundTruthError("error_m needs metric ground truth (positions or arc lengths)")
+        ref, frame = self._check(ref, frame)
+        err = np.full(self.num_queries, np.inf)
+        for i, r in enumerate(self.ref_pos):
+            sel = (ref == i) & (frame >= 0) & (frame < len(r))
+            err[sel] = np.linalg.norm(r[frame[sel]] - self.test_pos[sel], axis=1)
+        return err
+
+    def is_correct(self, ref: np.ndarray, frame: np.ndarray) -> np.ndarray:
+        """``(m,)`` bool: the match ``(ref[j], frame[j])`` of every query is correct."""
+        ref, frame = self._check(ref, frame)
+        if self.is_metric:
+            return self.error_m(ref, frame) <= self.tolerance
+        ok = (ref >= 0) & (frame >= 0)
+        j = np.arange(self.num_queries)
+        t = np.where(ok, self.true_frame[np.where(ok, ref, 0), j], -1)
+        return ok & (t >= 0) & (np.abs(frame - t) <= self.tolerance)
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-friendly description (kind, tolerance and its unit)."""
+        return {"kind": self.kind, "tolerance": self.tolerance, "unit": "m" if self.is_metric else "frames"}
+
+
+@dataclass(frozen=True)
+class PRCurve:
+    """A precision-recall curve; index 0 is the anchor ``(R=0, P=1)`` at threshold ``-inf``."""
+
+    precision: np.ndarray
+    recall: np.ndarray
+    thresholds: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.thresholds)
+
+
+def _validate(matches: Matches, gt: GroundTruth) -> np.ndarray:
+    if matches.num_queries != gt.num_queries:
+        raise GroundTruthError(
+            f"method {matches.method!r} gives {matches.num_queries} queries but the ground truth has {gt.num_queries}"
+        )
+    if matches.num_references != gt.num_references:
+        raise GroundTruthError(
+            f"method {matches.method!r} matched {matches.num_references} references but the ground truth "
+            f"has {gt.num_references}"
+        )
+    positives = gt.has_true_match()
+    if not positives.any():
+        raise GroundTruthError(
+            f"ground truth is empty: none of its {gt.num_queries} queries has a true match "
+            f"(tolerance {gt.tolerance} {'m' if gt.is_metric else 'frames'}), so recall is undefined"
+        )
+    return positives
+
+
+def accepted_mask(matches: Matches) -> np.ndarray:
+    """Queries that some finite threshold accepts (a match and a finite score)."""
+    return (matches.best_ref >= 0) & (matches.best_frame >= 0) & np.isfinite(matches.score)
+
+
+def pr_curve(matches: Matches, gt: GroundTruth) -> PRCurve:
+    """Precision and recall at every distinct score (see the module docstring)."""
+    positives = _validate(matches, gt)
+    correct = gt.is_correct(matches.best_ref, matches.best_frame)
+    ok = accepted_mask(matches)
+    score = matches.score[ok]
+    corr = correct[ok]
+    order = np.argsort(score, kind="stable")
+    score, corr = score[order], corr[order]
+    tp = np.cumsum(corr)
+    n_acc = np.arange(1, len(score) + 1)
+    # the last index of every run of equal scores: tied queries are accepted together
+    last = np.flatnonzero(np.r_[score[1:] != score[:-1], True]) if len(score) else np.zeros(0, dtype=int)
+    tp, n_acc, thr = tp[last], n_acc[last], score[last]
+    precision = np.r_[1.0, tp / n_acc]
+    recall = np.r_[0.0, tp / positives.sum()]
+    return PRCurve(precision.astype(np.float64), recall.astype(np.float64), np.r_[-np.inf, thr])
+
+
+def auc(curve: PRCurve) -> float:
+    """Area under the PR curve, trapezoid rule in recall order (the anchor included)."""
+    return float(np.trapezoid(curve.precision, curve.recall))
+
+
+def precision_at_full_recall(curve: PRCurve) -> float:
+    """Best precision at recall 1 (P@100R); 0 when recall 1 is never reached."""
+    full = curve.recall >= 1.0 - 1e-12
+    return float(curve.precision[full].max()) if full.any() else 0.0
+
+
+def recall_at_full_precision(curve: PRCurve) -> float:
+    """Largest recall with precision 1 (R@100P), anchor excluded; 0 if the first accepted query is wrong."""
+    perfect = curve.precision[1:] >= 1.0 - 1e-12
+    return float(curve.recall[1:][perfect].max()) if perfect.any() else 0.0
+
+
+def recall_at_k(matches: Matches, gt: GroundTruth, ks: Sequence[int] = (1, 5, 10)) -> dict[int, float]:
+    """Fraction of queries with a true match that have a correct match among the top ``K``.
+
+    Uses ``matches.ranked_ref/ranked_frame`` (best first); without them the best match is
+    the only candidate. A method offering fewer than ``K`` candidates gets no credit for
+    the missing ones (its R@K is its R@width). The threshold plays no part here.
+    """
+    positives = _validate(matches, gt)
+    if any(int(k) < 1 for k in ks):
+        raise ValueError(f"recall@K needs K >= 1, got {list(ks)}")
+    if matches.ranked_ref is not None:
+        rr, rf = matches.ranked_ref, matches.ranked_frame
+    else:
+        rr, rf = matches.best_ref[:, None], matches.best_frame[:, None]
+    hit = np.stack([gt.is_correct(rr[:, c], rf[:, c]) for c in range(rr.shape[1])], axis=1)
+    first = np.where(hit.any(axis=1), hit.argmax(axis=1), np.iinfo(np.int64).max)
+    n = positives.sum()
+    return {int(k): float(((first < int(k)) & positives).sum() / n) for k in ks}
+
+
+def localisation_errors(
+    matches: Matches, gt: GroundTruth, thresholds_m: Sequence[float] = ERROR_THRESHOLDS_M
+) -> dict[str, Any]:
+    """The paper's Table I figures over every query's best match (no threshold on the score).
+
+    ``mean_error_m`` and ``variance_m2`` (population variance) are over the queries that got a
+    match; ``pct_beyond_<T>m`` is the percentage of *all* queries whose error exceeds ``T`` m,
+    an unmatched query counting as beyond every threshold.
+    """
+    if matches.num_queries != gt.num_queries:
+        raise GroundTruthError(
+            f"method {matches.method!r} gives {matches.num_queries} queries but the ground truth has {gt.num_queries}"
+        )
+    err = gt.error_m(matches.best_ref, matches.best_frame)
+    fin = np.isfinite(err)
+    out: dict[str, Any] = {
+        "mean_error_m": float(err[fin].mean()) if fin.any() else float("nan"),
+        "variance_m2": float(err[fin].var()) if fin.any() else float("nan"),
+        "unmatched": int((~fin).sum()),
+    }
+    for t in thresholds_m:
+        out[f"pct_beyond_{t:g}m"] = float(100.0 * (err > t).sum() / len(err))
+    return out
+
+
+def summary(matches: Matches, gt: GroundTruth, ks: Sequence[int] = (1, 5, 10)) -> dict[str, Any]:
+    """Every figure for one method, JSON-friendly (floats and ints only)."""
+    curve = pr_curve(matches, gt)
+    out: dict[str, Any] = {
+        "method": matches.method,
+        "queries": int(matches.num_queries),
+        "with_true_match": int(gt.has_true_match().sum()),
+        "auc": auc(curve),
+        "p_at_100r": precision_at_full_recall(curve),
+        "r_at_100p": recall_at_full_precision(curve),
+    }
+    for k, v in recall_at_k(matches, gt, ks).items():
+        out[f"recall@{k}"] = v
+    if gt.is_metric:
+        out.update(localisation_errors(matches, gt))
+    return out
+
+
+__all__ = [
+    "ERROR_THRESHOLDS_M",
+    "GroundTruth",
+    "GroundTruthError",
+    "PRCurve",
+    "accepted_mask",
+    "pr_curve",
+    "auc",
+    "precision_at_full_recall",
+    "recall_at_full_precision",
+    "recall_at_k",
+    "localisation_errors",
+    "summary",
+]
