@@ -32,7 +32,10 @@ from __future__ import annotations
 
 import copy
 import math
+import os
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
@@ -320,12 +323,15 @@ def _frames_until_end(s_fine: np.ndarray, v_fine: np.ndarray, step: int, fps: fl
 def _constant(conf: dict[str, Any], route_length: float, fps: float,
               rng: np.random.Generator, max_frames: int | None):
     speed = float(conf["speed"])
-    # First frame index whose s reaches the end; computed, not searched, so s = v t exactly.
-    n = int(math.ceil(route_length * fps / speed - 1e-9)) + 1
-    if max_frames is not None:
-        n = min(n, max_frames)
+    # Index of the first frame at the end, computed rather than searched so that s = v t
+    # exactly before it; that frame is set to route_length, since v * t can land a rounding
+    # error short of it.
+    n_end = int(math.ceil(route_length * fps / speed - 1e-9)) + 1
+    n = n_end if max_frames is None else min(n_end, max_frames)
     t = np.arange(n, dtype=np.float64) / fps
     s = np.minimum(speed * t, route_length)
+    if n == n_end:
+        s[-1] = route_length
     v = np.full(n, speed)
     return t, s, v, {}
 
@@ -397,8 +403,6 @@ def _round(t: float | None) -> float | None:
 
 def _stop_and_go(conf: dict[str, Any], route_length: float, fps: float,
                  rng: np.random.Generator, max_frames: int | None):
-    import os
-
     # highway-env imports pygame; keep it from opening a display.
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     from highway_env.road.lane import StraightLane
@@ -573,3 +577,41 @@ def make_profile(conf: Mapping[str, Any] | str, route_length: float, fps: float,
         a.setflags(write=False)
     return SpeedProfile(t=t, s=s, v=v, conf=merged, seed=seed, fps=fps,
                         route_length=route_length, events=events)
+
+
+def plot_profiles(profiles: Mapping[str, SpeedProfile], path: Path | str) -> Path:
+    """Draw speed v(t) and position s(t) of named profiles into one PNG, written atomically.
+
+    Stops are shaded on the s(t) panel. Returns the path written.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    if not profiles:
+        raise SpeedConfigError("plot_profiles needs at least one profile, got none")
+    fig, (ax_v, ax_s) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    for name, p in profiles.items():
+        (line,) = ax_v.plot(p.t, p.v, lw=1, label=f"{name} ({len(p)} frames)")
+        ax_s.plot(p.t, p.s, lw=1, color=line.get_color())
+        for first, last in p.stops():
+            ax_s.axvspan(p.t[first], p.t[last], color=line.get_color(), alpha=0.15, lw=0)
+    ax_v.set_ylabel("speed v [m/s]")
+    ax_s.set_ylabel("arc length s [m]")
+    ax_s.set_xlabel("time t [s]")
+    ax_v.legend(fontsize=8, loc="best")
+    ax_v.set_title("speed profiles (shaded: stops)")
+    fig.tight_layout()
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=100)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
+    return path

@@ -16,6 +16,7 @@ from scenes.speed import (
     SpeedProfile,
     default_config,
     make_profile,
+    plot_profiles,
 )
 
 FPS = 10.0
@@ -232,6 +233,14 @@ def test_profile_arrays_are_read_only() -> None:
     p = make_profile("car-constant", 50.0, FPS, 0)
     with pytest.raises(ValueError):
         p.s[0] = 1.0
+
+
+def test_plot_profiles_writes_a_png(tmp_path, stop_and_go: SpeedProfile) -> None:
+    out = plot_profiles({"stop-and-go": stop_and_go,
+                         "constant": make_profile("car-constant", 1500.0, FPS, 0)},
+                        tmp_path / "speed.png")
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["speed.png"]  # no temp file left
 
 
 def test_every_preset_is_valid() -> None:
