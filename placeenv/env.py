@@ -362,8 +362,9 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     (`{"frame": (N,) nearest frame per reference, "error_m": (N,) its distance,
     "has_match": bool}`; only an oracle should read it). Reset adds `map`, `start_frame`
     and `episode_length`. Step adds `decision` about the frame just answered:
-    `test_frame`, `reference`, `frame` (-1 if none), `abstain`, `confidence` (NaN if
-    none), `error_m` (NaN if no guess), `correct`, `has_match`, `outcome`.
+    `test_run`, `test_frame`, `s`, `reference`, `frame` (-1 if none), `abstain`,
+    `confidence` (NaN if none), `error_m` (NaN if no guess), `correct`, `has_match`,
+    `outcome`. On the last step the observation is the answered frame again.
 
     ## Version History
 
@@ -521,7 +522,9 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             reward = self.rewards["correct"] if correct else self.rewards["wrong"]
             outcome = "TP" if correct else "FP"
         decision = {
+            "test_run": t["run"].name,
             "test_frame": j,
+            "s": float(t["s"][j]),
             "reference": ref,
             "frame": frame,
             "abstain": bool(abstain),
