@@ -131,19 +131,13 @@ class ReferenceMap:
         ``images``: one frame or a stack, RGB ``(..., H, W, 3)`` or gray ``(..., H, W)`` uint8.
         Returns ``(n, D)`` float32, L2-normalised.
         """
-        import cv2
-
-        from .scenario import normalise_rows
+        from .scenario import normalise_rows, to_gray
 
         if self._extractor is None:
             from aligner.descriptors import get_extractor
 
             self._extractor = get_extractor(self.descriptor, self.descriptor_conf)
-        images = np.asarray(images)
-        if images.ndim >= 3 and images.shape[-1] == 3:
-            flat = images.reshape(-1, *images.shape[-3:])
-            images = np.stack([cv2.cvtColor(np.ascontiguousarray(im), cv2.COLOR_RGB2GRAY) for im in flat])
-        return normalise_rows(self._extractor(images))
+        return normalise_rows(self._extractor(to_gray(images)))
 
     def release(self) -> None:
         """Drop the images read so far."""
@@ -250,7 +244,7 @@ def match_action(reference: int, frame: int, confidence: float | None = None, *,
     but still naming the best guess, which the PR curve uses)."""
     action: dict[str, Any] = {"abstain": int(bool(abstain)), "reference": int(reference), "frame": int(frame)}
     if confidence is not None:
-        action["confidence"] = np.float32(min(1.0, max(0.0, float(confidence))))
+        action["confidence"] = np.array(min(1.0, max(0.0, float(confidence))), dtype=np.float32)
     return action
 
 

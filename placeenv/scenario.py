@@ -32,7 +32,7 @@ from scenes.dataset import DATASET_FILE, POSES_FILE, Dataset, DatasetError, Run,
 #: the scenario ``gym.make("PlaceMatch-v0")`` uses when given neither dataset nor scenario
 DEFAULT_SCENARIO = "demo"
 #: bump when the on-disk layout of the descriptor cache changes
-DESCRIPTOR_CACHE_VERSION = 1
+DESCRIPTOR_CACHE_VERSION = 2
 
 
 class ScenarioError(ValueError):
@@ -175,7 +175,26 @@ def normalise_rows(x: np.ndarray) -> np.ndarray:
     """Rows scaled to unit L2 norm (all-zero rows stay zero), float32."""
     x = np.asarray(x, dtype=np.float32)
     n = np.linalg.norm(x, axis=1, keepdims=True)
-    return np.divide(x, n, out=np.zeros_like(x), where=n > 0)
+    out = np.divide(x, n, out=np.zeros_like(x), where=n > 0)
+    # rounding may leave a lone component a hair above 1: keep inside the observation Box
+    return np.clip(out, -1.0, 1.0, out=out)
+
+
+def to_gray(images: np.ndarray) -> np.ndarray:
+    """RGB ``(..., H, W, 3)`` uint8 -> gray ``(n, H, W)`` with OpenCV's weights.
+
+    Map and observations both go through this one conversion (PNG decoders' own
+    grayscale differs by a grey level here and there, enough to move a descriptor).
+    """
+    import cv2
+
+    images = np.asarray(images)
+    if images.ndim == 3 and images.shape[-1] != 3:
+        return images  # already a gray stack
+    if images.ndim == 2:
+        return images[None]
+    flat = images.reshape(-1, *images.shape[-3:])
+    return np.stack([cv2.cvtColor(np.ascontiguousarray(im), cv2.COLOR_RGB2GRAY) for im in flat])
 
 
 def descriptor_key(run: Run, descriptor: str, conf: dict[str, Any]) -> dict[str, Any]:
@@ -225,7 +244,7 @@ def run_descriptors(run: Run, descriptor: str = "hog", conf: dict[str, Any] | No
                 return arr
         except (OSError, ValueError):
             pass  # a damaged entry is recomputed below
-    desc = normalise_rows(extractor(run.images(gray=True)))
+    desc = normalise_rows(extractor(to_gray(run.images())))
     if not cache:
         return desc
     try:
