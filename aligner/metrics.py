@@ -202,6 +202,21 @@ class GroundTruth:
         t = np.where(ok, self.true_frame[np.where(ok, ref, 0), j], -1)
         return ok & (t >= 0) & (np.abs(frame - t) <= self.tolerance)
 
+    def subset(self, refs: Sequence[int]) -> "GroundTruth":
+        """The truth for some of the references only, in the given order (per-reference methods)."""
+        refs = [int(i) for i in refs]
+        bad = [i for i in refs if not 0 <= i < self.num_references]
+        if not refs or bad:
+            raise GroundTruthError(
+                f"reference subset {refs} is empty or out of range for {self.num_references} references"
+            )
+        ref_pos = tuple(self.ref_pos[i] for i in refs) if self.is_metric else ()
+        return GroundTruth(self.true_frame[refs], self.tolerance, self.kind, self.test_pos, ref_pos)
+
+    def with_tolerance(self, tolerance: float) -> "GroundTruth":
+        """The same truth judged with another tolerance (frames or metres, as before)."""
+        return GroundTruth(self.true_frame, float(tolerance), self.kind, self.test_pos, self.ref_pos)
+
     def describe(self) -> dict[str, Any]:
         """JSON-friendly description (kind, tolerance and its unit)."""
         return {"kind": self.kind, "tolerance": self.tolerance, "unit": "m" if self.is_metric else "frames"}

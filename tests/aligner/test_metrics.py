@@ -161,3 +161,15 @@ def test_bad_input_is_named():
         GroundTruth.identity(3, 1, tolerance=-1)
     with pytest.raises(GroundTruthError, match="reference 0"):
         GroundTruth.from_arclength([0.0, 1.0], [np.zeros(0)], 1.0)
+
+
+def test_subset_and_tolerance_views():
+    gt = GroundTruth.from_frames([[0, 1, 2], [10, 11, 12]], tolerance=0)
+    one = gt.subset([1])
+    assert one.num_references == 1 and one.true_frame.tolist() == [[10, 11, 12]]
+    assert one.is_correct([0, 0, 0], [10, 12, 12]).tolist() == [True, False, True]
+    assert gt.with_tolerance(1).subset([1]).is_correct([0, 0, 0], [10, 12, 12]).tolist() == [True, True, True]
+    with pytest.raises(GroundTruthError, match="out of range"):
+        gt.subset([2])
+    metric = GroundTruth.from_arclength([0.0, 10.0], [np.array([0.0, 10.0]), np.array([5.0, 9.0])], 1.5)
+    assert metric.subset([1]).is_correct([0, 0], [0, 1]).tolist() == [False, True]
