@@ -1,0 +1,95 @@
+"""Benchmark PlaceMatch-v0: steps per second on a cached scenario, side by side in one run.
+
+Rows: a random agent (``action_space.sample()``) with descriptor and with image
+observations, bare (through ``gym.make``'s wrappers) and under ``LocalisationScore``;
+then the agents (nearest neighbour, max-flow, SeqSLAM). Targets: >= 5,000 steps/s with
+descriptors and >= 1,000 with images for the random agent. The scenario is generated
+once into the cache if missing (that time is not measured); descriptors are cached too.
+
+    .venv/bin/python scripts/bench_env.py [--scenario demo | --dataset DIR] [--steps 5000]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+
+import placeenv  # noqa: F401  (registers PlaceMatch-v0)
+from placeenv.agents import make_agent
+from placeenv.wrappers import LocalisationScore
+
+TARGETS = {"descriptor": 5000.0, "image": 1000.0}
+
+
+def steps_per_second(env: gym.Env, policy: Callable[[Any, dict], Any], steps: int, on_reset: Callable[[dict], None]) -> float:
+    """Steps/s over ``steps`` steps (episodes restarted as they end; resets are timed too)."""
+    obs, info = env.reset(seed=0)
+    on_reset(info)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        obs, _, term, trunc, info = env.step(policy(obs, info))
+        if term or trunc:
+            obs, info = env.reset()
+            on_reset(info)
+    return steps / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    src = p.add_mutually_exclusive_group()
+    src.add_argument("--scenario", default="demo")
+    src.add_argument("--dataset", type=Path, default=None)
+    p.add_argument("--steps", type=int, default=5000, help="steps per random-agent row (default 5000)")
+    p.add_argument("--agent-steps", type=int, default=300, help="steps per agent row (default 300)")
+    args = p.parse_args()
+    source: dict[str, Any] = {"dataset": args.dataset} if args.dataset else {"scenario": args.scenario}
+
+    # make once outside the clock: generates the scenario and fills the descriptor cache
+    t0 = time.perf_counter()
+    gym.make("PlaceMatch-v0", obs_type="descriptor", **source).close()
+    first_make = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    probe = gym.make("PlaceMatch-v0", obs_type="image", **source)
+    cached_make = time.perf_counter() - t0
+    desc = probe.unwrapped.map
+    print(f"scenario: {source}; map {desc}; test frames {probe.observation_space.shape}")
+    print(f"first make (generate + describe if not cached): {first_make:.2f} s; make from cache (image obs): {cached_make:.2f} s")
+    probe.close()
+
+    rows: list[tuple[str, str, float, int]] = []
+    for obs_type in ("descriptor", "image"):
+        for scored in (False, True):
+            env = gym.make("PlaceMatch-v0", obs_type=obs_type, **source)
+            if scored:
+                env = LocalisationScore(env)
+            env.action_space.seed(0)
+            sps = steps_per_second(env, lambda o, i, e=env: e.action_space.sample(), args.steps, lambda i: None)
+            rows.append((f"random{' + LocalisationScore' if scored else ''}", obs_type, sps, args.steps))
+            env.close()
+
+    for name, obs_type in (("nearest", "descriptor"), ("maxflow", "descriptor"), ("seqslam", "image")):
+        try:
+            agent = make_agent(name)
+        except ImportError as e:  # an agent whose aligner part is missing is reported, not fatal
+            print(f"skipping {name}: {e}")
+            continue
+        env = LocalisationScore(gym.make("PlaceMatch-v0", obs_type=obs_type, **source))
+        sps = steps_per_second(env, agent.act, args.agent_steps, lambda i, a=agent: a.reset(i["map"], i))
+        rows.append((name, obs_type, sps, args.agent_steps))
+        env.close()
+
+    print()
+    print(f"{'agent':<28} {'observation':<11} {'steps':>6} {'steps/s':>10} {'target':>8} {'x target':>9}")
+    for name, obs_type, sps, n in rows:
+        target = TARGETS[obs_type] if name.startswith("random") else None
+        tcol = f"{target:>8.0f} {sps / target:>8.1f}x" if target else f"{'-':>8} {'-':>9}"
+        print(f"{name:<28} {obs_type:<11} {n:>6} {sps:>10.0f} {tcol}")
+    d = {r[1]: r[2] for r in rows if r[0] == "random"}
+    print(f"\nimage / descriptor steps/s ratio (random agent): {d['image'] / d['descriptor']:.2f}")
+
+
+if __name__ == "__main__":
+    main()

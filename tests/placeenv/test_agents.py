@@ -1,0 +1,143 @@
+"""Agents, the scoring wrapper and `placematch run-agent` on a small synthetic dataset."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import placeenv  # noqa: F401
+from placeenv.agents import AGENTS, agent_class, make_agent
+from placeenv.agents.base import run_episode
+from placeenv.cli import main as cli
+from placeenv.env import match_action
+from placeenv.wrappers import LocalisationScore, summarise
+
+
+def scored(dataset: Path, **kwargs) -> LocalisationScore:
+    return LocalisationScore(gym.make("PlaceMatch-v0", dataset=dataset, start="first", **kwargs))
+
+
+def test_registry_and_config_errors() -> None:
+    assert set(AGENTS) == {"maxflow", "nearest", "seqslam", "oracle", "random"}
+    with pytest.raises(ValueError, match="unknown agent 'sift'"):
+        make_agent("sift")
+    with pytest.raises(ValueError, match=r"unknown option\(s\) \['windw'\]"):
+        make_agent("nearest", {"windw": 3})
+    assert agent_class("nearest").default_config() == make_agent("nearest").config
+
+
+def test_summary_counts_by_hand(synthetic_dataset: Path) -> None:
+    env = scored(synthetic_dataset, obs_type="descriptor", episode_length=4, tolerance_m=5.0)
+    _, info = env.reset(seed=0)
+    m = env.unwrapped.map
+    actions = []
+    for k in range(4):
+        tf = int(info["truth"]["frame"][0])
+        if k == 0:
+            a = match_action(0, tf, 0.9)  # TP
+        elif k == 1:
+            a = match_action(0, int(np.argmin(np.abs(m.s[0] - info["s"] - 40))), 0.8)  # FP, 40 m off
+        elif k == 2:
+            a = match_action(0, tf, 0.2, abstain=True)  # FN (a correct guess, not committed)
+        else:
+            a = match_action(0, tf, 0.7)  # TP
+        actions.append(a)
+        _, _, done, _, info = env.step(a)
+    assert done
+    s = info["localisation"]
+    assert (s["tp"], s["fp"], s["fn"], s["tn"]) == (2, 1, 1, 0)
+    assert s["precision"] == pytest.approx(2 / 3) and s["recall"] == pytest.approx(2 / 4)
+    assert s["within_5m"] == pytest.approx(2 / 3)
+    errs = [r["error_m"] for r in env.rows if not r["abstain"]]
+    assert s["mean_error_m"] == pytest.approx(np.mean(errs)) and s["median_error_m"] == pytest.approx(np.median(errs))
+    # PR over confidences (guesses included): 0.9 TP, 0.8 FP, 0.7 TP, 0.2 TP
+    pr = s["pr_curve"]
+    assert pr["precision"] == pytest.approx([1.0, 1.0, 0.5, 2 / 3, 3 / 4])
+    assert pr["recall"] == pytest.approx([0.0, 0.25, 0.25, 0.5, 0.75])
+    assert s["precision_at_full_recall"] == 0.0  # recall never reaches 1 (the FP frame)
+    assert s["recall_at_full_precision"] == pytest.approx(0.25)
+
+
+def test_no_pr_curve_without_confidence(synthetic_dataset: Path) -> None:
+    env = scored(synthetic_dataset, obs_type="descriptor", episode_length=3)
+    env.reset(seed=0)
+    for _ in range(3):
+        *_, info = env.step(match_action(0, 0))
+    assert "pr_curve" not in info["localisation"] and "auc" not in info["localisation"]
+
+
+def test_log_csv_is_written_whole(synthetic_dataset: Path, tmp_path: Path) -> None:
+    log = tmp_path / "steps.csv"
+    env = LocalisationScore(gym.make("PlaceMatch-v0", dataset=synthetic_dataset, obs_type="descriptor", episode_length=6), log)
+    agent = make_agent("nearest")
+    for e in range(2):
+        run_episode(env, agent, seed=e)
+    env.close()
+    with open(log) as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 12 and {r["episode"] for r in rows} == {"0", "1"}
+    assert [p.name for p in tmp_path.iterdir()] == ["steps.csv"]  # no temporary file left
+    pooled = env.summary()
+    assert pooled["episodes"] == 2 and pooled["steps"] == 12
+    assert pooled == {"episodes": 2, **summarise(env.rows, env.unwrapped.map.s, env.unwrapped.tolerance_m)}
+
+
+def test_nearest_and_seqslam_beat_chance(synthetic_dataset: Path) -> None:
+    res = {}
+    for name, obs in (("random", "descriptor"), ("nearest", "descriptor"), ("seqslam", "image")):
+        env = scored(synthetic_dataset, obs_type=obs)
+        res[name] = run_episode(env, make_agent(name), seed=0)
+        env.close()
+    assert res["random"]["precision"] < 0.15
+    assert res["nearest"]["precision"] > res["random"]["precision"] + 0.05
+    # on a dark noisy night a 11-frame sequence beats a single frame
+    assert res["seqslam"]["precision"] > res["nearest"]["precision"] + 0.2
+    assert 0 < res["seqslam"]["auc"] <= 1
+
+
+def test_seqslam_needs_images(synthetic_dataset: Path) -> None:
+    env = scored(synthetic_dataset, obs_type="descriptor")
+    obs, info = env.reset(seed=0)
+    agent = make_agent("seqslam")
+    agent.reset(info["map"], info)
+    with pytest.raises(ValueError, match="obs_type='image'"):
+        agent.act(obs, info)
+
+
+def test_run_agent_cli(synthetic_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "out"
+    code = cli(["run-agent", "oracle", "random", "--dataset", str(synthetic_dataset), "--episodes", "2",
+                "--start", "random", "--set", "random.seed=3", "--out", str(out)])
+    assert code == 0
+    text = capsys.readouterr().out
+    header = text.splitlines()[0].split()
+    assert header == ["oracle", "random"]
+    prec = next(line for line in text.splitlines() if line.startswith("precision")).split()
+    assert prec[1] == "1.000" and float(prec[2]) < 0.2
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["agents"]["random"]["seed"] == 3 and summary["episodes"] == 2
+    assert summary["results"]["oracle"]["recall"] == 1.0
+    assert (out / "pr_curves.png").stat().st_size > 1000
+    assert (out / "oracle.csv").is_file() and (out / "random.csv").is_file()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["run-agent", "sift"], "unknown agent"),
+        (["run-agent", "nearest", "--episodes", "0"], "--episodes must be >= 1"),
+        (["run-agent", "nearest", "--set", "nearest.max_cost"], "AGENT.KEY=VALUE"),
+        (["run-agent", "nearest", "--set", "maxflow.window=3"], "not among the agents"),
+        (["run-agent", "nearest", "--set", "nearest.windw=3"], "unknown option"),
+        (["run-agent", "nearest", "--dataset", "/nonexistent/ds"], "is not a folder"),
+    ],
+)
+def test_run_agent_bad_arguments(argv: list[str], message: str, capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit) as e:
+        cli(argv)
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
