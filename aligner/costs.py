@@ -1,0 +1,164 @@
+"""The cost volume of eq. (1): C[i, j, k] = 1 - cos(A_{x_j}, A_{y_i, j+k}).
+
+Node ``(i, j, k)`` of the flow network means "test frame ``j`` matches frame ``j + k``
+of reference ``i``", ``k`` in ``[-k_max, k_max]``, stored at index ``k + k_max`` of
+the last axis (so the volume is ``(N, m, 2 k_max + 1)``).
+
+Conventions (every matcher that reads this volume relies on them):
+- cosine distance, in ``[0, 2]``, lower is better;
+- where ``j + k`` falls outside reference ``i`` the node still exists (the network is a
+  full box) and gets :data:`OUTSIDE_COST` = 2.0, the worst cosine distance, so the cut
+  avoids it whenever an inside node is anywhere near as good;
+- a descriptor of zero norm (a blank frame gives an all-zero HOG) has no direction:
+  its cosine with anything, itself included, is taken as 0, i.e. cost 1.0 — "no
+  evidence either way", the cost of two orthogonal descriptors.
+
+Only the band ``|f - j| <= k_max`` of the similarity matrix is ever used, so for long
+sequences it is computed block by block (one matrix product per block of test rows
+against the reference rows it can reach); for short ones it is one product per
+reference. Products run in float32 when the descriptors are float32 (HOG is), which
+changes costs by ~1e-7 at most; the volume is returned as float64.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+#: cost of a node whose reference frame ``j + k`` does not exist (worst cosine distance)
+OUTSIDE_COST = 2.0
+#: cost of a pair where one descriptor has zero norm (cosine taken as 0)
+ZERO_NORM_COST = 1.0
+
+
+class CostError(ValueError):
+    """Descriptors or parameters that cannot make a cost volume; the message names them."""
+
+
+def check_k_max(k_max: object, name: str = "k_max") -> int:
+    """``k_max`` as a non-negative int, or a :class:`CostError` naming it."""
+    if isinstance(k_max, bool) or not isinstance(k_max, (int, np.integer)):
+        raise CostError(f"{name} must be a non-negative integer, got {k_max!r}")
+    if k_max < 0:
+        raise CostError(f"{name} must be >= 0, got {k_max}")
+    return int(k_max)
+
+
+def check_descriptors(desc: object, name: str) -> np.ndarray:
+    """A ``(n, D)`` real, finite, non-empty descriptor array, or an error naming ``name``."""
+    arr = np.asarray(desc)
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise CostError(f"{name}: descriptors must be a real numeric array, got dtype {arr.dtype}")
+    if arr.dtype == np.bool_:
+        raise CostError(f"{name}: descriptors must be real numbers, got booleans")
+    if arr.ndim != 2:
+        raise CostError(f"{name}: descriptors must be a 2-D (frames, length) array, got shape {arr.shape}")
+    if arr.shape[0] == 0:
+        raise CostError(f"{name}: no descriptors (0 frames)")
+    if arr.shape[1] == 0:
+        raise CostError(f"{name}: descriptors have length 0")
+    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
+        bad = np.argwhere(~np.isfinite(arr))[0]
+        raise CostError(f"{name}: descriptor of frame {bad[0]} has a non-finite value ({arr[bad[0], bad[1]]}) at {bad[1]}")
+    return arr
+
+
+def check_inputs(test_desc: object, ref_descs: Sequence[object], k_max: object) -> tuple[np.ndarray, list[np.ndarray], int]:
+    """Validate everything :func:`cost_volume` takes, before any work."""
+    test = check_descriptors(test_desc, "test")
+    if isinstance(ref_descs, np.ndarray) and ref_descs.ndim == 2:
+        raise CostError("references must be a list of (n_i, D) arrays, got one 2-D array (wrap it in a list)")
+    refs = list(ref_descs)
+    if not refs:
+        raise CostError("references: no reference sequences given")
+    refs = [check_descriptors(r, f"reference {i}") for i, r in enumerate(refs)]
+    for i, r in enumerate(refs):
+        if r.shape[1] != test.shape[1]:
+            raise CostError(
+                f"reference {i}: descriptor length {r.shape[1]} differs from the test's {test.shape[1]}"
+            )
+    return test, refs, check_k_max(k_max)
+
+
+def _row_norms(x: np.ndarray) -> np.ndarray:
+    # einsum avoids the (n, D) temporary that linalg.norm and a division would make.
+    return np.sqrt(np.einsum("ij,ij->i", x, x).astype(np.float64))
+
+
+def _band(test: np.ndarray, ref: np.ndarray, k_max: int, block: int) -> np.ndarray:
+    """Raw dot products P[j, a] = <test_j, ref_{j + a - k_max}>, NaN outside the reference."""
+    m, n = len(test), len(ref)
+    K = 2 * k_max + 1
+    out = np.full((m, K), np.nan, dtype=np.float64)
+    offs = np.arange(K) - k_max
+    # One product for the whole reference when the band covers most of it anyway.
+    if block >= m or (2 * k_max + block) >= n:
+        block = m
+    for j0 in range(0, m, block):
+        j1 = min(m, j0 + block)
+        f0, f1 = max(0, j0 - k_max), min(n, j1 + k_max)
+        if f0 >= f1:
+            continue
+        dots = test[j0:j1] @ ref[f0:f1].T
+        frames = np.arange(j0, j1)[:, None] + offs[None, :]
+        inside = (frames >= 0) & (frames < n)
+        cols = np.clip(frames - f0, 0, f1 - f0 - 1)
+        vals = np.take_along_axis(dots, cols, axis=1)
+        out[j0:j1] = np.where(inside, vals, np.nan)
+    return out
+
+
+def cost_volume(
+    test_desc: np.ndarray,
+    ref_descs: Sequence[np.ndarray],
+    k_max: int,
+    *,
+    block: int | None = None,
+) -> np.ndarray:
+    """The cost volume of eq. (1).
+
+    Args:
+        test_desc: ``(m, D)`` test descriptors.
+        ref_descs: one ``(m_i, D)`` array per reference.
+        k_max: largest shift, >= 0.
+        block: test rows per matrix product (default ``max(128, 2 k_max)``: the band
+            product then costs ``m (block + 2 k_max) D`` instead of ``m m_i D``).
+
+    Returns:
+        ``(N, m, 2 k_max + 1)`` float64; ``C[i, j, k + k_max] = 1 - cos(test_j, ref_i[j + k])``,
+        :data:`OUTSIDE_COST` where ``j + k`` is not a frame of reference ``i``,
+        :data:`ZERO_NORM_COST` where either descriptor has zero norm.
+
+    Raises:
+        CostError: empty input, NaN/inf, zero-length or mismatched descriptors, k_max < 0.
+    """
+    test, refs, k_max = check_inputs(test_desc, ref_descs, k_max)
+    if block is None:
+        block = max(128, 2 * k_max)
+    if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
+        raise CostError(f"block must be a positive integer, got {block!r}")
+    dtype = np.float32 if all(a.dtype == np.float32 for a in [test, *refs]) else np.float64
+    t = test.astype(dtype, copy=False)
+    t_norm = _row_norms(t)
+    K = 2 * k_max + 1
+    frames = np.arange(len(t))[:, None] + (np.arange(K) - k_max)[None, :]
+    out = np.empty((len(refs), len(t), K), dtype=np.float64)
+    for i, r in enumerate(refs):
+        r = r.astype(dtype, copy=False)
+        r_norm = _row_norms(r)
+        dots = _band(t, r, k_max, int(block))
+        # Normalise after the product, on the band only: cheaper than normalising rows.
+        denom = t_norm[:, None] * r_norm[np.clip(frames, 0, len(r) - 1)]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cos = np.where(denom > 0, dots / np.where(denom > 0, denom, 1.0), 0.0)
+        # float32 rounding can push |cos| a hair past 1; keep costs inside [0, 2].
+        cost = 1.0 - np.clip(cos, -1.0, 1.0)
+        out[i] = np.where(np.isnan(dots), OUTSIDE_COST, cost)
+    return out
+
+
+def inside_mask(m: int, ref_lengths: Sequence[int], k_max: int) -> np.ndarray:
+    """``(N, m, K)`` bool: True where frame ``j + k`` exists in reference ``i``."""
+    frames = np.arange(m)[:, None] + (np.arange(2 * k_max + 1) - k_max)[None, :]
+    lengths = np.asarray(list(ref_lengths), dtype=np.int64)[:, None, None]
+    return (frames[None] >= 0) & (frames[None] < lengths)

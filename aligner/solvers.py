@@ -1,0 +1,214 @@
+"""Max-flow / min-cut solvers for a :class:`~aligner.network.FlowNetwork`.
+
+Every solver returns a :class:`Cut`: the max-flow value and the source side of a
+minimum cut as an ``(N, m, K)`` bool array, from which :mod:`aligner.surface` reads the
+matching surface. All of them build their graph from the network's arrays (no Python
+loop over nodes except in the networkx reference, which is what it is for).
+
+- ``"networkx"``: the reference. An ``nx.DiGraph`` with the exact capacities (infinite
+  edges carry no ``capacity`` attribute, networkx's own convention for infinity) and
+  ``nx.minimum_cut`` with Boykov-Kolmogorov. Readable, slow: for tests and small problems.
+- ``"maxflow"``: PyMaxflow (Boykov-Kolmogorov in C++), all edges added with one
+  vectorised ``add_edges`` call per edge type (forward and reverse capacity of a pair in
+  one arc pair) and ``add_grid_tedges`` for the terminals. The default for N > 1.
+- ``"scipy"``: ``scipy.sparse.csgraph.maximum_flow(method="dinic")``. It takes int32
+  capacities only (int64 input is silently narrowed, and a residual capacity
+  ``c(u,v) + c(v,u)`` must not overflow either), so capacities are scaled by
+  ``s = (2^30 - 1) / (2 (cut_bound + 1))`` and rounded: every capacity is off by at most
+  ``1 / (2 s)`` (~1e-6 at St Lucia size, ~1e-9 on small volumes), the flow value is
+  exact for the rounded graph, and the returned cut is a min cut of the rounded graph,
+  within (its number of edges) / s of optimal in the real one. The flow value reported
+  is the real capacity of that cut.
+- ``"dp"``: N = 1 only: :func:`aligner.dp.chain_dp`, exact for the exact graph and,
+  when its optimality certificate holds, for the paper graph; otherwise (a paper-graph
+  min cut that cuts a column twice) it falls back to ``"maxflow"`` and says so in
+  ``Cut.info``.
+- ``"auto"``: ``"dp"`` when N = 1, else ``"maxflow"``.
+
+Different solvers may return different min cuts where several have the same capacity
+(PyMaxflow puts free nodes on the source side, networkx and scipy give the nodes
+reachable from the source in the residual graph); their capacities agree.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from .network import FlowNetwork, prefix_source_side
+
+SOLVERS = ("auto", "maxflow", "networkx", "scipy", "dp")
+
+
+class SolverError(ValueError):
+    """An unknown solver or one that cannot take this network; the message says which."""
+
+
+@dataclass
+class Cut:
+    """A minimum s-t cut.
+
+    Attributes:
+        flow_value: max-flow value = min-cut capacity.
+        source_side: ``(N, m, K)`` bool, True for nodes on the source side.
+        solver: the solver that produced it (after "auto" and any fallback).
+        build_seconds, solve_seconds: graph construction and max-flow time.
+        info: solver-specific details (JSON-friendly).
+    """
+
+    flow_value: float
+    source_side: np.ndarray
+    solver: str
+    build_seconds: float = 0.0
+    solve_seconds: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def check_solver(solver: object) -> str:
+    if solver not in SOLVERS:
+        raise SolverError(f"unknown solver {solver!r}; choose from {', '.join(SOLVERS)}")
+    return str(solver)
+
+
+def resolve_solver(solver: str, num_references: int) -> str:
+    """The concrete solver "auto" stands for; "dp" needs N = 1."""
+    solver = check_solver(solver)
+    if solver == "auto":
+        return "dp" if num_references == 1 else "maxflow"
+    if solver == "dp" and num_references != 1:
+        raise SolverError(f"solver 'dp' handles one reference only, got N = {num_references}; use maxflow")
+    return solver
+
+
+def _finite(cap: np.ndarray, big: float) -> np.ndarray:
+    return np.where(np.isinf(cap), big, cap)
+
+
+def solve_maxflow(net: FlowNetwork) -> Cut:
+    """PyMaxflow's Boykov-Kolmogorov, graph built from arrays."""
+    import maxflow
+
+    t0 = time.perf_counter()
+    N, m, K = net.shape
+    big = net.infinity
+    exact = net.formulation == "exact"
+    ids = net.node_ids
+    g = maxflow.GraphFloat(net.num_nodes, len(net.edges.tails))
+    nodes = g.add_grid_nodes(net.shape)
+    # add_grid_nodes numbers nodes in C order from 0, the same ids as the network's.
+    assert nodes.ravel()[0] == 0 and nodes.ravel()[-1] == net.num_nodes - 1
+    pairs = [
+        (ids[..., :-1], ids[..., 1:], net.shift, np.full(net.shift.shape, big if exact else 0.0)),
+        (ids[:, :-1], ids[:, 1:], net.occ_j, net.occ_j if exact else np.zeros_like(net.occ_j)),
+        (ids[:-1], ids[1:], net.occ_i, net.occ_i if exact else np.zeros_like(net.occ_i)),
+    ]
+    for lo, hi, cap, rcap in pairs:
+        if lo.size:
+            g.add_edges(
+                lo.ravel().astype(np.int32), hi.ravel().astype(np.int32),
+                _finite(cap, big).ravel(), _finite(rcap, big).ravel(),
+            )
+    ones = np.ones((N, m))
+    g.add_grid_tedges(nodes[..., 0], big * ones, 0 * ones)
+    g.add_grid_tedges(nodes[..., -1], 0 * ones, big * ones)
+    t1 = time.perf_counter()
+    flow = float(g.maxflow())
+    source_side = ~g.get_grid_segments(nodes)
+    t2 = time.perf_counter()
+    return Cut(flow, source_side, "maxflow", t1 - t0, t2 - t1)
+
+
+def solve_networkx(net: FlowNetwork, flow_func: Callable | None = None) -> Cut:
+    """The reference: ``nx.minimum_cut`` on an ``nx.DiGraph`` with the exact capacities."""
+    import networkx as nx
+    from networkx.algorithms.flow import boykov_kolmogorov
+
+    t0 = time.perf_counter()
+    e = net.edges
+    G = nx.DiGraph()
+    G.add_nodes_from(range(net.num_nodes + 2))
+    finite = np.isfinite(e.capacity)
+    G.add_edges_from(
+        (int(u), int(v), {"capacity": float(c)})
+        for u, v, c in zip(e.tails[finite], e.heads[finite], e.capacity[finite])
+    )
+    # No "capacity" attribute = infinite capacity, networkx's convention.
+    G.add_edges_from((int(u), int(v)) for u, v in zip(e.tails[~finite], e.heads[~finite]))
+    s, t = net.source, net.sink
+    G.add_edges_from((s, int(v)) for v in net.source_nodes)
+    G.add_edges_from((int(u), t) for u in net.sink_nodes)
+    t1 = time.perf_counter()
+    value, (reach, _) = nx.minimum_cut(G, s, t, flow_func=flow_func or boykov_kolmogorov)
+    t2 = time.perf_counter()
+    side = np.zeros(net.num_nodes + 2, dtype=bool)
+    side[list(reach)] = True
+    return Cut(float(value), side[: net.num_nodes].reshape(net.shape), "networkx", t1 - t0, t2 - t1)
+
+
+def solve_scipy(net: FlowNetwork) -> Cut:
+    """scipy's Dinic on int32 capacities scaled from the real ones (see module docstring)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import breadth_first_order, maximum_flow
+
+    t0 = time.perf_counter()
+    e = net.edges
+    # A residual capacity can reach c(u,v) + c(v,u), so every capacity stays <= 2^30:
+    # "infinite" edges get 2^30 - 1, finite ones at most half of that.
+    big = np.iinfo(np.int32).max // 2
+    scale = big / (2.0 * (net.cut_bound + 1.0))
+    n = net.num_nodes + 2
+    s, t = net.source, net.sink
+    tails = np.concatenate([e.tails, np.full(len(net.source_nodes), s), net.sink_nodes])
+    heads = np.concatenate([e.heads, net.source_nodes, np.full(len(net.sink_nodes), t)])
+    caps = np.concatenate([e.capacity, np.full(len(net.source_nodes) + len(net.sink_nodes), np.inf)])
+    icap = np.where(np.isinf(caps), big, np.minimum(np.rint(caps * scale), big)).astype(np.int32)
+    keep = icap > 0
+    graph = sp.csr_array((icap[keep], (tails[keep], heads[keep])), shape=(n, n))
+    t1 = time.perf_counter()
+    res = maximum_flow(graph, s, t, method="dinic")
+    # Source side = nodes reachable from s in the residual graph (capacity - flow > 0).
+    flow = res.flow.tocsr() if hasattr(res.flow, "tocsr") else sp.csr_array(res.flow)
+    residual = (graph.astype(np.int64) - flow.astype(np.int64)).tocsr()
+    residual.data = (residual.data > 0).astype(np.int8)
+    residual.eliminate_zeros()
+    reach = breadth_first_order(residual, s, directed=True, return_predecessors=False)
+    t2 = time.perf_counter()
+    side = np.zeros(n, dtype=bool)
+    side[reach] = True
+    source_side = side[: net.num_nodes].reshape(net.shape)
+    value = net.cut_capacity(source_side)
+    info = {"scale": scale, "rounded_flow_value": int(res.flow_value) / scale}
+    return Cut(value, source_side, "scipy", t1 - t0, t2 - t1, info)
+
+
+def solve_dp(net: FlowNetwork) -> Cut:
+    """N = 1 by dynamic programming (exact; falls back to maxflow if not certified)."""
+    from .dp import chain_dp
+
+    N, m, K = net.shape
+    if N != 1:
+        raise SolverError(f"solver 'dp' handles one reference only, got N = {N}")
+    t0 = time.perf_counter()
+    sol = chain_dp(net.shift[0], net.occ_j[0], net.formulation)
+    t1 = time.perf_counter()
+    if not sol.certified:
+        cut = solve_maxflow(net)
+        cut.solver = "dp->maxflow"
+        cut.info.update(
+            dp_value=sol.value,
+            fallback="the prefix DP's optimality certificate failed (the paper graph may cut a column twice)",
+        )
+        cut.solve_seconds += t1 - t0
+        return cut
+    side = prefix_source_side(sol.labels, K)[None]
+    return Cut(sol.value, side, "dp", 0.0, t1 - t0)
+
+
+_SOLVE = {"maxflow": solve_maxflow, "networkx": solve_networkx, "scipy": solve_scipy, "dp": solve_dp}
+
+
+def solve(net: FlowNetwork, solver: str = "auto") -> Cut:
+    """Min cut of ``net`` with the named solver ("auto": dp for N = 1, else maxflow)."""
+    return _SOLVE[resolve_solver(solver, net.shape[0])](net)
