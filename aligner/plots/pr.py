@@ -1,0 +1,96 @@
+"""Precision-recall curves of several methods in one PNG (matplotlib, Agg backend).
+
+``plot_pr_curves({"maxflow": curve, "seqslam": curve, ...}, "pr.png")`` draws one panel;
+``plot_pr_panels({"(a) ...": {...}, "(b) ...": {...}}, "fig11.png")`` draws the paper's
+Fig. 11 layout, one panel per scenario. Files are written to a temporary name and renamed.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import zlib
+from pathlib import Path
+from typing import Mapping
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from ..metrics import PRCurve, auc  # noqa: E402
+
+# one fixed colour and line style per method family, so every figure reads the same way
+_STYLE = {
+    "maxflow": ("tab:red", "-"),
+    "seqslam": ("tab:blue", "-"),
+    "ablem": ("tab:green", "-"),
+    "nearest": ("tab:purple", "-"),
+    "random": ("tab:gray", ":"),
+}
+_PER_REF_STYLES = ("--", "-.", (0, (1, 1)), (0, (5, 1)))
+
+
+def _style(name: str) -> tuple[str | None, object]:
+    base, _, rest = name.partition("[")
+    colour, style = _STYLE.get(base.split(" ")[0], (None, "-"))
+    if rest:  # per-reference runs of one method share its colour, one dash each
+        # crc32, not hash(): str hashes change between processes, figures must not
+        style = _PER_REF_STYLES[zlib.crc32(rest.encode()) % len(_PER_REF_STYLES)]
+    return colour, style
+
+
+def draw_pr(ax, curves: Mapping[str, PRCurve], title: str | None = None) -> None:
+    """Draw the curves into one matplotlib axes (legend shows each method's AUC)."""
+    for name, c in curves.items():
+        colour, style = _style(name)
+        ax.plot(c.recall, c.precision, color=colour, linestyle=style, linewidth=1.6,
+                label=f"{name} (AUC {auc(c):.2f})", drawstyle="default")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1.02)
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="lower left", fontsize=7)
+    if title:
+        ax.set_title(title, fontsize=9)
+
+
+def save_figure(fig, path: str | Path, dpi: int = 100) -> Path:
+    """Save a figure as PNG atomically (temp file beside it, then rename) and close it."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    finally:
+        plt.close(fig)
+    return path
+
+
+def plot_pr_curves(curves: Mapping[str, PRCurve], path: str | Path, title: str | None = None) -> Path:
+    """All methods' PR curves in one panel, written to ``path`` (PNG)."""
+    if not curves:
+        raise ValueError("plot_pr_curves: no curves given")
+    fig, ax = plt.subplots(figsize=(6, 5))
+    draw_pr(ax, curves, title)
+    fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def plot_pr_panels(panels: Mapping[str, Mapping[str, PRCurve]], path: str | Path, title: str | None = None) -> Path:
+    """One panel per scenario (e.g. the three rotations of Fig. 11), side by side."""
+    if not panels:
+        raise ValueError("plot_pr_panels: no panels given")
+    n = len(panels)
+    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.8), squeeze=False)
+    for ax, (name, curves) in zip(axes[0], panels.items()):
+        draw_pr(ax, curves, name)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, path)
