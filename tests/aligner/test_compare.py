@@ -1,0 +1,152 @@
+"""`placematch compare` end to end on small synthetic folders, and its input errors."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scipy.ndimage import gaussian_filter
+
+from aligner.compare import CompareError, check_conf, confs, main, select_methods
+from aligner.metrics import GroundTruth
+from placeenv.cli import main as cli
+
+M = 36  # frames per sequence
+
+
+def panorama(seed: int = 0) -> np.ndarray:
+    """A long smooth RGB texture; a frame is a window sliding along it (a camera moving)."""
+    rng = np.random.default_rng(seed)
+    pano = gaussian_filter(rng.random((48, 72 + 8 * M, 3)), sigma=(2, 2, 0))
+    pano = (pano - pano.min()) / (pano.max() - pano.min())
+    return pano
+
+
+def write_run(folder: Path, gain: float, noise: float, seed: int, shift: int = 0, n: int = M) -> Path:
+    pano = panorama()
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True)
+    for j in range(n):
+        x = 8 * j + shift + 2  # +2: room for shift = -1
+        im = pano[:, x : x + 64] * gain + noise * rng.standard_normal((48, 64, 3))
+        im = np.clip(im * 255, 0, 255).astype(np.uint8)
+        cv2.imwrite(str(folder / f"{j:06d}.png"), im[..., ::-1])
+    return folder
+
+
+@pytest.fixture(scope="module")
+def folders(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("seqs")
+    return {
+        "test": write_run(root / "test", 1.0, 0.08, 1),
+        "bright": write_run(root / "bright", 0.9, 0.03, 2, shift=1),
+        "dim": write_run(root / "dim", 0.6, 0.05, 3, shift=-1),
+    }
+
+
+def write_dataset(root: Path, s_offset: float = 0.0) -> Path:
+    runs = {"run_test": (1.0, 0.08, 1, 0.0), "run_ref": (0.9, 0.03, 2, s_offset)}
+    for name, (gain, noise, seed, off) in runs.items():
+        write_run(root / name / "frames", gain, noise, seed)
+        with open(root / name / "poses.csv", "w") as f:
+            f.write("frame,t,s,x,y,z,yaw,lateral_offset\n")
+            for j in range(M):
+                s = 2.0 * j + off
+                f.write(f"{j},{j / 10:.6f},{s:.6f},{s:.6f},0.000000,1.500000,0.000000,0.000000\n")
+        (root / name / "run.json").write_text(json.dumps({"name": name, "num_frames": M, "complete": True}))
+    (root / "dataset.json").write_text(json.dumps({"runs": list(runs), "test": "run_test", "seed": 0}))
+    return root
+
+
+def test_cli_writes_table_json_and_figure(folders, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = cli(["compare", "--test", str(folders["test"]), "--ref", str(folders["bright"]), "--ref",
+              str(folders["dim"]), "--k-max", "3", "--tolerance", "1", "--out", str(out), "--quiet"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    table = (out / "table.md").read_text()
+    assert table in printed
+    data = json.loads((out / "table.json").read_text())
+    names = [r["name"] for r in data["rows"]]
+    assert names == ["maxflow", "seqslam", "seqslam[bright]", "seqslam[dim]", "ablem", "ablem[bright]",
+                     "ablem[dim]", "nearest", "random"]
+    for r in data["rows"]:
+        assert f"| {r['name']} |" in table
+        assert 0.0 <= r["auc"] <= 1.0 and 0.0 <= r["recall@1"] <= 1.0 and r["seconds"] >= 0
+        assert r["window"] == "±3"
+    assert data["ground_truth"] == {"kind": "frames", "tolerance": 1.0, "unit": "frames"}
+    assert data["seed"] == 0 and data["conf"]["k_max"] == 3
+    assert (out / "pr.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in out.iterdir()) == ["pr.png", "table.json", "table.md"]  # no temp files left
+    # the easy synthetic route: the sequence methods must beat the random floor of the window
+    rows = {r["name"]: r for r in data["rows"]}
+    assert rows["maxflow"]["auc"] > rows["random"]["auc"]
+    assert rows["seqslam[bright]"]["auc"] > rows["random"]["auc"]
+
+
+def test_same_seed_same_rows(folders):
+    conf = select_methods(confs["same-window"], ["seqslam", "nearest", "random"])
+    conf["k_max"] = 3
+    _, a = main(conf, folders["test"], [folders["bright"]], tolerance=1, progress=False)
+    _, b = main(conf, folders["test"], [folders["bright"]], tolerance=1, progress=False)
+    strip = lambda rows: [{k: v for k, v in r.items() if k != "seconds"} for r in rows]  # noqa: E731
+    assert strip(a) == strip(b)
+    conf["seed"] = 5
+    _, c = main(conf, folders["test"], [folders["bright"]], tolerance=1, progress=False)
+    assert strip(c)[:-1] == strip(a)[:-1]  # only the random floor depends on the seed
+    assert strip(c)[-1] != strip(a)[-1]
+
+
+def test_wide_conf_searches_whole_references(folders):
+    conf = select_methods(confs["wide"], ["nearest", "random"])
+    comp, rows = main(conf, folders["test"], [folders["bright"]], tolerance=1, progress=False)
+    assert [r["window"] for r in rows] == ["whole", "whole"]
+    # the whole-reference random guess is right ~3/36 of the time, far below the window's 3/7
+    assert rows[1]["recall@1"] < 0.3
+
+
+def test_dataset_gives_metric_truth(tmp_path):
+    root = write_dataset(tmp_path / "ds")
+    out = tmp_path / "out"
+    rc = cli(["compare", "--dataset", str(root), "--methods", "nearest,random", "--k-max", "2",
+              "--tolerance-m", "2.5", "--out", str(out), "--quiet"])
+    assert rc == 0
+    data = json.loads((out / "table.json").read_text())
+    assert data["ground_truth"] == {"kind": "metric", "tolerance": 2.5, "unit": "m"}
+    assert data["references"] == ["run_ref"]
+    assert "mean_error_m" in data["rows"][0] and "pct_beyond_7m" in data["rows"][0]
+
+
+def test_bad_input_exits_2_with_a_named_error(folders, tmp_path, capsys):
+    short = write_run(tmp_path / "short", 1.0, 0.0, 4, n=M - 5)
+    cases = [
+        (["--test", str(folders["test"]), "--ref", str(short)], f"--ref {short} has {M - 5} frames"),
+        (["--test", str(folders["test"]), "--ref", str(folders["bright"]), "--methods", "maxflow,seqslim"],
+         "unknown method(s) ['seqslim']"),
+        (["--test", str(folders["test"])], "at least one --ref"),
+        (["--test", str(tmp_path / "nowhere"), "--ref", str(folders["bright"])], "does not exist"),
+        (["--dataset", str(tmp_path)], "has no dataset.json"),
+        (["--dataset", str(write_dataset(tmp_path / "far", s_offset=500.0)), "--methods", "nearest"],
+         "ground truth is empty"),
+    ]
+    for args, message in cases:
+        with pytest.raises(SystemExit) as e:
+            cli(["compare", *args, "--out", str(tmp_path / "o"), "--quiet"])
+        assert e.value.code == 2
+        err = capsys.readouterr().err
+        assert "placematch compare: error:" in err and message in err, (args, err)
+    assert not (tmp_path / "o").exists()  # nothing written for bad input
+
+
+def test_conf_validation():
+    with pytest.raises(CompareError, match="unknown method"):
+        check_conf({"methods": {"maxflow": {}, "seqslim": {}}})
+    with pytest.raises(CompareError, match="unknown configuration key"):
+        check_conf({"kmax": 3})
+    with pytest.raises(CompareError, match="k_max"):
+        check_conf({"k_max": -2})
+    with pytest.raises(ValueError, match="ground truth is for 5 test frames"):
+        main(select_methods(confs["same-window"], ["random"]), np.zeros((4, 8, 8), np.uint8),
+             [np.zeros((4, 8, 8), np.uint8)], gt=GroundTruth.identity(5, 1, 1), progress=False)
