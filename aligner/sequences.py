@@ -13,6 +13,7 @@ from typing import Sequence as _Seq
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 
@@ -119,9 +120,26 @@ def list_images(folder: Path) -> list[Path]:
     return images
 
 
+def image_size(source: str | Path | np.ndarray | ImageSequence) -> tuple[int, int]:
+    """(width, height) of a sequence's first frame, reading one file at most."""
+    if isinstance(source, ImageSequence):
+        return source.size
+    if isinstance(source, (str, Path)):
+        first = list_images(Path(source))[0]
+        im = cv2.imread(str(first), cv2.IMREAD_GRAYSCALE)
+        if im is None:
+            raise SequenceError(f"image file {first} cannot be read as an image")
+        return int(im.shape[1]), int(im.shape[0])
+    arr = np.asarray(source[0])
+    if arr.ndim not in (2, 3) or arr.size == 0:
+        raise SequenceError(f"sequence <array>: frame 0 has shape {arr.shape}, not an image")
+    return int(arr.shape[1]), int(arr.shape[0])
+
+
 def load_sequence(
     source: str | Path | np.ndarray | ImageSequence | _Seq[np.ndarray],
     size: tuple[int, int] | None = None,
+    progress: bool = False,
 ) -> ImageSequence:
     """Load a sequence from a folder of images or an array stack.
 
@@ -130,6 +148,7 @@ def load_sequence(
             a list of images, or an :class:`ImageSequence` (resized if ``size`` differs).
         size: ``(width, height)`` every frame is resized to; ``None`` keeps the first
             frame's size (later frames of another size are resized to it).
+        progress: a tqdm bar while reading a folder (shown on a terminal only).
 
     Raises:
         SequenceError: empty folder or array, a file that is not a readable image (named).
@@ -145,7 +164,8 @@ def load_sequence(
         paths = list_images(folder)
         frames = []
         target = size
-        for p in paths:
+        bar = tqdm(paths, desc=f"loading {folder.name}", unit="frame", leave=False, disable=None if progress else True)
+        for p in bar:
             im = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
             if im is None:
                 raise SequenceError(f"image file {p} cannot be read as an image")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from skimage.feature import hog as _sk_hog
 
 from . import register
 from .base import Extractor
@@ -59,6 +58,9 @@ class SkimageHOG(Extractor):
     default_conf = {"cell_size": None, "block_cells": 2, "nbins": 9}
 
     def _extract(self, images: np.ndarray) -> np.ndarray:
+        # Imported here: scikit-image takes ~0.5 s to import and only this extractor needs it.
+        from skimage.feature import hog as _sk_hog
+
         cell = hog_cell_size(images.shape[2], self.conf["cell_size"])
         bc = int(self.conf["block_cells"])
         images = _cropped(images, cell * bc)

@@ -1,0 +1,377 @@
+"""The aligner's front door: ``align(test, references)`` -> :class:`Alignment`.
+
+One pipeline step per module: sequences -> descriptors -> :mod:`~aligner.costs` ->
+:mod:`~aligner.network` -> :mod:`~aligner.solvers` -> :mod:`~aligner.surface`. This
+module validates everything first (a ``ValueError`` naming the bad input, before any
+work), then runs the steps and times each.
+
+``align_costs(cost)`` is the same pipeline from a cost volume on (ablations, tests).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence, Union
+
+import numpy as np
+from tqdm import tqdm
+
+from .costs import CostError, check_descriptors, check_k_max, cost_volume
+from .descriptors import get_extractor
+from .matches import Matches
+from .network import FORMULATIONS, build_network, check_eta, check_formulation
+from .sequences import ImageSequence, SequenceError, image_size, list_images, load_sequence
+from .solvers import SOLVERS, check_solver, resolve_solver, solve
+from .surface import read_surface
+
+#: Named configurations (hloc style); ``align(..., **confs["exact"])`` etc.
+confs: dict[str, dict[str, Any]] = {
+    # The paper: its directed graph, eta = 0.01, HOG at ~32 cells across.
+    "paper": {"k_max": None, "eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog"},
+    # Beyond the paper: one cut per column, the global optimum of a labelling energy.
+    "exact": {"k_max": None, "eta": 0.01, "formulation": "exact", "solver": "auto", "descriptor": "hog"},
+}
+#: frame width images are resized to when no size is given (height keeps the test's aspect)
+DEFAULT_WIDTH = 320
+#: show progress bars for folders / stacks at least this long
+PROGRESS_MIN_FRAMES = 100
+
+SequenceLike = Union[str, Path, np.ndarray, ImageSequence, Sequence[np.ndarray]]
+
+
+class AlignError(ValueError):
+    """Bad input to :func:`align` / :func:`align_costs`; the message names it."""
+
+
+@dataclass
+class Alignment(Matches):
+    """The max-flow alignment of one test sequence to N references.
+
+    Besides the :class:`~aligner.matches.Matches` arrays (``method="maxflow"``):
+
+    Attributes:
+        cost: ``(N, m, K)`` the cost volume.
+        shift: ``(N, m)`` int, chosen ``k*`` per column (``local_frame = j + k*``).
+        source_side: ``(N, m, K)`` bool, the min cut (None when k_max = 0: no graph).
+        cuts_per_column: ``(N, m)`` int, cut shift edges per column (> 1 only in the
+            paper graph).
+        flow_value: the max-flow value (= min-cut capacity; inf when k_max = 0, where
+            every column is a single node tied to both terminals).
+        k_max, eta, formulation, solver: the parameters (``solver`` as actually run).
+        ref_lengths: frames per reference.
+        test_names, ref_names: frame names (files) of the test and of every reference.
+        sources: where the test and the references came from.
+    """
+
+    cost: np.ndarray | None = None
+    shift: np.ndarray | None = None
+    source_side: np.ndarray | None = None
+    cuts_per_column: np.ndarray | None = None
+    flow_value: float = float("nan")
+    k_max: int = 0
+    eta: float = 0.01
+    formulation: str = "paper"
+    solver: str = "auto"
+    ref_lengths: tuple[int, ...] = ()
+    test_names: tuple[str, ...] = ()
+    ref_names: tuple[tuple[str, ...], ...] = ()
+    sources: tuple[str, ...] = field(default=())
+
+    @property
+    def double_cut_columns(self) -> int:
+        """Columns whose shift edges were cut more than once."""
+        return int((self.cuts_per_column > 1).sum()) if self.cuts_per_column is not None else 0
+
+
+def _check_cost_volume(cost: object) -> np.ndarray:
+    c = np.asarray(cost, dtype=np.float64)
+    if c.ndim != 3 or 0 in c.shape:
+        raise AlignError(f"cost volume must be a non-empty (N, m, K) array, got shape {c.shape}")
+    if c.shape[2] % 2 == 0:
+        raise AlignError(f"cost volume has K = {c.shape[2]} levels; K must be 2 k_max + 1 (odd)")
+    if not np.isfinite(c).all():
+        raise AlignError("cost volume has NaN or infinite entries")
+    if (c < 0).any():
+        raise AlignError(f"cost volume has negative entries (min {c.min()})")
+    return c
+
+
+def align_costs(
+    cost: np.ndarray,
+    *,
+    eta: float = 0.01,
+    formulation: str = "paper",
+    solver: str = "auto",
+    ref_lengths: Sequence[int] | None = None,
+) -> Alignment:
+    """Network -> min cut -> surface for a ready ``(N, m, 2 k_max + 1)`` cost volume.
+
+    Args:
+        cost: ``C[i, j, k + k_max]``, finite and >= 0.
+        eta: occlusion weight in ``[0, inf]``.
+        formulation: "paper" or "exact".
+        solver: one of :data:`aligner.solvers.SOLVERS`.
+        ref_lengths: frames per reference, to mark matches outside them (default m each).
+    """
+    eta = check_eta(eta)
+    formulation = check_formulation(formulation)
+    check_solver(solver)
+    c = _check_cost_volume(cost)
+    N, m, K = c.shape
+    if ref_lengths is not None:
+        ref_lengths = [int(v) for v in ref_lengths]
+        if len(ref_lengths) != N or min(ref_lengths) < 1:
+            raise AlignError(f"ref_lengths must be {N} positive lengths, got {ref_lengths}")
+    concrete = resolve_solver(solver, N) if K > 1 else "none"
+    k_max = (K - 1) // 2
+    lengths = tuple(ref_lengths) if ref_lengths is not None else (m,) * N
+    t0 = time.perf_counter()
+    if K == 1:
+        # One node per column tied to both terminals: nothing to cut, k* = 0, and the
+        # max flow is unbounded.
+        source_side, flow_value, cut_info = None, float("inf"), {}
+        t_net = t_solve_build = t_solve = 0.0
+        t1 = time.perf_counter()
+        surf = _flat_surface(c, lengths)
+    else:
+        net = build_network(c, eta, formulation)
+        t_net = time.perf_counter() - t0
+        cut = solve(net, concrete)
+        concrete = cut.solver
+        source_side, flow_value, cut_info = cut.source_side, cut.flow_value, cut.info
+        t_solve_build, t_solve = cut.build_seconds, cut.solve_seconds
+        t1 = time.perf_counter()
+        surf = read_surface(c, source_side, lengths)
+    t2 = time.perf_counter()
+    info: dict[str, Any] = {
+        "k_max": k_max,
+        "eta": eta,
+        "formulation": formulation,
+        "solver": concrete,
+        "flow_value": flow_value,
+        "double_cut_columns": int((surf.cuts_per_column > 1).sum()),
+        "seconds": {"build": t_net + t_solve_build, "solve": t_solve, "surface": t2 - t1},
+        **({"solver_info": cut_info} if cut_info else {}),
+    }
+    return Alignment(
+        method="maxflow",
+        best_ref=surf.best_ref,
+        best_frame=surf.best_frame,
+        score=surf.score,
+        local_frame=surf.local_frame,
+        local_cost=surf.local_cost,
+        ranked_ref=surf.ranked_ref,
+        ranked_frame=surf.ranked_frame,
+        info=info,
+        cost=c,
+        shift=surf.shift,
+        source_side=source_side,
+        cuts_per_column=surf.cuts_per_column,
+        flow_value=flow_value,
+        k_max=k_max,
+        eta=eta,
+        formulation=formulation,
+        solver=concrete,
+        ref_lengths=lengths,
+    )
+
+
+def _flat_surface(c: np.ndarray, lengths: Sequence[int]):
+    from .surface import Surface
+
+    N, m, _ = c.shape
+    frame = np.broadcast_to(np.arange(m), (N, m))
+    inside = frame < np.asarray(lengths)[:, None]
+    local_cost = np.where(inside, c[..., 0], np.inf)
+    local_frame = np.where(inside, frame, -1)
+    order = np.argsort(local_cost.T, axis=1, kind="stable")
+    ranked_cost = np.take_along_axis(local_cost.T, order, axis=1)
+    ranked_frame = np.take_along_axis(local_frame.T, order, axis=1)
+    ranked_ref = np.where(np.isfinite(ranked_cost), order, -1)
+    return Surface(
+        shift=np.zeros((N, m), dtype=np.int64),
+        local_frame=local_frame,
+        local_cost=local_cost,
+        cuts_per_column=np.zeros((N, m), dtype=np.int64),
+        best_ref=ranked_ref[:, 0].copy(),
+        best_frame=ranked_frame[:, 0].copy(),
+        score=ranked_cost[:, 0],
+        ranked_ref=ranked_ref,
+        ranked_frame=ranked_frame,
+    )
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+@dataclass
+class _Input:
+    """One validated input: either image frames (to describe) or descriptors."""
+
+    kind: str  # "folder", "images" or "descriptors"
+    name: str
+    length: int
+    value: Any
+    names: tuple[str, ...] = ()
+
+
+def _classify(x: object, name: str) -> _Input:
+    if isinstance(x, (str, Path)):
+        try:
+            paths = list_images(Path(x))
+        except SequenceError as e:
+            raise AlignError(f"{name}: {e}") from None
+        return _Input("folder", name, len(paths), Path(x), tuple(p.name for p in paths))
+    if isinstance(x, ImageSequence):
+        return _Input("images", name, len(x), x, x.names)
+    if isinstance(x, np.ndarray):
+        if x.ndim == 2:
+            if not np.issubdtype(x.dtype, np.floating):
+                raise AlignError(
+                    f"{name}: a 2-D array is taken as (frames, D) descriptors and must be float, got {x.dtype}"
+                    " (images go as an (n, H, W) uint8 stack)"
+                )
+            try:
+                d = check_descriptors(x, name)
+            except CostError as e:
+                raise AlignError(str(e)) from None
+            return _Input("descriptors", name, len(d), d)
+        if x.ndim in (3, 4):
+            if x.dtype != np.uint8:
+                raise AlignError(f"{name}: an image stack must be uint8, got {x.dtype} with shape {x.shape}")
+            if len(x) == 0:
+                raise AlignError(f"{name}: the image stack is empty")
+            if x.ndim == 4 and x.shape[3] not in (3, 4):
+                raise AlignError(f"{name}: a 4-D image stack must be (n, H, W, 3|4), got {x.shape}")
+            return _Input("images", name, len(x), x)
+        raise AlignError(f"{name}: expected a folder, (n, H, W) uint8 images or (n, D) float descriptors, got shape {x.shape}")
+    if isinstance(x, (list, tuple)):
+        if len(x) == 0:
+            raise AlignError(f"{name}: the sequence is empty")
+        return _Input("images", name, len(x), list(x))
+    raise AlignError(f"{name}: expected a folder path, an ImageSequence or an array, got {type(x).__name__}")
+
+
+def _load(inp: _Input, size: tuple[int, int]) -> ImageSequence:
+    try:
+        return load_sequence(inp.value, size=size, progress=inp.length >= PROGRESS_MIN_FRAMES)
+    except SequenceError as e:
+        raise AlignError(f"{inp.name}: {e}") from None
+
+
+def _describe(seq: ImageSequence, extractor: Any, label: str, chunk: int = 256) -> np.ndarray:
+    n = len(seq)
+    starts = range(0, n, chunk)
+    bar = tqdm(starts, desc=f"descriptors {label}", unit="chunk", leave=False, disable=None if n >= PROGRESS_MIN_FRAMES else True)
+    return np.concatenate([extractor(seq.images[s : s + chunk]) for s in bar])
+
+
+def align(
+    test: SequenceLike,
+    references: Sequence[SequenceLike],
+    *,
+    k_max: int | None = None,
+    eta: float = 0.01,
+    formulation: str = "paper",
+    solver: str = "auto",
+    descriptor: str = "hog",
+    descriptor_conf: dict[str, Any] | None = None,
+    size: tuple[int, int] | None = None,
+) -> Alignment:
+    """Align a test sequence to N reference sequences with the max-flow network.
+
+    Args:
+        test, references: each a folder of images, an :class:`ImageSequence`, an
+            ``(n, H, W)`` (or ``(n, H, W, 3)``) uint8 stack — described with
+            ``descriptor`` — or an ``(n, D)`` float array of ready descriptors. All
+            inputs must be of one kind (all images or all descriptors).
+        k_max: largest shift (default: half the shortest reference, the paper's rule).
+        eta: occlusion weight in ``[0, inf]`` (paper: 0.01).
+        formulation: "paper" (the directed graph as written) or "exact".
+        solver: "auto" (dp for N = 1, else maxflow), "maxflow", "networkx", "scipy", "dp".
+        descriptor, descriptor_conf: the extractor (see :mod:`aligner.descriptors`).
+        size: ``(width, height)`` all frames are resized to (default: 320 wide with the
+            test's aspect ratio).
+
+    Raises:
+        AlignError (a ValueError): any bad input, named, before any work is done.
+    """
+    eta = check_eta(eta)
+    formulation = check_formulation(formulation)
+    check_solver(solver)
+    if isinstance(references, (str, Path, np.ndarray, ImageSequence)):
+        raise AlignError("references must be a list of sequences (e.g. [ref_dir]), got a single sequence")
+    refs_in = list(references)
+    if not refs_in:
+        raise AlignError("references: no reference sequences given")
+    resolve_solver(solver, len(refs_in))
+    inputs = [_classify(test, "test")] + [_classify(r, f"reference {i}") for i, r in enumerate(refs_in)]
+    kinds = {"descriptors" if i.kind == "descriptors" else "images" for i in inputs}
+    if len(kinds) > 1:
+        raise AlignError("inputs mix descriptors and images: give all as (n, D) descriptors or all as images")
+    if k_max is None:
+        k_max = min(i.length for i in inputs[1:]) // 2
+    try:
+        k_max = check_k_max(k_max)
+    except CostError as e:
+        raise AlignError(str(e)) from None
+    as_descriptors = kinds == {"descriptors"}
+    extractor = None
+    if as_descriptors:
+        dims = {i.value.shape[1] for i in inputs}
+        if len(dims) > 1:
+            lens = ", ".join(f"{i.name}: {i.value.shape[1]}" for i in inputs)
+            raise AlignError(f"descriptor lengths differ ({lens})")
+    else:
+        extractor = get_extractor(descriptor, descriptor_conf)
+        if getattr(extractor, "binary", False):
+            raise AlignError(
+                f"descriptor {descriptor!r} is binary (Hamming distance); the max-flow cost is cosine (eq. 1)"
+            )
+        if size is None:
+            try:
+                w, h = image_size(inputs[0].value)
+            except SequenceError as e:
+                raise AlignError(f"test: {e}") from None
+            size = (DEFAULT_WIDTH, max(1, int(round(DEFAULT_WIDTH * h / w))))
+        else:
+            if len(size) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0 for v in size):
+                raise AlignError(f"size must be (width, height) with positive integers, got {size!r}")
+            size = (int(size[0]), int(size[1]))
+
+    # ---- work starts here
+    t0 = time.perf_counter()
+    seconds: dict[str, float] = {}
+    if as_descriptors:
+        descs = [i.value for i in inputs]
+        names = [tuple(f"frame_{k:06d}" for k in range(i.length)) for i in inputs]
+    else:
+        seqs = [_load(i, size) for i in inputs]
+        seconds["load"] = time.perf_counter() - t0
+        t = time.perf_counter()
+        descs = [_describe(s, extractor, i.name) for s, i in zip(seqs, inputs)]
+        seconds["descriptors"] = time.perf_counter() - t
+        names = [s.names for s in seqs]
+    t = time.perf_counter()
+    try:
+        cost = cost_volume(descs[0], descs[1:], k_max)
+    except CostError as e:
+        raise AlignError(str(e)) from None
+    seconds["cost_volume"] = time.perf_counter() - t
+    result = align_costs(cost, eta=eta, formulation=formulation, solver=solver, ref_lengths=[len(d) for d in descs[1:]])
+    result.info["seconds"] = {**seconds, **result.info["seconds"], "total": time.perf_counter() - t0}
+    result.info["descriptor"] = None if as_descriptors else descriptor
+    result.info["descriptor_conf"] = None if as_descriptors else dict(extractor.conf)
+    result.info["size"] = None if as_descriptors else list(size)
+    result.info["descriptor_length"] = int(descs[0].shape[1])
+    result.test_names = tuple(names[0])
+    result.ref_names = tuple(tuple(n) for n in names[1:])
+    result.sources = tuple(
+        str(i.value) if i.kind == "folder" else (i.value.source if isinstance(i.value, ImageSequence) else "<array>")
+        for i in inputs
+    )
+    return result
+
+
+__all__ = ["Alignment", "AlignError", "align", "align_costs", "confs", "FORMULATIONS", "SOLVERS"]

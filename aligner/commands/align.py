@@ -1,0 +1,215 @@
+"""align a test sequence to one or more references with the max-flow network
+
+``placematch align --test DIR --ref DIR [--ref DIR ...] --out DIR`` writes, atomically:
+
+- ``matches.csv``: one row per test frame — test frame and file, the global best match
+  (reference index and name, frame and file, cost), and the local match (frame, cost)
+  in every reference (``ref<i>_frame``, ``ref<i>_cost``; -1 / inf = no match);
+- ``surface.png``: the matching surface over the cost volume, one panel per reference;
+- ``alignment.json``: parameters, references, timings, flow value;
+
+and prints a short summary. Every bad argument is reported (exit code 2) before any
+image is read.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from aligner.align import Alignment, AlignError, align, confs
+from aligner.costs import check_k_max
+from aligner.descriptors import available, get_extractor
+from aligner.network import FORMULATIONS, check_eta
+from aligner.plots.surface import plot_surface
+from aligner.sequences import list_images, parse_size
+from aligner.solvers import SOLVERS, resolve_solver
+
+OUTPUTS = ("matches.csv", "surface.png", "alignment.json")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--test", required=True, type=Path, help="folder of test frames")
+    parser.add_argument("--ref", required=True, type=Path, action="append", help="folder of reference frames (repeat)")
+    parser.add_argument("--k-max", type=int, default=None, help="largest shift (default: half the shortest reference)")
+    parser.add_argument("--eta", type=float, default=0.01, help="occlusion weight, in [0, inf] (default 0.01)")
+    parser.add_argument("--formulation", choices=FORMULATIONS, default="paper")
+    parser.add_argument("--solver", choices=SOLVERS, default="auto")
+    parser.add_argument("--descriptor", default="hog", help=f"descriptor extractor (default hog)")
+    parser.add_argument("--size", default=None, help="WxH frames are resized to (default: 320 wide, test's aspect)")
+    parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
+
+
+def display_name(folder: Path) -> str:
+    """A reference's name: its folder, or the run above it for ``<run>/frames``."""
+    folder = Path(folder)
+    return folder.parent.name if folder.name == "frames" and folder.parent.name else folder.name
+
+
+def check_out_dir(out: Path) -> None:
+    """Create ``out`` and prove it writable now (OSError otherwise), before any work."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise NotADirectoryError(f"--out {out} exists and is not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as e:
+        raise PermissionError(f"--out {out} is not a writable folder ({e.strerror or e})") from None
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        x = float(x)
+        return x if math.isfinite(x) else str(x)  # "inf" / "nan": JSON has no infinity
+    if isinstance(x, Path):
+        return str(x)
+    return x
+
+
+def matches_csv(result: Alignment, ref_names: Sequence[str]) -> str:
+    """The CSV text of ``matches.csv``."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    N = result.num_references
+    w.writerow(
+        ["test_frame", "test_name", "best_ref", "best_ref_name", "best_frame", "best_frame_name", "cost"]
+        + [f"ref{i}_{c}" for i in range(N) for c in ("frame", "cost")]
+    )
+    for j in range(result.num_queries):
+        r, f = int(result.best_ref[j]), int(result.best_frame[j])
+        row: list[Any] = [
+            j,
+            result.test_names[j] if result.test_names else "",
+            r,
+            ref_names[r] if r >= 0 else "",
+            f,
+            result.ref_names[r][f] if r >= 0 and f >= 0 and result.ref_names else "",
+            repr(float(result.score[j])),
+        ]
+        for i in range(N):
+            row += [int(result.local_frame[i, j]), repr(float(result.local_cost[i, j]))]
+        w.writerow(row)
+    return buf.getvalue()
+
+
+def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> Alignment:
+    """Run the alignment with ``conf`` (keys of :data:`aligner.align.confs`) and write the outputs."""
+    check_out_dir(out)
+    result = align(
+        test,
+        list(refs),
+        k_max=conf["k_max"],
+        eta=conf["eta"],
+        formulation=conf["formulation"],
+        solver=conf["solver"],
+        descriptor=conf["descriptor"],
+        size=conf.get("size"),
+    )
+    out.mkdir(parents=True, exist_ok=True)
+    names = [display_name(r) for r in refs]
+    _write_atomic(out / "matches.csv", matches_csv(result, names).encode())
+    plot_surface(result, out / "surface.png", names, title=f"{display_name(test)} against {', '.join(names)}")
+    record = {
+        "test": str(test),
+        "references": [{"index": i, "name": n, "folder": str(r), "frames": int(L)} for i, (n, r, L) in enumerate(zip(names, refs, result.ref_lengths))],
+        "test_frames": result.num_queries,
+        "params": {
+            "k_max": result.k_max,
+            "eta": result.eta,
+            "formulation": result.formulation,
+            "solver_requested": conf["solver"],
+            "solver": result.solver,
+            "descriptor": result.info.get("descriptor"),
+            "descriptor_conf": result.info.get("descriptor_conf"),
+            "size": result.info.get("size"),
+        },
+        "flow_value": result.flow_value,
+        "double_cut_columns": result.double_cut_columns,
+        "seconds": result.info["seconds"],
+        "outputs": list(OUTPUTS),
+    }
+    _write_atomic(out / "alignment.json", (json.dumps(_jsonable(record), indent=2) + "\n").encode())
+    return result
+
+
+def summary(result: Alignment, names: Sequence[str], out: Path) -> str:
+    """A few lines for the terminal."""
+    s = result.info["seconds"]
+    N = result.num_references
+    parts = ", ".join(f"{k.replace('_', ' ')} {v:.2f}" for k, v in s.items() if k != "total")
+    counts = np.bincount(result.best_ref[result.best_ref >= 0], minlength=N)
+    finite = np.isfinite(result.score)
+    lines = [
+        f"aligned {result.num_queries} test frames to {N} reference(s) "
+        f"({', '.join(f'{n}: {L}' for n, L in zip(names, result.ref_lengths))}); "
+        f"k_max={result.k_max}, eta={result.eta:g}, {result.formulation} graph, solver {result.solver}",
+        f"time {s['total']:.2f} s ({parts}); flow value {result.flow_value:.6g}; "
+        f"columns cut twice: {result.double_cut_columns}",
+        "global best from: " + ", ".join(f"{n} {c}" for n, c in zip(names, counts))
+        + (f"; median score {np.median(result.score[finite]):.4f}" if finite.any() else "; no match"),
+        "wrote " + ", ".join(str(out / f) for f in OUTPUTS),
+    ]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    # Everything is checked here, before any image is read (errors -> exit 2).
+    conf = dict(confs["paper"])
+    conf["formulation"] = args.formulation
+    conf["solver"] = args.solver
+    conf["descriptor"] = args.descriptor
+    if args.k_max is not None:
+        conf["k_max"] = check_k_max(args.k_max, "--k-max")
+    try:
+        conf["eta"] = check_eta(args.eta)
+    except ValueError as e:
+        raise AlignError(f"--eta: {e}") from None
+    if args.descriptor not in available():
+        raise AlignError(f"--descriptor {args.descriptor!r} is unknown; available: {', '.join(available())}")
+    if getattr(get_extractor(args.descriptor), "binary", False):
+        raise AlignError(f"--descriptor {args.descriptor!r} is binary (Hamming); the max-flow cost is cosine")
+    conf["size"] = parse_size(args.size) if args.size is not None else None
+    resolve_solver(args.solver, len(args.ref))
+    for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
+        try:
+            list_images(folder)
+        except ValueError as e:
+            raise AlignError(f"{flag}: {e}") from None
+    check_out_dir(args.out)
+    result = main(conf, args.test, args.ref, args.out)
+    print(summary(result, [display_name(r) for r in args.ref], args.out))
+    return 0

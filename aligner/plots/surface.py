@@ -1,0 +1,89 @@
+"""The matching surface as a picture (the idea of the paper's Fig. 4).
+
+One panel per reference: the cost volume ``C[i, j, k]`` as an image (test frame ``j``
+across, shift ``k`` up, dark = cheap), the chosen shift ``k*`` per test frame on top,
+and the frames where that reference gave the global best match marked. A last panel
+shows the global score per test frame, coloured by the reference it came from.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Sequence
+
+import matplotlib
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+
+def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = None, title: str | None = None) -> Path:
+    """Draw ``alignment``'s matching surface to the PNG ``path`` (written atomically).
+
+    Args:
+        alignment: an :class:`aligner.align.Alignment` (needs ``cost`` and ``shift``).
+        path: the PNG to write.
+        ref_names: one display name per reference (default ``ref 0``, ``ref 1``...).
+        title: figure title (default: parameters of the run).
+    """
+    cost = np.asarray(alignment.cost)
+    N, m, K = cost.shape
+    k_max = (K - 1) // 2
+    names = list(ref_names) if ref_names is not None else [f"ref {i}" for i in range(N)]
+    if len(names) != N:
+        raise ValueError(f"ref_names has {len(names)} names for {N} references")
+    path = Path(path)
+    fig = Figure(figsize=(10, 1.9 * N + 2.2), dpi=110, constrained_layout=True)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(N + 1, 1, sharex=True, squeeze=False)[:, 0]
+    j = np.arange(m)
+    colours = [f"C{i % 10}" for i in range(N)]
+    # Nodes outside a reference carry the worst cost (2.0): grey them out so the colour
+    # scale is spent on the real costs.
+    outside = cost >= 2.0
+    inside_vals = cost[~outside]
+    lo, hi = (np.percentile(inside_vals, [1, 99]) if inside_vals.size else (0.0, 2.0))
+    cmap = matplotlib.colormaps["magma"].with_extremes(bad="0.75")
+    for i, ax in enumerate(axes[:N]):
+        im = ax.imshow(
+            np.ma.masked_array(cost[i].T, outside[i].T), origin="lower", aspect="auto", cmap=cmap,
+            vmin=float(lo), vmax=float(max(hi, lo + 1e-6)),
+            extent=(-0.5, m - 0.5, -k_max - 0.5, k_max + 0.5), interpolation="nearest",
+        )
+        ax.step(j, alignment.shift[i], where="mid", color="cyan", lw=1.2, label="k* (cut surface)")
+        best = alignment.best_ref == i
+        ax.plot(j[best], alignment.shift[i][best], "o", ms=2.5, color="lime", label="global best from here")
+        ax.set_ylabel("shift k")
+        ax.set_title(f"{names[i]}: matching surface over the cost volume", fontsize=9, loc="left")
+        fig.colorbar(im, ax=ax, pad=0.01, label="cost (grey: outside)")
+    axes[0].legend(loc="upper right", fontsize=7, framealpha=0.7)
+    ax = axes[-1]
+    score = np.asarray(alignment.score, dtype=float)
+    for i in range(N):
+        sel = (alignment.best_ref == i) & np.isfinite(score)
+        ax.plot(j[sel], score[sel], ".", ms=3, color=colours[i], label=names[i])
+    ax.set_ylabel("best cost")
+    ax.set_xlabel("test frame j")
+    ax.set_title("global best match per test frame (score of eq. 8), by reference", fontsize=9, loc="left")
+    if N > 1:
+        ax.legend(loc="upper right", fontsize=7, ncol=min(N, 4))
+    fig.suptitle(
+        title
+        or f"max-flow alignment: N={N}, m={m}, k_max={k_max}, eta={alignment.eta:g}, "
+        f"{alignment.formulation} graph, flow {alignment.flow_value:.4g}",
+        fontsize=10,
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fig.savefig(fh, format="png")
+        mask = os.umask(0)
+        os.umask(mask)
+        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give the file the usual mode
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
