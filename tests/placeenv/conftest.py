@@ -26,3 +26,10 @@ def _private_cache(cache_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
 def synthetic_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """day/dusk/winter references (constant speed, different lengths) + a desynchronised night test."""
     return make_dataset(tmp_path_factory.mktemp("synthetic") / "ds")
+
+
+@pytest.fixture(scope="session")
+def synthetic_moderate(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """As :func:`synthetic_dataset` with a less noisy night: single frames are mostly right."""
+    return make_dataset(tmp_path_factory.mktemp("synthetic-moderate") / "ds",
+                        conditions={"night": {"gain": 0.35, "bias": 5.0, "noise": 7.0}})

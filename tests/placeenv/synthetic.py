@@ -59,8 +59,10 @@ def make_dataset(
     size: tuple[int, int] = (64, 48),
     px_per_m: float = 3.0,
     seed: int = 0,
+    conditions: dict[str, dict[str, float]] | None = None,
 ) -> Path:
-    """Write a dataset folder; ``runs`` maps name -> {condition, profile, frames}."""
+    """Write a dataset folder; ``runs`` maps name -> {condition, profile, frames};
+    ``conditions`` overrides entries of :data:`CONDITIONS`."""
     runs = runs or {
         "day": {"condition": "day", "profile": "constant", "frames": 120},
         "dusk": {"condition": "dusk", "profile": "constant", "frames": 100},
@@ -71,7 +73,7 @@ def make_dataset(
     tex = panorama(length_m, px_per_m, size, seed)
     w, h = size
     for k, (name, spec) in enumerate(runs.items()):
-        cond = CONDITIONS[spec["condition"]]
+        cond = {**CONDITIONS, **(conditions or {})}[spec["condition"]]
         s = speed_profile(spec["profile"], spec["frames"], length_m, rng)
         poses = np.zeros((len(s), 8))
         poses[:, 0] = np.arange(len(s))

@@ -141,3 +141,38 @@ def test_run_agent_bad_arguments(argv: list[str], message: str, capsys: pytest.C
         cli(argv)
     assert e.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_maxflow_agent_beats_nearest_on_a_desynchronised_night(synthetic_moderate: Path) -> None:
+    res = {}
+    for name in ("nearest", "maxflow"):
+        env = scored(synthetic_moderate, obs_type="descriptor")
+        res[name] = run_episode(env, make_agent(name), seed=0)
+        env.close()
+    print({k: (round(v["precision"], 3), round(v["auc"], 3)) for k, v in res.items()})
+    assert res["maxflow"]["precision"] > res["nearest"]["precision"]
+    assert res["maxflow"]["auc"] > res["nearest"]["auc"]
+    assert res["maxflow"]["median_error_m"] < 2.0
+
+
+def test_maxflow_agent_config_and_modes(synthetic_moderate: Path) -> None:
+    for bad, msg in (({"window": 0}, "window"), ({"search": "beam"}, "search"), ({"eta": -1}, "eta"),
+                     ({"formulation": "dual"}, "formulation"), ({"solver": "gurobi"}, "solver")):
+        with pytest.raises(ValueError, match=msg):
+            make_agent("maxflow", bad)
+    env = scored(synthetic_moderate, obs_type="descriptor", episode_length=25)
+    obs, info = env.reset(seed=0)
+    agent = make_agent("maxflow", {"window": 5, "relocalise_every": 7, "max_cost": 0.0})
+    agent.reset(info["map"], info)
+    modes = []
+    while True:
+        a = agent.act(obs, info)
+        assert a["abstain"] == 1 and a["frame"] < agent.map.lengths[a["reference"]]  # max_cost 0: abstains, names a guess
+        modes.append(agent.last["mode"])
+        obs, _, done, _, info = env.step(a)
+        if done:
+            break
+    # global until the window is full, then tracking (with periodic global checks)
+    assert modes[:5] == ["global"] * 5 and "track" in modes[5:]
+    assert info["localisation"]["answered"] == 0 and info["localisation"]["tp"] == 0
+    assert info["localisation"]["auc"] > 0.5  # the guesses it abstained on were good

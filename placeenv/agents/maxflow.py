@@ -1,0 +1,204 @@
+"""The paper's max-flow alignment run online: a sliding window of the last w test frames."""
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from ..env import ReferenceMap, match_action
+from .base import Agent
+
+
+def windowed_cost_volume(sims: list[np.ndarray], centre: np.ndarray, k_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. (1)'s cost volume for a window of test frames around chosen centres.
+
+    Node ``(i, j, k)`` means "window frame ``j`` matches reference ``i``'s frame
+    ``centre[i] + j + k``" (the paper's node with its diagonal moved to ``centre[i]``):
+    ``C[i, j, k + k_max] = 1 - cos``; frames outside the reference get the worst cosine
+    distance, 2 (:data:`aligner.costs.OUTSIDE_COST`), as in the aligner.
+
+    Args:
+        sims: per reference ``(w, m_i)`` cosine similarities of the window's frames
+            (oldest first) to every frame of the reference.
+        centre: ``(N,)`` int, the reference frame that window frame 0 is centred on.
+        k_max: half-width of the search.
+
+    Returns:
+        ``(C, frames)``: ``(N, w, K)`` float64 costs and ``(N, w, K)`` int reference frames.
+    """
+    from aligner.costs import OUTSIDE_COST
+
+    w = sims[0].shape[0]
+    K = 2 * k_max + 1
+    grid = np.arange(w)[:, None] + (np.arange(K) - k_max)[None, :]  # (w, K) offset from centre
+    frames = np.asarray(centre, dtype=np.int64)[:, None, None] + grid[None]
+    C = np.full(frames.shape, OUTSIDE_COST)
+    for i, s in enumerate(sims):
+        f = frames[i]
+        inside = (f >= 0) & (f < s.shape[1])
+        vals = np.take_along_axis(s, np.clip(f, 0, s.shape[1] - 1), axis=1)
+        C[i] = np.where(inside, 1.0 - np.clip(vals, -1.0, 1.0), OUTSIDE_COST)
+    return C, frames
+
+
+class MaxFlowAgent(Agent):
+    """The multi-sequence max-flow aligner (Hafez, Agarwal, Jawahar) run online.
+
+    Every step the last ``window`` test descriptors (the newest is the frame to answer)
+    are aligned to all references at once with the paper's 3D flow network
+    (eqs. 2-5: shift edges ``(c(u) + c(v)) / 2``, occlusion edges ``eta`` times that)
+    through :func:`aligner.align.align_costs` (network, solver, IV-D's surface). The answer is the newest frame's global best
+    match, lowest local cost over references; its cost is the score eq. (8) thresholds
+    and the confidence is ``1 - cost``. With ``max_cost`` set the agent abstains (still
+    naming its guess) above it.
+
+    Where the window looks (a desynchronised test run has reference frame index !=
+    test frame index, so the paper's diagonal ``j + k`` around the test index means
+    nothing online):
+
+    - ``global``: each reference is aligned on its own (``N = 1`` networks, exact by
+      the aligner's DP solver), its diagonal placed so that ``[-k_max, k_max]`` covers
+      all its frames from every window frame. Needs no history; ``w (m_i + 2w)`` nodes
+      per reference. Not one joint network: with no idea yet where the test is, the
+      same ``k`` in two references of different speed profiles shows different places,
+      and the inter-reference occlusion edges would pull their matches together
+      (measured: precision fell below single-frame matching).
+    - ``track`` (default): after a confident global start, each reference's diagonal is
+      centred on where its previous match predicts the newest frame (previous match +
+      the reference's estimated frames per test frame), with ``k_max = track_k_max``
+      (default ``window + 5``: a full stop during the window moves the match by
+      ``window`` frames off the slope-1 diagonal). Same-``k`` nodes of neighbouring
+      references then show the same predicted place, which is what the paper's
+      inter-reference occlusion edges assume. Every ``relocalise_every`` steps, and
+      whenever the tracked cost exceeds ``lost_cost``, a global search runs too and
+      wins if its newest-frame cost is lower.
+    """
+
+    name = "maxflow"
+
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        return {
+            "window": 10,
+            "eta": 0.01,
+            "formulation": "paper",
+            "solver": "auto",
+            "search": "track",
+            "track_k_max": None,
+            "relocalise_every": 10,
+            "lost_cost": None,
+            "max_cost": None,
+        }
+
+    def __init__(self, config: dict[str, Any] | None = None) -> None:
+        super().__init__(config)
+        c = self.config
+        from aligner.network import check_eta, check_formulation
+        from aligner.solvers import check_solver
+
+        if isinstance(c["window"], bool) or not isinstance(c["window"], int) or c["window"] < 1:
+            raise ValueError(f"agent 'maxflow': window must be a positive integer, got {c['window']!r}")
+        if c["search"] not in ("track", "global"):
+            raise ValueError(f"agent 'maxflow': search must be 'track' or 'global', got {c['search']!r}")
+        if c["track_k_max"] is not None and (not isinstance(c["track_k_max"], int) or c["track_k_max"] < 1):
+            raise ValueError(f"agent 'maxflow': track_k_max must be a positive integer or None, got {c['track_k_max']!r}")
+        if not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
+            raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer, got {c['relocalise_every']!r}")
+        check_eta(c["eta"])
+        check_formulation(c["formulation"])
+        check_solver(c["solver"])
+        self.track_k_max = int(c["track_k_max"] or c["window"] + 5)
+
+    def reset(self, map_info: ReferenceMap, info: dict[str, Any] | None = None) -> None:
+        super().reset(map_info, info)
+        self._stacked = map_info.stacked_descriptors()
+        self._offsets = map_info.offsets
+        self._lengths = np.asarray(map_info.lengths, dtype=np.int64)
+        # per window frame its cosine similarity to every map frame: one matrix-vector
+        # product per step, the window's older rows are reused
+        self._window: deque[np.ndarray] = deque(maxlen=self.config["window"])
+        self._pred: np.ndarray | None = None  # per reference: predicted frame of the next test frame
+        self._steps = 0
+        self.last: dict[str, Any] = {}
+
+    # -- one alignment
+    def _align(self, centre: np.ndarray, k_max: int, refs: list[int] | None = None) -> dict[str, np.ndarray]:
+        """Align the window to ``refs`` (default all, one joint network) around ``centre``.
+
+        Returns per reference: ``frame`` and ``cost`` of the newest window frame (-1 / inf
+        if its match falls outside the reference), ``path`` ``(w,)`` the surface's frames
+        over the window and ``window_cost`` the mean cost along it.
+        """
+        from aligner.align import align_costs
+
+        refs = list(range(len(self._lengths))) if refs is None else refs
+        lengths = self._lengths[refs]
+        rows = np.stack(self._window)  # (w, sum m_i): similarities to every map frame
+        off = self._offsets
+        C, frames = windowed_cost_volume([rows[:, off[i] : off[i + 1]] for i in refs], centre, k_max)
+        c = self.config
+        alignment = align_costs(C, eta=c["eta"], formulation=c["formulation"], solver=c["solver"])
+        # the aligner gives IV-D's chosen shift k* per column; the frame it stands for is
+        # ours to map back, because our diagonals are moved (see windowed_cost_volume)
+        level = alignment.shift + k_max  # (n, w)
+        path = np.take_along_axis(frames, level[..., None], axis=-1)[..., 0]
+        path_cost = np.take_along_axis(C, level[..., None], axis=-1)[..., 0]
+        inside = (path[:, -1] >= 0) & (path[:, -1] < lengths)
+        return {
+            "frame": np.where(inside, path[:, -1], -1),
+            "cost": np.where(inside, path_cost[:, -1], np.inf),
+            "path": path,
+            "window_cost": path_cost.mean(axis=1),
+        }
+
+    def _global(self) -> dict[str, np.ndarray]:
+        w = len(self._window)
+        parts = []
+        for i in range(len(self._lengths)):
+            n = int(self._lengths[i])
+            mid = (n - 1) // 2
+            # the newest window frame (j = w - 1) is centred on the reference's middle;
+            # k_max reaches both of its ends from every window frame
+            k_max = max(1, mid + w, n - 1 - mid + w)
+            parts.append(self._align(np.array([mid - (w - 1)]), k_max, refs=[i]))
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def _tracked(self) -> dict[str, np.ndarray]:
+        w = len(self._window)
+        return self._align(self._pred - (w - 1), self.track_k_max)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
+        self._window.append(self._stacked @ self.describe(obs))
+        self._steps += 1
+        c = self.config
+        full = len(self._window) == c["window"]
+        if c["search"] == "global" or self._pred is None or not full:
+            res, mode = self._global(), "global"
+        else:
+            res, mode = self._tracked(), "track"
+            lost = c["lost_cost"] is not None and np.min(res["cost"]) > c["lost_cost"]
+            if lost or self._steps % c["relocalise_every"] == 0:
+                # judged over the whole window, not one frame: a single frame's cost is
+                # what is ambiguous in the first place
+                g = self._global()
+                if np.min(g["window_cost"]) < np.min(res["window_cost"]):
+                    res, mode = g, "relocalised"
+        if c["search"] == "track" and full:
+            self._update_track(res)
+        cost = res["cost"]
+        ref = int(np.argmin(cost))
+        best = float(cost[ref])
+        self.last = {"mode": mode, **res}
+        if not np.isfinite(best):  # nothing inside any reference: abstain without a guess
+            return {"abstain": 1}
+        max_cost = c["max_cost"]
+        return match_action(ref, int(res["frame"][ref]), 1.0 - best, abstain=max_cost is not None and best > max_cost)
+
+    def _update_track(self, res: dict[str, np.ndarray]) -> None:
+        """Predict each reference's frame for the next test frame from this window's path."""
+        path = res["path"].astype(np.float64)
+        # frames per test frame along the matched path (median step: robust to one jump)
+        speed = np.clip(np.median(np.diff(path, axis=1), axis=1), 0.0, 3.0) if path.shape[1] > 1 else np.ones(len(path))
+        pred = np.round(path[:, -1] + speed).astype(np.int64)
+        self._pred = np.clip(pred, 0, self._lengths - 1)
