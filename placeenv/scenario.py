@@ -119,6 +119,13 @@ def _is_dataset(path: Path) -> bool:
     return (path / DATASET_FILE).is_file()
 
 
+def _generate(conf: dict[str, Any], out_dir: Path, progress: bool) -> Path:
+    # the one place that renders (tests replace it to count renders)
+    from scenes.generate import main
+
+    return main(conf, out_dir, progress=progress)
+
+
 def ensure_scenario(preset: str, seed: int = 0, size: Any = None, *, progress: bool = True) -> Path:
     """The dataset folder of a scenario, generating it into the cache on first use.
 
@@ -131,10 +138,8 @@ def ensure_scenario(preset: str, seed: int = 0, size: Any = None, *, progress: b
     with _file_lock(final.with_name(final.name + ".lock")):
         if _is_dataset(final):  # another process finished it while we waited
             return final
-        from scenes.generate import main as generate
-
         partial = final.with_name(final.name + ".partial")
-        out = Path(generate(conf, partial, progress=progress))
+        out = Path(_generate(conf, partial, progress))
         if not _is_dataset(out):
             raise ScenarioError(f"scenario {preset!r}: the generator wrote no {DATASET_FILE} in {out}")
         if final.exists():
