@@ -49,8 +49,6 @@ def check_descriptors(desc: object, name: str) -> np.ndarray:
     arr = np.asarray(desc)
     if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise CostError(f"{name}: descriptors must be a real numeric array, got dtype {arr.dtype}")
-    if arr.dtype == np.bool_:
-        raise CostError(f"{name}: descriptors must be real numbers, got booleans")
     if arr.ndim != 2:
         raise CostError(f"{name}: descriptors must be a 2-D (frames, length) array, got shape {arr.shape}")
     if arr.shape[0] == 0:

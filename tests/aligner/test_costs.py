@@ -1,0 +1,105 @@
+"""The cost volume of eq. (1)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aligner.costs import OUTSIDE_COST, ZERO_NORM_COST, CostError, cost_volume, inside_mask
+
+
+def loop_volume(test: np.ndarray, refs: list[np.ndarray], k_max: int) -> np.ndarray:
+    """Eq. (1) one node at a time."""
+    out = np.empty((len(refs), len(test), 2 * k_max + 1))
+    for i, r in enumerate(refs):
+        for j in range(len(test)):
+            for a in range(2 * k_max + 1):
+                f = j + a - k_max
+                if 0 <= f < len(r):
+                    x, y = test[j], r[f]
+                    out[i, j, a] = 1 - x @ y / (np.linalg.norm(x) * np.linalg.norm(y))
+                else:
+                    out[i, j, a] = OUTSIDE_COST
+    return out
+
+
+def test_matches_eq1_node_by_node():
+    rng = np.random.default_rng(0)
+    test = rng.standard_normal((23, 6))
+    refs = [rng.standard_normal((17, 6)), rng.standard_normal((30, 6)), rng.standard_normal((5, 6))]
+    C = cost_volume(test, refs, 4)
+    assert C.shape == (3, 23, 9) and C.dtype == np.float64
+    np.testing.assert_allclose(C, loop_volume(test, refs, 4), atol=1e-12)
+    np.testing.assert_array_equal(C == OUTSIDE_COST, ~inside_mask(23, [17, 30, 5], 4))
+
+
+@pytest.mark.parametrize("block", [1, 3, 7, 1000])
+def test_banded_blocks_equal_one_product(block):
+    rng = np.random.default_rng(1)
+    test, ref = rng.standard_normal((50, 8)), rng.standard_normal((44, 8))
+    np.testing.assert_allclose(cost_volume(test, [ref], 6, block=block), loop_volume(test, [ref], 6), atol=1e-12)
+
+
+def test_float32_descriptors_are_close_to_float64():
+    rng = np.random.default_rng(2)
+    test, ref = rng.random((40, 500)), rng.random((40, 500))
+    c64 = cost_volume(test, [ref], 5)
+    c32 = cost_volume(test.astype(np.float32), [ref.astype(np.float32)], 5)
+    assert c32.dtype == np.float64
+    np.testing.assert_allclose(c32, c64, atol=1e-6)
+
+
+def test_cost_properties():
+    rng = np.random.default_rng(3)
+    x = rng.random((12, 20))
+    C = cost_volume(x, [x, 3.5 * x, -x], 2)
+    np.testing.assert_allclose(C[0, :, 2], 0.0, atol=1e-12)  # a frame against itself
+    np.testing.assert_allclose(C[1], C[0], atol=1e-12)  # cosine ignores magnitude
+    np.testing.assert_allclose(C[2, :, 2], 2.0, atol=1e-12)  # opposite direction: worst
+    assert ((C >= 0) & (C <= 2)).all()
+
+
+def test_zero_norm_rows_cost_one():
+    rng = np.random.default_rng(4)
+    test = rng.random((6, 5))
+    ref = rng.random((6, 5))
+    test[2] = 0.0
+    ref[4] = 0.0
+    C = cost_volume(test, [ref], 2)
+    assert (C[0, 2][C[0, 2] != OUTSIDE_COST] == ZERO_NORM_COST).all()  # blank test frame
+    assert C[0, 4, 2] == ZERO_NORM_COST and C[0, 3, 3] == ZERO_NORM_COST  # blank reference frame
+    assert C[0, 1, 2] != ZERO_NORM_COST
+
+
+def test_k_max_beyond_the_sequences():
+    rng = np.random.default_rng(5)
+    C = cost_volume(rng.random((3, 4)), [rng.random((2, 4))], 6)
+    assert C.shape == (1, 3, 13)
+    assert (C[0] < OUTSIDE_COST).sum() == 6  # every (j, f) of 3 x 2 frames is within the band
+
+
+GOOD = np.ones((4, 3))
+
+
+@pytest.mark.parametrize(
+    "test, refs, k_max, match",
+    [
+        (np.ones((0, 3)), [GOOD], 1, "test: no descriptors"),
+        (GOOD, [], 1, "no reference"),
+        (GOOD, [np.ones((0, 3))], 1, "reference 0: no descriptors"),
+        (np.ones((4, 0)), [np.ones((4, 0))], 1, "test: descriptors have length 0"),
+        (GOOD, [GOOD, np.ones((4, 0))], 1, "reference 1: descriptors have length 0"),
+        (GOOD, [np.ones((4, 5))], 1, "reference 0: descriptor length 5 differs from the test's 3"),
+        (np.array([[1.0, np.nan, 0.0]] * 4), [GOOD], 1, "test: descriptor of frame 0 has a non-finite value"),
+        (GOOD, [np.array([[1.0, 1.0, 1.0], [np.inf, 0, 0]])], 1, "reference 0: descriptor of frame 1"),
+        (np.ones(3), [GOOD], 1, "2-D"),
+        (np.array([["a", "b"]]), [GOOD], 1, "numeric"),
+        (GOOD.astype(bool), [GOOD], 1, "got dtype bool"),
+        (GOOD, GOOD, 1, "list of"),
+        (GOOD, [GOOD], -1, "k_max must be >= 0"),
+        (GOOD, [GOOD], 1.5, "k_max must be a non-negative integer"),
+        (GOOD, [GOOD], True, "k_max must be a non-negative integer"),
+    ],
+)
+def test_bad_inputs_are_named(test, refs, k_max, match):
+    with pytest.raises(CostError, match=match):
+        cost_volume(test, refs, k_max)
