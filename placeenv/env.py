@@ -408,15 +408,20 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         self.tolerance_m = float(tolerance_m)
         self.rewards = {"correct": float(reward_correct), "wrong": float(reward_wrong), "abstain": float(reward_abstain)}
         self.render_mode = render_mode
+        self._progress = progress
+
+        from aligner.descriptors import get_extractor
+
+        extractor = get_extractor(descriptor, descriptor_conf)  # a bad name or option fails here
+        if extractor.binary:
+            raise ValueError(f"descriptor {descriptor!r} is binary (bit-packed); the environment needs a float descriptor")
+        full_conf = extractor.conf
 
         self.dataset: Dataset = resolve_dataset(dataset, scenario, scenario_seed, size, progress=progress)
         self.test_runs, ref_names = _split_runs(self.dataset, test_run, references)
 
         refs = [self.dataset[n] for n in ref_names]
-        ref_desc = [run_descriptors(r, descriptor, descriptor_conf) for r in refs]
-        from aligner.descriptors import get_extractor
-
-        full_conf = get_extractor(descriptor, descriptor_conf).conf
+        ref_desc = [run_descriptors(r, descriptor, descriptor_conf, progress=progress) for r in refs]
         #: the reference runs (see the class docstring); the same object for the env's life
         self.map = ReferenceMap(refs, ref_desc, descriptor, full_conf)
 
@@ -457,7 +462,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             test["obs"] = _readonly(run.images())
             test["shape"] = tuple(test["obs"].shape[1:])
         else:
-            test["obs"] = run_descriptors(run, descriptor, conf)
+            test["obs"] = run_descriptors(run, descriptor, conf, progress=self._progress)
             import cv2
 
             im = cv2.imread(str(run.frame_paths()[0]), cv2.IMREAD_COLOR)

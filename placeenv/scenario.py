@@ -226,7 +226,34 @@ def _save_npy_atomic(path: Path, array: np.ndarray) -> None:
         raise
 
 
-def run_descriptors(run: Run, descriptor: str = "hog", conf: dict[str, Any] | None = None, *, cache: bool = True) -> np.ndarray:
+def _describe_run(run: Run, extractor: Any, progress: bool, chunk: int = 64) -> np.ndarray:
+    from tqdm import tqdm
+
+    paths = run.frame_paths()
+    out = []
+    with tqdm(total=len(paths), desc=f"describing {run.name} ({extractor.name})", unit="frame",
+              disable=not progress, leave=False) as bar:
+        for a in range(0, len(paths), chunk):
+            out.append(extractor(to_gray(_read_rgb(paths[a : a + chunk]))))
+            bar.update(min(chunk, len(paths) - a))
+    return normalise_rows(np.concatenate(out))
+
+
+def _read_rgb(paths: list[Path]) -> np.ndarray:
+    import cv2
+
+    ims = []
+    for p in paths:
+        im = cv2.imread(str(p), cv2.IMREAD_COLOR)
+        if im is None:
+            raise DatasetError(f"frame {p} cannot be read")
+        ims.append(im[..., ::-1])
+    return np.stack(ims)
+
+
+def run_descriptors(
+    run: Run, descriptor: str = "hog", conf: dict[str, Any] | None = None, *, cache: bool = True, progress: bool = False
+) -> np.ndarray:
     """L2-normalised ``(n, D)`` float32 descriptors of a run's frames, cached on disk.
 
     A cached array is memory-mapped read-only, so many environments (and the workers of
@@ -249,7 +276,7 @@ def run_descriptors(run: Run, descriptor: str = "hog", conf: dict[str, Any] | No
                 return arr
         except (OSError, ValueError):
             pass  # a damaged entry is recomputed below
-    desc = normalise_rows(extractor(to_gray(run.images())))
+    desc = _describe_run(run, extractor, progress)
     if not cache:
         return desc
     try:

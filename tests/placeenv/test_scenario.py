@@ -73,8 +73,10 @@ def test_interrupted_generation_resumes_in_partial(fake_presets: list, monkeypat
     assert scenario.ensure_scenario("tiny", 0) == final and (final / "dataset.json").is_file()
 
 
-def test_descriptor_cache(synthetic_dataset: Path) -> None:
+def test_descriptor_cache(synthetic_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from scenes.dataset import load_dataset
+
+    monkeypatch.setenv("PLACEMATCH_CACHE", str(tmp_path / "cache"))
 
     run = load_dataset(synthetic_dataset)["day"]
     a = scenario.run_descriptors(run, "hog")
