@@ -10,6 +10,12 @@ once into the cache if missing (that time is not measured); descriptors are cach
 """
 from __future__ import annotations
 
+import os
+
+# One env steps on one core: BLAS threads on these tiny products only add synchronisation
+# (on a loaded 2-core machine a threaded 330x1728 mat-vec took 4 ms instead of 0.02 ms).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 import argparse
 import time
 from pathlib import Path
@@ -55,7 +61,8 @@ def main() -> None:
     probe = gym.make("PlaceMatch-v0", obs_type="image", **source)
     cached_make = time.perf_counter() - t0
     desc = probe.unwrapped.map
-    print(f"scenario: {source}; map {desc}; test frames {probe.observation_space.shape}")
+    print(f"scenario: {source}; map {desc}; test frames {probe.observation_space.shape}; "
+          f"OPENBLAS_NUM_THREADS={os.environ['OPENBLAS_NUM_THREADS']}")
     print(f"first make (generate + describe if not cached): {first_make:.2f} s; make from cache (image obs): {cached_make:.2f} s")
     probe.close()
 

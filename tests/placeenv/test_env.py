@@ -25,15 +25,20 @@ def env(synthetic_dataset: Path) -> PlaceMatchEnv:
     e.close()
 
 
-def test_import_is_light_and_registers() -> None:
+def test_import_is_light_and_registers(synthetic_dataset: Path) -> None:
     assert placeenv.ENV_ID in gym.registry
     assert gym.spec("PlaceMatch-v0").entry_point == "placeenv.env:PlaceMatchEnv"
-    # importing placeenv (a fresh interpreter) must not load the renderer
+    # importing placeenv, or making the env from a dataset already on disk (a fresh
+    # interpreter), must not load the renderer
     import subprocess
 
-    code = "import sys, placeenv; print('pyrender' in sys.modules, 'scenes.render' in sys.modules)"
+    code = (
+        "import sys, placeenv; a = 'pyrender' in sys.modules; import gymnasium as gym; "
+        f"gym.make('PlaceMatch-v0', dataset={str(synthetic_dataset)!r}, obs_type='descriptor').reset(seed=0); "
+        "print(a, 'pyrender' in sys.modules, 'scenes.render' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert out == ["False", "False"]
+    assert out == ["False", "False", "False"]
 
 
 def test_namespaced_make(synthetic_dataset: Path) -> None:
