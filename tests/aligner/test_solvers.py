@@ -44,7 +44,7 @@ def dp_oracle(cost2d: np.ndarray, eta: float, formulation: str) -> float:
     return float(best.min())
 
 
-@settings(max_examples=70, deadline=None)
+@settings(max_examples=250, deadline=None)
 @given(cost=volumes(), eta=ETAS, formulation=st.sampled_from(["paper", "exact"]))
 def test_every_solver_matches_networkx(cost, eta, formulation):
     net = build_network(cost, eta, formulation)
@@ -59,7 +59,7 @@ def test_every_solver_matches_networkx(cost, eta, formulation):
         assert net.cut_capacity(cut.source_side) == pytest.approx(ref.flow_value, rel=1e-6, abs=1e-9), name
 
 
-@settings(max_examples=80, deadline=None)
+@settings(max_examples=250, deadline=None)
 @given(cost=volumes(max_n=1, max_m=8, max_k=4), eta=ETAS)
 def test_chain_dp_oracles(cost, eta):
     """N = 1: exact graph — the DP optimum is the max flow. Paper graph — the one-sided DP
@@ -123,7 +123,7 @@ def test_dp_equals_maxflow_with_strong_smoothing():
     assert independent > 0.05  # smoothing changed a good share of the labels
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(cost=volumes(max_m=5), formulation=st.sampled_from(["paper", "exact"]))
 def test_eta_zero_is_a_per_column_choice(cost, formulation):
     """eta = 0: occlusion edges have capacity 0, the columns decouple and each one is cut at

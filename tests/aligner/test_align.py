@@ -1,0 +1,304 @@
+"""align(): the API, its input checks, real-data accuracy, and the placematch align CLI."""
+from __future__ import annotations
+
+import csv
+import importlib
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+import aligner
+from aligner.align import AlignError, Alignment, align, align_costs
+from aligner.costs import cost_volume
+from aligner.matches import Matches
+from placeenv.cli import main as cli_main
+
+# `aligner.align` is the function (it shadows its module), so fetch the module itself.
+align_module = importlib.import_module("aligner.align")
+
+
+def route_frames(n: int, offset: int = 0, seed: int = 0, size=(64, 48), gain: float = 1.0, noise: float = 0.0) -> np.ndarray:
+    """Frames of a walk along one textured strip: frame f shows the strip at (f - offset) * 8 px.
+
+    A reference made with ``offset = s`` shows at frame ``j + s`` what the test
+    (``offset = 0``) shows at frame ``j``: the true shift is ``k = +s``.
+    """
+    w, h = size
+    world_rng = np.random.default_rng(1234)  # one world for every run
+    strip = cv2.GaussianBlur(world_rng.random((h, 8 * (n + 40) + w)).astype(np.float32), (0, 0), 2.0)
+    strip = (strip - strip.min()) / (strip.max() - strip.min())
+    rng = np.random.default_rng(seed)
+    frames = []
+    for f in range(n):
+        x = 8 * (f - offset + 20)
+        im = gain * strip[:, x : x + w] + noise * rng.standard_normal((h, w))
+        frames.append(np.clip(255 * im, 0, 255).astype(np.uint8))
+    return np.stack(frames)
+
+
+def write_folder(folder: Path, frames: np.ndarray) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for i, im in enumerate(frames):
+        cv2.imwrite(str(folder / f"img{i}.png"), im)
+    return folder
+
+
+def test_recovers_known_shifts_from_images():
+    test = route_frames(60)
+    refs = [route_frames(60, offset=2, seed=1, gain=0.8, noise=0.03), route_frames(60, offset=-1, seed=2, noise=0.05)]
+    for formulation in ["paper", "exact"]:
+        a = align(test, refs, k_max=4, formulation=formulation, size=(64, 48))
+        assert isinstance(a, Alignment) and isinstance(a, Matches) and a.method == "maxflow"
+        inner = slice(4, 56)
+        assert (a.shift[0, inner] == 2).mean() > 0.9 and (a.shift[1, inner] == -1).mean() > 0.9
+        ok = (a.best_frame >= 0) & (a.best_frame == np.arange(60) + np.where(a.best_ref == 0, 2, -1))
+        assert ok[inner].mean() > 0.9
+
+
+def test_result_arrays_are_consistent():
+    rng = np.random.default_rng(0)
+    test = rng.random((30, 16))
+    refs = [rng.random((25, 16)), rng.random((40, 16))]
+    a = align(test, refs, k_max=3, solver="maxflow")
+    N, m = 2, 30
+    assert a.cost.shape == (N, m, 7) and a.shift.shape == (N, m) and a.source_side.shape == (N, m, 7)
+    assert a.k_max == 3 and a.eta == 0.01 and a.formulation == "paper" and a.solver == "maxflow"
+    assert a.ref_lengths == (25, 40)
+    frame = np.arange(m) + a.shift
+    inside = (frame >= 0) & (frame < np.array([[25], [40]]))
+    np.testing.assert_array_equal(a.local_frame, np.where(inside, frame, -1))
+    chosen = np.take_along_axis(a.cost, (a.shift + 3)[..., None], -1)[..., 0]
+    np.testing.assert_array_equal(a.local_cost, np.where(inside, chosen, np.inf))
+    # global best = the reference of lowest local cost; ranked = all references by cost
+    np.testing.assert_array_equal(a.score, a.local_cost.min(axis=0))
+    best = np.where(np.isfinite(a.score), a.local_cost.argmin(axis=0), -1)
+    np.testing.assert_array_equal(a.best_ref, best)
+    assert a.ranked_ref.shape == (m, N)
+    np.testing.assert_array_equal(a.ranked_ref[:, 0], a.best_ref)
+    rc = np.where(a.ranked_ref >= 0, a.local_cost[np.clip(a.ranked_ref, 0, None), np.arange(m)[:, None]], np.inf)
+    assert (np.diff(rc, axis=1)[np.isfinite(rc[:, 1:])] >= 0).all()
+    assert set(a.info["seconds"]) >= {"cost_volume", "build", "solve", "surface", "total"}
+    # the same pipeline from the cost volume
+    b = align_costs(cost_volume(test, refs, 3), solver="maxflow", ref_lengths=[25, 40])
+    np.testing.assert_array_equal(a.best_frame, b.best_frame)
+    assert a.flow_value == pytest.approx(b.flow_value)
+
+
+def test_default_k_max_is_half_the_shortest_reference():
+    rng = np.random.default_rng(1)
+    a = align(rng.random((20, 4)), [rng.random((13, 4)), rng.random((30, 4))])
+    assert a.k_max == 6 and a.cost.shape[2] == 13
+
+
+def test_k_max_zero_matches_frame_to_frame():
+    rng = np.random.default_rng(2)
+    a = align(rng.random((10, 4)), [rng.random((8, 4))], k_max=0)
+    np.testing.assert_array_equal(a.local_frame[0], [0, 1, 2, 3, 4, 5, 6, 7, -1, -1])
+    assert a.flow_value == np.inf and a.solver == "none"
+
+
+def test_solvers_give_the_same_alignment():
+    rng = np.random.default_rng(3)
+    test, refs = rng.random((40, 8)), [rng.random((40, 8))]
+    flows = {s: align(test, refs, k_max=4, solver=s, formulation="exact").flow_value for s in ["dp", "maxflow", "networkx", "scipy"]}
+    assert max(flows.values()) - min(flows.values()) <= 1e-6 * flows["networkx"]
+    assert align(test, refs, k_max=4).solver == "dp"  # auto with N = 1
+    assert align(test, refs * 2, k_max=4).solver == "maxflow"
+
+
+# ------------------------------------------------------------------ bad inputs
+
+D = np.ones((10, 4))
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(test=D, references=[D], k_max=-1), "k_max must be >= 0"),
+        (dict(test=D, references=[D], k_max=2.5), "k_max must be a non-negative integer"),
+        (dict(test=D, references=[D], eta=-0.1), "eta must be in"),
+        (dict(test=D, references=[D], eta=float("nan")), "eta must be in"),
+        (dict(test=D, references=[D], formulation="ishikawa"), "unknown formulation"),
+        (dict(test=D, references=[D], solver="cplex"), "unknown solver"),
+        (dict(test=D, references=[D, D], solver="dp"), "one reference only"),
+        (dict(test=D, references=[]), "no reference"),
+        (dict(test=D, references=D), "list of sequences"),
+        (dict(test=np.full((10, 4), np.nan), references=[D]), "test: descriptor of frame 0 has a non-finite value"),
+        (dict(test=D, references=[np.full((10, 4), np.inf)]), "reference 0: descriptor of frame 0"),
+        (dict(test=np.ones((10, 0)), references=[np.ones((10, 0))]), "length 0"),
+        (dict(test=D, references=[np.ones((0, 4))]), "reference 0: no descriptors"),
+        (dict(test=D, references=[D, np.ones((10, 5))]), "descriptor lengths differ"),
+        (dict(test=D, references=[np.zeros((5, 8, 8), np.uint8)]), "mix descriptors and images"),
+        (dict(test=np.ones((10, 4), int), references=[D]), "must be float"),
+        (dict(test=np.zeros((0, 8, 8), np.uint8), references=[np.zeros((3, 8, 8), np.uint8)]), "test: the image stack is empty"),
+        (dict(test=np.zeros((3, 8, 8)), references=[np.zeros((3, 8, 8), np.uint8)]), "must be uint8"),
+        (dict(test=np.zeros((3, 8, 8), np.uint8), references=[np.zeros((3, 8, 8), np.uint8)], size=(0, 8)), "size"),
+        (dict(test=np.zeros((3, 8, 8), np.uint8), references=[np.zeros((3, 8, 8), np.uint8)], descriptor="sift"), "unknown descriptor"),
+        (dict(test="/nonexistent/test", references=[D]), "test: sequence folder /nonexistent/test does not exist"),
+    ],
+)
+def test_bad_inputs_fail_before_any_work(kwargs, match, monkeypatch):
+    def no_work(*a, **k):
+        raise AssertionError("work started before the inputs were checked")
+
+    monkeypatch.setattr(align_module, "load_sequence", no_work)
+    monkeypatch.setattr(align_module, "cost_volume", no_work)
+    with pytest.raises(ValueError, match=match):
+        align(**kwargs)
+
+
+def test_bad_folders_are_named(tmp_path):
+    (tmp_path / "empty").mkdir()
+    notes = tmp_path / "notes"
+    notes.mkdir()
+    (notes / "readme.txt").write_text("not an image")
+    broken = write_folder(tmp_path / "broken", route_frames(3))
+    (broken / "img1.png").write_bytes(b"\x89PNG but not really")
+    good = write_folder(tmp_path / "good", route_frames(3))
+    with pytest.raises(ValueError, match=r"reference 0: sequence folder .*empty holds no images"):
+        align(good, [tmp_path / "empty"])
+    with pytest.raises(ValueError, match=r"holds no images \(it holds 1 other files, e.g. readme.txt\)"):
+        align(good, [notes])
+    with pytest.raises(ValueError, match=r"reference 0: image file .*img1.png cannot be read"):
+        align(good, [broken])
+
+
+# ------------------------------------------------------------------ real data
+
+
+def random_guess_accuracy(m: int, k_max: int, tol: int) -> float:
+    """Expected share correct of a guess drawn uniformly from frames j-k_max..j+k_max (inside)."""
+    j = np.arange(m)
+    lo, hi = np.maximum(0, j - k_max), np.minimum(m - 1, j + k_max)
+    good = np.minimum(hi, j + tol) - np.maximum(lo, j - tol) + 1
+    return float(np.mean(good / (hi - lo + 1)))
+
+
+@pytest.mark.slow
+def test_gardens_point_beats_a_random_guess(gardens_point):
+    """Test day_left against day_right + night_right, k_max = 5, the paper's eta = 0.01.
+
+    A uniform guess inside the ±5 window is right (within ±3) with p ≈ 0.64 (7/11 away
+    from the ends; computed exactly below). Over 200 frames such a guesser scores
+    p ± 0.034 (binomial s.d.); we require p + 0.08, i.e. ~2.4 s.d. above it — a random
+    guess gets there less than 1% of the time. Measured: paper 0.77, exact 0.785.
+    """
+    m, k_max, tol = 200, 5, 3
+    p = random_guess_accuracy(m, k_max, tol)
+    assert 0.63 < p < 0.66
+    a = align(gardens_point / "day_left", [gardens_point / "day_right", gardens_point / "night_right"], k_max=k_max)
+    assert a.cost.shape == (2, m, 11) and a.info["size"] == [320, 180]
+    j = np.arange(m)
+    correct = lambda r: float(((r.best_frame >= 0) & (np.abs(r.best_frame - j) <= tol)).mean())
+    paper = correct(a)
+    exact = align_costs(a.cost, eta=0.01, formulation="exact")
+    print(f"Gardens Point within ±{tol}: paper {paper:.3f}, exact {correct(exact):.3f}, random {p:.3f}")
+    assert paper >= p + 0.08
+    assert correct(exact) >= p + 0.08
+    assert a.double_cut_columns == 0
+
+
+# ------------------------------------------------------------------ CLI
+
+
+@pytest.fixture
+def small_run(tmp_path):
+    test = write_folder(tmp_path / "test", route_frames(30))
+    r1 = write_folder(tmp_path / "run_a" / "frames", route_frames(30, offset=1, seed=1, noise=0.03))
+    r2 = write_folder(tmp_path / "night", route_frames(25, offset=-2, seed=2, gain=0.6, noise=0.05))
+    return test, r1, r2
+
+
+def test_cli_writes_its_files(small_run, tmp_path, capsys):
+    test, r1, r2 = small_run
+    out = tmp_path / "out" / "deeper"
+    rc = cli_main(["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--formulation", "exact", "--size", "64x48", "--out", str(out)])
+    assert rc == 0
+    said = capsys.readouterr().out
+    assert "aligned 30 test frames to 2 reference(s) (run_a: 30, night: 25)" in said and "k_max=3" in said
+    rows = list(csv.DictReader((out / "matches.csv").open()))
+    assert len(rows) == 30
+    assert list(rows[0])[:7] == ["test_frame", "test_name", "best_ref", "best_ref_name", "best_frame", "best_frame_name", "cost"]
+    assert {"ref0_frame", "ref0_cost", "ref1_frame", "ref1_cost"} <= set(rows[0])
+    assert rows[10]["test_name"] == "img10.png"
+    interior = [r for r in rows if 3 <= int(r["test_frame"]) < 22]
+    shifts = [int(r["ref0_frame"]) - int(r["test_frame"]) for r in interior]
+    assert shifts.count(1) >= 0.9 * len(shifts)
+    for r in rows:
+        b = int(r["best_ref"])
+        assert float(r["cost"]) == float(r[f"ref{b}_cost"]) and r["best_frame"] == r[f"ref{b}_frame"]
+        assert r["best_ref_name"] == ["run_a", "night"][b]
+    record = json.loads((out / "alignment.json").read_text())
+    assert record["params"]["k_max"] == 3 and record["params"]["formulation"] == "exact"
+    assert record["params"]["size"] == [64, 48] and record["references"][1]["frames"] == 25
+    assert record["flow_value"] > 0 and record["seconds"]["total"] > 0
+    png = (out / "surface.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--k-max", "-1"], "--k-max must be >= 0"),
+        (["--eta", "nan"], "--eta: eta must be in [0, inf], got nan"),
+        (["--eta", "-2"], "--eta: eta must be in"),
+        (["--solver", "dp"], "one reference only"),
+        (["--size", "wide"], "size 'wide' is not WIDTHxHEIGHT"),
+        (["--descriptor", "sift"], "--descriptor 'sift' is unknown"),
+    ],
+)
+def test_cli_bad_arguments_exit_2_before_work(small_run, tmp_path, capsys, extra, message):
+    test, r1, r2 = small_run
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit) as e:
+        cli_main(["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--out", str(out), *extra])
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_cli_bad_folders_and_outputs(small_run, tmp_path, capsys):
+    test, r1, _ = small_run
+    (tmp_path / "empty").mkdir()
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("x")
+    cases = [
+        (["--test", str(tmp_path / "missing"), "--ref", str(r1)], "--test: sequence folder"),
+        (["--test", str(test), "--ref", str(tmp_path / "empty")], "--ref: sequence folder"),
+        (["--test", str(test), "--ref", str(r1), "--out", str(blocker)], "exists and is not a folder"),
+        (["--test", str(test), "--ref", str(r1), "--out", str(blocker / "sub")], "is not a writable folder"),
+    ]
+    for args, message in cases:
+        if "--out" not in args:
+            args = args + ["--out", str(tmp_path / "o")]
+        with pytest.raises(SystemExit) as e:
+            cli_main(["align", *args])
+        assert e.value.code == 2
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # argparse: --test is required
+        cli_main(["align", "--ref", str(r1), "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+
+
+def test_cli_as_a_subprocess(small_run, tmp_path):
+    test, r1, r2 = small_run
+    exe = Path(sys.executable).with_name("placematch")
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "placeenv.cli"]
+    out = tmp_path / "sub"
+    done = subprocess.run(cmd + ["align", "--test", str(test), "--ref", str(r1), "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "solver dp" in done.stdout  # N = 1: auto picks the DP
+    assert (out / "matches.csv").exists() and (out / "surface.png").exists() and (out / "alignment.json").exists()
+    bad = subprocess.run(cmd + ["align", "--test", str(test), "--ref", str(r1), "--k-max", "-1", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "placematch align: error: --k-max must be >= 0" in bad.stderr
+
+
+def test_package_exports():
+    assert aligner.align is align and aligner.Alignment is Alignment
+    assert aligner.cost_volume is cost_volume
