@@ -17,7 +17,9 @@ The named configurations differ in the search range given to the baselines:
   a random guess inside the window is right ~64 % of the time on synchronised data).
 
 A method's ``k_max`` may be ``"same"`` (max-flow's ``k_max``), ``None`` (whole reference)
-or a number. Everything except the ``seconds`` column is deterministic for a given seed.
+or a number. A method key may name a variant after a colon, e.g. ``"maxflow:eta=0.5"`` or
+``"seqslam:no-ce"``: the part before the colon picks the method, the key's dict is its
+configuration, and the key is its label in the table. Everything except the ``seconds`` column is deterministic for a given seed.
 """
 from __future__ import annotations
 
@@ -41,6 +43,11 @@ from .sequences import ImageSequence, list_images, load_sequence
 
 #: every method `compare` knows: the aligner and the baselines
 METHODS = ("maxflow", "seqslam", "ablem", "nearest", "random")
+
+
+def base_method(key: str) -> str:
+    """``"maxflow:eta=0.5"`` -> ``"maxflow"``: a key after ``:`` names a variant with its own conf."""
+    return key.split(":", 1)[0]
 
 _BASE: dict[str, Any] = {
     "k_max": 5,
@@ -137,7 +144,7 @@ def check_conf(conf: Mapping[str, Any]) -> dict[str, Any]:
     out = copy.deepcopy(_BASE)
     for k, v in conf.items():
         out[k] = copy.deepcopy(v)
-    bad = [m for m in out["methods"] if m not in METHODS]
+    bad = [m for m in out["methods"] if base_method(m) not in METHODS]
     if bad:
         raise CompareError(f"compare: unknown method(s) {bad}; choose from {list(METHODS)}")
     if not out["methods"]:
@@ -153,7 +160,7 @@ def check_conf(conf: Mapping[str, Any]) -> dict[str, Any]:
 
 def select_methods(conf: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
     """``conf`` restricted to the named methods (in the given order); unknown names are errors."""
-    bad = [n for n in names if n not in METHODS]
+    bad = [n for n in names if base_method(n) not in METHODS]
     if bad:
         raise CompareError(f"compare: unknown method(s) {bad}; choose from {list(METHODS)}")
     missing = [n for n in names if n not in conf["methods"]]
@@ -280,15 +287,21 @@ def run_methods(conf: Mapping[str, Any], inputs: Inputs, progress: bool = True) 
         if name in conf["per_reference"] and n > 1:
             jobs += [(f"{name}[{inputs.names[i]}]", name, [i]) for i in all_refs]
     runs = []
-    for label, name, refs in tqdm(jobs, desc="compare", unit="run", disable=not progress):
-        mconf = dict(conf["methods"][name] or {})
-        k = int(conf["k_max"]) if name == "maxflow" else _resolve_k(mconf.get("k_max", "same"), conf["k_max"], name)
+    for label, key, refs in tqdm(jobs, desc="compare", unit="run", disable=not progress):
+        mconf = dict(conf["methods"][key] or {})
+        name = base_method(key)
+        if name == "maxflow":
+            k = _resolve_k(mconf.get("k_max", "same"), conf["k_max"], key)
+            if k is None:
+                raise CompareError(f"compare: {key} needs a finite k_max (the network's size is 2 k_max + 1 levels)")
+        else:
+            k = _resolve_k(mconf.get("k_max", "same"), conf["k_max"], key)
         t0 = time.perf_counter()
         if name == "maxflow":
             m = _run_maxflow(inputs, refs, mconf, k)
         else:
             m = _run_baseline(name, inputs, refs, mconf, k, int(conf["seed"]))
-        runs.append(Run(label, name, refs, k, time.perf_counter() - t0, m))
+        runs.append(Run(label, key, refs, k, time.perf_counter() - t0, m))
     return Comparison(runs, list(inputs.names), conf, {"test_frames": len(inputs.test),
                                                        "reference_frames": [len(r) for r in inputs.references],
                                                        "frame_size": list(inputs.test.size)})
@@ -317,6 +330,15 @@ def format_table(rows: Sequence[Mapping[str, Any]], title: str | None = None) ->
     return "\n".join(lines) + "\n"
 
 
+def _umask_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_FILE_MODE = _umask_mode()
+
+
 def write_text_atomic(path: Path, text: str) -> None:
     """Write text to a temporary file beside ``path`` and rename it into place."""
     path = Path(path)
@@ -325,6 +347,7 @@ def write_text_atomic(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; results are for everyone to read
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -53,6 +53,8 @@ default_conf: dict[str, Any] = {
     "v_max": 1.2,
     "v_step": 0.1,
     "contrast_window": 10,
+    # False skips step 3 (an ablation: on high-frame-rate data the enhancement can hurt)
+    "contrast_enhancement": True,
     "rwindow": 10,
     "sequence": "centred",  # or "lookback"
     "k_max": None,
@@ -158,10 +160,13 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     t0 = time.perf_counter()
     scores = []
     for y in ys:
-        dd = enhance_contrast(difference_matrix(x, y), int(conf["contrast_window"]))
+        dd = difference_matrix(x, y)
+        if conf["contrast_enhancement"]:
+            dd = enhance_contrast(dd, int(conf["contrast_window"]))
         s = sequence_scores(dd, t, vs)
         scores.append(ratio_scores(s, conf["k_max"], int(conf["rwindow"])))
-    info = {k: conf[k] for k in ("ds", "v_min", "v_max", "v_step", "contrast_window", "rwindow", "sequence", "k_max")}
+    keys = ("ds", "v_min", "v_max", "v_step", "contrast_window", "contrast_enhancement", "rwindow", "sequence", "k_max")
+    info = {k: conf[k] for k in keys}
     info["describe_seconds"] = t_desc
     out = matches_from_scores("seqslam", scores, conf["k_max"], conf["top_k"], info)
     out.info["match_seconds"] = time.perf_counter() - t0

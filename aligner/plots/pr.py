@@ -27,23 +27,32 @@ _STYLE = {
     "nearest": ("tab:purple", "-"),
     "random": ("tab:gray", ":"),
 }
+def _umask_mode() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+_FILE_MODE = _umask_mode()
 _PER_REF_STYLES = ("--", "-.", (0, (1, 1)), (0, (5, 1)))
 
 
-def _style(name: str) -> tuple[str | None, object]:
-    base, _, rest = name.partition("[")
-    colour, style = _STYLE.get(base.split(" ")[0], (None, "-"))
-    if rest:  # per-reference runs of one method share its colour, one dash each
+def _style(name: str) -> tuple[str | None, object, float]:
+    """Colour by method family, dash by reference, thinner line for a ``method:variant``."""
+    head, _, ref = name.partition("[")
+    base, _, variant = head.partition(":")
+    colour, style = _STYLE.get(base, (None, "-"))
+    if ref:  # per-reference runs of one method share its colour, one dash each
         # crc32, not hash(): str hashes change between processes, figures must not
-        style = _PER_REF_STYLES[zlib.crc32(rest.encode()) % len(_PER_REF_STYLES)]
-    return colour, style
+        style = _PER_REF_STYLES[zlib.crc32(ref.encode()) % len(_PER_REF_STYLES)]
+    return colour, style, (0.9 if variant else 1.6)
 
 
 def draw_pr(ax, curves: Mapping[str, PRCurve], title: str | None = None) -> None:
     """Draw the curves into one matplotlib axes (legend shows each method's AUC)."""
     for name, c in curves.items():
-        colour, style = _style(name)
-        ax.plot(c.recall, c.precision, color=colour, linestyle=style, linewidth=1.6,
+        colour, style, width = _style(name)
+        ax.plot(c.recall, c.precision, color=colour, linestyle=style, linewidth=width,
                 label=f"{name} (AUC {auc(c):.2f})", drawstyle="default")
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1.02)
@@ -63,6 +72,7 @@ def save_figure(fig, path: str | Path, dpi: int = 100) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=dpi, format="png")
+        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; figures are for everyone to read
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -82,7 +92,9 @@ def plot_pr_curves(curves: Mapping[str, PRCurve], path: str | Path, title: str |
     return save_figure(fig, path)
 
 
-def plot_pr_panels(panels: Mapping[str, Mapping[str, PRCurve]], path: str | Path, title: str | None = None) -> Path:
+def plot_pr_panels(
+    panels: Mapping[str, Mapping[str, PRCurve]], path: str | Path, title: str | None = None, dpi: int = 100
+) -> Path:
     """One panel per scenario (e.g. the three rotations of Fig. 11), side by side."""
     if not panels:
         raise ValueError("plot_pr_panels: no panels given")
@@ -93,4 +105,4 @@ def plot_pr_panels(panels: Mapping[str, Mapping[str, PRCurve]], path: str | Path
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return save_figure(fig, path, dpi)
