@@ -150,3 +150,12 @@ def test_conf_validation():
     with pytest.raises(ValueError, match="ground truth is for 5 test frames"):
         main(select_methods(confs["same-window"], ["random"]), np.zeros((4, 8, 8), np.uint8),
              [np.zeros((4, 8, 8), np.uint8)], gt=GroundTruth.identity(5, 1, 1), progress=False)
+
+
+def test_method_variants_run_under_their_own_label(folders):
+    conf = check_conf({"k_max": 3, "methods": {"nearest": {}, "nearest:whole": {"k_max": None}}, "per_reference": []})
+    _, rows = main(conf, folders["test"], [folders["bright"]], tolerance=1, progress=False)
+    assert [(r["name"], r["method"], r["window"]) for r in rows] == [
+        ("nearest", "nearest", "±3"), ("nearest:whole", "nearest:whole", "whole")]
+    with pytest.raises(CompareError, match="unknown method"):
+        check_conf({"methods": {"nearst:x": {}}})
