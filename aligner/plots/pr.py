@@ -59,7 +59,8 @@ def draw_pr(ax, curves: Mapping[str, PRCurve], title: str | None = None) -> None
     ax.set_xlabel("recall")
     ax.set_ylabel("precision")
     ax.grid(True, alpha=0.3)
-    ax.legend(loc="lower left", fontsize=7)
+    # below the axes: a dozen curves would hide each other's ends under an inset legend
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=7, frameon=False)
     if title:
         ax.set_title(title, fontsize=9)
 
@@ -86,7 +87,7 @@ def plot_pr_curves(curves: Mapping[str, PRCurve], path: str | Path, title: str |
     """All methods' PR curves in one panel, written to ``path`` (PNG)."""
     if not curves:
         raise ValueError("plot_pr_curves: no curves given")
-    fig, ax = plt.subplots(figsize=(6, 5))
+    fig, ax = plt.subplots(figsize=(6, 6.5))
     draw_pr(ax, curves, title)
     fig.tight_layout()
     return save_figure(fig, path)
@@ -99,7 +100,7 @@ def plot_pr_panels(
     if not panels:
         raise ValueError("plot_pr_panels: no panels given")
     n = len(panels)
-    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 4.8), squeeze=False)
+    fig, axes = plt.subplots(1, n, figsize=(5.0 * n, 6.6), squeeze=False)
     for ax, (name, curves) in zip(axes[0], panels.items()):
         draw_pr(ax, curves, name)
     if title:
