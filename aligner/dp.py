@@ -138,14 +138,21 @@ def chain_dp(shift: np.ndarray, occ: np.ndarray, formulation: str = "paper") -> 
     return ChainSolution(value, labels, certified, gaps)
 
 
-def chain_min_cut_value(shift: np.ndarray, occ: np.ndarray, formulation: str = "paper", max_sweeps: int = 10_000) -> float:
+def chain_min_cut_value(
+    shift: np.ndarray,
+    occ: np.ndarray,
+    formulation: str = "paper",
+    max_sweeps: int = 10_000,
+    solution: ChainSolution | None = None,
+) -> float:
     """The exact min-cut capacity of a chain's graph, non-prefix cuts included.
 
     For "exact" this is the DP optimum. For "paper" it is the shortest path in the dual
     grid where a step leftwards across a column is free: relaxation sweeps (backward,
-    then forward) from the DP's distances until nothing changes.
+    then forward) from the DP's distances until nothing changes. ``solution``: the
+    :func:`chain_dp` result of the same chain, if already computed.
     """
-    sol = chain_dp(shift, occ, formulation)
+    sol = solution if solution is not None else chain_dp(shift, occ, formulation)
     if sol.certified:
         return sol.value
     shift, occ, infinite = _check(shift, occ, formulation)

@@ -52,13 +52,25 @@ Energy of a labelling (prefix cuts, labels ``L``)
 Paper graph: columns cut twice
     With no reverse edge, a column's source side can be ``{0..a} U {b+1..c}`` (cut edges
     ``a -> a+1`` and ``c -> c+1``, edge ``b -> b+1`` going sink -> source is free). That
-    pays an extra shift edge to move where a drop of the surface is paid, and wins only
-    when an occlusion capacity difference exceeds a shift capacity — e.g. with eta >~ 1,
-    or where costs change a lot between neighbouring columns. Measured (scripts/
-    bench_aligner.py and tests/aligner/test_network.py): never on Gardens Point nor on
-    random walks at eta = 0.01; on random cost volumes with eta ~ 1 it happens, and then
-    the paper graph's min cut is strictly below the best prefix labelling (the one-sided
-    dynamic program of :mod:`aligner.dp`), which the tests show on a hand-built case.
+    pays an extra shift edge to choose *in which gap* each level of a drop of the surface
+    is paid, and wins only when occlusion capacities differ between neighbouring gaps by
+    more than a shift capacity — which needs eta of order 1, or costs that jump between
+    neighbouring columns. Measured (PyMaxflow's cut; tests/aligner/test_network.py and
+    scripts/bench_aligner.py):
+
+    - Gardens Point, each folder against the other two and against each one alone,
+      k_max in {5, 20, 50}, eta in {0.01, 0.1, 1, 10}: no column cut twice;
+    - synthetic route volumes up to (5, 900, 50): none;
+    - random cost volumes (N = 1, m = 3-6, K = 5-7, eta 0.3-20): 1 in 3,000, and then
+      the min cut is strictly below the best prefix labelling; the hand-built case in
+      the tests shows one (0.35 against 0.4).
+
+    What the one-sided smoothing does to the labelling: a rise of the surface along
+    +j or +i is free, so the paper graph follows the cost valley upwards without
+    penalty and smooths only its descents; its flow is lower than the exact graph's
+    and the labellings differ: on Gardens Point (k_max = 5) 88% of the shifts k* are
+    the same at eta = 0.01, 65% at eta = 0.1; within ±3 frames the paper graph gets
+    0.770 / 0.895 and the exact graph 0.785 / 0.960 at eta = 0.01 / 0.1.
 
 "Infinite" capacities
     Capacities are float64 with ``np.inf`` for infinite edges. Solvers that need a number

@@ -19,9 +19,10 @@ loop over nodes except in the networkx reference, which is what it is for).
   exact for the rounded graph, and the returned cut is a min cut of the rounded graph,
   within (its number of edges) / s of optimal in the real one. The flow value reported
   is the real capacity of that cut.
-- ``"dp"``: N = 1 only: :func:`aligner.dp.chain_dp`, exact for the exact graph and,
-  when its optimality certificate holds, for the paper graph; otherwise (a paper-graph
-  min cut that cuts a column twice) it falls back to ``"maxflow"`` and says so in
+- ``"dp"``: N = 1 only: :func:`aligner.dp.chain_dp`, exact for the exact graph; for
+  the paper graph its result is checked (a one-comparison certificate, else relaxation
+  sweeps on the dual grid) and where the paper graph's min cut cuts a column twice — no
+  prefix labelling reaches it — it falls back to ``"maxflow"`` and says so in
   ``Cut.info``.
 - ``"auto"``: ``"dp"`` when N = 1, else ``"maxflow"``.
 
@@ -184,26 +185,37 @@ def solve_scipy(net: FlowNetwork) -> Cut:
 
 
 def solve_dp(net: FlowNetwork) -> Cut:
-    """N = 1 by dynamic programming (exact; falls back to maxflow if not certified)."""
-    from .dp import chain_dp
+    """N = 1 by dynamic programming; exact (see :mod:`aligner.dp`), else a maxflow fallback.
+
+    For the paper graph the DP's cheap certificate can fail without the DP being wrong;
+    then relaxation sweeps on the dual grid give the true min-cut value, and only if it
+    is below the DP's (a column really is cut twice) does PyMaxflow find the cut.
+    """
+    from .dp import chain_dp, chain_min_cut_value
 
     N, m, K = net.shape
     if N != 1:
         raise SolverError(f"solver 'dp' handles one reference only, got N = {N}")
     t0 = time.perf_counter()
     sol = chain_dp(net.shift[0], net.occ_j[0], net.formulation)
-    t1 = time.perf_counter()
+    info: dict[str, Any] = {}
     if not sol.certified:
-        cut = solve_maxflow(net)
-        cut.solver = "dp->maxflow"
-        cut.info.update(
-            dp_value=sol.value,
-            fallback="the prefix DP's optimality certificate failed (the paper graph may cut a column twice)",
-        )
-        cut.solve_seconds += t1 - t0
-        return cut
+        best = chain_min_cut_value(net.shift[0], net.occ_j[0], net.formulation, solution=sol)
+        info["certified_by"] = "sweeps"
+        if best < sol.value - 1e-9 * max(1.0, abs(sol.value)):
+            t1 = time.perf_counter()
+            cut = solve_maxflow(net)
+            cut.solver = "dp->maxflow"
+            cut.info.update(
+                dp_value=sol.value,
+                min_cut_value=best,
+                fallback="the paper graph's min cut cuts a column twice: no prefix labelling reaches it",
+            )
+            cut.solve_seconds += t1 - t0
+            return cut
+    t1 = time.perf_counter()
     side = prefix_source_side(sol.labels, K)[None]
-    return Cut(sol.value, side, "dp", 0.0, t1 - t0)
+    return Cut(sol.value, side, "dp", 0.0, t1 - t0, info)
 
 
 _SOLVE = {"maxflow": solve_maxflow, "networkx": solve_networkx, "scipy": solve_scipy, "dp": solve_dp}

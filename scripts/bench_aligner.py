@@ -1,0 +1,243 @@
+#!/usr/bin/env python
+"""Benchmark of the aligner: max-flow solvers side by side, the N = 1 DP, the cost volume, HOG.
+
+Everything is measured in one run on the same inputs, so the ratios are fair. Prints
+Markdown tables (paste them as they are). Targets (issue 2, this 2-core machine):
+
+- fast path >= 40x networkx at (N, m, k_max) = (5, 900, 50), and < 0.6 s there from
+  cost volume to matches; < 0.05 s at (2, 600, 5);
+- N = 1: the DP vs max flow at (1, 1000, 50), both timings;
+- cost volume < 0.1 s at (5, 900, 50) with 4,000-long descriptors;
+- HOG > 500 frames/s at 320x240.
+
+Then what the paper's one-sided smoothing does: paper vs exact graph on Gardens Point
+and on the synthetic volumes (columns cut twice, labellings that differ).
+
+    python scripts/bench_aligner.py            # everything (networkx at St Lucia size: ~20 s)
+    python scripts/bench_aligner.py --quick    # skip networkx at (5, 900, 50)
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from aligner.align import align, align_costs  # noqa: E402
+from aligner.costs import cost_volume  # noqa: E402
+from aligner.descriptors import get_extractor  # noqa: E402
+from aligner.dp import chain_dp  # noqa: E402
+from aligner.network import build_network  # noqa: E402
+from aligner.solvers import solve  # noqa: E402
+from aligner.surface import read_surface  # noqa: E402
+
+GARDENS_POINT = ROOT.parent / "shared" / "data" / "gardens_point_walking"
+SIZES = [(1, 400, 5), (2, 600, 5), (5, 900, 50)]
+SEED = 0
+
+
+def synthetic_volume(N: int, m: int, k_max: int, seed: int = SEED, D: int = 256) -> np.ndarray:
+    """A cost volume made the way a real one is: N + 1 runs along one route, each with
+    its own speed profile (a slow swing, and a ~20-frame stop in every other run),
+    descriptors sampled from one smooth non-negative "world" along the route (an AR(1)
+    process, HOG-like after a ReLU) times a per-run gain plus per-frame noise, then
+    eq. (1) with :func:`aligner.costs.cost_volume`. Costs come out like Gardens Point's
+    HOG costs (quartiles ~0.28 / 0.40 / 0.47)."""
+    rng = np.random.default_rng(seed)
+    places = int(1.5 * m) + 2 * k_max + 10
+    x = np.empty((places, D))
+    x[0] = rng.standard_normal(D)
+    for p in range(1, places):
+        x[p] = 0.9 * x[p - 1] + np.sqrt(1 - 0.81) * rng.standard_normal(D)
+    world = np.maximum(x, 0)
+    runs = []
+    for r in range(N + 1):
+        t = np.arange(m)
+        speed = 1.0 + 0.3 * np.sin(2 * np.pi * t / 200 + rng.uniform(0, 2 * np.pi))
+        if r % 2 == 1:
+            t0 = rng.integers(0, m - 20)
+            speed[t0 : t0 + 20] = 0.0
+        s = np.clip(np.concatenate([[0.0], np.cumsum(speed[:-1])]) + k_max, 0, places - 1.001)
+        i0 = np.floor(s).astype(int)
+        w = (s - i0)[:, None]
+        desc = (1 - w) * world[i0] + w * world[i0 + 1]
+        runs.append(rng.uniform(0.5, 1.5) * desc + 0.5 * np.maximum(rng.standard_normal((m, D)), 0))
+    return cost_volume(runs[0].astype(np.float32), [r.astype(np.float32) for r in runs[1:]], k_max)
+
+
+def best_of(fn, repeats: int):
+    best, out = np.inf, None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def run_solver(C: np.ndarray, solver: str, formulation: str = "paper", eta: float = 0.01) -> dict:
+    t0 = time.perf_counter()
+    net = build_network(C, eta, formulation)
+    t_net = time.perf_counter() - t0
+    cut = solve(net, solver)
+    t1 = time.perf_counter()
+    read_surface(C, cut.source_side)
+    t_surf = time.perf_counter() - t1
+    return {
+        "build": t_net + cut.build_seconds,
+        "solve": cut.solve_seconds,
+        "surface": t_surf,
+        "total": time.perf_counter() - t0,
+        "flow": cut.flow_value,
+        "solver": cut.solver,
+        "double": int((net.cuts_per_column(cut.source_side) > 1).sum()),
+    }
+
+
+def timed_solver(C, solver, repeats, formulation="paper"):
+    runs = [run_solver(C, solver, formulation) for _ in range(repeats)]
+    return min(runs, key=lambda r: r["total"])
+
+
+def table(header: list[str], rows: list[list]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def bench_solvers(quick: bool) -> None:
+    print("## Max flow: networkx (reference) vs the fast path, paper graph, eta = 0.01\n")
+    print("Times in seconds (fast solvers: best of 3). `fast` = solver=\"auto\" (dp for N = 1, else maxflow).\n")
+    rows = []
+    for N, m, k in SIZES:
+        C = synthetic_volume(N, m, k)
+        big = (N, m, k) == (5, 900, 50)
+        results = {}
+        if not (quick and big):
+            results["networkx"] = run_solver(C, "networkx")
+        for s in ["auto", "maxflow", "scipy"] + (["dp"] if N == 1 else []):
+            if s == "dp":
+                continue  # auto is dp for N = 1
+            results[s] = timed_solver(C, s, 3)
+        ref = results.get("networkx", results["maxflow"])
+        for name, r in results.items():
+            label = "fast (" + r["solver"] + ")" if name == "auto" else name
+            ratio = ""
+            if "networkx" in results and name != "networkx":
+                ratio = f"{results['networkx']['total'] / r['total']:.0f}x"
+            agree = abs(r["flow"] - ref["flow"]) <= 1e-6 * abs(ref["flow"])
+            rows.append([f"({N}, {m}, {k})", f"{N * m * (2 * k + 1):,}", label, f"{r['build']:.4f}", f"{r['solve']:.4f}",
+                         f"{r['surface']:.4f}", f"{r['total']:.4f}", ratio, f"{r['flow']:.6f}", "yes" if agree else "NO"])
+    print(table(["(N, m, k_max)", "nodes", "solver", "build", "solve", "surface", "cost volume -> matches", "vs networkx", "flow value", "same flow"], rows))
+    print()
+
+
+def bench_dp() -> None:
+    print("## N = 1: the dynamic program vs max flow at (1, 1000, 50)\n")
+    C = synthetic_volume(1, 1000, 50, seed=1)
+    rows = []
+    for formulation in ["paper", "exact"]:
+        net = build_network(C, 0.01, formulation)
+        t_dp, sol = best_of(lambda: chain_dp(net.shift[0], net.occ_j[0], formulation), 5)
+        per = {}
+        for s in ["maxflow", "scipy"]:
+            per[s] = timed_solver(C, s, 3, formulation)
+        dp_full = timed_solver(C, "dp", 5, formulation)
+        for s, r in per.items():
+            rows.append([formulation, s, f"{r['total']:.4f}", f"{r['flow']:.6f}", ""])
+        rows.append([formulation, "dp (chain_dp alone)", f"{t_dp:.4f}", f"{sol.value:.6f}",
+                     f"{min(r['total'] for r in per.values()) / t_dp:.0f}x faster than the best max flow; certified: {sol.certified}"])
+        rows.append([formulation, "dp (cost volume -> matches)", f"{dp_full['total']:.4f}", f"{dp_full['flow']:.6f}", dp_full["solver"]])
+    print(table(["formulation", "solver", "seconds", "flow / optimum", "note"], rows))
+    print()
+
+
+def bench_cost_volume() -> float:
+    rng = np.random.default_rng(2)
+    test = rng.random((900, 4000), dtype=np.float32)
+    refs = [rng.random((900, 4000), dtype=np.float32) for _ in range(5)]
+    t, _ = best_of(lambda: cost_volume(test, refs, 50), 5)
+    return t
+
+
+def bench_hog() -> float:
+    rng = np.random.default_rng(3)
+    frames = (rng.random((400, 240, 320)) * 255).astype(np.uint8)
+    hog = get_extractor("hog")
+    hog(frames[:10])
+    t, out = best_of(lambda: hog(frames), 3)
+    return len(frames) / t, out.shape[1]
+
+
+def bench_inputs() -> None:
+    print("## Cost volume and descriptors\n")
+    t = bench_cost_volume()
+    rows = [["cost volume (5, 900, 50), D = 4000 float32", f"{t:.4f} s", "< 0.1 s", "yes" if t < 0.1 else "NO"]]
+    blas = {k: os.environ[k] for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE") if k in os.environ}
+    if blas:
+        env = {k: v for k, v in os.environ.items() if k not in blas}
+        code = "import sys; sys.path.insert(0, %r); from scripts.bench_aligner import bench_cost_volume; print(bench_cost_volume())" % str(ROOT)
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+        if out.returncode == 0:
+            t2 = float(out.stdout.split()[-1])
+            rows.append([f"  same, without {', '.join(blas)}", f"{t2:.4f} s", "< 0.1 s", "yes" if t2 < 0.1 else "NO"])
+    fps, dims = bench_hog()
+    rows.append([f"HOG (OpenCV) 320x240, {dims} dims", f"{fps:.0f} frames/s", "> 500 frames/s", "yes" if fps > 500 else "NO"])
+    print(table(["what", "measured", "target", "met"], rows))
+    print()
+
+
+def bench_one_sided() -> None:
+    print("## The paper's one-sided smoothing vs the exact graph\n")
+    rows = []
+    for N, m, k in SIZES:
+        C = synthetic_volume(N, m, k)
+        p, e = align_costs(C, formulation="paper"), align_costs(C, formulation="exact")
+        rows.append([f"synthetic ({N}, {m}, {k})", p.double_cut_columns, f"{(p.shift == e.shift).mean():.3f}",
+                     f"{(p.best_frame == e.best_frame).mean():.3f}", f"{p.flow_value:.4f} / {e.flow_value:.4f}", "", ""])
+    if (GARDENS_POINT / "day_left").is_dir():
+        refs = ["day_right", "night_right"]
+        a = align(GARDENS_POINT / "day_left", [GARDENS_POINT / r for r in refs], k_max=5)
+        j = np.arange(len(a.best_frame))
+        acc = lambda r: ((r.best_frame >= 0) & (np.abs(r.best_frame - j) <= 3)).mean()
+        for eta in [0.01, 0.1, 1.0]:
+            p = align_costs(a.cost, eta=eta, formulation="paper")
+            e = align_costs(a.cost, eta=eta, formulation="exact")
+            rows.append([f"Gardens Point day_left vs {' + '.join(refs)}, k_max=5, eta={eta:g}", p.double_cut_columns,
+                         f"{(p.shift == e.shift).mean():.3f}", f"{(p.best_frame == e.best_frame).mean():.3f}",
+                         f"{p.flow_value:.4f} / {e.flow_value:.4f}", f"{acc(p):.3f}", f"{acc(e):.3f}"])
+        for r in refs:
+            one = align(GARDENS_POINT / "day_left", [GARDENS_POINT / r], k_max=5)
+            sol = chain_dp(*_chain(one.cost), "paper")
+            rows.append([f"Gardens Point day_left vs {r} only (N = 1), eta=0.01", one.double_cut_columns, "", "",
+                         f"DP certified: {sol.certified}", f"{acc(one):.3f}", ""])
+    print(table(["volume", "paper: columns cut twice", "same k* (paper vs exact)", "same best match", "flow paper / exact",
+                 "within ±3, paper", "within ±3, exact"], rows))
+    print()
+
+
+def _chain(C):
+    net = build_network(C, 0.01, "paper")
+    return net.shift[0], net.occ_j[0]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="skip networkx at (5, 900, 50) (~20 s)")
+    args = ap.parse_args()
+    print(f"# bench_aligner (seed {SEED}, {os.cpu_count()} cores, numpy {np.__version__})\n")
+    bench_solvers(args.quick)
+    bench_dp()
+    bench_inputs()
+    bench_one_sided()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
