@@ -41,6 +41,9 @@ from .matches import Matches
 from .metrics import GroundTruth, GroundTruthError, pr_curve, summary
 from .sequences import ImageSequence, list_images, load_sequence
 
+#: frames wider than this are shrunk to it (aspect kept) unless a size is given, as in ``align``
+DEFAULT_WIDTH = 320
+
 #: every method `compare` knows: the aligner and the baselines
 METHODS = ("maxflow", "seqslam", "ablem", "nearest", "random")
 
@@ -198,7 +201,7 @@ def load_inputs(
     colour: bool = True,
     names: Sequence[str] | None = None,
 ) -> Inputs:
-    """Load the test and the references once (grey at ``size``, default the test's size).
+    """Load the test and the references once (grey at ``size``, default :func:`default_size`).
 
     Colour frames (for ABLE-M's illumination-invariant image) come from folders or from
     ``(n, H, W, 3)`` arrays; without them ``test_colour`` is ``None``.
@@ -206,9 +209,9 @@ def load_inputs(
     if not references:
         raise CompareError("compare: no reference sequence given")
     sources = [test, *references]
-    grey = [load_sequence(sources[0], size)]
-    size = size or grey[0].size
-    grey += [load_sequence(s, size) for s in sources[1:]]
+    if size is None:
+        size = default_size(test)
+    grey = [load_sequence(s, size) for s in sources]
     colours: list[np.ndarray] | None = [] if colour else None
     if colour:
         for s in sources:
@@ -228,6 +231,31 @@ def load_inputs(
         colours[0] if colours else None, colours[1:] if colours else None,
         _unique_names(list(names)),
     )
+
+
+def default_size(test: str | Path | ImageSequence | np.ndarray) -> tuple[int, int]:
+    """At most :data:`DEFAULT_WIDTH` wide with the test's aspect ratio (as ``align`` does).
+
+    Reads one file at most; smaller frames keep their size.
+    """
+    if isinstance(test, ImageSequence):
+        w, h = test.size
+    elif isinstance(test, (str, Path)):
+        import cv2
+
+        first = list_images(Path(test))[0]
+        im = cv2.imread(str(first), cv2.IMREAD_GRAYSCALE)
+        if im is None:
+            raise CompareError(f"image file {first} cannot be read as an image")
+        h, w = im.shape
+    else:
+        arr = np.asarray(test)
+        if arr.ndim < 3 or 0 in arr.shape:
+            raise CompareError(f"compare: test frames must be (n, H, W[, 3]), got shape {arr.shape}")
+        h, w = arr.shape[1], arr.shape[2]
+    if w <= DEFAULT_WIDTH:
+        return int(w), int(h)
+    return DEFAULT_WIDTH, max(1, int(round(DEFAULT_WIDTH * h / w)))
 
 
 def _resize_colour(stack: np.ndarray, size: tuple[int, int]) -> np.ndarray:

@@ -35,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--k-max", type=int, default=None, help="max-flow's shift range (default: the conf's)")
     parser.add_argument("--tolerance", type=float, default=3, help="frames, for --test/--ref (default 3)")
     parser.add_argument("--tolerance-m", type=float, default=5.0, help="metres, for --dataset (default 5)")
-    parser.add_argument("--size", type=parse_size, default=None, help="resize every frame to WxH (default: test's)")
+    parser.add_argument("--size", type=parse_size, default=None, help="resize every frame to WxH (default: 320 wide, the test's aspect; smaller frames kept)")
     parser.add_argument("--methods", default=",".join(METHODS),
                         help=f"comma-separated subset of {','.join(METHODS)}")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random-within-window floor")
