@@ -175,18 +175,27 @@ def bench_hog() -> float:
     return len(frames) / t, out.shape[1]
 
 
+def _cost_volume_in_subprocess(env: dict) -> float | None:
+    code = f"import sys; sys.path.insert(0, {str(ROOT / 'scripts')!r}); import bench_aligner as b; print(b.bench_cost_volume())"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    return float(out.stdout.split()[-1]) if out.returncode == 0 and out.stdout.strip() else None
+
+
 def bench_inputs() -> None:
     print("## Cost volume and descriptors\n")
     t = bench_cost_volume()
     rows = [["cost volume (5, 900, 50), D = 4000 float32", f"{t:.4f} s", "< 0.1 s", "yes" if t < 0.1 else "NO"]]
-    blas = {k: os.environ[k] for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE") if k in os.environ}
+    # BLAS threads spin when another process holds a core, so a 1-thread run is shown
+    # too; OPENBLAS_CORETYPE (set on some machines here) slows current numpy: if set,
+    # the same measure without it.
+    variants = [("  same, OPENBLAS_NUM_THREADS=1", {**os.environ, "OPENBLAS_NUM_THREADS": "1"})]
+    blas = [k for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE") if k in os.environ]
     if blas:
-        env = {k: v for k, v in os.environ.items() if k not in blas}
-        code = "import sys; sys.path.insert(0, %r); from scripts.bench_aligner import bench_cost_volume; print(bench_cost_volume())" % str(ROOT)
-        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
-        if out.returncode == 0:
-            t2 = float(out.stdout.split()[-1])
-            rows.append([f"  same, without {', '.join(blas)}", f"{t2:.4f} s", "< 0.1 s", "yes" if t2 < 0.1 else "NO"])
+        variants.append((f"  same, without {', '.join(blas)}", {k: v for k, v in os.environ.items() if k not in blas}))
+    for label, env in variants:
+        t2 = _cost_volume_in_subprocess(env)
+        if t2 is not None:
+            rows.append([label, f"{t2:.4f} s", "< 0.1 s", "yes" if t2 < 0.1 else "NO"])
     fps, dims = bench_hog()
     rows.append([f"HOG (OpenCV) 320x240, {dims} dims", f"{fps:.0f} frames/s", "> 500 frames/s", "yes" if fps > 500 else "NO"])
     print(table(["what", "measured", "target", "met"], rows))

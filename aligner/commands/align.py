@@ -161,9 +161,22 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         "double_cut_columns": result.double_cut_columns,
         "seconds": result.info["seconds"],
         "outputs": list(OUTPUTS),
+        "versions": _versions(),
     }
     _write_atomic(out / "alignment.json", (json.dumps(_jsonable(record), indent=2) + "\n").encode())
     return result
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for pkg in ("placematch", "numpy", "opencv-python-headless", "PyMaxflow", "networkx", "scipy"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            pass
+    return out
 
 
 def summary(result: Alignment, names: Sequence[str], out: Path) -> str:
