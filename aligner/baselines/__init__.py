@@ -162,13 +162,16 @@ def describe_all(
     t0 = time.perf_counter()
     extractor = get_extractor(descriptor, descriptor_conf)
     if size is None and not (isinstance(test, np.ndarray) and test.ndim == 2):
-        probe = test
-        if isinstance(probe, (str, Path)):
-            probe = load_sequence(probe)
-        if isinstance(probe, ImageSequence):
-            size = probe.size
-        elif isinstance(probe, np.ndarray) and probe.ndim in (3, 4):
-            size = (int(probe.shape[2]), int(probe.shape[1]))
+        if isinstance(test, (str, Path)):
+            first = list_images(Path(test))[0]  # one file tells the size; no need to load them all
+            im = cv2.imread(str(first), cv2.IMREAD_GRAYSCALE)
+            if im is None:
+                raise BaselineError(f"image file {first} cannot be read as an image")
+            size = (int(im.shape[1]), int(im.shape[0]))
+        elif isinstance(test, ImageSequence):
+            size = test.size
+        elif isinstance(test, np.ndarray) and test.ndim in (3, 4):
+            size = (int(test.shape[2]), int(test.shape[1]))
     x = describe(test, extractor, size, f"baseline {who!r}: test sequence")
     ys = [describe(r, extractor, size, f"baseline {who!r}: reference {i}") for i, r in enumerate(references)]
     for i, y in enumerate(ys):
