@@ -27,7 +27,6 @@ import copy
 import json
 import os
 import platform
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +35,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from tqdm import tqdm
 
+from .atomic import atomic_path
 from .baselines import get_baseline, load_colour
 from .matches import Matches
 from .metrics import GroundTruth, GroundTruthError, pr_curve, summary
@@ -369,17 +369,9 @@ _FILE_MODE = _umask_mode()
 
 def write_text_atomic(path: Path, text: str) -> None:
     """Write text to a temporary file beside ``path`` and rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
         os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; results are for everyone to read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def write_json_atomic(path: Path, data: Any) -> None:

@@ -7,7 +7,6 @@ Fig. 11 layout, one panel per scenario. Files are written to a temporary name an
 from __future__ import annotations
 
 import os
-import tempfile
 import zlib
 from pathlib import Path
 from typing import Mapping
@@ -17,6 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from ..atomic import atomic_path  # noqa: E402
 from ..metrics import PRCurve, auc  # noqa: E402
 
 # one fixed colour and line style per method family, so every figure reads the same way
@@ -67,20 +67,13 @@ def draw_pr(ax, curves: Mapping[str, PRCurve], title: str | None = None) -> None
 
 def save_figure(fig, path: str | Path, dpi: int = 100) -> Path:
     """Save a figure as PNG atomically (temp file beside it, then rename) and close it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=dpi, format="png")
-        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; figures are for everyone to read
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        with atomic_path(path, ".png") as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png")
+            os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; figures are for everyone to read
     finally:
         plt.close(fig)
-    return path
+    return Path(path)
 
 
 def plot_pr_curves(curves: Mapping[str, PRCurve], path: str | Path, title: str | None = None) -> Path:
