@@ -14,11 +14,12 @@ loop over nodes except in the networkx reference, which is what it is for).
 - ``"scipy"``: ``scipy.sparse.csgraph.maximum_flow(method="dinic")``. It takes int32
   capacities only (int64 input is silently narrowed, and a residual capacity
   ``c(u,v) + c(v,u)`` must not overflow either), so capacities are scaled by
-  ``s = (2^30 - 1) / (2 (cut_bound + 1))`` and rounded: every capacity is off by at most
-  ``1 / (2 s)`` (~1e-6 at St Lucia size, ~1e-9 on small volumes), the flow value is
-  exact for the rounded graph, and the returned cut is a min cut of the rounded graph,
-  within (its number of edges) / s of optimal in the real one. The flow value reported
-  is the real capacity of that cut.
+  ``s = (2^30 - 1) / (2 cut_bound)`` (the flat-cut bound on the min cut maps to 2^29;
+  larger capacities are clipped, harmless since they cannot be in a min cut) and
+  rounded: every capacity is off by at most ``1 / (2 s) = cut_bound / 2^30``
+  (``Cut.info["edge_rounding"]``: ~1e-6 at St Lucia size, ~1e-9 on small volumes).
+  The returned cut is a min cut of the rounded graph, so its real capacity — the flow
+  value reported — exceeds the true min cut by at most (edges in both cuts) x that.
 - ``"dp"``: N = 1 only: :func:`aligner.dp.chain_dp`, exact for the exact graph; for
   the paper graph its result is checked (a one-comparison certificate, else relaxation
   sweeps on the dual grid) and where the paper graph's min cut cuts a column twice — no
@@ -158,7 +159,10 @@ def solve_scipy(net: FlowNetwork) -> Cut:
     # A residual capacity can reach c(u,v) + c(v,u), so every capacity stays <= 2^30:
     # "infinite" edges get 2^30 - 1, finite ones at most half of that.
     big = np.iinfo(np.int32).max // 2
-    scale = big / (2.0 * (net.cut_bound + 1.0))
+    # The flat cut bounds the min cut: map it to big / 2. Any edge worth more than that
+    # bound can never be in a min cut, so clipping it to `big` changes nothing.
+    # (Capped so that a tiny or subnormal bound cannot make it overflow to inf.)
+    scale = min(big / (2.0 * net.cut_bound), 1e12) if net.cut_bound > 0 else 1.0
     n = net.num_nodes + 2
     s, t = net.source, net.sink
     tails = np.concatenate([e.tails, np.full(len(net.source_nodes), s), net.sink_nodes])
@@ -180,7 +184,7 @@ def solve_scipy(net: FlowNetwork) -> Cut:
     side[reach] = True
     source_side = side[: net.num_nodes].reshape(net.shape)
     value = net.cut_capacity(source_side)
-    info = {"scale": scale, "rounded_flow_value": int(res.flow_value) / scale}
+    info = {"scale": scale, "edge_rounding": 0.5 / scale, "rounded_flow_value": int(res.flow_value) / scale}
     return Cut(value, source_side, "scipy", t1 - t0, t2 - t1, info)
 
 

@@ -54,9 +54,13 @@ def test_every_solver_matches_networkx(cost, eta, formulation):
     for name in solvers:
         cut = solve(net, name)
         assert cut.source_side.shape == cost.shape and cut.source_side.dtype == bool
-        assert cut.flow_value == pytest.approx(ref.flow_value, rel=1e-6, abs=1e-9), name
+        tol = 1e-6 * ref.flow_value
+        if name == "scipy":  # integer capacities: its documented rounding bound
+            edges = net.cut_edges(cut.source_side).sum() + net.cut_edges(ref.source_side).sum()
+            tol = max(tol, edges * cut.info["edge_rounding"])
+        assert abs(cut.flow_value - ref.flow_value) <= tol + 1e-15, name
         # the returned side is a cut of that capacity in the real (unrounded) graph
-        assert net.cut_capacity(cut.source_side) == pytest.approx(ref.flow_value, rel=1e-6, abs=1e-9), name
+        assert abs(net.cut_capacity(cut.source_side) - ref.flow_value) <= tol + 1e-15, name
 
 
 @settings(max_examples=250, deadline=None)
