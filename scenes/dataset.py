@@ -176,7 +176,9 @@ def load_dataset(root: str | Path) -> Dataset:
     root = Path(root)
     f = root / DATASET_FILE
     if not f.is_file():
-        raise DatasetError(f"dataset folder {root} has no {DATASET_FILE}")
+        hint = " (its generation has not finished: run the same `placematch generate` again to resume)" \
+            if root.is_dir() and any(root.iterdir()) else ""
+        raise DatasetError(f"dataset folder {root} has no {DATASET_FILE}{hint}")
     try:
         meta = json.loads(f.read_text())
     except ValueError as e:
@@ -230,6 +232,24 @@ class RunWriter:
 
     def set_poses(self, poses: np.ndarray) -> None:
         self._poses = np.asarray(poses, dtype=np.float64)
+
+    @property
+    def frames_dir(self) -> Path:
+        """The temporary frames folder, for frames written by other processes."""
+        assert self.tmp is not None, "RunWriter used outside its with-block"
+        return self.tmp / FRAMES_DIR
+
+    def adopt_frames(self, n: int) -> None:
+        """Count frames ``0..n-1`` written straight into :attr:`frames_dir` (e.g. by workers)."""
+        missing = [i for i in range(n) if not self.frame_path(i).is_file()]
+        if missing:
+            raise DatasetError(f"run {self.name}: {len(missing)} of {n} frames were not written, e.g. frame {missing[0]}")
+        self._count = n
+
+    def abort(self) -> None:
+        """Drop the temporary folder: nothing appears under the run's name."""
+        if self.tmp is not None:
+            shutil.rmtree(self.tmp, ignore_errors=True)
 
     def __exit__(self, exc_type, exc, tb) -> None:
         assert self.tmp is not None

@@ -1,0 +1,145 @@
+"""Look at a generated dataset: a contact sheet of the same places across all runs (the
+paper's Fig. 1 idea: one column per place, one row per experience) and a plot of every
+run's speed profile v(t) and position s(t).
+
+The frame shown for a run at a place is the run's frame nearest in s, exactly the
+ground-truth match, so a column is the same place seen under each condition.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .dataset import Dataset, DatasetError, load_dataset
+
+
+def _save(fig, path: Path, dpi: int) -> Path:
+    """Save a figure atomically: a temporary PNG beside ``path``, renamed into place."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=dpi)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def places(ds: Dataset, n: int) -> np.ndarray:
+    """``n`` arc lengths spread over the stretch every run covers."""
+    lo = max(float(r.s.min()) for r in ds.runs.values())
+    hi = min(float(r.s.max()) for r in ds.runs.values())
+    if hi <= lo:
+        raise DatasetError(f"dataset {ds.root}: its runs share no stretch of route")
+    margin = 0.04 * (hi - lo)
+    return np.linspace(lo + margin, hi - margin, n)
+
+
+def _label(name: str, run: Any, test: str) -> str:
+    cond = run.meta.get("condition", {})
+    what = cond.get("name", "") if isinstance(cond, dict) else str(cond)
+    lat = run.meta.get("camera", {}).get("lateral_offset")
+    side = "" if lat in (None, 0, 0.0) else f", {'left' if lat > 0 else 'right'} {abs(lat):.1f} m"
+    return f"{name}{' (test)' if name == test else ''}\n{what}{side}"
+
+
+def contact_sheet(ds: Dataset, out: Path, *, n_places: int = 6, thumb_width: float = 1.9) -> Path:
+    """Draw a grid: rows = runs (test last), columns = places; write a PNG atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if n_places < 1:
+        raise ValueError(f"n_places must be >= 1, got {n_places}")
+    order = ds.references + [ds.test]
+    s_places = places(ds, n_places)
+    first = ds.runs[order[0]]
+    import cv2
+
+    probe = cv2.imread(str(first.frame_paths()[0]))
+    h, w = probe.shape[:2]
+    thumb_h = thumb_width * h / w
+    fig, axes = plt.subplots(len(order), n_places, figsize=(thumb_width * n_places + 1.4, thumb_h * len(order) + 0.6),
+                             squeeze=False)
+    for r, name in enumerate(order):
+        run = ds.runs[name]
+        paths = run.frame_paths()
+        for c, s in enumerate(s_places):
+            j = int(np.argmin(np.abs(run.s - s)))
+            img = cv2.imread(str(paths[j]))[..., ::-1]
+            ax = axes[r, c]
+            ax.imshow(img)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            for spine in ax.spines.values():
+                spine.set_linewidth(2.5 if name == ds.test else 0.5)
+            ax.text(0.02, 0.04, f"#{j}", transform=ax.transAxes, fontsize=6, color="w",
+                    bbox={"facecolor": "k", "alpha": 0.4, "pad": 1, "lw": 0})
+            if r == 0:
+                ax.set_title(f"s = {s:.0f} m", fontsize=8)
+            if c == 0:
+                ax.set_ylabel(_label(name, run, ds.test), fontsize=7, rotation=0, ha="right", va="center")
+    fig.suptitle(f"{ds.meta.get('config', {}).get('name', ds.root.name)}: the same places in every run", fontsize=9)
+    fig.subplots_adjust(left=1.3 / (thumb_width * n_places + 1.4), right=0.99, top=1 - 0.45 / (thumb_h * len(order) + 0.6),
+                        bottom=0.01, wspace=0.04, hspace=0.06)
+    try:
+        return _save(fig, out, dpi=110)
+    finally:
+        plt.close(fig)
+
+
+def speed_plot(ds: Dataset, out: Path) -> Path:
+    """Speed v(t) (from the recorded s) and position s(t) of every run; stops shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_v, ax_s) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for name in ds.meta["runs"]:
+        run = ds.runs[name]
+        t, s = run.column("t"), run.s
+        v = np.diff(s) / np.maximum(np.diff(t), 1e-9)
+        kind = run.meta.get("speed", {}).get("conf", {}).get("kind", "?")
+        (line,) = ax_v.step(t[1:], v, where="pre", lw=1, label=f"{name} ({kind}, {len(run)} frames)")
+        ax_s.plot(t, s, lw=1, color=line.get_color())
+        still = np.flatnonzero(np.diff(s) == 0)
+        for j in still:
+            ax_s.axvspan(t[j], t[j + 1], color=line.get_color(), alpha=0.12, lw=0)
+    ax_v.set_ylabel("speed [m/s]")
+    ax_s.set_ylabel("arc length s [m]")
+    ax_s.set_xlabel("time t [s]")
+    ax_v.legend(fontsize=7)
+    sync = "synchronised" if ds.meta.get("synchronised") else "desynchronised"
+    ax_v.set_title(f"{ds.meta.get('config', {}).get('name', ds.root.name)}: speed profiles ({sync}; shaded: stopped)", fontsize=9)
+    fig.tight_layout()
+    try:
+        return _save(fig, out, dpi=100)
+    finally:
+        plt.close(fig)
+
+
+def default_speed_path(sheet: Path) -> Path:
+    """``sheet.png`` -> ``sheet_speed.png`` beside it."""
+    sheet = Path(sheet)
+    return sheet.with_name(f"{sheet.stem}_speed.png")
+
+
+def main(dataset_dir: Path, out: Path, *, speed_out: Path | None = None, n_places: int = 6) -> tuple[Path, Path]:
+    """Draw the contact sheet to ``out`` and the speed plot to ``speed_out``
+    (default: ``<out stem>_speed.png`` beside it). Returns both paths."""
+    ds = load_dataset(dataset_dir)
+    out = Path(out)
+    if out.suffix.lower() != ".png":
+        raise ValueError(f"output {out} must be a .png file")
+    if not out.parent.is_dir():
+        raise OSError(f"output folder {out.parent} does not exist")
+    speed_out = Path(speed_out) if speed_out is not None else default_speed_path(out)
+    return contact_sheet(ds, out, n_places=n_places), speed_plot(ds, speed_out)
