@@ -23,7 +23,7 @@ from .matches import Matches
 from .network import FORMULATIONS, build_network, check_eta, check_formulation
 from .sequences import ImageSequence, SequenceError, image_size, list_images, load_sequence
 from .solvers import SOLVERS, check_solver, resolve_solver, solve
-from .surface import read_surface
+from .surface import read_surface, surface_from_levels
 
 #: Named configurations (hloc style); ``align(..., **confs["exact"])`` etc.
 confs: dict[str, dict[str, Any]] = {
@@ -133,7 +133,7 @@ def align_costs(
         source_side, flow_value, cut_info = None, float("inf"), {}
         t_net = t_solve_build = t_solve = 0.0
         t1 = time.perf_counter()
-        surf = _flat_surface(c, lengths)
+        surf = surface_from_levels(c, np.zeros((N, m), dtype=np.int64), lengths)
     else:
         net = build_network(c, eta, formulation)
         t_net = time.perf_counter() - t0
@@ -174,31 +174,6 @@ def align_costs(
         formulation=formulation,
         solver=concrete,
         ref_lengths=lengths,
-    )
-
-
-def _flat_surface(c: np.ndarray, lengths: Sequence[int]):
-    from .surface import Surface
-
-    N, m, _ = c.shape
-    frame = np.broadcast_to(np.arange(m), (N, m))
-    inside = frame < np.asarray(lengths)[:, None]
-    local_cost = np.where(inside, c[..., 0], np.inf)
-    local_frame = np.where(inside, frame, -1)
-    order = np.argsort(local_cost.T, axis=1, kind="stable")
-    ranked_cost = np.take_along_axis(local_cost.T, order, axis=1)
-    ranked_frame = np.take_along_axis(local_frame.T, order, axis=1)
-    ranked_ref = np.where(np.isfinite(ranked_cost), order, -1)
-    return Surface(
-        shift=np.zeros((N, m), dtype=np.int64),
-        local_frame=local_frame,
-        local_cost=local_cost,
-        cuts_per_column=np.zeros((N, m), dtype=np.int64),
-        best_ref=ranked_ref[:, 0].copy(),
-        best_frame=ranked_frame[:, 0].copy(),
-        score=ranked_cost[:, 0],
-        ranked_ref=ranked_ref,
-        ranked_frame=ranked_frame,
     )
 
 

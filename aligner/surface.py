@@ -59,16 +59,24 @@ def read_surface(cost: np.ndarray, source_side: np.ndarray, ref_lengths: Sequenc
     lengths = np.full(N, m, dtype=np.int64) if ref_lengths is None else np.asarray(list(ref_lengths), dtype=np.int64)
     if lengths.shape != (N,) or (lengths < 1).any():
         raise ValueError(f"ref_lengths must be {N} positive lengths, got {list(lengths)}")
-    k_max = (K - 1) // 2
     cut = S[..., :-1] & ~S[..., 1:]
     candidate = np.zeros_like(S)
     candidate[..., :-1] |= cut
     candidate[..., 1:] |= cut
     level = np.argmin(np.where(candidate, cost, np.inf), axis=-1)
-    shift = level - k_max
+    return surface_from_levels(cost, level, lengths, cut.sum(axis=-1))
+
+
+def surface_from_levels(
+    cost: np.ndarray, level: np.ndarray, ref_lengths: Sequence[int], cuts_per_column: np.ndarray | None = None
+) -> Surface:
+    """The surface for a chosen level per column (``(N, m)`` ints in ``[0, K)``)."""
+    N, m, K = cost.shape
+    lengths = np.asarray(list(ref_lengths), dtype=np.int64)
+    shift = np.asarray(level, dtype=np.int64) - (K - 1) // 2
     frame = np.arange(m)[None, :] + shift
     inside = (frame >= 0) & (frame < lengths[:, None])
-    chosen = np.take_along_axis(cost, level[..., None], axis=-1)[..., 0]
+    chosen = np.take_along_axis(cost, (shift + (K - 1) // 2)[..., None], axis=-1)[..., 0]
     local_cost = np.where(inside, chosen, np.inf)
     local_frame = np.where(inside, frame, -1)
 
@@ -76,15 +84,14 @@ def read_surface(cost: np.ndarray, source_side: np.ndarray, ref_lengths: Sequenc
     ranked_cost = np.take_along_axis(local_cost.T, order, axis=1)
     ranked_frame = np.take_along_axis(local_frame.T, order, axis=1)
     ranked_ref = np.where(np.isfinite(ranked_cost), order, -1)
-    score = ranked_cost[:, 0]
     return Surface(
         shift=shift,
         local_frame=local_frame,
         local_cost=local_cost,
-        cuts_per_column=cut.sum(axis=-1),
+        cuts_per_column=np.zeros((N, m), dtype=np.int64) if cuts_per_column is None else cuts_per_column,
         best_ref=ranked_ref[:, 0].copy(),
         best_frame=ranked_frame[:, 0].copy(),
-        score=score,
+        score=ranked_cost[:, 0],
         ranked_ref=ranked_ref,
         ranked_frame=ranked_frame,
     )
