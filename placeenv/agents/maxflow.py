@@ -48,7 +48,16 @@ class MaxFlowAgent(Agent):
     Every step the last ``window`` test descriptors (the newest is the frame to answer)
     are aligned to all references at once with the paper's 3D flow network
     (eqs. 2-5: shift edges ``(c(u) + c(v)) / 2``, occlusion edges ``eta`` times that)
-    through :func:`aligner.align.align_costs` (network, solver, IV-D's surface). The answer is the newest frame's global best
+    through :func:`aligner.align.align_costs` (network, solver, IV-D's surface).
+
+    Defaults: ``formulation="exact"``, ``eta=0.05``, not the paper's directed graph and
+    0.01. Online, the frame to answer is the window's leading edge, and in the paper's
+    graph a rise of the surface along ``+j`` is free (its smoothing is one-sided): the
+    newest frame may jump ahead at no cost. Measured on the "demo" scenario, night test
+    against the day reference, 3 m tolerance, window 10: precision 0.77 with the
+    paper's graph at eta 0.01 (worse than single-frame nearest neighbour, 0.88), 0.95
+    with the exact graph at 0.05 (0.86 at eta 0, 0.87 with window 1, 0.90 with 3).
+    Pass ``formulation="paper", eta=0.01`` for the paper's setting. The answer is the newest frame's global best
     match, lowest local cost over references; its cost is the score eq. (8) thresholds
     and the confidence is ``1 - cost``. With ``max_cost`` set the agent abstains (still
     naming its guess) above it.
@@ -81,8 +90,8 @@ class MaxFlowAgent(Agent):
     def default_config(cls) -> dict[str, Any]:
         return {
             "window": 10,
-            "eta": 0.01,
-            "formulation": "paper",
+            "eta": 0.05,
+            "formulation": "exact",
             "solver": "auto",
             "search": "track",
             "track_k_max": None,

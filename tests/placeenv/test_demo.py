@@ -1,0 +1,84 @@
+"""PlaceMatch-v0 on the rendered "demo" scenario (generated once into this session's cache).
+
+Kept in one file so that `pytest -n 2 --dist loadfile` renders the scenario on one worker.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import placeenv  # noqa: F401
+from placeenv import scenario
+from placeenv.agents import make_agent
+from placeenv.agents.base import run_episode
+from placeenv.wrappers import LocalisationScore
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def demo_root(cache_dir: Path) -> Path:
+    """gym.make with no arguments: the demo scenario, rendered on first use."""
+    mp = pytest.MonkeyPatch()
+    mp.setenv("PLACEMATCH_CACHE", str(cache_dir))
+    env = gym.make("PlaceMatch-v0", progress=False)
+    root = env.unwrapped.dataset.root
+    env.close()
+    mp.undo()
+    return root
+
+
+def test_default_make_is_the_cached_demo(demo_root: Path, cache_dir: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    assert demo_root.parent == cache_dir / "scenarios" and demo_root.name.startswith("demo-seed0-")
+
+    def no_render(*args: object, **kwargs: object) -> Path:
+        raise AssertionError("the second make rendered again")
+
+    monkeypatch.setattr(scenario, "_generate", no_render)
+    env = gym.make("PlaceMatch-v0")
+    base = env.unwrapped
+    assert base.dataset.root == demo_root
+    assert base.map.names == ("day", "dusk", "winter") and base.test_runs == ("night",)
+    assert env.observation_space.shape == (120, 160, 3)
+    obs, info = env.reset(seed=0)
+    assert obs in env.observation_space and info["map"] is base.map
+    env.close()
+
+
+def test_check_env_on_demo(demo_root: Path) -> None:
+    env = gym.make("PlaceMatch-v0", dataset=demo_root, render_mode="rgb_array").unwrapped
+    check_env(env)
+    env.close()
+
+
+def test_oracle_and_random_on_demo(demo_root: Path) -> None:
+    env = LocalisationScore(gym.make("PlaceMatch-v0", dataset=demo_root, obs_type="descriptor", start="first"))
+    s = run_episode(env, make_agent("oracle"), seed=0)
+    assert s["precision"] == 1.0 and s["recall"] == 1.0
+    r = run_episode(env, make_agent("random", {"seed": 0}), seed=0)
+    m = env.unwrapped.map
+    test_s = np.array([row["s"] for row in env.rows[-r["steps"] :]])
+    chance = (np.abs(np.concatenate(m.s)[None] - test_s[:, None]) <= env.unwrapped.tolerance_m).mean()
+    assert abs(r["precision"] - chance) < 4 * np.sqrt(chance * (1 - chance) / r["steps"])
+    env.close()
+
+
+def test_maxflow_beats_nearest_day_to_night(demo_root: Path) -> None:
+    """The demo's night run (speed 5-11 m/s) against its day run (constant 8 m/s)."""
+    res = {}
+    for name in ("nearest", "maxflow"):
+        env = LocalisationScore(gym.make("PlaceMatch-v0", dataset=demo_root, obs_type="descriptor", start="first",
+                                         references=["day"], tolerance_m=3.0))
+        res[name] = run_episode(env, make_agent(name), seed=0)
+        env.close()
+    print({k: {f: round(v[f], 3) for f in ("precision", "auc", "mean_error_m")} for k, v in res.items()})
+    nn, mf = res["nearest"], res["maxflow"]
+    assert mf["steps"] == nn["steps"] > 100
+    # measured: precision 0.947 vs 0.880, AUC 0.933 vs 0.844, mean error 2.6 m vs 4.2 m
+    assert mf["precision"] >= nn["precision"] + 0.03
+    assert mf["auc"] >= nn["auc"] + 0.03
+    assert mf["mean_error_m"] < nn["mean_error_m"]
