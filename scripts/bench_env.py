@@ -6,7 +6,7 @@ then the agents (nearest neighbour, max-flow, SeqSLAM). Targets: >= 5,000 steps/
 descriptors and >= 1,000 with images for the random agent. The scenario is generated
 once into the cache if missing (that time is not measured); descriptors are cached too.
 
-    .venv/bin/python scripts/bench_env.py [--scenario demo | --dataset DIR] [--steps 5000]
+    .venv/bin/python scripts/bench_env.py [--scenario demo [--size 320x240] | --dataset DIR] [--steps 5000]
 """
 from __future__ import annotations
 
@@ -48,10 +48,11 @@ def main() -> None:
     src = p.add_mutually_exclusive_group()
     src.add_argument("--scenario", default="demo")
     src.add_argument("--dataset", type=Path, default=None)
+    p.add_argument("--size", default=None, help="frame size WxH of the scenario (default: the preset's)")
     p.add_argument("--steps", type=int, default=5000, help="steps per random-agent row (default 5000)")
     p.add_argument("--agent-steps", type=int, default=300, help="steps per agent row (default 300)")
     args = p.parse_args()
-    source: dict[str, Any] = {"dataset": args.dataset} if args.dataset else {"scenario": args.scenario}
+    source: dict[str, Any] = {"dataset": args.dataset} if args.dataset else {"scenario": args.scenario, "size": args.size}
 
     # make once outside the clock: generates the scenario and fills the descriptor cache
     t0 = time.perf_counter()

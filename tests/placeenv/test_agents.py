@@ -176,3 +176,20 @@ def test_maxflow_agent_config_and_modes(synthetic_moderate: Path) -> None:
     assert modes[:5] == ["global"] * 5 and "track" in modes[5:]
     assert info["localisation"]["answered"] == 0 and info["localisation"]["tp"] == 0
     assert info["localisation"]["auc"] > 0.5  # the guesses it abstained on were good
+
+
+def test_true_negatives_where_no_reference_frame_is_close(synthetic_dataset: Path) -> None:
+    # at a 0.3 m tolerance many night frames have no reference frame close enough:
+    # the oracle abstains there (TN) and is still perfect
+    env = scored(synthetic_dataset, obs_type="descriptor", tolerance_m=0.3, references=["dusk"])
+    s = run_episode(env, make_agent("oracle"), seed=0)
+    assert s["tn"] > 10 and s["fn"] == 0 and s["fp"] == 0
+    assert s["precision"] == 1.0 and s["recall"] == 1.0
+    assert s["tp"] + s["tn"] == s["steps"]
+    # a committed answer where no match exists is a false positive
+    env.reset(seed=0, options={"start": 0})
+    t = env.unwrapped
+    j = int(np.flatnonzero(~t._test["has_match"])[0])
+    env.reset(options={"start": j})
+    *_, info = env.step(match_action(0, int(t._test["truth_frame"][j, 0])))
+    assert info["decision"]["outcome"] == "FP" and not info["decision"]["has_match"]
