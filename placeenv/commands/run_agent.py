@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--dataset", type=Path, default=None, help="a dataset folder written by scenes")
     parser.add_argument("--scenario-seed", type=int, default=0, help="seed of the scenario (default 0)")
     parser.add_argument("--size", default=None, help="frame size WxH of a generated scenario (preset default)")
+    parser.add_argument("--references", nargs="+", default=None, metavar="RUN",
+                        help="reference runs (default: every run but the test)")
+    parser.add_argument("--test-run", default=None, metavar="RUN", help="the test run (default: the dataset's)")
     parser.add_argument("--episodes", type=int, default=1, help="episodes per agent (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="episode e is reset with seed SEED+e (default 0)")
     parser.add_argument("--start", choices=("first", "random"), default="first",
@@ -208,6 +211,8 @@ def run(args: argparse.Namespace) -> int:
         "start": args.start,
         "episode_length": args.episode_length,
         "tolerance_m": args.tolerance,
+        "references": args.references,
+        "test_run": args.test_run,
     }
     if args.dataset is not None:
         env_kwargs["dataset"] = args.dataset

@@ -193,3 +193,15 @@ def test_true_negatives_where_no_reference_frame_is_close(synthetic_dataset: Pat
     env.reset(options={"start": j})
     *_, info = env.step(match_action(0, int(t._test["truth_frame"][j, 0])))
     assert info["decision"]["outcome"] == "FP" and not info["decision"]["has_match"]
+
+
+def test_run_agent_cli_runs_and_references(synthetic_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    out = tmp_path / "out"
+    assert cli(["run-agent", "nearest", "--dataset", str(synthetic_dataset), "--test-run", "winter",
+                "--references", "day", "dusk", "--tolerance", "5", "--out", str(out)]) == 0
+    env = json.loads((out / "summary.json").read_text())["env"]
+    assert env["test_run"] == "winter" and env["references"] == ["day", "dusk"] and env["tolerance_m"] == 5.0
+    assert json.loads((out / "summary.json").read_text())["results"]["nearest"]["steps"] == 110
+    with pytest.raises(SystemExit):
+        cli(["run-agent", "nearest", "--dataset", str(synthetic_dataset), "--references", "evening"])
+    assert "references ['evening'] not in dataset" in capsys.readouterr().err
