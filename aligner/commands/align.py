@@ -7,6 +7,8 @@
   in every reference (``ref<i>_frame``, ``ref<i>_cost``; -1 / inf = no match);
 - ``surface.png``: the matching surface over the cost volume, one panel per reference;
 - ``alignment.json``: parameters, references, timings, flow value;
+- with ``--graph``, ``experience.graphml``: the connected experiences (one node per frame
+  of every run, temporal edges within runs, match edges with their cost);
 
 and prints a short summary. Every bad argument is reported (exit code 2) before any
 image is read.
@@ -27,7 +29,9 @@ import numpy as np
 
 from aligner.align import Alignment, AlignError, align, confs
 from aligner.costs import check_k_max
+from aligner.atomic import write_text_atomic
 from aligner.descriptors import available, get_extractor
+from aligner.experience_graph import build_experience_graph, write_graphml
 from aligner.network import FORMULATIONS, check_eta
 from aligner.plots.surface import plot_surface
 from aligner.sequences import list_images, parse_size
@@ -46,6 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--descriptor", default="hog", help=f"descriptor extractor (default hog)")
     parser.add_argument("--size", default=None, help="WxH frames are resized to (default: 320 wide, test's aspect)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    parser.add_argument("--graph", action="store_true",
+                        help="also write experience.graphml: every frame of every run, temporal and match edges")
 
 
 def display_name(folder: Path) -> str:
@@ -65,24 +71,6 @@ def check_out_dir(out: Path) -> None:
             pass
     except OSError as e:
         raise PermissionError(f"--out {out} is not a writable folder ({e.strerror or e})") from None
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _jsonable(x: Any) -> Any:
@@ -141,7 +129,9 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     )
     out.mkdir(parents=True, exist_ok=True)
     names = [display_name(r) for r in refs]
-    _write_atomic(out / "matches.csv", matches_csv(result, names).encode())
+    outputs = list(OUTPUTS) + (["experience.graphml"] if conf.get("graph") else [])
+    result.info["outputs"] = outputs
+    write_text_atomic(out / "matches.csv", matches_csv(result, names))
     plot_surface(result, out / "surface.png", names, title=f"{display_name(test)} against {', '.join(names)}")
     record = {
         "test": str(test),
@@ -160,10 +150,16 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         "flow_value": result.flow_value,
         "double_cut_columns": result.double_cut_columns,
         "seconds": result.info["seconds"],
-        "outputs": list(OUTPUTS),
+        "outputs": outputs,
         "versions": _versions(),
     }
-    _write_atomic(out / "alignment.json", (json.dumps(_jsonable(record), indent=2) + "\n").encode())
+    write_text_atomic(out / "alignment.json", json.dumps(_jsonable(record), indent=2) + "\n")
+    if conf.get("graph"):
+        test_name = display_name(test)
+        if test_name in names:  # node ids are "<run>/<frame>": keep the runs apart
+            test_name += " (test)"
+        graph = build_experience_graph(result, test_name, names, result.ref_lengths)
+        write_graphml(graph, out / "experience.graphml")
     return result
 
 
@@ -194,7 +190,7 @@ def summary(result: Alignment, names: Sequence[str], out: Path) -> str:
         f"columns cut twice: {result.double_cut_columns}",
         "global best from: " + ", ".join(f"{n} {c}" for n, c in zip(names, counts))
         + (f"; median score {np.median(result.score[finite]):.4f}" if finite.any() else "; no match"),
-        "wrote " + ", ".join(str(out / f) for f in OUTPUTS),
+        "wrote " + ", ".join(str(out / f) for f in result.info.get("outputs", OUTPUTS)),
     ]
     return "\n".join(lines)
 
@@ -216,6 +212,7 @@ def run(args: argparse.Namespace) -> int:
     if getattr(get_extractor(args.descriptor), "binary", False):
         raise AlignError(f"--descriptor {args.descriptor!r} is binary (Hamming); the max-flow cost is cosine")
     conf["size"] = parse_size(args.size) if args.size is not None else None
+    conf["graph"] = args.graph
     resolve_solver(args.solver, len(args.ref))
     for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
         try:

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import cv2
+import networkx as nx
 import numpy as np
 import pytest
 
@@ -240,6 +241,22 @@ def test_cli_writes_its_files(small_run, tmp_path, capsys):
     png = (out / "surface.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
     assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
+    assert not (out / "experience.graphml").exists()  # only with --graph
+
+
+def test_cli_writes_the_experience_graph(small_run, tmp_path):
+    test, r1, r2 = small_run
+    out = tmp_path / "out"
+    args = ["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--size", "64x48"]
+    assert cli_main([*args, "--out", str(out), "--graph"]) == 0
+    g = nx.read_graphml(out / "experience.graphml")
+    assert g.number_of_nodes() == 30 + 30 + 25
+    rows = list(csv.DictReader((out / "matches.csv").open()))
+    for r in rows[5:8]:  # the graph's best edge is the CSV's global best match
+        ref = ["run_a", "night"][int(r["best_ref"])]
+        edge = g.edges[f"test/{r['test_frame']}", f"{ref}/{r['best_frame']}"]
+        assert edge["kind"] == "match" and edge["best"] and edge["cost"] == pytest.approx(float(r["cost"]))
+    assert "experience.graphml" in json.loads((out / "alignment.json").read_text())["outputs"]
 
 
 @pytest.mark.parametrize(
