@@ -132,7 +132,9 @@ def main(
             {"env": {k: str(v) if isinstance(v, Path) else v for k, v in kwargs.items()}, "episodes": episodes,
              "seed": seed, "agents": {n: made[n].config for n in made}, "results": _json_safe(results)},
         )
-        plot_pr_curves(results, out / "pr_curves.png")
+        where = Path(kwargs["dataset"]).name if kwargs.get("dataset") else kwargs.get("scenario", "demo")
+        tol = kwargs.get("tolerance_m", 10.0)
+        plot_pr_curves(results, out / "pr_curves.png", title=f"PlaceMatch-v0: {where}, tolerance {tol:g} m")
     return results
 
 
@@ -162,7 +164,7 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def plot_pr_curves(results: dict[str, dict[str, Any]], path: Path) -> Path:
+def plot_pr_curves(results: dict[str, dict[str, Any]], path: Path, title: str = "PlaceMatch-v0") -> Path:
     """PR curves of the agents that gave confidences, one PNG (written atomically)."""
     import os
     import tempfile
@@ -179,7 +181,7 @@ def plot_pr_curves(results: dict[str, dict[str, Any]], path: Path) -> Path:
             ax.plot(pr["recall"], pr["precision"], label=f"{name} (AUC {r['auc']:.2f})", drawstyle="steps-post")
         elif not math.isnan(r.get("precision", math.nan)):
             ax.plot([r["recall"]], [r["precision"]], "o", label=f"{name} (no confidence)")
-    ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1.01), ylim=(0, 1.02), title="PlaceMatch-v0")
+    ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1.01), ylim=(0, 1.02), title=title)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
