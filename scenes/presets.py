@@ -86,7 +86,7 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
             "buildings": {"density": 0.12, "floors": [1, 2], "palette": "nordic", "gable_prob": 0.9,
                           "setback": [6.0, 45.0], "length": [7.0, 16.0], "depth": [6.0, 10.0],
                           "open": [30.0, 140.0], "gap": [4.0, 30.0]},
-            "trees": {"density": 0.24, "lateral": [3.0, 60.0], "conifer_prob": 0.45, "clustering": 0.85,
+            "trees": {"density": 0.24, "lateral": [3.0, 60.0], "conifer_prob": 0.3, "clustering": 0.85,
                       "height": [5.0, 16.0]},
             "hedges": {"density": 0.004},
             "lamps": {"spacing": 0.0, "side": "none"},

@@ -81,7 +81,7 @@ WORLD_DEFAULTS: dict[str, Any] = {
 
 #: snow cover of upward faces per part (1: full, as snow settles; road: slush)
 SNOW_COVER: dict[str, float] = {
-    "roof": 1.0, "hill": 0.9, "hedge": 0.7, "conifer": 0.45, "verge": 1.0, "sidewalk": 0.85,
+    "roof": 1.0, "hill": 0.9, "hedge": 0.7, "conifer": 0.6, "verge": 1.0, "sidewalk": 0.85,
     "road": 0.35, "marking": 0.3, "ballast": 0.8, "wall": 0.8, "fence": 0.8, "car": 0.9,
     "far_building": 0.6, "sign": 0.5, "pole": 0.5, "lamp_post": 0.5, "trunk": 0.6, "branch": 0.6,
 }
@@ -676,7 +676,7 @@ class World:
         if pc["kind"] == "catenary":
             col.add("pole", s, _place(tm["box"], np.column_stack([np.full(n, 0.3), np.full(n, 0.3), h]), yaw, base), [0.55, 0.56, 0.58])
             nrm = np.column_stack([-np.sin(yaw), np.cos(yaw), np.zeros(n)])
-            arm = base + nrm * (-side * (lat * 0.5))[:, None] + np.column_stack([np.zeros((n, 2)), h - 0.6])
+            arm = base + nrm * (-side * lat * 0.5) + np.column_stack([np.zeros((n, 2)), h - 0.6])
             col.add("pole", s, _place(tm["box"], np.column_stack([np.full(n, 0.12), np.full(n, lat + 0.4), np.full(n, 0.15)]), yaw, arm), [0.55, 0.56, 0.58])
         else:
             col.add("pole", s, _place(tm["cylinder"], np.column_stack([np.full(n, 0.13), np.full(n, 0.13), h]), yaw, base), [0.45, 0.35, 0.25])
@@ -906,7 +906,9 @@ def paint(parts: dict[str, Part], cond: dict[str, Any]) -> dict[str, tuple[np.nd
                 color = color * 0.7
         if snow > 0 and name in SNOW_COVER:
             nz = face_normals(tris)[:, 2]
-            w = (snow * SNOW_COVER[name] * np.clip((np.abs(nz) - 0.55) / 0.3, 0, 1))[:, None]
+            # snow settles on faces turned up; needles hold it even on steep cone faces
+            lo = 0.25 if name == "conifer" else 0.55
+            w = (snow * SNOW_COVER[name] * np.clip((np.abs(nz) - lo) / 0.3, 0, 1))[:, None]
             if name in ("wall", "far_building"):
                 w = w * (nz[:, None] > 0)
             color = color * (1 - w) + SNOW_COLOR[None] * w
