@@ -348,6 +348,14 @@ class Setup:
         return replace(self, test_desc=test_desc, ref_descs=tuple(ref_descs), feature=dict(feature))
 
 
+def condition_name(run: Run) -> str:
+    """The name of a run's condition (``run.json`` stores the resolved condition dict)."""
+    c = run.meta.get("condition")
+    if isinstance(c, Mapping):
+        return str(c.get("name") or c.get("preset") or c.get("time") or "?")
+    return str(c)
+
+
 def make_setup(
     dataset: Dataset,
     *,
@@ -388,7 +396,7 @@ def make_setup(
         root=dataset.root,
         test=test,
         references=tuple(refs),
-        conditions={n: dataset[n].meta.get("condition") for n in names},
+        conditions={n: condition_name(dataset[n]) for n in names},
         feature=spec,
         test_desc=descs[0],
         ref_descs=tuple(descs[1:]),
@@ -499,11 +507,15 @@ def true_drift(gt: GroundTruth) -> int:
 
 
 def covering_k_max(gt: GroundTruth) -> int:
-    """The smallest ``k_max`` whose window holds a correct frame for every query that has one."""
+    """The smallest ``k_max`` whose window holds a correct frame in *every* reference, for every query.
+
+    Per reference ``i`` and test frame ``j`` with a correct frame in ``i``, the nearest correct
+    frame is ``required_shift[i, j]`` away; the window must cover the largest of these. (A
+    smaller window may still hold a correct frame in *some* reference -- see
+    :func:`window_coverage` -- but the aligner picks the cheapest reference, not the right one.)
+    """
     req = required_shift(gt)
-    best = np.where(req >= 0, req, np.iinfo(np.int64).max).min(axis=0)
-    has = (req >= 0).any(axis=0)
-    return int(best[has].max()) if has.any() else 0
+    return int(req.max()) if (req >= 0).any() else 0
 
 
 def window_coverage(gt: GroundTruth, k_max: int) -> float:
@@ -957,7 +969,8 @@ def experiment_cli(
 
 __all__ = [
     "ExperimentError", "Setup", "check_scenario", "scenario_generator_config", "scenario_dataset",
-    "feature_spec", "is_float_feature", "run_features", "make_setup", "required_shift", "true_drift",
+    "feature_spec", "is_float_feature", "run_features", "condition_name", "make_setup", "SETUP_KEYS", "split_entry",
+    "check_entries", "prepare_setups", "describe_setup", "required_shift", "true_drift",
     "covering_k_max", "window_coverage", "noisy_costs", "setup_costs", "run_maxflow", "run_baseline",
     "BASELINE_FEATURES", "cut_labels", "exact_energy", "paper_precision_at_full_recall", "paper_pr_curve",
     "paper_auc", "scaled_thresholds", "synthetic_runs",
