@@ -78,6 +78,50 @@ class ExperimentError(ValueError):
 
 # --------------------------------------------------------------------------- scenarios
 
+#: The scenarios the experiments run on, by scale. "quick" ones are the presets shrunk to
+#: test size (96x72, a few hundred metres: seconds to render); "report" ones are the presets
+#: at full length at 128x96 (HOG then has the paper's ~32 cells across). Tolerances follow
+#: the paper's, in frames: Nordland +-1 image (2.5 m per frame -> 3 m), Gardens Point +-3
+#: images and St Lucia's 15 m at ~5 m per frame (~3 frames -> 6 m at our ~2 m per frame).
+SCENARIOS: dict[str, dict[str, dict[str, Any]]] = {
+    "quick": {
+        # IIIT-H-like stop-and-go, 200 m, references noon (near the test's condition) and winter (far)
+        "iiith-like": {
+            "preset": "iiith-like", "seed": 0, "size": [96, 72], "tolerance_m": 6.0,
+            "overrides": {"route": {"length": 200.0}, "speed": {"stops_per_km": 6.0},
+                          "runs": {"morning": None, "dusk": None,
+                                   "winter": {"condition": {"preset": "winter", "dynamic_seed": 5},
+                                              "camera": {"jitter_seed": 5}}}},
+        },
+        # the same street with all four times of day and a night run: four references
+        "iiith-like-4refs": {
+            "preset": "iiith-like", "seed": 0, "size": [96, 72], "tolerance_m": 6.0,
+            "overrides": {"route": {"length": 200.0}, "speed": {"stops_per_km": 6.0},
+                          "runs": {"night": {"condition": {"preset": "night", "dynamic_seed": 5},
+                                             "camera": {"jitter_seed": 5}}}},
+        },
+        "nordland-like": {"preset": "nordland-like", "seed": 0, "size": [96, 72], "tolerance_m": 3.0,
+                          "overrides": {"route": {"length": 300.0}}},
+    },
+    "report": {
+        "nordland-like": {"preset": "nordland-like", "seed": 0, "size": [128, 96], "tolerance_m": 3.0},
+        "iiith-like": {"preset": "iiith-like", "seed": 0, "size": [128, 96], "tolerance_m": 6.0},
+        # St Lucia-like with a sixth run (mid-morning), so the test has five references as in Fig. 7b
+        "stlucia-like": {
+            "preset": "stlucia-like", "seed": 0, "size": [128, 96], "tolerance_m": 6.0,
+            "references": ["0845", "1000", "1100", "1210", "1410"],
+            "overrides": {"runs": {"1100": {"condition": {"preset": "day", "sun_elevation_deg": 50.0,
+                                                          "sun_azimuth_deg": 140.0, "dynamic_seed": 6},
+                                            "camera": {"jitter_seed": 6}}}},
+        },
+    },
+}
+
+
+def scenarios(scale: str, *names: str) -> dict[str, dict[str, Any]]:
+    """Deep copies of named entries of :data:`SCENARIOS` (for the scripts' configurations)."""
+    return {n: copy.deepcopy(SCENARIOS[scale][n]) for n in names}
+
 
 def _digest(data: Any, n: int = 12) -> str:
     blob = json.dumps(data, sort_keys=True, default=str).encode()
@@ -609,6 +653,51 @@ def run_maxflow(
     return align_costs(c, eta=eta, formulation=formulation, solver=solver, ref_lengths=setup.ref_lengths)
 
 
+def run_maxflow_independent(
+    setup: Setup,
+    *,
+    k_max: int,
+    eta: float = 0.01,
+    formulation: str = "paper",
+    solver: str = "auto",
+    noise: float = 0.0,
+    noise_seed: int = 0,
+    cost: np.ndarray | None = None,
+) -> Matches:
+    """The aligner without the edges *between* references: one network per reference.
+
+    Each reference's surface is cut on its own (occlusion edges along j only), then the
+    global best match is read exactly as in the joint network (lowest local cost). The
+    difference to :func:`run_maxflow` is what the inter-reference edges (i, j, k) ->
+    (i+1, j, k) -- which tie the *same* shift k across references -- do.
+    """
+    from aligner.surface import read_surface
+
+    c = setup_costs(setup, k_max) if cost is None else cost
+    c = noisy_costs(c, float(noise), int(noise_seed))
+    if c.shape[2] == 1:
+        return run_maxflow(setup, k_max=k_max, eta=eta, formulation=formulation, solver=solver, cost=c)
+    sides = [align_costs(c[i : i + 1], eta=eta, formulation=formulation, solver=solver,
+                         ref_lengths=[setup.ref_lengths[i]]).source_side for i in range(len(c))]
+    surf = read_surface(c, np.concatenate(sides), setup.ref_lengths)
+    return Matches("maxflow-independent", surf.best_ref, surf.best_frame, surf.score, surf.local_frame,
+                   surf.local_cost, surf.ranked_ref, surf.ranked_frame,
+                   {"k_max": int(k_max), "eta": eta, "formulation": formulation, "independent": True})
+
+
+def local_oracle(matches: Matches, gt: GroundTruth) -> float:
+    """Share of the queries with a true match whose local match is correct in *some* reference.
+
+    The paper's P@100R the aligner would reach if its global pick (lowest cost over
+    references) always chose a right reference: the gap to the real one is the pick's loss.
+    """
+    ok = np.zeros(gt.num_queries, dtype=bool)
+    for i in range(gt.num_references):
+        ok |= gt.subset([i]).is_correct(np.zeros(gt.num_queries, dtype=np.int64), matches.local_frame[i])
+    pos = gt.has_true_match()
+    return float(ok[pos].mean()) if pos.any() else 0.0
+
+
 #: the baselines' features (what their papers use)
 BASELINE_FEATURES = {
     "seqslam": "seqslam",
@@ -742,6 +831,8 @@ def evaluate(matches: Matches, gt: GroundTruth, *, error_thresholds_m: Sequence[
         "r1": s["recall@1"],
         "r5": s["recall@5"],
     }
+    if gt.num_references > 1:
+        row["local_oracle"] = local_oracle(matches, gt)
     if gt.is_metric:
         e = localisation_errors(matches, gt, tuple(error_thresholds_m))
         row["mean_err_m"] = e["mean_error_m"]
@@ -830,8 +921,12 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | N
     """Rows as a Markdown table (numbers right-aligned)."""
     columns = list(columns or _columns(rows))
     headers = dict(headers or {})
-    numeric = {c: all(isinstance(r.get(c), (int, float, np.integer, np.floating)) and not isinstance(r.get(c), bool)
-                      for r in rows) for c in columns}
+    def is_num(v: Any) -> bool:
+        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+    # a column is numeric when every value it has is a number (missing cells do not count)
+    numeric = {c: any(is_num(r.get(c)) for r in rows) and all(is_num(r.get(c)) or r.get(c) is None for r in rows)
+               for c in columns}
     lines = ["| " + " | ".join(headers.get(c, c) for c in columns) + " |",
              "|" + "|".join("---:" if numeric[c] else "---" for c in columns) + "|"]
     for r in rows:
@@ -968,10 +1063,11 @@ def experiment_cli(
 
 
 __all__ = [
-    "ExperimentError", "Setup", "check_scenario", "scenario_generator_config", "scenario_dataset",
+    "SCENARIOS", "scenarios", "ExperimentError", "Setup", "check_scenario", "scenario_generator_config", "scenario_dataset",
     "feature_spec", "is_float_feature", "run_features", "condition_name", "make_setup", "SETUP_KEYS", "split_entry",
     "check_entries", "prepare_setups", "describe_setup", "required_shift", "true_drift",
-    "covering_k_max", "window_coverage", "noisy_costs", "setup_costs", "run_maxflow", "run_baseline",
+    "covering_k_max", "window_coverage", "noisy_costs", "setup_costs", "run_maxflow", "run_maxflow_independent",
+    "local_oracle", "run_baseline",
     "BASELINE_FEATURES", "cut_labels", "exact_energy", "paper_precision_at_full_recall", "paper_pr_curve",
     "paper_auc", "scaled_thresholds", "synthetic_runs",
     "evaluate", "run_parallel", "shared", "resolve_workers", "rows_to_csv", "markdown_table",

@@ -53,6 +53,7 @@ from placeenv.experiments import (  # noqa: E402
     run_parallel,
     save_figure,
     scaled_thresholds,
+    scenarios,
     shared,
     write_results,
     write_text_atomic,
@@ -73,9 +74,9 @@ FEATURES: list[str | dict[str, Any]] = [
 
 confs: dict[str, dict[str, Any]] = {
     "quick": {
-        "scenarios": {"desync": {"preset": "iiith-like", "seed": 0, "size": [128, 96], "overrides": {}}},
+        "scenarios": scenarios("quick", "iiith-like"),
         "features": ["hog", "seqslam+centre", "able+bits"],
-        "tolerance_m": 10.0,
+        "tolerance_m": 6.0,  # default; every scenario sets its own
         "k_max": "covering",
         "eta": 0.01,
         "formulation": "paper",
@@ -83,12 +84,9 @@ confs: dict[str, dict[str, Any]] = {
         "timing_frames": 16,
     },
     "report": {
-        "scenarios": {
-            "iiith-like": {"preset": "iiith-like", "seed": 0, "size": [160, 120], "overrides": {}},
-            "nordland-like": {"preset": "nordland-like", "seed": 0, "size": [160, 120], "overrides": {}},
-        },
+        "scenarios": scenarios("report", "iiith-like", "nordland-like"),
         "features": "all",
-        "tolerance_m": 10.0,
+        "tolerance_m": 6.0,  # default; every scenario sets its own
         "k_max": "covering",
         "eta": 0.01,
         "formulation": "paper",

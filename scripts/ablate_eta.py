@@ -19,7 +19,8 @@ Besides the metrics every row has:
   over the exact labelling's (>= 0 by construction: the exact cut is the optimum);
 - ``labels_differ``: the share of columns whose label differs from the exact labelling's.
 
-Writes ``eta.csv/.json/.md`` and ``eta.png``.
+Noisy settings are drawn ``noise_seeds`` times; ``eta.csv`` has every draw, ``eta.md`` and
+the figure their means. Writes ``eta.csv/.json/.md`` and ``eta.png``.
 
     .venv/bin/python scripts/ablate_eta.py --conf quick --out /tmp/eta
 """
@@ -50,6 +51,7 @@ from placeenv.experiments import (  # noqa: E402
     run_parallel,
     save_figure,
     scaled_thresholds,
+    scenarios,
     setup_costs,
     shared,
     write_results,
@@ -60,27 +62,24 @@ ETAS = [0.0, 0.001, 0.01, 0.1, 1.0, 10.0]
 
 confs: dict[str, dict[str, Any]] = {
     "quick": {
-        "scenarios": {"desync": {"preset": "iiith-like", "seed": 0, "size": [128, 96], "overrides": {}}},
+        "scenarios": scenarios("quick", "iiith-like"),
         "feature": "hog",
-        "tolerance_m": 10.0,
+        "tolerance_m": 6.0,  # default; every scenario sets its own
         "k_max": "covering",
         "eta": ETAS,
         "formulations": ["paper", "exact"],
         "noise": [0.0, 1.0],
-        "noise_seed": 0,
+        "noise_seeds": [0, 1, 2],
     },
     "report": {
-        "scenarios": {
-            "iiith-like": {"preset": "iiith-like", "seed": 0, "size": [160, 120], "overrides": {}},
-            "nordland-like": {"preset": "nordland-like", "seed": 0, "size": [160, 120], "overrides": {}},
-        },
+        "scenarios": scenarios("report", "iiith-like", "nordland-like"),
         "feature": "hog",
-        "tolerance_m": 10.0,
+        "tolerance_m": 6.0,  # default; every scenario sets its own
         "k_max": "covering",
         "eta": ETAS,
         "formulations": ["paper", "exact"],
         "noise": [0.0, 0.5, 1.0],
-        "noise_seed": 0,
+        "noise_seeds": [0, 1, 2],
     },
 }
 
@@ -89,7 +88,7 @@ COVER_MARGIN = 2
 
 
 def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
-    need = {"scenarios", "feature", "tolerance_m", "k_max", "eta", "formulations", "noise", "noise_seed"}
+    need = {"scenarios", "feature", "tolerance_m", "k_max", "eta", "formulations", "noise", "noise_seeds"}
     missing = need - set(conf)
     if missing:
         raise ExperimentError(f"eta conf: missing key(s) {sorted(missing)}")
@@ -103,6 +102,9 @@ def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
         raise ExperimentError(f"eta conf: formulations must include 'exact' (the energy reference), got {conf['formulations']!r}")
     if any(not isinstance(s, (int, float)) or s < 0 for s in conf["noise"]):
         raise ExperimentError(f"eta conf: noise levels must be numbers >= 0, got {conf['noise']!r}")
+    seeds = conf["noise_seeds"]
+    if not seeds or any(isinstance(v, bool) or not isinstance(v, int) for v in seeds):
+        raise ExperimentError(f"eta conf: noise_seeds must be a non-empty list of integers, got {seeds!r}")
     check_entries(conf["scenarios"], conf["tolerance_m"])
     return conf
 
@@ -116,14 +118,14 @@ def cost_std(cost: np.ndarray) -> float:
     return float(inside.std()) if inside.size else 0.0
 
 
-def setting(task: tuple[str, float, float, dict[str, Any]]) -> list[dict[str, Any]]:
-    """One scenario x noise x eta: every formulation on the same (noisy) cost volume."""
-    name, noise, eta, conf = task
+def setting(task: tuple[str, float, int, float, dict[str, Any]]) -> list[dict[str, Any]]:
+    """One scenario x noise draw x eta: every formulation on the same (noisy) cost volume."""
+    name, noise, seed, eta, conf = task
     setup = shared()["setups"][name]
     k = shared()["k_max"][name]
     cost = shared()["costs"][name]
     sigma = noise * shared()["cost_std"][name]
-    runs = {f: run_maxflow(setup, k_max=k, eta=eta, formulation=f, noise=sigma, noise_seed=conf["noise_seed"], cost=cost)
+    runs = {f: run_maxflow(setup, k_max=k, eta=eta, formulation=f, noise=sigma, noise_seed=seed, cost=cost)
             for f in conf["formulations"]}
     labels = {f: cut_labels(a.source_side) for f, a in runs.items()}
     noisy = runs["exact"].cost  # the volume the cuts were made on (noise included)
@@ -131,14 +133,33 @@ def setting(task: tuple[str, float, float, dict[str, Any]]) -> list[dict[str, An
     rows = []
     for f, a in runs.items():
         rows.append({
-            "scenario": name, "noise": noise, "sigma": sigma, "formulation": f, "eta": eta, "k_max": k,
+            "scenario": name, "noise": noise, "noise_seed": seed, "sigma": sigma, "formulation": f, "eta": eta,
+            "k_max": k,
             **evaluate(a, setup.gt, error_thresholds_m=shared()["thresholds"][name]),
             "double_cut_columns": a.double_cut_columns,
             "exact_energy": energies[f],
             "energy_gap": energies[f] - energies["exact"],
+            "energy_gap_rel": (energies[f] - energies["exact"]) / energies["exact"] if energies["exact"] > 0 else 0.0,
             "labels_differ": float((labels[f] != labels["exact"]).mean()),
         })
     return rows
+
+
+MEANS = ("auc", "p100r_paper", "r1", "mean_err_m", "energy_gap", "energy_gap_rel", "labels_differ",
+         "double_cut_columns")
+
+
+def mean_over_seeds(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Rows averaged over noise draws: one per (scenario, noise, formulation, eta), sorted by eta."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        groups.setdefault((r["scenario"], r["noise"], r["formulation"], r["eta"]), []).append(r)
+    out = []
+    for (name, noise, f, eta), rs in groups.items():
+        row = {"scenario": name, "noise": noise, "formulation": f, "eta": eta, "k_max": rs[0]["k_max"], "draws": len(rs)}
+        row.update({k: float(np.mean([r[k] for r in rs])) for k in MEANS})
+        out.append(row)
+    return sorted(out, key=lambda r: (r["scenario"], r["noise"], r["formulation"], r["eta"]))
 
 
 def plot(rows: list[dict[str, Any]], conf: dict[str, Any], path: Path) -> Path:
@@ -154,8 +175,8 @@ def plot(rows: list[dict[str, Any]], conf: dict[str, Any], path: Path) -> Path:
         for b, noise in enumerate(noises):
             ax = axes[a][b]
             for f, ls in (("paper", "-"), ("exact", "--")):
-                sel = sorted((r for r in rows if r["scenario"] == name and r["noise"] == noise and r["formulation"] == f),
-                             key=lambda r: r["eta"])
+                sel = mean_over_seeds([r for r in rows if r["scenario"] == name and r["noise"] == noise
+                                       and r["formulation"] == f])
                 if not sel:
                     continue
                 es = [r["eta"] for r in sel]
@@ -172,8 +193,8 @@ def plot(rows: list[dict[str, Any]], conf: dict[str, Any], path: Path) -> Path:
     return save_figure(fig, path, dpi=72)
 
 
-COLUMNS = ("scenario", "noise", "formulation", "eta", "k_max", "auc", "p100r_paper", "r100p", "r1", "mean_err_m",
-           "double_cut_columns", "energy_gap", "labels_differ")
+COLUMNS = ("scenario", "noise", "formulation", "eta", "k_max", "draws", "auc", "p100r_paper", "r1", "mean_err_m",
+           "double_cut_columns", "energy_gap_rel", "labels_differ")
 
 
 def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
@@ -185,14 +206,18 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     costs = {n: setup_costs(s, ks[n]) for n, s in setups.items()}
     data = {"setups": setups, "k_max": ks, "costs": costs, "cost_std": {n: cost_std(c) for n, c in costs.items()},
             "thresholds": {n: scaled_thresholds(s) for n, s in setups.items()}}
-    tasks = [(n, float(z), float(e), conf) for n in setups for z in conf["noise"] for e in conf["eta"]]
+    # clean costs need one draw only
+    tasks = [(n, float(z), int(seed), float(e), conf) for n in setups for z in conf["noise"]
+             for seed in (conf["noise_seeds"] if z > 0 else conf["noise_seeds"][:1]) for e in conf["eta"]]
     rows = [r for rs in run_parallel(setting, tasks, workers=workers, shared_data=data, desc="eta", progress=progress)
             for r in rs]
     out_dir = Path(out_dir)
-    write_results(out_dir, "eta", rows, conf, {"scenarios": {n: describe_setup(s) for n, s in setups.items()},
+    write_results(out_dir, "eta", rows, conf, {"means": mean_over_seeds(rows),
+                                               "scenarios": {n: describe_setup(s) for n, s in setups.items()},
                                                "k_max": ks, "cost_std": data["cost_std"]})
-    md = markdown_table(rows, COLUMNS)
-    write_text_atomic(out_dir / "eta.md", md)
+    means = mean_over_seeds(rows)
+    md = markdown_table(means, COLUMNS)
+    write_text_atomic(out_dir / "eta.md", "Means over the noise draws (every draw in eta.csv):\n\n" + md)
     plot(rows, conf, out_dir / "eta.png")
     print(md)
     return rows

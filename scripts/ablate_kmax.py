@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 from placeenv.experiments import (  # noqa: E402
     ExperimentError,
     check_entries,
+    covering_k_max,
     describe_setup,
     evaluate,
     experiment_cli,
@@ -43,6 +44,7 @@ from placeenv.experiments import (  # noqa: E402
     run_parallel,
     save_figure,
     scaled_thresholds,
+    scenarios,
     shared,
     window_coverage,
     write_results,
@@ -50,40 +52,39 @@ from placeenv.experiments import (  # noqa: E402
 )
 
 confs: dict[str, dict[str, Any]] = {
-    # test / CI scale: 128x96 frames, ~150 frames per run, a few k_max (well under a minute)
+    # test / CI scale (placeenv.experiments.SCENARIOS["quick"]: 96x72, 200-300 m; seconds)
     "quick": {
-        "scenarios": {
-            "sync": {"preset": "nordland-like", "seed": 0, "size": [128, 96], "overrides": {}},
-            "desync": {"preset": "iiith-like", "seed": 0, "size": [128, 96], "overrides": {}},
-        },
+        "scenarios": scenarios("quick", "nordland-like", "iiith-like"),
         "feature": "hog",
-        "tolerance_m": 10.0,
-        "k_max": [1, 2, 5, 10, 20, 40],
+        "tolerance_m": 6.0,  # default; every scenario sets its own
+        "k_max": [1, 2, 5, 10, 20, 40, 80],
+        "add_covering": True,  # also run each scenario's covering k_max + 2
         "eta": 0.01,
         "formulation": "paper",
         "baselines": ["nearest"],
         "pr_k_max": [2, 10, 40],
     },
-    # the report scale (docs/RESULTS.md): 160x120 frames, the presets' full length
+    # the report (SCENARIOS["report"]: the presets at full length, 128x96)
     "report": {
-        "scenarios": {
-            "nordland-like": {"preset": "nordland-like", "seed": 0, "size": [160, 120], "overrides": {}},
-            "iiith-like": {"preset": "iiith-like", "seed": 0, "size": [160, 120], "overrides": {}},
-            "stlucia-like": {"preset": "stlucia-like", "seed": 0, "size": [160, 120], "overrides": {}},
-        },
+        "scenarios": scenarios("report", "nordland-like", "iiith-like", "stlucia-like"),
         "feature": "hog",
-        "tolerance_m": 10.0,
-        "k_max": [1, 2, 3, 5, 10, 20, 40, 70, 100],
+        "tolerance_m": 6.0,
+        "k_max": [1, 2, 3, 5, 10, 20, 40, 70, 100, 150],
+        "add_covering": True,
         "eta": 0.01,
         "formulation": "paper",
         "baselines": ["nearest"],
-        "pr_k_max": [3, 10, 40, 100],
+        "pr_k_max": [2, 10, 40, 100],
     },
 }
 
+#: frames added to the covering k_max, so the window is not tight at its edge
+COVER_MARGIN = 2
+
 
 def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
-    need = {"scenarios", "feature", "tolerance_m", "k_max", "eta", "formulation", "baselines", "pr_k_max"}
+    need = {"scenarios", "feature", "tolerance_m", "k_max", "add_covering", "eta", "formulation", "baselines",
+            "pr_k_max"}
     missing = need - set(conf)
     if missing:
         raise ExperimentError(f"kmax conf: missing key(s) {sorted(missing)}")
@@ -113,9 +114,18 @@ def setting(task: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
     return {"row": row, "curve": (p, r)}
 
 
+def scenario_k_max(conf: dict[str, Any], setup) -> list[int]:
+    """The k_max values run on one scenario (the conf's, plus its covering k_max + margin)."""
+    ks = set(conf["k_max"])
+    if conf["add_covering"]:
+        ks.add(covering_k_max(setup.gt) + COVER_MARGIN)
+    return sorted(ks)
+
+
 def run(conf: dict[str, Any], setups: dict, *, workers: int | None, progress: bool) -> list[dict[str, Any]]:
     thresholds = {n: scaled_thresholds(s) for n, s in setups.items()}
-    tasks = [(n, meth, k, conf) for n in setups for meth in ["maxflow", *conf["baselines"]] for k in conf["k_max"]]
+    tasks = [(n, meth, k, conf) for n, s in setups.items() for meth in ["maxflow", *conf["baselines"]]
+             for k in scenario_k_max(conf, s)]
     return run_parallel(setting, tasks, workers=workers, shared_data={"setups": setups, "thresholds": thresholds},
                         desc="k_max", progress=progress)
 

@@ -10,6 +10,11 @@ protocol, ``order`` = in order) and, so that the answer does not hang on one ord
 *every* subset of n references (``subsets``: mean, min and max over them). k_max is fixed
 per scenario (``"covering"`` = the ground truth's covering k_max + 2, or a number).
 
+Two diagnostics come with every multi-reference row: ``independent`` -- the same
+subset with one network per reference (no edges between references, which tie the same
+shift k across them; the global pick unchanged), and ``local_oracle`` -- the share of
+queries whose local match is right in *some* reference (what a perfect pick would give).
+
 Writes ``references.csv/.json`` (one row per subset), ``references.md`` (the summary per n),
 ``references.png`` (P@100R and AUC against n; the in-order PR curves, Fig. 7b).
 
@@ -38,9 +43,11 @@ from placeenv.experiments import (  # noqa: E402
     paper_pr_curve,
     prepare_setups,
     run_maxflow,
+    run_maxflow_independent,
     run_parallel,
     save_figure,
     scaled_thresholds,
+    scenarios,
     shared,
     write_results,
     write_text_atomic,
@@ -51,9 +58,9 @@ COVER_MARGIN = 2
 
 confs: dict[str, dict[str, Any]] = {
     "quick": {
-        "scenarios": {"stlucia-like": {"preset": "stlucia-like", "seed": 0, "size": [128, 96], "overrides": {}}},
+        "scenarios": scenarios("quick", "iiith-like-4refs"),
         "feature": "hog",
-        "tolerance_m": 10.0,
+        "tolerance_m": 6.0,  # default; every scenario sets its own
         "k_max": "covering",
         "eta": 0.01,
         "formulation": "paper",
@@ -61,9 +68,9 @@ confs: dict[str, dict[str, Any]] = {
         "subsets": True,
     },
     "report": {
-        "scenarios": {"stlucia-like": {"preset": "stlucia-like", "seed": 0, "size": [160, 120], "overrides": {}}},
+        "scenarios": scenarios("report", "stlucia-like"),
         "feature": "hog",
-        "tolerance_m": 10.0,
+        "tolerance_m": 6.0,  # default; every scenario sets its own
         "k_max": "covering",
         "eta": 0.01,
         "formulation": "paper",
@@ -101,10 +108,14 @@ def setting(task: tuple[str, tuple[int, ...], dict[str, Any]]) -> dict[str, Any]
     name, refs, conf = task
     full = shared()["setups"][name]
     setup = full.subset(refs)
-    a = run_maxflow(setup, k_max=shared()["k_max"][name], eta=conf["eta"], formulation=conf["formulation"])
+    opts = {"k_max": shared()["k_max"][name], "eta": conf["eta"], "formulation": conf["formulation"]}
+    a = run_maxflow(setup, **opts)
     row = {"scenario": name, "n": len(refs), "order": refs == tuple(range(len(refs))),
            "references": "+".join(full.references[i] for i in refs),
            **evaluate(a, setup.gt, error_thresholds_m=shared()["thresholds"][name])}
+    row.setdefault("local_oracle", row["p100r_paper"])
+    ind = run_maxflow_independent(setup, **opts) if len(refs) > 1 else a
+    row["p100r_independent"] = evaluate(ind, setup.gt)["p100r_paper"]
     # which reference the global best match came from, per reference: the "extra information"
     row["picked"] = "/".join(str(int((a.best_ref == i).sum())) for i in range(len(refs)))
     p, r = paper_pr_curve(a, setup.gt)
@@ -121,9 +132,12 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
             p = np.array([r["p100r_paper"] for r in sel])
             a = np.array([r["auc"] for r in sel])
             out.append({"scenario": name, "n": n, "references (in order)": first["references"],
-                        "p100r_paper": first["p100r_paper"], "auc": first["auc"], "r1": first["r1"],
+                        "p100r_paper": first["p100r_paper"], "auc": first["auc"],
+                        "p100r_independent": first["p100r_independent"], "local_oracle": first["local_oracle"],
                         "mean_err_m": first["mean_err_m"], "subsets": len(sel),
                         "p100r_mean": float(p.mean()), "p100r_min": float(p.min()), "p100r_max": float(p.max()),
+                        "p100r_independent_mean": float(np.mean([r["p100r_independent"] for r in sel])),
+                        "local_oracle_mean": float(np.mean([r["local_oracle"] for r in sel])),
                         "auc_mean": float(a.mean())})
     return out
 
@@ -146,6 +160,9 @@ def plot(results: list[dict[str, Any]], summary: list[dict[str, Any]], path: Pat
             ax.fill_between(ns, [s["p100r_min"] for s in sel], [s["p100r_max"] for s in sel], color="tab:red",
                             alpha=0.15, label="P@100R, min-max over subsets")
             ax.plot(ns, [s["p100r_mean"] for s in sel], ":", color="tab:red", label="P@100R, mean over subsets")
+        ax.plot(ns, [s["p100r_independent"] for s in sel], "--^", color="tab:orange", ms=4,
+                label="P@100R, first n, no edges between references")
+        ax.plot(ns, [s["local_oracle"] for s in sel], "--", color="gray", label="right in some reference (oracle pick)")
         ax.set_xticks(ns)
         ax.set_xlabel("number of references")
         ax.set_ylim(0, 1.02)
@@ -171,7 +188,8 @@ def plot(results: list[dict[str, Any]], summary: list[dict[str, Any]], path: Pat
     return save_figure(fig, path, dpi=72)
 
 
-COLUMNS = ("scenario", "n", "order", "references", "auc", "p100r_paper", "p100r", "r1", "mean_err_m", "picked")
+COLUMNS = ("scenario", "n", "order", "references", "auc", "p100r_paper", "p100r_independent", "local_oracle", "r1",
+           "mean_err_m", "picked")
 
 
 def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True) -> list[dict[str, Any]]:

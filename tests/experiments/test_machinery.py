@@ -148,7 +148,11 @@ def test_kmax_script_writes_outputs_and_repeats_byte_for_byte(setups, tmp_path):
     conf["pr_k_max"] = [1, 40]
     rows = kmax.main(conf, tmp_path / "a", workers=1, progress=False)
     kmax.main(copy.deepcopy(conf), tmp_path / "b", workers=2, progress=False)
-    assert len(rows) == 2 * 2 * 3  # scenarios x (maxflow, nearest) x k_max
+    # scenarios x (maxflow, nearest) x (k_max + each scenario's covering k_max + 2)
+    assert len(rows) == 2 * 2 * 4
+    covering = {n: ex.covering_k_max(setups[n].gt) + 2 for n in ("desync", "sync")}
+    for n in covering:
+        assert sorted({r["k_max"] for r in rows if r["scenario"] == n}) == sorted({1, 10, 40, covering[n]})
     for f in ("kmax.csv", "kmax.md", "table1.md"):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
     for f in ("kmax.png", "kmax_pr.png"):
@@ -162,7 +166,7 @@ def test_eta_script_energy_gap_never_negative(setups, tmp_path):
     conf["scenarios"] = {"desync": dataset_entry(setups, "desync")}
     conf["eta"], conf["noise"] = [0.0, 0.01, 1.0], [0.0, 1.0]
     rows = eta.main(conf, tmp_path, workers=1, progress=False)
-    assert len(rows) == 3 * 2 * 2
+    assert len(rows) == 3 * (1 + 3) * 2  # etas x (one clean + three noisy draws) x formulations
     assert all(r["energy_gap"] >= -1e-9 for r in rows)
     assert all(r["energy_gap"] == 0 and r["labels_differ"] == 0 for r in rows if r["formulation"] == "exact")
     # at eta = 0 the two graphs are the same graph
