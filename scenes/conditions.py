@@ -86,9 +86,10 @@ SEASONS: dict[str, dict[str, Any]] = {
 #: weather: fog blended by depth, sun dimmed by cloud
 WEATHER: dict[str, dict[str, Any]] = {
     # a little aerial haze even when clear, so distance reads as distance
-    "clear": {"fog_density": 0.0015, "fog_color": None, "cloud": 0.0},
-    "overcast": {"fog_density": 0.004, "fog_color": [0.78, 0.80, 0.82], "cloud": 0.7},
-    "fog": {"fog_density": 0.025, "fog_color": [0.80, 0.82, 0.84], "cloud": 0.8},
+    # cloud: fraction of the sun's light blocked, and how far the sky greys to cloud_color
+    "clear": {"fog_density": 0.0015, "fog_color": None, "cloud": 0.0, "cloud_color": [0.80, 0.82, 0.85]},
+    "overcast": {"fog_density": 0.004, "fog_color": [0.78, 0.80, 0.82], "cloud": 0.7, "cloud_color": [0.80, 0.82, 0.85]},
+    "fog": {"fog_density": 0.025, "fog_color": [0.80, 0.82, 0.84], "cloud": 0.8, "cloud_color": [0.80, 0.82, 0.85]},
 }
 
 #: parked cars and other things that differ between runs
@@ -109,7 +110,8 @@ CONDITIONS: dict[str, dict[str, Any]] = {
     "spring": {"time": "day", "season": "spring", "weather": "clear"},
     "summer": {"time": "day", "season": "summer", "weather": "clear"},
     "autumn": {"time": "day", "season": "autumn", "weather": "overcast"},
-    "winter": {"time": "day", "season": "winter", "weather": "overcast"},
+    # a northern winter day: low, dim sun behind cloud
+    "winter": {"time": "day", "season": "winter", "weather": "overcast", "sun_elevation_deg": 10.0},
     "overcast": {"time": "day", "season": "summer", "weather": "overcast"},
     "fog": {"time": "day", "season": "summer", "weather": "fog"},
     "winter-night": {"time": "night", "season": "winter", "weather": "clear"},
@@ -185,7 +187,7 @@ def _check(p: dict[str, Any], name: str) -> None:
     for key in ("foliage", "snow", "cloud", "parked_cars"):
         if float(p[key]) > 1:
             raise ConditionError(f"condition {name!r}: {key} must be <= 1, got {p[key]!r}")
-    for key in ("sun_color", "ambient", "sky_top", "sky_horizon", "foliage_color", "grass_color"):
+    for key in ("sun_color", "ambient", "sky_top", "sky_horizon", "foliage_color", "grass_color", "cloud_color"):
         if len(p[key]) != 3:
             raise ConditionError(f"condition {name!r}: {key} must be an RGB triple, got {p[key]!r}")
 

@@ -86,9 +86,12 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
             "buildings": {"density": 0.12, "floors": [1, 2], "palette": "nordic", "gable_prob": 0.9,
                           "setback": [6.0, 45.0], "length": [7.0, 16.0], "depth": [6.0, 10.0],
                           "open": [30.0, 140.0], "gap": [4.0, 30.0]},
-            "trees": {"density": 0.24, "lateral": [3.0, 60.0], "conifer_prob": 0.3, "clustering": 0.85,
+            # birch-dominated woodland over dense undergrowth: in summer leaves hide most trunks,
+            # in winter the trees stand bare and the undergrowth is under snow
+            "trees": {"density": 0.3, "lateral": [3.0, 60.0], "conifer_prob": 0.15, "clustering": 0.85,
                       "height": [5.0, 16.0]},
             "hedges": {"density": 0.004},
+            "shrubs": {"density": 1.0, "lateral": [0.3, 12.0], "size": [0.5, 1.8]},
             "lamps": {"spacing": 0.0, "side": "none"},
             "poles": {"spacing": 55.0, "kind": "catenary", "side": "right", "height": 7.0, "offset": 1.2},
             "fences": {"prob": 0.3, "offset": [1.5, 8.0]},
@@ -97,7 +100,9 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
             "far_field": {"hills": True, "hill_height": [30.0, 160.0], "hill_distance": [200.0, 650.0]},
             "ground": {"fields": 55.0},
         },
-        "camera": {"height": 3.0, "fov_deg": 70.0, "pitch_deg": -3.0, "lateral_offset": 0.0},
+        # a camera on a rail vehicle wobbles far less than one on a car or a walker
+        "camera": {"height": 3.0, "fov_deg": 70.0, "pitch_deg": -3.0, "lateral_offset": 0.0,
+                   "jitter_yaw_deg": 0.3, "jitter_pitch_deg": 0.2, "jitter_roll_deg": 0.1, "jitter_lateral": 0.03},
         "speed": {"kind": "constant", "speed": 20.0},
         "runs": {
             "spring": _run("spring", {"jitter_seed": 1}),

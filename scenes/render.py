@@ -291,6 +291,10 @@ class SceneRenderer:
         top = np.asarray(self.cond["sky_top"], np.float32)
         hor = np.asarray(self.cond["sky_horizon"], np.float32)
         sky = hor[None] * (1 - a[:, None]) + top[None] * a[:, None]
+        # cloud greys the sky, as dark as the time of day's horizon is
+        cloud = float(self.cond["cloud"])
+        overcast = _rgb(self.cond["cloud_color"]) * min(1.0, float(np.mean(hor)) / 0.84)
+        sky = sky * (1 - cloud) + overcast[None] * cloud
         # the weather's fog veils the sky too
         f = np.clip(float(self.cond["fog_density"]) / 0.02, 0, 1)
         sky = sky * (1 - f) + _rgb(fog_color(self.cond))[None] * f

@@ -62,6 +62,8 @@ WORLD_DEFAULTS: dict[str, Any] = {
         "clustering": 0.7,  # 0: uniform; 1: groves and clearings
     },
     "hedges": {"density": 0.015, "length": [3.0, 14.0], "height": [0.8, 1.8]},
+    # undergrowth: small leafy blobs near the way (buried by snow, bare when leafless)
+    "shrubs": {"density": 0.03, "lateral": [0.5, 10.0], "size": [0.4, 1.4]},
     "lamps": {"spacing": 32.0, "side": "alternate", "height": 7.0, "offset": 0.6},
     "poles": {"spacing": 0.0, "side": "right", "height": 9.0, "offset": 2.5, "kind": "utility"},
     "fences": {"prob": 0.35, "length": [15.0, 70.0], "height": 1.3, "offset": [0.5, 3.0]},
@@ -171,16 +173,23 @@ def _templates() -> dict[str, np.ndarray]:
     cyl.apply_translation((0, 0, 0.5))
     cone = trimesh.creation.cone(radius=1.0, height=1.0, sections=8)
     ico = trimesh.creation.icosphere(subdivisions=1)
+    ico0 = trimesh.creation.icosphere(subdivisions=0)
     # open-bottom box keeps floating objects (sign plates, lamp heads) closed enough
     return {
         "box": t, "box_sides": side_box, "box_top": top_box, "cylinder": tris(cyl),
-        "cone": tris(cone), "sphere": tris(ico),
+        "cone": tris(cone), "sphere": tris(ico), "blob": tris(ico0),
     }
 
 
-def _place(tmpl: np.ndarray, scale: np.ndarray, yaw: np.ndarray, pos: np.ndarray) -> np.ndarray:
-    """Instance a template: scale, rotate about z, translate; ``(K, F, 3, 3)``."""
+def _place(tmpl: np.ndarray, scale: np.ndarray, yaw: np.ndarray, pos: np.ndarray,
+           tilt: np.ndarray | None = None) -> np.ndarray:
+    """Instance a template: scale, tilt (about y: +z leans to +x), rotate about z, translate;
+    ``(K, F, 3, 3)``."""
     t = tmpl[None] * np.asarray(scale, dtype=np.float64)[:, None, None, :]
+    if tilt is not None:
+        ct = np.cos(tilt)[:, None, None]
+        st = np.sin(tilt)[:, None, None]
+        t = np.stack([t[..., 0] * ct + t[..., 2] * st, t[..., 1], -t[..., 0] * st + t[..., 2] * ct], axis=-1)
     c = np.cos(yaw)[:, None, None]
     s = np.sin(yaw)[:, None, None]
     x = t[..., 0] * c - t[..., 1] * s
@@ -322,10 +331,12 @@ class World:
         self._fences(col, streams["fences"])
         self._trees(col, streams["trees"])
         self._hedges(col, streams["hedges"])
+        self._shrubs(col, np.random.default_rng(np.random.SeedSequence([self.seed, 0x5A8B])))
         self._lamps(col, streams["lamps"])
         self._poles(col, streams["poles"])
         self._signs(col, streams["signs"])
         self._parking(streams["parking"])
+        self._snowbanks(col, streams["road"])
         self.chunks = col.chunks(bounds, origins)
         self._far(streams["far"])
         self._ground(streams["ground"])
@@ -417,7 +428,31 @@ class World:
         # a mown verge strip beyond the footpath gives the ground an edge near the road
         for side in (1, -1):
             tri, sm = self._strip(s0, s1, side * self.kerb, side * (self.kerb + 2.0), 0.03)
-            col.add("verge", sm, tri, [0.9, 0.9, 0.9], tint=np.repeat(rng.uniform(-1, 1, (1, 3)), len(sm), 0))
+            # patchy grass: per-quad shade (snow hides it)
+            shade = rng.uniform(0.75, 1.15, (len(sm), 1, 1)) * np.ones((1, 2, 3))
+            col.add("verge", sm, tri, shade, tint=np.repeat(rng.uniform(-1, 1, (1, 3)), len(sm), 0))
+
+    def _snowbanks(self, col: _Collector, rng: np.random.Generator) -> None:
+        """Ridges of ploughed snow beside the way: painted only when there is snow."""
+        s_lo, s_hi = self.route.extent
+        step = 2.0
+        ss = np.arange(s_lo, s_hi + step, step)
+        for side in (1, -1):
+            height = 0.25 + 0.75 * _smooth_noise(rng, scale=60.0)(ss)
+            inner = self.kerb + 0.2
+            width = 1.4 + 0.8 * _smooth_noise(rng, scale=80.0)(ss)
+            rows = [(inner, 0.02 * height), (inner + 0.5 * width, height), (inner + width, 0.02 * height)]
+            pts = [np.column_stack([self.route.offset_position(ss, side * np.broadcast_to(lat, ss.shape)), z]) for lat, z in rows]
+            tris = []
+            for r in range(2):
+                a, b, c, d = pts[r][:-1], pts[r][1:], pts[r + 1][1:], pts[r + 1][:-1]
+                tris.append(np.stack([np.stack([a, b, c], 1), np.stack([a, c, d], 1)], 1))
+            tri = np.concatenate(tris, 0)  # (K, 2, 3, 3)
+            flat = tri.reshape(-1, 3, 3)
+            down = face_normals(flat)[:, 2] < 0
+            flat[down] = flat[down][:, [0, 2, 1]]  # wind every face upwards
+            sm = np.tile(0.5 * (ss[:-1] + ss[1:]), 2)
+            col.add("snowbank", sm, flat.reshape(tri.shape), SNOW_COLOR)
 
     # -- buildings ------------------------------------------------------------
     def _building_design(self, rng: np.random.Generator) -> dict[str, Any]:
@@ -590,15 +625,19 @@ class World:
             if dec.any():
                 th = h[dec] - crown[dec]
                 col.add("trunk", s[dec], _place(tm["cylinder"], np.column_stack([trunk[dec], trunk[dec], th + 0.6 * crown[dec]]), yaw[dec], base[dec]), bark[dec])
-                for k in range(3):
-                    ang = yaw[dec] + k * 2.1
-                    off = np.column_stack([np.cos(ang), np.sin(ang), np.zeros(dec.sum())]) * (0.35 * crown[dec])[:, None]
-                    bpos = base[dec] + np.column_stack([np.zeros((dec.sum(), 2)), th * 0.9]) + off
-                    br = _place(tm["cone"], np.column_stack([0.4 * trunk[dec], 0.4 * trunk[dec], 0.9 * crown[dec]]), ang, bpos)
+                nd = int(dec.sum())
+                for k in range(5):  # limbs leaning out from the trunk: hidden in leaf, bare in winter
+                    ang = yaw[dec] + k * 2.4 + rng.uniform(-0.3, 0.3, nd)
+                    z0 = th * rng.uniform(0.65, 1.0, nd)
+                    bpos = base[dec] + np.column_stack([np.zeros((nd, 2)), z0])
+                    br = _place(tm["cone"], np.column_stack([0.45 * trunk[dec], 0.45 * trunk[dec], crown[dec] * rng.uniform(0.9, 1.5, nd)]),
+                                ang, bpos, tilt=rng.uniform(0.45, 0.9, nd))
                     col.add("branch", s[dec], br, bark[dec])
-                cpos = base[dec] + np.column_stack([np.zeros((dec.sum(), 2)), th + crown[dec] * squash[dec]])
-                can = _place(tm["sphere"], np.column_stack([crown[dec], crown[dec] * rng.uniform(0.8, 1.2, dec.sum()), crown[dec] * squash[dec]]), yaw[dec], cpos)
-                col.add("canopy", s[dec], can, np.ones((dec.sum(), 3)), tint=tint[dec])
+                cpos = base[dec] + np.column_stack([np.zeros((nd, 2)), th + crown[dec] * squash[dec]])
+                can = _place(tm["sphere"], np.column_stack([crown[dec], crown[dec] * rng.uniform(0.8, 1.2, nd), crown[dec] * squash[dec]]), yaw[dec], cpos)
+                # per-face shading: the fine texture of leaves, gone with them in winter
+                leaf = rng.uniform(0.65, 1.3, (nd, can.shape[1], 1)) * np.ones((1, 1, 3))
+                col.add("canopy", s[dec], can, leaf, tint=tint[dec])
             if con.any():
                 col.add("trunk", s[con], _place(tm["cylinder"], np.column_stack([trunk[con], trunk[con], 0.3 * h[con]]), yaw[con], base[con]), bark[con])
                 green = CONIFER * (1 + 0.2 * tint[con])
@@ -606,6 +645,31 @@ class World:
                     pos = base[con] + np.column_stack([np.zeros((con.sum(), 2)), z0 * h[con]])
                     cone = _place(tm["cone"], np.column_stack([r * h[con], r * h[con], hh * h[con]]), yaw[con], pos)
                     col.add("conifer", s[con], cone, green)
+
+    def _shrubs(self, col: _Collector, rng: np.random.Generator) -> None:
+        sc = self.conf["shrubs"]
+        dens = float(sc["density"])
+        if dens <= 0:
+            return
+        s_lo, s_hi = self.route.extent
+        for side in (1, -1):
+            patch = _smooth_noise(rng, scale=40.0)
+            n = rng.poisson(dens * (s_hi - s_lo) * 2.0)
+            s = rng.uniform(s_lo, s_hi, n)
+            s = s[rng.random(n) < patch(s)]  # thickets and gaps
+            lo, hi = sc["lateral"]
+            lat = self.kerb + lo + rng.exponential((hi - lo) / 3.0, len(s)).clip(0, hi - lo)
+            keep = self._free(side, s, lat, 0.5)
+            s, lat = s[keep], lat[keep]
+            k = len(s)
+            if k == 0:
+                continue
+            r = rng.uniform(*sc["size"], k)
+            pos = self._frame(s, side * lat, 0.3 * r)
+            blob = _place(_templates()["blob"], np.column_stack([r, r * rng.uniform(0.7, 1.3, k), r * rng.uniform(0.6, 1.0, k)]),
+                          rng.uniform(0, 2 * np.pi, k), pos)
+            leaf = rng.uniform(0.6, 1.3, (k, blob.shape[1], 1)) * np.ones((1, 1, 3))
+            col.add("shrub", s, blob, leaf, tint=rng.uniform(-1, 1, (k, 3)))
 
     def _hedges(self, col: _Collector, rng: np.random.Generator) -> None:
         hcfg = self.conf["hedges"]
@@ -888,6 +952,17 @@ def paint(parts: dict[str, Part], cond: dict[str, Any]) -> dict[str, tuple[np.nd
     window_light = float(cond["window_light"])
     for name, p in parts.items():
         tris, color = p.tris, p.color.astype(np.float32)
+        if name == "snowbank":
+            if snow <= 0:
+                continue
+            # banks grow with the snow: scale their height
+            tris = tris.copy()
+            tris[..., 2] *= snow
+        if name == "shrub":
+            if snow >= 0.5:
+                continue  # buried
+            base = fol if foliage > 0 else np.array([0.36, 0.30, 0.24], np.float32)  # bare twigs
+            color = base[None] * np.clip(1 + var * p.tint, 0.2, 2.0) * color
         if name == "canopy":
             if foliage <= 0:
                 continue
@@ -895,7 +970,7 @@ def paint(parts: dict[str, Part], cond: dict[str, Any]) -> dict[str, tuple[np.nd
                 # thinner canopies: shrink each blob towards its centre
                 cen = tris.mean(axis=1, keepdims=True)
                 tris = cen + (tris - cen) * (0.55 + 0.45 * foliage)
-            color = fol[None] * np.clip(1 + var * p.tint, 0.2, 2.0)
+            color = fol[None] * np.clip(1 + var * p.tint, 0.2, 2.0) * color
         elif name == "hedge":
             base = fol if foliage > 0 else np.array([0.30, 0.32, 0.20], np.float32)
             color = base[None] * np.clip(1 + 0.2 * p.tint, 0.3, 2.0)
