@@ -66,8 +66,9 @@ def contact_sheet(ds: Dataset, out: Path, *, n_places: int = 6, thumb_width: flo
     probe = cv2.imread(str(first.frame_paths()[0]))
     h, w = probe.shape[:2]
     thumb_h = thumb_width * h / w
-    fig, axes = plt.subplots(len(order), n_places, figsize=(thumb_width * n_places + 1.4, thumb_h * len(order) + 0.6),
-                             squeeze=False)
+    label_w = 1.7  # inches for the row labels
+    fig_w, fig_h = thumb_width * n_places + label_w, thumb_h * len(order) + 0.6
+    fig, axes = plt.subplots(len(order), n_places, figsize=(fig_w, fig_h), squeeze=False)
     for r, name in enumerate(order):
         run = ds.runs[name]
         paths = run.frame_paths()
@@ -87,10 +88,9 @@ def contact_sheet(ds: Dataset, out: Path, *, n_places: int = 6, thumb_width: flo
             if c == 0:
                 ax.set_ylabel(_label(name, run, ds.test), fontsize=7, rotation=0, ha="right", va="center")
     fig.suptitle(f"{ds.meta.get('config', {}).get('name', ds.root.name)}: the same places in every run", fontsize=9)
-    fig.subplots_adjust(left=1.3 / (thumb_width * n_places + 1.4), right=0.99, top=1 - 0.45 / (thumb_h * len(order) + 0.6),
-                        bottom=0.01, wspace=0.04, hspace=0.06)
+    fig.subplots_adjust(left=(label_w - 0.1) / fig_w, right=0.99, top=1 - 0.45 / fig_h, bottom=0.01, wspace=0.04, hspace=0.06)
     try:
-        return _save(fig, out, dpi=110)
+        return _save(fig, out, dpi=100)
     finally:
         plt.close(fig)
 
@@ -107,8 +107,11 @@ def speed_plot(ds: Dataset, out: Path) -> Path:
         run = ds.runs[name]
         t, s = run.column("t"), run.s
         v = np.diff(s) / np.maximum(np.diff(t), 1e-9)
+        tv = t[1:]
+        if len(v) > 1 and s[-1] >= float(ds.meta.get("route_length", np.inf)) - 1e-6:
+            v, tv = v[:-1], tv[:-1]  # the last frame is clamped at the route's end: not a speed
         kind = run.meta.get("speed", {}).get("conf", {}).get("kind", "?")
-        (line,) = ax_v.step(t[1:], v, where="pre", lw=1, label=f"{name} ({kind}, {len(run)} frames)")
+        (line,) = ax_v.step(tv, v, where="pre", lw=1, label=f"{name} ({kind}, {len(run)} frames)")
         ax_s.plot(t, s, lw=1, color=line.get_color())
         still = np.flatnonzero(np.diff(s) == 0)
         for j in still:
