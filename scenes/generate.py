@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import copy
 import json
-import math
 import os
 import platform
 import shutil
@@ -39,7 +38,7 @@ import numpy as np
 from . import camera as camera_mod
 from . import speed as speed_mod
 from .conditions import resolve_condition
-from .dataset import (DATASET_FILE, POSE_FIELDS, RUN_FILE, DatasetError, RunWriter, is_complete_run,
+from .dataset import (DATASET_FILE, RUN_FILE, RunWriter, is_complete_run,
                       write_json_atomic)
 from .route import Route
 from .world import merge_config as merge_world

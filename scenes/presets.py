@@ -141,7 +141,7 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         "description": (
             "Gardens Point-like: a pedestrian on a campus walkway between buildings and trees, "
             "walked on its left side by day, on its right side by day and on its right side by "
-            "night (lamps, lit windows). Synchronised walking profile (1.2-1.6 m/s) at 1 fps, "
+            "night (lamps and lit windows; no headlight). Synchronised walking profile (1.2-1.6 m/s) at 1 fps, "
             "about 1.4 m between frames, 300 m. night_right is the test, as in the paper."
         ),
         "fps": 1.0,
@@ -162,7 +162,8 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         "runs": {
             "day_left": _run("day", {"lateral_offset": 1.2, "jitter_seed": 1}),
             "day_right": _run("day", {"lateral_offset": -1.2, "jitter_seed": 2}),
-            "night_right": _run("night", {"lateral_offset": -1.2, "jitter_seed": 3}),
+            # a pedestrian carries no headlight: lamps and lit windows only
+            "night_right": _run({"preset": "night", "headlight": False}, {"lateral_offset": -1.2, "jitter_seed": 3}),
         },
         "test": "night_right",
     },

@@ -107,7 +107,7 @@ def main() -> int:
         configs = [
             ("1 process (1 llvmpipe thread)", 1, 1, False),
             ("1 process (1 thread) +png", 1, 1, True),
-            (f"1 process (llvmpipe threads)", 1, None, False),
+            ("1 process (llvmpipe threads)", 1, None, False),
             (f"{args.workers} workers (1 thread each)", args.workers, 1, False),
             (f"{args.workers} workers (1 thread each) +png", args.workers, 1, True),
         ]

@@ -5,7 +5,6 @@ aligner, and neither does this test), with the paper's cell size: 30 px at 960 p
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import cv2
 import numpy as np
