@@ -5,7 +5,9 @@
 Every configuration runs in fresh processes (EGL + Mesa llvmpipe, as generation does),
 after the world is built and a few warm-up frames, so the figures are frames rendered
 per second of wall time: the scene drawn, read back and composited (sky, fog), and,
-in the "+png" rows, also encoded and written as generation does. "1 process" pins
+in the "+png" rows, also encoded and written as generation does. "per CPU-s" divides a
+process's frames by its CPU time instead: the rate on an otherwise idle core, which the
+wall-clock columns only show when nothing else runs on the machine. "1 process" pins
 llvmpipe to one thread (LP_NUM_THREADS=1), as each generation worker does; "llvmpipe
 threads" lets one process use Mesa's default rasteriser threads. Target (issue 3): at
 least 40 frames/s per process at 320x240.
@@ -59,8 +61,9 @@ def _worker(conf, run_name, size, rows, threads, write_png, barrier, queue) -> N
     out.rmdir()
 
 
-def measure(conf, run_name, size, rows, n_proc, threads, write_png) -> tuple[float, float]:
-    """Frames/s over all processes (wall) and the mean per process."""
+def measure(conf, run_name, size, rows, n_proc, threads, write_png) -> tuple[float, float, float]:
+    """Frames/s over all processes (wall), the mean per process (wall), and frames per CPU
+    second of a process (its own threads' time: what it achieves on an otherwise idle core)."""
     ctx = mp.get_context("spawn")
     barrier, queue = ctx.Barrier(n_proc), ctx.Queue()
     parts = [rows[i::n_proc] for i in range(n_proc)]
@@ -73,7 +76,8 @@ def measure(conf, run_name, size, rows, n_proc, threads, write_png) -> tuple[flo
         p.join()
     total = sum(n for n, _, _ in results) / max(w for _, w, _ in results)
     per = sum(n / w for n, w, _ in results) / n_proc
-    return total, per
+    per_cpu = sum(n / c for n, _, c in results) / n_proc
+    return total, per, per_cpu
 
 
 def main() -> int:
@@ -97,7 +101,9 @@ def main() -> int:
     s0, s1 = rows[0, 1], rows[-1, 1]
     print(f"stlucia-like run {args.run} ({plan.condition['name']}), s = {s0:.0f}..{s1:.0f} m, "
           f"{len(rows)} frames per configuration; {os.cpu_count()} cores; workers = {args.workers}")
-    header = f"{'size':>8}  {'configuration':<34} {'frames/s':>9} {'per process':>12} {'vs 1 process':>13}"
+    print(f"load average before: {os.getloadavg()[0]:.2f} (other processes share these cores)")
+    header = (f"{'size':>8}  {'configuration':<34} {'frames/s':>9} {'per process':>12} {'vs 1 process':>13}"
+              f" {'per CPU-s':>10}")
     print(header)
     print("-" * len(header))
     verdicts = []
@@ -113,9 +119,9 @@ def main() -> int:
         ]
         base = None
         for label, n_proc, threads, png in configs:
-            total, per = measure(conf, args.run, size, rows, n_proc, threads, png)
+            total, per, per_cpu = measure(conf, args.run, size, rows, n_proc, threads, png)
             base = base if base is not None else total
-            print(f"{size_text:>8}  {label:<34} {total:9.1f} {per:12.1f} {total / base:12.2f}x")
+            print(f"{size_text:>8}  {label:<34} {total:9.1f} {per:12.1f} {total / base:12.2f}x {per_cpu:10.1f}")
             if size == (320, 240) and n_proc == 1 and threads == 1 and not png:
                 verdicts.append(per)
     if verdicts:
