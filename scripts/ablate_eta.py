@@ -19,6 +19,11 @@ Besides the metrics every row has:
   over the exact labelling's (>= 0 by construction: the exact cut is the optimum);
 - ``labels_differ``: the share of columns whose label differs from the exact labelling's.
 
+The report runs it on the St Lucia-like and Nordland-like scenarios, not the IIIT-H-like
+one: that one's drift needs k_max ~ 300 (1.5 M nodes), where Boykov-Kolmogorov's time grows
+steeply with eta (measured on it: 5 s at eta = 0.01, 41 s at eta = 1 in the paper graph,
+164 s in the exact one).
+
 Noisy settings are drawn ``noise_seeds`` times; ``eta.csv`` has every draw, ``eta.md`` and
 the figure their means. Writes ``eta.csv/.json/.md`` and ``eta.png``.
 
@@ -72,7 +77,7 @@ confs: dict[str, dict[str, Any]] = {
         "noise_seeds": [0, 1, 2],
     },
     "report": {
-        "scenarios": scenarios("report", "iiith-like", "nordland-like"),
+        "scenarios": scenarios("report", "stlucia-like", "nordland-like"),
         "feature": "hog",
         "tolerance_m": 6.0,  # default; every scenario sets its own
         "k_max": "covering",

@@ -10,7 +10,9 @@ scenario the true drift (``max |true frame - j|``) and the covering k_max (the s
 window holding a correct frame for every query) come from the ground truth, and every row
 carries the window's *coverage* (the share of queries that can be right at all). Single-
 frame nearest neighbour inside the same window is run beside the aligner, so the gap
-between the two is what the flow network adds at each k_max.
+between the two is what the flow network adds at each k_max; ``maxflow-independent`` (one
+network per reference, no edges between references) shows what the edges that tie the
+same shift k across references do when the references are not in sync with each other.
 
 Writes ``kmax.csv/.json`` (one row per scenario x method x k_max), ``kmax.png`` (P@100R and
 AUC against k_max), ``kmax_pr.png`` (Fig. 6b: the paper's PR curves for a few k_max),
@@ -41,6 +43,7 @@ from placeenv.experiments import (  # noqa: E402
     prepare_setups,
     run_baseline,
     run_maxflow,
+    run_maxflow_independent,
     run_parallel,
     save_figure,
     scaled_thresholds,
@@ -62,6 +65,7 @@ confs: dict[str, dict[str, Any]] = {
         "eta": 0.01,
         "formulation": "paper",
         "baselines": ["nearest"],
+        "independent": True,
         "pr_k_max": [2, 10, 40],
     },
     # the report (SCENARIOS["report"]: the presets at full length, 128x96)
@@ -74,6 +78,7 @@ confs: dict[str, dict[str, Any]] = {
         "eta": 0.01,
         "formulation": "paper",
         "baselines": ["nearest"],
+        "independent": True,
         "pr_k_max": [2, 10, 40, 100],
     },
 }
@@ -84,7 +89,7 @@ COVER_MARGIN = 2
 
 def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
     need = {"scenarios", "feature", "tolerance_m", "k_max", "add_covering", "eta", "formulation", "baselines",
-            "pr_k_max"}
+            "independent", "pr_k_max"}
     missing = need - set(conf)
     if missing:
         raise ExperimentError(f"kmax conf: missing key(s) {sorted(missing)}")
@@ -105,6 +110,9 @@ def setting(task: tuple[str, str, int, dict[str, Any]]) -> dict[str, Any]:
     if method == "maxflow":
         m = run_maxflow(setup, k_max=k, eta=conf["eta"], formulation=conf["formulation"])
         extra = {"double_cut_columns": m.double_cut_columns}
+    elif method == "maxflow-independent":
+        m = run_maxflow_independent(setup, k_max=k, eta=conf["eta"], formulation=conf["formulation"])
+        extra = {}
     else:
         m = run_baseline(setup, method, {"k_max": k})
         extra = {}
@@ -124,7 +132,9 @@ def scenario_k_max(conf: dict[str, Any], setup) -> list[int]:
 
 def run(conf: dict[str, Any], setups: dict, *, workers: int | None, progress: bool) -> list[dict[str, Any]]:
     thresholds = {n: scaled_thresholds(s) for n, s in setups.items()}
-    tasks = [(n, meth, k, conf) for n, s in setups.items() for meth in ["maxflow", *conf["baselines"]]
+    methods = ["maxflow", *conf["baselines"]]
+    tasks = [(n, meth, k, conf) for n, s in setups.items()
+             for meth in methods + (["maxflow-independent"] if conf["independent"] and s.num_references > 1 else [])
              for k in scenario_k_max(conf, s)]
     return run_parallel(setting, tasks, workers=workers, shared_data={"setups": setups, "thresholds": thresholds},
                         desc="k_max", progress=progress)
@@ -140,6 +150,12 @@ def plot_sweep(rows: list[dict[str, Any]], facts: dict[str, dict], path: Path) -
     fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.4), squeeze=False)
     for ax, name in zip(axes[0], names):
         for method, ls in (("maxflow", "-"), ("nearest", "--"), ("seqslam", "-."), ("ablem", ":")):
+            if method == "maxflow":
+                ind = sorted((r for r in rows if r["scenario"] == name and r["method"] == "maxflow-independent"),
+                             key=lambda r: r["k_max"])
+                if ind:
+                    ax.plot([r["k_max"] for r in ind], [r["p100r_paper"] for r in ind], "-^", ms=3, color="tab:orange",
+                            label="P@100R maxflow, no edges between references")
             sel = sorted((r for r in rows if r["scenario"] == name and r["method"] == method), key=lambda r: r["k_max"])
             if not sel:
                 continue
@@ -156,7 +172,12 @@ def plot_sweep(rows: list[dict[str, Any]], facts: dict[str, dict], path: Path) -
                      fontsize=8)
         ax.grid(alpha=0.3)
     h, lab = axes[0][0].get_legend_handles_labels()
-    fig.legend(h, lab, loc="lower center", ncol=5, fontsize=7, frameon=False, bbox_to_anchor=(0.5, -0.1))
+    seen = {}
+    for a in axes[0]:
+        for hh, ll in zip(*a.get_legend_handles_labels()):
+            seen.setdefault(ll, hh)
+    h, lab = list(seen.values()), list(seen)
+    fig.legend(h, lab, loc="lower center", ncol=4, fontsize=7, frameon=False, bbox_to_anchor=(0.5, -0.14))
     fig.tight_layout()
     return save_figure(fig, path, dpi=72)
 

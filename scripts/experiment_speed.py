@@ -18,7 +18,10 @@ timed here on descriptors of their own kinds and lengths (64x32 thumbnails; LDB 
 searching the whole reference as published.
 
 Timings contend for the cores, so ``--workers`` defaults to 1 here (one size at a time);
-more workers finish sooner and measure worse. Only this experiment's numbers are not
+more workers finish sooner and measure worse. BLAS runs on one thread
+(``OPENBLAS_NUM_THREADS=1`` unless set): on a shared machine a second BLAS thread spins
+while another process holds the core, which made one cost volume take 1 s instead of 0.02 s.
+(:mod:`scripts.report` runs this script as a subprocess for that reason.) Only this experiment's numbers are not
 reproducible byte for byte (they are times); the inputs are.
 
     .venv/bin/python scripts/experiment_speed.py --conf quick --out /tmp/speed
@@ -26,12 +29,17 @@ reproducible byte for byte (they are times); the inputs are.
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+# before numpy loads OpenBLAS (see the module docstring)
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -133,7 +141,14 @@ def time_size(task: tuple[str, int, int, int, dict[str, Any]]) -> list[dict[str,
     reps = int(conf["repeats"])
     t_cost, cost = best_of(lambda: cost_volume(descs[0], descs[1:], k_max), reps)
     rows = []
+    done: set[str] = set()
     for solver in conf["solvers"]:
+        from aligner.solvers import resolve_solver
+
+        concrete = resolve_solver(solver, N)
+        if concrete in done:  # "auto" is "maxflow" for N > 1: time it once
+            continue
+        done.add(concrete)
         best: dict[str, float] | None = None
         for _ in range(reps):
             a = align_costs(cost, eta=0.01, formulation="paper", solver=solver)
@@ -178,13 +193,13 @@ def table2_rows(rows: list[dict[str, Any]], base: list[dict[str, Any]]) -> list[
             continue
         paper = PAPER_TABLE_II.get((r["N"], r["m"]), {})
         row = {"N": r["N"], "m": r["m"], "k_max": r["k_max"], "solver": r["solver"],
-               "ours_matching_s": r["matching_s"], "paper_matching_s": paper.get("matching"),
-               "ours_total_s": r["total_s"], "paper_total_s": paper.get("with_maxflow")}
-        row["ratio_total"] = (r["total_s"] / paper["with_maxflow"]) if paper.get("with_maxflow") else None
+               "matching (ours)": r["matching_s"], "matching (paper)": paper.get("matching"),
+               "with max flow (ours)": r["total_s"], "with max flow (paper)": paper.get("with_maxflow")}
+        row["ours / paper"] = (r["total_s"] / paper["with_maxflow"]) if paper.get("with_maxflow") else None
         for b in base:
             if (b["N"], b["m"]) == (r["N"], r["m"]):
-                row[f"ours_{b['method']}_s"] = b["matching_s"]
-                row[f"paper_{b['method']}_s"] = paper.get(b["method"])
+                row[f"{b['method']} (ours)"] = b["matching_s"]
+                row[f"{b['method']} (paper)"] = paper.get(b["method"])
         out.append(row)
     return out
 

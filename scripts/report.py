@@ -158,7 +158,9 @@ def kmax_section(d: dict[str, Any] | None, out_dir: Path) -> str:
     out.append(f"**The paper.** {PAPER['fig6b']} IIIT-H (desynchronised, Table I): larger k_max lowers the error "
                "(below). Here: max-flow (eta = 0.01, paper graph) and single-frame nearest neighbour in the same "
                "window, every k_max, every scenario; `coverage` is the share of queries with a correct frame "
-               "inside the window in some reference.")
+               "inside the window in some reference; `independent` is max-flow with one network per reference "
+               "(no edges between references); `oracle` the share of queries whose local match is right in some "
+               "reference (a perfect global pick).")
     out.append("")
     out.append(fig("kmax/kmax.png", "P@100R and AUC against k_max"))
     out.append(fig("kmax/kmax_pr.png", "PR curves for several k_max"))
@@ -167,11 +169,14 @@ def kmax_section(d: dict[str, Any] | None, out_dir: Path) -> str:
         for k in sorted({r["k_max"] for r in pick(rows, scenario=name)}):
             mf = pick(rows, scenario=name, method="maxflow", k_max=k)
             nn = pick(rows, scenario=name, method="nearest", k_max=k)
+            ind = pick(rows, scenario=name, method="maxflow-independent", k_max=k)
             if not mf:
                 continue
             table.append({"scenario": name, "k_max": k, "coverage": mf[0]["coverage"],
                           "max-flow P@100R": mf[0]["p100r_paper"], "max-flow AUC": mf[0]["auc"],
+                          "independent P@100R": ind[0]["p100r_paper"] if ind else None,
                           "nearest P@100R": nn[0]["p100r_paper"] if nn else None,
+                          "oracle": mf[0].get("local_oracle"),
                           "max-flow mean error (m)": mf[0]["mean_err_m"]})
     out.append(markdown_table(table))
     out.append("**Table I, ours** (max-flow; thresholds scaled from the paper's 7 / 10 / 15 m at ~1 m per frame "
@@ -213,23 +218,30 @@ def kmax_findings(d: dict[str, Any] | None) -> list[str]:
                        f"k_max ({fmt(p[0])} at k_max {ks[0]}, {fmt(p[-1])} at {ks[-1]}); the smallest "
                        f"decrements: {steps}. {verdict}")
         else:
-            cov = f["covering_k_max"]
-            below = [r for r in mf if r["k_max"] < cov]
-            above = [r for r in mf if r["k_max"] >= cov]
-            txt = (f"**{name} (desynchronised, drift {f['true_drift_frames']} frames, covering k_max {cov})**: "
-                   f"P@100R {fmt(p[0])} at k_max {ks[0]}, best {fmt(max(p))} at k_max {best}")
-            holds = False
-            if below and above:
-                lo, hi = max(r["p100r_paper"] for r in below), min(r["p100r_paper"] for r in above)
-                holds = hi > lo
-                txt += f"; below the covering k_max at most {fmt(lo)}, from it on at least {fmt(hi)}"
+            partial = [r for r in mf if r["coverage"] < 1 - 1e-12]
+            full = [r for r in mf if r["coverage"] >= 1 - 1e-12]
+            pp = [r["p100r_paper"] for r in partial]
+            rising = all(b >= a for a, b in zip(pp, pp[1:]))
             err = [r["mean_err_m"] for r in mf]
-            txt += f"; mean error {fmt(err[0], 1)} m at k_max {ks[0]}, lowest {fmt(min(err), 1)} m"
-            txt += (". Larger k_max is better until the window covers the drift, as the paper found on IIIT-H"
-                    if holds else ". Covering the drift is not enough here: the paper's trend holds only partly")
-            if above and len(above) > 1 and above[-1]["p100r_paper"] < max(r["p100r_paper"] for r in above) - 1e-9:
-                txt += "; beyond it the extra distractors cost a little again"
-            out.append(txt + ".")
+            txt = (f"**{name} (desynchronised, drift {f['true_drift_frames']} frames)**: P@100R {fmt(p[0])} at k_max "
+                   f"{ks[0]}, best {fmt(max(p))} at k_max {best}, {fmt(p[-1])} at {ks[-1]}; mean error "
+                   f"{fmt(err[0], 1)} m at k_max {ks[0]}, lowest {fmt(min(err), 1)} m.")
+            if partial:
+                txt += (f" While the window misses correct frames (coverage < 1, up to k_max {partial[-1]['k_max']}) "
+                        f"P@100R {'rises with every step' if rising else 'does not rise steadily'} "
+                        f"({fmt(pp[0])} -> {fmt(pp[-1])}): the paper's IIIT-H trend "
+                        f"{'holds' if rising else 'does not hold'}.")
+            if full and max(r["p100r_paper"] for r in full) - full[-1]["p100r_paper"] > 0.005:
+                top = max(full, key=lambda r: r["p100r_paper"])
+                txt += (f" Past full coverage a wider window only adds distractors: {fmt(top['p100r_paper'])} at "
+                        f"k_max {top['k_max']} -> {fmt(full[-1]['p100r_paper'])} at {full[-1]['k_max']}.")
+            ind = sorted(pick(rows, scenario=name, method="maxflow-independent"), key=lambda r: r["k_max"])
+            if ind:
+                bi = max(ind, key=lambda r: r["p100r_paper"])
+                txt += (f" Without the edges between references: best {fmt(bi['p100r_paper'])} at k_max "
+                        f"{bi['k_max']}, {fmt(ind[-1]['p100r_paper'])} at {ind[-1]['k_max']} (joint network "
+                        f"{fmt(p[-1])}).")
+            out.append(txt)
     return out
 
 
@@ -382,10 +394,10 @@ def speed_section(d: dict[str, Any] | None) -> str:
     out.append("")
     out.append(fig("speed/speed.png", "stage times against N, m and k_max"))
     if d.get("table2"):
-        out.append("**Table II, ours next to the paper's** (seconds; `ratio` = ours / paper, total with the max flow):")
+        out.append("**Table II, ours next to the paper's** (seconds; `ours / paper` compares the totals with the "
+                   "max flow):")
         out.append("")
-        t2 = [{k.replace("_s", ""): v for k, v in r.items()} for r in d["table2"]]
-        out.append(markdown_table(t2))
+        out.append(markdown_table(d["table2"]))
     cols = ("experiment", "N", "m", "k_max", "nodes", "solver", "cost_s", "build_s", "solve_s", "surface_s",
             "total_s")
     out.append(markdown_table(d["rows"], cols))
@@ -437,11 +449,52 @@ def gardens_point_section(out_dir: Path) -> str:
     return "\n".join(out)
 
 
-def findings_section(results: dict[str, dict]) -> str:
+def descriptor_findings(d: dict[str, Any] | None) -> list[str]:
+    if not d:
+        return []
+    rows, out = d["rows"], []
+    for name in dict.fromkeys(r["scenario"] for r in rows):
+        mf = sorted(pick(rows, scenario=name, method="maxflow"), key=lambda r: -r["p100r_paper"])
+        if not mf:
+            continue
+        rank = [r["feature"] for r in mf]
+        hog = next((r for r in mf if r["feature"] == "hog"), None)
+        nn_wins = sum(1 for r in mf for n in pick(rows, scenario=name, method="nearest", feature=r["feature"])
+                      if n["p100r_paper"] > r["p100r_paper"])
+        txt = (f"**{name}**: max-flow P@100R by feature, best first: "
+               + ", ".join(f"{r['feature']} {fmt(r['p100r_paper'])}" for r in mf) + ".")
+        if hog:
+            txt += f" HOG (the paper's) ranks {rank.index('hog') + 1} of {len(rank)}."
+        txt += f" Nearest neighbour in the same window beats max-flow with {nn_wins} of {len(mf)} features."
+        out.append(txt)
+    return out
+
+
+def gardens_point_findings(out_dir: Path) -> list[str]:
+    f = out_dir / "results" / "gardens_point" / "paper_tol3.json"
+    if not f.is_file():
+        return []
+    d = json.loads(f.read_text())
+    mf, e5, rnd = [], [], []
+    for panel in d["panels"].values():
+        by = {r["name"]: r for r in panel["rows"]}
+        mf.append(by.get("maxflow", {}).get("recall@1"))
+        e5.append(by.get("maxflow:eta=0.5", {}).get("recall@1"))
+        rnd.append(by.get("random", {}).get("recall@1"))
+    if None in mf or None in e5:
+        return []
+    return [f"**Gardens Point (real, synchronised, k_max = 5, +-3 frames)**: P@100R with the paper's eta = 0.01 "
+            f"{', '.join(fmt(v) for v in mf)} in (a), (b), (c); with eta = 0.5 {', '.join(fmt(v) for v in e5)}; a "
+            f"uniform guess in the window {fmt(rnd[0])}. More smoothing helps on synchronised runs, as on the "
+            "Nordland-like ones in Section 2."]
+
+
+def findings_section(results: dict[str, dict], out_dir: Path) -> str:
     out = ["## Findings", ""]
     out.append("### Measured (each sentence computed from the tables above)")
     out.append("")
-    for s in kmax_findings(results.get("kmax")) + references_findings(results.get("references")):
+    for s in (kmax_findings(results.get("kmax")) + references_findings(results.get("references"))
+              + descriptor_findings(results.get("descriptors")) + gardens_point_findings(out_dir)):
         out.append(f"- {s}")
     out.append("")
     ef = eta_findings(results.get("eta"))
@@ -476,10 +529,14 @@ EXPLANATIONS = """### Why (the mechanisms, with the diagnostic that shows each)
   test have uniformly higher costs, right or wrong. The `oracle` column (right in some
   reference) against `P@100R` is what the pick loses; the `picked` column of
   `results/references/references.md` shows which references it chose.
-- **eta trades noise for rigidity.** At eta = 0 every column is cut alone (single-frame
-  matching in the window); small eta lets neighbours vote and wins as soon as the costs are
-  noisy; large eta (>= 1) makes the surface too stiff to follow the changes of k that
-  stops and speed changes need.
+- **eta trades noise for rigidity, and the right amount depends on the truth's shape.** At
+  eta = 0 every column is cut alone (single-frame matching in the window); with noisy costs
+  the neighbours' votes (eta > 0) pay off. On synchronised runs the true surface is flat
+  (k = 0 everywhere) and no eta is too large. On desynchronised runs the surface must
+  climb and fall with every stop: the exact graph, which pays every change of k in both
+  directions, along j and between references, gives way first (from eta ~ 0.1 on clean
+  costs, at eta >= 1 on noisy ones); the paper's graph, where rises are free, holds up to
+  eta ~ 1 and fails at 10. The paper's eta = 0.01 is close to no smoothing at all.
 - **The paper's graph is not the optimum of a labelling energy.** Its one-sided smoothing
   leaves `energy gap` > 0 against the exact graph (Section 2), and it can cut a column twice
   (`double_cut_columns`); scored with the exact energy the exact labelling is never worse
@@ -512,7 +569,7 @@ def write_report(out_dir: Path, run_conf: dict[str, Any], seconds: float | None 
         descriptors_section(results.get("descriptors")),
         speed_section(results.get("speed")),
         gardens_point_section(out_dir),
-        findings_section(results),
+        findings_section(results, out_dir),
     ]
     return write_text_atomic(out_dir / "RESULTS.md", "\n".join(parts))
 
@@ -539,9 +596,15 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
         for name, c in conf["experiments"].items():
             t = time.perf_counter()
             print(f"== {name} ({c})", flush=True)
-            w = 1 if name == "speed" else workers  # timings measured one at a time
-            modules[name].main(copy.deepcopy(modules[name].confs[c]), out_dir / "results" / name, workers=w,
-                               progress=progress)
+            if name == "speed":
+                # its own process: BLAS must be single-threaded before numpy loads, and the
+                # sizes are timed one at a time
+                cmd = [sys.executable, str(ROOT / "scripts" / f"{EXPERIMENTS[name]}.py"), "--conf", c,
+                       "--out", str(out_dir / "results" / name), "--workers", "1"] + ([] if progress else ["--quiet"])
+                subprocess.run(cmd, check=True)
+            else:
+                modules[name].main(copy.deepcopy(modules[name].confs[c]), out_dir / "results" / name,
+                                   workers=workers, progress=progress)
             timings[name] = time.perf_counter() - t
         write_json_atomic(out_dir / "results" / "report_timings.json", {"seconds": timings, "conf": conf})
     total = time.perf_counter() - t0 if not reuse else _recorded_total(out_dir)
@@ -579,6 +642,9 @@ def cli(argv: list[str] | None = None) -> int:
     except (ExperimentError, OSError, ValueError) as e:
         print(f"report.py: error: {e}", file=sys.stderr)
         return 2
+    except subprocess.CalledProcessError as e:
+        print(f"report.py: error: {' '.join(map(str, e.cmd))} failed with exit code {e.returncode}", file=sys.stderr)
+        return 1
     return 0
 
 

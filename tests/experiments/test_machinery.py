@@ -148,8 +148,8 @@ def test_kmax_script_writes_outputs_and_repeats_byte_for_byte(setups, tmp_path):
     conf["pr_k_max"] = [1, 40]
     rows = kmax.main(conf, tmp_path / "a", workers=1, progress=False)
     kmax.main(copy.deepcopy(conf), tmp_path / "b", workers=2, progress=False)
-    # scenarios x (maxflow, nearest) x (k_max + each scenario's covering k_max + 2)
-    assert len(rows) == 2 * 2 * 4
+    # scenarios x (maxflow, nearest, maxflow-independent) x (k_max + each scenario's covering k_max + 2)
+    assert len(rows) == 2 * 3 * 4
     covering = {n: ex.covering_k_max(setups[n].gt) + 2 for n in ("desync", "sync")}
     for n in covering:
         assert sorted({r["k_max"] for r in rows if r["scenario"] == n}) == sorted({1, 10, 40, covering[n]})
