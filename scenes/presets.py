@@ -193,20 +193,22 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
     },
     "demo": {
         "description": (
-            "A small fast scenario for tests and the demo: a 200 m suburban street at 160x120, "
-            "three reference runs (day, dusk, winter) driven at a constant 8 m/s and a night "
-            "test run at a smoothly varying 5-11 m/s (desynchronised). About 500 frames in all."
+            "A small fast scenario for tests and the demo: a 300 m suburban street at 160x120, "
+            "three reference runs (day, dusk, winter) driven at a constant 8 m/s on the left of "
+            "the road and a night test run on the right (like Gardens Point's night-right) at a "
+            "smoothly varying 5-11 m/s (desynchronised). About 760 frames in all."
         ),
         "size": [160, 120],
         "fps": 5.0,
-        "route": {"length": 200.0, "margin": 120.0},
+        "route": {"length": 300.0, "margin": 120.0},
         "camera": {"height": 1.5, "fov_deg": 75.0, "lateral_offset": 1.6},
         "speed": {"kind": "constant", "speed": 8.0},
         "runs": {
             "day": _run({"preset": "day", "dynamic_seed": 1}, {"jitter_seed": 1}),
             "dusk": _run({"preset": "dusk", "dynamic_seed": 2}, {"jitter_seed": 2}),
             "winter": _run({"preset": "winter", "dynamic_seed": 3}, {"jitter_seed": 3}),
-            "night": _run({"preset": "night", "dynamic_seed": 4}, {"jitter_seed": 4},
+            # the other side of the road: viewpoint and lighting change at once
+            "night": _run({"preset": "night", "dynamic_seed": 4}, {"jitter_seed": 4, "lateral_offset": -1.6},
                           {"kind": "smooth", "min_speed": 5.0, "max_speed": 11.0, "period_range": [10.0, 40.0]}),
         },
         "test": "night",

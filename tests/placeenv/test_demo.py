@@ -68,17 +68,17 @@ def test_oracle_and_random_on_demo(demo_root: Path) -> None:
 
 
 def test_maxflow_beats_nearest_day_to_night(demo_root: Path) -> None:
-    """The demo's night run (speed 5-11 m/s) against its day run (constant 8 m/s)."""
+    """The demo's night run (speed 5-11 m/s, right of the road) against its day run (8 m/s, left)."""
     res = {}
     for name in ("nearest", "maxflow"):
         env = LocalisationScore(gym.make("PlaceMatch-v0", dataset=demo_root, obs_type="descriptor", start="first",
-                                         references=["day"], tolerance_m=3.0))
+                                         references=["day"], tolerance_m=10.0))
         res[name] = run_episode(env, make_agent(name), seed=0)
         env.close()
     print({k: {f: round(v[f], 3) for f in ("precision", "auc", "mean_error_m")} for k, v in res.items()})
     nn, mf = res["nearest"], res["maxflow"]
     assert mf["steps"] == nn["steps"] > 100
-    # measured: precision 0.947 vs 0.880, AUC 0.933 vs 0.844, mean error 2.6 m vs 4.2 m
+    # measured: precision 0.767 vs 0.497, AUC 0.634 vs 0.289, mean error 17 m vs 50 m
     assert mf["precision"] >= nn["precision"] + 0.03
     assert mf["auc"] >= nn["auc"] + 0.03
     assert mf["mean_error_m"] < nn["mean_error_m"]
