@@ -175,6 +175,24 @@ def scenario_generator_config(scenario: Mapping[str, Any]) -> dict[str, Any]:
     return presets.get_preset(s["preset"], {**copy.deepcopy(dict(s["overrides"])), **extra})
 
 
+def scenario_path(scenario: Mapping[str, Any]) -> Path:
+    """The folder a scenario's dataset is (or will be) in, without generating anything."""
+    s = check_scenario(scenario)
+    if s["dataset"] is not None:
+        return Path(s["dataset"])
+    from placeenv.scenario import cache_root, scenario_dir
+
+    if not s["overrides"]:
+        return scenario_dir(s["preset"], int(s["seed"]), s["size"])
+    conf = scenario_generator_config(s)
+    return cache_root() / "experiments" / "scenarios" / f"{s['preset']}-seed{int(s['seed'])}-{_digest(conf)}"
+
+
+def is_rendered(scenario: Mapping[str, Any]) -> bool:
+    """The scenario's dataset is complete on disk (nothing to render)."""
+    return (scenario_path(scenario) / DATASET_FILE).is_file()
+
+
 def scenario_dataset(scenario: Mapping[str, Any], *, workers: int | None = None, progress: bool = True) -> Dataset:
     """The dataset of a scenario spec, generated into the cache on first use.
 
@@ -183,12 +201,12 @@ def scenario_dataset(scenario: Mapping[str, Any], *, workers: int | None = None,
     s = check_scenario(scenario)
     if s["dataset"] is not None:
         return load_dataset(Path(s["dataset"]))
-    from placeenv.scenario import cache_root, ensure_scenario
+    from placeenv.scenario import ensure_scenario
 
     if not s["overrides"]:
         return load_dataset(ensure_scenario(s["preset"], int(s["seed"]), s["size"], progress=progress))
     conf = scenario_generator_config(s)
-    final = cache_root() / "experiments" / "scenarios" / f"{s['preset']}-seed{int(s['seed'])}-{_digest(conf)}"
+    final = scenario_path(s)
     if not (final / DATASET_FILE).is_file():
         final.parent.mkdir(parents=True, exist_ok=True)
         with open(final.with_name(final.name + ".lock"), "a") as lock:
@@ -1063,7 +1081,8 @@ def experiment_cli(
 
 
 __all__ = [
-    "SCENARIOS", "scenarios", "ExperimentError", "Setup", "check_scenario", "scenario_generator_config", "scenario_dataset",
+    "SCENARIOS", "scenarios", "ExperimentError", "Setup", "check_scenario", "scenario_generator_config", "scenario_path",
+    "is_rendered", "scenario_dataset",
     "feature_spec", "is_float_feature", "run_features", "condition_name", "make_setup", "SETUP_KEYS", "split_entry",
     "check_entries", "prepare_setups", "describe_setup", "required_shift", "true_drift",
     "covering_k_max", "window_coverage", "noisy_costs", "setup_costs", "run_maxflow", "run_maxflow_independent",

@@ -91,6 +91,8 @@ confs: dict[str, dict[str, Any]] = {
 }
 
 STAGES = ("cost_s", "build_s", "solve_s", "surface_s")
+#: one line style per solver, the same in every panel
+SOLVER_STYLE = {"maxflow": "-", "dp": ":", "scipy": "--", "networkx": "-."}
 
 
 def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
@@ -217,7 +219,8 @@ def plot(rows: list[dict[str, Any]], conf: dict[str, Any], path: Path) -> Path:
     for ax, name in zip(axes[0], sweeps):
         sw = conf["sweeps"][name]
         solvers = list(dict.fromkeys(r["solver"] for r in rows if r["experiment"] == f"vs {name}"))
-        for solver, ls in zip(solvers, ("-", "--", ":", "-.")):
+        for solver in solvers:
+            ls = SOLVER_STYLE.get(solver, "-.")
             sel = [r for r in rows if r["experiment"] == f"vs {name}" and r["solver"] == solver]
             xs = [r[name] for r in sel]
             for key, colour in zip(("total_s", *STAGES), ("k", "tab:blue", "tab:orange", "tab:red", "tab:green")):

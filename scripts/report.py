@@ -32,7 +32,14 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
-from placeenv.experiments import ExperimentError, markdown_table, write_json_atomic, write_text_atomic  # noqa: E402
+from placeenv.experiments import (  # noqa: E402
+    ExperimentError,
+    is_rendered,
+    markdown_table,
+    split_entry,
+    write_json_atomic,
+    write_text_atomic,
+)
 
 #: experiment -> its script module (each has ``confs`` and ``main(conf, out_dir, *, workers)``)
 EXPERIMENTS = {
@@ -95,7 +102,8 @@ def pick(rows: list[dict], **kw) -> list[dict]:
 # --------------------------------------------------------------------------- sections
 
 
-def scale_section(results: dict[str, dict], run_conf: dict[str, Any], seconds: float | None) -> str:
+def scale_section(results: dict[str, dict], run_conf: dict[str, Any], seconds: float | None,
+                  rendered: list[str] | None = None) -> str:
     lines = ["## Scale, seeds and scenarios", ""]
     lines.append("Every experiment's configuration is the named one below (see the script's `confs`), recorded "
                  "with its results in `docs/results/<experiment>/<experiment>.json` together with the package "
@@ -132,7 +140,10 @@ def scale_section(results: dict[str, dict], run_conf: dict[str, Any], seconds: f
                      "than the drift).")
         lines.append("")
     if seconds is not None:
-        lines.append(f"The whole report took {seconds / 60:.1f} min on this machine (2 cores, shared).")
+        how = ("" if rendered is None else
+               f", rendering {', '.join(rendered)} first" if rendered else
+               ", every scenario already rendered (a cold cache renders them first: a few minutes more)")
+        lines.append(f"The whole report took {seconds / 60:.1f} min on this machine (2 cores, shared{how}).")
         lines.append("")
     return "\n".join(lines)
 
@@ -145,7 +156,7 @@ precision there is the share of correct matches. This report's **P@100R** (colum
 `p100r_paper`) is that number, and its PR curves (Figs. 6b, 7b) use that recall. The
 project's metrics module follows VPR_Tutorial instead, where a wrong match also costs
 recall, so 100 % recall needs *every* query right and its P@100R (`p100r`) is 0 after the
-first mistake -- on every realistic run here, and on all of Gardens Point. AUC is
+first mistake -- in most rows here and of Gardens Point. AUC is
 VPR_Tutorial's (`auc`; `auc_paper` is the area under the paper's curve).
 """
 
@@ -177,6 +188,7 @@ def kmax_section(d: dict[str, Any] | None, out_dir: Path) -> str:
                           "independent P@100R": ind[0]["p100r_paper"] if ind else None,
                           "nearest P@100R": nn[0]["p100r_paper"] if nn else None,
                           "oracle": mf[0].get("local_oracle"),
+                          "independent oracle": ind[0].get("local_oracle") if ind else None,
                           "max-flow mean error (m)": mf[0]["mean_err_m"]})
     out.append(markdown_table(table))
     out.append("**Table I, ours** (max-flow; thresholds scaled from the paper's 7 / 10 / 15 m at ~1 m per frame "
@@ -215,7 +227,7 @@ def kmax_findings(d: dict[str, Any] | None) -> list[str]:
                        f"The paper's direction holds only on the whole (best at k_max {best})." if p[0] >= p[-1]
                        else "The paper's direction does not hold here.")
             out.append(f"**{name} (synchronised)**: P@100R is {'non-increasing' if mono else 'not monotone'} in "
-                       f"k_max ({fmt(p[0])} at k_max {ks[0]}, {fmt(p[-1])} at {ks[-1]}); the smallest "
+                       f"k_max ({fmt(p[0])} at k_max {ks[0]}, {fmt(p[-1])} at {ks[-1]}); the first "
                        f"decrements: {steps}. {verdict}")
         else:
             partial = [r for r in mf if r["coverage"] < 1 - 1e-12]
@@ -397,7 +409,9 @@ def speed_section(d: dict[str, Any] | None) -> str:
         out.append("**Table II, ours next to the paper's** (seconds; `ours / paper` compares the totals with the "
                    "max flow):")
         out.append("")
-        out.append(markdown_table(d["table2"]))
+        out.append(markdown_table(d["table2"], ("N", "m", "k_max", "solver", "matching (ours)", "matching (paper)",
+                                                "with max flow (ours)", "with max flow (paper)", "ours / paper",
+                                                "seqslam (ours)", "seqslam (paper)", "ablem (ours)", "ablem (paper)")))
     cols = ("experiment", "N", "m", "k_max", "nodes", "solver", "cost_s", "build_s", "solve_s", "surface_s",
             "total_s")
     out.append(markdown_table(d["rows"], cols))
@@ -517,26 +531,33 @@ EXPLANATIONS = """### Why (the mechanisms, with the diagnostic that shows each)
 - **On desynchronised runs the window must cover the drift.** Below the covering k_max some
   queries have no correct frame in the window (`coverage` < 1), an upper bound no
   smoothing can beat; the controlled test asserts the covering window beats that bound.
-- **Edges between references tie the same shift k across them.** The occlusion edge
-  (i, j, k) -> (i+1, j, k) says "reference i at frame j+k looks like reference i+1 at frame
-  j+k": true for synchronised references, false when every run has its own speed profile.
-  Then the joint cut pulls the surfaces of different references towards each other and
-  can move a right match off its place: compare `P@100R` with `independent` (one network
-  per reference) in Section 3. The exact graph, which pays rises as well as drops, pulls
-  harder than the paper's one-sided graph (Section 2's exact rows with several references).
-- **The global pick compares raw costs across references.** The best match of a test frame
-  is the reference with the lowest cost (eq. 8), but references in conditions far from the
-  test have uniformly higher costs, right or wrong. The `oracle` column (right in some
-  reference) against `P@100R` is what the pick loses; the `picked` column of
-  `results/references/references.md` shows which references it chose.
+- **The edges between references do not help here.** The occlusion edge (i, j, k) ->
+  (i+1, j, k) ties the *same* shift k across references. Where the references are out of
+  sync with each other (IIIT-H-like: every run its own stop-and-go) that is a false
+  constraint, and the joint cut is far worse than one cut per reference at large k_max
+  (Section 1, `independent P@100R`). Even where it is true (the synchronised
+  Nordland-like runs) one network per reference is as good or better at every k_max: the
+  tie makes the references' errors agree -- a distractor that is cheap in one reference
+  drags the others' surfaces along -- so fewer queries have a right match in *some*
+  reference (`oracle` against `independent oracle`) and the global pick loses the
+  independent second opinions that several references are for. The exact graph, which pays
+  rises as well as drops, ties harder still (Section 2's exact rows, five references).
+- **The global pick compares raw costs across references.** A test frame's match is the
+  reference whose local match is cheapest (eq. 8), right or wrong, and costs from
+  different references are not on one scale (a reference in a condition far from the
+  test's is dearer everywhere). The `oracle` column (right in some reference) against
+  `P@100R` is what the pick loses (Section 3); the `picked` column of
+  `results/references/references.md` shows how the picks spread over the references.
 - **eta trades noise for rigidity, and the right amount depends on the truth's shape.** At
   eta = 0 every column is cut alone (single-frame matching in the window); with noisy costs
   the neighbours' votes (eta > 0) pay off. On synchronised runs the true surface is flat
   (k = 0 everywhere) and no eta is too large. On desynchronised runs the surface must
   climb and fall with every stop: the exact graph, which pays every change of k in both
-  directions, along j and between references, gives way first (from eta ~ 0.1 on clean
-  costs, at eta >= 1 on noisy ones); the paper's graph, where rises are free, holds up to
-  eta ~ 1 and fails at 10. The paper's eta = 0.01 is close to no smoothing at all.
+  directions, along j and between references, gives way first (from eta ~ 0.1 on clean or
+  mildly noisy costs, at eta >= 1 on very noisy ones); the paper's graph, where rises are
+  free, tolerates more: on noisy costs it is best at eta ~ 1 and only eta = 10 is worse than
+  no smoothing (on clean costs eta >= 0.1 already costs a little). The paper's eta = 0.01
+  is close to no smoothing at all.
 - **The paper's graph is not the optimum of a labelling energy.** Its one-sided smoothing
   leaves `energy gap` > 0 against the exact graph (Section 2), and it can cut a column twice
   (`double_cut_columns`); scored with the exact energy the exact labelling is never worse
@@ -547,7 +568,8 @@ EXPLANATIONS = """### Why (the mechanisms, with the diagnostic that shows each)
 # --------------------------------------------------------------------------- main
 
 
-def write_report(out_dir: Path, run_conf: dict[str, Any], seconds: float | None = None) -> Path:
+def write_report(out_dir: Path, run_conf: dict[str, Any], seconds: float | None = None,
+                 rendered: list[str] | None = None) -> Path:
     """Write ``RESULTS.md`` from the experiments' outputs under ``out_dir/results``."""
     results = {name: load(out_dir, name) for name in EXPERIMENTS}
     refs = results.get("references")
@@ -561,7 +583,7 @@ def write_report(out_dir: Path, run_conf: dict[str, Any], seconds: float | None 
         "is also a CSV and a JSON (with its configuration, seed and package versions) in "
         "`docs/results/<experiment>/`; every figure is a PNG there.",
         "",
-        scale_section(results, run_conf, seconds),
+        scale_section(results, run_conf, seconds, rendered),
         METRICS_NOTE,
         kmax_section(results.get("kmax"), out_dir),
         eta_section(results.get("eta")),
@@ -592,6 +614,9 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
         subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce_gardens_point.py"),
                         "--out", str(out_dir / "results" / "gardens_point"), "--quiet"], check=True)
     timings = {}
+    entries = {n: e for name, c in conf["experiments"].items()
+               for n, e in modules[name].confs[c].get("scenarios", {}).items()}
+    to_render = sorted(n for n, e in entries.items() if not is_rendered(split_entry(e)[0]))
     if not reuse:
         for name, c in conf["experiments"].items():
             t = time.perf_counter()
@@ -606,18 +631,20 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
                 modules[name].main(copy.deepcopy(modules[name].confs[c]), out_dir / "results" / name,
                                    workers=workers, progress=progress)
             timings[name] = time.perf_counter() - t
-        write_json_atomic(out_dir / "results" / "report_timings.json", {"seconds": timings, "conf": conf})
-    total = time.perf_counter() - t0 if not reuse else _recorded_total(out_dir)
-    path = write_report(out_dir, conf, total)
+        write_json_atomic(out_dir / "results" / "report_timings.json",
+                          {"seconds": timings, "conf": conf, "rendered": to_render})
+    total, rendered = (time.perf_counter() - t0, to_render) if not reuse else _recorded(out_dir)
+    path = write_report(out_dir, conf, total, rendered)
     print(f"wrote {path}")
     return path
 
 
-def _recorded_total(out_dir: Path) -> float | None:
+def _recorded(out_dir: Path) -> tuple[float | None, list[str] | None]:
     f = out_dir / "results" / "report_timings.json"
     if not f.is_file():
-        return None
-    return float(sum(json.loads(f.read_text())["seconds"].values()))
+        return None, None
+    d = json.loads(f.read_text())
+    return float(sum(d["seconds"].values())), d.get("rendered")
 
 
 def cli(argv: list[str] | None = None) -> int:

@@ -217,3 +217,28 @@ def test_cli_rejects_bad_arguments_with_exit_2(tmp_path, capsys):
     code = ex.experiment_cli(bad, kmax.main, description="", default_conf="bad", default_out=tmp_path / "o", argv=[])
     assert code == 2 and "no-such-preset" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()  # nothing written before the error
+
+
+def test_report_from_outputs_links_existing_figures(setups, tmp_path):
+    import re
+
+    kmax, report = script("ablate_kmax"), script("report")
+    conf = copy.deepcopy(kmax.confs["quick"])
+    conf["scenarios"] = {"sync": dataset_entry(setups, "sync")}
+    conf["k_max"], conf["pr_k_max"] = [1, 5], [1]
+    kmax.main(conf, tmp_path / "results" / "kmax", workers=1, progress=False)
+    text = report.write_report(tmp_path, report.confs["quick"]).read_text()
+    assert "## 1. k_max" in text and "| sync | 1 |" in text
+    # every other experiment is missing and says how to make it
+    assert text.count("(no results: run") == 5  # eta, references, descriptors, speed, Gardens Point
+    for link in re.findall(r"\]\((results/[^)]+)\)", text):
+        assert (tmp_path / link).is_file(), link
+
+
+def test_report_rejects_unknown_experiment(tmp_path):
+    report = script("report")
+    with pytest.raises(ex.ExperimentError, match="nope"):
+        report.main({"experiments": {"nope": "quick"}}, tmp_path)
+    with pytest.raises(ex.ExperimentError, match="no configuration"):
+        report.main({"experiments": {"kmax": "huge"}}, tmp_path)
+    assert not (tmp_path / "RESULTS.md").exists()
