@@ -142,7 +142,7 @@ def scale_section(results: dict[str, dict], run_conf: dict[str, Any], seconds: f
     if seconds is not None:
         how = ("" if rendered is None else
                f", rendering {', '.join(rendered)} first" if rendered else
-               ", every scenario already rendered (a cold cache renders them first: a few minutes more)")
+               "; every scenario was already rendered, a cold cache renders them first -- a few minutes more")
         lines.append(f"The whole report took {seconds / 60:.1f} min on this machine (2 cores, shared{how}).")
         lines.append("")
     return "\n".join(lines)
