@@ -18,9 +18,11 @@ and writes into ``out_dir``:
 - ``demo.json``: the configuration, seed, dataset and every figure above.
 
 The max-flow ``k_max`` is a prior on how far runs drift apart, not tuned on the ground
-truth: the test run's speed varies by about ±40 % around the references' over ~130
+truth: the test run's speed varies by about ±40 % around the references' over ~190
 frames, hence ``k_max = 15`` (the paper's fallback, half the shortest reference, works
-too but is slower and less selective).
+too but is slower and less selective). ``eta = 0.3`` (the paper uses 0.01, shown as its
+own row): docs/RESULTS.md's eta experiment finds the paper graph best between 0.1 and 1
+on desynchronised runs with noisy costs, where 0.01 adds almost no smoothing.
 """
 from __future__ import annotations
 
@@ -46,12 +48,25 @@ from .scenario import ensure_scenario, to_gray
 from scenes.dataset import load_dataset
 
 
+#: what the demo writes into its output folder
+OUTPUTS = ("table.md", "table.json", "pr.png", "surface.png", "match_sheet.png", "route_map.png",
+           "matches.csv", "experience.graphml", "demo.json")
+
+#: the paper's own setting, shown beside the demo's in the table
+PAPER_ETA = 0.01
+
+
 def _compare_conf(k_max: int, eta: float, formulation: str) -> dict[str, Any]:
     # As published: SeqSLAM and ABLE-M search the whole reference; nearest neighbour and the
     # random floor get max-flow's window, so the table shows what each search range buys.
     conf = copy.deepcopy(compare_confs["paper"])
     conf["k_max"] = k_max
-    conf["methods"]["maxflow"].update(eta=eta, formulation=formulation)
+    methods = conf["methods"]
+    methods["maxflow"].update(eta=eta, formulation=formulation)
+    if (eta, formulation) != (PAPER_ETA, "paper"):
+        paper = {**methods["maxflow"], "eta": PAPER_ETA, "formulation": "paper"}
+        conf["methods"] = {"maxflow": methods["maxflow"], f"maxflow:eta={PAPER_ETA:g}": paper,
+                           **{k: v for k, v in methods.items() if k != "maxflow"}}
     return conf
 
 
@@ -63,7 +78,7 @@ confs: dict[str, dict[str, Any]] = {
         "size": None,  # the preset's own (160x120)
         "tolerance_m": 5.0,
         "k_max": 15,
-        "eta": 0.1,
+        "eta": 0.3,
         "formulation": "paper",
         "sheet_rows": 6,
         "route_map_recall": 0.7,
@@ -156,7 +171,7 @@ def main(conf: dict[str, Any], out_dir: str | Path, *, progress: bool = True) ->
         "experience_graph": {"nodes": graph.number_of_nodes(), "edges": graph.number_of_edges()},
         "rows": rows,
         "seconds": {"scenario": t_data, "total": time.perf_counter() - t0},
-        "outputs": sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) + ["demo.json"],
+        "outputs": sorted(OUTPUTS),
     }
     write_json_atomic(out / "demo.json", record)
     print(format_table(rows, title))

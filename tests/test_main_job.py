@@ -12,7 +12,7 @@ from placeenv.cli import main as cli
 pytestmark = pytest.mark.slow
 
 OUTPUTS = {"table.md", "table.json", "pr.png", "surface.png", "match_sheet.png", "route_map.png",
-           "matches.csv", "experience.graphml", "demo.json"}
+           "matches.csv", "experience.graphml", "demo.json"}  # what the README promises
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +34,9 @@ def test_demo_writes_every_output(demo_out: Path) -> None:
     assert OUTPUTS <= {p.name for p in demo_out.iterdir()}
     assert not [p for p in demo_out.iterdir() if p.name.startswith(".")]  # no temp files left
     record = json.loads((demo_out / "demo.json").read_text())
+    assert set(record["outputs"]) == OUTPUTS
     rows = {r["name"]: r for r in record["rows"]}
-    assert {"maxflow", "seqslam", "ablem", "nearest", "random"} <= set(rows)
+    assert {"maxflow", "maxflow:eta=0.01", "seqslam", "ablem", "nearest", "random"} <= set(rows)
     # The aligner does real work: far above the random floor inside the same window.
     assert rows["maxflow"]["auc"] > rows["random"]["auc"] + 0.3
     assert rows["maxflow"]["recall@1"] > rows["random"]["recall@1"] + 0.3
