@@ -104,6 +104,7 @@ def align_costs(
     formulation: str = "paper",
     solver: str = "auto",
     ref_lengths: Sequence[int] | None = None,
+    couple_references: bool = True,
 ) -> Alignment:
     """Network -> min cut -> surface for a ready ``(N, m, 2 k_max + 1)`` cost volume.
 
@@ -113,17 +114,24 @@ def align_costs(
         formulation: "paper" or "exact".
         solver: one of :data:`aligner.solvers.SOLVERS`.
         ref_lengths: frames per reference, to mark matches outside them (default m each).
+        couple_references: the paper's occlusion edges between references (True), or
+            none (False: each reference aligned on its own, the global pick unchanged).
+            Uncoupled, the min cut splits into one chain per reference, so "auto" and
+            "dp" solve each exactly by dynamic programming.
     """
     eta = check_eta(eta)
     formulation = check_formulation(formulation)
     check_solver(solver)
+    if not isinstance(couple_references, (bool, np.bool_)):
+        raise AlignError(f"couple_references must be True or False, got {couple_references!r}")
     c = _check_cost_volume(cost)
     N, m, K = c.shape
     if ref_lengths is not None:
         ref_lengths = [int(v) for v in ref_lengths]
         if len(ref_lengths) != N or min(ref_lengths) < 1:
             raise AlignError(f"ref_lengths must be {N} positive lengths, got {ref_lengths}")
-    concrete = resolve_solver(solver, N) if K > 1 else "none"
+    chains = 1 if (not couple_references and solver in ("auto", "dp")) else N
+    concrete = resolve_solver(solver, chains) if K > 1 else "none"
     k_max = (K - 1) // 2
     lengths = tuple(ref_lengths) if ref_lengths is not None else (m,) * N
     t0 = time.perf_counter()
@@ -135,12 +143,24 @@ def align_costs(
         t1 = time.perf_counter()
         surf = surface_from_levels(c, np.zeros((N, m), dtype=np.int64), lengths)
     else:
-        net = build_network(c, eta, formulation)
-        t_net = time.perf_counter() - t0
-        cut = solve(net, concrete)
-        concrete = cut.solver
-        source_side, flow_value, cut_info = cut.source_side, cut.flow_value, cut.info
-        t_solve_build, t_solve = cut.build_seconds, cut.solve_seconds
+        if chains == 1 and N > 1:
+            # Uncoupled: no edge joins two references, so the min cut is one per reference.
+            nets = [build_network(c[i : i + 1], eta, formulation) for i in range(N)]
+            t_net = time.perf_counter() - t0
+            cuts = [solve(net, concrete) for net in nets]
+            concrete = "+".join(sorted({cut.solver for cut in cuts}))
+            source_side = np.concatenate([cut.source_side for cut in cuts])
+            flow_value = float(sum(cut.flow_value for cut in cuts))
+            cut_info = {"per_reference": [cut.info for cut in cuts]} if any(cut.info for cut in cuts) else {}
+            t_solve_build = sum(cut.build_seconds for cut in cuts)
+            t_solve = sum(cut.solve_seconds for cut in cuts)
+        else:
+            net = build_network(c, eta, formulation, couple_references)
+            t_net = time.perf_counter() - t0
+            cut = solve(net, concrete)
+            concrete = cut.solver
+            source_side, flow_value, cut_info = cut.source_side, cut.flow_value, cut.info
+            t_solve_build, t_solve = cut.build_seconds, cut.solve_seconds
         t1 = time.perf_counter()
         surf = read_surface(c, source_side, lengths)
     t2 = time.perf_counter()
@@ -148,6 +168,7 @@ def align_costs(
         "k_max": k_max,
         "eta": eta,
         "formulation": formulation,
+        "couple_references": bool(couple_references),
         "solver": concrete,
         "flow_value": flow_value,
         "double_cut_columns": int((surf.cuts_per_column > 1).sum()),
@@ -253,6 +274,7 @@ def align(
     descriptor: str = "hog",
     descriptor_conf: dict[str, Any] | None = None,
     size: tuple[int, int] | None = None,
+    couple_references: bool = True,
 ) -> Alignment:
     """Align a test sequence to N reference sequences with the max-flow network.
 
@@ -265,6 +287,8 @@ def align(
         eta: occlusion weight in ``[0, inf]`` (paper: 0.01).
         formulation: "paper" (the directed graph as written) or "exact".
         solver: "auto" (dp for N = 1, else maxflow), "maxflow", "networkx", "scipy", "dp".
+        couple_references: keep the paper's occlusion edges between references (True);
+            False aligns every reference on its own (see :func:`align_costs`).
         descriptor, descriptor_conf: the extractor (see :mod:`aligner.descriptors`).
         size: ``(width, height)`` all frames are resized to (default: 320 wide with the
             test's aspect ratio).
@@ -280,7 +304,9 @@ def align(
     refs_in = list(references)
     if not refs_in:
         raise AlignError("references: no reference sequences given")
-    resolve_solver(solver, len(refs_in))
+    if not isinstance(couple_references, (bool, np.bool_)):
+        raise AlignError(f"couple_references must be True or False, got {couple_references!r}")
+    resolve_solver(solver, 1 if not couple_references and solver in ("auto", "dp") else len(refs_in))
     inputs = [_classify(test, "test")] + [_classify(r, f"reference {i}") for i, r in enumerate(refs_in)]
     kinds = {"descriptors" if i.kind == "descriptors" else "images" for i in inputs}
     if len(kinds) > 1:
@@ -334,7 +360,8 @@ def align(
     except CostError as e:
         raise AlignError(str(e)) from None
     seconds["cost_volume"] = time.perf_counter() - t
-    result = align_costs(cost, eta=eta, formulation=formulation, solver=solver, ref_lengths=[len(d) for d in descs[1:]])
+    result = align_costs(cost, eta=eta, formulation=formulation, solver=solver,
+                         ref_lengths=[len(d) for d in descs[1:]], couple_references=couple_references)
     result.info["seconds"] = {**seconds, **result.info["seconds"], "total": time.perf_counter() - t0}
     result.info["descriptor"] = None if as_descriptors else descriptor
     result.info["descriptor_conf"] = None if as_descriptors else dict(extractor.conf)

@@ -259,8 +259,15 @@ class FlowNetwork:
         return (s[..., :-1] & ~s[..., 1:]).sum(axis=-1)
 
 
-def build_network(cost: np.ndarray, eta: float = 0.01, formulation: str = "paper") -> FlowNetwork:
+def build_network(
+    cost: np.ndarray, eta: float = 0.01, formulation: str = "paper", couple_references: bool = True
+) -> FlowNetwork:
     """The flow network of a ``(N, m, K)`` cost volume (eqs. 2-5), from arrays only.
+
+    ``couple_references=False`` (beyond the paper) gives the occlusion edges between
+    references, ``(i,j,k) -> (i+1,j,k)``, zero capacity: the references are then aligned
+    independently. The paper's edge ties the *same shift* across references, which is
+    only right when the references are synchronised with each other (docs/RESULTS.md).
 
     Raises:
         NetworkError: bad shape (K must be odd and >= 3), NaN/inf/negative costs,
@@ -271,7 +278,7 @@ def build_network(cost: np.ndarray, eta: float = 0.01, formulation: str = "paper
     c = check_cost(cost)
     shift = (c[..., :-1] + c[..., 1:]) / 2.0
     occ_j = _occlusion(eta, c[:, :-1, :], c[:, 1:, :])
-    occ_i = _occlusion(eta, c[:-1], c[1:])
+    occ_i = _occlusion(eta, c[:-1], c[1:]) if couple_references else np.zeros_like(c[:-1])
     return FlowNetwork(tuple(int(v) for v in c.shape), formulation, eta, shift, occ_j, occ_i)
 
 

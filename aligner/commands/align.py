@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--descriptor", default="hog", help=f"descriptor extractor (default hog)")
     parser.add_argument("--size", default=None, help="WxH frames are resized to (default: 320 wide, test's aspect)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    parser.add_argument("--uncoupled", action="store_true",
+                        help="no occlusion edges between references: align each reference on its own "
+                             "(beyond the paper; better when the references are not synchronised)")
     parser.add_argument("--graph", action="store_true",
                         help="also write experience.graphml: every frame of every run, temporal and match edges")
 
@@ -126,6 +129,7 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         solver=conf["solver"],
         descriptor=conf["descriptor"],
         size=conf.get("size"),
+        couple_references=not conf.get("uncoupled", False),
     )
     out.mkdir(parents=True, exist_ok=True)
     names = [display_name(r) for r in refs]
@@ -141,6 +145,7 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
             "k_max": result.k_max,
             "eta": result.eta,
             "formulation": result.formulation,
+            "couple_references": result.info.get("couple_references", True),
             "solver_requested": conf["solver"],
             "solver": result.solver,
             "descriptor": result.info.get("descriptor"),
@@ -213,7 +218,8 @@ def run(args: argparse.Namespace) -> int:
         raise AlignError(f"--descriptor {args.descriptor!r} is binary (Hamming); the max-flow cost is cosine")
     conf["size"] = parse_size(args.size) if args.size is not None else None
     conf["graph"] = args.graph
-    resolve_solver(args.solver, len(args.ref))
+    conf["uncoupled"] = args.uncoupled
+    resolve_solver(args.solver, 1 if args.uncoupled and args.solver in ("auto", "dp") else len(args.ref))
     for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
         try:
             list_images(folder)

@@ -259,6 +259,15 @@ def test_cli_writes_the_experience_graph(small_run, tmp_path):
     assert "experience.graphml" in json.loads((out / "alignment.json").read_text())["outputs"]
 
 
+def test_cli_uncoupled(small_run, tmp_path):
+    test, r1, r2 = small_run
+    out = tmp_path / "out"
+    args = ["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--size", "64x48"]
+    assert cli_main([*args, "--solver", "dp", "--uncoupled", "--out", str(out)]) == 0
+    params = json.loads((out / "alignment.json").read_text())["params"]
+    assert params["couple_references"] is False and params["solver"] == "dp"
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
@@ -319,3 +328,44 @@ def test_cli_as_a_subprocess(small_run, tmp_path):
 def test_package_exports():
     assert aligner.align is align and aligner.Alignment is Alignment
     assert aligner.cost_volume is cost_volume
+
+
+# ------------------------------------------------------------------ uncoupled references
+
+
+def test_uncoupled_references_are_independent_chains():
+    rng = np.random.default_rng(7)
+    c = rng.random((3, 40, 9))
+    free = align_costs(c, eta=0.3, formulation="paper", couple_references=False)
+    assert free.solver == "dp" and free.info["couple_references"] is False
+    singles = [align_costs(c[i : i + 1], eta=0.3, formulation="paper") for i in range(3)]
+    assert np.array_equal(free.local_frame, np.concatenate([s.local_frame for s in singles]))
+    assert free.flow_value == pytest.approx(sum(s.flow_value for s in singles), rel=1e-9)
+    # the same graph with zero-capacity edges between references, solved as one network
+    joint = align_costs(c, eta=0.3, formulation="paper", solver="maxflow", couple_references=False)
+    assert joint.flow_value == pytest.approx(free.flow_value, rel=1e-9)
+    assert np.array_equal(joint.shift, free.shift)
+
+
+def test_coupling_ties_the_shift_across_references():
+    """Reference 0 is cheapest at k = +2, reference 1 at k = -2, in every column.
+
+    Uncoupled, each keeps its own shift. Coupled in the exact graph with a large eta, a
+    different shift per reference pays an occlusion edge at every level between them in
+    every column, more than either reference gains, so both take one shift.
+    """
+    m, k_max = 20, 3
+    c = np.full((2, m, 2 * k_max + 1), 0.6)
+    c[0, :, k_max + 2] = 0.1
+    c[1, :, k_max - 2] = 0.1
+    free = align_costs(c, eta=10.0, formulation="exact", couple_references=False)
+    assert (free.shift[0] == 2).all() and (free.shift[1] == -2).all()
+    tied = align_costs(c, eta=10.0, formulation="exact")
+    assert (tied.shift[0] == tied.shift[1]).all()
+
+
+def test_couple_references_must_be_a_bool():
+    with pytest.raises(AlignError, match="couple_references"):
+        align_costs(np.ones((2, 5, 3)), couple_references="no")
+    with pytest.raises(AlignError, match="couple_references"):
+        align(np.ones((5, 4)), [np.ones((5, 4))], couple_references=1)
