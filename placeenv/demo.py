@@ -22,7 +22,9 @@ truth: the test run's speed varies by about ±40 % around the references' over ~
 frames, hence ``k_max = 15`` (the paper's fallback, half the shortest reference, works
 too but is slower and less selective). ``eta = 0.3`` (the paper uses 0.01, shown as its
 own row): docs/RESULTS.md's eta experiment finds the paper graph best between 0.1 and 1
-on desynchronised runs with noisy costs, where 0.01 adds almost no smoothing.
+on desynchronised runs with noisy costs, where 0.01 adds almost no smoothing. The row
+``maxflow:exact,uncoupled`` is the exact graph without the edges between references
+(``align(..., formulation="exact", couple_references=False)``), beyond the paper.
 """
 from __future__ import annotations
 
@@ -63,10 +65,12 @@ def _compare_conf(k_max: int, eta: float, formulation: str) -> dict[str, Any]:
     conf["k_max"] = k_max
     methods = conf["methods"]
     methods["maxflow"].update(eta=eta, formulation=formulation)
+    variants = {"maxflow": methods["maxflow"]}
     if (eta, formulation) != (PAPER_ETA, "paper"):
-        paper = {**methods["maxflow"], "eta": PAPER_ETA, "formulation": "paper"}
-        conf["methods"] = {"maxflow": methods["maxflow"], f"maxflow:eta={PAPER_ETA:g}": paper,
-                           **{k: v for k, v in methods.items() if k != "maxflow"}}
+        variants[f"maxflow:eta={PAPER_ETA:g}"] = {**methods["maxflow"], "eta": PAPER_ETA, "formulation": "paper"}
+    # beyond the paper: one cut per column, no edges tying the references' shifts together
+    variants["maxflow:exact,uncoupled"] = {**methods["maxflow"], "formulation": "exact", "couple_references": False}
+    conf["methods"] = {**variants, **{k: v for k, v in methods.items() if k != "maxflow"}}
     return conf
 
 
