@@ -42,13 +42,16 @@ def write_json_atomic(path: str | Path, data: Any) -> Path:
     return write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
-def save_figure(fig: Any, path: str | Path, dpi: int = 100) -> Path:
-    """Save a matplotlib figure as PNG atomically and release it."""
+def save_figure(fig: Any, path: str | Path, dpi: int = 100, **savefig_kwargs: Any) -> Path:
+    """Save a matplotlib figure as PNG atomically and release it.
+
+    ``savefig_kwargs`` go to :meth:`~matplotlib.figure.Figure.savefig` (e.g. ``bbox_inches``).
+    """
     import matplotlib.pyplot as plt
 
     try:
         with atomic_path(path, ".png") as tmp:
-            fig.savefig(tmp, dpi=dpi, format="png")
+            fig.savefig(tmp, dpi=dpi, format="png", **savefig_kwargs)
     finally:
         plt.close(fig)
     return Path(path)

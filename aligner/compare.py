@@ -24,8 +24,6 @@ configuration, and the key is its label in the table. Everything except the ``se
 from __future__ import annotations
 
 import copy
-import json
-import os
 import platform
 import time
 from dataclasses import dataclass, field
@@ -35,7 +33,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from tqdm import tqdm
 
-from .atomic import atomic_path
+from . import atomic
+from .atomic import write_text_atomic
 from .baselines import get_baseline, load_colour
 from .matches import Matches
 from .metrics import GroundTruth, GroundTruthError, pr_curve, summary
@@ -358,25 +357,9 @@ def format_table(rows: Sequence[Mapping[str, Any]], title: str | None = None) ->
     return "\n".join(lines) + "\n"
 
 
-def _umask_mode() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-_FILE_MODE = _umask_mode()
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write text to a temporary file beside ``path`` and rename it into place."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-        os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; results are for everyone to read
-
-
-def write_json_atomic(path: Path, data: Any) -> None:
-    """JSON (sorted keys, 2-space indent) written atomically."""
-    write_text_atomic(path, json.dumps(_jsonable(data), indent=2, sort_keys=True) + "\n")
+def write_json_atomic(path: Path, data: Any) -> Path:
+    """JSON (sorted keys, 2-space indent; numpy values as plain numbers) written atomically."""
+    return atomic.write_json_atomic(path, _jsonable(data))
 
 
 def _jsonable(x: Any) -> Any:

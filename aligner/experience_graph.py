@@ -7,14 +7,13 @@ whether it is the global best. Saved as GraphML so that any graph tool can read 
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
 import networkx as nx
 import numpy as np
 
+from .atomic import atomic_path
 from .matches import Matches
 
 
@@ -82,13 +81,7 @@ def build_experience_graph(
 def write_graphml(graph: nx.Graph, path: str | Path) -> Path:
     """Write GraphML atomically (temporary file beside ``path``, then rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    # ".tmp", not the target's suffix: networkx would gzip a temporary name ending in .gz
+    with atomic_path(path, ".tmp") as tmp:
         nx.write_graphml(graph, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path

@@ -6,7 +6,6 @@ Fig. 11 layout, one panel per scenario. Files are written to a temporary name an
 """
 from __future__ import annotations
 
-import os
 import zlib
 from pathlib import Path
 from typing import Mapping
@@ -16,7 +15,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from ..atomic import atomic_path  # noqa: E402
+from ..atomic import save_figure  # noqa: E402
 from ..metrics import PRCurve, auc  # noqa: E402
 
 # one fixed colour and line style per method family, so every figure reads the same way
@@ -27,13 +26,6 @@ _STYLE = {
     "nearest": ("tab:purple", "-"),
     "random": ("tab:gray", ":"),
 }
-def _umask_mode() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-_FILE_MODE = _umask_mode()
 _PER_REF_STYLES = ("--", "-.", (0, (1, 1)), (0, (5, 1)))
 
 
@@ -63,17 +55,6 @@ def draw_pr(ax, curves: Mapping[str, PRCurve], title: str | None = None) -> None
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=7, frameon=False)
     if title:
         ax.set_title(title, fontsize=9)
-
-
-def save_figure(fig, path: str | Path, dpi: int = 100) -> Path:
-    """Save a figure as PNG atomically (temp file beside it, then rename) and close it."""
-    try:
-        with atomic_path(path, ".png") as tmp:
-            fig.savefig(tmp, dpi=dpi, format="png")
-            os.chmod(tmp, _FILE_MODE)  # mkstemp makes 0600; figures are for everyone to read
-    finally:
-        plt.close(fig)
-    return Path(path)
 
 
 def plot_pr_curves(curves: Mapping[str, PRCurve], path: str | Path, title: str | None = None) -> Path:

@@ -7,8 +7,6 @@ shows the global score per test frame, coloured by the reference it came from.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -16,6 +14,8 @@ import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+from ..atomic import atomic_path
 
 
 def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = None, title: str | None = None) -> Path:
@@ -74,16 +74,6 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
         f"{alignment.formulation} graph, flow {alignment.flow_value:.4g}",
         fontsize=10,
     )
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png")
-        mask = os.umask(0)
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path, ".tmp") as tmp:
+        fig.savefig(tmp, format="png")
     return path
