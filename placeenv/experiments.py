@@ -40,7 +40,6 @@ import math
 import os
 import shutil
 import sys
-import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -49,7 +48,9 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from aligner import atomic
 from aligner.align import Alignment, align_costs
+from aligner.atomic import atomic_path, write_text_atomic
 from aligner.costs import OUTSIDE_COST, cost_volume
 from aligner.matches import Matches
 from aligner.metrics import ERROR_THRESHOLDS_M, GroundTruth, accepted_mask, localisation_errors, summary
@@ -60,16 +61,6 @@ from scenes.dataset import DATASET_FILE, POSES_FILE, Dataset, Run, load_dataset
 FEATURE_CACHE_VERSION = 1
 #: transforms a feature may apply to its extractor's output (see the module docstring)
 TRANSFORMS = (None, "bits", "centre")
-
-
-def _file_mode() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
-#: mkstemp makes 0600 files; results are for everyone to read
-_FILE_MODE = _file_mode()
 
 
 class ExperimentError(ValueError):
@@ -281,16 +272,8 @@ def _transform(x: np.ndarray, transform: str | None) -> np.ndarray:
 
 
 def _save_npy_atomic(path: Path, array: np.ndarray) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, array)
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path, ".tmp") as tmp, open(tmp, "wb") as f:
+        np.save(f, array)
 
 
 def feature_cache_key(run: Run, spec: Mapping[str, Any]) -> dict[str, Any]:
@@ -952,22 +935,6 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | N
     return "\n".join(lines) + "\n"
 
 
-def write_text_atomic(path: Path, text: str) -> Path:
-    """Write text to a temporary file beside ``path`` and rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
-
-
 def _jsonable(x: Any) -> Any:
     if isinstance(x, Mapping):
         return {str(k): _jsonable(v) for k, v in x.items()}
@@ -989,28 +956,13 @@ def _jsonable(x: Any) -> Any:
 
 def write_json_atomic(path: Path, data: Any) -> Path:
     """JSON (sorted keys, 2-space indent; NaN/inf as null) written atomically."""
-    return write_text_atomic(path, json.dumps(_jsonable(data), indent=2, sort_keys=True) + "\n")
+    return atomic.write_json_atomic(path, _jsonable(data))
 
 
 def save_figure(fig: Any, path: Path, dpi: int = 80) -> Path:
     """Save a matplotlib figure as PNG atomically and close it."""
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        # no timestamp in the PNG, so the same numbers give the same bytes
-        fig.savefig(tmp, dpi=dpi, metadata={"Software": None}, bbox_inches="tight")
-        os.chmod(tmp, _FILE_MODE)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    finally:
-        plt.close(fig)
-    return path
+    # no timestamp in the PNG, so the same numbers give the same bytes
+    return atomic.save_figure(fig, path, dpi, metadata={"Software": None}, bbox_inches="tight")
 
 
 def versions() -> dict[str, str]:

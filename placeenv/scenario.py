@@ -20,7 +20,6 @@ import hashlib
 import json
 import os
 import shutil
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any, Iterator
@@ -216,14 +215,10 @@ def descriptor_key(run: Run, descriptor: str, conf: dict[str, Any]) -> dict[str,
 
 
 def _save_npy_atomic(path: Path, array: np.ndarray) -> None:
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.save(f, array)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from aligner.atomic import atomic_path  # lazily, like the other aligner imports here
+
+    with atomic_path(path, ".tmp") as tmp, open(tmp, "wb") as f:
+        np.save(f, array)
 
 
 def _describe_run(run: Run, extractor: Any, progress: bool, chunk: int = 64) -> np.ndarray:

@@ -3,8 +3,6 @@ from __future__ import annotations
 
 import csv
 import math
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -91,19 +89,13 @@ def pr_summary(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tole
 
 def write_log_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     """Write per-step rows as CSV into a temporary file beside ``path``, then rename it."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=LOG_FIELDS, lineterminator="\n")
-            w.writeheader()
-            for r in rows:
-                w.writerow({k: _fmt(r[k]) for k in LOG_FIELDS})
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from aligner.atomic import atomic_path  # lazily, like the other aligner imports here
+
+    with atomic_path(path, ".tmp") as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=LOG_FIELDS, lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: _fmt(r[k]) for k in LOG_FIELDS})
 
 
 def _fmt(v: Any) -> Any:

@@ -166,13 +166,12 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
 
 def plot_pr_curves(results: dict[str, dict[str, Any]], path: Path, title: str = "PlaceMatch-v0") -> Path:
     """PR curves of the agents that gave confidences, one PNG (written atomically)."""
-    import os
-    import tempfile
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from aligner.atomic import save_figure
 
     fig, ax = plt.subplots(figsize=(5, 4), dpi=120)
     for name, r in results.items():
@@ -185,17 +184,7 @@ def plot_pr_curves(results: dict[str, dict[str, Any]], path: Path, title: str = 
     ax.grid(alpha=0.3)
     ax.legend(loc="lower left", fontsize=8)
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    finally:
-        plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=fig.dpi)
 
 
 def run(args: argparse.Namespace) -> int:
