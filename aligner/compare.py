@@ -359,22 +359,7 @@ def format_table(rows: Sequence[Mapping[str, Any]], title: str | None = None) ->
 
 def write_json_atomic(path: Path, data: Any) -> Path:
     """JSON (sorted keys, 2-space indent; numpy values as plain numbers) written atomically."""
-    return atomic.write_json_atomic(path, _jsonable(data))
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        v = float(x)
-        return v if np.isfinite(v) else None
-    return x
+    return atomic.write_json_atomic(path, atomic.jsonable(data))
 
 
 def versions() -> dict[str, str]:

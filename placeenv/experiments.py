@@ -935,28 +935,9 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str] | N
     return "\n".join(lines) + "\n"
 
 
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, Mapping):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, (bool, np.bool_)):
-        return bool(x)
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        v = float(x)
-        return v if math.isfinite(v) else None
-    if isinstance(x, Path):
-        return str(x)
-    return x
-
-
 def write_json_atomic(path: Path, data: Any) -> Path:
     """JSON (sorted keys, 2-space indent; NaN/inf as null) written atomically."""
-    return atomic.write_json_atomic(path, _jsonable(data))
+    return atomic.write_json_atomic(path, atomic.jsonable(data))
 
 
 def save_figure(fig: Any, path: Path, dpi: int = 80) -> Path:
