@@ -643,47 +643,32 @@ def run_maxflow(
     noise: float = 0.0,
     noise_seed: int = 0,
     cost: np.ndarray | None = None,
+    couple_references: bool = True,
 ) -> Alignment:
     """The max-flow aligner on a setup's descriptors (or on a given cost volume).
 
     ``noise > 0`` adds seeded Gaussian noise of that standard deviation to the costs
-    (:func:`noisy_costs`).
+    (:func:`noisy_costs`); ``couple_references=False`` drops the edges between references.
     """
     c = setup_costs(setup, k_max) if cost is None else cost
     c = noisy_costs(c, float(noise), int(noise_seed))
-    return align_costs(c, eta=eta, formulation=formulation, solver=solver, ref_lengths=setup.ref_lengths)
+    return align_costs(c, eta=eta, formulation=formulation, solver=solver, ref_lengths=setup.ref_lengths,
+                       couple_references=couple_references)
 
 
-def run_maxflow_independent(
-    setup: Setup,
-    *,
-    k_max: int,
-    eta: float = 0.01,
-    formulation: str = "paper",
-    solver: str = "auto",
-    noise: float = 0.0,
-    noise_seed: int = 0,
-    cost: np.ndarray | None = None,
-) -> Matches:
+def run_maxflow_independent(setup: Setup, **kwargs: Any) -> Alignment:
     """The aligner without the edges *between* references: one network per reference.
 
     Each reference's surface is cut on its own (occlusion edges along j only), then the
     global best match is read exactly as in the joint network (lowest local cost). The
     difference to :func:`run_maxflow` is what the inter-reference edges (i, j, k) ->
-    (i+1, j, k) -- which tie the *same* shift k across references -- do.
+    (i+1, j, k) -- which tie the *same* shift k across references -- do. Takes
+    :func:`run_maxflow`'s keyword arguments.
     """
-    from aligner.surface import read_surface
-
-    c = setup_costs(setup, k_max) if cost is None else cost
-    c = noisy_costs(c, float(noise), int(noise_seed))
-    if c.shape[2] == 1:
-        return run_maxflow(setup, k_max=k_max, eta=eta, formulation=formulation, solver=solver, cost=c)
-    sides = [align_costs(c[i : i + 1], eta=eta, formulation=formulation, solver=solver,
-                         ref_lengths=[setup.ref_lengths[i]]).source_side for i in range(len(c))]
-    surf = read_surface(c, np.concatenate(sides), setup.ref_lengths)
-    return Matches("maxflow-independent", surf.best_ref, surf.best_frame, surf.score, surf.local_frame,
-                   surf.local_cost, surf.ranked_ref, surf.ranked_frame,
-                   {"k_max": int(k_max), "eta": eta, "formulation": formulation, "independent": True})
+    m = run_maxflow(setup, **kwargs, couple_references=False)
+    m.method = "maxflow-independent"
+    m.info["independent"] = True
+    return m
 
 
 def local_oracle(matches: Matches, gt: GroundTruth) -> float:
