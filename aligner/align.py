@@ -24,11 +24,18 @@ from .network import FORMULATIONS, build_network, check_eta, check_formulation
 from .sequences import ImageSequence, SequenceError, image_size, list_images, load_sequence
 from .solvers import SOLVERS, check_solver, resolve_solver, solve
 from .surface import read_surface, surface_from_levels
+from .velocity import VelocityError
+from .windows import WindowError
+
+#: formulations align() takes: the tuning-free default and the paper's two graphs
+ALIGN_FORMULATIONS = ("velocity",) + FORMULATIONS
 
 #: Named configurations (hloc style); ``align(..., **confs["exact"])`` etc.
 confs: dict[str, dict[str, Any]] = {
+    # The default: no tuning (coarse-to-fine band, normalised costs, velocity prior, eta by held-out prediction).
+    "velocity": {"k_max": "auto", "eta": "auto", "formulation": "velocity", "solver": "auto", "descriptor": "hog"},
     # The paper: its directed graph, eta = 0.01, HOG at ~32 cells across.
-    "paper": {"k_max": None, "eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog"},
+    "paper": {"k_max": 5, "eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog"},
     # Beyond the paper: one cut per column, the global optimum of a labelling energy.
     "exact": {"k_max": None, "eta": 0.01, "formulation": "exact", "solver": "auto", "descriptor": "hog"},
 }
@@ -77,11 +84,41 @@ class Alignment(Matches):
     test_names: tuple[str, ...] = ()
     ref_names: tuple[tuple[str, ...], ...] = ()
     sources: tuple[str, ...] = field(default=())
+    band_centre: np.ndarray | None = None
 
     @property
     def double_cut_columns(self) -> int:
         """Columns whose shift edges were cut more than once."""
         return int((self.cuts_per_column > 1).sum()) if self.cuts_per_column is not None else 0
+
+
+def _check_velocity_args(eta: Any, k_max: Any, solver: str, couple: Any, velocity: Any, direction: Any) -> tuple[Any, Any]:
+    """Validate the velocity formulation's arguments (before any work)."""
+    from .velocity_align import check_direction
+
+    eta = "auto" if eta is None else eta
+    if eta != "auto":
+        try:
+            eta = check_eta(eta)
+        except ValueError as e:
+            raise AlignError(str(e)) from None
+        if not np.isfinite(eta):
+            raise AlignError("eta must be finite for formulation='velocity' (use 'auto' or a number)")
+    k_max = "auto" if k_max is None else k_max
+    if isinstance(k_max, str) and k_max != "auto":
+        raise AlignError(f"k_max must be 'auto' or a non-negative integer, got {k_max!r}")
+    if solver not in ("auto", "dp", "maxflow", "networkx"):
+        raise AlignError(f"solver {solver!r} does not solve formulation='velocity'; use auto, dp, maxflow or networkx")
+    if couple is not None and couple is not False:
+        raise AlignError("formulation='velocity' aligns references independently (couple_references must be None or False)")
+    if velocity is not None:
+        if isinstance(velocity, bool) or not isinstance(velocity, (int, float, np.integer, np.floating)) or not (0 < float(velocity) < 100):
+            raise AlignError(f"velocity must be a number in (0, 100) reference frames per test frame, got {velocity!r}")
+    try:
+        check_direction(direction)
+    except ValueError as e:
+        raise AlignError(str(e)) from None
+    return eta, k_max
 
 
 def _check_cost_volume(cost: object) -> np.ndarray:
@@ -267,28 +304,47 @@ def align(
     test: SequenceLike,
     references: Sequence[SequenceLike],
     *,
-    k_max: int | None = None,
-    eta: float = 0.01,
-    formulation: str = "paper",
+    k_max: int | str | None = None,
+    eta: float | str | None = None,
+    formulation: str = "velocity",
     solver: str = "auto",
     descriptor: str = "hog",
     descriptor_conf: dict[str, Any] | None = None,
     size: tuple[int, int] | None = None,
-    couple_references: bool = True,
+    couple_references: bool | None = None,
+    velocity: float | None = None,
+    direction: str = "forward",
 ) -> Alignment:
-    """Align a test sequence to N reference sequences with the max-flow network.
+    """Align a test sequence to N reference sequences.
+
+    With no tuning argument this is the tuning-free path (``formulation="velocity"``,
+    :mod:`aligner.velocity_align`): a coarse pass over every whole reference, a band
+    around its path (``k_max="auto"``), costs normalised per reference, a prior on the
+    matched frame's advance relative to the run's own velocity, ``eta="auto"`` chosen by
+    held-out prediction, each reference solved exactly and fused by normalised cost.
+    ``formulation="paper"`` (or ``"exact"``) is the paper's max-flow network
+    (eqs. 2-5); ``align(..., formulation="paper", eta=0.01, k_max=5)`` reproduces it.
 
     Args:
         test, references: each a folder of images, an :class:`ImageSequence`, an
             ``(n, H, W)`` (or ``(n, H, W, 3)``) uint8 stack — described with
             ``descriptor`` — or an ``(n, D)`` float array of ready descriptors. All
             inputs must be of one kind (all images or all descriptors).
-        k_max: largest shift (default: half the shortest reference, the paper's rule).
-        eta: occlusion weight in ``[0, inf]`` (paper: 0.01).
-        formulation: "paper" (the directed graph as written) or "exact".
-        solver: "auto" (dp for N = 1, else maxflow), "maxflow", "networkx", "scipy", "dp".
-        couple_references: keep the paper's occlusion edges between references (True);
-            False aligns every reference on its own (see :func:`align_costs`).
+        k_max: "auto" (velocity default: the coarse-to-fine band) or the largest shift
+            around the diagonal (paper/exact default: half the shortest reference, the
+            paper's rule).
+        eta: smoothness weight: "auto" (velocity default) or a number in normalised cost
+            units (velocity) / the occlusion weight (paper/exact default 0.01).
+        formulation: "velocity" (default), "paper" (the directed graph as written) or
+            "exact" (one cut per column).
+        solver: "auto", "maxflow", "networkx", "scipy", "dp" (velocity: "auto"/"dp" run
+            the exact chain DP, "maxflow"/"networkx" the equivalent min-cut graph).
+        couple_references: paper/exact only: keep the paper's occlusion edges between
+            references (default True); False aligns every reference on its own. The
+            velocity formulation always aligns references independently.
+        velocity: velocity only: the overall velocity (reference frames per test frame)
+            instead of estimating it.
+        direction: velocity only: "forward" or "backward" (a reference driven the other way).
         descriptor, descriptor_conf: the extractor (see :mod:`aligner.descriptors`).
         size: ``(width, height)`` all frames are resized to (default: 320 wide with the
             test's aspect ratio).
@@ -296,27 +352,40 @@ def align(
     Raises:
         AlignError (a ValueError): any bad input, named, before any work is done.
     """
-    eta = check_eta(eta)
-    formulation = check_formulation(formulation)
+    if formulation not in ALIGN_FORMULATIONS:
+        raise AlignError(f"unknown formulation {formulation!r}; choose from {', '.join(ALIGN_FORMULATIONS)}")
+    velocity_path = formulation == "velocity"
+    if velocity_path:
+        eta, k_max = _check_velocity_args(eta, k_max, solver, couple_references, velocity, direction)
+    else:
+        if velocity is not None or direction != "forward":
+            raise AlignError(f"velocity and direction apply to formulation='velocity' only, not {formulation!r}")
+        if eta == "auto" or k_max == "auto":
+            raise AlignError(f"eta='auto' and k_max='auto' need formulation='velocity'; {formulation!r} takes numbers")
+        eta = check_eta(0.01 if eta is None else eta)
+        formulation = check_formulation(formulation)
+        couple_references = True if couple_references is None else couple_references
     check_solver(solver)
     if isinstance(references, (str, Path, np.ndarray, ImageSequence)):
         raise AlignError("references must be a list of sequences (e.g. [ref_dir]), got a single sequence")
     refs_in = list(references)
     if not refs_in:
         raise AlignError("references: no reference sequences given")
-    if not isinstance(couple_references, (bool, np.bool_)):
-        raise AlignError(f"couple_references must be True or False, got {couple_references!r}")
-    resolve_solver(solver, 1 if not couple_references and solver in ("auto", "dp") else len(refs_in))
+    if not velocity_path:
+        if not isinstance(couple_references, (bool, np.bool_)):
+            raise AlignError(f"couple_references must be True or False, got {couple_references!r}")
+        resolve_solver(solver, 1 if not couple_references and solver in ("auto", "dp") else len(refs_in))
     inputs = [_classify(test, "test")] + [_classify(r, f"reference {i}") for i, r in enumerate(refs_in)]
     kinds = {"descriptors" if i.kind == "descriptors" else "images" for i in inputs}
     if len(kinds) > 1:
         raise AlignError("inputs mix descriptors and images: give all as (n, D) descriptors or all as images")
     if k_max is None:
         k_max = min(i.length for i in inputs[1:]) // 2
-    try:
-        k_max = check_k_max(k_max)
-    except CostError as e:
-        raise AlignError(str(e)) from None
+    if k_max != "auto":
+        try:
+            k_max = check_k_max(k_max)
+        except CostError as e:
+            raise AlignError(str(e)) from None
     as_descriptors = kinds == {"descriptors"}
     extractor = None
     if as_descriptors:
@@ -355,13 +424,21 @@ def align(
         seconds["descriptors"] = time.perf_counter() - t
         names = [s.names for s in seqs]
     t = time.perf_counter()
-    try:
-        cost = cost_volume(descs[0], descs[1:], k_max)
-    except CostError as e:
-        raise AlignError(str(e)) from None
-    seconds["cost_volume"] = time.perf_counter() - t
-    result = align_costs(cost, eta=eta, formulation=formulation, solver=solver,
-                         ref_lengths=[len(d) for d in descs[1:]], couple_references=couple_references)
+    if velocity_path:
+        try:
+            from .velocity_align import align_velocity
+
+            result = align_velocity(descs[0], descs[1:], eta=eta, k_max=k_max, solver=solver, velocity=velocity, direction=direction)
+        except (VelocityError, WindowError) as e:
+            raise AlignError(str(e)) from None
+    else:
+        try:
+            cost = cost_volume(descs[0], descs[1:], k_max)
+        except CostError as e:
+            raise AlignError(str(e)) from None
+        seconds["cost_volume"] = time.perf_counter() - t
+        result = align_costs(cost, eta=eta, formulation=formulation, solver=solver,
+                             ref_lengths=[len(d) for d in descs[1:]], couple_references=couple_references)
     result.info["seconds"] = {**seconds, **result.info["seconds"], "total": time.perf_counter() - t0}
     result.info["descriptor"] = None if as_descriptors else descriptor
     result.info["descriptor_conf"] = None if as_descriptors else dict(extractor.conf)

@@ -160,3 +160,33 @@ def inside_mask(m: int, ref_lengths: Sequence[int], k_max: int) -> np.ndarray:
     frames = np.arange(m)[:, None] + (np.arange(2 * k_max + 1) - k_max)[None, :]
     lengths = np.asarray(list(ref_lengths), dtype=np.int64)[:, None, None]
     return (frames[None] >= 0) & (frames[None] < lengths)
+
+
+def band_cost(test_unit: np.ndarray, ref_unit: np.ndarray, centre: np.ndarray, half_width: int, block: int = 64) -> np.ndarray:
+    """``C[j, a] = 1 - cos(test_j, ref_{centre_j + a - half_width})`` on a band of any centres.
+
+    The generalisation of the paper's window around the diagonal (``centre = j``) to a
+    band around any path (see :mod:`aligner.windows`). Rows must already be unit length
+    (zero rows allowed: their cosine is 0). :data:`OUTSIDE_COST` where the frame does not
+    exist. One matrix product per block of test rows against the reference frames the
+    block's band reaches.
+    """
+    m, n = len(test_unit), len(ref_unit)
+    centre = np.asarray(centre, dtype=np.int64)
+    if centre.shape != (m,):
+        raise CostError(f"band centre must have one entry per test frame ({m}), got shape {centre.shape}")
+    K = 2 * int(half_width) + 1
+    offs = np.arange(K) - int(half_width)
+    out = np.full((m, K), OUTSIDE_COST, dtype=np.float64)
+    for j0 in range(0, m, block):
+        j1 = min(m, j0 + block)
+        frames = centre[j0:j1, None] + offs[None, :]
+        f0, f1 = max(0, int(frames.min())), min(n, int(frames.max()) + 1)
+        if f0 >= f1:
+            continue
+        dots = test_unit[j0:j1] @ ref_unit[f0:f1].T
+        inside = (frames >= 0) & (frames < n)
+        cols = np.clip(frames - f0, 0, f1 - f0 - 1)
+        vals = np.take_along_axis(dots, cols, axis=1).astype(np.float64)
+        out[j0:j1] = np.where(inside, 1.0 - np.clip(vals, -1.0, 1.0), OUTSIDE_COST)
+    return out

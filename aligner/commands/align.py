@@ -21,18 +21,19 @@ import io
 import json
 import math
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from aligner.align import Alignment, AlignError, align, confs
+from aligner.align import ALIGN_FORMULATIONS, Alignment, AlignError, align, confs
 from aligner.costs import check_k_max
 from aligner.atomic import write_text_atomic
 from aligner.descriptors import available, get_extractor
 from aligner.experience_graph import build_experience_graph, write_graphml
-from aligner.network import FORMULATIONS, check_eta
+from aligner.network import check_eta
 from aligner.plots.surface import plot_surface
 from aligner.sequences import list_images, parse_size
 from aligner.solvers import SOLVERS, resolve_solver
@@ -43,9 +44,18 @@ OUTPUTS = ("matches.csv", "surface.png", "alignment.json")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test", required=True, type=Path, help="folder of test frames")
     parser.add_argument("--ref", required=True, type=Path, action="append", help="folder of reference frames (repeat)")
-    parser.add_argument("--k-max", type=int, default=None, help="largest shift (default: half the shortest reference)")
-    parser.add_argument("--eta", type=float, default=0.01, help="occlusion weight, in [0, inf] (default 0.01)")
-    parser.add_argument("--formulation", choices=FORMULATIONS, default="paper")
+    parser.add_argument("--k-max", default=None,
+                        help="'auto' (velocity default: a band around a coarse pass over the whole reference) or the "
+                             "largest shift around the diagonal (paper/exact default: half the shortest reference)")
+    parser.add_argument("--eta", default=None,
+                        help="'auto' (velocity default: chosen by held-out prediction) or a number: normalised-cost "
+                             "units (velocity), the occlusion weight in [0, inf] (paper/exact default 0.01)")
+    parser.add_argument("--formulation", choices=ALIGN_FORMULATIONS, default="velocity",
+                        help="velocity (default, tuning-free), paper (the paper's graph, eqs. 2-5) or exact")
+    parser.add_argument("--velocity", type=float, default=None,
+                        help="velocity only: reference frames per test frame (default: estimated from the data)")
+    parser.add_argument("--direction", choices=("forward", "backward"), default="forward",
+                        help="velocity only: backward for references driven the other way")
     parser.add_argument("--solver", choices=SOLVERS, default="auto")
     parser.add_argument("--descriptor", default="hog", help=f"descriptor extractor (default hog)")
     parser.add_argument("--size", default=None, help="WxH frames are resized to (default: 320 wide, test's aspect)")
@@ -129,7 +139,9 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         solver=conf["solver"],
         descriptor=conf["descriptor"],
         size=conf.get("size"),
-        couple_references=not conf.get("uncoupled", False),
+        couple_references=(None if conf["formulation"] == "velocity" else not conf.get("uncoupled", False)),
+        **({"velocity": conf.get("velocity"), "direction": conf.get("direction", "forward")}
+           if conf["formulation"] == "velocity" else {}),
     )
     out.mkdir(parents=True, exist_ok=True)
     names = [display_name(r) for r in refs]
@@ -151,6 +163,9 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
             "descriptor": result.info.get("descriptor"),
             "descriptor_conf": result.info.get("descriptor_conf"),
             "size": result.info.get("size"),
+            **{k: result.info[k] for k in ("eta_per_reference", "velocity_per_reference", "band_half_width",
+                                           "d_max_per_reference", "coarse_stride_per_reference", "direction")
+               if k in result.info},
         },
         "flow_value": result.flow_value,
         "double_cut_columns": result.double_cut_columns,
@@ -190,9 +205,13 @@ def summary(result: Alignment, names: Sequence[str], out: Path) -> str:
     lines = [
         f"aligned {result.num_queries} test frames to {N} reference(s) "
         f"({', '.join(f'{n}: {L}' for n, L in zip(names, result.ref_lengths))}); "
-        f"k_max={result.k_max}, eta={result.eta:g}, {result.formulation} graph, solver {result.solver}",
-        f"time {s['total']:.2f} s ({parts}); flow value {result.flow_value:.6g}; "
-        f"columns cut twice: {result.double_cut_columns}",
+        + (f"k_max={result.k_max}, eta={result.eta:g}, {result.formulation} graph, solver {result.solver}"
+         if result.formulation != "velocity" else
+         f"velocity formulation: band ±{result.k_max} around a coarse pass, eta "
+         f"{', '.join(f'{e:g}' for e in result.info['eta_per_reference'])} ({result.info['eta']}), velocity "
+         f"{', '.join(f'{v:g}' for v in result.info['velocity_per_reference'])}, solver {result.solver}"),
+        f"time {s['total']:.2f} s ({parts})" + (f"; flow value {result.flow_value:.6g}; columns cut twice: {result.double_cut_columns}"
+                                                if result.formulation != "velocity" else ""),
         "global best from: " + ", ".join(f"{n} {c}" for n, c in zip(names, counts))
         + (f"; median score {np.median(result.score[finite]):.4f}" if finite.any() else "; no match"),
         "wrote " + ", ".join(str(out / f) for f in result.info.get("outputs", OUTPUTS)),
@@ -202,16 +221,40 @@ def summary(result: Alignment, names: Sequence[str], out: Path) -> str:
 
 def run(args: argparse.Namespace) -> int:
     # Everything is checked here, before any image is read (errors -> exit 2).
-    conf = dict(confs["paper"])
-    conf["formulation"] = args.formulation
+    conf = dict(confs[args.formulation])
     conf["solver"] = args.solver
     conf["descriptor"] = args.descriptor
+    velocity_path = args.formulation == "velocity"
     if args.k_max is not None:
-        conf["k_max"] = check_k_max(args.k_max, "--k-max")
-    try:
-        conf["eta"] = check_eta(args.eta)
-    except ValueError as e:
-        raise AlignError(f"--eta: {e}") from None
+        if args.k_max == "auto":
+            if not velocity_path:
+                raise AlignError(f"--k-max auto needs --formulation velocity; {args.formulation} takes an integer")
+            conf["k_max"] = "auto"
+        else:
+            try:
+                conf["k_max"] = check_k_max(int(args.k_max), "--k-max")
+            except ValueError:
+                raise AlignError(f"--k-max must be 'auto' or a non-negative integer, got {args.k_max!r}") from None
+    if args.eta is not None:
+        if args.eta == "auto":
+            if not velocity_path:
+                raise AlignError(f"--eta auto needs --formulation velocity; {args.formulation} takes a number")
+            conf["eta"] = "auto"
+        else:
+            try:
+                conf["eta"] = check_eta(float(args.eta))
+            except ValueError as e:
+                raise AlignError(f"--eta: must be 'auto' or a number in [0, inf]: {e}") from None
+            if velocity_path and not np.isfinite(conf["eta"]):
+                raise AlignError("--eta must be finite with --formulation velocity")
+    if not velocity_path and (args.velocity is not None or args.direction != "forward"):
+        raise AlignError("--velocity and --direction apply to --formulation velocity only")
+    if velocity_path and args.uncoupled:
+        print("note: --uncoupled is implied: the velocity formulation aligns every reference on its own", file=sys.stderr)
+    if args.velocity is not None and not (0 < args.velocity < 100):
+        raise AlignError(f"--velocity must be in (0, 100) reference frames per test frame, got {args.velocity}")
+    conf["velocity"] = args.velocity
+    conf["direction"] = args.direction
     if args.descriptor not in available():
         raise AlignError(f"--descriptor {args.descriptor!r} is unknown; available: {', '.join(available())}")
     if getattr(get_extractor(args.descriptor), "binary", False):
@@ -219,7 +262,11 @@ def run(args: argparse.Namespace) -> int:
     conf["size"] = parse_size(args.size) if args.size is not None else None
     conf["graph"] = args.graph
     conf["uncoupled"] = args.uncoupled
-    resolve_solver(args.solver, 1 if args.uncoupled and args.solver in ("auto", "dp") else len(args.ref))
+    if velocity_path:
+        if args.solver not in ("auto", "dp", "maxflow", "networkx"):
+            raise AlignError(f"--solver {args.solver} does not solve the velocity formulation; use auto, dp, maxflow or networkx")
+    else:
+        resolve_solver(args.solver, 1 if args.uncoupled and args.solver in ("auto", "dp") else len(args.ref))
     for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
         try:
             list_images(folder)

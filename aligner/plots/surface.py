@@ -38,6 +38,12 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
     FigureCanvasAgg(fig)
     axes = fig.subplots(N + 1, 1, sharex=True, squeeze=False)[:, 0]
     j = np.arange(m)
+    # A banded alignment (formulation "velocity") stores its volume around the coarse
+    # path, not around the diagonal: draw levels as offsets from that path.
+    band = getattr(alignment, "band_centre", None)
+    level = (np.where(alignment.local_frame >= 0, alignment.local_frame - band, 0) if band is not None
+             else np.asarray(alignment.shift))
+    ylabel = "frame - coarse path" if band is not None else "shift k"
     colours = [f"C{i % 10}" for i in range(N)]
     # Nodes outside a reference carry the worst cost (2.0): grey them out so the colour
     # scale is spent on the real costs.
@@ -51,10 +57,10 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
             vmin=float(lo), vmax=float(max(hi, lo + 1e-6)),
             extent=(-0.5, m - 0.5, -k_max - 0.5, k_max + 0.5), interpolation="nearest",
         )
-        ax.step(j, alignment.shift[i], where="mid", color="cyan", lw=1.2, label="k* (cut surface)")
+        ax.step(j, level[i], where="mid", color="cyan", lw=1.2, label="k* (cut surface)" if band is None else "match")
         best = alignment.best_ref == i
-        ax.plot(j[best], alignment.shift[i][best], "o", ms=2.5, color="lime", label="global best from here")
-        ax.set_ylabel("shift k")
+        ax.plot(j[best], level[i][best], "o", ms=2.5, color="lime", label="global best from here")
+        ax.set_ylabel(ylabel)
         ax.set_title(f"{names[i]}: matching surface over the cost volume", fontsize=9, loc="left")
         fig.colorbar(im, ax=ax, pad=0.01, label="cost (grey: outside)")
     axes[0].legend(loc="upper right", fontsize=7, framealpha=0.7)

@@ -9,6 +9,9 @@ import numpy as np
 from ..env import ReferenceMap, match_action
 from .base import Agent
 
+#: the velocity formulation's eta online (normalised units; see the class docstring)
+VELOCITY_ETA = 1.0
+
 
 def windowed_cost_volume(sims: list[np.ndarray], centre: np.ndarray, k_max: int) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (1)'s cost volume for a window of test frames around chosen centres.
@@ -82,6 +85,16 @@ class MaxFlowAgent(Agent):
       inter-reference occlusion edges assume. Every ``relocalise_every`` steps, and
       whenever the tracked cost exceeds ``lost_cost``, a global search runs too and
       wins if its newest-frame cost is lower.
+
+    Default ``formulation="velocity"`` (the aligner's tuning-free path,
+    :mod:`aligner.velocity_align`): every step, the window is aligned to each whole
+    reference on its own — a velocity-prior chain over normalised costs, the velocity
+    estimated from the window — and the newest frame's match with the lowest normalised
+    cost ``z`` over references is the answer (confidence ``1 / (1 + e^z)``). ``max_cost``
+    then thresholds ``z``.
+    No diagonal, no track to lose: the window is placed by the data every step. ``eta``
+    is the normalised weight (default 1.0: held-out selection needs about 50 frames, more
+    than a window). ``formulation="exact"`` / ``"paper"`` run the graph search below.
     """
 
     name = "maxflow"
@@ -90,8 +103,8 @@ class MaxFlowAgent(Agent):
     def default_config(cls) -> dict[str, Any]:
         return {
             "window": 10,
-            "eta": 0.05,
-            "formulation": "exact",
+            "eta": None,
+            "formulation": "velocity",
             "solver": "auto",
             "search": "track",
             "track_k_max": None,
@@ -114,8 +127,16 @@ class MaxFlowAgent(Agent):
             raise ValueError(f"agent 'maxflow': track_k_max must be a positive integer or None, got {c['track_k_max']!r}")
         if not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
             raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer, got {c['relocalise_every']!r}")
-        check_eta(c["eta"])
-        check_formulation(c["formulation"])
+        if c["formulation"] == "velocity":
+            if c["eta"] is None:
+                c["eta"] = VELOCITY_ETA
+            if c["eta"] != "auto":
+                check_eta(c["eta"])
+        else:
+            if c["eta"] is None:
+                c["eta"] = 0.05
+            check_eta(c["eta"])
+            check_formulation(c["formulation"])
         check_solver(c["solver"])
         self.track_k_max = int(c["track_k_max"] or c["window"] + 5)
 
@@ -128,6 +149,12 @@ class MaxFlowAgent(Agent):
         # product per step, the window's older rows are reused
         self._window: deque[np.ndarray] = deque(maxlen=self.config["window"])
         self._pred: np.ndarray | None = None  # per reference: predicted frame of the next test frame
+        self._descs: deque[np.ndarray] = deque(maxlen=self.config["window"])
+        if self.config["formulation"] == "velocity":
+            from aligner.windows import unit_rows
+
+            off = self._offsets
+            self._refs_unit = [unit_rows(self._stacked[off[i] : off[i + 1]]) for i in range(len(self._lengths))]
         self._steps = 0
         self.last: dict[str, Any] = {}
 
@@ -177,7 +204,28 @@ class MaxFlowAgent(Agent):
         w = len(self._window)
         return self._align(self._pred - (w - 1), self.track_k_max)
 
+    def _act_velocity(self, obs: np.ndarray) -> dict[str, Any]:
+        from aligner.velocity_align import match_reference
+        from aligner.windows import unit_rows
+
+        self._descs.append(np.asarray(self.describe(obs), dtype=np.float32))
+        window = unit_rows(np.stack(self._descs))
+        ms = [match_reference(window, r, eta=self.config["eta"]) for r in self._refs_unit]
+        z = np.array([x.z[-1] for x in ms])
+        ref = int(np.argmin(z))
+        self.last = {"mode": "velocity", "frame": np.array([x.frame[-1] for x in ms]), "cost": z,
+                     "path": np.stack([x.frame for x in ms])}
+        if not np.isfinite(z[ref]):
+            return {"abstain": 1}
+        max_cost = self.config["max_cost"]
+        # a logistic of -z: in [0, 1] as the action space wants, and monotone, so the PR
+        # curve ranks answers exactly as the normalised costs do
+        confidence = float(1.0 / (1.0 + np.exp(np.clip(z[ref], -50, 50))))
+        return match_action(ref, int(ms[ref].frame[-1]), confidence, abstain=max_cost is not None and z[ref] > max_cost)
+
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
+        if self.config["formulation"] == "velocity":
+            return self._act_velocity(obs)
         self._window.append(self._stacked @ self.describe(obs))
         self._steps += 1
         c = self.config

@@ -162,7 +162,8 @@ def test_maxflow_agent_config_and_modes(synthetic_moderate: Path) -> None:
             make_agent("maxflow", bad)
     env = scored(synthetic_moderate, obs_type="descriptor", episode_length=25)
     obs, info = env.reset(seed=0)
-    agent = make_agent("maxflow", {"window": 5, "relocalise_every": 7, "max_cost": 0.0})
+    # the graph search's modes (the default velocity formulation has none: see the next test)
+    agent = make_agent("maxflow", {"window": 5, "relocalise_every": 7, "max_cost": 0.0, "formulation": "exact"})
     agent.reset(info["map"], info)
     modes = []
     while True:
@@ -176,6 +177,25 @@ def test_maxflow_agent_config_and_modes(synthetic_moderate: Path) -> None:
     assert modes[:5] == ["global"] * 5 and "track" in modes[5:]
     assert info["localisation"]["answered"] == 0 and info["localisation"]["tp"] == 0
     assert info["localisation"]["auc"] > 0.5  # the guesses it abstained on were good
+
+
+def test_maxflow_agent_velocity_default_abstains_above_max_cost(synthetic_moderate: Path) -> None:
+    assert make_agent("maxflow").config["formulation"] == "velocity"
+    with pytest.raises(ValueError, match="eta"):
+        make_agent("maxflow", {"eta": -1})
+    env = scored(synthetic_moderate, obs_type="descriptor", episode_length=20)
+    obs, info = env.reset(seed=0)
+    # normalised costs of real matches are negative z-scores: -50 is never reached
+    agent = make_agent("maxflow", {"window": 8, "max_cost": -50.0})
+    agent.reset(info["map"], info)
+    while True:
+        a = agent.act(obs, info)
+        assert a["abstain"] == 1 and 0 <= a["frame"] < agent.map.lengths[a["reference"]]
+        assert agent.last["mode"] == "velocity" and 0.0 <= float(a["confidence"]) <= 1.0
+        obs, _, done, _, info = env.step(a)
+        if done:
+            break
+    assert info["localisation"]["answered"] == 0 and info["localisation"]["auc"] > 0.5
 
 
 def test_true_negatives_where_no_reference_frame_is_close(synthetic_dataset: Path) -> None:

@@ -1,0 +1,122 @@
+"""DAG shortest path (Naseer, Spinello, Burgard, Stachniss, AAAI 2014, "network flows").
+
+Every test frame (query) ``j`` has one *match* node per reference frame ``r`` (cost: the
+cosine distance ``1 - cos``, the aligner's eq. 1) and one *hidden* node per ``r`` ("no
+match here", a fixed cost): the hidden nodes let the path cross stretches where nothing
+matches without being forced onto a wrong frame. Edges go from query ``j`` to query
+``j + 1`` and advance the reference by ``0 .. v_max`` frames (Naseer's fan-out); the path
+may start and end anywhere. The shortest path is found by dynamic programming over the
+queries (a DAG: no cycles), exact and ``O(m n v_max)``.
+
+Differences from the paper, stated: Naseer weights edges by ``1 / similarity`` of
+whole-image HOG; here the cost is the same ``1 - cos`` as every other method in this
+project, so the comparison isolates the graph. The hidden cost defaults to ``"auto"``:
+the median over queries of the median cost of the query's row — the cost of a typical
+non-match, so a hidden node wins only where nothing in reach is better than that.
+
+Queries on hidden nodes are reported as no match (frame -1, score inf): they are never
+accepted, as in the paper. Per reference one path; the global pick is the lowest cost.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+from ..descriptors import get_extractor
+from ..matches import Matches
+from . import BaselineError, SequenceLike, as_reference_list, describe_all, merge_conf, window_mask
+from .nearest import cosine_cost
+
+default_conf: dict[str, Any] = {
+    "descriptor": "hog",
+    "descriptor_conf": None,
+    "size": None,
+    "k_max": None,
+    "v_max": 4,
+    "hidden_cost": "auto",
+    "top_k": 1,
+}
+
+
+def shortest_path(cost: np.ndarray, v_max: int, hidden: float) -> tuple[np.ndarray, np.ndarray]:
+    """The DAG's shortest path through a ``(m, n)`` cost matrix (inf = no node).
+
+    Returns ``(frame, matched)``: the reference frame of every query on the path and
+    whether the path used its match node (False: the hidden node).
+    """
+    m, n = cost.shape
+    best_node = np.minimum(cost, hidden)  # each (j, r): the cheaper of its two nodes
+    D = best_node[0].copy()
+    back = np.zeros((m, n), dtype=np.int16)
+    for j in range(1, m):
+        prev, arg = D.copy(), np.zeros(n, dtype=np.int16)
+        for d in range(1, min(v_max, n - 1) + 1):
+            cand = np.full(n, np.inf)
+            cand[d:] = D[:-d]
+            better = cand < prev
+            prev = np.where(better, cand, prev)
+            arg = np.where(better, d, arg)
+        D = prev + best_node[j]
+        back[j] = arg
+    frame = np.empty(m, dtype=np.int64)
+    frame[-1] = int(np.argmin(D))
+    for j in range(m - 1, 0, -1):
+        frame[j - 1] = frame[j] - back[j, frame[j]]
+    rows = np.arange(m)
+    matched = cost[rows, frame] <= hidden
+    return frame, matched
+
+
+def auto_hidden_cost(cost: np.ndarray) -> float:
+    """The median over queries of the query's median cost (a typical non-match)."""
+    finite = np.where(np.isfinite(cost), cost, np.nan)
+    return float(np.nanmedian(np.nanmedian(finite, axis=1)))
+
+
+def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str, Any] | None = None) -> Matches:
+    """The DAG shortest path against every reference; best over references per query."""
+    conf = merge_conf(default_conf, conf, "dag")
+    v = conf["v_max"]
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+        raise BaselineError(f"baseline 'dag': v_max must be an integer >= 1, got {v!r}")
+    h = conf["hidden_cost"]
+    if h != "auto" and (isinstance(h, bool) or not isinstance(h, (int, float)) or not np.isfinite(h)):
+        raise BaselineError(f"baseline 'dag': hidden_cost must be 'auto' or a finite number, got {h!r}")
+    refs = as_reference_list(references, "dag")
+    extractor = get_extractor(conf["descriptor"], conf["descriptor_conf"])
+    if extractor.binary:
+        raise BaselineError("baseline 'dag': needs a real-valued descriptor (cosine cost), not a binary one")
+    x, ys, t_desc = describe_all(test, refs, conf["descriptor"], conf["descriptor_conf"], conf["size"], "dag")
+    t0 = time.perf_counter()
+    m = len(x)
+    local_frame = np.full((len(ys), m), -1, dtype=np.int64)
+    local_cost = np.full((len(ys), m), np.inf)
+    hidden_used = []
+    for i, y in enumerate(ys):
+        c = cosine_cost(x, y).T  # (m, n)
+        c = np.where(window_mask(len(y), m, conf["k_max"]).T, c, np.inf)
+        hidden = auto_hidden_cost(c) if h == "auto" else float(h)
+        frame, matched = shortest_path(c, int(v), hidden)
+        local_frame[i] = np.where(matched, frame, -1)
+        local_cost[i] = np.where(matched, c[np.arange(m), frame], np.inf)
+        hidden_used.append(hidden)
+    best_ref = np.argmin(local_cost, axis=0)
+    score = local_cost[best_ref, np.arange(m)]
+    found = np.isfinite(score)
+    info = {
+        "k_max": conf["k_max"], "v_max": int(v), "hidden_cost": hidden_used,
+        "descriptor": conf["descriptor"] if isinstance(conf["descriptor"], str) else conf["descriptor"].name,
+        "describe_seconds": t_desc, "match_seconds": time.perf_counter() - t0,
+    }
+    info["seconds"] = t_desc + info["match_seconds"]
+    return Matches(
+        "dag",
+        np.where(found, best_ref, -1),
+        np.where(found, local_frame[best_ref, np.arange(m)], -1),
+        score,
+        local_frame,
+        local_cost,
+        info=info,
+    )

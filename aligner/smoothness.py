@@ -1,0 +1,90 @@
+"""``eta="auto"``: the smoothness weight chosen from the data, by a label-free criterion.
+
+Costs are normalised (robust z-scores, :mod:`aligner.windows`), so ``eta`` already means
+the same for any descriptor and dataset; what is left to choose is how much a sequence
+should trust its neighbours over its own frames, and that depends on how informative the
+frames are. The criterion is cross-validation on the sequence itself: **predict the cheap
+positions of held-out columns**.
+
+- The test frames are cut into blocks of :data:`BLOCK` frames; fold ``f`` (of
+  :data:`FOLDS`) holds out every ``FOLDS``-th block, starting at block ``f``.
+- For every ``eta`` of :data:`ETA_GRID` and every fold, the chain is solved with the
+  held-out frames' evidence removed (their costs set to a constant), so their labels
+  are predicted from the neighbouring frames through the velocity prior alone.
+- A held-out frame is *hit* when its predicted reference frame is within
+  :data:`HIT_TOLERANCE` of the frame its own costs rank cheapest. The ``eta`` with the
+  most hits over all folds wins; ties go to the larger ``eta`` (the smoother answer).
+
+Too small an ``eta`` lets the path follow noise into wrong neighbours, too large a one
+holds it to a velocity the run does not have; both predict held-out frames badly. No
+label is used. Measured on the Gardens Point re-timed suite (24 cases, coarse pass): the
+criterion's pick scores 0.903 within +-2 frames on average, the best fixed eta 0.910,
+the worst of the grid 0.764.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+#: the candidate weights (in units of normalised cost per frame of velocity error)
+ETA_GRID = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
+#: held-out block length (frames of the problem being solved)
+BLOCK = 8
+#: number of folds (each frame is held out exactly once)
+FOLDS = 3
+#: a predicted frame within this many frames of the held-out frame's cheapest one is a hit
+HIT_TOLERANCE = 2
+#: the value held-out costs are set to (any constant: only differences matter)
+HELD_OUT_COST = 0.0
+
+
+def held_out(m: int, fold: int, block: int | None = None, folds: int | None = None) -> np.ndarray:
+    """``(m,)`` bool: the frames fold ``fold`` holds out."""
+    return ((np.arange(m) // (block or BLOCK)) % (folds or FOLDS)) == fold
+
+
+def select_eta(
+    unary: np.ndarray,
+    frames: np.ndarray,
+    solve: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    grid: tuple[float, ...] | None = None,
+) -> tuple[float, dict[float, int]]:
+    """The ``eta`` of ``grid`` whose chains best predict held-out frames (module docstring).
+
+    Args:
+        unary: ``(m, K)`` non-negative normalised costs of one chain.
+        frames: ``(m, K)`` reference frame of every node (to measure hits in frames).
+        solve: ``solve(unary_batch (B, m, K), eta_batch (B,)) -> labels (B, m)``, the
+            chain solver (batched, so the whole grid runs as one dynamic program).
+
+    Returns:
+        the chosen ``eta`` and the hit count of every candidate.
+    """
+    grid = ETA_GRID if grid is None else tuple(grid)
+    m, K = unary.shape
+    if m < 2 * BLOCK * FOLDS:
+        # Too short to hold anything out and still have neighbours: the grid's middle.
+        return float(grid[len(grid) // 2]), {}
+    masks = [held_out(m, f) for f in range(FOLDS)]
+    batch = []
+    for mask in masks:
+        u = unary.copy()
+        u[mask] = HELD_OUT_COST
+        batch.append(u)
+    U = np.stack([b for _ in grid for b in batch])
+    E = np.repeat(np.asarray(grid, dtype=np.float64), FOLDS)
+    labels = solve(U, E)
+    rows = np.arange(m)
+    cheapest = frames[rows, np.argmin(unary, axis=1)]
+    hits: dict[float, int] = {}
+    for g, eta in enumerate(grid):
+        h = 0
+        for f, mask in enumerate(masks):
+            lab = labels[g * FOLDS + f]
+            pred = frames[rows[mask], lab[mask]]
+            h += int((np.abs(pred - cheapest[mask]) <= HIT_TOLERANCE).sum())
+        hits[float(eta)] = h
+    best = max(hits.values())
+    chosen = max(e for e, h in hits.items() if h == best)
+    return chosen, hits
