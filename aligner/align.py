@@ -355,6 +355,7 @@ def align(
     if formulation not in ALIGN_FORMULATIONS:
         raise AlignError(f"unknown formulation {formulation!r}; choose from {', '.join(ALIGN_FORMULATIONS)}")
     velocity_path = formulation == "velocity"
+    check_solver(solver)
     if velocity_path:
         eta, k_max = _check_velocity_args(eta, k_max, solver, couple_references, velocity, direction)
     else:

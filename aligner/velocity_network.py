@@ -149,6 +149,7 @@ def solve_velocity_graph(graph: VelocityGraph, solver: str = "maxflow") -> tuple
         side = ~g.get_grid_segments(nodes)
     elif solver == "networkx":
         import networkx as nx
+        from networkx.algorithms.flow import boykov_kolmogorov
 
         G = nx.DiGraph()
         G.add_nodes_from(range(n + 2))
@@ -162,7 +163,9 @@ def solve_velocity_graph(graph: VelocityGraph, solver: str = "maxflow") -> tuple
         for node, cap in enumerate(fin(graph.sink_caps).ravel().tolist()):
             if cap > 0:
                 G.add_edge(node, t, capacity=cap)
-        flow, (reach, _) = nx.minimum_cut(G, s, t)
+        # Boykov-Kolmogorov, as the paper graph's reference solver: networkx's default
+        # preflow-push can report a non-minimal partition with float capacities.
+        flow, (reach, _) = nx.minimum_cut(G, s, t, flow_func=boykov_kolmogorov)
         side = np.zeros(n + 2, dtype=bool)
         side[list(reach)] = True
         side = side[:n].reshape(graph.shape)

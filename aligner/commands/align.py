@@ -232,9 +232,10 @@ def run(args: argparse.Namespace) -> int:
             conf["k_max"] = "auto"
         else:
             try:
-                conf["k_max"] = check_k_max(int(args.k_max), "--k-max")
+                k = int(args.k_max)
             except ValueError:
                 raise AlignError(f"--k-max must be 'auto' or a non-negative integer, got {args.k_max!r}") from None
+            conf["k_max"] = check_k_max(k, "--k-max")
     if args.eta is not None:
         if args.eta == "auto":
             if not velocity_path:
@@ -244,7 +245,9 @@ def run(args: argparse.Namespace) -> int:
             try:
                 conf["eta"] = check_eta(float(args.eta))
             except ValueError as e:
-                raise AlignError(f"--eta: must be 'auto' or a number in [0, inf]: {e}") from None
+                if "could not convert" in str(e):
+                    raise AlignError(f"--eta must be 'auto' or a number, got {args.eta!r}") from None
+                raise AlignError(f"--eta: {e}") from None
             if velocity_path and not np.isfinite(conf["eta"]):
                 raise AlignError("--eta must be finite with --formulation velocity")
     if not velocity_path and (args.velocity is not None or args.direction != "forward"):

@@ -65,7 +65,7 @@ def test_result_arrays_are_consistent():
     rng = np.random.default_rng(0)
     test = rng.random((30, 16))
     refs = [rng.random((25, 16)), rng.random((40, 16))]
-    a = align(test, refs, k_max=3, solver="maxflow")
+    a = align(test, refs, k_max=3, solver="maxflow", formulation="paper")
     N, m = 2, 30
     assert a.cost.shape == (N, m, 7) and a.shift.shape == (N, m) and a.source_side.shape == (N, m, 7)
     assert a.k_max == 3 and a.eta == 0.01 and a.formulation == "paper" and a.solver == "maxflow"
@@ -91,14 +91,15 @@ def test_result_arrays_are_consistent():
 
 
 def test_default_k_max_is_half_the_shortest_reference():
+    # the paper's rule, for the paper's formulation (the default formulation's k_max is "auto")
     rng = np.random.default_rng(1)
-    a = align(rng.random((20, 4)), [rng.random((13, 4)), rng.random((30, 4))])
+    a = align(rng.random((20, 4)), [rng.random((13, 4)), rng.random((30, 4))], formulation="paper")
     assert a.k_max == 6 and a.cost.shape[2] == 13
 
 
 def test_k_max_zero_matches_frame_to_frame():
     rng = np.random.default_rng(2)
-    a = align(rng.random((10, 4)), [rng.random((8, 4))], k_max=0)
+    a = align(rng.random((10, 4)), [rng.random((8, 4))], k_max=0, formulation="paper")
     np.testing.assert_array_equal(a.local_frame[0], [0, 1, 2, 3, 4, 5, 6, 7, -1, -1])
     assert a.flow_value == np.inf and a.solver == "none"
 
@@ -108,8 +109,8 @@ def test_solvers_give_the_same_alignment():
     test, refs = rng.random((40, 8)), [rng.random((40, 8))]
     flows = {s: align(test, refs, k_max=4, solver=s, formulation="exact").flow_value for s in ["dp", "maxflow", "networkx", "scipy"]}
     assert max(flows.values()) - min(flows.values()) <= 1e-6 * flows["networkx"]
-    assert align(test, refs, k_max=4).solver == "dp"  # auto with N = 1
-    assert align(test, refs * 2, k_max=4).solver == "maxflow"
+    assert align(test, refs, k_max=4, formulation="paper").solver == "dp"  # auto with N = 1
+    assert align(test, refs * 2, k_max=4, formulation="paper").solver == "maxflow"
 
 
 # ------------------------------------------------------------------ bad inputs
@@ -126,7 +127,7 @@ D = np.ones((10, 4))
         (dict(test=D, references=[D], eta=float("nan")), "eta must be in"),
         (dict(test=D, references=[D], formulation="ishikawa"), "unknown formulation"),
         (dict(test=D, references=[D], solver="cplex"), "unknown solver"),
-        (dict(test=D, references=[D, D], solver="dp"), "one reference only"),
+        (dict(test=D, references=[D, D], solver="dp", formulation="paper"), "one reference only"),
         (dict(test=D, references=[]), "no reference"),
         (dict(test=D, references=D), "list of sequences"),
         (dict(test=np.full((10, 4), np.nan), references=[D]), "test: descriptor of frame 0 has a non-finite value"),
@@ -274,7 +275,7 @@ def test_cli_uncoupled(small_run, tmp_path):
         (["--k-max", "-1"], "--k-max must be >= 0"),
         (["--eta", "nan"], "--eta: eta must be in [0, inf], got nan"),
         (["--eta", "-2"], "--eta: eta must be in"),
-        (["--solver", "dp"], "one reference only"),
+        (["--solver", "dp", "--formulation", "paper"], "one reference only"),
         (["--size", "wide"], "size 'wide' is not WIDTHxHEIGHT"),
         (["--descriptor", "sift"], "--descriptor 'sift' is unknown"),
     ],

@@ -1,0 +1,226 @@
+"""The velocity formulation: exact by DP and by min cut, its windows, eta="auto", its API."""
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from aligner import align
+from aligner.align import AlignError
+from aligner.retime import VARIANTS, RetimeError, retime
+from aligner.smoothness import ETA_GRID, FOLDS, held_out, select_eta
+from aligner.velocity import VelocityError, chain_dp, chain_energy, expected_velocity
+from aligner.velocity_network import build_velocity_graph, solve_velocity_graph
+from aligner.windows import band_from_path, coarse_costs, unit_rows
+
+
+def _random_chain(rng: np.random.Generator):
+    m, K = int(rng.integers(1, 5)), int(rng.integers(2, 5))
+    u = rng.random((m, K)) * 2
+    centre = np.cumsum(rng.integers(0, 3, m))
+    v = rng.random(max(m - 1, 0)) * 3
+    return u, centre, v, float(rng.random() * 2), int(rng.integers(2, 5)), int(rng.integers(-1, 1))
+
+
+def _brute_force(u, centre, v, eta, d_max, d_min):
+    m, K = u.shape
+    return min(chain_energy(np.array(lab), u, centre, v, eta, d_max, d_min) for lab in itertools.product(range(K), repeat=m))
+
+
+def test_dp_and_min_cut_equal_brute_force_on_tiny_chains():
+    rng = np.random.default_rng(0)
+    checked = 0
+    for _ in range(150):
+        u, c, v, eta, d_max, d_min = _random_chain(rng)
+        best = _brute_force(u, c, v, eta, d_max, d_min)
+        if not np.isfinite(best):
+            with pytest.raises(VelocityError, match="no labelling"):
+                chain_dp(u, c, v, eta, d_max, d_min)
+            continue
+        dp = chain_dp(u, c, v, eta, d_max, d_min)
+        assert dp.value[0] == pytest.approx(best, abs=1e-9)
+        assert chain_energy(dp.labels[0], u, c, v, eta, d_max, d_min) == pytest.approx(best, abs=1e-9)
+        graph = build_velocity_graph(u, c, v, eta, d_max, d_min)
+        for solver in ("maxflow", "networkx"):
+            labels, energy = solve_velocity_graph(graph, solver)
+            assert energy == pytest.approx(best, abs=1e-7)
+            assert chain_energy(labels[0], u, c, v, eta, d_max, d_min) == pytest.approx(best, abs=1e-7)
+        checked += 1
+    assert checked > 100
+
+
+def test_batched_chains_and_one_joint_graph_equal_the_chains_one_by_one():
+    rng = np.random.default_rng(1)
+    B, m, K = 4, 30, 9
+    u = rng.random((B, m, K))
+    centre = np.stack([np.cumsum(rng.integers(0, 3, m)) for _ in range(B)])
+    v = rng.random((B, m - 1)) * 2
+    eta = np.array([0.0, 0.3, 1.0, 3.0])
+    batch = chain_dp(u, centre, v, eta, 5)
+    for b in range(B):
+        one = chain_dp(u[b], centre[b], v[b], eta[b], 5)
+        assert batch.value[b] == pytest.approx(one.value[0])
+        np.testing.assert_array_equal(batch.labels[b], one.labels[0])
+    labels, energy = solve_velocity_graph(build_velocity_graph(u, centre, v, eta, 5), "maxflow")
+    assert energy == pytest.approx(batch.value.sum(), rel=1e-9)
+    for b in range(B):
+        assert chain_energy(labels[b], u[b], centre[b], v[b], eta[b], 5) == pytest.approx(batch.value[b], rel=1e-9)
+
+
+def test_a_drifting_shift_costs_nothing_at_the_right_velocity():
+    # double speed: the matched frame advances 2 per test frame; the shift k = r - j drifts
+    m, n = 40, 90
+    u = np.ones((m, n))
+    u[np.arange(m), 2 * np.arange(m) + 5] = 0.0
+    flat = np.zeros(m, dtype=np.int64)
+    right = chain_dp(u, flat, 2.0, 1.0, 6)
+    assert right.value[0] == pytest.approx(0.0)
+    np.testing.assert_array_equal(right.labels[0], 2 * np.arange(m) + 5)
+    # the shift prior of the paper's graphs is the velocity prior at v = 1: it pays every step
+    assert chain_dp(u, flat, 1.0, 1.0, 6).value[0] > 10.0
+
+
+def test_expected_velocity_is_the_local_slope():
+    centre = np.concatenate([np.arange(0, 40, 2), np.full(20, 38), 38 + np.arange(20)])
+    v = expected_velocity(centre, 3)
+    assert v.shape == (59,)
+    assert v[5] == pytest.approx(2.0) and v[30] == pytest.approx(0.0) and v[50] == pytest.approx(1.0)
+
+
+def test_coarse_costs_normalise_rows_and_columns():
+    rng = np.random.default_rng(2)
+    t, r = unit_rows(rng.normal(size=(50, 32))), unit_rows(rng.normal(size=(70, 32)))
+    cc = coarse_costs(t, r)
+    assert cc.stride == 1 and cc.z.shape == (50, 70)
+    # each term is a robust z-score: medians over rows and columns are ~0
+    assert abs(np.median(cc.z)) < 0.5
+    # a few test frames: no column statistics, the row term counts twice
+    few = coarse_costs(t[:3], r)
+    c = 1.0 - t[:3] @ r.T
+    row = (c - np.median(c, axis=1, keepdims=True))
+    assert np.all(np.sign(few.z) == np.sign(row)) and np.isfinite(few.z).all()
+    # long sequences are subsampled so the coarse problem stays ~400 frames
+    assert coarse_costs(unit_rows(rng.normal(size=(1200, 8))), unit_rows(rng.normal(size=(900, 8)))).stride == 3
+
+
+def test_band_follows_the_coarse_path_and_stays_monotone():
+    band = band_from_path(np.array([0, 2, 2, 5, 9]), 4, 20, 40)
+    assert band.centre.shape == (20,) and (np.diff(band.centre) >= 0).all()
+    assert band.centre[0] == 2 and band.centre[-1] == 38 and band.half_width >= 10
+
+
+def test_held_out_folds_partition_the_frames():
+    masks = [held_out(100, f) for f in range(FOLDS)]
+    assert (np.sum(masks, axis=0) == 1).all()
+
+
+def test_eta_auto_picks_a_good_eta_without_labels():
+    # a noisy chain with a varying velocity: the pick must be as good as the grid's median
+    rng = np.random.default_rng(3)
+    m, n = 150, 260
+    truth = np.cumsum(np.where(np.arange(m) % 50 < 25, 1, 2))[:m]
+    u = rng.normal(size=(m, n))
+    u[np.arange(m), truth] -= 2.5
+    u -= u.min()
+    flat = np.zeros(m, dtype=np.int64)
+    frames = np.broadcast_to(np.arange(n), (m, n))
+    eta, hits = select_eta(u, frames, lambda U, E: chain_dp(U, flat, 1.5, E, 6).labels)
+    assert set(hits) == set(ETA_GRID) and eta in ETA_GRID
+    acc = {e: np.mean(np.abs(chain_dp(u, flat, 1.5, e, 6).labels[0] - truth) <= 2) for e in ETA_GRID}
+    assert acc[eta] >= np.median(list(acc.values()))
+    assert acc[eta] > 0.8
+
+
+def test_retimed_variants_are_exact_and_deterministic():
+    for name in VARIANTS:
+        a, b = retime(200, name), retime(200, name)
+        np.testing.assert_array_equal(a, b)
+        assert a.min() >= 0 and a.max() < 200 and (np.diff(a) >= 0).all()
+    assert len(retime(200, "double_speed")) == 100 and len(retime(200, "half_speed")) == 400
+    sg = np.diff(retime(200, "stop_and_go"))
+    assert (sg == 0).sum() > 10 and (sg > 1).any()  # repeated and skipped stretches
+    assert retime(200, "offset")[0] > 0
+    with pytest.raises(RetimeError, match="unknown"):
+        retime(200, "teleport")
+    with pytest.raises(RetimeError, match="at least 10"):
+        retime(3, "offset")
+
+
+def _route(rng: np.random.Generator, n: int, dim: int = 64) -> np.ndarray:
+    # a smooth random walk of descriptors: neighbouring places look alike
+    steps = rng.normal(size=(n, dim))
+    return np.cumsum(steps, axis=0) + 3 * rng.normal(size=(n, dim))
+
+
+def test_default_aligns_a_double_speed_run_that_the_paper_window_cannot_reach():
+    rng = np.random.default_rng(4)
+    place = _route(rng, 300)
+    ref = place + rng.normal(size=place.shape)
+    idx = retime(300, "double_speed")[:120]
+    test = place[idx] + rng.normal(size=(len(idx), place.shape[1]))
+    a = align(test, [ref])
+    assert a.formulation == "velocity" and a.info["eta"] == "auto"
+    assert a.info["velocity_per_reference"] == [2.0]
+    assert np.mean(np.abs(a.best_frame - idx) <= 2) > 0.95
+    paper = align(test, [ref], formulation="paper", eta=0.01, k_max=5)
+    assert np.mean(np.abs(paper.best_frame - idx) <= 2) < 0.2
+
+
+def test_every_order_of_the_references_gives_the_same_matches():
+    rng = np.random.default_rng(5)
+    place = _route(rng, 200)
+    refs = [place + s * rng.normal(size=place.shape) for s in (1.0, 2.0, 3.0)]
+    test = place[retime(200, "variable_speed")] + rng.normal(size=(len(retime(200, "variable_speed")), 64))
+    base = align(test, refs)
+    for order in itertools.permutations(range(3)):
+        a = align(test, [refs[i] for i in order])
+        np.testing.assert_array_equal(np.asarray(order)[a.best_ref], base.best_ref)
+        np.testing.assert_array_equal(a.best_frame, base.best_frame)
+        np.testing.assert_array_equal(a.score, base.score)
+        np.testing.assert_array_equal(a.local_frame, base.local_frame[list(order)])
+
+
+def test_backward_reference_and_fixed_velocity():
+    rng = np.random.default_rng(6)
+    place = _route(rng, 150)
+    ref = (place + rng.normal(size=place.shape))[::-1]  # driven the other way
+    test = place[:100] + rng.normal(size=(100, 64))
+    a = align(test, [ref], direction="backward")
+    assert np.mean(np.abs(a.best_frame - (149 - np.arange(100))) <= 2) > 0.95
+    b = align(test, [place + rng.normal(size=place.shape)], velocity=1.0, eta=0.5)
+    assert b.info["velocity_per_reference"] == [1.0] and b.info["eta_per_reference"] == [0.5]
+
+
+def test_the_maxflow_solver_gives_the_dp_s_matches():
+    rng = np.random.default_rng(7)
+    place = _route(rng, 120)
+    refs = [place + rng.normal(size=place.shape) for _ in range(2)]
+    test = place[retime(120, "stop_and_go")] + rng.normal(size=(len(retime(120, "stop_and_go")), 64))
+    dp = align(test, refs, eta=1.0)
+    mf = align(test, refs, eta=1.0, solver="maxflow")
+    assert mf.solver == "maxflow"
+    # the same optimum; the labelling may differ only where two labellings tie
+    assert np.mean(dp.local_frame == mf.local_frame) > 0.98
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(formulation="paper", eta="auto"), "need formulation='velocity'"),
+        (dict(formulation="exact", k_max="auto"), "need formulation='velocity'"),
+        (dict(eta=float("inf")), "finite"),
+        (dict(eta=-1.0), "eta must be in"),
+        (dict(k_max="wide"), "k_max must be 'auto'"),
+        (dict(velocity=0.0), "velocity must be a number in"),
+        (dict(direction="sideways"), "direction must be one of"),
+        (dict(solver="scipy"), "does not solve formulation='velocity'"),
+        (dict(couple_references=True), "independently"),
+        (dict(formulation="paper", velocity=2.0), "formulation='velocity' only"),
+        (dict(formulation="dual"), "unknown formulation"),
+    ],
+)
+def test_bad_velocity_arguments_fail_before_any_work(kwargs, match):
+    d = np.ones((20, 8), dtype=np.float32)
+    with pytest.raises(AlignError, match=match):
+        align(d, [d], **kwargs)
