@@ -35,6 +35,8 @@ BLOCK = 8
 FOLDS = 3
 #: a predicted frame within this many frames of the held-out frame's cheapest one is a hit
 HIT_TOLERANCE = 2
+#: how many standard errors below the best hit count still count as "as good" (0: the best)
+ONE_SE = 1.0
 #: the value held-out costs are set to (any constant: only differences matter)
 HELD_OUT_COST = 0.0
 
@@ -86,5 +88,9 @@ def select_eta(
             h += int((np.abs(pred - cheapest[mask]) <= HIT_TOLERANCE).sum())
         hits[float(eta)] = h
     best = max(hits.values())
-    chosen = max(e for e, h in hits.items() if h == best)
+    n = int(sum(mask.sum() for mask in masks))
+    # The one-standard-error rule of cross-validation: the smoothest eta whose hit count
+    # is within one binomial standard error of the best (a count's noise is that large).
+    slack = ONE_SE * np.sqrt(best * max(0.0, 1.0 - best / n)) if n else 0.0
+    chosen = max(e for e, h in hits.items() if h >= best - slack)
     return chosen, hits

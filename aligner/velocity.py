@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .costs import OUTSIDE_COST
+from .kernels import velocity_forward
 
 #: default lower bound on the advance (monotone forward progress)
 D_MIN = 0
@@ -130,19 +131,24 @@ def chain_dp(
     u, c, vv, e, d_min, d_max = _check_chain(unary, centre, v, eta, d_min, d_max)
     B, m, K = u.shape
     ds = np.arange(d_min, d_max + 1)
-    levels = np.arange(K)
-    rows = np.arange(B)[:, None, None]
-    D = u[:, 0].copy()
-    back = np.zeros((B, m, K), dtype=np.int16)
-    for j in range(m - 1):
-        delta = (c[:, j + 1] - c[:, j])[:, None, None]
-        prev = levels[None, None, :] + delta - ds[None, :, None]  # (B, nd, K) predecessor level
-        ok = (prev >= 0) & (prev < K)
-        cand = np.where(ok, D[rows, np.clip(prev, 0, K - 1)], np.inf)
-        cand = cand + (e[:, None] * np.abs(ds[None, :] - vv[:, j, None]))[:, :, None]
-        k = np.argmin(cand, axis=1)  # (B, K)
-        D = np.take_along_axis(cand, k[:, None, :], axis=1)[:, 0] + u[:, j + 1]
-        back[:, j + 1] = ds[k]
+    # penalties of every advance at every step: (B, m-1, nd)
+    pen = e[:, None, None] * np.abs(ds[None, None, :] - vv[:, :, None])
+    if bool((c == c[:1]).all()):
+        # One centre for the whole batch (the common case): the compiled kernel.
+        D, back = velocity_forward(u, np.diff(c[0]), ds, pen)
+    else:
+        D = u[:, 0].copy()
+        back = np.zeros((B, m, K), dtype=np.int16)
+        levels = np.arange(K)
+        rows = np.arange(B)[:, None, None]
+        for j in range(m - 1):
+            delta = (c[:, j + 1] - c[:, j])[:, None, None]
+            prev = levels[None, None, :] + delta - ds[None, :, None]  # (B, nd, K) predecessor level
+            ok = (prev >= 0) & (prev < K)
+            cnd = np.where(ok, D[rows, np.clip(prev, 0, K - 1)], np.inf) + pen[:, j, :, None]
+            k = np.argmin(cnd, axis=1)  # (B, K); ties: the smallest advance
+            D = np.take_along_axis(cnd, k[:, None, :], axis=1)[:, 0] + u[:, j + 1]
+            back[:, j + 1] = ds[k]
     labels = np.empty((B, m), dtype=np.int64)
     labels[:, -1] = np.argmin(D, axis=1)
     value = D[np.arange(B), labels[:, -1]]

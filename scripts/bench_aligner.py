@@ -10,6 +10,9 @@ Markdown tables (paste them as they are). Targets (issue 2, this 2-core machine)
 - cost volume < 0.1 s at (5, 900, 50) with 4,000-long descriptors;
 - HOG > 500 frames/s at 320x240.
 
+Then the tuning-free default against today's fixed window (issue 9): at (5, 900) at most
+1.5x the fixed k_max = 50 path; a 1 x 3,600 pair under 2 s and 300 MB.
+
 Then what the paper's one-sided smoothing does: paper vs exact graph on Gardens Point
 and on the synthetic volumes (columns cut twice, labellings that differ).
 
@@ -44,6 +47,12 @@ SEED = 0
 
 
 def synthetic_volume(N: int, m: int, k_max: int, seed: int = SEED, D: int = 256) -> np.ndarray:
+    """Eq. (1)'s volume of :func:`synthetic_runs` (see there)."""
+    runs = synthetic_runs(N, m, k_max, seed, D)
+    return cost_volume(runs[0], runs[1:], k_max)
+
+
+def synthetic_runs(N: int, m: int, k_max: int, seed: int = SEED, D: int = 256) -> list[np.ndarray]:
     """A cost volume made the way a real one is: N + 1 runs along one route, each with
     its own speed profile (a slow swing, and a ~20-frame stop in every other run),
     descriptors sampled from one smooth non-negative "world" along the route (an AR(1)
@@ -68,8 +77,8 @@ def synthetic_volume(N: int, m: int, k_max: int, seed: int = SEED, D: int = 256)
         i0 = np.floor(s).astype(int)
         w = (s - i0)[:, None]
         desc = (1 - w) * world[i0] + w * world[i0 + 1]
-        runs.append(rng.uniform(0.5, 1.5) * desc + 0.5 * np.maximum(rng.standard_normal((m, D)), 0))
-    return cost_volume(runs[0].astype(np.float32), [r.astype(np.float32) for r in runs[1:]], k_max)
+        runs.append((rng.uniform(0.5, 1.5) * desc + 0.5 * np.maximum(rng.standard_normal((m, D)), 0)).astype(np.float32))
+    return runs
 
 
 def best_of(fn, repeats: int):
@@ -231,6 +240,52 @@ def bench_one_sided() -> None:
     print()
 
 
+def _peak_in_subprocess(code: str) -> dict:
+    """Run ``code`` (which prints a JSON dict) in a fresh interpreter; add its peak RSS."""
+    import json
+
+    wrapper = (
+        "import json, resource, sys, time, tracemalloc; "
+        f"sys.path.insert(0, {str(ROOT / 'scripts')!r}); sys.path.insert(0, {str(ROOT)!r}); "
+        "import bench_aligner as b; from aligner.align import align; "
+        "base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss; "
+        f"{code}; "
+        "out['peak_rss_mb'] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024; "
+        "out['baseline_rss_mb'] = base / 1024; print(json.dumps(out))"
+    )
+    res = subprocess.run([sys.executable, "-c", wrapper], capture_output=True, text=True, check=True)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def bench_velocity() -> None:
+    print("## The tuning-free default (formulation velocity) vs today's fixed-window path\n")
+    print("Descriptors in, matches out (D = 256 synthetic route descriptors, desynchronised runs). "
+          "`fixed k_max = 50` = cost volume + the paper graph on PyMaxflow; `default` = `align()` with no "
+          "tuning argument (coarse pass over every whole reference, band, eta auto, exact DP per reference). "
+          "Peak memory measured in a fresh process: tracemalloc peak of the alignment and the process's max RSS.\n")
+    rows = []
+    runs = synthetic_runs(5, 900, 50)
+    t_fixed, _ = best_of(lambda: align_costs(cost_volume(runs[0], runs[1:], 50), eta=0.01, formulation="paper"), 3)
+    t_new, _ = best_of(lambda: align(runs[0], runs[1:]), 3)
+    rows.append(["(5, 900)", f"{t_fixed:.3f}", f"{t_new:.3f}", f"{t_new / t_fixed:.2f}", "<= 1.5", "yes" if t_new <= 1.5 * t_fixed else "NO"])
+    print(table(["(N, m)", "fixed k_max = 50 (s)", "default (s)", "default / fixed", "target", "met"], rows))
+    print()
+    # a warm-up call first: the compiled DP kernel is loaded (or compiled) once per process
+    code = ("runs = b.synthetic_runs(1, 3600, 60); t = time.perf_counter(); align(runs[0][:50], [runs[1][:50]]); "
+            "warm = time.perf_counter() - t; tracemalloc.start(); t = time.perf_counter(); "
+            "a = align(runs[0], runs[1:]); t = time.perf_counter() - t; "
+            "out = {'seconds': t, 'traced_peak_mb': tracemalloc.get_traced_memory()[1] / 2**20, "
+            "'warm_up': warm, 'stride': a.info['coarse_stride_per_reference'][0], 'band': a.k_max}")
+    r = _peak_in_subprocess(code)
+    print(table(["(N, m)", "alignment (s)", "first call, kernel load (s)", "alignment's peak memory (MB, tracemalloc)",
+                 "process peak RSS (MB)", "RSS of the imports (MB)", "coarse stride", "band", "target", "met"],
+                [["(1, 3600)", f"{r['seconds']:.3f}", f"{r['warm_up']:.2f}", f"{r['traced_peak_mb']:.0f}", f"{r['peak_rss_mb']:.0f}",
+                  f"{r['baseline_rss_mb']:.0f}", r["stride"], f"±{r['band']}", "< 2 s, < 300 MB",
+                  "yes" if r["seconds"] < 2 and r["traced_peak_mb"] < 300 else "NO"]]))
+    print("\nThe process RSS is mostly the imports (numpy, OpenCV, SciPy, numba); the alignment itself adds the traced peak.\n")
+    print()
+
+
 def _chain(C):
     net = build_network(C, 0.01, "paper")
     return net.shift[0], net.occ_j[0]
@@ -245,6 +300,7 @@ def main() -> int:
     bench_dp()
     bench_inputs()
     bench_one_sided()
+    bench_velocity()
     return 0
 
 

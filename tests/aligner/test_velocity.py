@@ -224,3 +224,25 @@ def test_bad_velocity_arguments_fail_before_any_work(kwargs, match):
     d = np.ones((20, 8), dtype=np.float32)
     with pytest.raises(AlignError, match=match):
         align(d, [d], **kwargs)
+
+
+def test_compiled_kernel_equals_its_numpy_twin_bit_for_bit():
+    from aligner import kernels
+
+    rng = np.random.default_rng(8)
+    for _ in range(20):
+        B, m, K = int(rng.integers(1, 4)), int(rng.integers(1, 40)), int(rng.integers(1, 30))
+        u = rng.random((B, m, K))
+        delta = rng.integers(0, 3, max(m - 1, 0))
+        ds = np.arange(int(rng.integers(-1, 1)), int(rng.integers(1, 6)))
+        pen = rng.random((B, max(m - 1, 0), len(ds)))
+        D1, b1 = kernels.velocity_forward(u, delta, ds, pen)
+        D2, b2 = kernels.velocity_forward_numpy(u, delta, ds, pen)
+        np.testing.assert_array_equal(D1, D2)
+        np.testing.assert_array_equal(b1, b2)
+    # per-chain centres take the numpy gather path: the same optimum as one chain at a time
+    u = rng.random((2, 25, 7))
+    centre = np.stack([np.cumsum(rng.integers(0, 3, 25)) for _ in range(2)])
+    both = chain_dp(u, centre, 1.0, 0.5, 4)
+    for b in range(2):
+        assert both.value[b] == pytest.approx(chain_dp(u[b], centre[b], 1.0, 0.5, 4).value[0])

@@ -1,0 +1,56 @@
+"""The desynchronised suite (issue: alignment that needs no tuning), measured on real and
+generated runs with the defaults: re-timed Gardens Point walks and the desynchronised
+iiith-like / stlucia-like presets. See :mod:`placeenv.desync_suite` and docs/RESULTS.md."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from placeenv import desync_suite as ds
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def rows(gardens_point: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, float]]:
+    cases = ds.gardens_point_cases(ds.gardens_point_descriptors(gardens_point))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("PLACEMATCH_CACHE", str(tmp_path_factory.mktemp("desync-cache")))
+        cases += ds.generated_cases()
+    out = {c.name: ds.run_case(c) for c in cases}
+    for name, s in ds.summarise(out).items():
+        print(name, {k: round(v, 3) if isinstance(v, float) else v for k, v in s.items()})
+    return out
+
+
+def test_suite_covers_every_retiming_and_both_presets(rows):
+    assert len(ds.GRID) >= 24
+    names = set(rows)
+    for test, _ in ds.GARDENS_POINT_PAIRS:
+        for v in ("double_speed", "half_speed", "stop_and_go", "variable_speed", "offset"):
+            assert f"gp:{test}:{v}" in names
+    assert {"gen:iiith-like", "gen:stlucia-like"} <= names
+
+
+def test_default_is_never_below_nearest_neighbour_in_its_band(rows):
+    for name, r in rows.items():
+        assert r["default"] >= r["nearest_band"], name
+
+
+def test_default_beats_the_dag_baseline_on_average(rows):
+    assert np.mean([r["default"] for r in rows.values()]) > np.mean([r["dag"] for r in rows.values()])
+
+
+def test_no_single_hand_set_setting_beats_the_default_over_the_suite(rows):
+    mean_default = np.mean([r["default"] for r in rows.values()])
+    for setting in (f"{f} eta={e} k={k}" for f, e, k in ds.GRID):
+        assert mean_default >= np.mean([r[setting] for r in rows.values()]) - 1e-9, setting
+
+
+def test_the_papers_settings_collapse_on_desynchronised_runs(rows):
+    # the reason for the new default: a fixed window around the diagonal cannot follow
+    # a run at another speed (double speed, offset), whatever eta
+    for name in ("gp:day_left:double_speed", "gp:day_left:offset"):
+        assert rows[name]["paper eta=0.01 k=5"] < 0.3 and rows[name]["default"] > 0.9
