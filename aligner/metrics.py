@@ -46,20 +46,25 @@ class GroundTruth:
     - *frame* truth: ``true_frame[i, j]`` is the frame of reference ``i`` showing test frame
       ``j`` (``-1``: none); a match ``f`` is correct when ``|f - true_frame[i, j]| <= tolerance``
       frames;
+    - *sets* truth (VPR-Bench's lists, correspondence files): ``sets[i]`` holds, per test
+      frame, every frame of reference ``i`` that shows it (CSR: ``(indptr, indices)``); a
+      match ``f`` is correct when ``|f - g| <= tolerance`` for some ``g`` of the set, and
+      ``true_frame`` is the set's middle element;
     - *metric* truth: positions (``(m, d)`` for the test, ``(m_i, d)`` per reference; ``d = 1``
       for arc length ``s``); ``true_frame`` is the reference frame nearest to each test frame,
       and a match is correct when its position is within ``tolerance`` metres of the test
       frame's.
 
-    Build one with :meth:`from_frames`, :meth:`identity`, :meth:`from_positions` or
-    :meth:`from_arclength`.
+    Build one with :meth:`from_frames`, :meth:`identity`, :meth:`from_sets`,
+    :meth:`from_positions` or :meth:`from_arclength` (files: :mod:`aligner.truth`).
     """
 
     true_frame: np.ndarray  # (N, m) int
     tolerance: float
-    kind: str = "frames"  # "frames" | "metric"
+    kind: str = "frames"  # "frames" | "sets" | "metric"
     test_pos: np.ndarray | None = None  # (m, d), metric truth only
     ref_pos: tuple[np.ndarray, ...] = field(default=())  # N x (m_i, d), metric truth only
+    sets: tuple[tuple[np.ndarray, np.ndarray], ...] = field(default=())  # N x (indptr, indices), sets only
 
     def __post_init__(self) -> None:
         tf = np.atleast_2d(np.asarray(self.true_frame, dtype=np.int64))
@@ -68,8 +73,10 @@ class GroundTruth:
             raise GroundTruthError(f"ground truth is empty: true_frame has shape {tf.shape}")
         if not np.isfinite(self.tolerance) or self.tolerance < 0:
             raise GroundTruthError(f"tolerance must be a finite number >= 0, got {self.tolerance}")
-        if self.kind not in ("frames", "metric"):
-            raise GroundTruthError(f"ground truth kind must be 'frames' or 'metric', got {self.kind!r}")
+        if self.kind not in ("frames", "sets", "metric"):
+            raise GroundTruthError(f"ground truth kind must be 'frames', 'sets' or 'metric', got {self.kind!r}")
+        if self.kind == "sets" and len(self.sets) != tf.shape[0]:
+            raise GroundTruthError("sets ground truth needs one (indptr, indices) pair per reference")
         if self.kind == "metric":
             if self.test_pos is None or len(self.ref_pos) != tf.shape[0]:
                 raise GroundTruthError("metric ground truth needs test positions and one position array per reference")
@@ -97,6 +104,28 @@ class GroundTruth:
             for i, n in enumerate(ref_lengths):
                 tf[i, tf[i] >= n] = -1
         return cls(tf, float(tolerance), "frames")
+
+    @classmethod
+    def from_sets(cls, sets: Sequence[Sequence[Sequence[int]]], tolerance: float = 0) -> "GroundTruth":
+        """Truth as lists: ``sets[i][j]`` = every frame of reference ``i`` showing test frame ``j``.
+
+        An empty list means no true match there. Every reference lists all ``m`` test frames.
+        """
+        if len(sets) == 0:
+            raise GroundTruthError("sets ground truth needs at least one reference")
+        m = len(sets[0])
+        csr, true = [], np.full((len(sets), m), -1, dtype=np.int64)
+        for i, per_query in enumerate(sets):
+            if len(per_query) != m:
+                raise GroundTruthError(f"reference {i} lists {len(per_query)} test frames, reference 0 lists {m}")
+            flat = [np.unique(np.asarray(g, dtype=np.int64)) for g in per_query]  # sorted, no duplicates
+            counts = np.array([len(g) for g in flat], dtype=np.int64)
+            indices = np.concatenate(flat) if counts.sum() else np.zeros(0, dtype=np.int64)
+            indptr = np.r_[0, np.cumsum(counts)].astype(np.int64)
+            has = counts > 0
+            true[i, has] = indices[indptr[:-1][has] + counts[has] // 2]
+            csr.append((indptr, indices))
+        return cls(true, float(tolerance), "sets", sets=tuple(csr))
 
     @classmethod
     def from_positions(
@@ -151,6 +180,13 @@ class GroundTruth:
     def is_metric(self) -> bool:
         return self.kind == "metric"
 
+    def _set_hits(self, i: int, frame: np.ndarray) -> np.ndarray:
+        """``(m,)`` bool: ``frame[j]`` is within tolerance of some frame in reference ``i``'s set for ``j``."""
+        indptr, indices = self.sets[i]
+        owner = np.repeat(np.arange(self.num_queries), np.diff(indptr))
+        near = np.abs(indices - frame[owner]) <= self.tolerance
+        return np.bincount(owner[near], minlength=self.num_queries) > 0
+
     def true_match_mask(self) -> np.ndarray:
         """``(N, m)`` bool: reference ``i`` holds a correct match for test frame ``j``."""
         if not self.is_metric:
@@ -198,6 +234,11 @@ class GroundTruth:
         if self.is_metric:
             return self.error_m(ref, frame) <= self.tolerance
         ok = (ref >= 0) & (frame >= 0)
+        if self.kind == "sets":
+            hit = np.zeros(self.num_queries, dtype=bool)
+            for i in np.unique(ref[ok]):
+                hit |= (ref == i) & self._set_hits(int(i), frame)
+            return ok & hit
         j = np.arange(self.num_queries)
         t = np.where(ok, self.true_frame[np.where(ok, ref, 0), j], -1)
         return ok & (t >= 0) & (np.abs(frame - t) <= self.tolerance)
@@ -211,11 +252,12 @@ class GroundTruth:
                 f"reference subset {refs} is empty or out of range for {self.num_references} references"
             )
         ref_pos = tuple(self.ref_pos[i] for i in refs) if self.is_metric else ()
-        return GroundTruth(self.true_frame[refs], self.tolerance, self.kind, self.test_pos, ref_pos)
+        sets = tuple(self.sets[i] for i in refs) if self.sets else ()
+        return GroundTruth(self.true_frame[refs], self.tolerance, self.kind, self.test_pos, ref_pos, sets)
 
     def with_tolerance(self, tolerance: float) -> "GroundTruth":
         """The same truth judged with another tolerance (frames or metres, as before)."""
-        return GroundTruth(self.true_frame, float(tolerance), self.kind, self.test_pos, self.ref_pos)
+        return GroundTruth(self.true_frame, float(tolerance), self.kind, self.test_pos, self.ref_pos, self.sets)
 
     def describe(self) -> dict[str, Any]:
         """JSON-friendly description (kind, tolerance and its unit)."""
