@@ -21,7 +21,7 @@ from .costs import CostError, check_descriptors, check_k_max, cost_volume
 from .descriptors import get_extractor
 from .matches import Matches
 from .network import FORMULATIONS, build_network, check_eta, check_formulation
-from .sequences import ImageSequence, SequenceError, image_size, list_images, load_sequence
+from .sequences import ImageSequence, SequenceError, image_size, list_images, load_sequence, working_size
 from .solvers import SOLVERS, check_solver, resolve_solver, solve
 from .surface import read_surface, surface_from_levels
 
@@ -290,8 +290,8 @@ def align(
         couple_references: keep the paper's occlusion edges between references (True);
             False aligns every reference on its own (see :func:`align_costs`).
         descriptor, descriptor_conf: the extractor (see :mod:`aligner.descriptors`).
-        size: ``(width, height)`` all frames are resized to (default: 320 wide with the
-            test's aspect ratio).
+        size: ``(width, height)`` all frames are resized to (default: the test's native
+            size, shrunk to 320 wide if wider; never enlarged).
 
     Raises:
         AlignError (a ValueError): any bad input, named, before any work is done.
@@ -335,7 +335,7 @@ def align(
                 w, h = image_size(inputs[0].value)
             except SequenceError as e:
                 raise AlignError(f"test: {e}") from None
-            size = (DEFAULT_WIDTH, max(1, int(round(DEFAULT_WIDTH * h / w))))
+            size = working_size(w, h, max_width=DEFAULT_WIDTH)
         else:
             if len(size) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0 for v in size):
                 raise AlignError(f"size must be (width, height) with positive integers, got {size!r}")

@@ -73,6 +73,27 @@ def parse_size(text: str) -> tuple[int, int]:
     return int(m.group(1)), int(m.group(2))
 
 
+#: frames wider than this are shrunk to it (aspect kept) when no size is given
+WORKING_WIDTH = 320
+
+
+def working_size(
+    native_w: int, native_h: int, size: tuple[int, int] | None = None, max_width: int = WORKING_WIDTH
+) -> tuple[int, int]:
+    """The frame size every method works at: ``size`` when asked for, else the native size
+    shrunk to ``max_width`` (aspect kept) -- never enlarged: upsampling a 64x32 frame adds
+    no information and costs accuracy, time and memory.
+    """
+    if size is not None:
+        _check_size(size)
+        return int(size[0]), int(size[1])
+    if native_w <= 0 or native_h <= 0:
+        raise SequenceError(f"native frame size {native_w}x{native_h} is not positive")
+    if native_w <= max_width:
+        return int(native_w), int(native_h)
+    return int(max_width), max(1, int(round(max_width * native_h / native_w)))
+
+
 def _check_size(size: tuple[int, int] | None) -> None:
     if size is None:
         return

@@ -9,6 +9,12 @@
 - ``alignment.json``: parameters, references, timings, flow value;
 - with ``--graph``, ``experience.graphml``: the connected experiences (one node per frame
   of every run, temporal edges within runs, match edges with their cost);
+- with ``--truth FILE`` (correspondence CSV, VPR-Bench ``ground_truth_new.npy`` or
+  positions CSV, see :mod:`aligner.truth`), ``pr.png`` and the scores (AUC, P@100R,
+  R@100P, R@K) in ``alignment.json`` and the summary; a ``correct`` column in ``matches.csv``;
+- with ``--features FILE.npy`` (one per run, the test's first, or one folder of
+  ``<run>.npy``), your own ``(frames, D)`` descriptors instead of ``--descriptor``
+  (see :mod:`aligner.features`);
 
 and prints a short summary. Every bad argument is reported (exit code 2) before any
 image is read.
@@ -22,6 +28,7 @@ import json
 import math
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -32,9 +39,10 @@ from aligner.costs import check_k_max
 from aligner.atomic import write_text_atomic
 from aligner.descriptors import available, get_extractor
 from aligner.experience_graph import build_experience_graph, write_graphml
+from aligner.features import resolve_features
 from aligner.network import FORMULATIONS, check_eta
 from aligner.plots.surface import plot_surface
-from aligner.sequences import list_images, parse_size
+from aligner.sequences import image_size, list_images, parse_size
 from aligner.solvers import SOLVERS, resolve_solver
 
 OUTPUTS = ("matches.csv", "surface.png", "alignment.json")
@@ -48,7 +56,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--formulation", choices=FORMULATIONS, default="paper")
     parser.add_argument("--solver", choices=SOLVERS, default="auto")
     parser.add_argument("--descriptor", default="hog", help=f"descriptor extractor (default hog)")
-    parser.add_argument("--size", default=None, help="WxH frames are resized to (default: 320 wide, test's aspect)")
+    parser.add_argument("--size", default=None,
+                        help="WxH frames are resized to (default: native size, shrunk to 320 wide if wider; "
+                             "never enlarged unless given)")
+    parser.add_argument("--features", type=Path, action="append", default=[], metavar="FILE.npy",
+                        help="your own (frames, D) float descriptors instead of --descriptor: one .npy per run "
+                             "(repeat: the test's first, then each --ref's) or one folder holding <run>.npy")
+    parser.add_argument("--truth", type=Path, default=None,
+                        help="ground truth to score the matches: correspondence CSV, VPR-Bench ground_truth_new.npy "
+                             "or positions CSV (x,y metres or lat,lon); adds pr.png and the scores")
+    parser.add_argument("--tolerance", type=float, default=None,
+                        help="frames, with --truth (default 2 for a correspondence CSV, 0 for VPR-Bench lists)")
+    parser.add_argument("--tolerance-m", type=float, default=None, help="metres, with a positions --truth (default 5)")
     parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
     parser.add_argument("--uncoupled", action="store_true",
                         help="no occlusion edges between references: align each reference on its own "
@@ -91,14 +110,15 @@ def _jsonable(x: Any) -> Any:
     return x
 
 
-def matches_csv(result: Alignment, ref_names: Sequence[str]) -> str:
-    """The CSV text of ``matches.csv``."""
+def matches_csv(result: Alignment, ref_names: Sequence[str], correct: np.ndarray | None = None) -> str:
+    """The CSV text of ``matches.csv`` (with ``correct``, a last column 0/1 from the ground truth)."""
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     N = result.num_references
     w.writerow(
         ["test_frame", "test_name", "best_ref", "best_ref_name", "best_frame", "best_frame_name", "cost"]
         + [f"ref{i}_{c}" for i in range(N) for c in ("frame", "cost")]
+        + (["correct"] if correct is not None else [])
     )
     for j in range(result.num_queries):
         r, f = int(result.best_ref[j]), int(result.best_frame[j])
@@ -113,16 +133,21 @@ def matches_csv(result: Alignment, ref_names: Sequence[str]) -> str:
         ]
         for i in range(N):
             row += [int(result.local_frame[i, j]), repr(float(result.local_cost[i, j]))]
+        if correct is not None:
+            row.append(int(correct[j]))
         w.writerow(row)
     return buf.getvalue()
 
 
 def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> Alignment:
-    """Run the alignment with ``conf`` (keys of :data:`aligner.align.confs`) and write the outputs."""
+    """Run the alignment with ``conf`` (keys of :data:`aligner.align.confs`, plus optional
+    ``features``: ready descriptors of the test and every reference, and ``truth``: a
+    :class:`~aligner.metrics.GroundTruth` to score with) and write the outputs."""
     check_out_dir(out)
+    features = conf.get("features")
     result = align(
-        test,
-        list(refs),
+        features[0] if features else test,
+        list(features[1:]) if features else list(refs),
         k_max=conf["k_max"],
         eta=conf["eta"],
         formulation=conf["formulation"],
@@ -131,12 +156,27 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         size=conf.get("size"),
         couple_references=not conf.get("uncoupled", False),
     )
+    t_out = time.perf_counter()
+    if features:  # frame names from the folders, not frame_000000
+        result.test_names = tuple(p.name for p in list_images(test))
+        result.ref_names = tuple(tuple(p.name for p in list_images(r)) for r in refs)
+        result.sources = tuple(str(x) for x in (test, *refs))
     out.mkdir(parents=True, exist_ok=True)
     names = [display_name(r) for r in refs]
-    outputs = list(OUTPUTS) + (["experience.graphml"] if conf.get("graph") else [])
+    gt = conf.get("truth")
+    outputs = list(OUTPUTS) + (["pr.png"] if gt is not None else []) + (["experience.graphml"] if conf.get("graph") else [])
     result.info["outputs"] = outputs
-    write_text_atomic(out / "matches.csv", matches_csv(result, names))
+    correct = gt.is_correct(result.best_ref, result.best_frame) if gt is not None else None
+    write_text_atomic(out / "matches.csv", matches_csv(result, names, correct))
     plot_surface(result, out / "surface.png", names, title=f"{display_name(test)} against {', '.join(names)}")
+    if gt is not None:
+        from aligner.metrics import pr_curve, summary as score_summary
+        from aligner.plots.pr import plot_pr_curves
+
+        result.info["scores"] = {**score_summary(result, gt), "ground_truth": gt.describe(),
+                                 "truth_file": str(conf.get("truth_file"))}
+        plot_pr_curves({"maxflow": pr_curve(result, gt)}, out / "pr.png",
+                       f"{display_name(test)} against {', '.join(names)}")
     record = {
         "test": str(test),
         "references": [{"index": i, "name": n, "folder": str(r), "frames": int(L)} for i, (n, r, L) in enumerate(zip(names, refs, result.ref_lengths))],
@@ -148,23 +188,27 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
             "couple_references": result.info.get("couple_references", True),
             "solver_requested": conf["solver"],
             "solver": result.solver,
-            "descriptor": result.info.get("descriptor"),
+            "descriptor": "features" if features else result.info.get("descriptor"),
             "descriptor_conf": result.info.get("descriptor_conf"),
+            "features": [str(f) for f in conf.get("feature_files", [])] if features else None,
             "size": result.info.get("size"),
+            "native_size": None if features else list(image_size(test)),
         },
         "flow_value": result.flow_value,
         "double_cut_columns": result.double_cut_columns,
         "seconds": result.info["seconds"],
+        **({"scores": result.info["scores"]} if gt is not None else {}),
         "outputs": outputs,
         "versions": _versions(),
     }
-    write_text_atomic(out / "alignment.json", json.dumps(_jsonable(record), indent=2) + "\n")
     if conf.get("graph"):
         test_name = display_name(test)
         if test_name in names:  # node ids are "<run>/<frame>": keep the runs apart
             test_name += " (test)"
         graph = build_experience_graph(result, test_name, names, result.ref_lengths)
         write_graphml(graph, out / "experience.graphml")
+    result.info["seconds"]["outputs"] = time.perf_counter() - t_out
+    write_text_atomic(out / "alignment.json", json.dumps(_jsonable(record), indent=2) + "\n")
     return result
 
 
@@ -180,27 +224,59 @@ def _versions() -> dict[str, str]:
     return out
 
 
-def summary(result: Alignment, names: Sequence[str], out: Path) -> str:
-    """A few lines for the terminal."""
-    s = result.info["seconds"]
+def format_score(x: float) -> str:
+    """A cost on a readable scale whatever the descriptor: 4 significant digits (SeqSLAM's
+    patch-normalised costs are ~5e-5, HOG's ~0.3), never rounded to 0.0000."""
+    return f"{x:.4g}"
+
+
+def process_seconds() -> float | None:
+    """Seconds since this process started (Linux /proc), so the printed time is the wall time."""
+    try:
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+        return max(0.0, uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def summary(result: Alignment, names: Sequence[str], out: Path, wall: dict[str, float] | None = None) -> str:
+    """A few lines for the terminal; ``wall``: ``startup``/``checks`` seconds and the ``total``
+    wall time (else the aligner's own total)."""
+    s = dict(result.info["seconds"])
     N = result.num_references
+    if wall:
+        s = {**{k: v for k, v in wall.items() if k != "total"}, **s, "total": wall["total"]}
     parts = ", ".join(f"{k.replace('_', ' ')} {v:.2f}" for k, v in s.items() if k != "total")
     counts = np.bincount(result.best_ref[result.best_ref >= 0], minlength=N)
     finite = np.isfinite(result.score)
+    if finite.any():
+        lo, med, hi = np.percentile(result.score[finite], [5, 50, 95])
+        score = f"; score (1 - cos) median {format_score(med)}, 5-95% {format_score(lo)}..{format_score(hi)}"
+    else:
+        score = "; no match"
     lines = [
         f"aligned {result.num_queries} test frames to {N} reference(s) "
         f"({', '.join(f'{n}: {L}' for n, L in zip(names, result.ref_lengths))}); "
-        f"k_max={result.k_max}, eta={result.eta:g}, {result.formulation} graph, solver {result.solver}",
-        f"time {s['total']:.2f} s ({parts}); flow value {result.flow_value:.6g}; "
+        f"k_max={result.k_max}, eta={result.eta:g}, {result.formulation} graph, solver {result.solver}"
+        + (f", frames {result.info['size'][0]}x{result.info['size'][1]}" if result.info.get("size") else ""),
+        f"time {s['total']:.2f} s {'wall ' if wall else ''}({parts}); flow value {result.flow_value:.6g}; "
         f"columns cut twice: {result.double_cut_columns}",
-        "global best from: " + ", ".join(f"{n} {c}" for n, c in zip(names, counts))
-        + (f"; median score {np.median(result.score[finite]):.4f}" if finite.any() else "; no match"),
-        "wrote " + ", ".join(str(out / f) for f in result.info.get("outputs", OUTPUTS)),
+        "global best from: " + ", ".join(f"{n} {c}" for n, c in zip(names, counts)) + score,
     ]
+    sc = result.info.get("scores")
+    if sc:
+        unit = sc["ground_truth"]["unit"]
+        lines.append(f"scores (tolerance {sc['ground_truth']['tolerance']:g} {unit}): AUC {sc['auc']:.3f}, "
+                     f"P@100R {sc['p_at_100r']:.3f}, R@100P {sc['r_at_100p']:.3f}, R@1 {sc['recall@1']:.3f}, "
+                     f"R@5 {sc['recall@5']:.3f}")
+    lines.append("wrote " + ", ".join(str(out / f) for f in result.info.get("outputs", OUTPUTS)))
     return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
+    t_run = time.perf_counter()
+    started = process_seconds()
     # Everything is checked here, before any image is read (errors -> exit 2).
     conf = dict(confs["paper"])
     conf["formulation"] = args.formulation
@@ -220,12 +296,33 @@ def run(args: argparse.Namespace) -> int:
     conf["graph"] = args.graph
     conf["uncoupled"] = args.uncoupled
     resolve_solver(args.solver, 1 if args.uncoupled and args.solver in ("auto", "dp") else len(args.ref))
+    frames = {}
     for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
         try:
-            list_images(folder)
+            frames[folder] = list_images(folder)
         except ValueError as e:
             raise AlignError(f"{flag}: {e}") from None
+    runs = [(display_name(f), len(frames[f])) for f in [args.test, *args.ref]]
+    if args.features:
+        if args.size is not None:
+            raise AlignError("--size resizes frames; with --features no frame is described")
+        conf["features"] = resolve_features(args.features, runs)
+        conf["feature_files"] = list(args.features)
+    for flag, v in (("--tolerance", args.tolerance), ("--tolerance-m", args.tolerance_m)):
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise AlignError(f"{flag} must be a finite number >= 0, got {v}")
+    if args.truth is not None:
+        from aligner.truth import RunFrames, load_truth
+
+        rf = [RunFrames(name, tuple(p.name for p in frames[f])) for (name, _), f in zip(runs, [args.test, *args.ref])]
+        conf["truth"] = load_truth(args.truth, rf[0], rf[1:], args.tolerance, args.tolerance_m)
+        conf["truth_file"] = args.truth
+    elif args.tolerance is not None or args.tolerance_m is not None:
+        raise AlignError("--tolerance/--tolerance-m need --truth FILE")
     check_out_dir(args.out)
+    t_checks = time.perf_counter() - t_run
     result = main(conf, args.test, args.ref, args.out)
-    print(summary(result, [display_name(r) for r in args.ref], args.out))
+    wall = {"startup": started if started is not None else 0.0, "checks": t_checks}
+    wall["total"] = wall["startup"] + time.perf_counter() - t_run
+    print(summary(result, [display_name(r) for r in args.ref], args.out, wall))
     return 0
