@@ -38,18 +38,106 @@ from .atomic import write_text_atomic
 from .baselines import get_baseline, load_colour
 from .matches import Matches
 from .metrics import GroundTruth, GroundTruthError, pr_curve, summary
-from .sequences import ImageSequence, list_images, load_sequence
+from .sequences import ImageSequence, list_images, load_sequence, working_size
+from .truth import DEFAULT_TOLERANCE_FRAMES
 
 #: frames wider than this are shrunk to it (aspect kept) unless a size is given, as in ``align``
 DEFAULT_WIDTH = 320
 
 #: every method `compare` knows: the aligner and the baselines
 METHODS = ("maxflow", "seqslam", "ablem", "nearest", "random")
+#: methods that use ``--features`` instead of describing frames (the others need images)
+FEATURE_METHODS = ("maxflow", "nearest")
 
 
 def base_method(key: str) -> str:
     """``"maxflow:eta=0.5"`` -> ``"maxflow"``: a key after ``:`` names a variant with its own conf."""
     return key.split(":", 1)[0]
+
+
+def parse_value(text: str) -> Any:
+    """A configuration value from text: int, float, true/false, none, else the string."""
+    t = text.strip()
+    low = t.lower()
+    if low in ("true", "yes", "on"):
+        return True
+    if low in ("false", "no", "off"):
+        return False
+    if low in ("none", "null", "whole"):
+        return None
+    for cast in (int, float):
+        try:
+            return cast(t)
+        except ValueError:
+            pass
+    return t
+
+
+def split_method_list(text: str) -> list[str]:
+    """``"maxflow:eta=0.3,formulation=exact,seqslam"`` -> ``["maxflow:eta=0.3,formulation=exact", "seqslam"]``.
+
+    A comma starts a new method unless what follows is ``key=value`` without a colon before
+    its ``=``: that continues the previous method's configuration.
+    """
+    out: list[str] = []
+    for part in (p.strip() for p in str(text).split(",")):
+        if not part:
+            continue
+        eq, colon = part.find("="), part.find(":")
+        if out and eq > 0 and (colon < 0 or colon > eq) and ":" in out[-1]:
+            out[-1] += "," + part
+        else:
+            out.append(part)
+    return out
+
+
+def method_keywords(name: str) -> set[str] | None:
+    """The configuration keys a method accepts (``None``: the method checks its own).
+
+    ``maxflow``: the keyword arguments of :func:`aligner.align.align`; a baseline: the keys
+    of its ``default_conf``. Any method added to :data:`METHODS` gets the same treatment.
+    """
+    import inspect
+
+    if name == "maxflow":
+        from .align import align
+
+        return {k for k, v in inspect.signature(align).parameters.items() if v.kind is v.KEYWORD_ONLY}
+    try:
+        return set(get_baseline(name).default_conf) | {"k_max"}
+    except ValueError:
+        return None
+
+
+def parse_method_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"maxflow:eta=0.3,formulation=exact"`` -> ``("maxflow", {"eta": 0.3, "formulation": "exact"})``.
+
+    Dotted keys reach nested dicts (``ablem:descriptor_conf.illumination_invariant=false``).
+    Unknown methods or keys are a :class:`CompareError` naming them. A variant without
+    ``=`` (``"seqslam:no-ce"``) parses to no options: only a named configuration knows it.
+    """
+    base, _, rest = spec.partition(":")
+    base = base.strip()
+    if base not in METHODS:
+        raise CompareError(f"compare: unknown method {base!r} in {spec!r}; choose from {list(METHODS)}")
+    opts: dict[str, Any] = {}
+    known = method_keywords(base)
+    for item in (x.strip() for x in rest.split(",") if x.strip()):
+        if "=" not in item:
+            if rest.count("=") == 0:
+                return base, {}
+            raise CompareError(f"compare: {spec!r}: {item!r} is not key=value")
+        key, _, value = item.partition("=")
+        key = key.strip()
+        head = key.split(".", 1)[0]
+        if known is not None and head not in known:
+            raise CompareError(f"compare: {spec!r}: {base} has no option {head!r}; its options: {sorted(known)}")
+        target = opts
+        parts = key.split(".")
+        for k in parts[:-1]:
+            target = target.setdefault(k, {})
+        target[parts[-1]] = parse_value(value)
+    return base, opts
 
 _BASE: dict[str, Any] = {
     "k_max": 5,
@@ -165,12 +253,25 @@ def select_methods(conf: dict[str, Any], names: Sequence[str]) -> dict[str, Any]
     bad = [n for n in names if base_method(n) not in METHODS]
     if bad:
         raise CompareError(f"compare: unknown method(s) {bad}; choose from {list(METHODS)}")
-    missing = [n for n in names if n not in conf["methods"]]
-    if missing:
-        raise CompareError(f"compare: method(s) {missing} have no configuration here")
+    methods = {}
+    for n in names:
+        if n in conf["methods"]:  # a method or a named variant of this configuration
+            methods[n] = copy.deepcopy(conf["methods"][n])
+            continue
+        base, opts = parse_method_spec(n)
+        if base not in conf["methods"] or (":" in n and not opts):
+            raise CompareError(f"compare: method(s) {[n]} have no configuration here")
+        methods[n] = _merge(conf["methods"][base], opts)
     out = copy.deepcopy(conf)
-    out["methods"] = {n: conf["methods"][n] for n in names}
+    out["methods"] = methods
     out["per_reference"] = [n for n in conf["per_reference"] if n in names]
+    return out
+
+
+def _merge(base: Mapping[str, Any] | None, opts: Mapping[str, Any]) -> dict[str, Any]:
+    out = copy.deepcopy(dict(base or {}))
+    for k, v in opts.items():
+        out[k] = _merge(out.get(k), v) if isinstance(v, dict) else v
     return out
 
 
@@ -183,6 +284,8 @@ class Inputs:
     test_colour: np.ndarray | None
     references_colour: list[np.ndarray] | None
     names: list[str]
+    #: ready ``(n, D)`` descriptors of the test and every reference (``--features``), or None
+    features: list[np.ndarray] | None = None
 
 
 def _unique_names(names: Sequence[str]) -> list[str]:
@@ -199,11 +302,14 @@ def load_inputs(
     size: tuple[int, int] | None = None,
     colour: bool = True,
     names: Sequence[str] | None = None,
+    features: Sequence[np.ndarray] | None = None,
 ) -> Inputs:
     """Load the test and the references once (grey at ``size``, default :func:`default_size`).
 
     Colour frames (for ABLE-M's illumination-invariant image) come from folders or from
-    ``(n, H, W, 3)`` arrays; without them ``test_colour`` is ``None``.
+    ``(n, H, W, 3)`` arrays; without them ``test_colour`` is ``None``. ``features``: ready
+    descriptors (test first) that max-flow and nearest use instead of describing frames;
+    their row counts must equal the frame counts.
     """
     if not references:
         raise CompareError("compare: no reference sequence given")
@@ -225,10 +331,16 @@ def load_inputs(
         names = [Path(s).name if isinstance(s, (str, Path)) else f"ref{i}" for i, s in enumerate(references)]
     if len(names) != len(references):
         raise CompareError(f"compare: {len(names)} reference names for {len(references)} references")
+    if features is not None:
+        features = [np.asarray(f) for f in features]
+        bad = [(i, len(f), len(g)) for i, (f, g) in enumerate(zip(features, grey)) if len(f) != len(g)]
+        if len(features) != len(grey) or bad:
+            raise CompareError(f"compare: features must be one (frames, D) array per sequence (test first) with one "
+                               f"row per frame; got {len(features)} for {len(grey)} sequences, mismatches {bad}")
     return Inputs(
         grey[0], grey[1:],
         colours[0] if colours else None, colours[1:] if colours else None,
-        _unique_names(list(names)),
+        _unique_names(list(names)), features,
     )
 
 
@@ -252,9 +364,7 @@ def default_size(test: str | Path | ImageSequence | np.ndarray) -> tuple[int, in
         if arr.ndim < 3 or 0 in arr.shape:
             raise CompareError(f"compare: test frames must be (n, H, W[, 3]), got shape {arr.shape}")
         h, w = arr.shape[1], arr.shape[2]
-    if w <= DEFAULT_WIDTH:
-        return int(w), int(h)
-    return DEFAULT_WIDTH, max(1, int(round(DEFAULT_WIDTH * h / w)))
+    return working_size(int(w), int(h), max_width=DEFAULT_WIDTH)
 
 
 def _resize_colour(stack: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -281,6 +391,12 @@ def _run_maxflow(inputs: Inputs, refs: list[int], mconf: dict[str, Any], k_max: 
     from .align import align
 
     opts = {k: v for k, v in mconf.items() if k != "k_max"}
+    if inputs.features is not None:
+        for k in ("descriptor", "descriptor_conf", "size"):
+            opts.pop(k, None)
+        return align(inputs.features[0], [inputs.features[1 + i] for i in refs], k_max=k_max, **opts)
+    # the frames are loaded at the comparison's size already: align must not resize them again
+    opts["size"] = opts.get("size") or inputs.test.size
     return align(inputs.test, [inputs.references[i] for i in refs], k_max=k_max, **opts)
 
 
@@ -300,6 +416,9 @@ def _run_baseline(name: str, inputs: Inputs, refs: list[int], mconf: dict[str, A
                     "arrays); give colour input or set methods.ablem.descriptor_conf.illumination_invariant=False"
                 )
             return get_baseline(name).match(inputs.test_colour, [inputs.references_colour[i] for i in refs], opts)
+    if inputs.features is not None and name == "nearest":
+        opts.pop("descriptor_conf", None)
+        return get_baseline(name).match(inputs.features[0], [inputs.features[1 + i] for i in refs], opts)
     return get_baseline(name).match(inputs.test, [inputs.references[i] for i in refs], opts)
 
 
@@ -314,6 +433,7 @@ def run_methods(conf: Mapping[str, Any], inputs: Inputs, progress: bool = True) 
         if name in conf["per_reference"] and n > 1:
             jobs += [(f"{name}[{inputs.names[i]}]", name, [i]) for i in all_refs]
     runs = []
+    frame_sizes: dict[str, Any] = {}  # what each method was given: [W, H], or "features"
     for label, key, refs in tqdm(jobs, desc="compare", unit="run", disable=not progress):
         mconf = dict(conf["methods"][key] or {})
         name = base_method(key)
@@ -329,9 +449,12 @@ def run_methods(conf: Mapping[str, Any], inputs: Inputs, progress: bool = True) 
         else:
             m = _run_baseline(name, inputs, refs, mconf, k, int(conf["seed"]))
         runs.append(Run(label, key, refs, k, time.perf_counter() - t0, m))
+        used_features = inputs.features is not None and name in FEATURE_METHODS
+        frame_sizes[label] = "features" if used_features else list(m.info.get("size") or inputs.test.size)
     return Comparison(runs, list(inputs.names), conf, {"test_frames": len(inputs.test),
                                                        "reference_frames": [len(r) for r in inputs.references],
-                                                       "frame_size": list(inputs.test.size)})
+                                                       "frame_size": list(inputs.test.size),
+                                                       "frame_size_per_method": frame_sizes})
 
 
 # -- output --------------------------------------------------------------------------------
@@ -401,10 +524,11 @@ def main(
     references: Sequence[str | Path | ImageSequence | np.ndarray],
     gt: GroundTruth | None = None,
     out: str | Path | None = None,
-    tolerance: float = 3,
+    tolerance: float = DEFAULT_TOLERANCE_FRAMES,
     names: Sequence[str] | None = None,
     title: str | None = None,
     progress: bool = True,
+    features: Sequence[np.ndarray] | None = None,
 ) -> tuple[Comparison, list[dict[str, Any]]]:
     """Run the comparison and score it; write the table and figure to ``out`` if given.
 
@@ -412,7 +536,7 @@ def main(
     Gardens Point style), judged with ``tolerance`` frames; their lengths must then agree.
     """
     conf = check_conf(conf)
-    inputs = load_inputs(test, references, conf["size"], colour=True, names=names)
+    inputs = load_inputs(test, references, conf["size"], colour=True, names=names, features=features)
     m = len(inputs.test)
     if gt is None:
         lengths = [len(r) for r in inputs.references]
@@ -420,7 +544,7 @@ def main(
         if bad:
             raise CompareError(
                 f"compare: synchronised ground truth needs sequences of one length, but the test has {m} frames "
-                f"and {', '.join(f'{n} has {k}' for n, k in bad)}"
+                f"and {', '.join(f'{n} has {k}' for n, k in bad)}; give the ground truth (aligner.truth)"
             )
         gt = GroundTruth.identity(m, len(lengths), tolerance)
     if gt.num_queries != m or gt.num_references != len(inputs.references):

@@ -1,131 +1,170 @@
 """run the max-flow aligner and the baselines on the same data; table + PR curves
 
-    placematch compare --test DIR --ref DIR [--ref DIR ...] --out DIR [--k-max 5] [--tolerance 3]
-    placematch compare --dataset DIR --out DIR [--tolerance-m 5]
+    placematch compare --test DIR --ref DIR [--ref DIR ...] --out DIR [--truth FILE] [--tolerance 2]
+    placematch compare --dataset DIR --out DIR [--truth FILE] [--test-run NAME] [--tolerance-m 5]
 
-With ``--test/--ref`` the sequences are taken as synchronised (frame j is frame j, as in
-Gardens Point) and a match is correct within ``--tolerance`` frames. With ``--dataset`` (a
-folder written by ``placematch generate``) the ground truth is metric: the arc length ``s``
-of every frame from its run's ``poses.csv``, correct within ``--tolerance-m`` metres.
+Ground truth: ``--truth FILE`` (a correspondence CSV, VPR-Bench's ``ground_truth_new.npy``
+or a positions CSV, see :mod:`aligner.truth`; lengths may differ); without it, with
+``--test/--ref`` the sequences are taken as synchronised (frame j is frame j, as in
+Gardens Point; equal lengths needed). ``--dataset`` takes a folder in any layout of
+:mod:`aligner.datasets`: generated (metric truth from ``poses.csv``), VPR-Bench
+(``query/``, ``ref/``, ``ground_truth_new.npy``) or run folders plus a truth file.
+Methods may carry their configuration: ``--methods maxflow:eta=0.3,formulation=exact,seqslam``.
 Writes ``table.md``, ``table.json`` and ``pr.png`` to ``--out``.
 """
 from __future__ import annotations
 
 import argparse
-import csv
-import json
+import math
 from pathlib import Path
 
-import numpy as np
-
-from ..compare import METHODS, CompareError, confs, count_frames, main, select_methods
+from ..compare import METHODS, CompareError, confs, count_frames, main, select_methods, split_method_list
+from ..datasets import DatasetRuns, open_dataset
+from ..features import resolve_features
 from ..metrics import GroundTruth
+from ..network import FORMULATIONS
 from ..sequences import parse_size
+from ..truth import DEFAULT_TOLERANCE_FRAMES, DEFAULT_TOLERANCE_M, RunFrames, load_truth
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     src = parser.add_argument_group("data (either --test and --ref, or --dataset)")
     src.add_argument("--test", type=Path, help="folder of test frames")
     src.add_argument("--ref", type=Path, action="append", default=[], help="folder of reference frames (repeat)")
-    src.add_argument("--dataset", type=Path, help="a generated dataset folder (dataset.json, runs, poses.csv)")
+    src.add_argument("--dataset", type=Path,
+                     help="a dataset folder: generated (dataset.json), VPR-Bench (query/, ref/, ground_truth_new.npy) "
+                          "or run folders plus a truth file (correspondence.csv, truth.csv or positions.csv)")
+    src.add_argument("--truth", type=Path, default=None,
+                     help="ground-truth file: correspondence CSV (test_frame,ref_frame[,ref]), VPR-Bench "
+                          "ground_truth_new.npy, or positions CSV (run,frame,x,y in metres or lat,lon)")
+    src.add_argument("--test-run", default=None, help="with --dataset: the test run (default: the layout's)")
+    src.add_argument("--features", type=Path, action="append", default=[], metavar="FILE.npy",
+                     help="your own (frames, D) descriptors for maxflow and nearest: one .npy per run (the test's "
+                          "first, then each reference's) or one folder holding <run>.npy")
     parser.add_argument("--out", type=Path, required=True, help="output folder for table.md/json and pr.png")
     parser.add_argument("--conf", choices=sorted(confs), default="same-window",
                         help="search ranges: same-window (all ±k_max), paper (SeqSLAM/ABLE-M whole reference), "
                              "wide (k_max=100, baselines whole reference)")
     parser.add_argument("--k-max", type=int, default=None, help="max-flow's shift range (default: the conf's)")
-    parser.add_argument("--tolerance", type=float, default=3, help="frames, for --test/--ref (default 3)")
-    parser.add_argument("--tolerance-m", type=float, default=5.0, help="metres, for --dataset (default 5)")
-    parser.add_argument("--size", type=parse_size, default=None, help="resize every frame to WxH (default: 320 wide, the test's aspect; smaller frames kept)")
+    parser.add_argument("--tolerance", type=float, default=None,
+                        help=f"frames (default {DEFAULT_TOLERANCE_FRAMES:g}, the common ±2 of VPR-Bench; "
+                             "0 extra for VPR-Bench lists, which hold every correct frame)")
+    parser.add_argument("--tolerance-m", type=float, default=None,
+                        help=f"metres, for positions and generated datasets (default {DEFAULT_TOLERANCE_M:g})")
+    parser.add_argument("--size", type=parse_size, default=None,
+                        help="resize every frame to WxH for every method (default: native size, shrunk to 320 wide "
+                             "if wider; never enlarged)")
+    parser.add_argument("--eta", type=float, default=None, help="max-flow's occlusion weight (default: the conf's)")
+    parser.add_argument("--formulation", choices=FORMULATIONS, default=None, help="max-flow's graph (default: the conf's)")
+    parser.add_argument("--uncoupled", action="store_true", help="max-flow without occlusion edges between references")
+    parser.add_argument("--descriptor", default=None,
+                        help="descriptor of max-flow and nearest (default: the conf's, hog); SeqSLAM and ABLE-M "
+                             "keep their own")
     parser.add_argument("--methods", default=",".join(METHODS),
-                        help=f"comma-separated subset of {','.join(METHODS)}")
+                        help=f"comma-separated subset of {','.join(METHODS)}; a method may carry options, "
+                             "e.g. maxflow:eta=0.3,formulation=exact (any keyword of the method)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random-within-window floor")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def read_dataset(root: Path) -> tuple[Path, list[Path], tuple[np.ndarray, list[np.ndarray]], list[str]]:
-    """Frame folders, arc lengths (test, references) and reference names of a generated dataset.
+def _check_tolerance(flag: str, value: float | None) -> None:
+    if value is not None and not (math.isfinite(value) and value >= 0):
+        raise CompareError(f"{flag} must be a finite number >= 0, got {value}")
 
-    Read with json/csv only
 
-    (``aligner`` never imports ``scenes``; the on-disk format is the contract.)
-    """
-    root = Path(root)
-    meta_file = root / "dataset.json"
-    if not meta_file.is_file():
-        raise CompareError(f"dataset folder {root} has no dataset.json")
-    try:
-        meta = json.loads(meta_file.read_text())
-    except ValueError as e:
-        raise CompareError(f"{meta_file} is not valid JSON: {e}") from e
-    runs = list(meta.get("runs", []))
-    test = meta.get("test")
-    if test not in runs:
-        raise CompareError(f"dataset {root}: test run {test!r} is not among its runs {runs}")
-    refs = [r for r in runs if r != test]
-    if not refs:
-        raise CompareError(f"dataset {root}: only the test run {test!r}, no reference")
+def _method_overrides(args: argparse.Namespace) -> dict[str, object]:
+    """--eta/--formulation/--uncoupled/--descriptor as method options (checked here)."""
+    out: dict[str, object] = {}
+    if args.eta is not None:
+        from ..network import check_eta
 
-    def arc_length(run: str) -> np.ndarray:
-        run_dir = root / run
-        info = run_dir / "run.json"
         try:
-            complete = json.loads(info.read_text()).get("complete")
-        except (OSError, ValueError):
-            complete = False
-        if not complete:
-            raise CompareError(f"run folder {run_dir} is not a complete run (no run.json marked complete)")
-        poses = run_dir / "poses.csv"
-        try:
-            with open(poses, newline="") as f:
-                rows = list(csv.DictReader(f))
-            s = np.array([float(r["s"]) for r in rows])
-        except (OSError, KeyError, ValueError) as e:
-            raise CompareError(f"poses file {poses} cannot be read (needs an 's' column): {e}") from e
-        n = count_frames(run_dir / "frames")
-        if n != len(s):
-            raise CompareError(f"run {run_dir}: {n} frames but {len(s)} rows in poses.csv")
-        return s
+            out["eta"] = check_eta(args.eta)
+        except ValueError as e:
+            raise CompareError(f"--eta: {e}") from None
+    if args.formulation is not None:
+        out["formulation"] = args.formulation
+    if args.uncoupled:
+        out["couple_references"] = False
+    if args.descriptor is not None:
+        from ..descriptors import available, get_extractor
 
-    test_s = arc_length(test)
-    ref_s = [arc_length(r) for r in refs]
-    return root / test / "frames", [root / r / "frames" for r in refs], (test_s, ref_s), refs
+        if args.descriptor not in available():
+            raise CompareError(f"--descriptor {args.descriptor!r} is unknown; available: {', '.join(available())}")
+        if get_extractor(args.descriptor).binary:
+            raise CompareError(f"--descriptor {args.descriptor!r} is binary (Hamming); max-flow's cost is cosine")
+        out["descriptor"] = args.descriptor
+    return out
 
 
-def run(args: argparse.Namespace) -> int:
-    names = [n.strip() for n in args.methods.split(",") if n.strip()]
-    conf = select_methods(confs[args.conf], names)
+def build_conf(args: argparse.Namespace) -> dict:
+    """The comparison's configuration from the command line; every error before any work."""
+    from ..compare import method_keywords
+
+    conf = select_methods(confs[args.conf], split_method_list(args.methods))
     conf["seed"] = int(args.seed)
     conf["size"] = args.size
     if args.k_max is not None:
         if args.k_max < 0:
             raise CompareError(f"--k-max must be >= 0, got {args.k_max}")
         conf["k_max"] = int(args.k_max)
+    overrides = _method_overrides(args)
+    for label, mconf in conf["methods"].items():
+        known = method_keywords(label.split(":", 1)[0]) or set()
+        for key, value in overrides.items():
+            if key in known and not (key == "descriptor" and label.startswith(("seqslam", "ablem"))):
+                mconf[key] = value  # a method's own spec (maxflow:eta=...) is overridden too: the flag is explicit
+    return conf
+
+
+def _dataset_truth(ds: DatasetRuns, args: argparse.Namespace) -> GroundTruth:
+    return ds.ground_truth(args.tolerance, args.tolerance_m)
+
+
+def run(args: argparse.Namespace) -> int:
+    conf = build_conf(args)
+    _check_tolerance("--tolerance", args.tolerance)
+    _check_tolerance("--tolerance-m", args.tolerance_m)
     if args.dataset is not None:
         if args.test is not None or args.ref:
             raise CompareError("give either --dataset or --test/--ref, not both")
-        if args.tolerance_m < 0:
-            raise CompareError(f"--tolerance-m must be >= 0, got {args.tolerance_m}")
-        test, refs, (test_s, ref_s), ref_names = read_dataset(args.dataset)
-        gt = GroundTruth.from_arclength(test_s, ref_s, args.tolerance_m)
-        title = f"{args.dataset.name}: test {test.parent.name}, tolerance {args.tolerance_m:g} m"
+        ds = open_dataset(args.dataset, truth=args.truth, test_run=args.test_run)
+        test, refs, ref_names, test_name = ds.test, ds.references, ds.names, ds.test_name
+        gt = _dataset_truth(ds, args)
+        where = f"{args.dataset.name} ({ds.layout}): test {test_name}"
     else:
         if args.test is None or not args.ref:
             raise CompareError("give --test DIR and at least one --ref DIR (or --dataset DIR)")
-        if args.tolerance < 0:
-            raise CompareError(f"--tolerance must be >= 0, got {args.tolerance}")
-        # lengths before loading anything: synchronised truth needs one length
-        m = count_frames(args.test)
-        for r in args.ref:
-            n = count_frames(r)
-            if n != m:
-                raise CompareError(
-                    f"--ref {r} has {n} frames but --test {args.test} has {m}: synchronised ground truth "
-                    "(frame j is frame j) needs sequences of one length"
-                )
-        test, refs, ref_names = args.test, list(args.ref), [Path(r).name for r in args.ref]
-        gt = GroundTruth.identity(m, len(refs), args.tolerance)
-        title = f"test {args.test.name}, tolerance ±{args.tolerance:g} frames"
-    _, rows = main(conf, test, refs, gt=gt, out=args.out, names=ref_names, title=title, progress=not args.quiet)
+        if args.test_run is not None:
+            raise CompareError("--test-run goes with --dataset")
+        test, refs = args.test, list(args.ref)
+        ref_names, test_name = [Path(r).name for r in refs], Path(args.test).name
+        if args.truth is not None:
+            from ..sequences import list_images
+
+            rf = [RunFrames(n, tuple(p.name for p in list_images(f))) for n, f in zip([test_name, *ref_names], [test, *refs])]
+            gt = load_truth(args.truth, rf[0], rf[1:], args.tolerance, args.tolerance_m)
+        else:
+            # lengths before loading anything: synchronised truth needs one length
+            m = count_frames(args.test)
+            for r in args.ref:
+                n = count_frames(r)
+                if n != m:
+                    raise CompareError(
+                        f"--ref {r} has {n} frames but --test {args.test} has {m}: without --truth the sequences are "
+                        "taken as synchronised (frame j is frame j), which needs one length; give --truth FILE"
+                    )
+            tol = DEFAULT_TOLERANCE_FRAMES if args.tolerance is None else args.tolerance
+            gt = GroundTruth.identity(m, len(refs), tol)
+        where = f"test {test_name}"
+    unit = "m" if gt.is_metric else "frames"
+    title = f"{where}, tolerance ±{gt.tolerance:g} {unit}"
+    features = None
+    if args.features:
+        runs = [(test_name, count_frames(test))] + [(n, count_frames(r)) for n, r in zip(ref_names, refs)]
+        features = resolve_features(args.features, runs)
+    _, rows = main(conf, test, refs, gt=gt, out=args.out, names=ref_names, title=title, progress=not args.quiet,
+                   features=features)
     print((args.out / "table.md").read_text(), end="")
     print(f"wrote {args.out / 'table.md'}, {args.out / 'table.json'}, {args.out / 'pr.png'}")
     return 0
