@@ -1,7 +1,21 @@
 """Pluggable descriptor extractors behind one interface (:class:`Extractor`).
 
 ``get_extractor("hog")`` returns a ready extractor; ``available()`` lists the names.
-New extractors register themselves with :func:`register`.
+
+Adding your own descriptor, without editing this project:
+
+- in Python, ``register("mine", fn)`` with ``fn(images, **conf) -> (n, D)`` float array
+  (``images``: ``(n, H, W)`` grey uint8 at the working size), optionally
+  ``default_conf={...}`` (the options ``fn`` accepts); or ``@register`` on an
+  :class:`Extractor` subclass;
+- from an installed package, an entry point in the group ``placematch.descriptors``
+  (``[project.entry-points."placematch.descriptors"] mine = "mypkg.vpr:describe"``) naming
+  such a function or class; it is loaded the first time a name is looked up, so
+  ``placematch align --descriptor mine`` and ``gym.make("PlaceMatch-v0", descriptor="mine")``
+  find it.
+
+Learned descriptors that need colour frames or a GPU are better computed elsewhere and
+given as ``--features FILE.npy`` (:mod:`aligner.features`).
 """
 from __future__ import annotations
 
@@ -12,18 +26,75 @@ import numpy as np
 from .base import Extractor
 
 _REGISTRY: dict[str, type[Extractor]] = {}
+#: entry-point group scanned for third-party descriptors
+ENTRY_POINT_GROUP = "placematch.descriptors"
+_entry_points_loaded = False
 
 
-def register(cls: type[Extractor]) -> type[Extractor]:
-    """Class decorator: make an extractor available under ``cls.name``."""
-    if not cls.name:
-        raise ValueError(f"{cls.__name__} has no name")
-    _REGISTRY[cls.name] = cls
-    return cls
+def register(
+    cls_or_name: type[Extractor] | str,
+    fn: Callable[..., np.ndarray] | type[Extractor] | None = None,
+    *,
+    default_conf: dict[str, Any] | None = None,
+    binary: bool = False,
+) -> Any:
+    """Make an extractor available by name.
+
+    ``@register`` on an :class:`Extractor` subclass uses ``cls.name``;
+    ``register("name", fn, default_conf=...)`` wraps a function ``fn(images, **conf)``
+    (or registers an Extractor subclass under ``name``). Returns what was registered.
+    """
+    if isinstance(cls_or_name, type):
+        if not cls_or_name.name:
+            raise ValueError(f"{cls_or_name.__name__} has no name")
+        _REGISTRY[cls_or_name.name] = cls_or_name
+        return cls_or_name
+    name = cls_or_name
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"a descriptor name must be a non-empty string, got {name!r}")
+    if isinstance(fn, type) and issubclass(fn, Extractor):
+        _REGISTRY[name] = type(fn.__name__, (fn,), {"name": name})
+        return _REGISTRY[name]
+    if not callable(fn):
+        raise ValueError(f"register({name!r}, fn): fn must be a function images -> (n, D) or an Extractor class")
+    _REGISTRY[name] = _function_extractor(name, fn, dict(default_conf or {}), binary)
+    return _REGISTRY[name]
+
+
+def _function_extractor(name: str, fn: Callable[..., np.ndarray], conf: dict[str, Any], binary: bool) -> type[Extractor]:
+    def _extract(self: Extractor, images: np.ndarray) -> np.ndarray:
+        out = np.asarray(fn(images, **self.conf))
+        if out.ndim != 2 or len(out) != len(images):
+            raise ValueError(f"descriptor {name!r} returned shape {out.shape} for {len(images)} frames; "
+                             "it must return (frames, D)")
+        return out
+
+    return type(f"FunctionExtractor_{name}", (Extractor,),
+                {"name": name, "default_conf": conf, "binary": binary, "_extract": _extract,
+                 "__doc__": getattr(fn, "__doc__", None)})
+
+
+def _load_entry_points() -> None:
+    """Register the descriptors that installed packages declare (once; a broken one is a warning)."""
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return
+    _entry_points_loaded = True
+    import warnings
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name in _REGISTRY:
+            continue
+        try:
+            register(ep.name, ep.load())
+        except Exception as e:  # a third-party plugin must not break the built-in descriptors
+            warnings.warn(f"descriptor entry point {ep.name!r} ({ep.value}) cannot be loaded: {e}", stacklevel=2)
 
 
 def available() -> list[str]:
-    """Names of the registered extractors."""
+    """Names of the registered extractors (built-in, registered, and from entry points)."""
+    _load_entry_points()
     return sorted(_REGISTRY)
 
 
@@ -31,6 +102,8 @@ def get_extractor(name: str | Extractor, conf: dict[str, Any] | None = None) -> 
     """An extractor by name (or the extractor itself, passed through)."""
     if isinstance(name, Extractor):
         return name
+    if name not in _REGISTRY:
+        _load_entry_points()
     if name not in _REGISTRY:
         raise ValueError(f"unknown descriptor {name!r}; available: {available()}")
     return _REGISTRY[name](conf)
@@ -54,4 +127,4 @@ def _import_builtin() -> None:
 
 _import_builtin()
 
-__all__ = ["Extractor", "register", "available", "get_extractor", "extract"]
+__all__ = ["ENTRY_POINT_GROUP", "Extractor", "register", "available", "get_extractor", "extract"]
