@@ -176,8 +176,10 @@ def load_dataset(root: str | Path) -> Dataset:
     root = Path(root)
     f = root / DATASET_FILE
     if not f.is_file():
-        hint = " (its generation has not finished: run the same `placematch generate` again to resume)" \
-            if root.is_dir() and any(root.iterdir()) else ""
+        # the resume hint only where a generation left its traces (partial or finished runs)
+        started = root.is_dir() and any(
+            (p.name.startswith(".") and ".partial" in p.name) or (p / RUN_FILE).is_file() for p in root.iterdir())
+        hint = " (its generation has not finished: run the same `placematch generate` again to resume)" if started else ""
         raise DatasetError(f"dataset folder {root} has no {DATASET_FILE}{hint}")
     try:
         meta = json.loads(f.read_text())

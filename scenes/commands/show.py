@@ -3,7 +3,9 @@
 ``placematch show DIR --out sheet.png [--speed-out speed.png] [--places N]`` draws the
 same places across all runs (one column per place, one row per run, the test run last)
 and, beside it (``sheet_speed.png`` unless ``--speed-out``), every run's speed v(t) and
-position s(t).
+position s(t). ``DIR`` may also be any folder of frames, or of run folders of frames:
+then the columns are equal fractions of every run and, without poses, there is no
+speed plot.
 """
 from __future__ import annotations
 
@@ -14,7 +16,8 @@ from scenes.show import main
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", type=Path, help="a dataset folder written by `placematch generate`")
+    parser.add_argument("dataset", type=Path,
+                        help="a dataset folder written by `placematch generate`, a folder of frames, or of run folders")
     parser.add_argument("--out", required=True, type=Path, help="contact sheet PNG")
     parser.add_argument("--speed-out", type=Path, default=None, help="speed plot PNG (default: <out>_speed.png)")
     parser.add_argument("--places", type=int, default=6, help="columns: places along the route (default 6)")
@@ -24,5 +27,5 @@ def run(args: argparse.Namespace) -> int:
     if args.places < 1:
         raise ValueError(f"--places must be >= 1, got {args.places}")
     sheet, speed = main(args.dataset, args.out, speed_out=args.speed_out, n_places=args.places)
-    print(f"wrote {sheet} and {speed}")
+    print(f"wrote {sheet} and {speed}" if speed is not None else f"wrote {sheet} (no poses: no speed plot)")
     return 0

@@ -5,6 +5,7 @@ import json
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 
 from placeenv.cli import main as cli
@@ -65,3 +66,28 @@ def test_show_refuses_a_folder_that_is_not_a_finished_dataset(tmp_path: Path, ca
         cli(["show", str(tmp_path / "half"), "--out", str(tmp_path / "s.png")])
     assert e.value.code == 2
     assert "has no dataset.json" in capsys.readouterr().err
+
+
+def test_show_any_folder_of_frames(tmp_path: Path, capsys) -> None:
+    rng = np.random.default_rng(0)
+    for run, n in (("query", 7), ("ref", 12)):
+        (tmp_path / "vpr" / run).mkdir(parents=True)
+        for k in range(n):
+            cv2.imwrite(str(tmp_path / "vpr" / run / f"{k}.jpg"), rng.integers(0, 255, (24, 40, 3), dtype=np.uint8))
+    sheet = tmp_path / "sheet.png"
+    assert cli(["show", str(tmp_path / "vpr"), "--out", str(sheet), "--places", "4"]) == 0
+    printed = capsys.readouterr().out
+    assert "no poses: no speed plot" in printed and "generate" not in printed
+    img = cv2.imread(str(sheet))
+    assert img is not None and img.shape[1] > img.shape[0]  # 4 columns, 2 rows
+    assert not default_speed_path(sheet).exists()
+    # a single folder of images is one run
+    sheet1 = tmp_path / "one.png"
+    assert cli(["show", str(tmp_path / "vpr" / "ref"), "--out", str(sheet1)]) == 0
+    assert cv2.imread(str(sheet1)) is not None
+    # an empty folder is an error that does not talk about resuming a generation
+    (tmp_path / "empty" / "day").mkdir(parents=True)
+    with pytest.raises(SystemExit):
+        cli(["show", str(tmp_path / "empty"), "--out", str(tmp_path / "e.png")])
+    err = capsys.readouterr().err
+    assert "has no dataset.json" in err and "generate" not in err
