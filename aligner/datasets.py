@@ -114,8 +114,8 @@ def detect_layout(root: str | Path) -> str:
         raise DatasetLayoutError(f"dataset folder {root} does not exist")
     if (root / "dataset.json").is_file():
         return "generated"
-    if (root / "query").is_dir() and (root / "ref").is_dir():
-        return "vpr-bench"
+    if (root / "query").is_dir() and (root / "ref").is_dir() and (root / "ground_truth_new.npy").is_file():
+        return "vpr-bench"  # without its truth file, query/ and ref/ are two run folders
     if sum(_has_images(_frames_folder(d)) for d in _run_dirs(root)) >= 2:
         return "runs"
     raise DatasetLayoutError(
@@ -147,8 +147,6 @@ def open_dataset(
         ds = _generated(root)
     elif layout == "vpr-bench":
         gt = root / "ground_truth_new.npy"
-        if truth_path is None and not gt.is_file():
-            raise DatasetLayoutError(f"VPR-Bench folder {root} has no ground_truth_new.npy")
         for sub in ("query", "ref"):
             if not _has_images(root / sub):
                 raise DatasetLayoutError(f"VPR-Bench folder {root}: {sub}/ holds no images")

@@ -313,6 +313,31 @@ def _sets_truth(sets: list[list[list[int]]], tolerance: float, path: Path) -> Gr
     return gt
 
 
+def judge_one(gt: GroundTruth, j: int, ref: int, frame: int) -> tuple[float, bool]:
+    """One decision: (error, correct) of matching test frame ``j`` to ``frame`` of ``ref``.
+
+    The error is in the truth's unit: metres for metric truth, else frames to the nearest
+    true frame (``inf`` where the reference holds none). Same verdict as :meth:`GroundTruth.is_correct`.
+    """
+    if gt.is_metric:
+        err = float(np.linalg.norm(gt.ref_pos[ref][frame] - gt.test_pos[j]))
+    elif gt.kind == "sets":
+        indptr, indices = gt.sets[ref]
+        true = indices[indptr[j] : indptr[j + 1]]
+        err = float(np.abs(true - frame).min()) if len(true) else float("inf")
+    else:
+        t = int(gt.true_frame[ref, j])
+        err = float(abs(frame - t)) if t >= 0 else float("inf")
+    return err, bool(err <= gt.tolerance)
+
+
+def truth_errors(gt: GroundTruth) -> np.ndarray:
+    """``(m, N)``: per test frame and reference, the error of the true frame (``inf``: none there)."""
+    if gt.is_metric:
+        return np.stack([np.linalg.norm(r[gt.true_frame[i]] - gt.test_pos, axis=1) for i, r in enumerate(gt.ref_pos)], 1)
+    return np.where(gt.true_frame.T >= 0, 0.0, np.inf)
+
+
 def detect_format(path: str | Path) -> str:
     """``"vprbench"``, ``"correspondence"`` or ``"positions"``, from the suffix and the header."""
     path = Path(path)
@@ -350,6 +375,6 @@ def load_truth(
 
 __all__ = [
     "DEFAULT_TOLERANCE_FRAMES", "DEFAULT_TOLERANCE_M", "Positions", "RunFrames", "TruthFileError",
-    "detect_format", "load_truth", "positions_truth", "read_correspondence", "read_positions",
+    "detect_format", "judge_one", "load_truth", "truth_errors", "positions_truth", "read_correspondence", "read_positions",
     "read_vprbench", "to_metres",
 ]

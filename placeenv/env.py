@@ -308,6 +308,12 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     `tolerance_m` earns `reward_correct` (+1), a worse one `reward_wrong` (-1), and
     abstaining `reward_abstain` (0).
 
+    On real runs (`dataset=` a VPR-Bench folder, or a folder of run folders plus a truth file,
+    or `{"root": folder, "truth": file, "test_run": name}`; see `placeenv.realdata`) the
+    dataset's own ground truth decides instead: the lists of VPR-Bench, a correspondence CSV
+    (±2 frames), positions (`tolerance_m`); the error is then in the truth's unit (frames, or
+    metres for positions).
+
     ## Outcomes (in `info["decision"]["outcome"]`)
 
     A test frame *has a true match* when some reference frame lies within `tolerance_m`
@@ -333,7 +339,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
 
     | Parameter         | Default    | Description                                                      |
     |-------------------|------------|------------------------------------------------------------------|
-    | `dataset`         | `None`     | a dataset folder written by `scenes`                             |
+    | `dataset`         | `None`     | a dataset folder written by `scenes`, or real runs (below)       |
     | `scenario`        | `"demo"`   | a `scenes` preset, generated on first use and cached on disk     |
     | `scenario_seed`   | `0`        | the preset's seed (part of the cache key)                        |
     | `size`            | `None`     | frame size `(W, H)` or `"WxH"` for a scenario (preset default)   |
@@ -418,6 +424,9 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         full_conf = extractor.conf
 
         self.dataset: Dataset = resolve_dataset(dataset, scenario, scenario_seed, size, progress=progress)
+        from .realdata import load_spec
+
+        self._real = load_spec(self.dataset.root)  # real runs: their own truth file decides
         self.test_runs, ref_names = _split_runs(self.dataset, test_run, references)
 
         refs = [self.dataset[n] for n in ref_names]
@@ -451,12 +460,24 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         errors = np.empty((len(run), len(self.map)), dtype=np.float64)
         for i, s_ref in enumerate(self.map.s):
             frames[:, i], errors[:, i] = _nearest(s_ref, s)
+        has_match, judge = errors.min(axis=1) <= self.tolerance_m, None
+        if self._real is not None:
+            from functools import partial
+
+            from aligner.truth import judge_one, truth_errors
+
+            from .realdata import truth_for
+
+            gt = truth_for(self._real, run.name, self.map.names, self.tolerance_m)
+            frames, errors, has_match = gt.true_frame.T.copy(), truth_errors(gt), gt.has_true_match()
+            judge = partial(judge_one, gt)
         test: dict[str, Any] = {
             "run": run,
             "s": _readonly(s.copy()),
             "truth_frame": _readonly(frames),
             "truth_error": _readonly(errors),
-            "has_match": _readonly(errors.min(axis=1) <= self.tolerance_m),
+            "has_match": _readonly(has_match),
+            "judge": judge,
         }
         if self.obs_type == "image":
             test["obs"] = _readonly(run.images())
@@ -509,7 +530,9 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         abstain, ref, frame, confidence = self._parse_action(action)
         t, j = self._test, self._j
         has_match = bool(t["has_match"][j])
-        if ref >= 0:
+        if ref >= 0 and t["judge"] is not None:
+            error, correct = t["judge"](j, ref, frame)
+        elif ref >= 0:
             error = abs(float(self.map.s[ref][frame]) - float(t["s"][j]))
             correct = error <= self.tolerance_m
         else:

@@ -155,7 +155,8 @@ def resolve_dataset(
     *,
     progress: bool = True,
 ) -> Dataset:
-    """Load ``dataset`` (a folder written by :mod:`scenes`), else the cached ``scenario``.
+    """Load ``dataset`` (a folder written by :mod:`scenes`, or any layout of
+    :mod:`aligner.datasets` via :mod:`placeenv.realdata`), else the cached ``scenario``.
 
     With neither, the :data:`DEFAULT_SCENARIO`. Raises :class:`ScenarioError` (or
     :class:`scenes.dataset.DatasetError`) naming the bad argument.
@@ -165,9 +166,13 @@ def resolve_dataset(
     if dataset is not None:
         if size is not None:
             raise ScenarioError("size applies to a generated scenario; a dataset's frames are used as stored")
-        path = Path(dataset).expanduser()
+        from .realdata import is_real, open_real
+
+        path = Path(dataset["root"] if isinstance(dataset, dict) and "root" in dataset else dataset).expanduser()
         if not path.is_dir():
             raise ScenarioError(f"dataset folder {path} does not exist")
+        if isinstance(dataset, dict) or is_real(path):  # VPR-Bench, run folders + truth: brought in once
+            path = open_real(dataset, progress=progress)[0]
         return load_dataset(path)
     return load_dataset(ensure_scenario(scenario or DEFAULT_SCENARIO, scenario_seed, size, progress=progress))
 

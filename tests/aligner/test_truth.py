@@ -154,3 +154,17 @@ def test_unknown_csv(tmp_path):
     p = write(tmp_path, "what.csv", "a,b\n1,2\n")
     with pytest.raises(TruthFileError, match="neither a correspondence"):
         detect_format(p)
+
+
+def test_judge_one_agrees_with_is_correct(tmp_path):
+    rng = np.random.default_rng(0)
+    from aligner.truth import judge_one
+
+    for gt in (GroundTruth.from_sets([[[1, 2], [], [7]], [[0], [3], []]], tolerance=1),
+               GroundTruth.from_frames([[1, -1, 7], [0, 3, 4]], tolerance=1),
+               GroundTruth.from_positions(rng.random((3, 2)) * 4, [rng.random((9, 2)) * 4] * 2, 1.0)):
+        for _ in range(40):
+            ref, frame = rng.integers(0, 2, 3), rng.integers(0, 9, 3)
+            expected = gt.is_correct(ref, frame)
+            for j in range(3):
+                assert judge_one(gt, j, int(ref[j]), int(frame[j]))[1] == expected[j]
