@@ -136,6 +136,10 @@ class ReferenceMap:
         if self._extractor is None:
             from aligner.descriptors import get_extractor
 
+            if self.descriptor == "features":
+                raise ValueError("the map's descriptors were given (descriptor='features'): new frames cannot be "
+                                 "described; use obs_type='descriptor'")
+
             self._extractor = get_extractor(self.descriptor, self.descriptor_conf)
         return normalise_rows(self._extractor(to_gray(images)))
 
@@ -344,7 +348,8 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     | `scenario_seed`   | `0`        | the preset's seed (part of the cache key)                        |
     | `size`            | `None`     | frame size `(W, H)` or `"WxH"` for a scenario (preset default)   |
     | `obs_type`        | `"image"`  | `"image"` or `"descriptor"`                                      |
-    | `descriptor`      | `"hog"`    | extractor name (`aligner.descriptors.available()`), and          |
+    | `descriptor`      | `"hog"`    | extractor name (`aligner.descriptors.available()`; `"features"`: |
+    |                   |            | given with real runs, see `placeenv.realdata`), and              |
     | `descriptor_conf` | `None`     | its configuration                                                |
     | `test_run`        | `None`     | run name, or a list of candidates; default: the dataset's test   |
     | `references`      | `None`     | reference run names; default: every run that is not a test      |
@@ -418,10 +423,15 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
 
         from aligner.descriptors import get_extractor
 
-        extractor = get_extractor(descriptor, descriptor_conf)  # a bad name or option fails here
-        if extractor.binary:
-            raise ValueError(f"descriptor {descriptor!r} is binary (bit-packed); the environment needs a float descriptor")
-        full_conf = extractor.conf
+        from .realdata import FEATURES
+
+        if descriptor == FEATURES:  # descriptors given with real runs (placeenv.realdata)
+            full_conf: dict[str, Any] = {}
+        else:
+            extractor = get_extractor(descriptor, descriptor_conf)  # a bad name or option fails here
+            if extractor.binary:
+                raise ValueError(f"descriptor {descriptor!r} is binary (bit-packed); the environment needs a float descriptor")
+            full_conf = extractor.conf
 
         self.dataset: Dataset = resolve_dataset(dataset, scenario, scenario_seed, size, progress=progress)
         from .realdata import load_spec

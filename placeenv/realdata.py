@@ -8,6 +8,11 @@ the map, observations, descriptors and render all read one consistent copy; the 
 folder is only read. The hash covers the source's file names, sizes and modification
 times and the truth file, so a changed source is a new copy.
 
+Your own descriptors: ``dataset={"root": folder, "features": DIR or [test.npy, ref.npy, ...]}``
+with ``descriptor="features"`` (see :mod:`aligner.features`: one ``(frames, D)`` float
+array per run, the test's first, or a folder of ``<run>.npy``); they are stored with the
+copy (L2-normalised) and serve as the map's and the observations' descriptors.
+
 The truth is the dataset's own (:mod:`aligner.truth`): correct matches are those it names
 (VPR-Bench lists, correspondence CSV within ±2 frames, positions within the env's
 ``tolerance_m``). The ``s`` column of the copy is a route coordinate for display and
@@ -32,6 +37,10 @@ from scenes.dataset import DATASET_FILE, POSE_FIELDS, RunWriter, write_json_atom
 
 #: bump when the layout of the converted copy changes
 REAL_CACHE_VERSION = 1
+#: the descriptor name that means "the run's own features.npy" (see the module docstring)
+FEATURES = "features"
+#: where a converted run keeps its given descriptors
+FEATURES_FILE = "features.npy"
 
 
 def is_real(path: Path) -> bool:
@@ -39,8 +48,8 @@ def is_real(path: Path) -> bool:
     return Path(path).is_dir() and not (Path(path) / DATASET_FILE).is_file()
 
 
-def _fingerprint(ds: DatasetRuns) -> dict[str, Any]:
-    files = {}
+def _fingerprint(ds: DatasetRuns, features: Sequence[Path] = ()) -> dict[str, Any]:
+    files: dict[str, Any] = {"features": [(str(f), f.stat().st_size, f.stat().st_mtime_ns) for f in features]}
     for name in [ds.test_name, *ds.names]:
         files[name] = [(p.name, p.stat().st_size, p.stat().st_mtime_ns) for p in ds.frames(name)]
     truth = [ds.truth_file, *ds.run_positions.values()]
@@ -66,15 +75,23 @@ def route_coordinate(gt: GroundTruth, ref_lengths: Sequence[int]) -> tuple[np.nd
     return t, [np.arange(ref_lengths[0], dtype=np.float64)] + [np.full(n, np.nan) for n in ref_lengths[1:]]
 
 
-def convert(source: DatasetRuns, gt: GroundTruth, *, progress: bool = True) -> Path:
-    """The cached copy of ``source`` in the project's format (made on first use, under a lock)."""
+def convert(source: DatasetRuns, gt: GroundTruth, *, features: Sequence[Any] = (), progress: bool = True) -> Path:
+    """The cached copy of ``source`` in the project's format (made on first use, under a lock).
+
+    ``features``: ``--features`` values (checked against every run's frame count first)."""
     import cv2
     from tqdm import tqdm
 
     from .scenario import _digest, _file_lock, cache_root
 
+    from aligner.features import resolve_features
+
+    from .scenario import normalise_rows
+
     runs = [source.test_name, *source.names]
-    final = cache_root() / "real" / f"{source.root.name}-{_digest(_fingerprint(source), 12)}"
+    descs = resolve_features(features, [(n, len(source.frames(n))) for n in runs]) if features else None
+    feature_files = _feature_files(features, runs)
+    final = cache_root() / "real" / f"{source.root.name}-{_digest(_fingerprint(source, feature_files), 12)}"
     if (final / DATASET_FILE).is_file():
         return final
     with _file_lock(final.with_name(final.name + ".lock")):
@@ -106,6 +123,8 @@ def convert(source: DatasetRuns, gt: GroundTruth, *, progress: bool = True) -> P
                     w.add_frame(cv2.resize(im, size, interpolation=cv2.INTER_AREA)[..., ::-1]
                                 if (im.shape[1], im.shape[0]) != size else im[..., ::-1])
                 w.set_poses(poses)
+                if descs is not None:
+                    np.save(w.tmp / FEATURES_FILE, normalise_rows(descs[k]))
                 sizes[name] = list(size)
         write_json_atomic(partial / DATASET_FILE, {
             "runs": runs, "test": source.test_name, "config": {"name": source.root.name},
@@ -115,6 +134,11 @@ def convert(source: DatasetRuns, gt: GroundTruth, *, progress: bool = True) -> P
             shutil.rmtree(final)
         os.replace(partial, final)
     return final
+
+
+def _feature_files(features: Sequence[Any], runs: Sequence[str]) -> list[Path]:
+    paths = [Path(f) for f in features]
+    return [paths[0] / f"{n}.npy" for n in runs] if len(paths) == 1 and paths[0].is_dir() else paths
 
 
 def _positions(gt: GroundTruth):
@@ -131,12 +155,24 @@ def open_real(dataset: Any, *, progress: bool = True) -> tuple[Path, dict[str, A
     """``dataset`` (a folder, or ``{"root": folder, "truth": file, "test_run": name}``) ->
     the cached copy and what :func:`truth_for` needs to rebuild the truth."""
     spec = dict(dataset) if isinstance(dataset, dict) else {"root": dataset}
-    unknown = set(spec) - {"root", "truth", "test_run"}
+    unknown = set(spec) - {"root", "truth", "test_run", "features"}
     if unknown or "root" not in spec:
-        raise ValueError(f"dataset {dataset!r}: a folder, or a dict with 'root' and optional 'truth', 'test_run'")
+        raise ValueError(f"dataset {dataset!r}: a folder, or a dict with 'root' and optional 'truth', 'test_run', "
+                         "'features'")
     source = open_dataset(Path(spec["root"]).expanduser(), truth=spec.get("truth"), test_run=spec.get("test_run"))
     gt = source.ground_truth()
-    return convert(source, gt, progress=progress), spec
+    feats = spec.get("features") or ()
+    feats = [feats] if isinstance(feats, (str, Path)) else list(feats)
+    return convert(source, gt, features=feats, progress=progress), spec
+
+
+def run_features(run_path: Path) -> np.ndarray:
+    """The given descriptors stored with a converted run (memory-mapped, read-only)."""
+    f = Path(run_path) / FEATURES_FILE
+    if not f.is_file():
+        raise ValueError(f"descriptor {FEATURES!r}: run {Path(run_path).name} has no given features; make the env with "
+                         "dataset={'root': ..., 'features': DIR or [test.npy, ref.npy, ...]}")
+    return np.load(f, mmap_mode="r")
 
 
 def truth_for(spec: dict[str, Any], test: str, refs: Sequence[str], tolerance_m: float) -> GroundTruth:
@@ -154,4 +190,4 @@ def load_spec(dataset_root: Path) -> dict[str, Any] | None:
     return {"root": real["root"], "truth": real.get("truth_file")}
 
 
-__all__ = ["is_real", "open_real", "truth_for", "load_spec", "convert", "route_coordinate"]
+__all__ = ["FEATURES", "run_features", "is_real", "open_real", "truth_for", "load_spec", "convert", "route_coordinate"]

@@ -262,6 +262,10 @@ def run_descriptors(
     """
     from aligner.descriptors import get_extractor
 
+    from .realdata import FEATURES, run_features
+
+    if descriptor == FEATURES:  # given with the dataset, not computed
+        return run_features(run.path)
     extractor = get_extractor(descriptor, conf)
     if extractor.binary:
         raise ScenarioError(

@@ -88,3 +88,28 @@ def test_bad_real_dataset_is_named(tmp_path):
     (tmp_path / "a").mkdir()
     with pytest.raises(ValueError, match="no known layout"):
         gym.make("PlaceMatch-v0", dataset=tmp_path)
+
+
+def test_features_given_with_real_runs(vpr, tmp_path):
+    # one-hot "descriptors" that name the place: the nearest-descriptor answer is then the truth
+    q = np.zeros((N_REF // 2, N_REF), np.float32)
+    q[np.arange(N_REF // 2), 2 * np.arange(N_REF // 2)] = 3.0
+    feats = tmp_path / "feats"
+    feats.mkdir()
+    np.save(feats / "query.npy", q)
+    np.save(feats / "ref.npy", np.eye(N_REF, dtype=np.float32))
+    env = gym.make("PlaceMatch-v0", dataset={"root": vpr, "features": feats}, descriptor="features",
+                   obs_type="descriptor", start="first").unwrapped
+    assert env.map.descriptor_dim == N_REF
+    obs, info = env.reset(seed=0)
+    np.testing.assert_allclose(np.linalg.norm(obs), 1.0, rtol=1e-6)  # stored L2-normalised
+    for j in range(N_REF // 2):
+        guess = int(np.argmax(env.map.descriptors[0] @ obs))
+        assert guess == 2 * j
+        obs, _, _, _, info = env.step(match_action(0, guess, 1.0))
+        assert info["decision"]["correct"] == (j != 3)
+    with pytest.raises(ValueError, match="new frames cannot be described"):
+        env.map.describe(np.zeros((80, 320, 3), np.uint8))
+    np.save(feats / "query.npy", q[:-1])  # one row short: named before anything is built
+    with pytest.raises(ValueError, match="has 11 rows but the run has 12 frames"):
+        gym.make("PlaceMatch-v0", dataset={"root": vpr, "features": feats}, descriptor="features")
