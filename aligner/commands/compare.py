@@ -108,12 +108,18 @@ def build_conf(args: argparse.Namespace) -> dict:
         if args.k_max < 0:
             raise CompareError(f"--k-max must be >= 0, got {args.k_max}")
         conf["k_max"] = int(args.k_max)
+    from ..compare import parse_method_spec
+
     overrides = _method_overrides(args)
     for label, mconf in conf["methods"].items():
         known = method_keywords(label.split(":", 1)[0]) or set()
+        try:  # what a method's own spec sets (maxflow:eta=0.3) wins over the flags
+            own = parse_method_spec(label)[1]
+        except CompareError:  # a variant named by the configuration (e.g. the demo's)
+            own = {}
         for key, value in overrides.items():
-            if key in known and not (key == "descriptor" and label.startswith(("seqslam", "ablem"))):
-                mconf[key] = value  # a method's own spec (maxflow:eta=...) is overridden too: the flag is explicit
+            if key in known and key not in own and not (key == "descriptor" and label.startswith(("seqslam", "ablem"))):
+                mconf[key] = value
     return conf
 
 

@@ -263,12 +263,13 @@ def test_compare_method_options_and_flags(tmp_path, capsys):
     test = write_frames(tmp_path / "test", [4 * k for k in range(M)], gain=0.8, seed=2)
     out = tmp_path / "out"
     assert run_cli(["compare", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--methods",
-                    "maxflow,maxflow:eta=0.3,formulation=exact,nearest", "--descriptor", "seqslam",
+                    "maxflow,maxflow:eta=0.3,formulation=exact,nearest", "--descriptor", "seqslam", "--eta", "0.05",
                     "--out", str(out), "--quiet"]) == 0
     data = table(out)
     assert [r["name"] for r in data["rows"]] == ["maxflow", "maxflow:eta=0.3,formulation=exact", "nearest"]
     methods = data["conf"]["methods"]
-    assert methods["maxflow:eta=0.3,formulation=exact"]["eta"] == 0.3
+    assert methods["maxflow:eta=0.3,formulation=exact"]["eta"] == 0.3  # its own spec wins over --eta
+    assert methods["maxflow"]["eta"] == 0.05
     assert methods["maxflow:eta=0.3,formulation=exact"]["formulation"] == "exact"
     assert methods["maxflow"]["descriptor"] == methods["nearest"]["descriptor"] == "seqslam"
     for args, message in ((["--methods", "maxflow:etta=1"], "no option 'etta'"), (["--eta", "-1"], "--eta")):
@@ -296,3 +297,10 @@ def test_align_with_truth_scores_and_readable_scores(tmp_path, capsys):
     # printed time = wall time with its parts (startup and outputs included)
     line = next(ln for ln in printed.splitlines() if ln.startswith("time "))
     assert "wall" in line and "startup" in line and "outputs" in line
+
+
+def test_compare_help_states_the_tolerance_defaults(capsys):
+    with pytest.raises(SystemExit):
+        cli(["compare", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "frames (default 2," in text and "(default 5)" in text and "never enlarged" in text
