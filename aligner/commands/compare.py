@@ -144,7 +144,9 @@ def run(args: argparse.Namespace) -> int:
         if args.test_run is not None:
             raise CompareError("--test-run goes with --dataset")
         test, refs = args.test, list(args.ref)
-        ref_names, test_name = [Path(r).name for r in refs], Path(args.test).name
+        from .align import display_name  # "<run>/frames" is named after its run
+
+        ref_names, test_name = [display_name(r) for r in refs], display_name(args.test)
         if args.truth is not None:
             from ..sequences import list_images
 
