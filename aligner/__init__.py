@@ -23,6 +23,9 @@ _LAZY = {
     "build_network": "network",
     "Cut": "solvers",
     "solve": "solvers",
+    "load_truth": "truth",
+    "open_dataset": "datasets",
+    "load_features": "features",
 }
 
 
