@@ -97,7 +97,7 @@ class RunFrames:
 def _read_csv(path: Path) -> tuple[list[str], list[tuple[int, dict[str, str]]]]:
     """Header (lower-case, stripped) and ``(line number, row)`` pairs; blank lines skipped."""
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8-sig") as f:  # -sig: spreadsheets' byte-order mark
             reader = csv.reader(f)
             header = next(reader, None)
             if header is None:

@@ -65,6 +65,12 @@ def test_correspondence_csv_malformed(tmp_path, text, fragment):
     assert str(p) in str(e.value)
 
 
+def test_spreadsheet_csv_with_byte_order_mark(tmp_path):
+    p = tmp_path / "excel.csv"
+    p.write_bytes("\ufeffTest_Frame, Ref_Frame\r\n0,1\r\n".encode("utf-8"))
+    assert read_correspondence(p, TEST, [REF], tolerance=0).true_frame.tolist() == [[1, -1, -1, -1, -1]]
+
+
 def test_correspondence_needs_ref_column_with_two_references(tmp_path):
     p = write(tmp_path, "c.csv", "test_frame,ref_frame\n0,1\n")
     with pytest.raises(TruthFileError, match="line 2: 2 references"):
