@@ -9,8 +9,10 @@
   reference indices); test = ``query``, one reference ``ref``;
 - **runs**: a folder of run folders (frames directly inside, or in ``<run>/frames/``)
   plus a truth file: given as ``truth=``, else ``correspondence.csv``, ``truth.csv`` or
-  ``positions.csv`` in the folder, else a ``positions.csv`` inside every run folder. The
-  test run is ``test_run=``, else the run called ``test`` or ``query``.
+  ``positions.csv`` in the folder, else a ``positions.csv`` inside every run folder;
+  ``truth="synchronised"`` says frame j is the same place in every run (Nordland's
+  seasons; equal lengths needed). The test run is ``test_run=``, else the run called
+  ``test`` or ``query``, else the first in natural order.
 
 Lengths may differ everywhere. Formats of the truth files: :mod:`aligner.truth`.
 """
@@ -41,6 +43,8 @@ LAYOUTS = ("generated", "vpr-bench", "runs")
 RUNS_TRUTH_FILES = ("correspondence.csv", "truth.csv", "positions.csv")
 #: per-run positions file in a folder of runs
 RUN_POSITIONS_FILE = "positions.csv"
+#: ``truth=`` value meaning "frame j is frame j in every run"
+SYNCHRONISED = "synchronised"
 #: names taken as the test run when none is given
 TEST_RUN_NAMES = ("test", "query")
 
@@ -62,6 +66,7 @@ class DatasetRuns:
     truth_file: Path | None = None
     run_positions: dict[str, Path] = field(default_factory=dict)
     arc_length: tuple[np.ndarray, list[np.ndarray]] | None = None
+    synchronised: bool = False
 
     def frames(self, name: str) -> list[Path]:
         """The image files of a run (the test or a reference), in order."""
@@ -81,6 +86,13 @@ class DatasetRuns:
         if self.arc_length is not None and self.truth_file is None:
             return GroundTruth.from_arclength(self.arc_length[0], self.arc_length[1], tol_m)
         test, refs = self.run_frames()
+        if self.synchronised:
+            bad = [f"{r.name}: {len(r)}" for r in refs if len(r) != len(test)]
+            if bad:
+                raise DatasetLayoutError(f"dataset {self.root}: synchronised truth needs one length, but the test "
+                                         f"{test.name} has {len(test)} frames and {', '.join(bad)}")
+            tol = DEFAULT_TOLERANCE_FRAMES if tolerance is None else float(tolerance)
+            return GroundTruth.identity(len(test), len(refs), tol)
         if self.truth_file is not None:
             return load_truth(self.truth_file, test, refs, tolerance, tolerance_m)
         positions = {}
@@ -90,7 +102,7 @@ class DatasetRuns:
 
     def describe(self) -> dict[str, object]:
         return {"root": str(self.root), "layout": self.layout, "test": self.test_name, "references": self.names,
-                "truth_file": str(self.truth_file) if self.truth_file else None}
+                "truth_file": SYNCHRONISED if self.synchronised else (str(self.truth_file) if self.truth_file else None)}
 
 
 def _frames_folder(run_dir: Path) -> Path:
@@ -140,7 +152,8 @@ def open_dataset(
     """Resolve a dataset folder (see the module docstring); every problem is raised here, named."""
     root = Path(root)
     layout = detect_layout(root)
-    truth_path = Path(truth) if truth is not None else None
+    synchronised = isinstance(truth, str) and truth == SYNCHRONISED
+    truth_path = Path(truth) if truth is not None and not synchronised else None
     if truth_path is not None and not truth_path.is_file():
         raise TruthFileError(f"truth file {truth_path} does not exist")
     if layout == "generated":
@@ -152,9 +165,11 @@ def open_dataset(
                 raise DatasetLayoutError(f"VPR-Bench folder {root}: {sub}/ holds no images")
         ds = DatasetRuns(root, layout, "query", root / "query", ["ref"], [root / "ref"], gt)
     else:
-        ds = _runs(root, truth_path)
+        ds = _runs(root, truth_path, synchronised)
     if truth_path is not None:
         ds.truth_file = truth_path
+    if synchronised:
+        ds.truth_file, ds.run_positions, ds.arc_length, ds.synchronised = None, {}, None, True
     _select(ds, test_run, references)
     return ds
 
@@ -176,19 +191,20 @@ def _select(ds: DatasetRuns, test_run: str | None, references: Sequence[str] | N
     ds.names, ds.references = refs, [folders[r] for r in refs]
 
 
-def _runs(root: Path, truth: Path | None) -> DatasetRuns:
+def _runs(root: Path, truth: Path | None, synchronised: bool = False) -> DatasetRuns:
     dirs = [d for d in _run_dirs(root) if _has_images(_frames_folder(d))]
     names = [d.name for d in dirs]
     test = next((n for n in TEST_RUN_NAMES if n in names), names[0])
     run_positions = {}
-    if truth is None:
+    if truth is None and not synchronised:
         truth = next((root / f for f in RUNS_TRUTH_FILES if (root / f).is_file()), None)
-    if truth is None:
+    if truth is None and not synchronised:
         run_positions = {d.name: d / RUN_POSITIONS_FILE for d in dirs if (d / RUN_POSITIONS_FILE).is_file()}
         if len(run_positions) != len(dirs):
             raise DatasetLayoutError(
                 f"dataset folder {root}: no truth file ({', '.join(RUNS_TRUTH_FILES)}) and not every run folder "
-                f"has a {RUN_POSITIONS_FILE}; give one with --truth FILE"
+                f"has a {RUN_POSITIONS_FILE}; give one with --truth FILE (or --truth {SYNCHRONISED} if frame j "
+                "is the same place in every run)"
             )
     folders = [_frames_folder(d) for d in dirs]
     i = names.index(test)
@@ -235,5 +251,5 @@ def _arc_length(run_dir: Path) -> np.ndarray:
     return s
 
 
-__all__ = ["LAYOUTS", "DatasetLayoutError", "DatasetRuns", "detect_layout", "open_dataset",
+__all__ = ["LAYOUTS", "SYNCHRONISED", "DatasetLayoutError", "DatasetRuns", "detect_layout", "open_dataset",
            "DEFAULT_TOLERANCE_FRAMES", "DEFAULT_TOLERANCE_M"]

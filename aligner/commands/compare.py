@@ -19,7 +19,7 @@ import math
 from pathlib import Path
 
 from ..compare import METHODS, CompareError, confs, count_frames, main, select_methods, split_method_list
-from ..datasets import DatasetRuns, open_dataset
+from ..datasets import SYNCHRONISED, DatasetRuns, open_dataset
 from ..features import resolve_features
 from ..metrics import GroundTruth
 from ..network import FORMULATIONS
@@ -34,9 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--dataset", type=Path,
                      help="a dataset folder: generated (dataset.json), VPR-Bench (query/, ref/, ground_truth_new.npy) "
                           "or run folders plus a truth file (correspondence.csv, truth.csv or positions.csv)")
-    src.add_argument("--truth", type=Path, default=None,
+    src.add_argument("--truth", default=None,
                      help="ground-truth file: correspondence CSV (test_frame,ref_frame[,ref]), VPR-Bench "
-                          "ground_truth_new.npy, or positions CSV (run,frame,x,y in metres or lat,lon)")
+                          "ground_truth_new.npy, or positions CSV (run,frame,x,y in metres or lat,lon); or "
+                          "'synchronised': frame j is the same place in every run (the default with --test/--ref)")
     src.add_argument("--test-run", default=None, help="with --dataset: the test run (default: the layout's)")
     src.add_argument("--features", type=Path, action="append", default=[], metavar="FILE.npy",
                      help="your own (frames, D) descriptors for maxflow and nearest: one .npy per run (the test's "
@@ -147,7 +148,7 @@ def run(args: argparse.Namespace) -> int:
         from .align import display_name  # "<run>/frames" is named after its run
 
         ref_names, test_name = [display_name(r) for r in refs], display_name(args.test)
-        if args.truth is not None:
+        if args.truth is not None and args.truth != SYNCHRONISED:
             from ..sequences import list_images
 
             rf = [RunFrames(n, tuple(p.name for p in list_images(f))) for n, f in zip([test_name, *ref_names], [test, *refs])]

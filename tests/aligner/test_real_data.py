@@ -112,6 +112,21 @@ def test_layout_errors_name_the_folder(tmp_path):
         open_dataset(tmp_path, test_run="x")
 
 
+def test_gardens_point_folder_as_synchronised_runs(gardens_point, tmp_path, capsys):
+    # the paper's Gardens Point setting in one command: the folder of runs, frame j = frame j
+    with pytest.raises(SystemExit):
+        cli(["compare", "--dataset", str(gardens_point), "--out", str(tmp_path / "x"), "--quiet"])
+    assert "--truth synchronised" in capsys.readouterr().err
+    out = tmp_path / "gp"
+    assert run_cli(["compare", "--dataset", str(gardens_point), "--truth", "synchronised", "--test-run", "day_left",
+                    "--methods", "nearest,random", "--size", "64x36", "--out", str(out), "--quiet"]) == 0
+    data = table(out)
+    assert data["references"] == ["day_right", "night_right"]
+    assert data["ground_truth"] == {"kind": "frames", "tolerance": 2.0, "unit": "frames"}
+    rows = {r["name"]: r for r in data["rows"]}
+    assert rows["nearest"]["with_true_match"] == 200 and rows["nearest"]["recall@1"] > rows["random"]["recall@1"]
+
+
 # --------------------------------------------------------------------------- Gardens Point re-timed
 
 

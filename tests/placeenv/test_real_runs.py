@@ -113,3 +113,19 @@ def test_features_given_with_real_runs(vpr, tmp_path):
     np.save(feats / "query.npy", q[:-1])  # one row short: named before anything is built
     with pytest.raises(ValueError, match="has 11 rows but the run has 12 frames"):
         gym.make("PlaceMatch-v0", dataset={"root": vpr, "features": feats}, descriptor="features")
+
+
+def test_synchronised_runs_folder_in_the_env(tmp_path, vpr):
+    root = tmp_path / "seasons"
+    for run, n in (("summer", N_REF), ("winter", N_REF)):
+        (root / run).mkdir(parents=True)
+        for p in sorted((vpr / "ref").iterdir())[:n]:
+            (root / run / p.name).symlink_to(p)
+    env = gym.make("PlaceMatch-v0", dataset={"root": root, "truth": "synchronised", "test_run": "winter"},
+                   start="first").unwrapped
+    _, info = env.reset(seed=0)
+    assert info["test_run"] == "winter" and env.map.names == ("summer",)
+    _, _, _, _, info = env.step(match_action(0, 2, 1.0))  # ±2 frames
+    assert info["decision"]["correct"]
+    _, _, _, _, info = env.step(match_action(0, 4, 1.0))  # frame 1 answered 4: off by 3
+    assert not info["decision"]["correct"] and info["decision"]["error_m"] == 3.0
