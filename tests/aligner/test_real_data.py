@@ -300,8 +300,9 @@ def test_align_with_truth_scores_and_readable_scores(tmp_path, capsys):
     truth = tmp_path / "truth.csv"
     truth.write_text("test_frame,ref_frame\n" + "".join(f"{k},{2 * k}\n" for k in range(M // 2)))
     out = tmp_path / "out"
+    # the paper's formulation prints raw costs (the default's are normalised z-scores)
     assert run_cli(["align", "--test", str(test), "--ref", str(ref), "--k-max", "15", "--descriptor", "seqslam",
-                    "--truth", str(truth), "--out", str(out)]) == 0
+                    "--formulation", "paper", "--truth", str(truth), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     record = json.loads((out / "alignment.json").read_text())
     assert record["scores"]["queries"] == M // 2 and record["scores"]["ground_truth"]["kind"] == "sets"
