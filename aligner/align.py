@@ -27,8 +27,8 @@ from .surface import read_surface, surface_from_levels
 
 #: Named configurations (hloc style); ``align(..., **confs["exact"])`` etc.
 confs: dict[str, dict[str, Any]] = {
-    # The paper: its directed graph, eta = 0.01, HOG at ~32 cells across.
-    "paper": {"k_max": None, "eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog"},
+    # The paper: its directed graph, eta = 0.01, its HOG (50-bin cells, ~32 cells across).
+    "paper": {"k_max": None, "eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog-paper"},
     # Beyond the paper: one cut per column, the global optimum of a labelling energy.
     "exact": {"k_max": None, "eta": 0.01, "formulation": "exact", "solver": "auto", "descriptor": "hog"},
 }

@@ -1,7 +1,8 @@
 """Pluggable descriptor extractors behind one interface (:class:`Extractor`).
 
-``get_extractor("hog")`` returns a ready extractor; ``available()`` lists the names.
-New extractors register themselves with :func:`register`.
+``get_extractor("hog-paper")`` returns a ready extractor; ``available()`` lists the names
+(aliases included: ``"hog"`` is the block-normalised ``"hog-blocks"``, see
+:mod:`.hog`). New extractors register themselves with :func:`register`.
 """
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ import numpy as np
 from .base import Extractor
 
 _REGISTRY: dict[str, type[Extractor]] = {}
+#: other names of registered extractors (old names kept working after a rename)
+_ALIASES: dict[str, str] = {}
 
 
 def register(cls: type[Extractor]) -> type[Extractor]:
@@ -22,18 +25,33 @@ def register(cls: type[Extractor]) -> type[Extractor]:
     return cls
 
 
+def register_alias(alias: str, name: str) -> None:
+    """Make ``alias`` another name of the registered extractor ``name``."""
+    if name not in _REGISTRY:
+        raise ValueError(f"cannot alias {alias!r} to unregistered extractor {name!r}")
+    if alias in _REGISTRY:
+        raise ValueError(f"alias {alias!r} is already an extractor's own name")
+    _ALIASES[alias] = name
+
+
+def canonical(name: str) -> str:
+    """The registered name behind ``name`` (``"hog"`` -> ``"hog-blocks"``); unknown names pass through."""
+    return _ALIASES.get(name, name)
+
+
 def available() -> list[str]:
-    """Names of the registered extractors."""
-    return sorted(_REGISTRY)
+    """Names of the registered extractors and their aliases."""
+    return sorted([*_REGISTRY, *_ALIASES])
 
 
 def get_extractor(name: str | Extractor, conf: dict[str, Any] | None = None) -> Extractor:
     """An extractor by name (or the extractor itself, passed through)."""
     if isinstance(name, Extractor):
         return name
-    if name not in _REGISTRY:
+    key = canonical(name)
+    if key not in _REGISTRY:
         raise ValueError(f"unknown descriptor {name!r}; available: {available()}")
-    return _REGISTRY[name](conf)
+    return _REGISTRY[key](conf)
 
 
 def extract(images: np.ndarray, name: str | Extractor = "hog", conf: dict[str, Any] | None = None) -> np.ndarray:
@@ -54,4 +72,4 @@ def _import_builtin() -> None:
 
 _import_builtin()
 
-__all__ = ["Extractor", "register", "available", "get_extractor", "extract"]
+__all__ = ["Extractor", "register", "register_alias", "canonical", "available", "get_extractor", "extract"]

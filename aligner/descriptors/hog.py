@@ -1,17 +1,52 @@
-"""HOG descriptors (Dalal & Triggs), as the paper uses them.
+"""HOG descriptors (Dalal & Triggs 2005): the paper's, and a block-normalised one.
 
-The paper uses 30x30-pixel cells on 960x540 frames; ``cell_size=None`` scales that cell
-to the frame width (10 px at 320 wide), so a frame always has ~32 cells across.
-Blocks of 2x2 cells are stepped by a whole block: every cell histogram appears once,
-as in the paper's "histograms of the cells concatenated".
+The paper (section III-A): "We use HOG as proposed in [33] (Dalal & Triggs). We use grid
+cells of 30 x 30 pixels for a 960 x 540 image. The 50 bin histograms of gradients
+calculated from each of the cells are concatenated in 1D feature vector". Three extractors:
+
+- ``"hog-paper"`` (:class:`PaperHOG`): exactly that layout -- one 50-bin histogram per
+  cell, concatenated, **no block normalisation**. What the paper leaves open is decided
+  as Dalal & Triggs' defaults, since the paper cites them: centred ``[-1, 0, 1]``
+  gradients with no smoothing (image borders replicated), *unsigned* orientation in
+  ``[0, 180)`` degrees (the paper does not say; Dalal & Triggs found unsigned best), votes
+  weighted by the gradient magnitude and split linearly between the two nearest
+  orientation bins (circularly), each pixel voting only in its own cell (no spatial
+  interpolation: the paper's cells are independent histograms, there are no blocks). No
+  per-cell normalisation by default (``cell_norm=None``): the cosine cost (eq. 1) already
+  removes the global scale, and the paper names none; ``cell_norm="l2"`` is offered as an
+  ablation. Numpy, vectorised over the whole stack (two ``bincount`` calls per chunk).
+- ``"hog-blocks"`` (:class:`BlockHOG`; alias ``"hog"``, the project's historical name and
+  the default of ``align``, kept so existing configurations and caches keep working):
+  OpenCV's ``HOGDescriptor`` with 9 unsigned bins, 2x2-cell blocks stepped by a whole
+  block and L2-Hys block normalisation (OpenCV's defaults, Gaussian block window
+  included). It is *not* the paper's descriptor: 9 bins instead of 50, and every
+  2x2 group of cells is normalised together.
+- ``"hog-blocks-skimage"`` (alias ``"hog-skimage"``): scikit-image's ``hog`` with the same
+  cells, bins and blocks (slower; for comparison).
+
+Cell size: the paper's 30 px at 960 px wide, scaled to the frame width when
+``cell_size=None`` (10 px at 320 wide), so a frame always has ~32 x 18 cells; frames are
+cropped (centred) to a whole number of cells (``hog-paper``) or blocks (``hog-blocks``).
+``hog-paper``'s dimension is therefore ``cells_x * cells_y * 50`` (28,800 at 320 x 180).
+
+Deviations from the source, per extractor (also in docs/RESULTS.md):
+
+| extractor | source | deviation |
+|---|---|---|
+| hog-paper | the paper + Dalal & Triggs | orientation range, gradient filter, vote interpolation and (absent) normalisation are Dalal & Triggs' choices, not stated by the paper; grey input (Dalal & Triggs take the strongest colour channel); cell size scaled with the frame width |
+| hog-blocks (hog) | OpenCV HOGDescriptor | 9 bins and 2x2-cell L2-Hys blocks instead of the paper's 50 bins per cell unnormalised; blocks stepped by a block, not a cell |
+| hog-blocks-skimage | scikit-image hog | as hog-blocks; no Gaussian block window, so values differ slightly from OpenCV's |
 """
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-from . import register
+from . import register, register_alias
 from .base import Extractor
+
+#: frames per bincount in hog-paper: a few frames' histograms stay in cache (measured 1.7x faster than 32)
+_CHUNK = 4
 
 
 def hog_cell_size(width: int, cell_size: int | None) -> int:
@@ -24,20 +59,77 @@ def hog_cell_size(width: int, cell_size: int | None) -> int:
 
 
 def _cropped(images: np.ndarray, multiple: int) -> np.ndarray:
-    # HOG wants the window to be a whole number of blocks; crop the border, centred.
+    # A whole number of cells (blocks): crop the border, centred.
     h, w = images.shape[1:]
     H, W = (h // multiple) * multiple, (w // multiple) * multiple
     if H == 0 or W == 0:
-        raise ValueError(f"frames of {w}x{h} px are smaller than one HOG block of {multiple} px")
+        raise ValueError(f"frames of {w}x{h} px are smaller than one HOG cell/block of {multiple} px")
     y0, x0 = (h - H) // 2, (w - W) // 2
     return images[:, y0 : y0 + H, x0 : x0 + W]
 
 
-@register
-class HOG(Extractor):
-    """OpenCV's ``HOGDescriptor`` (about 8x faster than scikit-image's ``hog``)."""
+def cell_histograms(images: np.ndarray, cell: int, nbins: int = 50, signed: bool = False) -> np.ndarray:
+    """``(n, H, W)`` grey, ``H, W`` multiples of ``cell`` -> ``(n, H/cell, W/cell, nbins)`` float64.
 
-    name = "hog"
+    Magnitude-weighted orientation histograms of centred-difference gradients, each vote
+    split linearly between the two nearest bin centres (circularly).
+    """
+    n, h, w = images.shape
+    cy, cx = h // cell, w // cell
+    out = np.empty((n, cy * cx * nbins), dtype=np.float64)
+    span = 360.0 if signed else 180.0
+    # the cell of every pixel, once for all frames
+    cell_of = ((np.arange(h) // cell)[:, None] * cx + (np.arange(w) // cell)[None, :]).ravel()
+    for s in range(0, n, _CHUNK):
+        im = images[s : s + _CHUNK].astype(np.float32)
+        k = len(im)
+        p = np.pad(im, ((0, 0), (1, 1), (1, 1)), mode="edge")
+        gx = p[:, 1:-1, 2:] - p[:, 1:-1, :-2]
+        gy = p[:, 2:, 1:-1] - p[:, :-2, 1:-1]
+        mag = np.hypot(gx, gy).reshape(k, -1)
+        ang = np.degrees(np.arctan2(gy, gx)).reshape(k, -1) % span
+        pos = ang * (nbins / span) - 0.5  # bin centres at (b + 0.5) * span / nbins
+        lo = np.floor(pos)
+        w_hi = pos - lo
+        lo = lo.astype(np.int64) % nbins
+        hi = (lo + 1) % nbins
+        base = (np.arange(k)[:, None] * (cy * cx) + cell_of[None, :]) * nbins
+        size = k * cy * cx * nbins
+        hist = np.bincount((base + lo).ravel(), (mag * (1.0 - w_hi)).ravel(), size)
+        hist += np.bincount((base + hi).ravel(), (mag * w_hi).ravel(), size)
+        out[s : s + k] = hist.reshape(k, -1)
+    return out.reshape(n, cy, cx, nbins)
+
+
+@register
+class PaperHOG(Extractor):
+    """The paper's HOG: 50-bin histograms of 30x30-px cells (at 960 wide), concatenated, no blocks."""
+
+    name = "hog-paper"
+    default_conf = {"cell_size": None, "nbins": 50, "signed": False, "cell_norm": None}
+
+    def __init__(self, conf=None) -> None:
+        super().__init__(conf)
+        if int(self.conf["nbins"]) < 2:
+            raise ValueError(f"extractor 'hog-paper': nbins must be >= 2, got {self.conf['nbins']}")
+        if self.conf["cell_norm"] not in (None, "l2"):
+            raise ValueError(f"extractor 'hog-paper': cell_norm must be None or 'l2', got {self.conf['cell_norm']!r}")
+
+    def _extract(self, images: np.ndarray) -> np.ndarray:
+        cell = hog_cell_size(images.shape[2], self.conf["cell_size"])
+        images = _cropped(images, cell)
+        hist = cell_histograms(images, cell, int(self.conf["nbins"]), bool(self.conf["signed"]))
+        if self.conf["cell_norm"] == "l2":
+            norm = np.linalg.norm(hist, axis=-1, keepdims=True)
+            hist = hist / np.maximum(norm, 1e-12)
+        return hist.reshape(len(images), -1)
+
+
+@register
+class BlockHOG(Extractor):
+    """OpenCV's ``HOGDescriptor``: 9 bins, 2x2-cell L2-Hys blocks (not the paper's layout)."""
+
+    name = "hog-blocks"
     default_conf = {"cell_size": None, "block_cells": 2, "nbins": 9}
 
     def _extract(self, images: np.ndarray) -> np.ndarray:
@@ -52,9 +144,9 @@ class HOG(Extractor):
 
 @register
 class SkimageHOG(Extractor):
-    """scikit-image's ``hog`` with the same cells and blocks (slower; for comparison)."""
+    """scikit-image's ``hog`` with the same cells and blocks as ``hog-blocks`` (slower)."""
 
-    name = "hog-skimage"
+    name = "hog-blocks-skimage"
     default_conf = {"cell_size": None, "block_cells": 2, "nbins": 9}
 
     def _extract(self, images: np.ndarray) -> np.ndarray:
@@ -77,3 +169,9 @@ class SkimageHOG(Extractor):
             )
             out.append(f[::bc, ::bc].ravel())
         return np.stack(out)
+
+
+# the project's historical names: every configuration, cache key and test that says "hog"
+# keeps meaning the block-normalised OpenCV descriptor it always meant
+register_alias("hog", "hog-blocks")
+register_alias("hog-skimage", "hog-blocks-skimage")

@@ -1,0 +1,59 @@
+"""The descriptors' layouts, checked on hand-made images (issue 10: the paper's HOG, OpenABLE's LDB)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aligner.descriptors import available, canonical, get_extractor
+
+
+def _step_image(top: int = 0, bottom: int = 100) -> np.ndarray:
+    # 60 x 90 px = 2 x 3 cells of 30 px; a horizontal step edge between rows 14 and 15
+    im = np.full((60, 90), bottom, dtype=np.uint8)
+    im[:15] = top
+    return im
+
+
+def test_hog_paper_layout_on_a_hand_made_image():
+    d = get_extractor("hog-paper", {"cell_size": 30})(_step_image())[0].astype(np.float64)
+    assert d.shape == (2 * 3 * 50,)  # cells x 50 bins, concatenated
+    hist = d.reshape(2, 3, 50)  # cell rows, cell columns, bins
+    # rows 14 and 15 see the step (centred differences: 100 each); the edge's gradient points
+    # down (90 degrees), exactly between the bin centres 88.2 and 91.8: half a vote each
+    for cx in range(3):
+        expect = np.zeros(50)
+        expect[[24, 25]] = 2 * 30 * 100 / 2
+        np.testing.assert_allclose(hist[0, cx], expect, atol=0.05)  # float32 angles
+    assert not hist[1].any()  # the lower cells are flat
+    # unsigned orientation: the inverted edge gives the same histogram
+    inv = get_extractor("hog-paper", {"cell_size": 30})(_step_image(100, 0))[0]
+    np.testing.assert_allclose(inv, d, atol=1e-3)
+
+
+def test_hog_paper_has_no_block_normalisation():
+    ex = get_extractor("hog-paper", {"cell_size": 30})
+    low = ex(_step_image(0, 50))[0]
+    high = ex(_step_image(0, 100))[0]
+    # raw magnitude-weighted histograms: double contrast, double descriptor
+    np.testing.assert_allclose(high, 2 * low, rtol=1e-6)
+    # a block- (or cell-) normalised HOG would not scale: the per-cell L2 option is that
+    normed = get_extractor("hog-paper", {"cell_size": 30, "cell_norm": "l2"})
+    np.testing.assert_allclose(normed(_step_image(0, 50)), normed(_step_image(0, 100)), rtol=1e-6)
+
+
+def test_hog_paper_cell_size_follows_the_paper_and_crops_to_whole_cells():
+    # 320 px wide -> the paper's 30 px at 960 scaled to 10 px: 32 x 18 cells on 320 x 185 (cropped)
+    im = np.random.default_rng(0).integers(0, 255, (3, 185, 320), dtype=np.uint8)
+    d = get_extractor("hog-paper")(im)
+    assert d.shape == (3, 32 * 18 * 50) and d.dtype == np.float32
+    with pytest.raises(ValueError, match="cell_norm"):
+        get_extractor("hog-paper", {"cell_norm": "l1"})
+
+
+def test_hog_keeps_its_old_meaning_under_an_honest_name():
+    assert canonical("hog") == "hog-blocks" and canonical("hog-skimage") == "hog-blocks-skimage"
+    assert {"hog", "hog-blocks", "hog-paper"} <= set(available())
+    im = np.random.default_rng(1).integers(0, 255, (2, 120, 160), dtype=np.uint8)
+    np.testing.assert_array_equal(get_extractor("hog")(im), get_extractor("hog-blocks")(im))
+    # 9 bins x 2x2 cells per block: not the paper's 50 per cell
+    assert get_extractor("hog")(im).shape[1] != get_extractor("hog-paper")(im).shape[1]
