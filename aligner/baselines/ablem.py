@@ -1,17 +1,25 @@
-"""ABLE-M (Arroyo et al. 2015): binary descriptors matched over the last L frames.
+"""ABLE-M (Arroyo et al. 2015) as OpenABLE runs it: binary descriptors matched over L + 1 frames.
 
-Per reference, as published:
+Per reference, following OpenABLE's sources (``src/OpenABLE.cpp``; re-implemented):
 
-1. one global binary descriptor per frame (extractor ``"able"``: LDB of a 64x64 patch,
-   from the illumination-invariant image with alpha = 0.47 when ``illumination_invariant``);
-2. Hamming distance ``H[r, j]`` between reference frame ``r`` and test frame ``j``, counting
-   differing bits;
-3. the distance of candidate ``(r, j)`` is the sum of ``H[r - t, j - t]`` over the last
-   ``L = 20`` frames ``t = 0 .. L-1`` (the paper's comparison uses L = 20; OpenABLE's loop
-   actually sums L + 1 frames); lower is better, and this sum is the score.
+1. one global binary descriptor per frame (extractor ``"able"``, ``layout="openable"``:
+   OpenABLE's 1384-bit LDB of a 64x64 ``INTER_LINEAR`` patch, from the illumination-
+   invariant image with alpha = 0.47 when ``illumination_invariant``; see
+   :mod:`aligner.descriptors.binary`);
+2. distance ``H[r, j]`` between reference frame ``r`` and test frame ``j``:
+   ``distance="xor-bytes"`` (default) sums the XOR byte values, as OpenABLE's
+   ``hamming_matching`` does; ``"bits"`` counts differing bits (the textbook Hamming);
+3. the distance of candidate ``(r, j)`` is the sum of ``H[r - t, j - t]`` over
+   ``frames="L+1"`` (default; OpenABLE's loop ``for k = L .. 0``) or ``"L"`` frames, with
+   ``L = 20`` as in the paper's comparison; lower is better, and this sum is the score.
 
-Where fewer than L aligned pairs exist (the start of either sequence), the sum of the
-available pairs is scaled by ``L / available``, as OpenABLE does (its ``mult``).
+Where fewer pairs exist (the start of either sequence), the available ``a`` pairs are
+summed and scaled by ``L / a`` -- OpenABLE's ``mult``, which scales to ``L`` even though
+a full sum has ``L + 1`` terms.
+
+:data:`variants` names the settings: ``"openable"`` (the defaults) and
+``"whole-patch"``, this project's earlier ABLE-M (1386-bit LDB over the whole
+``INTER_AREA`` patch, bit counts, L frames), kept as an option.
 ABLE-M assumes equal speeds (one diagonal); ``velocities`` (default ``(1.0,)``) adds
 trajectories ``H[r - round(v t), j - t]`` and keeps the lowest, for experiments.
 ``k_max`` restricts the match to ``|r - j| <= k_max``; ``None`` searches the whole reference.
@@ -23,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..descriptors.binary import hamming
+from ..descriptors.binary import hamming, xor_byte_distance
 from ..matches import Matches
 from . import BaselineError, SequenceLike, as_reference_list, describe_all, matches_from_scores, merge_conf
 
@@ -33,23 +41,39 @@ default_conf: dict[str, Any] = {
     "descriptor_conf": {"illumination_invariant": True, "alpha": 0.47},
     "size": None,
     "L": 20,
+    "frames": "L+1",  # or "L"
+    "distance": "xor-bytes",  # or "bits"
     "velocities": (1.0,),
     "k_max": None,
     "top_k": 10,
 }
 
 
-def sequence_distances(h: np.ndarray, length: int, vs: Sequence[float] = (1.0,)) -> np.ndarray:
-    """``(m_ref, m)`` sum of ``h`` over the ``length`` frames ending at every ``(r, j)``.
+#: named settings, merged over :data:`default_conf` (``conf={**variants["whole-patch"], ...}``)
+variants: dict[str, dict[str, Any]] = {
+    "openable": {},
+    "whole-patch": {
+        "descriptor_conf": {**default_conf["descriptor_conf"], "layout": "whole-patch"},
+        "frames": "L",
+        "distance": "bits",
+    },
+}
 
-    Missing pairs (before the start of either sequence) are left out and the sum scaled by
-    ``length / available``.
+
+def sequence_distances(
+    h: np.ndarray, length: int, vs: Sequence[float] = (1.0,), frames: int | None = None
+) -> np.ndarray:
+    """``(m_ref, m)`` sum of ``h`` over the ``frames`` (default ``length``) pairs ending at every ``(r, j)``.
+
+    Missing pairs (before the start of either sequence) are left out; a sum of ``a`` pairs,
+    fewer than ``frames``, is scaled by ``length / a`` (OpenABLE's ``mult``).
     """
     m_ref, m = h.shape
-    t = np.arange(length)
+    frames = length if frames is None else int(frames)
+    t = np.arange(frames)
     offs = np.unique(np.round(np.asarray(vs, np.float64)[:, None] * t[None, :]).astype(np.int64), axis=0)
     pr = max(int(offs.max()), 0)
-    pc = length - 1
+    pc = frames - 1
     hp = np.zeros((m_ref + pr, m + pc))
     hp[pr:, pc:] = h
     vp = np.zeros((m_ref + pr, m + pc))
@@ -64,7 +88,7 @@ def sequence_distances(h: np.ndarray, length: int, vs: Sequence[float] = (1.0,))
             acc += hp[pr - o : pr - o + m_ref, pc - dt : pc - dt + m]
             cnt += vp[pr - o : pr - o + m_ref, pc - dt : pc - dt + m]
         # cnt >= 1 always: the pair (r, j) itself exists
-        np.minimum(best, acc * (length / cnt), out=best)
+        np.minimum(best, np.where(cnt < frames, acc * (length / cnt), acc), out=best)
     return best
 
 
@@ -77,14 +101,23 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     vs = tuple(float(v) for v in conf["velocities"])
     if not vs or min(vs) <= 0:
         raise BaselineError(f"baseline 'ablem': velocities must be positive numbers, got {conf['velocities']!r}")
+    if conf["frames"] not in ("L+1", "L"):
+        raise BaselineError(f"baseline 'ablem': frames must be 'L+1' (OpenABLE) or 'L', got {conf['frames']!r}")
+    if conf["distance"] not in ("xor-bytes", "bits"):
+        raise BaselineError(
+            f"baseline 'ablem': distance must be 'xor-bytes' (OpenABLE) or 'bits', got {conf['distance']!r}")
     refs = as_reference_list(references, "ablem")
     x, ys, t_desc = describe_all(test, refs, conf["descriptor"], conf["descriptor_conf"], conf["size"], "ablem")
     if x.dtype != np.uint8:
         raise BaselineError(f"baseline 'ablem': descriptor {conf['descriptor']!r} is not binary")
     t0 = time.perf_counter()
-    scores = [sequence_distances(hamming(y, x).astype(np.float64), length, vs) for y in ys]
+    dist = xor_byte_distance if conf["distance"] == "xor-bytes" else hamming
+    frames = length + 1 if conf["frames"] == "L+1" else length
+    scores = [sequence_distances(dist(y, x).astype(np.float64), length, vs, frames) for y in ys]
     info = {
         "L": length,
+        "frames": frames,
+        "distance": conf["distance"],
         "velocities": list(vs),
         "k_max": conf["k_max"],
         "bits": int(x.shape[1]) * 8,

@@ -1,24 +1,42 @@
 """ABLE-M's image description: one global binary descriptor per frame (Arroyo et al. 2015).
 
-ABLE-M shrinks a frame to a 64x64 patch and describes the whole patch with one binary
-descriptor computed at its centre (OpenABLE's defaults: LDB, 64 px). Two descriptors are
-offered:
+ABLE-M shrinks a frame to a small square patch and describes the whole patch with one
+binary descriptor computed at its centre. Two LDB layouts (``layout``) and ORB:
 
-- ``"ldb"`` (default): Local Difference Binary (Yang & Cheng 2012) over the whole patch:
-  grids of 2x2, 3x3, 4x4 and 5x5 cells; for every pair of cells of one grid, three bits
-  compare their mean intensity and their mean horizontal and vertical gradients. All
-  1386 comparisons are kept (LDB's learned bit selection is not reproduced), so the
-  descriptor is deterministic and needs no training.
-- ``"orb"``: OpenCV's ORB at the centre keypoint of a 128x128 patch, as OpenABLE
-  configures it (256 bits).
+- ``layout="openable"`` (default): LDB as OpenABLE runs it (read from its sources,
+  ``src/OpenABLE.cpp`` and ``lib/ldb/Ldb.cpp``; re-implemented, not copied): the frame
+  is resized to ``patch_size`` = 64 px square with ``INTER_LINEAR``, smoothed with a 7x7
+  Gaussian (sigma 2, reflected border), and LDB's 60 px window is read around the centre
+  keypoint ``(patch/2 + 1, patch/2 + 1)`` (reflect-101 padding beyond the patch, angle
+  0). In that window the 2x2, 3x3, 4x4 and 5x5 grids have cells of ``60 // g - 1`` px
+  starting at ``1 + c * (60 // g)``; for every pair of cells of one grid three bits
+  compare their intensity sums, their (right - left) and their (bottom - top) half-cell
+  differences, interleaved per pair, bit ``p`` stored as ``1 << (p % 8)`` of byte
+  ``p // 8``. That is 1386 comparisons; OpenABLE's LDB is compiled with ``TRAINING``
+  defined, which keeps ``selected_bits = 1384`` of them (173 bytes) chosen by
+  ``rand()`` seeded with the clock (so two of them, different in every run). We keep the
+  first 1384, deterministic. (Without ``TRAINING`` LDB would keep the 256 comparisons
+  of its table learned on the Liberty set; OpenABLE as shipped does not, and that table
+  is not reproduced here: :data:`OPENABLE_BITS` says what this layout gives.)
+- ``layout="whole-patch"`` (this project's earlier ABLE-M, kept as an option): the
+  same four grids spread over the whole ``INTER_AREA``-resized patch, no smoothing,
+  comparisons of cell *means* grouped by kind, all 1386 bits.
+- ``descriptor="orb"``: OpenCV's ORB at the centre keypoint of a 128x128 patch, as
+  OpenABLE configures it (256 bits).
 
 With ``illumination_invariant=True`` colour frames are first mapped to the one-channel
 illumination-invariant image of Maddern et al. 2014 used by OpenABLE:
 ``0.5 + log G - alpha log B - (1 - alpha) log R`` (alpha = 0.47), which needs colour
 input ``(n, H, W, 3)`` RGB uint8.
 
-Rows are bit-packed uint8 (``binary = True``): compare them with :func:`hamming`, which
-counts differing *bits* (OpenABLE's ``hamming_matching`` sums XOR byte values instead).
+Rows are bit-packed uint8 (``binary = True``). Two distances: :func:`xor_byte_distance`
+sums the XOR *byte values* as OpenABLE's ``hamming_matching`` does (a differing bit
+weighs 1 to 128 by its position in its byte; ABLE-M's default), :func:`hamming` counts
+differing *bits* (the textbook Hamming distance; nearest neighbour and the option).
+
+Deviations from OpenABLE: the two dropped LDB bits are the last two instead of two random
+ones; ORB's patch is resized with ``INTER_LINEAR`` as OpenABLE does only in the
+``openable`` layout.
 """
 from __future__ import annotations
 
@@ -31,6 +49,10 @@ from . import register
 from .base import Extractor
 
 LDB_GRIDS = (2, 3, 4, 5)
+#: LDB's window in OpenABLE (``LDB(_bytes=32, _nlevels=3, _patchSize=60)``)
+LDB_WINDOW = 60
+#: bits OpenABLE's LDB keeps (``selected_bits`` with ``TRAINING`` defined) of its 1386 comparisons
+OPENABLE_BITS = 1384
 
 # popcount of every byte value; used where numpy lacks bitwise_count (numpy < 2)
 _POPCOUNT = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1).sum(axis=1).astype(np.uint8)
@@ -59,6 +81,25 @@ def hamming(a: np.ndarray, b: np.ndarray, chunk: int = 256) -> np.ndarray:
         x = np.bitwise_xor(a[s : s + chunk, None, :], b[None, :, :])
         out[s : s + chunk] = popcount(x).sum(axis=2, dtype=np.int64)
     return out
+
+
+def xor_byte_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(n, B)`` x ``(p, B)`` uint8 -> ``(n, p)`` sum of XOR byte values (OpenABLE's ``hamming_matching``).
+
+    ``sum_bytes (a ^ b)`` equals ``sum_bits 2^(bit position) [a_bit != b_bit]``, which is one
+    weighted matrix product on the unpacked bits (exact: every term is an integer < 2^53).
+    """
+    a, b = np.asarray(a), np.asarray(b)
+    if a.dtype != np.uint8 or b.dtype != np.uint8 or a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1]:
+        raise ValueError(
+            f"xor_byte_distance: descriptors must be (n, B) uint8 of one width, got {a.shape} {a.dtype} "
+            f"and {b.shape} {b.dtype}"
+        )
+    w = np.tile(2.0 ** np.arange(8), a.shape[1])  # unpackbits(little): bit i of a byte weighs 2^i
+    ua = np.unpackbits(a, axis=1, bitorder="little").astype(np.float64)
+    ub = np.unpackbits(b, axis=1, bitorder="little").astype(np.float64)
+    out = (ua @ w)[:, None] + (ub @ w)[None, :] - 2.0 * (ua * w) @ ub.T
+    return np.rint(out).astype(np.int64)
 
 
 def illumination_invariant(rgb: np.ndarray, alpha: float = 0.47) -> np.ndarray:
@@ -110,18 +151,63 @@ def ldb(patches: np.ndarray) -> np.ndarray:
     return np.concatenate(bits, axis=1)
 
 
+def _ldb_cells(window: int, grid: int) -> np.ndarray:
+    """Top-left corners (window coordinates) of one LDB grid's cells, as Ldb.cpp's ``computeCoordinates``."""
+    step = window // grid
+    return np.arange(-(window // 2) + 1, window // 2 - 2, step) + window // 2
+
+
+def openable_ldb(patches: np.ndarray, window: int = LDB_WINDOW) -> np.ndarray:
+    """``(n, S, S)`` uint8 resized frames -> ``(n, 1386)`` bool, OpenABLE's LDB comparisons in its order."""
+    n, s, _ = patches.shape
+    border = int(window // 2 * 1.415 + 1)
+    c = s // 2 + 1  # OpenABLE's centre keypoint (integer division, then +1)
+    x0 = c - window // 2
+    wins = np.empty((n, window, window), dtype=np.int64)
+    for i, im in enumerate(patches):
+        # the blur sees reflected borders; pixels beyond the patch are the unblurred reflection,
+        # as in Ldb.cpp, where the window reads the padded image around the blurred ROI
+        padded = cv2.copyMakeBorder(im, border, border, border, border, cv2.BORDER_REFLECT_101)
+        padded[border : border + s, border : border + s] = cv2.GaussianBlur(
+            im, (7, 7), 2, sigmaY=2, borderType=cv2.BORDER_REFLECT_101)
+        wins[i] = padded[border + x0 : border + x0 + window, border + x0 : border + x0 + window]
+    ii = np.zeros((n, window + 1, window + 1), dtype=np.int64)
+    ii[:, 1:, 1:] = wins.cumsum(1).cumsum(2)
+
+    def box(y0, y1, x0_, x1):  # integer sum over [y0, y1) x [x0, x1), broadcast over cells
+        return ii[:, y1, x1] - ii[:, y0, x1] - ii[:, y1, x0_] + ii[:, y0, x0_]
+
+    bits = []
+    for g in LDB_GRIDS:
+        ws = window // g - 1
+        o = _ldb_cells(window, g)
+        ys, xs = np.meshgrid(o, o, indexing="ij")  # cell m = row * g + col
+        ys, xs = ys.ravel(), xs.ravel()
+        total = box(ys, ys + ws, xs, xs + ws)
+        dx = total - 2 * box(ys, ys + ws, xs, xs + ws // 2)  # right half minus left half
+        dy = total - 2 * box(ys, ys + ws // 2, xs, xs + ws)  # bottom half minus top half
+        a, b = map(np.asarray, zip(*combinations(range(len(ys)), 2)))
+        # per pair: intensity, dx, dy -- interleaved, as Ldb.cpp writes them
+        bits.append(np.stack([f[:, a] > f[:, b] for f in (total, dx, dy)], axis=2).reshape(n, -1))
+    return np.concatenate(bits, axis=1)
+
+
 @register
 class ABLEBinary(Extractor):
     """ABLE-M's global binary descriptor (LDB or ORB) of a 64x64 (ORB: 128x128) patch."""
 
     name = "able"
     binary = True
-    default_conf = {"descriptor": "ldb", "patch_size": 64, "illumination_invariant": False, "alpha": 0.47}
+    default_conf = {"descriptor": "ldb", "layout": "openable", "patch_size": 64, "illumination_invariant": False,
+                    "alpha": 0.47}
 
     def __init__(self, conf=None) -> None:
         super().__init__(conf)
         if self.conf["descriptor"] not in ("ldb", "orb"):
             raise ValueError(f"extractor 'able': descriptor must be 'ldb' or 'orb', got {self.conf['descriptor']!r}")
+        if self.conf["layout"] not in ("openable", "whole-patch"):
+            raise ValueError(
+                f"extractor 'able': layout must be 'openable' or 'whole-patch', got {self.conf['layout']!r}")
         if not 0.0 <= float(self.conf["alpha"]) <= 1.0:
             raise ValueError(f"extractor 'able': alpha must be in [0, 1], got {self.conf['alpha']}")
 
@@ -151,15 +237,19 @@ class ABLEBinary(Extractor):
         s = int(self.conf["patch_size"])
         if s < 10:
             raise ValueError(f"extractor 'able': patch_size must be >= 10 px for a 5x5 LDB grid, got {s}")
-        patches = np.stack([cv2.resize(im, (s, s), interpolation=cv2.INTER_AREA) for im in images])
-        return np.packbits(ldb(patches), axis=1)
+        if self.conf["layout"] == "whole-patch":
+            patches = np.stack([cv2.resize(im, (s, s), interpolation=cv2.INTER_AREA) for im in images])
+            return np.packbits(ldb(patches), axis=1)
+        patches = np.stack([cv2.resize(im, (s, s), interpolation=cv2.INTER_LINEAR) for im in images])
+        return np.packbits(openable_ldb(patches)[:, :OPENABLE_BITS], axis=1, bitorder="little")
 
     def _orb(self, images: np.ndarray) -> np.ndarray:
         s = 128  # OpenABLE resizes to 128 px for ORB, whose 31 px pattern sits at the centre
         orb = cv2.ORB_create(500, 1.2, 8, 30, 0, 2, cv2.ORB_HARRIS_SCORE, 31)
+        interp = cv2.INTER_LINEAR if self.conf["layout"] == "openable" else cv2.INTER_AREA
         out = []
         for im in images:
-            patch = cv2.resize(im, (s, s), interpolation=cv2.INTER_AREA)
+            patch = cv2.resize(im, (s, s), interpolation=interp)
             kps, d = orb.compute(patch, [cv2.KeyPoint(s / 2 + 1, s / 2 + 1, 1.0, 0.0)])
             if d is None or len(kps) != 1:  # pragma: no cover - the centre is always inside
                 raise RuntimeError("ORB dropped the centre keypoint")

@@ -9,7 +9,7 @@ from aligner.baselines import BaselineError, available, matches_from_scores, run
 from aligner.baselines import seqslam as S
 from aligner.baselines.ablem import sequence_distances
 from aligner.descriptors import get_extractor
-from aligner.descriptors.binary import hamming, illumination_invariant, ldb
+from aligner.descriptors.binary import hamming, illumination_invariant, ldb, xor_byte_distance
 from aligner.descriptors.thumbnail import patch_normalise
 from aligner.metrics import GroundTruth, summary
 
@@ -114,17 +114,22 @@ def binary_traversal(offset: float, speed: float, flip: float, seed: int = 1):
 
 
 @pytest.mark.parametrize("offset,speed", [(7.0, 1.0), (0.0, 1.1)])
-def test_ablem_recovers_offset_and_speed_where_single_frames_fail(offset, speed):
+@pytest.mark.parametrize("distance", ["bits", "xor-bytes"])
+def test_ablem_recovers_offset_and_speed_where_single_frames_fail(offset, speed, distance):
     test, ref, s = binary_traversal(offset, speed, flip=0.3)
     gt = GroundTruth.from_frames(np.round(s).astype(int)[None], tolerance=2)
-    able = summary(run_baseline("ablem", test, [ref], {"descriptor_conf": {}}), gt)
+    conf = {"descriptor_conf": {}, "distance": distance}
+    able = summary(run_baseline("ablem", test, [ref], conf), gt)
     nn = summary(run_baseline("nearest", test, [ref], {"descriptor": "able"}), gt)
-    # measured: ABLE-M 0.99-1.0, nearest neighbour (Hamming, one frame) 0.75
-    assert able["recall@1"] >= 0.95
+    # measured: ABLE-M 0.99-1.0 counting bits, 0.91-0.93 summing XOR bytes (OpenABLE's default,
+    # where a flipped bit weighs 1..128 by its place); nearest neighbour (bits, one frame) 0.75
+    if distance == "bits":
+        assert able["recall@1"] >= 0.95
     assert able["recall@1"] >= nn["recall@1"] + 0.15
-    slope, intercept = fitted_line(run_baseline("ablem", test, [ref], {"descriptor_conf": {}}), s)
+    slope, intercept = fitted_line(run_baseline("ablem", test, [ref], conf), s)
     assert slope == pytest.approx(speed, abs=0.03)
-    assert intercept == pytest.approx(offset, abs=1.0)
+    # measured intercept error: <= 1 frame counting bits, 1.1 summing XOR bytes at speed 1.1
+    assert intercept == pytest.approx(offset, abs=1.0 if distance == "bits" else 1.5)
 
 
 def test_ablem_extra_velocities_help_at_a_large_speed_ratio():
@@ -140,11 +145,16 @@ def test_hamming_counts_bits_not_byte_values():
     b = np.array([[0b00001111, 0x80, 0x00], [0b11110000, 0x01, 0xFF]], dtype=np.uint8)
     # XOR bytes 0xFF, 0x81, 0x00 -> 8 + 2 bits; the second differs in one byte of 8 bits
     assert hamming(a, b).tolist() == [[10, 8]]
-    # one bit worth 128 as a byte value vs three bits worth 1 each: ABLE-M must prefer the one bit
+    # one bit worth 128 as a byte value vs three bits worth 1 each: counting bits prefers the one bit
     q = np.zeros((1, 4), dtype=np.uint8)
     ref = np.array([[0x80, 0, 0, 0], [0x01, 0x01, 0x01, 0]], dtype=np.uint8)
-    m = run_baseline("ablem", q, [ref], {"descriptor_conf": {}, "L": 1})
+    m = run_baseline("ablem", q, [ref], {"descriptor_conf": {}, "L": 1, "distance": "bits"})
     assert m.best_frame.tolist() == [0] and m.score.tolist() == [1.0]
+    # OpenABLE's hamming_matching sums the XOR bytes instead (128 against 3): ABLE-M's default.
+    # L = 1 with OpenABLE's L + 1 frames: a single frame has one pair, scaled by L / 1
+    m = run_baseline("ablem", q, [ref], {"descriptor_conf": {}, "L": 1})
+    assert m.best_frame.tolist() == [1] and m.score.tolist() == [3.0]
+    assert xor_byte_distance(a, b).tolist() == [[0xFF + 0x81, 0xFF]]
 
 
 def test_ablem_sequence_distance_sums_the_last_L_pairs():
@@ -153,6 +163,11 @@ def test_ablem_sequence_distance_sums_the_last_L_pairs():
     assert got[10, 12] == pytest.approx(sum(h[10 - t, 12 - t] for t in range(4)))
     # fewer than L pairs at the start: the available ones, scaled by L / available (OpenABLE)
     assert got[1, 5] == pytest.approx((h[1, 5] + h[0, 4]) * 4 / 2)
+    # OpenABLE's loop sums L + 1 pairs (k = L .. 0) and still scales short sums to L
+    plus = sequence_distances(h, 4, frames=5)
+    assert plus[10, 12] == pytest.approx(sum(h[10 - t, 12 - t] for t in range(5)))
+    assert plus[3, 5] == pytest.approx(sum(h[3 - t, 5 - t] for t in range(4)) * 4 / 4)
+    assert plus[1, 5] == pytest.approx((h[1, 5] + h[0, 4]) * 4 / 2)
 
 
 def test_ablem_illumination_invariance_needs_colour():
@@ -179,7 +194,7 @@ def test_ldb_ignores_a_brightness_offset_and_has_1386_bits():
     a = ldb(img)
     assert a.shape == (2, 3 * (6 + 36 + 120 + 300))
     np.testing.assert_array_equal(a, ldb(img + np.uint8(30)))
-    d = get_extractor("able")(img)
+    d = get_extractor("able", {"layout": "whole-patch"})(img)
     assert d.dtype == np.uint8 and d.shape == (2, 174)
 
 

@@ -57,3 +57,34 @@ def test_hog_keeps_its_old_meaning_under_an_honest_name():
     np.testing.assert_array_equal(get_extractor("hog")(im), get_extractor("hog-blocks")(im))
     # 9 bins x 2x2 cells per block: not the paper's 50 per cell
     assert get_extractor("hog")(im).shape[1] != get_extractor("hog-paper")(im).shape[1]
+
+
+def _ldb_bits(d: np.ndarray) -> np.ndarray:
+    return np.unpackbits(d, axis=-1, bitorder="little")  # OpenABLE: bit p is 1 << (p % 8) of byte p // 8
+
+
+def test_able_descriptor_has_openable_layout():
+    from aligner.baselines.ablem import default_conf
+    from aligner.descriptors.binary import OPENABLE_BITS
+
+    # a 64 x 64 frame (OpenABLE's patch size, so the resize keeps it): dark left, bright right
+    im = np.zeros((1, 64, 64), dtype=np.uint8)
+    im[:, :, 32:] = 200
+    d = get_extractor("able")(im)
+    # 2x2..5x5 grids: 6 + 36 + 120 + 300 cell pairs, 3 comparisons each = 1386; OpenABLE's
+    # LDB (compiled with TRAINING) keeps selected_bits = 1384 of them: 173 bytes
+    assert OPENABLE_BITS == 1384 and d.shape == (1, 173) and d.dtype == np.uint8
+    bits = _ldb_bits(d[0])
+    # 2x2 grid, cells 0 TL, 1 TR, 2 BL, 3 BR; per pair (0,1) (0,2) (0,3) (1,2) (1,3) (2,3) the
+    # bits intensity, dx, dy are interleaved: the intensity bits are 0, 3, 6, 9, 12, 15 and
+    # "sum_i > sum_j" holds only for (1, 2) (bright TR against dark BL)
+    assert bits[[0, 3, 6, 9, 12, 15]].tolist() == [0, 0, 0, 1, 0, 0]
+    # the dy bits: OpenABLE's 29-px cells split into 14 top and 15 bottom rows, so a uniform
+    # bright cell has bottom - top = 200 * 29 > 0 and a dark one 0: only the pair (1, 2) has dy_i > dy_j
+    assert bits[[2, 5, 8, 11, 14, 17]].tolist() == [0, 0, 0, 1, 0, 0]
+    # ABLE-M uses it by default, the whole-patch LDB (1386 bits, 174 bytes) is an option
+    assert default_conf["distance"] == "xor-bytes" and default_conf["frames"] == "L+1"
+    assert get_extractor("able", {"layout": "whole-patch"})(im).shape == (1, 174)
+    # mirrored frame (bright left): TL > TR, TL > BR and BL > BR
+    mirrored = _ldb_bits(get_extractor("able")(im[:, :, ::-1].copy())[0])
+    assert mirrored[[0, 3, 6, 9, 12, 15]].tolist() == [1, 0, 1, 0, 0, 1]

@@ -17,6 +17,7 @@ from __future__ import annotations
 import pytest
 
 from aligner.baselines import load_colour, run_baseline
+from aligner.baselines import ablem
 from aligner.metrics import GroundTruth, auc, pr_curve
 from aligner.sequences import load_sequence
 
@@ -57,5 +58,9 @@ def test_whole_reference_search(day, gardens_point, gt):
     seq = score(run_baseline("seqslam", day["test"], [day["ref"]]), gt)
     colour = [load_colour(gardens_point / n, SIZE) for n in ("day_left", "day_right")]
     able = score(run_baseline("ablem", colour[0], [colour[1]]), gt)
+    whole_patch = score(run_baseline("ablem", colour[0], [colour[1]], ablem.variants["whole-patch"]), gt)
     assert seq > nn + 0.1  # 0.389 vs 0.183
-    assert able > 0.8  # 0.901: LDB over 20 frames is strong on day vs day
+    # LDB over 20 frames is strong on day vs day: OpenABLE's layout (default) 0.783, the
+    # project's earlier whole-patch LDB counting bits 0.921
+    assert able > 0.7
+    assert whole_patch > 0.8
