@@ -2,24 +2,38 @@
 
 ``main(confs["same-window"], test, references, gt, out)`` runs the max-flow aligner on all
 references at once and every baseline (SeqSLAM and ABLE-M over all references and on each
-reference alone, nearest neighbour, random-within-window), scores them all with the same
-ground truth and writes ``table.md``, ``table.json`` and ``pr.png`` to ``out``.
+reference alone, nearest neighbour, the random-within-window floor and the trivial
+``diagonal``), scores them all with the same ground truth and writes ``table.md``,
+``table.json`` and ``pr.png`` to ``out``.
 
-The named configurations differ in the search range given to the baselines:
+**Every method searches the same range** (``j + k``, ``|k| <= k_max``) in every named
+configuration; a run over another range is its own, labelled row (``seqslam:whole``):
 
-- ``same-window``: every method searches ``j + k``, ``|k| <= k_max`` (default ``k_max = 5``);
-  the fair comparison of what sequence matching adds inside one range;
-- ``paper``: as in the paper's Fig. 11: max-flow with ``k_max = 5``, SeqSLAM and ABLE-M as
-  published (OpenSeqSLAM / OpenABLE search the whole reference), nearest neighbour and the
-  random floor inside max-flow's window;
-- ``wide``: ``k_max = 100`` for max-flow and the whole reference for every baseline, where
-  the window no longer does the matching's work (with ``k_max = 5`` and a 3-frame tolerance
-  a random guess inside the window is right ~64 % of the time on synchronised data).
+- ``same-window``: every method inside ``±k_max`` (default ``k_max = 5``, the paper's);
+- ``paper``: the paper's Fig. 11 setting (``k_max = 5``, eta = 0.01, the paper's graph and
+  its HOG, ``hog-paper``), every method inside ``±5``, plus SeqSLAM and ABLE-M as published
+  (OpenSeqSLAM / OpenABLE search the whole reference) as the labelled rows
+  ``seqslam:whole`` and ``ablem:whole``;
+- ``wide``: ``k_max = 100`` for every method, plus the labelled whole-reference rows of
+  every baseline; where the window no longer does the matching's work (with ``k_max = 5``
+  and a 3-frame tolerance a random guess inside the window is right ~64 % of the time on
+  synchronised data).
+
+Every configuration runs the floors: ``random`` (a uniform guess in the window) and
+``diagonal`` (test frame ``j`` = reference frame ``j``, right by construction on
+frame-synchronised truth). Max-flow and nearest neighbour share one descriptor
+(``hog-paper``), so their difference is what the flow network adds.
 
 A method's ``k_max`` may be ``"same"`` (max-flow's ``k_max``), ``None`` (whole reference)
 or a number. A method key may name a variant after a colon, e.g. ``"maxflow:eta=0.5"`` or
 ``"seqslam:no-ce"``: the part before the colon picks the method, the key's dict is its
-configuration, and the key is its label in the table. Everything except the ``seconds`` column is deterministic for a given seed.
+configuration, and the key is its label in the table.
+
+Tables (:func:`format_table`) follow the rules of :data:`TABLE_COLUMNS`: the paper's P@100R
+(named so), VPR_Tutorial's AUC, R@100P and P@100R, recall@K only for the K every row's
+method offers candidates for (max-flow offers one per reference), and no column that is the
+same for every row (those are named under the table). Everything except the ``seconds``
+column is deterministic for a given seed.
 """
 from __future__ import annotations
 
@@ -44,7 +58,10 @@ from .sequences import ImageSequence, list_images, load_sequence
 DEFAULT_WIDTH = 320
 
 #: every method `compare` knows: the aligner and the baselines
-METHODS = ("maxflow", "seqslam", "ablem", "nearest", "random")
+METHODS = ("maxflow", "seqslam", "ablem", "nearest", "random", "diagonal")
+
+#: the descriptor of max-flow and nearest neighbour: the paper's HOG (aligner.descriptors.hog)
+DESCRIPTOR = "hog-paper"
 
 
 def base_method(key: str) -> str:
@@ -56,32 +73,33 @@ _BASE: dict[str, Any] = {
     "size": None,
     "seed": 0,
     "methods": {
-        "maxflow": {"eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog"},
+        "maxflow": {"eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": DESCRIPTOR},
         "seqslam": {"k_max": "same"},
         "ablem": {"k_max": "same"},
-        "nearest": {"k_max": "same"},
+        "nearest": {"k_max": "same", "descriptor": DESCRIPTOR},
         "random": {"k_max": "same"},
+        # k = 0 only, in every window
+        "diagonal": {"k_max": 0},
     },
     # methods also run on each reference alone (as published), besides "best over references"
     "per_reference": ["seqslam", "ablem"],
 }
 
 
-def _variant(**methods_k: Any) -> dict[str, Any]:
+def _variant(k_max: int = 5, whole: Sequence[str] = ()) -> dict[str, Any]:
+    """Every method in ``±k_max``, plus a labelled ``<method>:whole`` row for each of ``whole``."""
     conf = copy.deepcopy(_BASE)
-    for name, k in methods_k.items():
-        if name == "k_max":
-            conf["k_max"] = k
-        else:
-            conf["methods"][name]["k_max"] = k
+    conf["k_max"] = k_max
+    for name in whole:
+        conf["methods"][f"{name}:whole"] = {**copy.deepcopy(conf["methods"][name]), "k_max": None}
     return conf
 
 
 #: named configurations (see the module docstring)
 confs: dict[str, dict[str, Any]] = {
     "same-window": _variant(),
-    "paper": _variant(seqslam=None, ablem=None),
-    "wide": _variant(k_max=100, seqslam=None, ablem=None, nearest=None, random=None),
+    "paper": _variant(whole=("seqslam", "ablem")),
+    "wide": _variant(k_max=100, whole=("seqslam", "ablem", "nearest", "random")),
 }
 
 
@@ -111,7 +129,11 @@ class Comparison:
     info: dict[str, Any] = field(default_factory=dict)
 
     def evaluate(self, gt: GroundTruth) -> list[dict[str, Any]]:
-        """One JSON-friendly row per run: AUC, P@100R, R@100P, R@1/5/10, seconds, window."""
+        """One JSON-friendly row per run: both P@100R, AUC, R@100P, R@1/5/10, candidates, seconds, window.
+
+        ``candidates`` is how many ranked matches per query the method offers (recall@K beyond
+        it is only its R@candidates): max-flow offers one per reference, the baselines ``top_k``.
+        """
         rows = []
         for run in self.runs:
             g = gt if len(run.references) == gt.num_references else gt.subset(run.references)
@@ -123,8 +145,9 @@ class Comparison:
                 "name": run.name,
                 "method": run.method,
                 "references": refs,
-                "window": "whole" if run.k_max is None else f"±{run.k_max}",
+                "window": window_label(run),
                 **{k: v for k, v in s.items() if k != "method"},
+                "candidates": candidates(run.matches),
                 "seconds": run.seconds,
             })
         return rows
@@ -136,6 +159,18 @@ class Comparison:
             g = gt if len(run.references) == gt.num_references else gt.subset(run.references)
             out[run.name] = pr_curve(run.matches, g)
         return out
+
+
+def window_label(run: Run) -> str:
+    """``"±5"``, ``"whole"``, or ``"k=0"`` for the diagonal (one candidate per reference)."""
+    if base_method(run.method) == "diagonal":
+        return "k=0"
+    return "whole" if run.k_max is None else f"±{run.k_max}"
+
+
+def candidates(matches: Matches) -> int:
+    """Ranked candidates per query a method offers (1 without a ranking)."""
+    return 1 if matches.ranked_ref is None else int(matches.ranked_ref.shape[1])
 
 
 def check_conf(conf: Mapping[str, Any]) -> dict[str, Any]:
@@ -161,16 +196,23 @@ def check_conf(conf: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def select_methods(conf: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
-    """``conf`` restricted to the named methods (in the given order); unknown names are errors."""
+    """``conf`` restricted to the named methods (in the given order); unknown names are errors.
+
+    A base name (``"seqslam"``) also keeps that method's labelled rows (``"seqslam:whole"``),
+    so choosing methods never drops the explicitly labelled other-range rows of a conf.
+    """
     bad = [n for n in names if base_method(n) not in METHODS]
     if bad:
         raise CompareError(f"compare: unknown method(s) {bad}; choose from {list(METHODS)}")
     missing = [n for n in names if n not in conf["methods"]]
     if missing:
         raise CompareError(f"compare: method(s) {missing} have no configuration here")
+    keys: list[str] = []
+    for n in names:
+        keys += [k for k in conf["methods"] if (k == n or (":" not in n and base_method(k) == n)) and k not in keys]
     out = copy.deepcopy(conf)
-    out["methods"] = {n: conf["methods"][n] for n in names}
-    out["per_reference"] = [n for n in conf["per_reference"] if n in names]
+    out["methods"] = {k: conf["methods"][k] for k in keys}
+    out["per_reference"] = [n for n in conf["per_reference"] if n in keys]
     return out
 
 
@@ -287,7 +329,7 @@ def _run_maxflow(inputs: Inputs, refs: list[int], mconf: dict[str, Any], k_max: 
 def _run_baseline(name: str, inputs: Inputs, refs: list[int], mconf: dict[str, Any], k: int | None, seed: int) -> Matches:
     opts = dict(mconf)
     opts["k_max"] = k
-    if name == "random":
+    if name in ("random", "diagonal"):  # no image looked at: the lengths only
         opts.setdefault("seed", seed)
         return get_baseline(name).match(len(inputs.test), [len(inputs.references[i]) for i in refs], opts)
     if name == "ablem":
@@ -335,25 +377,61 @@ def run_methods(conf: Mapping[str, Any], inputs: Inputs, progress: bool = True) 
 
 
 # -- output --------------------------------------------------------------------------------
+#: (row key, header) of every column a table may show, in order. Rules (:func:`table_columns`):
+#: ``name`` always; recall@K only if every row's method offers K candidates; any other column
+#: whose printed value is the same in every row (of two or more) is left out and named below
+#: the table.
 TABLE_COLUMNS = (
-    ("name", "method"), ("window", "window"), ("auc", "AUC"), ("p_at_100r", "P@100R"),
-    ("r_at_100p", "R@100P"), ("recall@1", "R@1"), ("seconds", "seconds"),
+    ("name", "method"), ("window", "window"),
+    ("p_at_100r_paper", "P@100R (paper)"), ("auc", "AUC"), ("r_at_100p", "R@100P"),
+    ("p_at_100r", "P@100R (VPR_Tutorial)"),
+    ("recall@1", "R@1"), ("recall@5", "R@5"), ("recall@10", "R@10"),
+    ("seconds", "seconds"),
 )
 
 
+def _cell(key: str, v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.2f}" if key == "seconds" else f"{v:.3f}"
+    return "" if v is None else str(v)
+
+
+def table_columns(rows: Sequence[Mapping[str, Any]]) -> tuple[list[tuple[str, str]], list[str]]:
+    """The columns :func:`format_table` shows for ``rows``, and notes on the ones it leaves out."""
+    shown, notes = [], []
+    offered = min((int(r.get("candidates", 1)) for r in rows), default=1)
+    hidden_k = []
+    for key, head in TABLE_COLUMNS:
+        if not any(key in r for r in rows):
+            continue
+        if key.startswith("recall@") and int(key.split("@")[1]) > offered:
+            hidden_k.append(head)
+            continue
+        values = {_cell(key, r.get(key)) for r in rows}
+        if key != "name" and len(rows) > 1 and len(values) == 1:
+            notes.append(f"{head} {values.pop()}")
+            continue
+        shown.append((key, head))
+    out = []
+    if notes:
+        out.append("Same for every row: " + ", ".join(notes) + ".")
+    if hidden_k:
+        out.append(f"{', '.join(hidden_k)} not shown: some method offers only {offered} candidate(s) per query "
+                   "(max-flow: one per reference).")
+    return shown, out
+
+
 def format_table(rows: Sequence[Mapping[str, Any]], title: str | None = None) -> str:
-    """Rows as a Markdown table (the columns of :data:`TABLE_COLUMNS`)."""
-    head = "| " + " | ".join(h for _, h in TABLE_COLUMNS) + " |"
-    sep = "|" + "|".join("---" if k in ("name", "window") else "---:" for k, _ in TABLE_COLUMNS) + "|"
+    """Rows as a Markdown table, the columns chosen by :func:`table_columns`."""
+    cols, notes = table_columns(rows)
+    head = "| " + " | ".join(h for _, h in cols) + " |"
+    sep = "|" + "|".join("---" if k in ("name", "window") else "---:" for k, _ in cols) + "|"
     lines = [f"### {title}", ""] if title else []
     lines += [head, sep]
     for r in rows:
-        cells = []
-        for k, _ in TABLE_COLUMNS:
-            v = r.get(k)
-            cells.append(f"{v:.3f}" if isinstance(v, float) and k != "seconds" else
-                         f"{v:.2f}" if isinstance(v, float) else str(v))
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join(_cell(k, r.get(k)) for k, _ in cols) + " |")
+    if notes:
+        lines += [""] + notes
     return "\n".join(lines) + "\n"
 
 

@@ -19,6 +19,13 @@ Definitions (VPR_Tutorial's, used everywhere in this project):
   true match is never matched correctly, e.g. its best match is wrong);
 - ``recall_at_full_precision`` (R@100P): the largest recall among the non-anchor points
   whose precision is 1; 0 when the most confident query is already wrong.
+
+The paper's own P@100R (section V-A) differs: there a wrongly matched query is a false
+positive and only a *rejected* query a false negative, so accepting every query reaches
+100 % recall and the precision there is the share of correct matches among the matched
+queries (:func:`paper_precision_at_full_recall`, ``p_at_100r_paper`` in :func:`summary`).
+When every query is matched and has a true match it equals recall@1. That is the
+informative number; VPR_Tutorial's P@100R is 0 after the first wrong best match.
 """
 from __future__ import annotations
 
@@ -294,6 +301,19 @@ def recall_at_full_precision(curve: PRCurve) -> float:
     return float(curve.recall[1:][perfect].max()) if perfect.any() else 0.0
 
 
+def paper_precision_at_full_recall(matches: Matches, gt: GroundTruth) -> float:
+    """The paper's P@100R: with every query accepted, the share of correct matches among them.
+
+    Section V-A counts a wrong match as FP and only a rejected query as FN, so accepting
+    every matched query is 100 % recall; unmatched queries (no candidate, infinite score)
+    are never accepted. 0 when nothing is matched.
+    """
+    _validate(matches, gt)
+    accepted = accepted_mask(matches)
+    n = int(accepted.sum())
+    return float((gt.is_correct(matches.best_ref, matches.best_frame) & accepted).sum() / n) if n else 0.0
+
+
 def recall_at_k(matches: Matches, gt: GroundTruth, ks: Sequence[int] = (1, 5, 10)) -> dict[int, float]:
     """Fraction of queries with a true match that have a correct match among the top ``K``.
 
@@ -348,6 +368,7 @@ def summary(matches: Matches, gt: GroundTruth, ks: Sequence[int] = (1, 5, 10)) -
         "with_true_match": int(gt.has_true_match().sum()),
         "auc": auc(curve),
         "p_at_100r": precision_at_full_recall(curve),
+        "p_at_100r_paper": paper_precision_at_full_recall(matches, gt),
         "r_at_100p": recall_at_full_precision(curve),
     }
     for k, v in recall_at_k(matches, gt, ks).items():
@@ -366,6 +387,7 @@ __all__ = [
     "pr_curve",
     "auc",
     "precision_at_full_recall",
+    "paper_precision_at_full_recall",
     "recall_at_full_precision",
     "recall_at_k",
     "localisation_errors",

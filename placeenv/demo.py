@@ -3,10 +3,13 @@
 ``main(confs["default"], out_dir)`` generates (or reuses from the cache) a small scenario
 — three reference runs (day, dusk, winter) and a desynchronised night test run — aligns
 the test run to all references at once with the max-flow network, runs SeqSLAM, ABLE-M,
-nearest neighbour and the random floor on the same frames, prints the comparison table,
-and writes into ``out_dir``:
+nearest neighbour and the floors (random in the window, the ``diagonal`` frame j = frame j)
+on the same frames, **every method in max-flow's window** (``±k_max``), SeqSLAM and ABLE-M
+also over the whole reference as published, in the labelled rows ``seqslam:whole`` and
+``ablem:whole``; prints the comparison table, and writes into ``out_dir``:
 
-- ``table.md`` / ``table.json``: AUC, P@100R, R@100P, R@1 and seconds per method;
+- ``table.md`` / ``table.json``: the paper's P@100R, AUC, R@100P, R@1 and seconds per
+  method (columns by :func:`aligner.compare.format_table`'s rules);
 - ``pr.png``: every method's precision-recall curve;
 - ``surface.png``: the matching surface ``k*`` against ``j`` per reference (Fig. 4 idea);
 - ``match_sheet.png``: test frames, their best local match in every reference, the
@@ -59,8 +62,8 @@ PAPER_ETA = 0.01
 
 
 def _compare_conf(k_max: int, eta: float, formulation: str) -> dict[str, Any]:
-    # As published: SeqSLAM and ABLE-M search the whole reference; nearest neighbour and the
-    # random floor get max-flow's window, so the table shows what each search range buys.
+    # compare's "paper" conf: every method in max-flow's window, the published whole-reference
+    # SeqSLAM and ABLE-M as their own labelled rows
     conf = copy.deepcopy(compare_confs["paper"])
     conf["k_max"] = k_max
     methods = conf["methods"]

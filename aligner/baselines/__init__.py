@@ -6,7 +6,9 @@ Every baseline is a module with a ``default_conf`` dict and
 - ``seqslam``: SeqSLAM with OpenSeqSLAM's defaults (:mod:`.seqslam`);
 - ``ablem``: ABLE-M, binary descriptors matched over the last L frames (:mod:`.ablem`);
 - ``nearest``: single-frame nearest neighbour on ``align``'s descriptors (:mod:`.nearest`);
-- ``random``: a uniform guess within the search window, the floor (:mod:`.random_window`).
+- ``random``: a uniform guess within the search window, the floor (:mod:`.random_window`);
+- ``diagonal``: test frame ``j`` = reference frame ``j``, the floor of synchronised data
+  (:mod:`.diagonal`).
 
 SeqSLAM and ABLE-M match one reference at a time, as published; given several references
 each is matched separately and the lowest score over references wins ("best over
@@ -39,6 +41,7 @@ BASELINES: dict[str, str] = {
     "ablem": "aligner.baselines.ablem",
     "nearest": "aligner.baselines.nearest",
     "random": "aligner.baselines.random_window",
+    "diagonal": "aligner.baselines.diagonal",
 }
 
 SequenceLike = Union[str, Path, ImageSequence, np.ndarray]

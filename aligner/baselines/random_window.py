@@ -19,7 +19,7 @@ from . import BaselineError, as_reference_list, matches_from_scores, merge_conf
 default_conf: dict[str, Any] = {"k_max": 5, "seed": 0, "top_k": 10}
 
 
-def sequence_length(source: Any, label: str) -> int:
+def sequence_length(source: Any, label: str, who: str = "random") -> int:
     """Number of frames of a folder, sequence, array, or an int given directly."""
     if isinstance(source, (int, np.integer)) and not isinstance(source, bool):
         n = int(source)
@@ -30,17 +30,22 @@ def sequence_length(source: Any, label: str) -> int:
     else:
         n = len(np.asarray(source))
     if n <= 0:
-        raise BaselineError(f"baseline 'random': {label} has no frames")
+        raise BaselineError(f"baseline {who!r}: {label} has no frames")
     return n
+
+
+def sequence_lengths(test: Any, references: Any, who: str) -> tuple[int, list[int]]:
+    """Frames of the test and of every reference (an int or a list of them may stand for a sequence)."""
+    m = sequence_length(test, "the test sequence", who)
+    refs = references if not isinstance(references, (int, np.integer)) else [references]
+    refs = as_reference_list(refs, who)
+    return m, [sequence_length(r, f"reference {i}", who) for i, r in enumerate(refs)]
 
 
 def match(test: Any, references: Sequence[Any], conf: dict[str, Any] | None = None) -> Matches:
     """Uniform guesses (seeded); only the lengths of the sequences are used."""
     conf = merge_conf(default_conf, conf, "random")
-    m = sequence_length(test, "the test sequence")
-    refs = references if not isinstance(references, (int, np.integer)) else [references]
-    refs = as_reference_list(refs, "random")
-    lengths = [sequence_length(r, f"reference {i}") for i, r in enumerate(refs)]
+    m, lengths = sequence_lengths(test, references, "random")
     rng = np.random.default_rng(conf["seed"])
     # argmin of i.i.d. uniforms over the window is a uniform choice among its candidates
     scores = [rng.random((n, m)) for n in lengths]

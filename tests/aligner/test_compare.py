@@ -9,8 +9,10 @@ import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from aligner.compare import CompareError, check_conf, confs, main, select_methods
-from aligner.metrics import GroundTruth
+from aligner.baselines import run_baseline
+from aligner.compare import CompareError, _resolve_k, check_conf, confs, format_table, main, select_methods, table_columns
+from aligner.matches import Matches
+from aligner.metrics import GroundTruth, paper_precision_at_full_recall, summary
 from placeenv.cli import main as cli
 
 M = 36  # frames per sequence
@@ -71,11 +73,11 @@ def test_cli_writes_table_json_and_figure(folders, tmp_path, capsys):
     data = json.loads((out / "table.json").read_text())
     names = [r["name"] for r in data["rows"]]
     assert names == ["maxflow", "seqslam", "seqslam[bright]", "seqslam[dim]", "ablem", "ablem[bright]",
-                     "ablem[dim]", "nearest", "random"]
+                     "ablem[dim]", "nearest", "random", "diagonal"]
     for r in data["rows"]:
         assert f"| {r['name']} |" in table
         assert 0.0 <= r["auc"] <= 1.0 and 0.0 <= r["recall@1"] <= 1.0 and r["seconds"] >= 0
-        assert r["window"] == "±3"
+        assert r["window"] == ("k=0" if r["name"] == "diagonal" else "±3")
     assert data["ground_truth"] == {"kind": "frames", "tolerance": 1.0, "unit": "frames"}
     assert data["seed"] == 0 and data["conf"]["k_max"] == 3
     assert (out / "pr.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -100,9 +102,10 @@ def test_same_seed_same_rows(folders):
 
 
 def test_wide_conf_searches_whole_references(folders):
-    conf = select_methods(confs["wide"], ["nearest", "random"])
+    # every method at ±100 (here: the whole 36 frames too); the whole-reference rows labelled
+    conf = select_methods(confs["wide"], ["nearest:whole", "random:whole"])
     comp, rows = main(conf, folders["test"], [folders["bright"]], tolerance=1, progress=False)
-    assert [r["window"] for r in rows] == ["whole", "whole"]
+    assert [(r["name"], r["window"]) for r in rows] == [("nearest:whole", "whole"), ("random:whole", "whole")]
     # the whole-reference random guess is right ~3/36 of the time, far below the window's 3/7
     assert rows[1]["recall@1"] < 0.3
 
@@ -159,3 +162,100 @@ def test_method_variants_run_under_their_own_label(folders):
         ("nearest", "nearest", "±3"), ("nearest:whole", "nearest:whole", "whole")]
     with pytest.raises(CompareError, match="unknown method"):
         check_conf({"methods": {"nearst:x": {}}})
+
+
+# -- issue 10, a fair comparison: equal search ranges, the floors, the informative metrics --------
+
+
+def _windows(conf: dict) -> dict[str, int | None]:
+    return {key: _resolve_k(m.get("k_max", "same"), conf["k_max"], key) for key, m in conf["methods"].items()}
+
+
+@pytest.mark.parametrize("name", sorted(confs))
+def test_every_named_conf_gives_every_method_the_same_window(name):
+    conf = confs[name]
+    for key, k in _windows(conf).items():
+        if key == "diagonal":
+            assert k == 0  # frame j only: inside every window
+        elif ":" not in key:
+            assert k == conf["k_max"], (name, key, k)
+        else:  # another range only as an explicitly labelled row
+            assert key.endswith(":whole") and k is None
+
+
+def test_demo_gives_every_method_the_same_window():
+    from placeenv.demo import _compare_conf
+
+    conf = _compare_conf(15, 0.3, "paper")
+    for key, k in _windows(conf).items():
+        if key != "diagonal" and not key.endswith(":whole"):
+            assert k == 15, (key, k)
+
+
+def test_compare_runs_every_method_in_one_window_by_default(folders, tmp_path):
+    out = tmp_path / "out"
+    assert cli(["compare", "--test", str(folders["test"]), "--ref", str(folders["bright"]), "--k-max", "2",
+                "--tolerance", "1", "--out", str(out), "--quiet"]) == 0
+    rows = json.loads((out / "table.json").read_text())["rows"]
+    assert {r["window"] for r in rows if r["name"] != "diagonal"} == {"±2"}
+    # the paper conf: the same, plus the published whole-reference runs, labelled
+    _, paper = main(select_methods(confs["paper"], ["seqslam", "ablem", "nearest"]), folders["test"],
+                    [folders["bright"]], tolerance=1, progress=False)
+    assert [(r["name"], r["window"]) for r in paper] == [
+        ("seqslam", "±5"), ("seqslam:whole", "whole"), ("ablem", "±5"), ("ablem:whole", "whole"),
+        ("nearest", "±5")]
+
+
+def test_diagonal_scores_one_on_a_synchronised_generated_pair(tmp_path):
+    # a generated dataset whose test and reference runs share one speed profile (frame j = frame j)
+    root = write_dataset(tmp_path / "ds")
+    out = tmp_path / "out"
+    assert cli(["compare", "--dataset", str(root), "--methods", "diagonal,random", "--k-max", "5",
+                "--tolerance-m", "1.0", "--out", str(out), "--quiet"]) == 0
+    rows = {r["name"]: r for r in json.loads((out / "table.json").read_text())["rows"]}
+    d = rows["diagonal"]
+    assert d["auc"] == 1.0 and d["recall@1"] == 1.0 and d["p_at_100r_paper"] == 1.0 and d["r_at_100p"] == 1.0
+    assert rows["random"]["recall@1"] < 0.5  # 2 m per frame, 1 m tolerance: 1 in 11 candidates right
+    assert "| diagonal | k=0 |" in (out / "table.md").read_text()
+    # desynchronised (the reference started 6 m later): the diagonal is only as good as the drift allows
+    shifted = run_baseline("diagonal", 36, [36])
+    gt = GroundTruth.from_arclength(2.0 * np.arange(36), [2.0 * np.arange(36) + 6.0], 1.0)
+    assert summary(shifted, gt)["recall@1"] == 0.0
+
+
+def test_paper_p_at_100r_equals_recall_at_1_when_every_query_is_accepted(folders):
+    conf = select_methods(confs["same-window"], ["maxflow", "nearest", "random", "diagonal"])
+    _, rows = main(conf, folders["test"], [folders["bright"], folders["dim"]], tolerance=1, progress=False)
+    for r in rows:  # every method matches every query here, and every query has a true match
+        assert r["with_true_match"] == r["queries"]
+        assert r["p_at_100r_paper"] == pytest.approx(r["recall@1"])
+    table = format_table(rows)
+    head = [h.strip() for h in table.splitlines()[0].strip("|").split("|")]
+    col = head.index("P@100R (paper)")
+    for line, r in zip(table.splitlines()[2:], rows):
+        assert line.strip("|").split("|")[col].strip() == f"{r['recall@1']:.3f}"
+    # a query left unmatched is not accepted: the paper's P@100R is over the matched queries
+    m = Matches("x", np.array([0, 0, -1]), np.array([0, 5, -1]), np.array([0.1, 0.2, np.inf]),
+                np.array([[0, 5, -1]]), np.array([[0.1, 0.2, np.inf]]))
+    gt = GroundTruth.identity(3, 1, 0)
+    assert paper_precision_at_full_recall(m, gt) == 0.5 and summary(m, gt)["recall@1"] == pytest.approx(1 / 3)
+
+
+def test_tables_hide_constant_columns_and_incomparable_recall_at_k():
+    rows = [
+        {"name": "maxflow", "window": "±5", "auc": 0.8, "p_at_100r": 0.0, "p_at_100r_paper": 0.9,
+         "r_at_100p": 0.2, "recall@1": 0.9, "recall@5": 0.9, "recall@10": 0.9, "candidates": 2, "seconds": 1.0},
+        {"name": "seqslam", "window": "±5", "auc": 0.7, "p_at_100r": 0.0, "p_at_100r_paper": 0.85,
+         "r_at_100p": 0.1, "recall@1": 0.85, "recall@5": 0.97, "recall@10": 0.99, "candidates": 10, "seconds": 0.5},
+    ]
+    cols, notes = table_columns(rows)
+    keys = [k for k, _ in cols]
+    assert keys == ["name", "p_at_100r_paper", "auc", "r_at_100p", "recall@1", "seconds"]
+    text = format_table(rows)
+    assert "Same for every row: window ±5, P@100R (VPR_Tutorial) 0.000." in text
+    assert "R@5, R@10 not shown" in text and "| R@5 |" not in text
+    # when every method offers 10 candidates, R@5 and R@10 are comparable and shown
+    wide = [{**r, "candidates": 10} for r in rows]
+    assert "recall@5" in [k for k, _ in table_columns(wide)[0]]
+    # a single row hides nothing but the incomparable
+    assert "window" in [k for k, _ in table_columns(rows[:1])[0]]
