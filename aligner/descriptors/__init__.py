@@ -59,6 +59,16 @@ def extract(images: np.ndarray, name: str | Extractor = "hog", conf: dict[str, A
     return get_extractor(name, conf)(images)
 
 
+def deviation_table() -> str:
+    """Markdown: every registered extractor, its aliases, its source and its deviation from it."""
+    lines = ["| descriptor | also called | source | deviation from the source |", "|---|---|---|---|"]
+    for name in sorted(_REGISTRY):
+        cls = _REGISTRY[name]
+        aliases = ", ".join(a for a, n in sorted(_ALIASES.items()) if n == name)
+        lines.append(f"| {name} | {aliases} | {cls.source} | {cls.deviation} |")
+    return "\n".join(lines) + "\n"
+
+
 def _import_builtin() -> None:
     # Every module of this folder registers its extractors on import: adding an
     # extractor is adding a file.
@@ -72,4 +82,5 @@ def _import_builtin() -> None:
 
 _import_builtin()
 
-__all__ = ["Extractor", "register", "register_alias", "canonical", "available", "get_extractor", "extract"]
+__all__ = ["Extractor", "register", "register_alias", "canonical", "available", "get_extractor", "extract",
+           "deviation_table"]

@@ -17,6 +17,10 @@ class Extractor:
     default_conf: ClassVar[dict[str, Any]] = {}
     #: descriptor rows are bit-packed uint8 (compared by Hamming distance), not floats
     binary: ClassVar[bool] = False
+    #: what the extractor reproduces, and how it departs from it (the table of
+    #: :func:`aligner.descriptors.deviation_table`, docs/RESULTS.md)
+    source: ClassVar[str] = ""
+    deviation: ClassVar[str] = ""
 
     def __init__(self, conf: dict[str, Any] | None = None) -> None:
         conf = dict(conf or {})

@@ -198,6 +198,11 @@ class ABLEBinary(Extractor):
 
     name = "able"
     binary = True
+    source = "OpenABLE (Arroyo et al.): global LDB (or ORB) of the resized frame, src/OpenABLE.cpp + lib/ldb"
+    deviation = ("layout='openable' (default): keeps the first 1384 of LDB's 1386 comparisons where OpenABLE drops "
+                 "two chosen by a clock-seeded rand(); not the 256-bit learned selection of LDB's non-TRAINING build. "
+                 "layout='whole-patch' (the earlier one): 1386 bits of cell means over the whole INTER_AREA patch, "
+                 "no blur")
     default_conf = {"descriptor": "ldb", "layout": "openable", "patch_size": 64, "illumination_invariant": False,
                     "alpha": 0.47}
 

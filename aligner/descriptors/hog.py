@@ -29,13 +29,17 @@ Cell size: the paper's 30 px at 960 px wide, scaled to the frame width when
 cropped (centred) to a whole number of cells (``hog-paper``) or blocks (``hog-blocks``).
 ``hog-paper``'s dimension is therefore ``cells_x * cells_y * 50`` (28,800 at 320 x 180).
 
-Deviations from the source, per extractor (also in docs/RESULTS.md):
+Deviations from the source, per extractor (each class's ``source`` / ``deviation``;
+:func:`aligner.descriptors.deviation_table` prints them all, docs/RESULTS.md shows it):
 
-| extractor | source | deviation |
-|---|---|---|
-| hog-paper | the paper + Dalal & Triggs | orientation range, gradient filter, vote interpolation and (absent) normalisation are Dalal & Triggs' choices, not stated by the paper; grey input (Dalal & Triggs take the strongest colour channel); cell size scaled with the frame width |
-| hog-blocks (hog) | OpenCV HOGDescriptor | 9 bins and 2x2-cell L2-Hys blocks instead of the paper's 50 bins per cell unnormalised; blocks stepped by a block, not a cell |
-| hog-blocks-skimage | scikit-image hog | as hog-blocks; no Gaussian block window, so values differ slightly from OpenCV's |
+- hog-paper (the paper's section III-A, Dalal & Triggs): orientation range, gradient
+  filter, vote interpolation and the absent normalisation are Dalal & Triggs' choices,
+  which the paper does not state; grey input (Dalal & Triggs take the strongest colour
+  channel's gradient); the cell size scales with the frame width.
+- hog-blocks / hog (OpenCV's HOGDescriptor): none from OpenCV; from the paper: 9 bins and
+  2x2-cell L2-Hys blocks instead of 50 unnormalised bins per cell.
+- hog-blocks-skimage (scikit-image's hog): as hog-blocks; no Gaussian block window, so
+  the values differ slightly from OpenCV's.
 """
 from __future__ import annotations
 
@@ -106,6 +110,10 @@ class PaperHOG(Extractor):
     """The paper's HOG: 50-bin histograms of 30x30-px cells (at 960 wide), concatenated, no blocks."""
 
     name = "hog-paper"
+    source = "the paper (III-A: 50-bin histograms of 30x30 px cells at 960x540, concatenated) after Dalal & Triggs 2005"
+    deviation = ("unstated choices taken from Dalal & Triggs: unsigned 0-180 degrees, centred [-1, 0, 1] gradients, "
+                 "votes split between the two nearest bins; no block or cell normalisation (as the paper says); "
+                 "grey input; cell scaled to the frame width (10 px at 320)")
     default_conf = {"cell_size": None, "nbins": 50, "signed": False, "cell_norm": None}
 
     def __init__(self, conf=None) -> None:
@@ -130,6 +138,9 @@ class BlockHOG(Extractor):
     """OpenCV's ``HOGDescriptor``: 9 bins, 2x2-cell L2-Hys blocks (not the paper's layout)."""
 
     name = "hog-blocks"
+    source = "OpenCV HOGDescriptor (Dalal & Triggs' block HOG)"
+    deviation = ("not the paper's HOG: 9 bins, 2x2-cell blocks stepped by a block, L2-Hys block normalisation "
+                 "(OpenCV's defaults); cell scaled as hog-paper")
     default_conf = {"cell_size": None, "block_cells": 2, "nbins": 9}
 
     def _extract(self, images: np.ndarray) -> np.ndarray:
@@ -147,6 +158,8 @@ class SkimageHOG(Extractor):
     """scikit-image's ``hog`` with the same cells and blocks as ``hog-blocks`` (slower)."""
 
     name = "hog-blocks-skimage"
+    source = "scikit-image feature.hog (Dalal & Triggs' block HOG)"
+    deviation = "as hog-blocks; every second block kept to step by a block; no Gaussian block window"
     default_conf = {"cell_size": None, "block_cells": 2, "nbins": 9}
 
     def _extract(self, images: np.ndarray) -> np.ndarray:

@@ -38,6 +38,8 @@ class SeqSLAMThumbnail(Extractor):
     """64x32 grey thumbnail, 8x8 patch normalisation, flattened (OpenSeqSLAM's preprocessing)."""
 
     name = "seqslam"
+    source = "OpenSeqSLAM (Suenderhauf et al. 2013): 64x32 grey thumbnail, 8x8 patch normalisation, 127 + round(z)"
+    deviation = "resized with OpenCV INTER_AREA instead of MATLAB's anti-aliased bicubic imresize"
     default_conf = {"size": (64, 32), "patch": 8, "quantise": True}
 
     def _extract(self, images: np.ndarray) -> np.ndarray:

@@ -88,3 +88,13 @@ def test_able_descriptor_has_openable_layout():
     # mirrored frame (bright left): TL > TR, TL > BR and BL > BR
     mirrored = _ldb_bits(get_extractor("able")(im[:, :, ::-1].copy())[0])
     assert mirrored[[0, 3, 6, 9, 12, 15]].tolist() == [1, 0, 1, 0, 0, 1]
+
+
+def test_every_descriptor_states_its_source_and_deviation():
+    from aligner.descriptors import _REGISTRY, deviation_table
+
+    table = deviation_table()
+    for name, cls in _REGISTRY.items():
+        assert cls.source and cls.deviation, name
+        assert f"| {name} |" in table
+    assert "| hog-blocks | hog |" in table  # the alias is named beside the honest name
