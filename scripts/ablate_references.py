@@ -10,6 +10,13 @@ protocol, ``order`` = in order) and, so that the answer does not hang on one ord
 *every* subset of n references (``subsets``: mean, min and max over them). k_max is fixed
 per scenario (``"covering"`` = the ground truth's covering k_max + 2, or a number).
 
+The paper's network ties the references together in one order (the occlusion edges
+(i, j, k) -> (i+1, j, k) run one way), so the joint result depends on that order:
+``orders`` also aligns the test to the full set of references in *every other order*
+(``permutation`` rows; N! - 1 of them, at most 119 for 5 references), and the summary
+gives the spread (``orders``, ``p100r_orders_min/mean/max``) beside the uncoupled
+``independent`` number, which no order changes.
+
 Two diagnostics come with every multi-reference row: ``independent`` -- the same
 subset with one network per reference (no edges between references, which tie the same
 shift k across them; the global pick unchanged), and ``local_oracle`` -- the share of
@@ -66,9 +73,11 @@ confs: dict[str, dict[str, Any]] = {
         "formulation": "paper",
         "max_references": 5,
         "subsets": True,
+        "orders": True,
     },
     "report": {
-        "scenarios": scenarios("report", "stlucia-like"),
+        # every scenario: the trend with n is not the same on all of them
+        "scenarios": scenarios("report", "iiith-like", "nordland-like", "stlucia-like"),
         "feature": "hog",
         "tolerance_m": 6.0,  # default; every scenario sets its own
         "k_max": "covering",
@@ -76,6 +85,7 @@ confs: dict[str, dict[str, Any]] = {
         "formulation": "paper",
         "max_references": 5,
         "subsets": True,
+        "orders": True,
     },
 }
 
@@ -92,7 +102,13 @@ def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ExperimentError(f"references conf: max_references must be an integer >= 1, got {n!r}")
     check_entries(conf["scenarios"], conf["tolerance_m"])
+    conf.setdefault("orders", False)
     return conf
+
+
+def reorderings(num: int) -> list[tuple[int, ...]]:
+    """Every order of all ``num`` references except the given one (that is a subset row already)."""
+    return [p for p in itertools.permutations(range(num)) if p != tuple(range(num))]
 
 
 def subsets(num: int, limit: int, every: bool) -> list[tuple[int, ...]]:
@@ -110,12 +126,16 @@ def setting(task: tuple[str, tuple[int, ...], dict[str, Any]]) -> dict[str, Any]
     setup = full.subset(refs)
     opts = {"k_max": shared()["k_max"][name], "eta": conf["eta"], "formulation": conf["formulation"]}
     a = run_maxflow(setup, **opts)
-    row = {"scenario": name, "n": len(refs), "order": refs == tuple(range(len(refs))),
+    permutation = len(refs) == full.num_references and sorted(refs) != list(refs)
+    row = {"scenario": name, "n": len(refs), "order": refs == tuple(range(len(refs))), "permutation": permutation,
            "references": "+".join(full.references[i] for i in refs),
            **evaluate(a, setup.gt, error_thresholds_m=shared()["thresholds"][name])}
     row.setdefault("local_oracle", row["p100r_paper"])
-    ind = run_maxflow_independent(setup, **opts) if len(refs) > 1 else a
-    row["p100r_independent"] = evaluate(ind, setup.gt)["p100r_paper"]
+    if permutation:  # one network per reference: the order cannot matter, its subset row has the number
+        row["p100r_independent"] = None
+    else:
+        ind = run_maxflow_independent(setup, **opts) if len(refs) > 1 else a
+        row["p100r_independent"] = evaluate(ind, setup.gt)["p100r_paper"]
     # which reference the global best match came from, per reference: the "extra information"
     row["picked"] = "/".join(str(int((a.best_ref == i).sum())) for i in range(len(refs)))
     p, r = paper_pr_curve(a, setup.gt)
@@ -123,12 +143,16 @@ def setting(task: tuple[str, tuple[int, ...], dict[str, Any]]) -> dict[str, Any]
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per scenario and n: the in-order row and mean/min/max over every subset of n references."""
+    """Per scenario and n: the in-order row, mean/min/max over every subset of n references and,
+    for all references, over every order of them."""
     out = []
     for name in dict.fromkeys(r["scenario"] for r in rows):
         for n in sorted({r["n"] for r in rows if r["scenario"] == name}):
-            sel = [r for r in rows if r["scenario"] == name and r["n"] == n]
+            every = [r for r in rows if r["scenario"] == name and r["n"] == n]
+            sel = [r for r in every if not r.get("permutation")]
             first = next(r for r in sel if r["order"])
+            orders = [first] + [r for r in every if r.get("permutation")]
+            po = np.array([r["p100r_paper"] for r in orders])
             p = np.array([r["p100r_paper"] for r in sel])
             a = np.array([r["auc"] for r in sel])
             out.append({"scenario": name, "n": n, "references (in order)": first["references"],
@@ -138,7 +162,9 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                         "p100r_mean": float(p.mean()), "p100r_min": float(p.min()), "p100r_max": float(p.max()),
                         "p100r_independent_mean": float(np.mean([r["p100r_independent"] for r in sel])),
                         "local_oracle_mean": float(np.mean([r["local_oracle"] for r in sel])),
-                        "auc_mean": float(a.mean())})
+                        "auc_mean": float(a.mean()),
+                        "orders": len(orders), "p100r_orders_mean": float(po.mean()),
+                        "p100r_orders_min": float(po.min()), "p100r_orders_max": float(po.max())})
     return out
 
 
@@ -188,7 +214,7 @@ def plot(results: list[dict[str, Any]], summary: list[dict[str, Any]], path: Pat
     return save_figure(fig, path, dpi=72)
 
 
-COLUMNS = ("scenario", "n", "order", "references", "auc", "p100r_paper", "p100r_independent", "local_oracle", "r1",
+COLUMNS = ("scenario", "n", "order", "permutation", "references", "auc", "p100r_paper", "p100r_independent", "local_oracle", "r1",
            "mean_err_m", "picked")
 
 
@@ -201,7 +227,8 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
           for n, s in setups.items()}
     data = {"setups": setups, "k_max": ks, "thresholds": {n: scaled_thresholds(s) for n, s in setups.items()}}
     tasks = [(n, refs, conf) for n, s in setups.items()
-             for refs in subsets(s.num_references, conf["max_references"], conf["subsets"])]
+             for refs in subsets(s.num_references, conf["max_references"], conf["subsets"])
+             + (reorderings(s.num_references) if conf["orders"] and s.num_references <= conf["max_references"] else [])]
     results = run_parallel(setting, tasks, workers=workers, shared_data=data, desc="references", progress=progress)
     rows = [r["row"] for r in results]
     summary = summarise(rows)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import importlib
+import json
 import sys
 from pathlib import Path
 
@@ -179,8 +180,15 @@ def test_references_script_runs_every_subset(setups, tmp_path):
     conf = copy.deepcopy(refs.confs["quick"])
     conf["scenarios"] = {"sync": dataset_entry(setups, "sync")}
     rows = refs.main(conf, tmp_path, workers=1, progress=False)
-    assert len(rows) == 7  # 3 references: 3 + 3 + 1 subsets
+    assert len(rows) == 7 + 5  # 3 references: 3 + 3 + 1 subsets, and the 5 other orders of all 3
     assert sum(r["order"] for r in rows) == 3
+    perms = [r for r in rows if r["permutation"]]
+    assert len(perms) == 5 and all(r["n"] == 3 and r["p100r_independent"] is None for r in perms)
+    assert len({r["references"] for r in perms}) == 5
+    full = json.loads((tmp_path / "references.json").read_text())["summary"][-1]
+    assert full["orders"] == 6 and full["subsets"] == 1
+    every = [r["p100r_paper"] for r in rows if r["n"] == 3]
+    assert full["p100r_orders_min"] == min(every) and full["p100r_orders_max"] == max(every)
     assert (tmp_path / "references.png").stat().st_size < 200_000
 
 
