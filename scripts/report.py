@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
+from aligner.descriptors import deviation_table  # noqa: E402
 from placeenv.experiments import (  # noqa: E402
     ExperimentError,
     is_rendered,
@@ -253,8 +254,23 @@ def kmax_findings(d: dict[str, Any] | None) -> list[str]:
                 txt += (f" Without the edges between references: best {fmt(bi['p100r_paper'])} at k_max "
                         f"{bi['k_max']}, {fmt(ind[-1]['p100r_paper'])} at {ind[-1]['k_max']} (joint network "
                         f"{fmt(p[-1])}).")
+                txt += coupling_locus(mf[-1], ind[-1])
             out.append(txt)
     return out
+
+
+def coupling_locus(joint: dict[str, Any], independent: dict[str, Any]) -> str:
+    """Where the edges between references lose: in the local matches (oracle) or in the global pick."""
+    oj, oi = joint.get("local_oracle"), independent.get("local_oracle")
+    if oj is None or oi is None:
+        return ""
+    dp = independent["p100r_paper"] - joint["p100r_paper"]
+    do = oi - oj
+    where = ("in the global pick: the local matches are about as often right in some reference"
+             if abs(do) < 0.5 * abs(dp) else "in the local matches: fewer queries have a right match in some reference")
+    return (f" At k_max {joint['k_max']} the oracle (right in some reference) is {fmt(oj)} joint against "
+            f"{fmt(oi)} independent, P@100R {fmt(joint['p100r_paper'])} against {fmt(independent['p100r_paper'])}: "
+            f"the difference is {where}.")
 
 
 def eta_section(d: dict[str, Any] | None) -> str:
@@ -326,16 +342,20 @@ def references_section(d: dict[str, Any] | None) -> str:
         return "## 3. Number of references\n\n(no results: run `scripts/ablate_references.py`)\n"
     out = ["## 3. Number of references (Fig. 7b)", ""]
     out.append(f"**The paper.** {PAPER['fig7b']} Here: the first n references in order (the paper's protocol) and "
-               "every subset of n (mean, min, max), k_max = covering + 2, eta = 0.01, paper graph. "
+               "every subset of n (mean, min, max), k_max = covering + 2, eta = 0.01, paper graph, every scenario. "
                "`independent`: the same references, one network each (no edges between references); "
-               "`oracle`: right in *some* reference's local match (a perfect global pick).")
+               "`oracle`: right in *some* reference's local match (a perfect global pick); `orders`: the full set "
+               "of references in every order (the paper's edges between references run one way, so the joint "
+               "result depends on the order), min and max of P@100R over them.")
     out.append("")
     out.append(fig("references/references.png", "P@100R against the number of references"))
     rows = [{"scenario": s["scenario"], "n": s["n"], "first n": s["references (in order)"],
              "P@100R": s["p100r_paper"], "independent": s["p100r_independent"], "oracle": s["local_oracle"],
              "AUC": s["auc"], "subsets": s["subsets"], "mean P@100R": s["p100r_mean"],
              "min": s["p100r_min"], "max": s["p100r_max"], "mean independent": s["p100r_independent_mean"],
-             "mean oracle": s["local_oracle_mean"]} for s in d["summary"]]
+             "mean oracle": s["local_oracle_mean"], "orders": s.get("orders"),
+             "orders min": s.get("p100r_orders_min"), "orders max": s.get("p100r_orders_max")}
+            for s in d["summary"]]
     out.append(markdown_table(rows))
     return "\n".join(out)
 
@@ -351,13 +371,23 @@ def references_findings(d: dict[str, Any] | None) -> list[str]:
         g12 = sel[1]["p100r_paper"] - sel[0]["p100r_paper"]
         gm = sel[1]["p100r_mean"] - sel[0]["p100r_mean"]
         last = sel[-1]
-        out.append(
-            f"**{name}**: one -> two references in order: P@100R {fmt(sel[0]['p100r_paper'])} -> "
-            f"{fmt(sel[1]['p100r_paper'])} ({100 * g12:+.1f} points; the paper: ~+15); averaged over every "
-            f"subset {fmt(sel[0]['p100r_mean'])} -> {fmt(sel[1]['p100r_mean'])} ({100 * gm:+.1f}); with all "
-            f"{last['n']}: {fmt(last['p100r_paper'])}. A perfect pick would reach {fmt(sel[1]['local_oracle'])} "
-            f"with two and {fmt(last['local_oracle'])} with {last['n']}; without the edges between references "
-            f"{fmt(sel[1]['p100r_independent'])} and {fmt(last['p100r_independent'])}.")
+        trend = [s["p100r_paper"] for s in sel]
+        rising = all(b >= a - 1e-12 for a, b in zip(trend, trend[1:]))
+        txt = (f"**{name}**: P@100R with the first n = 1..{last['n']} references in order "
+               f"{', '.join(fmt(v) for v in trend)} ({'never falls' if rising else 'not monotone'}); one -> two "
+               f"{100 * g12:+.1f} points (the paper: ~+15); averaged over every subset {fmt(sel[0]['p100r_mean'])} -> "
+               f"{fmt(sel[1]['p100r_mean'])} ({100 * gm:+.1f}). A perfect pick would reach "
+               f"{fmt(sel[1]['local_oracle'])} with two and {fmt(last['local_oracle'])} with {last['n']}; without the "
+               f"edges between references {fmt(sel[1]['p100r_independent'])} and {fmt(last['p100r_independent'])}.")
+        if (last.get("orders") or 0) > 1:
+            txt += (f" Over all {last['orders']} orders of the {last['n']} references the joint network gives "
+                    f"{fmt(last['p100r_orders_min'])} to {fmt(last['p100r_orders_max'])} (mean "
+                    f"{fmt(last['p100r_orders_mean'])}) against {fmt(last['p100r_independent'])} uncoupled: "
+                    + ("every order is below the uncoupled network." if last["p100r_orders_max"]
+                       < last["p100r_independent"] - 1e-12 else
+                       "the coupling's effect depends on the order." if last["p100r_orders_min"]
+                       < last["p100r_independent"] - 1e-12 else "no order is below the uncoupled network."))
+        out.append(txt)
     return out
 
 
@@ -393,6 +423,11 @@ def descriptors_section(d: dict[str, Any] | None) -> str:
         out.append(markdown_table(base))
     out.append("Extraction times (`ms/frame`) are measured on this shared machine, not reproducible to the byte.")
     out.append("")
+    out.append("Every descriptor against its source (`aligner.descriptors.deviation_table()`, from the extractors' "
+               "docstrings):")
+    out.append("")
+    out.append(deviation_table())
+    out.append("")
     return "\n".join(out)
 
 
@@ -424,14 +459,17 @@ def gardens_point_section(out_dir: Path) -> str:
     if not (gp / "paper_tol3.json").is_file():
         out.append("(no results: run `scripts/reproduce_gardens_point.py`)")
         return "\n".join(out) + "\n"
-    out.append("From `scripts/reproduce_gardens_point.py` (another engineer's; outputs in `docs/results/gardens_point/`, "
+    out.append("From `scripts/reproduce_gardens_point.py` (outputs in `docs/results/gardens_point/`, "
                "full tables in its `README.md`, the paper's claims checked in `claims.md`). Three rotations, "
-               "tolerance +-3 frames as in the paper; every query has a true match and every method matches "
-               "every query, so R@1 here *is* the paper's P@100R. `paper`: k_max = 5, SeqSLAM/ABLE-M over the "
-               "whole reference as published; `wide`: k_max = 100, every method over the whole reference (with "
-               "k_max = 5 a uniform guess in the window is right 7 times in 11).")
+               "tolerance +-3 frames as in the paper; P@100R is the paper's (every query matched: the share "
+               "right). Every method searches the same window; `:whole` rows are SeqSLAM / ABLE-M over the whole "
+               "reference as published. `paper`: k_max = 5, the paper's HOG (`hog-paper`); `wide`: k_max = 100. "
+               "The data are frame-synchronised, so the trivial `diagonal` (frame j = frame j) scores 1.000 by "
+               "construction: it is the floor these numbers are read against, with `random` (a uniform guess in "
+               "the window, right 7 times in 11 at k_max = 5).")
     out.append("")
-    methods = ("maxflow", "maxflow:eta=0.5", "seqslam", "ablem", "nearest", "random")
+    methods = ("maxflow", "maxflow:eta=0.5", "maxflow:hog-blocks", "seqslam", "seqslam:whole", "ablem",
+               "ablem:whole", "nearest", "random", "diagonal")
     for setting in ("paper", "wide"):
         f = gp / f"{setting}_tol3.json"
         if not f.is_file():
@@ -444,7 +482,7 @@ def gardens_point_section(out_dir: Path) -> str:
             for m in methods:
                 if m in byname:
                     row[f"{m} AUC"] = byname[m]["auc"]
-                    row[f"{m} P@100R"] = byname[m]["recall@1"]
+                    row[f"{m} P@100R"] = byname[m].get("p_at_100r_paper", byname[m]["recall@1"])
             table.append(row)
         out.append(f"**{setting}** search ranges:")
         out.append("")
@@ -455,10 +493,11 @@ def gardens_point_section(out_dir: Path) -> str:
         c = json.loads(claims.read_text()).get("3", [])
         agg: dict[tuple, list] = {}
         for x in c:
-            agg.setdefault((x["claim"], x["setting"]), []).append(bool(x["holds"]))
-        out.append("**The paper's Fig. 11 claims** (all rivals and per-reference variants, +-3 frames):")
+            agg.setdefault((x["claim"], x["setting"], x.get("rival_window", "")), []).append(bool(x["holds"]))
+        out.append("**The paper's Fig. 11 claims** (all rivals and per-reference variants, +-3 frames; "
+                   "`rival window` same = inside max-flow's window, whole = as published):")
         out.append("")
-        out.append(markdown_table([{"claim": k[0], "setting": k[1], "holds": f"{sum(v)}/{len(v)}"}
+        out.append(markdown_table([{"claim": k[0], "setting": k[1], "rival window": k[2], "holds": f"{sum(v)}/{len(v)}"}
                                    for k, v in agg.items()]))
     return "\n".join(out)
 
@@ -489,18 +528,21 @@ def gardens_point_findings(out_dir: Path) -> list[str]:
     if not f.is_file():
         return []
     d = json.loads(f.read_text())
-    mf, e5, rnd = [], [], []
+    got: dict[str, list] = {}
     for panel in d["panels"].values():
         by = {r["name"]: r for r in panel["rows"]}
-        mf.append(by.get("maxflow", {}).get("recall@1"))
-        e5.append(by.get("maxflow:eta=0.5", {}).get("recall@1"))
-        rnd.append(by.get("random", {}).get("recall@1"))
-    if None in mf or None in e5:
+        for m in ("maxflow", "maxflow:eta=0.5", "seqslam", "seqslam:whole", "random", "diagonal"):
+            r = by.get(m)
+            got.setdefault(m, []).append(None if r is None else r.get("p_at_100r_paper", r["recall@1"]))
+    if None in got["maxflow"] or None in got["maxflow:eta=0.5"]:
         return []
+    ps = lambda m: ", ".join(fmt(v) for v in got[m]) if None not in got[m] else "n/a"  # noqa: E731
     return [f"**Gardens Point (real, synchronised, k_max = 5, +-3 frames)**: P@100R with the paper's eta = 0.01 "
-            f"{', '.join(fmt(v) for v in mf)} in (a), (b), (c); with eta = 0.5 {', '.join(fmt(v) for v in e5)}; a "
-            f"uniform guess in the window {fmt(rnd[0])}. More smoothing helps on synchronised runs, as on the "
-            "Nordland-like ones in Section 2."]
+            f"{ps('maxflow')} in (a), (b), (c); with eta = 0.5 {ps('maxflow:eta=0.5')}; SeqSLAM in the same window "
+            f"{ps('seqslam')}, over the whole reference {ps('seqslam:whole')}; a uniform guess in the window "
+            f"{ps('random')}; the trivial diagonal {ps('diagonal')}. On frame-synchronised data more smoothing "
+            "moves max-flow towards the diagonal, which is right by construction: these numbers say how close a "
+            "method gets to that floor, not how well it matches."]
 
 
 def findings_section(results: dict[str, dict], out_dir: Path) -> str:
@@ -531,17 +573,16 @@ EXPLANATIONS = """### Why (the mechanisms, with the diagnostic that shows each)
 - **On desynchronised runs the window must cover the drift.** Below the covering k_max some
   queries have no correct frame in the window (`coverage` < 1), an upper bound no
   smoothing can beat; the controlled test asserts the covering window beats that bound.
-- **The edges between references do not help here.** The occlusion edge (i, j, k) ->
-  (i+1, j, k) ties the *same* shift k across references. Where the references are out of
-  sync with each other (IIIT-H-like: every run its own stop-and-go) that is a false
-  constraint, and the joint cut is far worse than one cut per reference at large k_max
-  (Section 1, `independent P@100R`). Even where it is true (the synchronised
-  Nordland-like runs) one network per reference is as good or better at every k_max: the
-  tie makes the references' errors agree -- a distractor that is cheap in one reference
-  drags the others' surfaces along -- so fewer queries have a right match in *some*
-  reference (`oracle` against `independent oracle`) and the global pick loses the
-  independent second opinions that several references are for. The exact graph, which pays
-  rises as well as drops, ties harder still (Section 2's exact rows, five references).
+- **The edges between references do not help here, and their effect depends on the order
+  of the references.** The occlusion edge (i, j, k) -> (i+1, j, k) ties the *same* shift k
+  across references, one way only. Where the references are out of sync with each other
+  (IIIT-H-like: every run its own stop-and-go) that is a false constraint, and the joint cut
+  is worse than one cut per reference at large k_max (Section 1, `independent P@100R`).
+  Section 3's `orders` columns give the joint result over every order of the references
+  against the one uncoupled number; Section 1's `oracle` against `independent oracle` says
+  whether the loss is in the local matches or in the global pick (the findings above state
+  which, scenario by scenario). The exact graph, which pays rises as well as drops, ties
+  harder still (Section 2's exact rows, five references).
 - **The global pick compares raw costs across references.** A test frame's match is the
   reference whose local match is cheapest (eq. 8), right or wrong, and costs from
   different references are not on one scale (a reference in a condition far from the
