@@ -93,6 +93,17 @@ def test_seqslam_contrast_enhancement_and_ratio():
     assert ratio[10, 0] == pytest.approx(0.25)
 
 
+def test_seqslam_contrast_enhancement_is_switchable_and_on_by_default():
+    assert S.default_conf["contrast_enhancement"] is True  # OpenSeqSLAM's default
+    test, ref, _ = traversal(0.0, 1.0, noise=3.0)
+    vs, t = S.velocities(S.default_conf), S.sequence_offsets(10, "centred")
+    d = S.difference_matrix(test, ref)
+    for on, dd in ((True, S.enhance_contrast(d, 10)), (False, d)):
+        m = run_baseline("seqslam", test, [ref], {"contrast_enhancement": on})
+        expect = S.ratio_scores(S.sequence_scores(dd, t, vs), None, 10).min(axis=0)
+        np.testing.assert_allclose(m.local_cost[0], expect)
+
+
 def test_seqslam_window_limits_the_match_but_not_the_rival():
     test, ref, s = traversal(0.0, 1.0, noise=3.0)
     m = run_baseline("seqslam", test, [ref], {"k_max": 2})
