@@ -30,8 +30,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--dataset", type=Path, help="a generated dataset folder (dataset.json, runs, poses.csv)")
     parser.add_argument("--out", type=Path, required=True, help="output folder for table.md/json and pr.png")
     parser.add_argument("--conf", choices=sorted(confs), default="same-window",
-                        help="search ranges: same-window (all ±k_max), paper (SeqSLAM/ABLE-M whole reference), "
-                             "wide (k_max=100, baselines whole reference)")
+                        help="every method searches ±k_max; same-window: k_max 5; paper: k_max 5, plus SeqSLAM/ABLE-M "
+                             "over the whole reference as labelled rows; wide: k_max 100, plus every baseline over "
+                             "the whole reference as labelled rows")
     parser.add_argument("--k-max", type=int, default=None, help="max-flow's shift range (default: the conf's)")
     parser.add_argument("--tolerance", type=float, default=3, help="frames, for --test/--ref (default 3)")
     parser.add_argument("--tolerance-m", type=float, default=5.0, help="metres, for --dataset (default 5)")
