@@ -7,19 +7,22 @@ identified from the text and Fig. 13's caption):
     (b) test night_right, references day_left + day_right
     (c) test day_left,    references night_right + day_right
 
-Three search settings (:data:`aligner.compare.confs`):
+Two search settings (:data:`aligner.compare.confs`), both with **every method in one
+window** and the published whole-reference runs as their own labelled rows:
 
-    paper        max-flow k_max = 5; SeqSLAM and ABLE-M as published (whole reference);
-                 nearest neighbour and the random floor inside max-flow's window
-    same-window  every method inside j +- 5
-    wide         max-flow k_max = 100; every baseline searches the whole reference
+    paper   k_max = 5 (the paper's), eta = 0.01, the paper's graph and HOG (hog-paper);
+            every method inside j +- 5; seqslam:whole and ablem:whole as published
+    wide    k_max = 100 for every method; every baseline also over the whole reference
 
-With k_max = 5 a uniform guess inside the window is right 7 times in 11 at a 3-frame
-tolerance, so the "paper" and "same-window" numbers mostly measure the window; "wide" is
-where the matching does the work. Every run is scored at the paper's tolerance (+-3
-frames) and VPR-Bench's (+-2). Per-reference runs of max-flow, SeqSLAM and ABLE-M show
-what the second reference adds; three labelled variants (:data:`VARIANTS`) show why the
-published settings fail where they do.
+Gardens Point is frame-synchronised (frame i is the same place in all three folders), so
+the trivial ``diagonal`` (frame j = frame j) scores 1.000 and every table shows it: it is
+the floor, not a rival. With k_max = 5 a uniform guess inside the window (``random``) is
+right 7 times in 11 at a 3-frame tolerance, so the k_max = 5 numbers mostly measure the
+window; "wide" is where the matching does the work. Every run is scored at the paper's
+tolerance (+-3 frames) and VPR-Bench's (+-2). Per-reference runs of max-flow, SeqSLAM and
+ABLE-M show what the second reference adds; labelled variants (:data:`VARIANTS`) show why
+the published settings fail where they do. The paper's claims are checked against each
+rival both in the same window and over the whole reference (``rival window``).
 
 Writes to --out (default docs/results/gardens_point/): ``<setting>_tol<T>.md/.json`` (one
 table per rotation), ``<setting>_tol<T>.png`` (Fig. 11 layout, one panel per rotation),
@@ -53,6 +56,7 @@ from aligner.compare import (  # noqa: E402
     write_json_atomic,
     write_text_atomic,
 )
+from aligner.baselines.ablem import variants as ablem_variants  # noqa: E402
 from aligner.metrics import GroundTruth, PRCurve  # noqa: E402
 from aligner.plots.pr import plot_pr_panels  # noqa: E402
 from aligner.sequences import parse_size  # noqa: E402
@@ -66,7 +70,7 @@ ROTATIONS = (
     ("b", "night_right", ("day_left", "day_right")),
     ("c", "day_left", ("night_right", "day_right")),
 )
-SETTINGS = ("paper", "same-window", "wide")
+SETTINGS = ("paper", "wide")
 TOLERANCES = (3, 2)
 #: recall levels at which "max-flow beats SeqSLAM at recall > 20 %" is checked
 RECALL_LEVELS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
@@ -76,18 +80,24 @@ RECALL_LEVELS = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 VARIANTS = {
     # eta = 0.01 makes occlusion edges 100x cheaper than shift edges: almost no smoothing
     "maxflow:eta=0.5": ("maxflow", {"eta": 0.5}),
+    # the project's earlier HOG (9 bins, 2x2-cell blocks): how much the paper's HOG matters
+    "maxflow:hog-blocks": ("maxflow", {"descriptor": "hog-blocks"}),
     # OpenSeqSLAM's contrast enhancement flattens the broad minima of slowly changing frames
     "seqslam:no-ce": ("seqslam", {"contrast_enhancement": False}),
     # the invariant image assumes daylight (Planckian) illumination; at night it does not hold
     "ablem:grey": ("ablem", {"descriptor_conf": {"illumination_invariant": False}}),
+    # the project's earlier ABLE-M (whole-patch LDB, bit counts, L frames), not OpenABLE's
+    "ablem:whole-patch": ("ablem", ablem_variants["whole-patch"]),
 }
+#: rivals of the claims: the same-window run and the published whole-reference one
+RIVAL_WINDOWS = {"": "same", ":whole": "whole"}
 
 
 def setting_conf(name: str, seed: int, size: tuple[int, int]) -> dict[str, Any]:
     conf = copy.deepcopy(confs[name])
     conf["seed"] = seed
     conf["size"] = size
-    conf["per_reference"] = ["maxflow", "seqslam", "ablem"]
+    conf["per_reference"] = ["maxflow", "seqslam", "ablem", "seqslam:whole", "ablem:whole"]
     methods = {}
     for key, mconf in conf["methods"].items():
         methods[key] = mconf
@@ -105,34 +115,53 @@ def interpolated_precision(curve: PRCurve, r: float) -> float:
 
 
 def check_claims(results: dict, tol: int) -> list[dict[str, Any]]:
-    """The paper's V-D claims, each checked on the 'paper' setting and on 'wide'."""
+    """The paper's V-D claims, each checked in every setting against every rival's window.
+
+    A rival is the best-over-references run or a per-reference run, in max-flow's window
+    (``rival window`` "same") or over the whole reference as published ("whole"). The floor
+    rows check max-flow against the trivial diagonal (right by construction here).
+    """
     out = []
-    for setting in ("paper", "wide"):
+    for setting in SETTINGS:
         for label, test, refs in ROTATIONS:
             comp, gt = results[(setting, label)]
             g = gt.with_tolerance(tol)
             rows = {r["name"]: r for r in comp.evaluate(g)}
             curves = comp.curves(g)
             mf = curves["maxflow"]
-            for rival in ["seqslam", *[f"seqslam[{r}]" for r in refs]]:
-                # only recall levels some curve reaches: at an unreached level both are 0
-                levels = [r for r in RECALL_LEVELS
-                          if max(interpolated_precision(mf, r), interpolated_precision(curves[rival], r)) > 0]
-                wins = [interpolated_precision(mf, r) >= interpolated_precision(curves[rival], r) for r in levels]
+            for suffix, window in RIVAL_WINDOWS.items():
+                seq = f"seqslam{suffix}"
+                for rival in [seq, *[f"{seq}[{r}]" for r in refs]]:
+                    if rival not in curves:
+                        continue
+                    # only recall levels some curve reaches: at an unreached level both are 0
+                    levels = [r for r in RECALL_LEVELS
+                              if max(interpolated_precision(mf, r), interpolated_precision(curves[rival], r)) > 0]
+                    wins = [interpolated_precision(mf, r) >= interpolated_precision(curves[rival], r) for r in levels]
+                    out.append({
+                        "claim": "max-flow beats SeqSLAM at recall > 20 % (all panels)",
+                        "setting": setting, "panel": label, "rival": rival, "rival_window": window,
+                        "holds": bool(levels) and all(wins), "recall_levels_won": f"{sum(wins)}/{len(levels)}",
+                        "maxflow_auc": rows["maxflow"]["auc"], "rival_auc": rows[rival]["auc"],
+                    })
+                able = f"ablem{suffix}"
+                for rival in [able, *[f"{able}[{r}]" for r in refs]]:
+                    if rival not in rows:
+                        continue
+                    claim = ("ABLE-M beats max-flow in (a)" if label == "a"
+                             else f"max-flow significantly beats ABLE-M in ({label})")
+                    out.append({
+                        "claim": claim, "setting": setting, "panel": label, "rival": rival, "rival_window": window,
+                        "holds": (rows[rival]["auc"] > rows["maxflow"]["auc"] if label == "a"
+                                  else rows["maxflow"]["auc"] > rows[rival]["auc"] + 0.1),
+                        "maxflow_auc": rows["maxflow"]["auc"], "rival_auc": rows[rival]["auc"],
+                    })
+            if "diagonal" in rows:
                 out.append({
-                    "claim": "max-flow beats SeqSLAM at recall > 20 % (all panels)",
-                    "setting": setting, "panel": label, "rival": rival,
-                    "holds": bool(levels) and all(wins), "recall_levels_won": f"{sum(wins)}/{len(levels)}",
-                    "maxflow_auc": rows["maxflow"]["auc"], "rival_auc": rows[rival]["auc"],
-                })
-            for rival in ["ablem", *[f"ablem[{r}]" for r in refs]]:
-                better = rows[rival]["auc"] > rows["maxflow"]["auc"]
-                claim = ("ABLE-M beats max-flow in (a)" if label == "a"
-                         else f"max-flow significantly beats ABLE-M in ({label})")
-                out.append({
-                    "claim": claim, "setting": setting, "panel": label, "rival": rival,
-                    "holds": better if label == "a" else rows["maxflow"]["auc"] > rows[rival]["auc"] + 0.1,
-                    "maxflow_auc": rows["maxflow"]["auc"], "rival_auc": rows[rival]["auc"],
+                    "claim": "(floor) max-flow beats the trivial diagonal", "setting": setting, "panel": label,
+                    "rival": "diagonal", "rival_window": "k=0",
+                    "holds": rows["maxflow"]["auc"] > rows["diagonal"]["auc"],
+                    "maxflow_auc": rows["maxflow"]["auc"], "rival_auc": rows["diagonal"]["auc"],
                 })
     return out
 
@@ -233,12 +262,12 @@ def main(argv: list[str] | None = None) -> int:
             readme += [f"## {setting}, tolerance ±{tol} frames", "", f"![PR curves]({stem}.png)", "", text]
 
     claims = {tol: check_claims(results, tol) for tol in TOLERANCES}
-    lines = ["| claim | setting | panel | rival | holds | recall levels won | max-flow AUC | rival AUC |",
-             "|---|---|---|---|---|---|---:|---:|"]
+    lines = ["| claim | setting | panel | rival | rival window | holds | recall levels won | max-flow AUC | "
+             "rival AUC |", "|---|---|---|---|---|---|---|---:|---:|"]
     for tol in TOLERANCES:
         for c in claims[tol]:
             lines.append(f"| {c['claim']} (±{tol}) | {c['setting']} | ({c['panel']}) | {c['rival']} | "
-                         f"{'yes' if c['holds'] else 'no'} | {c.get('recall_levels_won', '')} | "
+                         f"{c['rival_window']} | {'yes' if c['holds'] else 'no'} | {c.get('recall_levels_won', '')} | "
                          f"{c['maxflow_auc']:.3f} | {c['rival_auc']:.3f} |")
     claims_md = "\n".join(lines) + "\n"
     summary = []

@@ -259,3 +259,36 @@ def test_tables_hide_constant_columns_and_incomparable_recall_at_k():
     assert "recall@5" in [k for k, _ in table_columns(wide)[0]]
     # a single row hides nothing but the incomparable
     assert "window" in [k for k, _ in table_columns(rows[:1])[0]]
+
+
+def test_gardens_point_claims_are_checked_in_the_same_window_too():
+    import importlib.util
+
+    from aligner.compare import Inputs, run_methods
+    from aligner.sequences import ImageSequence
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / "reproduce_gardens_point.py"
+    spec = importlib.util.spec_from_file_location("reproduce_gardens_point", path)
+    gp = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(gp)
+    rng = np.random.default_rng(0)
+    frames = lambda: (rng.random((16, 24, 32, 3)) * 255).astype(np.uint8)  # noqa: E731
+    grey = lambda c: ImageSequence(c.mean(axis=3).astype(np.uint8))  # noqa: E731
+    gp.SETTINGS = ("paper",)  # one setting keeps the test fast; the claims code is the same for each
+    results = {}
+    for label, _, refs in gp.ROTATIONS:
+        cols = [frames() for _ in range(3)]
+        conf = gp.setting_conf("paper", 0, (32, 24))
+        # the claims read max-flow (best over references) and every rival: skip max-flow's extra runs
+        conf["methods"] = {k: v for k, v in conf["methods"].items() if not k.startswith("maxflow:")}
+        conf["per_reference"] = [m for m in conf["per_reference"] if m != "maxflow"]
+        conf["k_max"] = 3
+        inputs = Inputs(grey(cols[0]), [grey(c) for c in cols[1:]], cols[0], cols[1:], list(refs))
+        results[("paper", label)] = (run_methods(conf, inputs, progress=False), GroundTruth.identity(16, 2, 1))
+    claims = gp.check_claims(results, 1)
+    assert {c["rival_window"] for c in claims} == {"same", "whole", "k=0"}
+    rivals = {c["rival"] for c in claims}
+    assert {"seqslam", "seqslam:whole", "ablem", "ablem:whole", "seqslam[day_left]", "seqslam:whole[day_left]",
+            "diagonal"} <= rivals
+    # the floor on synchronised data: the diagonal is right everywhere, max-flow cannot beat it
+    assert not any(c["holds"] for c in claims if c["rival"] == "diagonal")
