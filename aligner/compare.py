@@ -169,8 +169,14 @@ def window_label(run: Run) -> str:
 
 
 def candidates(matches: Matches) -> int:
-    """Ranked candidates per query a method offers (1 without a ranking)."""
-    return 1 if matches.ranked_ref is None else int(matches.ranked_ref.shape[1])
+    """Ranked candidates a method offers a query (the most any query gets; 1 without a ranking).
+
+    Unfilled ranks (``-1``: fewer candidates than ``top_k``, e.g. the diagonal's one per
+    reference) do not count.
+    """
+    if matches.ranked_ref is None:
+        return 1
+    return max(1, int((matches.ranked_ref >= 0).sum(axis=1).max(initial=0)))
 
 
 def check_conf(conf: Mapping[str, Any]) -> dict[str, Any]:

@@ -217,6 +217,8 @@ def test_diagonal_scores_one_on_a_synchronised_generated_pair(tmp_path):
     assert d["auc"] == 1.0 and d["recall@1"] == 1.0 and d["p_at_100r_paper"] == 1.0 and d["r_at_100p"] == 1.0
     assert rows["random"]["recall@1"] < 0.5  # 2 m per frame, 1 m tolerance: 1 in 11 candidates right
     assert "| diagonal | k=0 |" in (out / "table.md").read_text()
+    assert d["candidates"] == 1  # one guess per reference: R@5 would not be comparable
+    assert "R@5, R@10 not shown" in (out / "table.md").read_text()
     # desynchronised (the reference started 6 m later): the diagonal is only as good as the drift allows
     shifted = run_baseline("diagonal", 36, [36])
     gt = GroundTruth.from_arclength(2.0 * np.arange(36), [2.0 * np.arange(36) + 6.0], 1.0)
