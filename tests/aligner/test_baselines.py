@@ -282,4 +282,4 @@ def test_bad_input_is_named():
         run_baseline("ablem", x, [])
     with pytest.raises(BaselineError, match="sequence must be"):
         run_baseline("seqslam", x, [x], {"sequence": "ahead"})
-    assert available() == ["ablem", "nearest", "random", "seqslam"]
+    assert available() == ["ablem", "diagonal", "nearest", "random", "seqslam"]
