@@ -34,8 +34,8 @@ ALIGN_FORMULATIONS = ("velocity",) + FORMULATIONS
 confs: dict[str, dict[str, Any]] = {
     # The default: no tuning (coarse-to-fine band, normalised costs, velocity prior, eta by held-out prediction).
     "velocity": {"k_max": "auto", "eta": "auto", "formulation": "velocity", "solver": "auto", "descriptor": "hog"},
-    # The paper: its directed graph, eta = 0.01, HOG at ~32 cells across.
-    "paper": {"k_max": 5, "eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog"},
+    # The paper: its directed graph, eta = 0.01, its HOG (50-bin cells, ~32 cells across).
+    "paper": {"k_max": None, "eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog-paper"},
     # Beyond the paper: one cut per column, the global optimum of a labelling energy.
     "exact": {"k_max": None, "eta": 0.01, "formulation": "exact", "solver": "auto", "descriptor": "hog"},
 }

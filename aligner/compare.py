@@ -2,24 +2,38 @@
 
 ``main(confs["same-window"], test, references, gt, out)`` runs the max-flow aligner on all
 references at once and every baseline (SeqSLAM and ABLE-M over all references and on each
-reference alone, nearest neighbour, random-within-window), scores them all with the same
-ground truth and writes ``table.md``, ``table.json`` and ``pr.png`` to ``out``.
+reference alone, nearest neighbour, the random-within-window floor and the trivial
+``diagonal``), scores them all with the same ground truth and writes ``table.md``,
+``table.json`` and ``pr.png`` to ``out``.
 
-The named configurations differ in the search range given to the baselines:
+**Every method searches the same range** (``j + k``, ``|k| <= k_max``) in every named
+configuration; a run over another range is its own, labelled row (``seqslam:whole``):
 
-- ``same-window``: every method searches ``j + k``, ``|k| <= k_max`` (default ``k_max = 5``);
-  the fair comparison of what sequence matching adds inside one range;
-- ``paper``: as in the paper's Fig. 11: max-flow with ``k_max = 5``, SeqSLAM and ABLE-M as
-  published (OpenSeqSLAM / OpenABLE search the whole reference), nearest neighbour and the
-  random floor inside max-flow's window;
-- ``wide``: ``k_max = 100`` for max-flow and the whole reference for every baseline, where
-  the window no longer does the matching's work (with ``k_max = 5`` and a 3-frame tolerance
-  a random guess inside the window is right ~64 % of the time on synchronised data).
+- ``same-window``: every method inside ``±k_max`` (default ``k_max = 5``, the paper's);
+- ``paper``: the paper's Fig. 11 setting (``k_max = 5``, eta = 0.01, the paper's graph and
+  its HOG, ``hog-paper``), every method inside ``±5``, plus SeqSLAM and ABLE-M as published
+  (OpenSeqSLAM / OpenABLE search the whole reference) as the labelled rows
+  ``seqslam:whole`` and ``ablem:whole``;
+- ``wide``: ``k_max = 100`` for every method, plus the labelled whole-reference rows of
+  every baseline; where the window no longer does the matching's work (with ``k_max = 5``
+  and a 3-frame tolerance a random guess inside the window is right ~64 % of the time on
+  synchronised data).
+
+Every configuration runs the floors: ``random`` (a uniform guess in the window) and
+``diagonal`` (test frame ``j`` = reference frame ``j``, right by construction on
+frame-synchronised truth). Max-flow and nearest neighbour share one descriptor
+(``hog-paper``), so their difference is what the flow network adds.
 
 A method's ``k_max`` may be ``"same"`` (max-flow's ``k_max``), ``None`` (whole reference)
 or a number. A method key may name a variant after a colon, e.g. ``"maxflow:eta=0.5"`` or
 ``"seqslam:no-ce"``: the part before the colon picks the method, the key's dict is its
-configuration, and the key is its label in the table. Everything except the ``seconds`` column is deterministic for a given seed.
+configuration, and the key is its label in the table.
+
+Tables (:func:`format_table`) follow the rules of :data:`TABLE_COLUMNS`: the paper's P@100R
+(named so), VPR_Tutorial's AUC, R@100P and P@100R, recall@K only for the K every row's
+method offers candidates for (max-flow offers one per reference), and no column that is the
+same for every row (those are named under the table). Everything except the ``seconds``
+column is deterministic for a given seed.
 """
 from __future__ import annotations
 
@@ -45,9 +59,12 @@ from .truth import DEFAULT_TOLERANCE_FRAMES
 DEFAULT_WIDTH = 320
 
 #: every method `compare` knows: the aligner and the baselines
-METHODS = ("maxflow", "seqslam", "ablem", "nearest", "random")
+METHODS = ("maxflow", "seqslam", "ablem", "nearest", "dag", "random", "diagonal")
 #: methods that use ``--features`` instead of describing frames (the others need images)
-FEATURE_METHODS = ("maxflow", "nearest")
+FEATURE_METHODS = ("maxflow", "nearest", "dag")
+
+#: the descriptor of max-flow and nearest neighbour: the paper's HOG (aligner.descriptors.hog)
+DESCRIPTOR = "hog-paper"
 
 
 def base_method(key: str) -> str:
@@ -144,32 +161,41 @@ _BASE: dict[str, Any] = {
     "size": None,
     "seed": 0,
     "methods": {
-        "maxflow": {"eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog"},
+        # the aligner's tuning-free default (velocity prior, eta auto) inside the same range
+        "maxflow": {"eta": "auto", "formulation": "velocity", "solver": "auto", "descriptor": DESCRIPTOR},
+        # the paper's settings, always their own labelled row
+        "maxflow:paper": {"eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": DESCRIPTOR},
+        "dag": {"k_max": "same", "descriptor": DESCRIPTOR},
         "seqslam": {"k_max": "same"},
         "ablem": {"k_max": "same"},
-        "nearest": {"k_max": "same"},
+        "nearest": {"k_max": "same", "descriptor": DESCRIPTOR},
         "random": {"k_max": "same"},
+        # k = 0 only, in every window
+        "diagonal": {"k_max": 0},
     },
     # methods also run on each reference alone (as published), besides "best over references"
     "per_reference": ["seqslam", "ablem"],
 }
 
 
-def _variant(**methods_k: Any) -> dict[str, Any]:
+def _variant(k_max: int = 5, whole: Sequence[str] = ()) -> dict[str, Any]:
+    """Every method in ``±k_max``, plus a labelled ``<method>:whole`` row for each of ``whole``."""
     conf = copy.deepcopy(_BASE)
-    for name, k in methods_k.items():
-        if name == "k_max":
-            conf["k_max"] = k
-        else:
-            conf["methods"][name]["k_max"] = k
+    conf["k_max"] = k_max
+    for name in whole:
+        conf["methods"][f"{name}:whole"] = {**copy.deepcopy(conf["methods"][name]), "k_max": None}
     return conf
 
 
 #: named configurations (see the module docstring)
 confs: dict[str, dict[str, Any]] = {
     "same-window": _variant(),
-    "paper": _variant(seqslam=None, ablem=None),
-    "wide": _variant(k_max=100, seqslam=None, ablem=None, nearest=None, random=None),
+    "paper": _variant(whole=("seqslam", "ablem")),
+    "wide": _variant(k_max=100, whole=("seqslam", "ablem", "nearest", "random")),
+    # every method over the whole reference: the setting that tests matching, not the window
+    # (max-flow's default finds its own band with a coarse pass; the paper's graph takes the
+    # paper's rule, k_max = half the shortest reference)
+    "whole": _variant(k_max=None),
 }
 
 
@@ -199,7 +225,11 @@ class Comparison:
     info: dict[str, Any] = field(default_factory=dict)
 
     def evaluate(self, gt: GroundTruth) -> list[dict[str, Any]]:
-        """One JSON-friendly row per run: AUC, P@100R, R@100P, R@1/5/10, seconds, window."""
+        """One JSON-friendly row per run: both P@100R, AUC, R@100P, R@1/5/10, candidates, seconds, window.
+
+        ``candidates`` is how many ranked matches per query the method offers (recall@K beyond
+        it is only its R@candidates): max-flow offers one per reference, the baselines ``top_k``.
+        """
         rows = []
         for run in self.runs:
             g = gt if len(run.references) == gt.num_references else gt.subset(run.references)
@@ -211,8 +241,9 @@ class Comparison:
                 "name": run.name,
                 "method": run.method,
                 "references": refs,
-                "window": "whole" if run.k_max is None else f"±{run.k_max}",
+                "window": window_label(run),
                 **{k: v for k, v in s.items() if k != "method"},
+                "candidates": candidates(run.matches),
                 "seconds": run.seconds,
             })
         return rows
@@ -224,6 +255,24 @@ class Comparison:
             g = gt if len(run.references) == gt.num_references else gt.subset(run.references)
             out[run.name] = pr_curve(run.matches, g)
         return out
+
+
+def window_label(run: Run) -> str:
+    """``"±5"``, ``"whole"``, or ``"k=0"`` for the diagonal (one candidate per reference)."""
+    if base_method(run.method) == "diagonal":
+        return "k=0"
+    return "whole" if run.k_max is None else f"±{run.k_max}"
+
+
+def candidates(matches: Matches) -> int:
+    """Ranked candidates a method offers a query (the most any query gets; 1 without a ranking).
+
+    Unfilled ranks (``-1``: fewer candidates than ``top_k``, e.g. the diagonal's one per
+    reference) do not count.
+    """
+    if matches.ranked_ref is None:
+        return 1
+    return max(1, int((matches.ranked_ref >= 0).sum(axis=1).max(initial=0)))
 
 
 def check_conf(conf: Mapping[str, Any]) -> dict[str, Any]:
@@ -243,20 +292,28 @@ def check_conf(conf: Mapping[str, Any]) -> dict[str, Any]:
     if bad:
         raise CompareError(f"compare: per_reference names method(s) {bad} that are not run")
     k = out["k_max"]
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
-        raise CompareError(f"compare: k_max must be an integer >= 0, got {k!r}")
+    if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0):
+        raise CompareError(f"compare: k_max must be None (whole reference) or an integer >= 0, got {k!r}")
     return out
 
 
 def select_methods(conf: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
-    """``conf`` restricted to the named methods (in the given order); unknown names are errors."""
+    """``conf`` restricted to the named methods (in the given order); unknown names are errors.
+
+    A base name (``"seqslam"``) also keeps that method's labelled rows (``"seqslam:whole"``),
+    so choosing methods never drops the explicitly labelled other-range rows of a conf.
+    """
     bad = [n for n in names if base_method(n) not in METHODS]
     if bad:
         raise CompareError(f"compare: unknown method(s) {bad}; choose from {list(METHODS)}")
-    methods = {}
+    methods: dict[str, Any] = {}
     for n in names:
         if n in conf["methods"]:  # a method or a named variant of this configuration
             methods[n] = copy.deepcopy(conf["methods"][n])
+            if ":" not in n:  # a method name keeps its labelled rows (e.g. "seqslam:whole")
+                for k in conf["methods"]:
+                    if ":" in k and base_method(k) == n and k not in methods:
+                        methods[k] = copy.deepcopy(conf["methods"][k])
             continue
         base, opts = parse_method_spec(n)
         if base not in conf["methods"] or (":" in n and not opts):
@@ -264,7 +321,7 @@ def select_methods(conf: dict[str, Any], names: Sequence[str]) -> dict[str, Any]
         methods[n] = _merge(conf["methods"][base], opts)
     out = copy.deepcopy(conf)
     out["methods"] = methods
-    out["per_reference"] = [n for n in conf["per_reference"] if n in names]
+    out["per_reference"] = [n for n in conf["per_reference"] if n in methods]
     return out
 
 
@@ -376,9 +433,9 @@ def _resize_colour(stack: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return np.stack([cv2.resize(im, tuple(size), interpolation=cv2.INTER_AREA) for im in stack])
 
 
-def _resolve_k(k: Any, k_max: int, who: str) -> int | None:
+def _resolve_k(k: Any, k_max: int | None, who: str) -> int | None:
     if k == "same":
-        return int(k_max)
+        return None if k_max is None else int(k_max)
     if k is None or k == "whole":
         return None
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
@@ -386,11 +443,15 @@ def _resolve_k(k: Any, k_max: int, who: str) -> int | None:
     return int(k)
 
 
-def _run_maxflow(inputs: Inputs, refs: list[int], mconf: dict[str, Any], k_max: int) -> Matches:
+def _run_maxflow(inputs: Inputs, refs: list[int], mconf: dict[str, Any], k_max: int | None) -> Matches:
     # imported here: the aligner is the heaviest dependency and the baselines work without it
     from .align import align
 
     opts = {k: v for k, v in mconf.items() if k != "k_max"}
+    if k_max is None:
+        # the whole reference: the velocity path's own band ("auto"); the paper's rule
+        # (half the shortest reference) for the paper's graphs
+        k_max = "auto" if opts.get("formulation", "velocity") == "velocity" else None
     if inputs.features is not None:
         for k in ("descriptor", "descriptor_conf", "size"):
             opts.pop(k, None)
@@ -403,7 +464,7 @@ def _run_maxflow(inputs: Inputs, refs: list[int], mconf: dict[str, Any], k_max: 
 def _run_baseline(name: str, inputs: Inputs, refs: list[int], mconf: dict[str, Any], k: int | None, seed: int) -> Matches:
     opts = dict(mconf)
     opts["k_max"] = k
-    if name == "random":
+    if name in ("random", "diagonal"):  # no image looked at: the lengths only
         opts.setdefault("seed", seed)
         return get_baseline(name).match(len(inputs.test), [len(inputs.references[i]) for i in refs], opts)
     if name == "ablem":
@@ -437,12 +498,7 @@ def run_methods(conf: Mapping[str, Any], inputs: Inputs, progress: bool = True) 
     for label, key, refs in tqdm(jobs, desc="compare", unit="run", disable=not progress):
         mconf = dict(conf["methods"][key] or {})
         name = base_method(key)
-        if name == "maxflow":
-            k = _resolve_k(mconf.get("k_max", "same"), conf["k_max"], key)
-            if k is None:
-                raise CompareError(f"compare: {key} needs a finite k_max (the network's size is 2 k_max + 1 levels)")
-        else:
-            k = _resolve_k(mconf.get("k_max", "same"), conf["k_max"], key)
+        k = _resolve_k(mconf.get("k_max", "same"), conf["k_max"], key)
         t0 = time.perf_counter()
         if name == "maxflow":
             m = _run_maxflow(inputs, refs, mconf, k)
@@ -458,25 +514,61 @@ def run_methods(conf: Mapping[str, Any], inputs: Inputs, progress: bool = True) 
 
 
 # -- output --------------------------------------------------------------------------------
+#: (row key, header) of every column a table may show, in order. Rules (:func:`table_columns`):
+#: ``name`` always; recall@K only if every row's method offers K candidates; any other column
+#: whose printed value is the same in every row (of two or more) is left out and named below
+#: the table.
 TABLE_COLUMNS = (
-    ("name", "method"), ("window", "window"), ("auc", "AUC"), ("p_at_100r", "P@100R"),
-    ("r_at_100p", "R@100P"), ("recall@1", "R@1"), ("seconds", "seconds"),
+    ("name", "method"), ("window", "window"),
+    ("p_at_100r_paper", "P@100R (paper)"), ("auc", "AUC"), ("r_at_100p", "R@100P"),
+    ("p_at_100r", "P@100R (VPR_Tutorial)"),
+    ("recall@1", "R@1"), ("recall@5", "R@5"), ("recall@10", "R@10"),
+    ("seconds", "seconds"),
 )
 
 
+def _cell(key: str, v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.2f}" if key == "seconds" else f"{v:.3f}"
+    return "" if v is None else str(v)
+
+
+def table_columns(rows: Sequence[Mapping[str, Any]]) -> tuple[list[tuple[str, str]], list[str]]:
+    """The columns :func:`format_table` shows for ``rows``, and notes on the ones it leaves out."""
+    shown, notes = [], []
+    offered = min((int(r.get("candidates", 1)) for r in rows), default=1)
+    hidden_k = []
+    for key, head in TABLE_COLUMNS:
+        if not any(key in r for r in rows):
+            continue
+        if key.startswith("recall@") and int(key.split("@")[1]) > offered:
+            hidden_k.append(head)
+            continue
+        values = {_cell(key, r.get(key)) for r in rows}
+        if key != "name" and len(rows) > 1 and len(values) == 1:
+            notes.append(f"{head} {values.pop()}")
+            continue
+        shown.append((key, head))
+    out = []
+    if notes:
+        out.append("Same for every row: " + ", ".join(notes) + ".")
+    if hidden_k:
+        out.append(f"{', '.join(hidden_k)} not shown: some method offers only {offered} candidate(s) per query "
+                   "(max-flow: one per reference).")
+    return shown, out
+
+
 def format_table(rows: Sequence[Mapping[str, Any]], title: str | None = None) -> str:
-    """Rows as a Markdown table (the columns of :data:`TABLE_COLUMNS`)."""
-    head = "| " + " | ".join(h for _, h in TABLE_COLUMNS) + " |"
-    sep = "|" + "|".join("---" if k in ("name", "window") else "---:" for k, _ in TABLE_COLUMNS) + "|"
+    """Rows as a Markdown table, the columns chosen by :func:`table_columns`."""
+    cols, notes = table_columns(rows)
+    head = "| " + " | ".join(h for _, h in cols) + " |"
+    sep = "|" + "|".join("---" if k in ("name", "window") else "---:" for k, _ in cols) + "|"
     lines = [f"### {title}", ""] if title else []
     lines += [head, sep]
     for r in rows:
-        cells = []
-        for k, _ in TABLE_COLUMNS:
-            v = r.get(k)
-            cells.append(f"{v:.3f}" if isinstance(v, float) and k != "seconds" else
-                         f"{v:.2f}" if isinstance(v, float) else str(v))
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join(_cell(k, r.get(k)) for k, _ in cols) + " |")
+    if notes:
+        lines += [""] + notes
     return "\n".join(lines) + "\n"
 
 

@@ -7,7 +7,9 @@ Every baseline is a module with a ``default_conf`` dict and
 - ``ablem``: ABLE-M, binary descriptors matched over the last L frames (:mod:`.ablem`);
 - ``nearest``: single-frame nearest neighbour on ``align``'s descriptors (:mod:`.nearest`);
 - ``random``: a uniform guess within the search window, the floor (:mod:`.random_window`);
-- ``dag``: Naseer et al.'s DAG shortest path with hidden "no match" nodes (:mod:`.dag`).
+- ``dag``: Naseer et al.'s DAG shortest path with hidden "no match" nodes (:mod:`.dag`);
+- ``diagonal``: test frame ``j`` = reference frame ``j``, the floor of synchronised data
+  (:mod:`.diagonal`).
 
 SeqSLAM and ABLE-M match one reference at a time, as published; given several references
 each is matched separately and the lowest score over references wins ("best over
@@ -41,6 +43,7 @@ BASELINES: dict[str, str] = {
     "nearest": "aligner.baselines.nearest",
     "random": "aligner.baselines.random_window",
     "dag": "aligner.baselines.dag",
+    "diagonal": "aligner.baselines.diagonal",
 }
 
 SequenceLike = Union[str, Path, ImageSequence, np.ndarray]

@@ -22,7 +22,7 @@ from ..compare import METHODS, CompareError, confs, count_frames, main, select_m
 from ..datasets import SYNCHRONISED, DatasetRuns, open_dataset
 from ..features import resolve_features
 from ..metrics import GroundTruth
-from ..network import FORMULATIONS
+from ..align import ALIGN_FORMULATIONS
 from ..sequences import parse_size
 from ..truth import DEFAULT_TOLERANCE_FRAMES, DEFAULT_TOLERANCE_M, RunFrames, load_truth
 
@@ -44,8 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                           "first, then each reference's) or one folder holding <run>.npy")
     parser.add_argument("--out", type=Path, required=True, help="output folder for table.md/json and pr.png")
     parser.add_argument("--conf", choices=sorted(confs), default="same-window",
-                        help="search ranges: same-window (all ±k_max), paper (SeqSLAM/ABLE-M whole reference), "
-                             "wide (k_max=100, baselines whole reference)")
+                        help="every method searches ±k_max; same-window: k_max 5; paper: k_max 5, plus SeqSLAM/ABLE-M "
+                             "over the whole reference as labelled rows; wide: k_max 100, plus every baseline over "
+                             "the whole reference as labelled rows")
     parser.add_argument("--k-max", type=int, default=None, help="max-flow's shift range (default: the conf's)")
     parser.add_argument("--tolerance", type=float, default=None,
                         help=f"frames (default {DEFAULT_TOLERANCE_FRAMES:g}, the common ±2 of VPR-Bench; "
@@ -55,8 +56,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", type=parse_size, default=None,
                         help="resize every frame to WxH for every method (default: native size, shrunk to 320 wide "
                              "if wider; never enlarged)")
-    parser.add_argument("--eta", type=float, default=None, help="max-flow's occlusion weight (default: the conf's)")
-    parser.add_argument("--formulation", choices=FORMULATIONS, default=None, help="max-flow's graph (default: the conf's)")
+    parser.add_argument("--eta", type=float, default=None,
+                        help="max-flow's smoothness weight (default: the conf's, auto for the velocity formulation)")
+    parser.add_argument("--formulation", choices=ALIGN_FORMULATIONS, default=None,
+                        help="max-flow's formulation (default: the conf's, velocity; the paper's graph is the maxflow:paper row)")
     parser.add_argument("--uncoupled", action="store_true", help="max-flow without occlusion edges between references")
     parser.add_argument("--descriptor", default=None,
                         help="descriptor of max-flow and nearest (default: the conf's, hog); SeqSLAM and ABLE-M "
@@ -116,8 +119,10 @@ def build_conf(args: argparse.Namespace) -> dict:
         known = method_keywords(label.split(":", 1)[0]) or set()
         try:  # what a method's own spec sets (maxflow:eta=0.3) wins over the flags
             own = parse_method_spec(label)[1]
-        except CompareError:  # a variant named by the configuration (e.g. the demo's)
-            own = {}
+        except CompareError:
+            # a variant named by the configuration (maxflow:paper, seqslam:whole, the demo's)
+            # is a fixed, labelled row: the flags do not change it
+            continue
         for key, value in overrides.items():
             if key in known and key not in own and not (key == "descriptor" and label.startswith(("seqslam", "ablem"))):
                 mconf[key] = value

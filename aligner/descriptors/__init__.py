@@ -1,6 +1,7 @@
 """Pluggable descriptor extractors behind one interface (:class:`Extractor`).
 
-``get_extractor("hog")`` returns a ready extractor; ``available()`` lists the names.
+``get_extractor("hog-paper")`` returns a ready extractor; ``available()`` lists the names
+(aliases included: ``"hog"`` is the block-normalised ``"hog-blocks"``, see :mod:`.hog`).
 
 Adding your own descriptor, without editing this project:
 
@@ -29,6 +30,8 @@ _REGISTRY: dict[str, type[Extractor]] = {}
 #: entry-point group scanned for third-party descriptors
 ENTRY_POINT_GROUP = "placematch.descriptors"
 _entry_points_loaded = False
+#: other names of registered extractors (old names kept working after a rename)
+_ALIASES: dict[str, str] = {}
 
 
 def register(
@@ -92,26 +95,51 @@ def _load_entry_points() -> None:
             warnings.warn(f"descriptor entry point {ep.name!r} ({ep.value}) cannot be loaded: {e}", stacklevel=2)
 
 
+def register_alias(alias: str, name: str) -> None:
+    """Make ``alias`` another name of the registered extractor ``name``."""
+    if name not in _REGISTRY:
+        raise ValueError(f"cannot alias {alias!r} to unregistered extractor {name!r}")
+    if alias in _REGISTRY:
+        raise ValueError(f"alias {alias!r} is already an extractor's own name")
+    _ALIASES[alias] = name
+
+
+def canonical(name: str) -> str:
+    """The registered name behind ``name`` (``"hog"`` -> ``"hog-blocks"``); unknown names pass through."""
+    return _ALIASES.get(name, name)
+
+
 def available() -> list[str]:
-    """Names of the registered extractors (built-in, registered, and from entry points)."""
+    """Names of the registered extractors (built-in, registered, from entry points) and their aliases."""
     _load_entry_points()
-    return sorted(_REGISTRY)
+    return sorted([*_REGISTRY, *_ALIASES])
 
 
 def get_extractor(name: str | Extractor, conf: dict[str, Any] | None = None) -> Extractor:
     """An extractor by name (or the extractor itself, passed through)."""
     if isinstance(name, Extractor):
         return name
-    if name not in _REGISTRY:
+    key = canonical(name)
+    if key not in _REGISTRY:
         _load_entry_points()
-    if name not in _REGISTRY:
+    if key not in _REGISTRY:
         raise ValueError(f"unknown descriptor {name!r}; available: {available()}")
-    return _REGISTRY[name](conf)
+    return _REGISTRY[key](conf)
 
 
 def extract(images: np.ndarray, name: str | Extractor = "hog", conf: dict[str, Any] | None = None) -> np.ndarray:
     """Descriptors of a ``(n, H, W)`` uint8 stack with the named extractor."""
     return get_extractor(name, conf)(images)
+
+
+def deviation_table() -> str:
+    """Markdown: every registered extractor, its aliases, its source and its deviation from it."""
+    lines = ["| descriptor | also called | source | deviation from the source |", "|---|---|---|---|"]
+    for name in sorted(_REGISTRY):
+        cls = _REGISTRY[name]
+        aliases = ", ".join(a for a, n in sorted(_ALIASES.items()) if n == name)
+        lines.append(f"| {name} | {aliases} | {cls.source} | {cls.deviation} |")
+    return "\n".join(lines) + "\n"
 
 
 def _import_builtin() -> None:
@@ -127,4 +155,5 @@ def _import_builtin() -> None:
 
 _import_builtin()
 
-__all__ = ["ENTRY_POINT_GROUP", "Extractor", "register", "available", "get_extractor", "extract"]
+__all__ = ["ENTRY_POINT_GROUP", "Extractor", "register", "register_alias", "canonical", "available", "get_extractor",
+           "extract", "deviation_table"]
