@@ -120,9 +120,12 @@ def build_conf(args: argparse.Namespace) -> dict:
         try:  # what a method's own spec sets (maxflow:eta=0.3) wins over the flags
             own = parse_method_spec(label)[1]
         except CompareError:
+            own = {}
+        if ":" in label and "=" not in label:
             # a variant named by the configuration (maxflow:paper, seqslam:whole, the demo's)
-            # is a fixed, labelled row: the flags do not change it
-            continue
+            # is a fixed, labelled row: the flags change only the shared descriptor, so
+            # every max-flow row still differs from nearest neighbour by its graph alone
+            own = {k for k in overrides if k != "descriptor"}
         for key, value in overrides.items():
             if key in known and key not in own and not (key == "descriptor" and label.startswith(("seqslam", "ablem"))):
                 mconf[key] = value

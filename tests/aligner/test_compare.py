@@ -72,8 +72,8 @@ def test_cli_writes_table_json_and_figure(folders, tmp_path, capsys):
     assert table in printed
     data = json.loads((out / "table.json").read_text())
     names = [r["name"] for r in data["rows"]]
-    assert names == ["maxflow", "seqslam", "seqslam[bright]", "seqslam[dim]", "ablem", "ablem[bright]",
-                     "ablem[dim]", "nearest", "random", "diagonal"]
+    assert names == ["maxflow", "maxflow:paper", "seqslam", "seqslam[bright]", "seqslam[dim]", "ablem",
+                     "ablem[bright]", "ablem[dim]", "nearest", "dag", "random", "diagonal"]
     for r in data["rows"]:
         assert f"| {r['name']} |" in table
         assert 0.0 <= r["auc"] <= 1.0 and 0.0 <= r["recall@1"] <= 1.0 and r["seconds"] >= 0
@@ -179,8 +179,8 @@ def test_every_named_conf_gives_every_method_the_same_window(name):
             assert k == 0  # frame j only: inside every window
         elif ":" not in key:
             assert k == conf["k_max"], (name, key, k)
-        else:  # another range only as an explicitly labelled row
-            assert key.endswith(":whole") and k is None
+        else:  # a labelled row: the same range, or another range only as an explicit ":whole" row
+            assert k == conf["k_max"] or (key.endswith(":whole") and k is None), (name, key, k)
 
 
 def test_demo_gives_every_method_the_same_window():

@@ -186,11 +186,11 @@ def test_size_reaches_maxflow_in_compare(tmp_path):
     assert run_cli(["compare", "--test", str(test), "--ref", str(ref), "--size", "48x16", "--k-max", "3",
                     "--methods", "maxflow,nearest", "--out", str(out), "--quiet"]) == 0
     sizes = table(out)["inputs"]["frame_size_per_method"]
-    assert sizes == {"maxflow": [48, 16], "nearest": [48, 16]}
+    assert sizes == {"maxflow": [48, 16], "maxflow:paper": [48, 16], "nearest": [48, 16]}
     out = tmp_path / "native"
     assert run_cli(["compare", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--methods", "maxflow",
                     "--out", str(out), "--quiet"]) == 0
-    assert table(out)["inputs"]["frame_size_per_method"] == {"maxflow": [96, 32]}
+    assert table(out)["inputs"]["frame_size_per_method"] == {"maxflow": [96, 32], "maxflow:paper": [96, 32]}
 
 
 # --------------------------------------------------------------------------- features
@@ -224,8 +224,9 @@ def test_features_give_the_builtin_descriptors_matches(gardens_point, tmp_path):
     rows = {}
     for label, extra in (("builtin", []), ("features", ["--features", str(files[0]), "--features", str(files[1])])):
         out = tmp_path / f"cmp_{label}"
+        # --descriptor hog: the compare rows use the descriptor the feature files hold
         assert run_cli(["compare", "--test", str(test), "--ref", str(ref), "--k-max", "5", "--methods",
-                        "maxflow,nearest", "--out", str(out), "--quiet", *extra]) == 0
+                        "maxflow,nearest", "--descriptor", "hog", "--out", str(out), "--quiet", *extra]) == 0
         rows[label] = [{k: v for k, v in r.items() if k != "seconds"} for r in table(out)["rows"]]
         used = table(out)["inputs"]["frame_size_per_method"]["maxflow"]
         assert used == ("features" if extra else [320, 180])
@@ -281,7 +282,10 @@ def test_compare_method_options_and_flags(tmp_path, capsys):
                     "maxflow,maxflow:eta=0.3,formulation=exact,nearest", "--descriptor", "seqslam", "--eta", "0.05",
                     "--out", str(out), "--quiet"]) == 0
     data = table(out)
-    assert [r["name"] for r in data["rows"]] == ["maxflow", "maxflow:eta=0.3,formulation=exact", "nearest"]
+    # "maxflow" brings its labelled paper row along (the paper's settings, fixed: --eta leaves it)
+    assert [r["name"] for r in data["rows"]] == ["maxflow", "maxflow:paper", "maxflow:eta=0.3,formulation=exact", "nearest"]
+    assert data["conf"]["methods"]["maxflow:paper"]["eta"] == 0.01
+    assert data["conf"]["methods"]["maxflow:paper"]["descriptor"] == "seqslam"  # the shared descriptor reaches it
     methods = data["conf"]["methods"]
     assert methods["maxflow:eta=0.3,formulation=exact"]["eta"] == 0.3  # its own spec wins over --eta
     assert methods["maxflow"]["eta"] == 0.05
