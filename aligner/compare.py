@@ -261,6 +261,9 @@ def window_label(run: Run) -> str:
     """``"±5"``, ``"whole"``, or ``"k=0"`` for the diagonal (one candidate per reference)."""
     if base_method(run.method) == "diagonal":
         return "k=0"
+    if run.k_max is None and getattr(run.matches, "formulation", "velocity") in ("paper", "exact"):
+        # the paper's graphs over "the whole reference" take the paper's rule: say which window
+        return f"±{run.matches.k_max}"
     return "whole" if run.k_max is None else f"±{run.k_max}"
 
 

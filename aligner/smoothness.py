@@ -12,14 +12,18 @@ positions of held-out columns**.
   held-out frames' evidence removed (their costs set to a constant), so their labels
   are predicted from the neighbouring frames through the velocity prior alone.
 - A held-out frame is *hit* when its predicted reference frame is within
-  :data:`HIT_TOLERANCE` of the frame its own costs rank cheapest. The ``eta`` with the
-  most hits over all folds wins; ties go to the larger ``eta`` (the smoother answer).
+  :data:`HIT_TOLERANCE` of one of the :data:`CHEAPEST` frames its own costs rank cheapest
+  (one is too noisy a target where single frames are ambiguous). The smoothest ``eta``
+  whose hit count is within one binomial standard error of the best count wins (the
+  one-standard-error rule of cross-validation: a count is that noisy).
 
 Too small an ``eta`` lets the path follow noise into wrong neighbours, too large a one
 holds it to a velocity the run does not have; both predict held-out frames badly. No
-label is used. Measured on the Gardens Point re-timed suite (24 cases, coarse pass): the
-criterion's pick scores 0.903 within +-2 frames on average, the best fixed eta 0.910,
-the worst of the grid 0.764.
+label is used. Chosen on the re-timed Gardens Point walks (36 test/reference pairs and
+re-timings, per reference, within +-2 frames): the criterion as here 0.887; with only
+the single cheapest frame as target 0.872, and without the one-SE rule 0.862; the best
+fixed eta of the grid 0.865, the worst 0.72. The generated presets were not used to
+choose it (docs/RESULTS.md reports them as held-out checks).
 """
 from __future__ import annotations
 
@@ -35,6 +39,8 @@ BLOCK = 8
 FOLDS = 3
 #: a predicted frame within this many frames of the held-out frame's cheapest one is a hit
 HIT_TOLERANCE = 2
+#: a prediction hits when it is near any of a held-out frame's this many cheapest positions
+CHEAPEST = 3
 #: how many standard errors below the best hit count still count as "as good" (0: the best)
 ONE_SE = 1.0
 #: the value held-out costs are set to (any constant: only differences matter)
@@ -78,14 +84,15 @@ def select_eta(
     E = np.repeat(np.asarray(grid, dtype=np.float64), FOLDS)
     labels = solve(U, E)
     rows = np.arange(m)
-    cheapest = frames[rows, np.argmin(unary, axis=1)]
+    order = np.argsort(unary, axis=1, kind="stable")[:, :CHEAPEST]
+    cheapest = frames[rows[:, None], order]  # (m, CHEAPEST)
     hits: dict[float, int] = {}
     for g, eta in enumerate(grid):
         h = 0
         for f, mask in enumerate(masks):
             lab = labels[g * FOLDS + f]
             pred = frames[rows[mask], lab[mask]]
-            h += int((np.abs(pred - cheapest[mask]) <= HIT_TOLERANCE).sum())
+            h += int((np.abs(pred[:, None] - cheapest[mask]) <= HIT_TOLERANCE).any(axis=1).sum())
         hits[float(eta)] = h
     best = max(hits.values())
     n = int(sum(mask.sum() for mask in masks))

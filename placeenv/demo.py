@@ -20,14 +20,13 @@ also over the whole reference as published, in the labelled rows ``seqslam:whole
 - ``experience.graphml``: the connected experiences (one node per frame of every run);
 - ``demo.json``: the configuration, seed, dataset and every figure above.
 
-The max-flow ``k_max`` is a prior on how far runs drift apart, not tuned on the ground
-truth: the test run's speed varies by about ±40 % around the references' over ~190
-frames, hence ``k_max = 15`` (the paper's fallback, half the shortest reference, works
-too but is slower and less selective). ``eta = 0.3`` (the paper uses 0.01, shown as its
-own row): docs/RESULTS.md's eta experiment finds the paper graph best between 0.1 and 1
-on desynchronised runs with noisy costs, where 0.01 adds almost no smoothing. The row
-``maxflow:exact,uncoupled`` is the exact graph without the edges between references
-(``align(..., formulation="exact", couple_references=False)``), beyond the paper.
+Max-flow runs with the aligner's defaults — the tuning-free velocity formulation, which
+finds its own band with a coarse pass over every whole reference and chooses eta from
+the data — and every other method searches the whole reference too, so no row wins by
+its window. The paper's settings (its graph, eta = 0.01, its HOG, k_max by its rule,
+half the shortest reference) are the row ``maxflow:paper``; ``maxflow:exact,uncoupled``
+is the exact graph without the edges between references, beyond the paper. ``--k-max N``
+puts every method in the window ``+-N`` around the diagonal instead.
 """
 from __future__ import annotations
 
@@ -61,19 +60,21 @@ OUTPUTS = ("table.md", "table.json", "pr.png", "surface.png", "match_sheet.png",
 PAPER_ETA = 0.01
 
 
-def _compare_conf(k_max: int, eta: float, formulation: str) -> dict[str, Any]:
-    # compare's "paper" conf: every method in max-flow's window, the published whole-reference
-    # SeqSLAM and ABLE-M as their own labelled rows
-    conf = copy.deepcopy(compare_confs["paper"])
+def _compare_conf(k_max: int | None, eta: float | str, formulation: str) -> dict[str, Any]:
+    # Every method over the same range: the whole reference by default (compare's "whole"
+    # conf, where the aligner's default finds its own band), or +-k_max around the diagonal
+    # (compare's "paper" conf, with SeqSLAM and ABLE-M as published in labelled rows).
+    conf = copy.deepcopy(compare_confs["whole" if k_max is None else "paper"])
     conf["k_max"] = k_max
     methods = conf["methods"]
     methods["maxflow"].update(eta=eta, formulation=formulation)
     variants = {"maxflow": methods["maxflow"]}
-    if (eta, formulation) != (PAPER_ETA, "paper"):
-        variants[f"maxflow:eta={PAPER_ETA:g}"] = {**methods["maxflow"], "eta": PAPER_ETA, "formulation": "paper"}
+    # the paper's own settings (its graph, eta 0.01, its HOG), always its own row
+    variants["maxflow:paper"] = methods["maxflow:paper"]
     # beyond the paper: one cut per column, no edges tying the references' shifts together
-    variants["maxflow:exact,uncoupled"] = {**methods["maxflow"], "formulation": "exact", "couple_references": False}
-    conf["methods"] = {**variants, **{k: v for k, v in methods.items() if k != "maxflow"}}
+    variants["maxflow:exact,uncoupled"] = {**methods["maxflow:paper"], "eta": 0.3, "formulation": "exact",
+                                           "couple_references": False}
+    conf["methods"] = {**variants, **{k: v for k, v in methods.items() if k not in variants}}
     return conf
 
 
@@ -84,9 +85,9 @@ confs: dict[str, dict[str, Any]] = {
         "seed": 0,
         "size": None,  # the preset's own (160x120)
         "tolerance_m": 5.0,
-        "k_max": 15,
-        "eta": 0.3,
-        "formulation": "paper",
+        "k_max": None,  # the whole reference, for every method
+        "eta": "auto",
+        "formulation": "velocity",
         "sheet_rows": 6,
         "route_map_recall": 0.7,
     },
@@ -100,8 +101,8 @@ def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"demo conf: unknown key(s) {sorted(unknown)}; known: {sorted(base)}")
     out = {**base, **conf}
-    if not (isinstance(out["k_max"], int) and out["k_max"] >= 0):
-        raise ValueError(f"demo conf: k_max must be an integer >= 0, got {out['k_max']!r}")
+    if out["k_max"] is not None and not (isinstance(out["k_max"], int) and out["k_max"] >= 0):
+        raise ValueError(f"demo conf: k_max must be None (whole reference) or an integer >= 0, got {out['k_max']!r}")
     if not (out["tolerance_m"] > 0):
         raise ValueError(f"demo conf: tolerance_m must be > 0, got {out['tolerance_m']!r}")
     if not (0 < out["route_map_recall"] <= 1):

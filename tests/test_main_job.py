@@ -36,8 +36,10 @@ def test_demo_writes_every_output(demo_out: Path) -> None:
     record = json.loads((demo_out / "demo.json").read_text())
     assert set(record["outputs"]) == OUTPUTS
     rows = {r["name"]: r for r in record["rows"]}
-    assert {"maxflow", "maxflow:eta=0.01", "seqslam", "ablem", "nearest", "random"} <= set(rows)
-    # The aligner does real work: far above the random floor inside the same window.
+    assert {"maxflow", "maxflow:paper", "seqslam", "ablem", "nearest", "dag", "random"} <= set(rows)
+    assert all(r["window"] == "whole" for n, r in rows.items() if n not in ("diagonal", "maxflow:paper", "maxflow:exact,uncoupled"))
+    assert rows["maxflow:paper"]["window"].startswith("±")  # the paper's rule: half the shortest reference
+    # The aligner does real work: far above the random floor over the same range.
     assert rows["maxflow"]["auc"] > rows["random"]["auc"] + 0.3
     assert rows["maxflow"]["recall@1"] > rows["random"]["recall@1"] + 0.3
     rm = record["route_map"]
