@@ -1,31 +1,8 @@
 #!/usr/bin/env python
 """Experiment 2: the occlusion weight eta and the formulation (paper vs exact).
 
-eta scales the occlusion edges (eq. 5): at eta = 0 every column of the network is cut on
-its own (single-frame matching inside the window), larger eta makes the matching surface
-stiffer. The paper fixes eta = 0.01 and does not vary it. ``formulation="paper"`` is the
-directed graph as written, whose smoothing is one-sided (only a *drop* of the surface along
-j or i is paid); ``"exact"`` adds the reverse edges that make the min cut the optimum of a
-two-sided labelling energy (Ishikawa 2003).
-
-For every scenario, cost-noise level and eta both formulations run on the same cost volume
-(k_max fixed per scenario: ``"covering"`` = the ground truth's covering k_max + 2). Noise is
-seeded Gaussian noise added to the costs, its sigma a multiple of the standard deviation of
-the scenario's (inside-the-reference) costs -- the controlled version of a worse descriptor.
-Besides the metrics every row has:
-
-- ``double_cut_columns``: columns the paper graph cut more than once;
-- ``exact_energy``: the exact energy of the row's labelling, and ``energy_gap`` its excess
-  over the exact labelling's (>= 0 by construction: the exact cut is the optimum);
-- ``labels_differ``: the share of columns whose label differs from the exact labelling's.
-
-The report runs it on the St Lucia-like and Nordland-like scenarios, not the IIIT-H-like
-one: that one's drift needs k_max ~ 300 (1.5 M nodes), where Boykov-Kolmogorov's time grows
-steeply with eta (measured on it: 5 s at eta = 0.01, 41 s at eta = 1 in the paper graph,
-164 s in the exact one).
-
-Noisy settings are drawn ``noise_seeds`` times; ``eta.csv`` has every draw, ``eta.md`` and
-the figure their means. Writes ``eta.csv/.json/.md`` and ``eta.png``.
+A thin front end: the experiment (its ``confs``, tasks and outputs) is
+:mod:`placeenv.experiments.eta`; ``--help`` shows its documentation.
 
     .venv/bin/python scripts/ablate_eta.py --conf quick --out /tmp/eta
 """
@@ -33,201 +10,14 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from aligner.costs import OUTSIDE_COST  # noqa: E402
-from placeenv.experiments import (  # noqa: E402
-    ExperimentError,
-    check_entries,
-    covering_k_max,
-    cut_labels,
-    describe_setup,
-    evaluate,
-    exact_energy,
-    experiment_cli,
-    markdown_table,
-    prepare_setups,
-    run_maxflow,
-    run_parallel,
-    save_figure,
-    scaled_thresholds,
-    scenarios,
-    setup_costs,
-    shared,
-    write_results,
-    write_text_atomic,
-)
+from placeenv.experiments import eta as experiment  # noqa: E402
+from placeenv.experiments.cli import script_main  # noqa: E402
 
-ETAS = [0.0, 0.001, 0.01, 0.1, 1.0, 10.0]
-
-confs: dict[str, dict[str, Any]] = {
-    "quick": {
-        "scenarios": scenarios("quick", "iiith-like"),
-        "feature": "hog",
-        "tolerance_m": 6.0,  # default; every scenario sets its own
-        "k_max": "covering",
-        "eta": ETAS,
-        "formulations": ["paper", "exact"],
-        "noise": [0.0, 1.0],
-        "noise_seeds": [0, 1, 2],
-    },
-    "report": {
-        "scenarios": scenarios("report", "stlucia-like", "nordland-like"),
-        "feature": "hog",
-        "tolerance_m": 6.0,  # default; every scenario sets its own
-        "k_max": "covering",
-        "eta": ETAS,
-        "formulations": ["paper", "exact"],
-        "noise": [0.0, 0.5, 1.0],
-        "noise_seeds": [0, 1, 2],
-    },
-}
-
-#: frames added to the covering k_max, so the window is not tight at its edge
-COVER_MARGIN = 2
-
-
-def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
-    need = {"scenarios", "feature", "tolerance_m", "k_max", "eta", "formulations", "noise", "noise_seeds"}
-    missing = need - set(conf)
-    if missing:
-        raise ExperimentError(f"eta conf: missing key(s) {sorted(missing)}")
-    k = conf["k_max"]
-    if k != "covering" and (isinstance(k, bool) or not isinstance(k, int) or k < 1):
-        raise ExperimentError(f"eta conf: k_max must be 'covering' or an integer >= 1, got {k!r}")
-    if any(not isinstance(e, (int, float)) or e < 0 for e in conf["eta"]):
-        raise ExperimentError(f"eta conf: eta values must be numbers >= 0, got {conf['eta']!r}")
-    bad = [f for f in conf["formulations"] if f not in ("paper", "exact")]
-    if bad or "exact" not in conf["formulations"]:
-        raise ExperimentError(f"eta conf: formulations must include 'exact' (the energy reference), got {conf['formulations']!r}")
-    if any(not isinstance(s, (int, float)) or s < 0 for s in conf["noise"]):
-        raise ExperimentError(f"eta conf: noise levels must be numbers >= 0, got {conf['noise']!r}")
-    seeds = conf["noise_seeds"]
-    if not seeds or any(isinstance(v, bool) or not isinstance(v, int) for v in seeds):
-        raise ExperimentError(f"eta conf: noise_seeds must be a non-empty list of integers, got {seeds!r}")
-    check_entries(conf["scenarios"], conf["tolerance_m"])
-    return conf
-
-
-def scenario_k_max(conf: dict[str, Any], setup) -> int:
-    return covering_k_max(setup.gt) + COVER_MARGIN if conf["k_max"] == "covering" else int(conf["k_max"])
-
-
-def cost_std(cost: np.ndarray) -> float:
-    inside = cost[cost != OUTSIDE_COST]
-    return float(inside.std()) if inside.size else 0.0
-
-
-def setting(task: tuple[str, float, int, float, dict[str, Any]]) -> list[dict[str, Any]]:
-    """One scenario x noise draw x eta: every formulation on the same (noisy) cost volume."""
-    name, noise, seed, eta, conf = task
-    setup = shared()["setups"][name]
-    k = shared()["k_max"][name]
-    cost = shared()["costs"][name]
-    sigma = noise * shared()["cost_std"][name]
-    runs = {f: run_maxflow(setup, k_max=k, eta=eta, formulation=f, noise=sigma, noise_seed=seed, cost=cost)
-            for f in conf["formulations"]}
-    labels = {f: cut_labels(a.source_side) for f, a in runs.items()}
-    noisy = runs["exact"].cost  # the volume the cuts were made on (noise included)
-    energies = {f: exact_energy(noisy, eta, labels[f]) for f in runs}
-    rows = []
-    for f, a in runs.items():
-        rows.append({
-            "scenario": name, "noise": noise, "noise_seed": seed, "sigma": sigma, "formulation": f, "eta": eta,
-            "k_max": k,
-            **evaluate(a, setup.gt, error_thresholds_m=shared()["thresholds"][name]),
-            "double_cut_columns": a.double_cut_columns,
-            "exact_energy": energies[f],
-            "energy_gap": energies[f] - energies["exact"],
-            "energy_gap_rel": (energies[f] - energies["exact"]) / energies["exact"] if energies["exact"] > 0 else 0.0,
-            "labels_differ": float((labels[f] != labels["exact"]).mean()),
-        })
-    return rows
-
-
-MEANS = ("auc", "p100r_paper", "r1", "mean_err_m", "energy_gap", "energy_gap_rel", "labels_differ",
-         "double_cut_columns")
-
-
-def mean_over_seeds(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Rows averaged over noise draws: one per (scenario, noise, formulation, eta), sorted by eta."""
-    groups: dict[tuple, list[dict[str, Any]]] = {}
-    for r in rows:
-        groups.setdefault((r["scenario"], r["noise"], r["formulation"], r["eta"]), []).append(r)
-    out = []
-    for (name, noise, f, eta), rs in groups.items():
-        row = {"scenario": name, "noise": noise, "formulation": f, "eta": eta, "k_max": rs[0]["k_max"], "draws": len(rs)}
-        row.update({k: float(np.mean([r[k] for r in rs])) for k in MEANS})
-        out.append(row)
-    return sorted(out, key=lambda r: (r["scenario"], r["noise"], r["formulation"], r["eta"]))
-
-
-def plot(rows: list[dict[str, Any]], conf: dict[str, Any], path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = list(dict.fromkeys(r["scenario"] for r in rows))
-    noises = list(conf["noise"])
-    fig, axes = plt.subplots(len(names), len(noises), figsize=(3.4 * len(noises), 2.9 * len(names)), squeeze=False)
-    for a, name in enumerate(names):
-        for b, noise in enumerate(noises):
-            ax = axes[a][b]
-            for f, ls in (("paper", "-"), ("exact", "--")):
-                sel = mean_over_seeds([r for r in rows if r["scenario"] == name and r["noise"] == noise
-                                       and r["formulation"] == f])
-                if not sel:
-                    continue
-                es = [r["eta"] for r in sel]
-                ax.plot(es, [r["p100r_paper"] for r in sel], ls, marker="o", ms=3, color="tab:red", label=f"P@100R {f}")
-                ax.plot(es, [r["auc"] for r in sel], ls, marker="s", ms=3, color="tab:blue", label=f"AUC {f}")
-            ax.set_xscale("symlog", linthresh=1e-3)
-            ax.set_ylim(0, 1.02)
-            ax.set_xlabel("eta (0 at the left)")
-            ax.set_title(f"{name}, cost noise {noise:g} sd", fontsize=8)
-            ax.grid(alpha=0.3)
-    h, lab = axes[0][0].get_legend_handles_labels()
-    fig.legend(h, lab, loc="lower center", ncol=4, fontsize=7, frameon=False, bbox_to_anchor=(0.5, -0.06))
-    fig.tight_layout()
-    return save_figure(fig, path, dpi=72)
-
-
-COLUMNS = ("scenario", "noise", "formulation", "eta", "k_max", "draws", "auc", "p100r_paper", "r1", "mean_err_m",
-           "double_cut_columns", "energy_gap_rel", "labels_differ")
-
-
-def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
-    """Run the eta x formulation x noise grid of ``conf``; write the outputs to ``out_dir``; return the rows."""
-    conf = check_conf(conf)
-    setups = prepare_setups(conf["scenarios"], feature=conf["feature"], tolerance_m=conf["tolerance_m"],
-                            workers=workers, progress=progress)
-    ks = {n: scenario_k_max(conf, s) for n, s in setups.items()}
-    costs = {n: setup_costs(s, ks[n]) for n, s in setups.items()}
-    data = {"setups": setups, "k_max": ks, "costs": costs, "cost_std": {n: cost_std(c) for n, c in costs.items()},
-            "thresholds": {n: scaled_thresholds(s) for n, s in setups.items()}}
-    # clean costs need one draw only
-    tasks = [(n, float(z), int(seed), float(e), conf) for n in setups for z in conf["noise"]
-             for seed in (conf["noise_seeds"] if z > 0 else conf["noise_seeds"][:1]) for e in conf["eta"]]
-    rows = [r for rs in run_parallel(setting, tasks, workers=workers, shared_data=data, desc="eta", progress=progress)
-            for r in rs]
-    out_dir = Path(out_dir)
-    write_results(out_dir, "eta", rows, conf, {"means": mean_over_seeds(rows),
-                                               "scenarios": {n: describe_setup(s) for n, s in setups.items()},
-                                               "k_max": ks, "cost_std": data["cost_std"]})
-    means = mean_over_seeds(rows)
-    md = markdown_table(means, COLUMNS)
-    write_text_atomic(out_dir / "eta.md", "Means over the noise draws (every draw in eta.csv):\n\n" + md)
-    plot(rows, conf, out_dir / "eta.png")
-    print(md)
-    return rows
-
+confs, main = experiment.confs, experiment.main
 
 if __name__ == "__main__":
-    sys.exit(experiment_cli(confs, main, description=__doc__, default_conf="report",
-                            default_out=ROOT / "docs" / "results" / "eta"))
+    sys.exit(script_main(experiment, ROOT / "docs" / "results" / "eta"))

@@ -1,220 +1,23 @@
 #!/usr/bin/env python
 """Experiment 3: the number of reference runs, 1..N (the paper's Fig. 7b).
 
-The paper (V-C, St Lucia, k_max = 50, TP within 15 m): test run A against B, then B + C,
-then B..F; "the improvement in precision is approximately 15 % at 100 % recall" from one
-reference to two, and adding D, E, F improves it further "but not as much".
-
-Here one test run is aligned to the first n references of the scenario (the paper's
-protocol, ``order`` = in order) and, so that the answer does not hang on one ordering, to
-*every* subset of n references (``subsets``: mean, min and max over them). k_max is fixed
-per scenario (``"covering"`` = the ground truth's covering k_max + 2, or a number).
-
-Two diagnostics come with every multi-reference row: ``independent`` -- the same
-subset with one network per reference (no edges between references, which tie the same
-shift k across them; the global pick unchanged), and ``local_oracle`` -- the share of
-queries whose local match is right in *some* reference (what a perfect pick would give).
-
-Writes ``references.csv/.json`` (one row per subset), ``references.md`` (the summary per n),
-``references.png`` (P@100R and AUC against n; the in-order PR curves, Fig. 7b).
+A thin front end: the experiment (its ``confs``, tasks and outputs) is
+:mod:`placeenv.experiments.references`; ``--help`` shows its documentation.
 
     .venv/bin/python scripts/ablate_references.py --conf quick --out /tmp/refs
 """
 from __future__ import annotations
 
-import itertools
 import sys
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from placeenv.experiments import (  # noqa: E402
-    ExperimentError,
-    check_entries,
-    covering_k_max,
-    describe_setup,
-    evaluate,
-    experiment_cli,
-    markdown_table,
-    paper_pr_curve,
-    prepare_setups,
-    run_maxflow,
-    run_maxflow_independent,
-    run_parallel,
-    save_figure,
-    scaled_thresholds,
-    scenarios,
-    shared,
-    write_results,
-    write_text_atomic,
-)
+from placeenv.experiments import references as experiment  # noqa: E402
+from placeenv.experiments.cli import script_main  # noqa: E402
 
-#: frames added to the covering k_max, so the window is not tight at its edge
-COVER_MARGIN = 2
-
-confs: dict[str, dict[str, Any]] = {
-    "quick": {
-        "scenarios": scenarios("quick", "iiith-like-4refs"),
-        "feature": "hog",
-        "tolerance_m": 6.0,  # default; every scenario sets its own
-        "k_max": "covering",
-        "eta": 0.01,
-        "formulation": "paper",
-        "max_references": 5,
-        "subsets": True,
-    },
-    "report": {
-        "scenarios": scenarios("report", "stlucia-like"),
-        "feature": "hog",
-        "tolerance_m": 6.0,  # default; every scenario sets its own
-        "k_max": "covering",
-        "eta": 0.01,
-        "formulation": "paper",
-        "max_references": 5,
-        "subsets": True,
-    },
-}
-
-
-def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
-    need = {"scenarios", "feature", "tolerance_m", "k_max", "eta", "formulation", "max_references", "subsets"}
-    missing = need - set(conf)
-    if missing:
-        raise ExperimentError(f"references conf: missing key(s) {sorted(missing)}")
-    k = conf["k_max"]
-    if k != "covering" and (isinstance(k, bool) or not isinstance(k, int) or k < 1):
-        raise ExperimentError(f"references conf: k_max must be 'covering' or an integer >= 1, got {k!r}")
-    n = conf["max_references"]
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ExperimentError(f"references conf: max_references must be an integer >= 1, got {n!r}")
-    check_entries(conf["scenarios"], conf["tolerance_m"])
-    return conf
-
-
-def subsets(num: int, limit: int, every: bool) -> list[tuple[int, ...]]:
-    """Reference subsets to run: the first n for n = 1..limit, and (``every``) all the others."""
-    limit = min(limit, num)
-    out = [tuple(range(n)) for n in range(1, limit + 1)]
-    if every:
-        out += [c for n in range(1, limit + 1) for c in itertools.combinations(range(num), n) if c != tuple(range(n))]
-    return out
-
-
-def setting(task: tuple[str, tuple[int, ...], dict[str, Any]]) -> dict[str, Any]:
-    name, refs, conf = task
-    full = shared()["setups"][name]
-    setup = full.subset(refs)
-    opts = {"k_max": shared()["k_max"][name], "eta": conf["eta"], "formulation": conf["formulation"]}
-    a = run_maxflow(setup, **opts)
-    row = {"scenario": name, "n": len(refs), "order": refs == tuple(range(len(refs))),
-           "references": "+".join(full.references[i] for i in refs),
-           **evaluate(a, setup.gt, error_thresholds_m=shared()["thresholds"][name])}
-    row.setdefault("local_oracle", row["p100r_paper"])
-    ind = run_maxflow_independent(setup, **opts) if len(refs) > 1 else a
-    row["p100r_independent"] = evaluate(ind, setup.gt)["p100r_paper"]
-    # which reference the global best match came from, per reference: the "extra information"
-    row["picked"] = "/".join(str(int((a.best_ref == i).sum())) for i in range(len(refs)))
-    p, r = paper_pr_curve(a, setup.gt)
-    return {"row": row, "curve": (p, r) if row["order"] else None}
-
-
-def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per scenario and n: the in-order row and mean/min/max over every subset of n references."""
-    out = []
-    for name in dict.fromkeys(r["scenario"] for r in rows):
-        for n in sorted({r["n"] for r in rows if r["scenario"] == name}):
-            sel = [r for r in rows if r["scenario"] == name and r["n"] == n]
-            first = next(r for r in sel if r["order"])
-            p = np.array([r["p100r_paper"] for r in sel])
-            a = np.array([r["auc"] for r in sel])
-            out.append({"scenario": name, "n": n, "references (in order)": first["references"],
-                        "p100r_paper": first["p100r_paper"], "auc": first["auc"],
-                        "p100r_independent": first["p100r_independent"], "local_oracle": first["local_oracle"],
-                        "mean_err_m": first["mean_err_m"], "subsets": len(sel),
-                        "p100r_mean": float(p.mean()), "p100r_min": float(p.min()), "p100r_max": float(p.max()),
-                        "p100r_independent_mean": float(np.mean([r["p100r_independent"] for r in sel])),
-                        "local_oracle_mean": float(np.mean([r["local_oracle"] for r in sel])),
-                        "auc_mean": float(a.mean())})
-    return out
-
-
-def plot(results: list[dict[str, Any]], summary: list[dict[str, Any]], path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    names = list(dict.fromkeys(s["scenario"] for s in summary))
-    fig, axes = plt.subplots(len(names), 2, figsize=(8.4, 3.2 * len(names)), squeeze=False)
-    for a, name in enumerate(names):
-        ax = axes[a][0]
-        sel = [s for s in summary if s["scenario"] == name]
-        ns = [s["n"] for s in sel]
-        ax.plot(ns, [s["p100r_paper"] for s in sel], "-o", color="tab:red", ms=4, label="P@100R, first n (paper)")
-        ax.plot(ns, [s["auc"] for s in sel], "-s", color="tab:blue", ms=4, label="AUC, first n")
-        if any(s["subsets"] > 1 for s in sel):
-            ax.fill_between(ns, [s["p100r_min"] for s in sel], [s["p100r_max"] for s in sel], color="tab:red",
-                            alpha=0.15, label="P@100R, min-max over subsets")
-            ax.plot(ns, [s["p100r_mean"] for s in sel], ":", color="tab:red", label="P@100R, mean over subsets")
-        ax.plot(ns, [s["p100r_independent"] for s in sel], "--^", color="tab:orange", ms=4,
-                label="P@100R, first n, no edges between references")
-        ax.plot(ns, [s["local_oracle"] for s in sel], "--", color="gray", label="right in some reference (oracle pick)")
-        ax.set_xticks(ns)
-        ax.set_xlabel("number of references")
-        ax.set_ylim(0, 1.02)
-        ax.set_title(f"{name}", fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
-        ax = axes[a][1]
-        cmap = plt.get_cmap("viridis")
-        curves = [res for res in results if res["row"]["scenario"] == name and res["curve"] is not None]
-        for res in sorted(curves, key=lambda r: r["row"]["n"]):
-            p, r = res["curve"]
-            n = res["row"]["n"]
-            ax.plot(r, p, color=cmap((n - 1) / max(1, len(curves) - 1)),
-                    label=f"{n} ref{'s' if n > 1 else ''} (P@100R {res['row']['p100r_paper']:.2f})")
-        ax.set_xlim(0, 1)
-        ax.set_ylim(0, 1.02)
-        ax.set_xlabel("recall (paper: FN = rejected)")
-        ax.set_ylabel("precision")
-        ax.set_title("PR curves, first n references (Fig. 7b)", fontsize=9)
-        ax.legend(fontsize=7, loc="lower left")
-        ax.grid(alpha=0.3)
-    fig.tight_layout()
-    return save_figure(fig, path, dpi=72)
-
-
-COLUMNS = ("scenario", "n", "order", "references", "auc", "p100r_paper", "p100r_independent", "local_oracle", "r1",
-           "mean_err_m", "picked")
-
-
-def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
-    """Run every reference subset of ``conf``; write the outputs to ``out_dir``; return the rows."""
-    conf = check_conf(conf)
-    setups = prepare_setups(conf["scenarios"], feature=conf["feature"], tolerance_m=conf["tolerance_m"],
-                            workers=workers, progress=progress)
-    ks = {n: covering_k_max(s.gt) + COVER_MARGIN if conf["k_max"] == "covering" else int(conf["k_max"])
-          for n, s in setups.items()}
-    data = {"setups": setups, "k_max": ks, "thresholds": {n: scaled_thresholds(s) for n, s in setups.items()}}
-    tasks = [(n, refs, conf) for n, s in setups.items()
-             for refs in subsets(s.num_references, conf["max_references"], conf["subsets"])]
-    results = run_parallel(setting, tasks, workers=workers, shared_data=data, desc="references", progress=progress)
-    rows = [r["row"] for r in results]
-    summary = summarise(rows)
-    out_dir = Path(out_dir)
-    write_results(out_dir, "references", rows, conf, {"summary": summary, "k_max": ks,
-                                                      "scenarios": {n: describe_setup(s) for n, s in setups.items()}})
-    md = markdown_table(summary)
-    write_text_atomic(out_dir / "references.md", md + "\n" + markdown_table([r for r in rows if r["order"]], COLUMNS))
-    plot(results, summary, out_dir / "references.png")
-    print(md)
-    return rows
-
+confs, main = experiment.confs, experiment.main
 
 if __name__ == "__main__":
-    sys.exit(experiment_cli(confs, main, description=__doc__, default_conf="report",
-                            default_out=ROOT / "docs" / "results" / "references"))
+    sys.exit(script_main(experiment, ROOT / "docs" / "results" / "references"))

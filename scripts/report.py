@@ -32,6 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
+from placeenv.experiments import EXPERIMENTS as MODULES  # noqa: E402
 from placeenv.experiments import (  # noqa: E402
     ExperimentError,
     is_rendered,
@@ -41,14 +42,8 @@ from placeenv.experiments import (  # noqa: E402
     write_text_atomic,
 )
 
-#: experiment -> its script module (each has ``confs`` and ``main(conf, out_dir, *, workers)``)
-EXPERIMENTS = {
-    "kmax": "ablate_kmax",
-    "eta": "ablate_eta",
-    "references": "ablate_references",
-    "descriptors": "ablate_descriptors",
-    "speed": "experiment_speed",
-}
+#: experiment -> its script (each fronts a module with ``confs`` and ``main(conf, out_dir, *, workers)``)
+EXPERIMENTS = {name: script for name, (_, script) in MODULES.items()}
 
 confs: dict[str, dict[str, Any]] = {
     # what docs/RESULTS.md is made of
@@ -602,7 +597,7 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     unknown = set(conf["experiments"]) - set(EXPERIMENTS)
     if unknown:
         raise ExperimentError(f"report: unknown experiment(s) {sorted(unknown)}; known: {list(EXPERIMENTS)}")
-    modules = {name: importlib.import_module(EXPERIMENTS[name]) for name in conf["experiments"]}
+    modules = {name: importlib.import_module(MODULES[name][0]) for name in conf["experiments"]}
     for name, c in conf["experiments"].items():
         if c not in modules[name].confs:
             raise ExperimentError(f"report: {EXPERIMENTS[name]} has no configuration {c!r}; "

@@ -17,9 +17,13 @@ from placeenv import experiments as ex
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "scripts"))
 
+#: script -> the experiment module it fronts
+EXPERIMENT_OF = {script: module for module, script in ex.EXPERIMENTS.values()}
+
 
 def script(name: str):
-    return importlib.import_module(name)
+    """The experiment module behind ``scripts/<name>.py`` (report.py is a script of its own)."""
+    return importlib.import_module(EXPERIMENT_OF.get(name, name))
 
 
 def matches(ref, frame, score) -> Matches:
@@ -80,7 +84,7 @@ def test_paper_p100r_is_one_when_every_query_is_right():
 def test_bits_feature_cosine_is_monotone_in_hamming():
     rng = np.random.default_rng(0)
     packed = rng.integers(0, 256, (6, 32), dtype=np.uint8)
-    x = ex._transform(packed, "bits")
+    x = ex.features._transform(packed, "bits")
     assert x.shape == (6, 256) and set(np.unique(x)) == {-1.0, 1.0}
     bits = np.unpackbits(packed, axis=1)
     ham = (bits[:, None, :] != bits[None, :, :]).sum(-1)
@@ -205,6 +209,28 @@ def test_speed_script_quick(tmp_path):
     assert rows[0]["solver"] == "dp" and rows[1]["solver"] == "maxflow"
     assert all(r["total_s"] >= r["solve_s"] >= 0 for r in rows)
     assert (tmp_path / "speed.png").is_file() and (tmp_path / "table2.md").is_file()
+
+
+@pytest.mark.parametrize("name", list(ex.EXPERIMENTS))
+def test_every_experiment_is_tasks_then_a_reduce_behind_a_thin_script(name):
+    module_name, script_name = ex.EXPERIMENTS[name]
+    module = importlib.import_module(module_name)
+    for attr in ("confs", "main", "make_tasks", "run_task", "write_outputs", "check_conf"):
+        assert callable(getattr(module, attr)) or attr == "confs", (name, attr)
+    assert {"quick", "report"} <= set(module.confs)
+    front = importlib.import_module(script_name)
+    assert front.confs is module.confs and front.main is module.main
+    # the script holds no experiment code of its own
+    assert len((ROOT / "scripts" / f"{script_name}.py").read_text().splitlines()) < 40
+
+
+def test_script_front_end_rejects_unknown_conf_with_exit_2(tmp_path):
+    import subprocess
+
+    r = subprocess.run([sys.executable, str(ROOT / "scripts" / "ablate_eta.py"), "--conf", "nope", "--out",
+                        str(tmp_path / "o")], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 2 and "nope" in r.stderr
+    assert not (tmp_path / "o").exists()
 
 
 def test_cli_rejects_bad_arguments_with_exit_2(tmp_path, capsys):
