@@ -68,23 +68,30 @@ def _normalise_size(size: Any) -> tuple[int, int] | None:
     return w, h
 
 
-def scenario_config(preset: str, seed: int = 0, size: Any = None) -> dict[str, Any]:
-    """The full generator configuration of a preset with its seed and frame size.
+def scenario_config(preset: str, seed: int = 0, size: Any = None,
+                    overrides: dict[str, Any] | None = None) -> Any:
+    """The plan of a preset with its seed, frame size and optional further overrides.
+
+    The one resolution of a scenario's configuration (:func:`scenes.plan.resolve`): a
+    frozen :class:`scenes.plan.DatasetPlan`, itself the full checked generator
+    configuration as a read-only dict, handed on to the generator as it is.
 
     Raises:
-        ScenarioError: unknown preset (the message lists the known ones), bad seed or size.
+        ScenarioError: unknown preset (the message lists the known ones), bad seed or size;
+            a bad override raises the ValueError of the part at fault, naming it.
     """
     from scenes import presets
+    from scenes.plan import resolve
 
     if not isinstance(preset, str) or preset not in presets.PRESETS:
         raise ScenarioError(f"unknown scenario {preset!r}; presets: {sorted(presets.PRESETS)}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise ScenarioError(f"scenario_seed must be an integer, got {seed!r}")
-    overrides: dict[str, Any] = {"seed": int(seed)}
     wh = _normalise_size(size)
-    if wh is not None:
-        overrides["size"] = list(wh)
-    return presets.get_preset(preset, overrides)
+    # seed and size last: they are the scenario's, whatever the overrides say
+    over: dict[str, Any] = {**(overrides or {}), "seed": int(seed),
+                            "size": list(wh) if wh is not None else presets.PRESETS[preset]["size"]}
+    return resolve(preset, over)
 
 
 def _config_size(conf: dict[str, Any]) -> tuple[int, int] | None:
@@ -97,7 +104,11 @@ def _config_size(conf: dict[str, Any]) -> tuple[int, int] | None:
 
 def scenario_dir(preset: str, seed: int = 0, size: Any = None) -> Path:
     """The cache folder a scenario is (or will be) generated into."""
-    conf = scenario_config(preset, seed, size)
+    return scenario_entry_dir(scenario_config(preset, seed, size), preset, seed, size)
+
+
+def scenario_entry_dir(conf: Any, preset: str, seed: int, size: Any = None) -> Path:
+    """The cache folder of a scenario whose plan (or configuration) ``conf`` is; the hash covers all of it."""
     wh = _config_size(conf) or _normalise_size(size)
     tag = f"{wh[0]}x{wh[1]}" if wh else "default"
     return cache_root() / "scenarios" / f"{preset}-seed{int(seed)}-{tag}-{_digest(conf, 8)}"
@@ -125,13 +136,15 @@ def _generate(conf: dict[str, Any], out_dir: Path, progress: bool) -> Path:
     return main(conf, out_dir, progress=progress)
 
 
-def ensure_scenario(preset: str, seed: int = 0, size: Any = None, *, progress: bool = True) -> Path:
+def ensure_scenario(preset: str, seed: int = 0, size: Any = None, *, progress: bool = True,
+                    plan: Any = None) -> Path:
     """The dataset folder of a scenario, generating it into the cache on first use.
 
-    A second call (from any process) finds the folder and renders nothing.
+    A second call (from any process) finds the folder and renders nothing. ``plan`` is
+    the scenario's :func:`scenario_config` when the caller resolved it already.
     """
-    conf = scenario_config(preset, seed, size)
-    final = scenario_dir(preset, seed, size)
+    conf = plan if plan is not None else scenario_config(preset, seed, size)  # resolved once; passed on as it is
+    final = scenario_entry_dir(conf, preset, seed, size)
     if _is_dataset(final):
         return final
     with _file_lock(final.with_name(final.name + ".lock")):
@@ -294,6 +307,7 @@ __all__ = [
     "DatasetError",
     "cache_root",
     "scenario_config",
+    "scenario_entry_dir",
     "scenario_dir",
     "ensure_scenario",
     "resolve_dataset",

@@ -44,6 +44,6 @@ def thaw(value: Any) -> Any:
     """The plain ``dict`` / ``list`` copy of a frozen value (for callers that edit it)."""
     if isinstance(value, dict):
         return {k: thaw(v) for k, v in value.items()}
-    if isinstance(value, tuple):
+    if isinstance(value, (list, tuple)):
         return [thaw(v) for v in value]
     return value

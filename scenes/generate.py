@@ -2,11 +2,13 @@
 
 ``main(conf, out_dir)`` takes a configuration from :func:`scenes.presets.get_preset`:
 
-1. :func:`check_config` resolves and validates everything (conditions, cameras, speed
-   configs, route, world, size, frame cap) and the output folder, so bad input fails
-   with a message naming it before anything is rendered.
+1. :func:`scenes.plan.resolve` resolves and validates everything once (conditions,
+   cameras, speed configs, route, world, size, frame cap) into a frozen
+   :class:`~scenes.plan.DatasetPlan` (a plan given is used as it is), and the output
+   folder is checked, so bad input fails with a message naming it before anything is
+   rendered. Nothing below merges a default again.
 2. :func:`plan_runs` computes each run's speed profile (shared when synchronised) and
-   camera poses: the exact ground truth.
+   camera poses from the plan's resolved runs: the exact ground truth.
 3. Runs already on disk are checked against their recorded generator config: equal ->
    skipped (resume), different -> :class:`GenerateError` naming the run; never an
    overwrite. Leftover ``.<run>.partial-*`` folders of interrupted runs are removed.
@@ -22,13 +24,11 @@ Same config -> byte-identical PNGs and CSVs, whatever the number of workers.
 """
 from __future__ import annotations
 
-import copy
 import json
 import os
 import platform
 import shutil
 import sys
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,18 +37,13 @@ import numpy as np
 
 from . import camera as camera_mod
 from . import speed as speed_mod
-from .conditions import resolve_condition
 from .dataset import (DATASET_FILE, RUN_FILE, RunWriter, is_complete_run,
                       write_json_atomic)
+from .frozen import thaw
+from .plan import MAX_SIZE, MIN_SIZE, DatasetPlan, GenerateError, check_size, derive_seed, resolve  # noqa: F401
 from .route import Route
-from .world import merge_config as merge_world
 
 BLOCK_FRAMES = 40  # frames per task: small enough for a smooth progress bar and balance
-MIN_SIZE, MAX_SIZE = 16, 4096
-
-
-class GenerateError(ValueError):
-    """A configuration or output folder that cannot be generated; the message names it."""
 
 
 # --------------------------------------------------------------------------- checking
@@ -57,64 +52,17 @@ def _is_int(v: Any) -> bool:
     return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
 
 
-def check_size(size: Any) -> list[int]:
-    """``[W, H]`` as ints, or GenerateError naming the bad size."""
-    if not isinstance(size, (list, tuple)) or len(size) != 2 or not all(_is_int(v) for v in size):
-        raise GenerateError(f"size must be [width, height] in pixels, got {size!r}")
-    w, h = int(size[0]), int(size[1])
-    if not (MIN_SIZE <= w <= MAX_SIZE and MIN_SIZE <= h <= MAX_SIZE):
-        raise GenerateError(f"size {w}x{h} is out of range: width and height must be in [{MIN_SIZE}, {MAX_SIZE}]")
-    return [w, h]
-
-
 def check_config(conf: dict[str, Any]) -> dict[str, Any]:
-    """Validate a full configuration and return a normalised deep copy.
+    """Validate a full configuration and return it normalised, as a plain (editable) dict.
+
+    The checking is :func:`scenes.plan.resolve`'s; callers that go on to generate should
+    keep the plan it returns instead.
 
     Raises:
         GenerateError (or the ValueError of the part at fault: ConditionError,
         CameraError, SpeedConfigError, RouteError, WorldError) naming the bad field.
     """
-    from .render import RENDER_DEFAULTS, check_config as check_render
-
-    conf = copy.deepcopy(conf)
-    required = ("seed", "size", "fps", "frames", "synchronised", "route", "world", "camera", "speed", "render", "runs", "test")
-    missing = [k for k in required if k not in conf]
-    if missing:
-        raise GenerateError(f"config lacks {missing}; start from scenes.presets.get_preset()")
-    if not _is_int(conf["seed"]) or conf["seed"] < 0:
-        raise GenerateError(f"seed must be a non-negative integer, got {conf['seed']!r}")
-    conf["size"] = check_size(conf["size"])
-    if isinstance(conf["fps"], bool) or not isinstance(conf["fps"], (int, float)) or not conf["fps"] > 0:
-        raise GenerateError(f"fps must be a number > 0, got {conf['fps']!r}")
-    if conf["frames"] is not None and (not _is_int(conf["frames"]) or conf["frames"] < 1):
-        raise GenerateError(f"frames (the cap on frames per run) must be a positive integer or None, got {conf['frames']!r}")
-    if not isinstance(conf["synchronised"], bool):
-        raise GenerateError(f"synchronised must be true or false, got {conf['synchronised']!r}")
-    Route(conf["route"], seed=int(conf["seed"]))  # raises RouteError naming the field
-    conf["world"] = merge_world(conf["world"])
-    camera_mod.resolve_camera(conf["camera"])
-    conf["render"] = {**RENDER_DEFAULTS, **conf["render"]}
-    check_render(conf["render"])
-    speed_mod.merge_config(conf["speed"])
-    runs = conf["runs"]
-    if not isinstance(runs, dict) or not runs:
-        raise GenerateError("config has no runs")
-    for name, run in runs.items():
-        if not isinstance(name, str) or not name or name.startswith(".") or "/" in name or name != name.strip():
-            raise GenerateError(f"run name {name!r} cannot be a folder name")
-        try:
-            resolve_condition(run["condition"])
-            camera_mod.resolve_camera({**conf["camera"], **run.get("camera", {})})
-            if run.get("speed") is not None:
-                if conf["synchronised"]:
-                    raise GenerateError("a synchronised dataset shares one speed profile: "
-                                        "set the dataset's 'speed', not the run's")
-                speed_mod.merge_config(run["speed"])
-        except ValueError as e:
-            raise GenerateError(f"run {name!r}: {e}") from e
-    if conf["test"] not in runs:
-        raise GenerateError(f"test run {conf['test']!r} is not among the runs {list(runs)}")
-    return conf
+    return thaw(resolve(conf))
 
 
 def check_out_dir(out_dir: Path) -> Path:
@@ -133,12 +81,6 @@ def check_out_dir(out_dir: Path) -> Path:
 
 
 # --------------------------------------------------------------------------- planning
-
-def derive_seed(seed: int, *keys: str | int) -> int:
-    """A stable non-negative seed from the dataset seed and names (independent of run order)."""
-    words = [int(seed)] + [zlib.crc32(k.encode()) if isinstance(k, str) else int(k) for k in keys]
-    return int(np.random.SeedSequence(words).generate_state(1)[0])
-
 
 @dataclass
 class RunPlan:
@@ -177,39 +119,33 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(o).__name__}")
 
 
-def plan_runs(conf: dict[str, Any]) -> list[RunPlan]:
-    """Speed profiles and camera poses of every run (no rendering). ``conf`` is checked."""
-    seed = int(conf["seed"])
-    route = Route(conf["route"], seed=seed)
+def plan_runs(conf: DatasetPlan | dict[str, Any]) -> list[RunPlan]:
+    """Speed profiles and camera poses of every run (no rendering), from the plan's resolved runs."""
+    plan = resolve(conf)  # a plan is used as it is
+    seed = int(plan["seed"])
+    route = Route(plan["route"], seed=seed)
     plans = []
     shared = None
-    for name, run in conf["runs"].items():
-        cond = resolve_condition(run["condition"])
-        cam = camera_mod.resolve_camera({**conf["camera"], **run.get("camera", {})})
-        if conf["synchronised"]:
-            speed_conf, speed_seed = conf["speed"], derive_seed(seed, "speed", "shared")
-        else:
-            speed_conf = run["speed"] if run.get("speed") is not None else conf["speed"]
-            speed_seed = derive_seed(seed, "speed", name)
-        if conf["synchronised"] and shared is not None:
+    for spec in plan.run_specs:
+        if plan["synchronised"] and shared is not None:
             profile = shared
         else:
-            profile = speed_mod.make_profile(speed_conf, route.length, float(conf["fps"]), speed_seed,
-                                             max_frames=conf["frames"])
-            shared = profile if conf["synchronised"] else None
+            profile = speed_mod.make_profile(spec.speed, route.length, float(plan["fps"]), spec.speed_seed,
+                                             max_frames=plan["frames"])
+            shared = profile if plan["synchronised"] else None
         s = np.asarray(profile.s, dtype=float)
-        p = camera_mod.camera_poses(route, s, cam, seed)
+        p = camera_mod.camera_poses(route, s, spec.camera, seed)
         n = len(s)
         idx = np.arange(n, dtype=float)
         poses = np.column_stack([idx, profile.t, s, p["xyz"], p["yaw"], p["lateral"]])
         view = np.column_stack([idx, s, p["xyz"], p["yaw"], p["pitch"], p["roll"]])
         record = _canonical({
-            "seed": seed, "size": conf["size"], "fps": conf["fps"], "frames": conf["frames"],
-            "synchronised": conf["synchronised"], "route": conf["route"], "world": conf["world"],
-            "render": conf["render"], "condition": cond, "camera": cam,
-            "speed_conf": speed_mod.merge_config(speed_conf), "speed_seed": speed_seed,
+            "seed": seed, "size": plan["size"], "fps": plan["fps"], "frames": plan["frames"],
+            "synchronised": plan["synchronised"], "route": plan["route"], "world": plan["world"],
+            "render": plan["render"], "condition": spec.condition, "camera": spec.camera,
+            "speed_conf": spec.speed, "speed_seed": spec.speed_seed,
         })
-        plans.append(RunPlan(name, cond, cam, profile, poses, view, record))
+        plans.append(RunPlan(spec.name, spec.condition, spec.camera, profile, poses, view, record))
     return plans
 
 
@@ -299,7 +235,8 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     """Generate (or resume) the dataset ``conf`` into ``out_dir``; returns the folder.
 
     Args:
-        conf: a full configuration (:func:`scenes.presets.get_preset`).
+        conf: a :class:`~scenes.plan.DatasetPlan` (:func:`scenes.plan.resolve`), or a full
+            configuration (:func:`scenes.presets.get_preset`), resolved here.
         out_dir: the dataset folder (created if needed).
         workers: rendering processes; None = all cores; 1 = render in this process.
         progress: show a tqdm progress bar over frames.
@@ -310,7 +247,7 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     """
     from tqdm import tqdm
 
-    conf = check_config(conf)
+    conf = resolve(conf)
     if workers is not None and (not _is_int(workers) or workers < 1):
         raise GenerateError(f"workers must be a positive integer, got {workers!r}")
     out = check_out_dir(Path(out_dir))

@@ -23,6 +23,7 @@ import numpy as np
 
 from . import camera as camera_mod
 from .conditions import fog_color
+from .frozen import Frozen
 from .world import World, face_normals, paint
 
 RENDER_DEFAULTS: dict[str, Any] = {
@@ -147,8 +148,11 @@ class SceneRenderer:
         self.cond = cond
         self.camera = camera
         self.size = (int(size[0]), int(size[1]))
-        self.conf = {**RENDER_DEFAULTS, **(conf or {})}
-        check_config(self.conf)
+        if isinstance(conf, Frozen):  # a plan's render config: merged and checked already (scenes.plan)
+            self.conf = conf
+        else:
+            self.conf = {**RENDER_DEFAULTS, **(conf or {})}
+            check_config(self.conf)
         cloud = float(cond["cloud"])
         ambient = np.asarray(cond["ambient"], float) * (1 + 0.6 * cloud)
         self.scene = _ordered_scene_class()(bg_color=[0, 0, 0, 0], ambient_light=ambient)

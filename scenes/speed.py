@@ -40,6 +40,8 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from .frozen import Frozen
+
 KINDS = ("constant", "smooth", "stop_and_go")
 
 # Finest integration step in seconds: frames are taken on this grid exactly (``dt`` divides
@@ -558,7 +560,8 @@ def make_profile(conf: Mapping[str, Any] | str, route_length: float, fps: float,
     Raises:
         SpeedConfigError: a bad argument or configuration, before any work.
     """
-    merged = merge_config(conf)
+    # a plan's speed config is merged and checked already (scenes.plan): not again
+    merged = dict(conf) if isinstance(conf, Frozen) else merge_config(conf)
     args = {"route_length": route_length, "fps": fps}
     for name, value in args.items():
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) \

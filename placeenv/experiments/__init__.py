@@ -40,7 +40,7 @@ from .matchers import (BASELINE_FEATURES, cut_labels, exact_energy, local_oracle
                        run_maxflow, run_maxflow_independent, setup_costs, synthetic_runs)
 from .metrics import evaluate, paper_auc, paper_pr_curve, paper_precision_at_full_recall, scaled_thresholds
 from .parallel import resolve_workers, run_parallel, shared
-from .scenarios import (SCENARIOS, check_scenario, is_rendered, scenario_dataset, scenario_generator_config,
+from .scenarios import (SCENARIOS, check_scenario, is_rendered, scenario_dataset, scenario_generator_config, scenario_plan,
                         scenario_path, scenarios)
 from .setups import (SETUP_KEYS, Setup, check_entries, condition_name, covering_k_max, describe_setup, make_setup,
                      prepare_setups, required_shift, split_entry, true_drift, window_coverage)
@@ -57,7 +57,7 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
 
 __all__ = [
     "SCENARIOS", "scenarios", "ExperimentError", "Setup", "check_scenario", "scenario_generator_config", "scenario_path",
-    "is_rendered", "scenario_dataset",
+    "is_rendered", "scenario_dataset", "scenario_plan",
     "feature_spec", "is_float_feature", "run_features", "condition_name", "make_setup", "SETUP_KEYS", "split_entry",
     "check_entries", "prepare_setups", "describe_setup", "required_shift", "true_drift",
     "covering_k_max", "window_coverage", "noisy_costs", "setup_costs", "run_maxflow", "run_maxflow_independent",

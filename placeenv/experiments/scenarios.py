@@ -65,11 +65,15 @@ def scenarios(scale: str, *names: str) -> dict[str, dict[str, Any]]:
     return {n: copy.deepcopy(SCENARIOS[scale][n]) for n in names}
 
 
-def check_scenario(scenario: Mapping[str, Any]) -> dict[str, Any]:
-    """A scenario spec ``{"preset", "seed", "size", "overrides"}`` checked and completed.
+def scenario_plan(scenario: Mapping[str, Any]) -> tuple[dict[str, Any], Any]:
+    """A scenario spec ``{"preset", "seed", "size", "overrides"}`` checked and completed, and its plan.
+
+    The plan (:func:`placeenv.scenario.scenario_config`: preset + seed + size + overrides,
+    resolved once by :func:`scenes.plan.resolve`) is what the generator gets; ``None`` for
+    a ready ``{"dataset": folder}``.
 
     Raises:
-        ExperimentError: unknown keys or preset, bad seed or size (before anything renders).
+        ExperimentError: unknown keys or preset, bad seed, size or override (before anything renders).
     """
     if not isinstance(scenario, Mapping):
         raise ExperimentError(f"scenario must be a dict with a 'preset', got {scenario!r}")
@@ -83,8 +87,8 @@ def check_scenario(scenario: Mapping[str, Any]) -> dict[str, Any]:
             raise ExperimentError("scenario: give either 'dataset' (a folder) or 'preset', not both")
         if not (Path(out["dataset"]) / DATASET_FILE).is_file():
             raise ExperimentError(f"scenario: dataset folder {out['dataset']} has no {DATASET_FILE}")
-        return out
-    from placeenv.scenario import ScenarioError, scenario_config
+        return out, None
+    from placeenv.scenario import scenario_config
 
     seed = out["seed"]
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
@@ -92,37 +96,35 @@ def check_scenario(scenario: Mapping[str, Any]) -> dict[str, Any]:
     if not isinstance(out["overrides"], Mapping):
         raise ExperimentError(f"scenario: overrides must be a dict, got {out['overrides']!r}")
     try:
-        scenario_config(out["preset"], int(seed), out["size"])  # validates preset and size
-    except ScenarioError as e:
+        plan = scenario_config(out["preset"], int(seed), out["size"], copy.deepcopy(dict(out["overrides"])))
+    except ValueError as e:  # ScenarioError, or the part at fault naming the bad override
         raise ExperimentError(f"scenario: {e}") from None
-    return out
+    return out, plan
 
 
-def scenario_generator_config(scenario: Mapping[str, Any]) -> dict[str, Any]:
-    """The full :mod:`scenes` generator configuration of a scenario spec."""
-    from placeenv.scenario import scenario_config
-    from scenes import presets
+def check_scenario(scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """A scenario spec checked and completed (see :func:`scenario_plan`)."""
+    return scenario_plan(scenario)[0]
 
-    s = check_scenario(scenario)
+
+def scenario_generator_config(scenario: Mapping[str, Any]) -> Any:
+    """The full :mod:`scenes` generator configuration of a scenario spec: its frozen plan."""
+    return scenario_plan(scenario)[1]
+
+
+def _path(s: Mapping[str, Any], plan: Any) -> Path:
+    if s["dataset"] is not None:
+        return Path(s["dataset"])
+    from placeenv.scenario import cache_root, scenario_entry_dir
+
     if not s["overrides"]:
-        return scenario_config(s["preset"], int(s["seed"]), s["size"])
-    base = scenario_config(s["preset"], int(s["seed"]), s["size"])
-    # the preset's own merge rules apply to the overrides; seed and size as ensure_scenario sets them
-    extra = {k: base[k] for k in ("seed", "size") if k in base}
-    return presets.get_preset(s["preset"], {**copy.deepcopy(dict(s["overrides"])), **extra})
+        return scenario_entry_dir(plan, s["preset"], int(s["seed"]), s["size"])
+    return cache_root() / "experiments" / "scenarios" / f"{s['preset']}-seed{int(s['seed'])}-{_digest(plan)}"
 
 
 def scenario_path(scenario: Mapping[str, Any]) -> Path:
     """The folder a scenario's dataset is (or will be) in, without generating anything."""
-    s = check_scenario(scenario)
-    if s["dataset"] is not None:
-        return Path(s["dataset"])
-    from placeenv.scenario import cache_root, scenario_dir
-
-    if not s["overrides"]:
-        return scenario_dir(s["preset"], int(s["seed"]), s["size"])
-    conf = scenario_generator_config(s)
-    return cache_root() / "experiments" / "scenarios" / f"{s['preset']}-seed{int(s['seed'])}-{_digest(conf)}"
+    return _path(*scenario_plan(scenario))
 
 
 def is_rendered(scenario: Mapping[str, Any]) -> bool:
@@ -135,15 +137,14 @@ def scenario_dataset(scenario: Mapping[str, Any], *, workers: int | None = None,
 
     ``{"dataset": folder}`` loads a ready dataset instead (e.g. one written by hand).
     """
-    s = check_scenario(scenario)
+    s, plan = scenario_plan(scenario)  # resolved once, here; the generator gets the plan
     if s["dataset"] is not None:
         return load_dataset(Path(s["dataset"]))
     from placeenv.scenario import ensure_scenario
 
     if not s["overrides"]:
-        return load_dataset(ensure_scenario(s["preset"], int(s["seed"]), s["size"], progress=progress))
-    conf = scenario_generator_config(s)
-    final = scenario_path(s)
+        return load_dataset(ensure_scenario(s["preset"], int(s["seed"]), s["size"], progress=progress, plan=plan))
+    final = _path(s, plan)
     if not (final / DATASET_FILE).is_file():
         final.parent.mkdir(parents=True, exist_ok=True)
         with open(final.with_name(final.name + ".lock"), "a") as lock:
@@ -153,7 +154,7 @@ def scenario_dataset(scenario: Mapping[str, Any], *, workers: int | None = None,
                     from scenes.generate import main as generate
 
                     partial = final.with_name(final.name + ".partial")  # resumable: runs are atomic
-                    out = Path(generate(conf, partial, workers=workers, progress=progress))
+                    out = Path(generate(plan, partial, workers=workers, progress=progress))
                     if not (out / DATASET_FILE).is_file():
                         raise ExperimentError(f"scenario {s['preset']!r}: the generator wrote no {DATASET_FILE}")
                     if final.exists():

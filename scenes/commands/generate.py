@@ -14,8 +14,9 @@ import re
 from pathlib import Path
 from typing import Any
 
-from scenes.generate import GenerateError, check_config, check_out_dir, check_size, main
-from scenes.presets import PRESETS, get_preset
+from scenes.generate import GenerateError, check_out_dir, check_size, main
+from scenes.plan import DatasetPlan, resolve
+from scenes.presets import PRESETS
 
 
 def parse_size(text: str) -> list[int]:
@@ -39,8 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """The checked configuration the arguments describe (raises before any work)."""
+def config_from_args(args: argparse.Namespace) -> DatasetPlan:
+    """The plan the arguments describe: preset + overrides, resolved once (raises before any work)."""
     overrides: dict[str, Any] = {}
     if args.overrides:
         try:
@@ -65,7 +66,7 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
         overrides.setdefault("route", {})["length"] = args.length
     if args.workers is not None and args.workers < 1:
         raise GenerateError(f"--workers must be >= 1, got {args.workers}")
-    return check_config(get_preset(args.preset, overrides))
+    return resolve(args.preset, overrides)
 
 
 def run(args: argparse.Namespace) -> int:
