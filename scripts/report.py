@@ -26,13 +26,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 from placeenv.experiments import EXPERIMENTS as MODULES  # noqa: E402
+from placeenv.experiments.tables import fig, fmt  # noqa: E402
 from placeenv.experiments import (  # noqa: E402
     ExperimentError,
     is_rendered,
@@ -52,46 +51,14 @@ confs: dict[str, dict[str, Any]] = {
     "quick": {"experiments": {name: "quick" for name in EXPERIMENTS}, "gardens_point": "read"},
 }
 
-#: the paper's numbers (section V), for the tables beside ours
-PAPER = {
-    "table1": [  # IIIT-H, 3 references, test run 4, 1000 frames at 10 fps
-        {"k_max": 40, "mean_err_m": 9.4858, "var": 23.1984, "pct7": 63.8, "pct10": 39.7, "pct15": 11.7},
-        {"k_max": 70, "mean_err_m": 8.6064, "var": 17.2743, "pct7": 57.7, "pct10": 34.1, "pct15": 5.6},
-        {"k_max": 100, "mean_err_m": 7.8319, "var": 13.2422, "pct7": 56.4, "pct10": 26.8, "pct15": 1.7},
-    ],
-    "fig6b": "Nordland (synchronised, two seasons, +-1 image): P@100R rises by ~10 % and ~22 % for the first and "
-             "second decrement of k_max (the values are not given in the text).",
-    "fig7b": "St Lucia (desynchronised, k_max = 50, TP within 15 m): P@100R +~15 % from one reference (B) to two "
-             "(B + C); adding D, E, F improves it further, but less.",
-    "fig13": "Gardens Point: ResNet features significantly outperform HOG in the same framework.",
-    "table2": "Image matching without the max flow: 0.37 s (1 reference, 400 images), 0.64 s (2, 600); with the "
-              "max flow 0.67 s and 1.38 s; SeqSLAM 0.09 s, ABLE-M 0.01 s at (1, 400); 2.7 GHz Core i7.",
-}
+def module(name: str) -> Any:
+    """The experiment module ``name`` (its ``confs``, ``main``, ``section`` and ``findings``)."""
+    return importlib.import_module(MODULES[name][0])
 
 
 def load(out: Path, name: str, stem: str | None = None) -> dict[str, Any] | None:
     f = out / "results" / name / f"{stem or name}.json"
     return json.loads(f.read_text()) if f.is_file() else None
-
-
-def rel(path: str) -> str:
-    return f"results/{path}"
-
-
-def fig(path: str, alt: str) -> str:
-    return f"![{alt}]({rel(path)})\n"
-
-
-def fmt(v: Any, d: int = 3) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float):
-        return f"{v:.{d}f}"
-    return str(v)
-
-
-def pick(rows: list[dict], **kw) -> list[dict]:
-    return [r for r in rows if all(r.get(k) == v for k, v in kw.items())]
 
 
 # --------------------------------------------------------------------------- sections
@@ -156,263 +123,6 @@ VPR_Tutorial's (`auc`; `auc_paper` is the area under the paper's curve).
 """
 
 
-def kmax_section(d: dict[str, Any] | None, out_dir: Path) -> str:
-    if not d:
-        return "## 1. k_max\n\n(no results: run `scripts/ablate_kmax.py`)\n"
-    rows, facts = d["rows"], d["scenarios"]
-    out = ["## 1. k_max on synchronised and desynchronised runs (Table I, Fig. 6b)", ""]
-    out.append(f"**The paper.** {PAPER['fig6b']} IIIT-H (desynchronised, Table I): larger k_max lowers the error "
-               "(below). Here: max-flow (eta = 0.01, paper graph) and single-frame nearest neighbour in the same "
-               "window, every k_max, every scenario; `coverage` is the share of queries with a correct frame "
-               "inside the window in some reference; `independent` is max-flow with one network per reference "
-               "(no edges between references); `oracle` the share of queries whose local match is right in some "
-               "reference (a perfect global pick).")
-    out.append("")
-    out.append(fig("kmax/kmax.png", "P@100R and AUC against k_max"))
-    out.append(fig("kmax/kmax_pr.png", "PR curves for several k_max"))
-    table = []
-    for name in facts:
-        for k in sorted({r["k_max"] for r in pick(rows, scenario=name)}):
-            mf = pick(rows, scenario=name, method="maxflow", k_max=k)
-            nn = pick(rows, scenario=name, method="nearest", k_max=k)
-            ind = pick(rows, scenario=name, method="maxflow-independent", k_max=k)
-            if not mf:
-                continue
-            table.append({"scenario": name, "k_max": k, "coverage": mf[0]["coverage"],
-                          "max-flow P@100R": mf[0]["p100r_paper"], "max-flow AUC": mf[0]["auc"],
-                          "independent P@100R": ind[0]["p100r_paper"] if ind else None,
-                          "nearest P@100R": nn[0]["p100r_paper"] if nn else None,
-                          "oracle": mf[0].get("local_oracle"),
-                          "independent oracle": ind[0].get("local_oracle") if ind else None,
-                          "max-flow mean error (m)": mf[0]["mean_err_m"]})
-    out.append(markdown_table(table))
-    out.append("**Table I, ours** (max-flow; thresholds scaled from the paper's 7 / 10 / 15 m at ~1 m per frame "
-               "to our frame spacing, see `scaled_thresholds`):")
-    out.append("")
-    t1 = out_dir / "results" / "kmax" / "table1.md"
-    if t1.is_file():
-        out.append(t1.read_text())
-    out.append("**Table I, the paper** (IIIT-H):")
-    out.append("")
-    out.append(markdown_table(PAPER["table1"], headers={"mean_err_m": "mean error (m)", "var": "variance",
-                                                        "pct7": "% > 7 m", "pct10": "% > 10 m", "pct15": "% > 15 m"},
-                              digits=2))
-    return "\n".join(out)
-
-
-def kmax_findings(d: dict[str, Any] | None) -> list[str]:
-    if not d:
-        return []
-    rows, facts = d["rows"], d["scenarios"]
-    out = []
-    for name, f in facts.items():
-        mf = sorted(pick(rows, scenario=name, method="maxflow"), key=lambda r: r["k_max"])
-        if not mf:
-            continue
-        ks = [r["k_max"] for r in mf]
-        p = [r["p100r_paper"] for r in mf]
-        best = ks[int(np.argmax(p))]
-        sync = f["true_drift_frames"] <= 1
-        if sync:
-            mono = all(a >= b - 1e-12 for a, b in zip(p, p[1:]))
-            steps = ", ".join(f"k_max {ks[i + 1]} -> {ks[i]}: {100 * (p[i] - p[i + 1]):+.1f} points"
-                              for i in range(min(3, len(ks) - 1)))
-            verdict = ("The paper's direction holds: a wider window only adds distractors when the true match is "
-                       "at k = 0." if mono and p[0] > p[-1] else
-                       f"The paper's direction holds only on the whole (best at k_max {best})." if p[0] >= p[-1]
-                       else "The paper's direction does not hold here.")
-            out.append(f"**{name} (synchronised)**: P@100R is {'non-increasing' if mono else 'not monotone'} in "
-                       f"k_max ({fmt(p[0])} at k_max {ks[0]}, {fmt(p[-1])} at {ks[-1]}); the first "
-                       f"decrements: {steps}. {verdict}")
-        else:
-            partial = [r for r in mf if r["coverage"] < 1 - 1e-12]
-            full = [r for r in mf if r["coverage"] >= 1 - 1e-12]
-            pp = [r["p100r_paper"] for r in partial]
-            rising = all(b >= a for a, b in zip(pp, pp[1:]))
-            err = [r["mean_err_m"] for r in mf]
-            txt = (f"**{name} (desynchronised, drift {f['true_drift_frames']} frames)**: P@100R {fmt(p[0])} at k_max "
-                   f"{ks[0]}, best {fmt(max(p))} at k_max {best}, {fmt(p[-1])} at {ks[-1]}; mean error "
-                   f"{fmt(err[0], 1)} m at k_max {ks[0]}, lowest {fmt(min(err), 1)} m.")
-            if partial:
-                txt += (f" While the window misses correct frames (coverage < 1, up to k_max {partial[-1]['k_max']}) "
-                        f"P@100R {'rises with every step' if rising else 'does not rise steadily'} "
-                        f"({fmt(pp[0])} -> {fmt(pp[-1])}): the paper's IIIT-H trend "
-                        f"{'holds' if rising else 'does not hold'}.")
-            if full and max(r["p100r_paper"] for r in full) - full[-1]["p100r_paper"] > 0.005:
-                top = max(full, key=lambda r: r["p100r_paper"])
-                txt += (f" Past full coverage a wider window only adds distractors: {fmt(top['p100r_paper'])} at "
-                        f"k_max {top['k_max']} -> {fmt(full[-1]['p100r_paper'])} at {full[-1]['k_max']}.")
-            ind = sorted(pick(rows, scenario=name, method="maxflow-independent"), key=lambda r: r["k_max"])
-            if ind:
-                bi = max(ind, key=lambda r: r["p100r_paper"])
-                txt += (f" Without the edges between references: best {fmt(bi['p100r_paper'])} at k_max "
-                        f"{bi['k_max']}, {fmt(ind[-1]['p100r_paper'])} at {ind[-1]['k_max']} (joint network "
-                        f"{fmt(p[-1])}).")
-            out.append(txt)
-    return out
-
-
-def eta_section(d: dict[str, Any] | None) -> str:
-    if not d:
-        return "## 2. eta and formulation\n\n(no results: run `scripts/ablate_eta.py`)\n"
-    rows = d.get("means") or d["rows"]
-    out = ["## 2. eta and the formulation (paper vs exact)", ""]
-    out.append("**The paper** fixes eta = 0.01 and uses its directed graph, whose occlusion edges are cut only "
-               "where the surface *drops* (one-sided smoothing). Here eta in 0 ... 10, both graphs, on the same "
-               "cost volume, clean and with seeded Gaussian noise added to the costs (sigma = a multiple of the "
-               "costs' own standard deviation; the mean over the configured noise draws); k_max = covering + 2. "
-               "`energy gap` = exact energy of the row's labelling minus the exact optimum's.")
-    out.append("")
-    out.append(fig("eta/eta.png", "P@100R and AUC against eta"))
-    names = list(dict.fromkeys(r["scenario"] for r in rows))
-    for name in names:
-        noises = sorted({r["noise"] for r in pick(rows, scenario=name)})
-        etas = sorted({r["eta"] for r in pick(rows, scenario=name)})
-        table = []
-        for z in noises:
-            for f in ("paper", "exact"):
-                row = {"noise (sd)": z, "graph": f}
-                for e in etas:
-                    r = pick(rows, scenario=name, noise=z, formulation=f, eta=e)
-                    row[f"eta={e:g}"] = r[0]["p100r_paper"] if r else None
-                table.append(row)
-        out.append(f"**{name}**: P@100R (k_max {pick(rows, scenario=name)[0]['k_max']})")
-        out.append("")
-        out.append(markdown_table(table))
-        gaps = [r for r in pick(d["rows"], scenario=name, formulation="paper") if r["eta"] > 0]
-        if gaps:
-            table = []
-            for e in sorted({r["eta"] for r in gaps}):
-                g = [r for r in gaps if r["eta"] == e]
-                table.append({"eta": f"{e:g}", "max energy gap (% of optimum)": 100 * max(r["energy_gap_rel"] for r in g),
-                              "max labels differing (%)": 100 * max(r["labels_differ"] for r in g),
-                              "max columns cut twice": max(r["double_cut_columns"] for r in g)})
-            out.append("The paper graph's labelling against the exact optimum (every draw, every noise level):")
-            out.append("")
-            out.append(markdown_table(table, digits=2))
-    return "\n".join(out)
-
-
-def eta_findings(d: dict[str, Any] | None) -> list[str]:
-    if not d:
-        return []
-    rows = d.get("means") or d["rows"]
-    out = []
-    for name in dict.fromkeys(r["scenario"] for r in rows):
-        for z in sorted({r["noise"] for r in pick(rows, scenario=name)}):
-            for f in ("paper", "exact"):
-                sel = sorted(pick(rows, scenario=name, noise=z, formulation=f), key=lambda r: r["eta"])
-                if not sel:
-                    continue
-                p0 = sel[0]["p100r_paper"] if sel[0]["eta"] == 0 else None
-                best = max(sel, key=lambda r: r["p100r_paper"])
-                if p0 is None:
-                    continue
-                worse = [r["eta"] for r in sel if r["eta"] > 0 and r["p100r_paper"] < p0 - 1e-12]
-                out.append(f"{name}, noise {z:g} sd, {f} graph: eta = 0 gives {fmt(p0)}, the best is eta = "
-                           f"{best['eta']:g} ({fmt(best['p100r_paper'])})"
-                           + (f"; worse than eta = 0 at eta = {', '.join(f'{e:g}' for e in worse)}" if worse
-                              else "; every eta > 0 at least as good as eta = 0") + ".")
-    return out
-
-
-def references_section(d: dict[str, Any] | None) -> str:
-    if not d:
-        return "## 3. Number of references\n\n(no results: run `scripts/ablate_references.py`)\n"
-    out = ["## 3. Number of references (Fig. 7b)", ""]
-    out.append(f"**The paper.** {PAPER['fig7b']} Here: the first n references in order (the paper's protocol) and "
-               "every subset of n (mean, min, max), k_max = covering + 2, eta = 0.01, paper graph. "
-               "`independent`: the same references, one network each (no edges between references); "
-               "`oracle`: right in *some* reference's local match (a perfect global pick).")
-    out.append("")
-    out.append(fig("references/references.png", "P@100R against the number of references"))
-    rows = [{"scenario": s["scenario"], "n": s["n"], "first n": s["references (in order)"],
-             "P@100R": s["p100r_paper"], "independent": s["p100r_independent"], "oracle": s["local_oracle"],
-             "AUC": s["auc"], "subsets": s["subsets"], "mean P@100R": s["p100r_mean"],
-             "min": s["p100r_min"], "max": s["p100r_max"], "mean independent": s["p100r_independent_mean"],
-             "mean oracle": s["local_oracle_mean"]} for s in d["summary"]]
-    out.append(markdown_table(rows))
-    return "\n".join(out)
-
-
-def references_findings(d: dict[str, Any] | None) -> list[str]:
-    if not d:
-        return []
-    out = []
-    for name in dict.fromkeys(s["scenario"] for s in d["summary"]):
-        sel = sorted([s for s in d["summary"] if s["scenario"] == name], key=lambda s: s["n"])
-        if len(sel) < 2:
-            continue
-        g12 = sel[1]["p100r_paper"] - sel[0]["p100r_paper"]
-        gm = sel[1]["p100r_mean"] - sel[0]["p100r_mean"]
-        last = sel[-1]
-        out.append(
-            f"**{name}**: one -> two references in order: P@100R {fmt(sel[0]['p100r_paper'])} -> "
-            f"{fmt(sel[1]['p100r_paper'])} ({100 * g12:+.1f} points; the paper: ~+15); averaged over every "
-            f"subset {fmt(sel[0]['p100r_mean'])} -> {fmt(sel[1]['p100r_mean'])} ({100 * gm:+.1f}); with all "
-            f"{last['n']}: {fmt(last['p100r_paper'])}. A perfect pick would reach {fmt(sel[1]['local_oracle'])} "
-            f"with two and {fmt(last['local_oracle'])} with {last['n']}; without the edges between references "
-            f"{fmt(sel[1]['p100r_independent'])} and {fmt(last['p100r_independent'])}.")
-    return out
-
-
-def descriptors_section(d: dict[str, Any] | None) -> str:
-    if not d:
-        return "## 4. Descriptors\n\n(no results: run `scripts/ablate_descriptors.py`)\n"
-    out = ["## 4. Descriptors (Fig. 13)", ""]
-    out.append(f"**The paper.** {PAPER['fig13']} No pretrained network is installed here (nothing is "
-               "downloaded), so the comparison is among the registered extractors, each made usable with the "
-               "cosine cost (see `scripts/ablate_descriptors.py`); SeqSLAM and ABLE-M with their own features "
-               "and scores run beside them in the same window.")
-    out.append("")
-    out.append(fig("descriptors/descriptors.png", "P@100R per descriptor"))
-    rows = d["rows"]
-    table, base = [], []
-    for name in dict.fromkeys(r["scenario"] for r in rows):
-        for feat in dict.fromkeys(r["feature"] for r in pick(rows, scenario=name, method="maxflow")):
-            mf = pick(rows, scenario=name, feature=feat, method="maxflow")
-            nn = pick(rows, scenario=name, feature=feat, method="nearest")
-            table.append({"scenario": name, "feature": feat, "dims": mf[0]["dims"],
-                          "max-flow P@100R": mf[0]["p100r_paper"], "max-flow AUC": mf[0]["auc"],
-                          "nearest P@100R": nn[0]["p100r_paper"] if nn else None,
-                          "nearest AUC": nn[0]["auc"] if nn else None,
-                          "ms/frame": d.get("extraction_ms_per_frame", {}).get(feat)})
-        for r in pick(rows, scenario=name):
-            if r["method"] not in ("maxflow", "nearest"):
-                base.append({"scenario": name, "method": r["method"], "features": r["feature"], "k_max": r["k_max"],
-                             "P@100R": r["p100r_paper"], "AUC": r["auc"]})
-    out.append(markdown_table(table))
-    if base:
-        out.append("The baselines with their own features, same window:")
-        out.append("")
-        out.append(markdown_table(base))
-    out.append("Extraction times (`ms/frame`) are measured on this shared machine, not reproducible to the byte.")
-    out.append("")
-    return "\n".join(out)
-
-
-def speed_section(d: dict[str, Any] | None) -> str:
-    if not d:
-        return "## 5. Speed\n\n(no results: run `scripts/experiment_speed.py`)\n"
-    out = ["## 5. Speed (Table II)", ""]
-    out.append(f"**The paper.** {PAPER['table2']} Ours: synthetic descriptors of HOG's length at 320x180, "
-               "stages timed separately, best of the configured repeats, one size at a time (times are this "
-               "machine's, shared by other jobs, so they move by tens of percent between runs).")
-    out.append("")
-    out.append(fig("speed/speed.png", "stage times against N, m and k_max"))
-    if d.get("table2"):
-        out.append("**Table II, ours next to the paper's** (seconds; `ours / paper` compares the totals with the "
-                   "max flow):")
-        out.append("")
-        out.append(markdown_table(d["table2"], ("N", "m", "k_max", "solver", "matching (ours)", "matching (paper)",
-                                                "with max flow (ours)", "with max flow (paper)", "ours / paper",
-                                                "seqslam (ours)", "seqslam (paper)", "ablem (ours)", "ablem (paper)")))
-    cols = ("experiment", "N", "m", "k_max", "nodes", "solver", "cost_s", "build_s", "solve_s", "surface_s",
-            "total_s")
-    out.append(markdown_table(d["rows"], cols))
-    return "\n".join(out)
-
-
 def gardens_point_section(out_dir: Path) -> str:
     gp = out_dir / "results" / "gardens_point"
     out = ["## 6. Gardens Point Walking, the real data (Fig. 11)", ""]
@@ -458,27 +168,6 @@ def gardens_point_section(out_dir: Path) -> str:
     return "\n".join(out)
 
 
-def descriptor_findings(d: dict[str, Any] | None) -> list[str]:
-    if not d:
-        return []
-    rows, out = d["rows"], []
-    for name in dict.fromkeys(r["scenario"] for r in rows):
-        mf = sorted(pick(rows, scenario=name, method="maxflow"), key=lambda r: -r["p100r_paper"])
-        if not mf:
-            continue
-        rank = [r["feature"] for r in mf]
-        hog = next((r for r in mf if r["feature"] == "hog"), None)
-        nn_wins = sum(1 for r in mf for n in pick(rows, scenario=name, method="nearest", feature=r["feature"])
-                      if n["p100r_paper"] > r["p100r_paper"])
-        txt = (f"**{name}**: max-flow P@100R by feature, best first: "
-               + ", ".join(f"{r['feature']} {fmt(r['p100r_paper'])}" for r in mf) + ".")
-        if hog:
-            txt += f" HOG (the paper's) ranks {rank.index('hog') + 1} of {len(rank)}."
-        txt += f" Nearest neighbour in the same window beats max-flow with {nn_wins} of {len(mf)} features."
-        out.append(txt)
-    return out
-
-
 def gardens_point_findings(out_dir: Path) -> list[str]:
     f = out_dir / "results" / "gardens_point" / "paper_tol3.json"
     if not f.is_file():
@@ -502,11 +191,11 @@ def findings_section(results: dict[str, dict], out_dir: Path) -> str:
     out = ["## Findings", ""]
     out.append("### Measured (each sentence computed from the tables above)")
     out.append("")
-    for s in (kmax_findings(results.get("kmax")) + references_findings(results.get("references"))
-              + descriptor_findings(results.get("descriptors")) + gardens_point_findings(out_dir)):
+    measured = [s for name in ("kmax", "references", "descriptors") for s in module(name).findings(results.get(name))]
+    for s in measured + gardens_point_findings(out_dir):
         out.append(f"- {s}")
     out.append("")
-    ef = eta_findings(results.get("eta"))
+    ef = module("eta").findings(results.get("eta"))
     if ef:
         out.append("eta, scenario by scenario:")
         out.append("")
@@ -580,11 +269,7 @@ def write_report(out_dir: Path, run_conf: dict[str, Any], seconds: float | None 
         "",
         scale_section(results, run_conf, seconds, rendered),
         METRICS_NOTE,
-        kmax_section(results.get("kmax"), out_dir),
-        eta_section(results.get("eta")),
-        references_section(results.get("references")),
-        descriptors_section(results.get("descriptors")),
-        speed_section(results.get("speed")),
+        *(module(name).section(results.get(name), out_dir) for name in EXPERIMENTS),
         gardens_point_section(out_dir),
         findings_section(results, out_dir),
     ]
@@ -597,7 +282,7 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     unknown = set(conf["experiments"]) - set(EXPERIMENTS)
     if unknown:
         raise ExperimentError(f"report: unknown experiment(s) {sorted(unknown)}; known: {list(EXPERIMENTS)}")
-    modules = {name: importlib.import_module(MODULES[name][0]) for name in conf["experiments"]}
+    modules = {name: module(name) for name in conf["experiments"]}
     for name, c in conf["experiments"].items():
         if c not in modules[name].confs:
             raise ExperimentError(f"report: {EXPERIMENTS[name]} has no configuration {c!r}; "

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from placeenv.experiments.tables import fig, fmt, pick
 from placeenv.experiments import (
     ExperimentError,
     check_entries,
@@ -245,3 +246,67 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     rows = run_parallel(run_task, make_tasks(conf, data), workers=workers, shared_data=shared_data,
                         desc="descriptors", progress=progress)
     return write_outputs(conf, data, rows, out_dir)
+
+
+# --------------------------------------------------------------------------- the report's section
+
+#: the paper's claim (V-E) the report sets beside ours
+PAPER_FIG13 = "Gardens Point: ResNet features significantly outperform HOG in the same framework."
+
+
+def section(d: dict[str, Any] | None, out_dir: Path) -> str:
+    """This experiment's section of RESULTS.md from its JSON output ``d`` (None: not run yet)."""
+    if not d:
+        return "## 4. Descriptors\n\n(no results: run `scripts/ablate_descriptors.py`)\n"
+    out = ["## 4. Descriptors (Fig. 13)", ""]
+    out.append(f"**The paper.** {PAPER_FIG13} No pretrained network is installed here (nothing is "
+               "downloaded), so the comparison is among the registered extractors, each made usable with the "
+               "cosine cost (see `scripts/ablate_descriptors.py`); SeqSLAM and ABLE-M with their own features "
+               "and scores run beside them in the same window.")
+    out.append("")
+    out.append(fig("descriptors/descriptors.png", "P@100R per descriptor"))
+    rows = d["rows"]
+    table, base = [], []
+    for name in dict.fromkeys(r["scenario"] for r in rows):
+        for feat in dict.fromkeys(r["feature"] for r in pick(rows, scenario=name, method="maxflow")):
+            mf = pick(rows, scenario=name, feature=feat, method="maxflow")
+            nn = pick(rows, scenario=name, feature=feat, method="nearest")
+            table.append({"scenario": name, "feature": feat, "dims": mf[0]["dims"],
+                          "max-flow P@100R": mf[0]["p100r_paper"], "max-flow AUC": mf[0]["auc"],
+                          "nearest P@100R": nn[0]["p100r_paper"] if nn else None,
+                          "nearest AUC": nn[0]["auc"] if nn else None,
+                          "ms/frame": d.get("extraction_ms_per_frame", {}).get(feat)})
+        for r in pick(rows, scenario=name):
+            if r["method"] not in ("maxflow", "nearest"):
+                base.append({"scenario": name, "method": r["method"], "features": r["feature"], "k_max": r["k_max"],
+                             "P@100R": r["p100r_paper"], "AUC": r["auc"]})
+    out.append(markdown_table(table))
+    if base:
+        out.append("The baselines with their own features, same window:")
+        out.append("")
+        out.append(markdown_table(base))
+    out.append("Extraction times (`ms/frame`) are measured on this shared machine, not reproducible to the byte.")
+    out.append("")
+    return "\n".join(out)
+
+
+def findings(d: dict[str, Any] | None) -> list[str]:
+    """The measured findings of ``d`` for RESULTS.md, each sentence computed from the numbers it states."""
+    if not d:
+        return []
+    rows, out = d["rows"], []
+    for name in dict.fromkeys(r["scenario"] for r in rows):
+        mf = sorted(pick(rows, scenario=name, method="maxflow"), key=lambda r: -r["p100r_paper"])
+        if not mf:
+            continue
+        rank = [r["feature"] for r in mf]
+        hog = next((r for r in mf if r["feature"] == "hog"), None)
+        nn_wins = sum(1 for r in mf for n in pick(rows, scenario=name, method="nearest", feature=r["feature"])
+                      if n["p100r_paper"] > r["p100r_paper"])
+        txt = (f"**{name}**: max-flow P@100R by feature, best first: "
+               + ", ".join(f"{r['feature']} {fmt(r['p100r_paper'])}" for r in mf) + ".")
+        if hog:
+            txt += f" HOG (the paper's) ranks {rank.index('hog') + 1} of {len(rank)}."
+        txt += f" Nearest neighbour in the same window beats max-flow with {nn_wins} of {len(mf)} features."
+        out.append(txt)
+    return out

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from aligner.costs import OUTSIDE_COST
+from placeenv.experiments.tables import fig, fmt, pick
 from placeenv.experiments import (
     ExperimentError,
     check_entries,
@@ -235,3 +236,72 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     results = run_parallel(run_task, make_tasks(conf, data), workers=workers, shared_data=data, desc="eta",
                            progress=progress)
     return write_outputs(conf, data, results, out_dir)
+
+
+# --------------------------------------------------------------------------- the report's section
+
+
+def section(d: dict[str, Any] | None, out_dir: Path) -> str:
+    """This experiment's section of RESULTS.md from its JSON output ``d`` (None: not run yet)."""
+    if not d:
+        return "## 2. eta and formulation\n\n(no results: run `scripts/ablate_eta.py`)\n"
+    rows = d.get("means") or d["rows"]
+    out = ["## 2. eta and the formulation (paper vs exact)", ""]
+    out.append("**The paper** fixes eta = 0.01 and uses its directed graph, whose occlusion edges are cut only "
+               "where the surface *drops* (one-sided smoothing). Here eta in 0 ... 10, both graphs, on the same "
+               "cost volume, clean and with seeded Gaussian noise added to the costs (sigma = a multiple of the "
+               "costs' own standard deviation; the mean over the configured noise draws); k_max = covering + 2. "
+               "`energy gap` = exact energy of the row's labelling minus the exact optimum's.")
+    out.append("")
+    out.append(fig("eta/eta.png", "P@100R and AUC against eta"))
+    names = list(dict.fromkeys(r["scenario"] for r in rows))
+    for name in names:
+        noises = sorted({r["noise"] for r in pick(rows, scenario=name)})
+        etas = sorted({r["eta"] for r in pick(rows, scenario=name)})
+        table = []
+        for z in noises:
+            for f in ("paper", "exact"):
+                row = {"noise (sd)": z, "graph": f}
+                for e in etas:
+                    r = pick(rows, scenario=name, noise=z, formulation=f, eta=e)
+                    row[f"eta={e:g}"] = r[0]["p100r_paper"] if r else None
+                table.append(row)
+        out.append(f"**{name}**: P@100R (k_max {pick(rows, scenario=name)[0]['k_max']})")
+        out.append("")
+        out.append(markdown_table(table))
+        gaps = [r for r in pick(d["rows"], scenario=name, formulation="paper") if r["eta"] > 0]
+        if gaps:
+            table = []
+            for e in sorted({r["eta"] for r in gaps}):
+                g = [r for r in gaps if r["eta"] == e]
+                table.append({"eta": f"{e:g}", "max energy gap (% of optimum)": 100 * max(r["energy_gap_rel"] for r in g),
+                              "max labels differing (%)": 100 * max(r["labels_differ"] for r in g),
+                              "max columns cut twice": max(r["double_cut_columns"] for r in g)})
+            out.append("The paper graph's labelling against the exact optimum (every draw, every noise level):")
+            out.append("")
+            out.append(markdown_table(table, digits=2))
+    return "\n".join(out)
+
+
+def findings(d: dict[str, Any] | None) -> list[str]:
+    """The measured findings of ``d`` for RESULTS.md, each sentence computed from the numbers it states."""
+    if not d:
+        return []
+    rows = d.get("means") or d["rows"]
+    out = []
+    for name in dict.fromkeys(r["scenario"] for r in rows):
+        for z in sorted({r["noise"] for r in pick(rows, scenario=name)}):
+            for f in ("paper", "exact"):
+                sel = sorted(pick(rows, scenario=name, noise=z, formulation=f), key=lambda r: r["eta"])
+                if not sel:
+                    continue
+                p0 = sel[0]["p100r_paper"] if sel[0]["eta"] == 0 else None
+                best = max(sel, key=lambda r: r["p100r_paper"])
+                if p0 is None:
+                    continue
+                worse = [r["eta"] for r in sel if r["eta"] > 0 and r["p100r_paper"] < p0 - 1e-12]
+                out.append(f"{name}, noise {z:g} sd, {f} graph: eta = 0 gives {fmt(p0)}, the best is eta = "
+                           f"{best['eta']:g} ({fmt(best['p100r_paper'])})"
+                           + (f"; worse than eta = 0 at eta = {', '.join(f'{e:g}' for e in worse)}" if worse
+                              else "; every eta > 0 at least as good as eta = 0") + ".")
+    return out

@@ -24,6 +24,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from placeenv.experiments.tables import fig, fmt, pick
 from placeenv.experiments import (
     ExperimentError,
     check_entries,
@@ -253,3 +256,114 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     results = run_parallel(run_task, make_tasks(conf, data), workers=workers, shared_data=data, desc="k_max",
                            progress=progress)
     return write_outputs(conf, data, results, out_dir)
+
+
+# --------------------------------------------------------------------------- the report's section
+
+#: the paper's numbers (V-B) the report sets beside ours: Table I (IIIT-H, 3 references, test run 4,
+#: 1000 frames at 10 fps) and Fig. 6b
+PAPER_TABLE_I = [
+    {"k_max": 40, "mean_err_m": 9.4858, "var": 23.1984, "pct7": 63.8, "pct10": 39.7, "pct15": 11.7},
+    {"k_max": 70, "mean_err_m": 8.6064, "var": 17.2743, "pct7": 57.7, "pct10": 34.1, "pct15": 5.6},
+    {"k_max": 100, "mean_err_m": 7.8319, "var": 13.2422, "pct7": 56.4, "pct10": 26.8, "pct15": 1.7},
+]
+PAPER_FIG6B = ("Nordland (synchronised, two seasons, +-1 image): P@100R rises by ~10 % and ~22 % for the first and "
+               "second decrement of k_max (the values are not given in the text).")
+
+
+def section(d: dict[str, Any] | None, out_dir: Path) -> str:
+    """This experiment's section of RESULTS.md from its JSON output ``d`` (None: not run yet)."""
+    if not d:
+        return "## 1. k_max\n\n(no results: run `scripts/ablate_kmax.py`)\n"
+    rows, facts = d["rows"], d["scenarios"]
+    out = ["## 1. k_max on synchronised and desynchronised runs (Table I, Fig. 6b)", ""]
+    out.append(f"**The paper.** {PAPER_FIG6B} IIIT-H (desynchronised, Table I): larger k_max lowers the error "
+               "(below). Here: max-flow (eta = 0.01, paper graph) and single-frame nearest neighbour in the same "
+               "window, every k_max, every scenario; `coverage` is the share of queries with a correct frame "
+               "inside the window in some reference; `independent` is max-flow with one network per reference "
+               "(no edges between references); `oracle` the share of queries whose local match is right in some "
+               "reference (a perfect global pick).")
+    out.append("")
+    out.append(fig("kmax/kmax.png", "P@100R and AUC against k_max"))
+    out.append(fig("kmax/kmax_pr.png", "PR curves for several k_max"))
+    table = []
+    for name in facts:
+        for k in sorted({r["k_max"] for r in pick(rows, scenario=name)}):
+            mf = pick(rows, scenario=name, method="maxflow", k_max=k)
+            nn = pick(rows, scenario=name, method="nearest", k_max=k)
+            ind = pick(rows, scenario=name, method="maxflow-independent", k_max=k)
+            if not mf:
+                continue
+            table.append({"scenario": name, "k_max": k, "coverage": mf[0]["coverage"],
+                          "max-flow P@100R": mf[0]["p100r_paper"], "max-flow AUC": mf[0]["auc"],
+                          "independent P@100R": ind[0]["p100r_paper"] if ind else None,
+                          "nearest P@100R": nn[0]["p100r_paper"] if nn else None,
+                          "oracle": mf[0].get("local_oracle"),
+                          "independent oracle": ind[0].get("local_oracle") if ind else None,
+                          "max-flow mean error (m)": mf[0]["mean_err_m"]})
+    out.append(markdown_table(table))
+    out.append("**Table I, ours** (max-flow; thresholds scaled from the paper's 7 / 10 / 15 m at ~1 m per frame "
+               "to our frame spacing, see `scaled_thresholds`):")
+    out.append("")
+    t1 = out_dir / "results" / "kmax" / "table1.md"
+    if t1.is_file():
+        out.append(t1.read_text())
+    out.append("**Table I, the paper** (IIIT-H):")
+    out.append("")
+    out.append(markdown_table(PAPER_TABLE_I, headers={"mean_err_m": "mean error (m)", "var": "variance",
+                                                        "pct7": "% > 7 m", "pct10": "% > 10 m", "pct15": "% > 15 m"},
+                              digits=2))
+    return "\n".join(out)
+
+
+def findings(d: dict[str, Any] | None) -> list[str]:
+    """The measured findings of ``d`` for RESULTS.md, each sentence computed from the numbers it states."""
+    if not d:
+        return []
+    rows, facts = d["rows"], d["scenarios"]
+    out = []
+    for name, f in facts.items():
+        mf = sorted(pick(rows, scenario=name, method="maxflow"), key=lambda r: r["k_max"])
+        if not mf:
+            continue
+        ks = [r["k_max"] for r in mf]
+        p = [r["p100r_paper"] for r in mf]
+        best = ks[int(np.argmax(p))]
+        sync = f["true_drift_frames"] <= 1
+        if sync:
+            mono = all(a >= b - 1e-12 for a, b in zip(p, p[1:]))
+            steps = ", ".join(f"k_max {ks[i + 1]} -> {ks[i]}: {100 * (p[i] - p[i + 1]):+.1f} points"
+                              for i in range(min(3, len(ks) - 1)))
+            verdict = ("The paper's direction holds: a wider window only adds distractors when the true match is "
+                       "at k = 0." if mono and p[0] > p[-1] else
+                       f"The paper's direction holds only on the whole (best at k_max {best})." if p[0] >= p[-1]
+                       else "The paper's direction does not hold here.")
+            out.append(f"**{name} (synchronised)**: P@100R is {'non-increasing' if mono else 'not monotone'} in "
+                       f"k_max ({fmt(p[0])} at k_max {ks[0]}, {fmt(p[-1])} at {ks[-1]}); the first "
+                       f"decrements: {steps}. {verdict}")
+        else:
+            partial = [r for r in mf if r["coverage"] < 1 - 1e-12]
+            full = [r for r in mf if r["coverage"] >= 1 - 1e-12]
+            pp = [r["p100r_paper"] for r in partial]
+            rising = all(b >= a for a, b in zip(pp, pp[1:]))
+            err = [r["mean_err_m"] for r in mf]
+            txt = (f"**{name} (desynchronised, drift {f['true_drift_frames']} frames)**: P@100R {fmt(p[0])} at k_max "
+                   f"{ks[0]}, best {fmt(max(p))} at k_max {best}, {fmt(p[-1])} at {ks[-1]}; mean error "
+                   f"{fmt(err[0], 1)} m at k_max {ks[0]}, lowest {fmt(min(err), 1)} m.")
+            if partial:
+                txt += (f" While the window misses correct frames (coverage < 1, up to k_max {partial[-1]['k_max']}) "
+                        f"P@100R {'rises with every step' if rising else 'does not rise steadily'} "
+                        f"({fmt(pp[0])} -> {fmt(pp[-1])}): the paper's IIIT-H trend "
+                        f"{'holds' if rising else 'does not hold'}.")
+            if full and max(r["p100r_paper"] for r in full) - full[-1]["p100r_paper"] > 0.005:
+                top = max(full, key=lambda r: r["p100r_paper"])
+                txt += (f" Past full coverage a wider window only adds distractors: {fmt(top['p100r_paper'])} at "
+                        f"k_max {top['k_max']} -> {fmt(full[-1]['p100r_paper'])} at {full[-1]['k_max']}.")
+            ind = sorted(pick(rows, scenario=name, method="maxflow-independent"), key=lambda r: r["k_max"])
+            if ind:
+                bi = max(ind, key=lambda r: r["p100r_paper"])
+                txt += (f" Without the edges between references: best {fmt(bi['p100r_paper'])} at k_max "
+                        f"{bi['k_max']}, {fmt(ind[-1]['p100r_paper'])} at {ind[-1]['k_max']} (joint network "
+                        f"{fmt(p[-1])}).")
+            out.append(txt)
+    return out

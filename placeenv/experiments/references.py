@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from placeenv.experiments.tables import fig, fmt
 from placeenv.experiments import (
     ExperimentError,
     check_entries,
@@ -225,3 +226,52 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     results = run_parallel(run_task, make_tasks(conf, data), workers=workers, shared_data=data, desc="references",
                            progress=progress)
     return write_outputs(conf, data, results, out_dir)
+
+
+# --------------------------------------------------------------------------- the report's section
+
+#: the paper's claim (V-C) the report sets beside ours
+PAPER_FIG7B = ("St Lucia (desynchronised, k_max = 50, TP within 15 m): P@100R +~15 % from one reference (B) to two "
+               "(B + C); adding D, E, F improves it further, but less.")
+
+
+def section(d: dict[str, Any] | None, out_dir: Path) -> str:
+    """This experiment's section of RESULTS.md from its JSON output ``d`` (None: not run yet)."""
+    if not d:
+        return "## 3. Number of references\n\n(no results: run `scripts/ablate_references.py`)\n"
+    out = ["## 3. Number of references (Fig. 7b)", ""]
+    out.append(f"**The paper.** {PAPER_FIG7B} Here: the first n references in order (the paper's protocol) and "
+               "every subset of n (mean, min, max), k_max = covering + 2, eta = 0.01, paper graph. "
+               "`independent`: the same references, one network each (no edges between references); "
+               "`oracle`: right in *some* reference's local match (a perfect global pick).")
+    out.append("")
+    out.append(fig("references/references.png", "P@100R against the number of references"))
+    rows = [{"scenario": s["scenario"], "n": s["n"], "first n": s["references (in order)"],
+             "P@100R": s["p100r_paper"], "independent": s["p100r_independent"], "oracle": s["local_oracle"],
+             "AUC": s["auc"], "subsets": s["subsets"], "mean P@100R": s["p100r_mean"],
+             "min": s["p100r_min"], "max": s["p100r_max"], "mean independent": s["p100r_independent_mean"],
+             "mean oracle": s["local_oracle_mean"]} for s in d["summary"]]
+    out.append(markdown_table(rows))
+    return "\n".join(out)
+
+
+def findings(d: dict[str, Any] | None) -> list[str]:
+    """The measured findings of ``d`` for RESULTS.md, each sentence computed from the numbers it states."""
+    if not d:
+        return []
+    out = []
+    for name in dict.fromkeys(s["scenario"] for s in d["summary"]):
+        sel = sorted([s for s in d["summary"] if s["scenario"] == name], key=lambda s: s["n"])
+        if len(sel) < 2:
+            continue
+        g12 = sel[1]["p100r_paper"] - sel[0]["p100r_paper"]
+        gm = sel[1]["p100r_mean"] - sel[0]["p100r_mean"]
+        last = sel[-1]
+        out.append(
+            f"**{name}**: one -> two references in order: P@100R {fmt(sel[0]['p100r_paper'])} -> "
+            f"{fmt(sel[1]['p100r_paper'])} ({100 * g12:+.1f} points; the paper: ~+15); averaged over every "
+            f"subset {fmt(sel[0]['p100r_mean'])} -> {fmt(sel[1]['p100r_mean'])} ({100 * gm:+.1f}); with all "
+            f"{last['n']}: {fmt(last['p100r_paper'])}. A perfect pick would reach {fmt(sel[1]['local_oracle'])} "
+            f"with two and {fmt(last['local_oracle'])} with {last['n']}; without the edges between references "
+            f"{fmt(sel[1]['p100r_independent'])} and {fmt(last['p100r_independent'])}.")
+    return out

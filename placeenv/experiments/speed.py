@@ -36,6 +36,7 @@ import numpy as np
 
 from aligner.align import align_costs
 from aligner.costs import cost_volume
+from placeenv.experiments.tables import fig
 from placeenv.experiments import (
     ExperimentError,
     markdown_table,
@@ -267,3 +268,33 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = 1, progre
     per_size = run_parallel(run_task, make_tasks(conf), workers=workers or 1, desc="speed", progress=progress)
     base = time_baselines(conf) if conf["baselines"] else []
     return write_outputs(conf, per_size, base, out_dir)
+
+
+# --------------------------------------------------------------------------- the report's section
+
+#: the paper's Table II as the report quotes it
+PAPER_TABLE_II_TEXT = ("Image matching without the max flow: 0.37 s (1 reference, 400 images), 0.64 s (2, 600); with "
+                       "the max flow 0.67 s and 1.38 s; SeqSLAM 0.09 s, ABLE-M 0.01 s at (1, 400); 2.7 GHz Core i7.")
+
+
+def section(d: dict[str, Any] | None, out_dir: Path) -> str:
+    """This experiment's section of RESULTS.md from its JSON output ``d`` (None: not run yet)."""
+    if not d:
+        return "## 5. Speed\n\n(no results: run `scripts/experiment_speed.py`)\n"
+    out = ["## 5. Speed (Table II)", ""]
+    out.append(f"**The paper.** {PAPER_TABLE_II_TEXT} Ours: synthetic descriptors of HOG's length at 320x180, "
+               "stages timed separately, best of the configured repeats, one size at a time (times are this "
+               "machine's, shared by other jobs, so they move by tens of percent between runs).")
+    out.append("")
+    out.append(fig("speed/speed.png", "stage times against N, m and k_max"))
+    if d.get("table2"):
+        out.append("**Table II, ours next to the paper's** (seconds; `ours / paper` compares the totals with the "
+                   "max flow):")
+        out.append("")
+        out.append(markdown_table(d["table2"], ("N", "m", "k_max", "solver", "matching (ours)", "matching (paper)",
+                                                "with max flow (ours)", "with max flow (paper)", "ours / paper",
+                                                "seqslam (ours)", "seqslam (paper)", "ablem (ours)", "ablem (paper)")))
+    cols = ("experiment", "N", "m", "k_max", "nodes", "solver", "cost_s", "build_s", "solve_s", "surface_s",
+            "total_s")
+    out.append(markdown_table(d["rows"], cols))
+    return "\n".join(out)

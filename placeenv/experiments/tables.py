@@ -97,3 +97,25 @@ def write_results(out_dir: Path, stem: str, rows: Sequence[Mapping[str, Any]], c
     paths["json"] = write_json_atomic(out_dir / f"{stem}.json", {
         "experiment": stem, "conf": conf, "rows": list(rows), "versions": versions(), **(extra or {})})
     return paths
+
+
+# --------------------------------------------------------------------------- the report's pieces
+
+
+def fig(path: str, alt: str) -> str:
+    """A Markdown image of a figure under RESULTS.md's ``results/`` folder."""
+    return f"![{alt}](results/{path})\n"
+
+
+def fmt(v: Any, d: int = 3) -> str:
+    """A number for a sentence of the report (``-`` for missing)."""
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{d}f}"
+    return str(v)
+
+
+def pick(rows: list[dict], **kw: Any) -> list[dict]:
+    """The rows whose columns have the given values."""
+    return [r for r in rows if all(r.get(k) == v for k, v in kw.items())]

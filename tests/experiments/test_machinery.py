@@ -215,13 +215,15 @@ def test_speed_script_quick(tmp_path):
 def test_every_experiment_is_tasks_then_a_reduce_behind_a_thin_script(name):
     module_name, script_name = ex.EXPERIMENTS[name]
     module = importlib.import_module(module_name)
-    for attr in ("confs", "main", "make_tasks", "run_task", "write_outputs", "check_conf"):
+    for attr in ("confs", "main", "make_tasks", "run_task", "write_outputs", "check_conf", "section"):
         assert callable(getattr(module, attr)) or attr == "confs", (name, attr)
     assert {"quick", "report"} <= set(module.confs)
     front = importlib.import_module(script_name)
     assert front.confs is module.confs and front.main is module.main
-    # the script holds no experiment code of its own
+    # the script holds no experiment code of its own, and the report none of the experiment's
     assert len((ROOT / "scripts" / f"{script_name}.py").read_text().splitlines()) < 40
+    assert f"def {name}_section" not in (ROOT / "scripts" / "report.py").read_text()
+    assert "(no results: run" in module.section(None, ROOT)
 
 
 def test_script_front_end_rejects_unknown_conf_with_exit_2(tmp_path):
