@@ -72,6 +72,7 @@ def quad_faces(p0: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def face_normals(tris: np.ndarray) -> np.ndarray:
+    """Unit normals of ``(F, 3, 3)`` triangles (zero-area ones get a zero normal)."""
     n = np.cross(tris[:, 1] - tris[:, 0], tris[:, 2] - tris[:, 0])
     ln = np.linalg.norm(n, axis=1, keepdims=True)
     return n / np.where(ln > 0, ln, 1.0)

@@ -40,6 +40,7 @@ def _building_design(world: Site, rng: np.random.Generator) -> dict[str, Any]:
 
 
 def build(world: Site, col: Collector, rng: np.random.Generator) -> None:
+    """Buildings along both sides in built-up stretches; records their footprints in ``world._occupied``."""
     b = world.conf["buildings"]
     if float(b["density"]) <= 0:
         return

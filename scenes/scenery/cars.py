@@ -15,6 +15,7 @@ CAR_COLORS = np.array([
 
 
 def parking(world: Site, rng: np.random.Generator) -> None:
+    """Lay out the parking slots (``world.parking``: s, lateral offset, side) along roads."""
     pc = world.conf["parking"]
     slots = []
     if float(pc["prob"]) > 0 and world.conf["road"]["kind"] == "road":

@@ -7,6 +7,7 @@ from .base import Collector, place, templates, Site
 
 
 def build(world: Site, col: Collector, rng: np.random.Generator) -> None:
+    """Fences along seeded stretches of the way, off the buildings' footprints."""
     f = world.conf["fences"]
     if float(f["prob"]) <= 0:
         return

@@ -7,6 +7,7 @@ from .base import SNOW_COLOR, Collector, face_normals, smooth_noise, Site
 
 
 def road(world: Site, col: Collector, rng: np.random.Generator) -> None:
+    """The way itself (asphalt and markings, rail ballast or paving), kerbs, footpaths and verges."""
     r = world.conf["road"]
     s0, s1 = world.route.extent
     h = world.road_half
@@ -68,6 +69,7 @@ def snowbanks(world: Site, col: Collector, rng: np.random.Generator) -> None:
 
 
 def ground(world: Site, rng: np.random.Generator) -> None:
+    """The ground quad's texture (fields, brightness noise): ``world.ground_texture``, ``world.ground_bounds``."""
     import cv2
 
     pts = np.concatenate([world.route.position(np.linspace(*world.route.extent, 200))])

@@ -7,6 +7,7 @@ from .base import Collector, place, smooth_noise, templates, Site
 
 
 def build(world: Site, rng: np.random.Generator) -> None:
+    """The far field (``world.far_chunks``): hills and/or a skyline of towers beyond the near scenery."""
     fc = world.conf["far_field"]
     s_lo, s_hi = world.route.extent
     far_len = 200.0

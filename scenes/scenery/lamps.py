@@ -7,6 +7,7 @@ from .base import Collector, place, templates, Site
 
 
 def lamps(world: Site, col: Collector, rng: np.random.Generator) -> None:
+    """Street lamps at a spacing; their light positions go to ``world.lamps`` / ``world.lamp_s``."""
     lc = world.conf["lamps"]
     spacing = float(lc["spacing"])
     world.lamps = np.zeros((0, 3))
@@ -41,6 +42,7 @@ def lamps(world: Site, col: Collector, rng: np.random.Generator) -> None:
 
 
 def poles(world: Site, col: Collector, rng: np.random.Generator) -> None:
+    """Utility poles (or catenary masts) at a spacing on one side or both."""
     pc = world.conf["poles"]
     spacing = float(pc["spacing"])
     if spacing <= 0:

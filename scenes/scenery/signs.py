@@ -12,6 +12,7 @@ SIGN_COLORS = np.array([[0.10, 0.30, 0.70], [0.80, 0.10, 0.10], [0.95, 0.80, 0.1
 
 
 def build(world: Site, col: Collector, rng: np.random.Generator) -> None:
+    """Road signs at seeded places: a post and a plate facing the traffic."""
     spacing = float(world.conf["signs"]["spacing"])
     if spacing <= 0:
         return

@@ -23,6 +23,7 @@ def _tree_design(world: Site, rng: np.random.Generator) -> dict[str, Any]:
 
 
 def build(world: Site, col: Collector, rng: np.random.Generator) -> None:
+    """Trees in groves and clearings beyond the footpath, off the buildings' footprints."""
     t = world.conf["trees"]
     dens = float(t["density"])
     if dens <= 0:

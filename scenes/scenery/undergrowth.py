@@ -7,6 +7,7 @@ from .base import Collector, place, smooth_noise, templates, Site
 
 
 def hedges(world: Site, col: Collector, rng: np.random.Generator) -> None:
+    """Hedges in seeded stretches beside the way."""
     hcfg = world.conf["hedges"]
     s_lo, s_hi = world.route.extent
     for side in (1, -1):
@@ -25,6 +26,7 @@ def hedges(world: Site, col: Collector, rng: np.random.Generator) -> None:
 
 
 def shrubs(world: Site, col: Collector, rng: np.random.Generator) -> None:
+    """Small leafy shrubs near the way (buried by deep snow, bare when leafless)."""
     sc = world.conf["shrubs"]
     dens = float(sc["density"])
     if dens <= 0:
