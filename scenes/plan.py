@@ -2,7 +2,7 @@
 
 :func:`resolve` is the one place a configuration is merged over defaults and checked:
 the preset and the user's overrides (:func:`scenes.presets.get_preset`), then every part
--- size, fps, frame cap, route, world (:func:`scenes.world.merge_config`), render
+-- size, fps, frame cap, route (:class:`scenes.route.Route`), world (:func:`scenes.world.merge_config`), render
 defaults, the dataset camera, the speed configs, and per run its condition
 (:func:`scenes.conditions.resolve_condition`), its camera
 (:func:`scenes.camera.resolve_camera`) and its speed config with the seed of its profile.
@@ -97,7 +97,7 @@ def _check(conf: dict[str, Any]) -> tuple[dict[str, Any], tuple[RunSpec, ...]]:
         raise GenerateError(f"frames (the cap on frames per run) must be a positive integer or None, got {conf['frames']!r}")
     if not isinstance(conf["synchronised"], bool):
         raise GenerateError(f"synchronised must be true or false, got {conf['synchronised']!r}")
-    Route(conf["route"], seed=int(conf["seed"]))  # raises RouteError naming the field
+    conf["route"] = Route(conf["route"], seed=int(conf["seed"])).conf  # merged; RouteError names a bad field
     conf["world"] = merge_world(conf["world"])
     camera_mod.resolve_camera(conf["camera"])  # the dataset camera on its own: its errors unprefixed
     conf["render"] = {**RENDER_DEFAULTS, **conf["render"]}

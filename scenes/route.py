@@ -17,6 +17,8 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import make_interp_spline
 
+from .frozen import Frozen
+
 #: defaults of a route config (see :func:`default_config`)
 ROUTE_DEFAULTS: dict[str, Any] = {
     "length": 800.0,  # metres of usable route
@@ -36,6 +38,21 @@ def default_config() -> dict[str, Any]:
     return dict(ROUTE_DEFAULTS)
 
 
+def _check(c: dict[str, Any]) -> None:
+    """RouteError naming the first unknown key or bad value of a merged route config."""
+    unknown = set(c) - set(ROUTE_DEFAULTS)
+    if unknown:
+        raise RouteError(f"unknown route config key(s): {sorted(unknown)}; known: {sorted(ROUTE_DEFAULTS)}")
+    for key in ("length", "control_spacing"):
+        if not float(c[key]) > 0:
+            raise RouteError(f"route {key} must be > 0, got {c[key]!r}")
+    if float(c["margin"]) < 0:
+        raise RouteError(f"route margin must be >= 0, got {c['margin']!r}")
+    if not 0 <= float(c["max_turn_deg"]) <= 90:
+        raise RouteError(f"route max_turn_deg must be in [0, 90], got {c['max_turn_deg']!r}")
+
+
+
 class Route:
     """A smooth open curve with arc length ``s`` in ``[0, length]``.
 
@@ -45,18 +62,12 @@ class Route:
     """
 
     def __init__(self, conf: dict[str, Any] | None = None, seed: int = 0) -> None:
-        self.conf = {**ROUTE_DEFAULTS, **(conf or {})}
-        unknown = set(self.conf) - set(ROUTE_DEFAULTS)
-        if unknown:
-            raise RouteError(f"unknown route config key(s): {sorted(unknown)}; known: {sorted(ROUTE_DEFAULTS)}")
+        if isinstance(conf, Frozen):  # a plan's route config: merged and checked already (scenes.plan)
+            self.conf = dict(conf)
+        else:
+            self.conf = {**ROUTE_DEFAULTS, **(conf or {})}
+            _check(self.conf)
         c = self.conf
-        for key in ("length", "control_spacing"):
-            if not float(c[key]) > 0:
-                raise RouteError(f"route {key} must be > 0, got {c[key]!r}")
-        if float(c["margin"]) < 0:
-            raise RouteError(f"route margin must be >= 0, got {c['margin']!r}")
-        if not 0 <= float(c["max_turn_deg"]) <= 90:
-            raise RouteError(f"route max_turn_deg must be in [0, 90], got {c['max_turn_deg']!r}")
         self.length = float(c["length"])
         self.margin = float(c["margin"])
         self.seed = int(seed)

@@ -9,6 +9,7 @@ import pytest
 
 from scenes import camera, generate, plan, presets, speed, world
 from scenes.frozen import Frozen
+from scenes import route as route_mod
 from scenes.route import Route
 
 
@@ -65,10 +66,13 @@ def test_nothing_downstream_of_the_plan_merges_defaults_again(monkeypatch):
     assert calls == {"camera": 1 + runs, "world": 1, "condition": runs, "speed": 1 + sum(
         1 for r in p["runs"].values() if r["speed"] is not None)}
     before = dict(calls)
+    route_defaults = dict(route_mod.ROUTE_DEFAULTS)
+    monkeypatch.setattr(route_mod, "ROUTE_DEFAULTS", {})  # a Route built from the plan must not need them
     plans = generate.plan_runs(p)
     world.World(Route(p["route"], seed=p["seed"]), p["world"], seed=p["seed"])
     assert calls == before  # profiles, poses and the world read the plan as it is
     assert [r.name for r in plans] == list(p["runs"])
+    monkeypatch.setattr(route_mod, "ROUTE_DEFAULTS", route_defaults)
     # and the plan gives the same runs as resolving the preset's raw configuration
     raw = generate.plan_runs(presets.get_preset("demo", {"frames": 3}))
     assert [r.record for r in raw] == [r.record for r in plans]
