@@ -20,6 +20,10 @@ Kinds (each has its defaults in :func:`default_config`; a user's conf is merged 
   leave after a seeded distance, so the ego follows them for a while. Speeds are clamped
   at zero (IDM alone would roll backwards) and s never decreases.
 
+The stop-and-go simulation itself is :mod:`scenes.traffic`. (At ~425 lines this module is
+a little over the project's ~400: the kinds' defaults, their validation and the profile
+they build are one reading, and splitting them would scatter each kind over two files.)
+
 Runs that share one profile are *synchronised* (frame j is the same place in each);
 runs with their own profiles (another seed or another kind) are *desynchronised*.
 
