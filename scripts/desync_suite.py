@@ -1,0 +1,133 @@
+#!/usr/bin/env python
+"""The desynchronised suite: the default against every hand-set setting, nearest neighbour and DAG.
+
+Re-timed Gardens Point walks (double speed, half speed, stop-and-go, variable speed, an
+offset: truth exact) and the generated desynchronised presets (iiith-like, stlucia-like).
+Writes ``desync.md``, ``desync.json``, ``desync.csv`` and ``desync.png`` into ``--out``
+(default docs/results/desync) and prints the table. Also the synchronised rows: the
+walks as recorded, where the trivial ``diagonal`` (frame j = frame j) is the answer.
+
+    python scripts/desync_suite.py [--out DIR] [--no-generated]
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from aligner.atomic import write_json_atomic, write_text_atomic  # noqa: E402
+from aligner.baselines import diagonal, random_window  # noqa: E402
+from aligner.metrics import GroundTruth  # noqa: E402
+from placeenv import desync_suite as ds  # noqa: E402
+
+GARDENS_POINT = ROOT.parent / "shared" / "data" / "gardens_point_walking"
+
+
+def synchronised_rows(descs: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """The walks as recorded (frame j = frame j): the default, the paper, and the floors."""
+    rows = {}
+    for test, refs in ds.GARDENS_POINT_PAIRS:
+        t, rs = descs[test], [descs[r] for r in refs]
+        gt = GroundTruth.identity(len(t), len(rs), ds.GP_TOLERANCE)
+        case = ds.Case(f"gp:{test}:synchronised", t, tuple(rs), gt)
+        row = ds.run_case(case)
+        row["diagonal"] = ds.accuracy(diagonal.match(len(t), [len(r) for r in rs]), gt)
+        row["random (±5)"] = ds.accuracy(random_window.match(len(t), [len(r) for r in rs], {"k_max": 5}), gt)
+        rows[case.name] = row
+    return rows
+
+
+def table(rows: dict[str, dict[str, float]], columns: list[str]) -> str:
+    out = ["| case | " + " | ".join(columns) + " |", "|---|" + "---|" * len(columns)]
+    for name, r in rows.items():
+        out.append(f"| {name} | " + " | ".join(f"{r[c]:.3f}" if c in r else "" for c in columns) + " |")
+    return "\n".join(out)
+
+
+def plot(rows: dict[str, dict[str, float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from aligner.atomic import atomic_path
+
+    names = list(rows)
+    x = np.arange(len(names))
+    series = [("default", "C0"), ("best of grid", "C2"), ("paper eta=0.01 k=5", "C3"), ("nearest_band", "C1"), ("dag", "C4")]
+    fig, ax = plt.subplots(figsize=(12, 4.5), dpi=100)
+    w = 0.16
+    for i, (key, colour) in enumerate(series):
+        vals = [rows[n].get(key, np.nan) for n in names]
+        ax.bar(x + (i - 2) * w, vals, w, label=key.replace("nearest_band", "nearest in the band"), color=colour)
+    ax.set_xticks(x, [n.replace("gp:", "").replace("gen:", "") for n in names], rotation=35, ha="right", fontsize=8)
+    ax.set_ylabel("share within tolerance")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8, ncol=5, loc="lower left")
+    ax.set_title("desynchronised suite: the default (no tuning) against 24 hand-set settings and the baselines")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "desync")
+    ap.add_argument("--no-generated", action="store_true", help="Gardens Point only (no rendering)")
+    args = ap.parse_args()
+    descs = ds.gardens_point_descriptors(GARDENS_POINT)
+    cases = ds.gardens_point_cases(descs) + ([] if args.no_generated else ds.generated_cases(progress=True))
+    rows = {c.name: ds.run_case(c) for c in cases}
+    summary = ds.summarise(rows)
+    for name, s in summary.items():
+        rows[name]["best of grid"] = s["best_grid"]
+    grid_means = {f"{f} eta={e} k={k}": float(np.mean([r[f"{f} eta={e} k={k}"] for n, r in rows.items()]))
+                  for f, e, k in ds.GRID}
+    means = {"default": float(np.mean([r["default"] for r in rows.values()])),
+             "nearest_band": float(np.mean([r["nearest_band"] for r in rows.values()])),
+             "dag": float(np.mean([r["dag"] for r in rows.values()]))}
+    within = sum(s["gap"] >= -0.03 for s in summary.values())
+    sync = synchronised_rows(descs)
+    args.out.mkdir(parents=True, exist_ok=True)
+    cols = ["default", "best of grid", "nearest_band", "dag", "velocity eta=1.0 k=auto", "paper eta=0.01 k=5",
+            "paper eta=0.3 k=20", "exact eta=0.3 k=20"]
+    best_fixed = max(grid_means, key=grid_means.get)
+    md = [
+        "## Desynchronised suite (share of test frames matched within tolerance)\n",
+        table(rows, cols), "",
+        f"Means over the {len(rows)} cases: default {means['default']:.3f}, nearest in the default's band "
+        f"{means['nearest_band']:.3f}, DAG {means['dag']:.3f}; best single hand-set setting in hindsight "
+        f"({best_fixed}) {grid_means[best_fixed]:.3f}; best paper-graph setting "
+        f"{max(v for k, v in grid_means.items() if k.startswith('paper')):.3f}. The default is within 3 points of "
+        f"the best of the {len(ds.GRID)} settings on {within} of {len(rows)} cases.\n",
+        "## Synchronised walks (frame j = frame j: the diagonal is the answer)\n",
+        table(sync, ["default", "diagonal", "random (±5)", "nearest_band", "dag", "paper eta=0.01 k=5", "paper eta=0.3 k=20"]),
+        "",
+    ]
+    text = "\n".join(md)
+    write_text_atomic(args.out / "desync.md", text)
+    write_json_atomic(args.out / "desync.json", {"rows": rows, "synchronised": sync, "summary": summary,
+                                                 "grid_means": grid_means, "means": means, "grid": [list(g) for g in ds.GRID]})
+    buf = io.StringIO()
+    keys = sorted({k for r in rows.values() for k in r})
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(["case", *keys])
+    for n, r in rows.items():
+        w.writerow([n, *(f"{r[k]:.6f}" for k in keys)])
+    write_text_atomic(args.out / "desync.csv", buf.getvalue())
+    plot(rows, args.out / "desync.png")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
