@@ -1,48 +1,18 @@
-"""Atomic file writes: a reader sees the old file or the whole new one, never half of one."""
+"""Atomic file writes: a reader sees the old file or the whole new one, never half of one.
+
+The writer itself is :mod:`placematch_io`, shared with ``scenes`` (which may not import
+``aligner``); this module re-exports it and adds what needs numpy or matplotlib.
+"""
 from __future__ import annotations
 
-import contextlib
-import json
 import math
-import os
-import tempfile
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
-
-@contextlib.contextmanager
-def atomic_path(path: str | Path, suffix: str | None = None) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds.
-
-    The temporary name keeps ``path``'s suffix (or ``suffix``) so that writers which pick a
-    format from the extension (matplotlib, OpenCV) still do. On an exception it is removed.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=suffix or path.suffix or ".tmp", dir=path.parent)
-    os.close(fd)
-    # mkstemp makes the file private (0600); give it the mode a plain open() would have.
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text)
-    return Path(path)
-
-
-def write_json_atomic(path: str | Path, data: Any) -> Path:
-    return write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+from placematch_io import (NoSpaceError, OutputSet, atomic_path, check_output_folder,  # noqa: F401 (re-exported)
+                           write_bytes_atomic, write_json_atomic, write_text_atomic)
 
 
 def jsonable(x: Any) -> Any:

@@ -15,15 +15,17 @@ only accepts folders whose ``run.json`` says ``"complete": true``.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+
+import placematch_io
 
 POSE_FIELDS = ("frame", "t", "s", "x", "y", "z", "yaw", "lateral_offset")
 DATASET_FILE = "dataset.json"
@@ -37,17 +39,20 @@ class DatasetError(ValueError):
 
 
 def write_json_atomic(path: Path, data: Any) -> None:
-    """Write JSON to a temporary file beside ``path`` and rename it into place."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=2, sort_keys=True)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write JSON to a temporary file beside ``path`` and rename it into place (umask's mode)."""
+    placematch_io.write_json_atomic(path, data)
+
+
+def write_frame(path: Path, rgb: np.ndarray) -> None:
+    """Write one ``(H, W, 3)`` uint8 RGB frame as PNG, atomically: a frame file on disk is
+    always whole, so an interrupted run resumes from the frames it finds. A full disk is a
+    :class:`placematch_io.NoSpaceError` naming the frame (libpng only says "Write Error")."""
+    import cv2
+
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(rgb[..., ::-1]))
+    if not ok:
+        raise DatasetError(f"could not encode frame {path} as PNG")
+    placematch_io.write_bytes_atomic(path, png.tobytes())
 
 
 def write_poses(path: Path, poses: np.ndarray) -> None:
@@ -55,12 +60,13 @@ def write_poses(path: Path, poses: np.ndarray) -> None:
     poses = np.asarray(poses, dtype=np.float64)
     if poses.ndim != 2 or poses.shape[1] != len(POSE_FIELDS):
         raise DatasetError(f"poses must be (n, {len(POSE_FIELDS)}), got {poses.shape}")
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f, lineterminator="\n")
-        w.writerow(POSE_FIELDS)
-        for row in poses:
-            # repr-free fixed formatting keeps files byte-identical across runs
-            w.writerow([str(int(row[0]))] + [f"{v:.6f}" for v in row[1:]])
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(POSE_FIELDS)
+    for row in poses:
+        # repr-free fixed formatting keeps files byte-identical across runs
+        w.writerow([str(int(row[0]))] + [f"{v:.6f}" for v in row[1:]])
+    placematch_io.write_text_atomic(path, buf.getvalue())
 
 
 def read_poses(path: Path) -> np.ndarray:
@@ -191,8 +197,11 @@ def load_dataset(root: str | Path) -> Dataset:
     return Dataset(root, meta, runs)
 
 
+PARTIAL_FILE = "partial.json"  # inside a partial run folder: what its frames were rendered for
+
+
 class RunWriter:
-    """Writes one run atomically: into ``<root>/.<name>.partial-*`` and renamed at the end.
+    """Writes one run atomically: into ``<root>/.<name>.partial`` and renamed at the end.
 
     Use as a context manager; on an exception the partial folder is removed and nothing
     appears under the run's name::
@@ -201,33 +210,61 @@ class RunWriter:
             for frame in frames:
                 w.add_frame(rgb)
             w.set_poses(poses)
+
+    With ``resume=True`` a partial folder left by a killed process (``kill -9``, power
+    loss) is kept when it was started for the same ``meta``: its frames are whole (each
+    written by :func:`write_frame`, temporary file + rename), so only
+    :meth:`missing_frames` need rendering. A partial folder for other ``meta`` is
+    discarded. Frames may be written by other processes straight into
+    :attr:`frames_dir`; :meth:`adopt_frames` then counts them.
     """
 
-    def __init__(self, root: Path, name: str, meta: dict[str, Any]) -> None:
+    def __init__(self, root: Path, name: str, meta: dict[str, Any], resume: bool = False) -> None:
         self.root = Path(root)
         self.name = name
         self.meta = dict(meta)
         self.final = self.root / name
+        self.resume = resume
         self.tmp: Path | None = None
         self._count = 0
         self._poses: np.ndarray | None = None
 
+    @property
+    def partial_dir(self) -> Path:
+        return self.root / f".{self.name}.partial"
+
+    def _same_meta(self, folder: Path) -> bool:
+        try:
+            recorded = json.loads((folder / PARTIAL_FILE).read_text())
+        except (OSError, ValueError):
+            return False
+        return recorded == json.loads(json.dumps(self.meta, sort_keys=True))
+
     def __enter__(self) -> "RunWriter":
         self.root.mkdir(parents=True, exist_ok=True)
-        self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.name}.partial-", dir=self.root))
-        (self.tmp / FRAMES_DIR).mkdir()
+        tmp = self.partial_dir
+        if tmp.exists() and not (self.resume and self._same_meta(tmp)):
+            shutil.rmtree(tmp)
+        if not tmp.exists():
+            # built under a private name and renamed, so a partial folder always has its partial.json
+            fresh = placematch_io.make_temp_dir(self.root, f".{self.name}.new-")
+            (fresh / FRAMES_DIR).mkdir()
+            write_json_atomic(fresh / PARTIAL_FILE, self.meta)
+            os.rename(fresh, tmp)
+        self.tmp = tmp
         return self
 
     def frame_path(self, index: int) -> Path:
         assert self.tmp is not None, "RunWriter used outside its with-block"
         return self.tmp / FRAMES_DIR / f"{index:06d}.png"
 
+    def missing_frames(self, n: int) -> list[int]:
+        """Indices in ``0..n-1`` with no frame file yet."""
+        return [i for i in range(n) if not self.frame_path(i).is_file()]
+
     def add_frame(self, rgb: np.ndarray) -> None:
         """Append one ``(H, W, 3)`` uint8 RGB frame as PNG."""
-        import cv2
-
-        if not cv2.imwrite(str(self.frame_path(self._count)), np.ascontiguousarray(rgb[..., ::-1])):
-            raise DatasetError(f"could not write frame {self._count} of run {self.name}")
+        write_frame(self.frame_path(self._count), rgb)
         self._count += 1
 
     def set_poses(self, poses: np.ndarray) -> None:
@@ -241,7 +278,7 @@ class RunWriter:
 
     def adopt_frames(self, n: int) -> None:
         """Count frames ``0..n-1`` written straight into :attr:`frames_dir` (e.g. by workers)."""
-        missing = [i for i in range(n) if not self.frame_path(i).is_file()]
+        missing = self.missing_frames(n)
         if missing:
             raise DatasetError(f"run {self.name}: {len(missing)} of {n} frames were not written, e.g. frame {missing[0]}")
         self._count = n
@@ -262,9 +299,12 @@ class RunWriter:
                     f"run {self.name}: {self._count} frames written but "
                     f"{0 if self._poses is None else len(self._poses)} poses"
                 )
+            for leftover in self.frames_dir.glob(".*"):  # temporaries of writes a kill interrupted
+                leftover.unlink()
             write_poses(self.tmp / POSES_FILE, self._poses)
             meta = {**self.meta, "name": self.name, "num_frames": self._count, "complete": True}
             write_json_atomic(self.tmp / RUN_FILE, meta)
+            (self.tmp / PARTIAL_FILE).unlink()
             if self.final.exists():
                 shutil.rmtree(self.final)
             os.replace(self.tmp, self.final)
@@ -274,5 +314,8 @@ class RunWriter:
 
 
 def partial_runs(root: Path) -> Iterator[Path]:
-    """Leftover temporary folders of interrupted runs (safe to delete)."""
-    yield from Path(root).glob(".*.partial-*")
+    """Leftover temporary folders of interrupted runs (safe to delete; resumable by
+    :class:`RunWriter` with ``resume=True``)."""
+    root = Path(root)
+    for pattern in (".*.partial", ".*.partial-*", ".*.new-*"):
+        yield from root.glob(pattern)

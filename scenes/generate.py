@@ -7,13 +7,16 @@
    with a message naming it before anything is rendered.
 2. :func:`plan_runs` computes each run's speed profile (shared when synchronised) and
    camera poses: the exact ground truth.
-3. Runs already on disk are checked against their recorded generator config: equal ->
+3. The output folder is locked (a second generator is refused, naming the pid). Runs
+   already on disk are checked against their recorded generator config: equal ->
    skipped (resume), different -> :class:`GenerateError` naming the run; never an
-   overwrite. Leftover ``.<run>.partial-*`` folders of interrupted runs are removed.
+   overwrite. The frames of a run interrupted by a kill stay in ``.<run>.partial`` and
+   are kept when it was started for the same config: only missing frames are rendered.
 4. Frames are rendered in blocks by worker processes, each with its own renderer
-   (``workers=1`` renders in this process), written into each run's temporary folder,
-   and the run is renamed into place when its last block is done (see
-   :class:`scenes.dataset.RunWriter`).
+   (``workers=1`` renders in this process), written one by one (each whole: temporary
+   file + rename) into each run's partial folder, and each run is renamed into place as
+   soon as its own last block is done (see :class:`scenes.dataset.RunWriter`). Workers
+   die with the parent (``PR_SET_PDEATHSIG``) and ignore Ctrl-C, which the parent handles.
 5. ``dataset.json`` (seed, full config, package versions, runs, test, synchronised) is
    written last, so a dataset folder without it is an unfinished generation that the
    loader refuses.
@@ -22,29 +25,43 @@ Same config -> byte-identical PNGs and CSVs, whatever the number of workers.
 """
 from __future__ import annotations
 
+import contextlib
 import copy
+import ctypes
+import fcntl
 import json
+import math
 import os
 import platform
 import shutil
+import signal
 import sys
+import time
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterator
 
 import numpy as np
+
+import placematch_io
 
 from . import camera as camera_mod
 from . import speed as speed_mod
 from .conditions import resolve_condition
-from .dataset import (DATASET_FILE, RUN_FILE, RunWriter, is_complete_run,
-                      write_json_atomic)
+from .dataset import (DATASET_FILE, RUN_FILE, RunWriter, is_complete_run, partial_runs,
+                      write_frame, write_json_atomic)
 from .route import Route
 from .world import merge_config as merge_world
 
-BLOCK_FRAMES = 40  # frames per task: small enough for a smooth progress bar and balance
+BLOCK_FRAMES = 40  # frames per task: small enough to balance the workers
 MIN_SIZE, MAX_SIZE = 16, 4096
+#: longest route in metres (10x the longest preset): the whole world is built in memory
+MAX_ROUTE_LENGTH = 20_000.0
+#: a rendered PNG is about this fraction of its raw RGB bytes (measured on the presets: 0.1-0.3)
+PNG_RATIO = 0.5
+#: hidden file in an output folder naming the process that generates into it
+PID_FILE = ".generate.pid"
 
 
 class GenerateError(ValueError):
@@ -65,6 +82,21 @@ def check_size(size: Any) -> list[int]:
     if not (MIN_SIZE <= w <= MAX_SIZE and MIN_SIZE <= h <= MAX_SIZE):
         raise GenerateError(f"size {w}x{h} is out of range: width and height must be in [{MIN_SIZE}, {MAX_SIZE}]")
     return [w, h]
+
+
+def check_route_extent(route: Any) -> None:
+    """Route length and margin finite and at most :data:`MAX_ROUTE_LENGTH` metres."""
+    if not isinstance(route, dict):
+        raise GenerateError(f"route must be a mapping of route settings, got {route!r}")
+    for key in ("length", "margin"):
+        if key not in route:
+            continue
+        v = route[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+            raise GenerateError(f"route {key} must be a finite number of metres, got {v!r}")
+        if v > MAX_ROUTE_LENGTH:
+            raise GenerateError(f"route {key} {v:g} m is too long: at most {MAX_ROUTE_LENGTH:g} m "
+                                "(the world of the whole route is built in memory)")
 
 
 def check_config(conf: dict[str, Any]) -> dict[str, Any]:
@@ -90,6 +122,7 @@ def check_config(conf: dict[str, Any]) -> dict[str, Any]:
         raise GenerateError(f"frames (the cap on frames per run) must be a positive integer or None, got {conf['frames']!r}")
     if not isinstance(conf["synchronised"], bool):
         raise GenerateError(f"synchronised must be true or false, got {conf['synchronised']!r}")
+    check_route_extent(conf["route"])
     Route(conf["route"], seed=int(conf["seed"]))  # raises RouteError naming the field
     conf["world"] = merge_world(conf["world"])
     camera_mod.resolve_camera(conf["camera"])
@@ -244,15 +277,39 @@ def versions() -> dict[str, str]:
 
 # --------------------------------------------------------------------------- rendering (workers)
 
-_STATE: dict[str, Any] = {"world_key": None, "world": None, "scene_key": None, "scene": None}
+_STATE: dict[str, Any] = {"world_key": None, "world": None, "scene_key": None, "scene": None,
+                          "report": None, "parent": None}
+
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
-def _init_worker(single_thread_gl: bool) -> None:
+def _die_with_parent(parent: int) -> None:
+    """Have the kernel SIGKILL this worker when its parent dies (Linux prctl), so a killed
+    ``generate`` leaves no orphans rendering or blocked on a pipe; elsewhere (and as a
+    second line) :func:`render_block` checks the parent between frames."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _init_worker(single_thread_gl: bool, progress_queue: Any = None, parent: int | None = None) -> None:
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     if single_thread_gl:
         # N processes on N cores: llvmpipe's own rasteriser threads would only contend
         os.environ.setdefault("LP_NUM_THREADS", "1")
+    # Ctrl-C reaches the whole foreground process group; the parent handles it (and stops
+    # the workers), so a worker neither dies mid-frame nor prints its own traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if parent is not None:
+        _STATE["parent"] = parent
+        _die_with_parent(parent)
+    if progress_queue is not None:
+        _STATE["report"] = progress_queue.put
 
 
 def _world(world_spec: dict[str, Any]):
@@ -270,10 +327,11 @@ def render_block(task: dict[str, Any]) -> tuple[str, int, str]:
     """Render frames ``task["view"]`` of one run into ``task["frames_dir"]`` as PNGs.
 
     Runs in a worker process (or in this one); the world and the current run's scene are
-    cached per process, so a run's blocks after the first cost only their frames.
+    cached per process, so a run's blocks after the first cost only their frames. Every
+    frame is written whole (temporary file + rename) and reported as soon as it is on disk
+    (``task["id"]`` to the progress callback), so progress moves per frame and a kill loses
+    at most the frames being rendered.
     """
-    import cv2
-
     from .render import SceneRenderer, gl_renderer_name
 
     world = _world(task["world"])
@@ -284,13 +342,62 @@ def render_block(task: dict[str, Any]) -> tuple[str, int, str]:
                                                          seed=task["world"]["seed"], conf=task["render"]))
     scene = _STATE["scene"]
     out = Path(task["frames_dir"])
+    report: Callable[[Any], None] | None = _STATE["report"]
     for row in task["view"]:
+        if _STATE["parent"] is not None and os.getppid() != _STATE["parent"]:
+            os._exit(1)  # orphaned: nobody will collect this frame
         j, s, x, y, z, yaw, pitch, roll = row
         rgb = scene.render(s, np.array([x, y, z]), yaw, pitch, roll)
-        path = out / f"{int(j):06d}.png"
-        if not cv2.imwrite(str(path), np.ascontiguousarray(rgb[..., ::-1])):
-            raise OSError(f"could not write frame {path}")
+        write_frame(out / f"{int(j):06d}.png", rgb)
+        if report is not None:
+            report(task.get("id"))
     return task["run"], len(task["view"]), gl_renderer_name()
+
+
+# --------------------------------------------------------------------------- locking
+
+@contextlib.contextmanager
+def output_lock(out: Path) -> Iterator[None]:
+    """Hold an exclusive lock on the output folder (``flock`` on the folder itself) for the
+    whole generation; a second generator gets a :class:`GenerateError` "in use by pid N".
+
+    The lock dies with its holder (kill -9 included), so a stale lock never blocks a
+    resume; the pid file only names the holder in the message and is removed at the end.
+    """
+    fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
+    pid_file = out / PID_FILE
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = None
+            for _ in range(20):  # the holder writes its pid just after taking the lock
+                try:
+                    holder = int(pid_file.read_text().strip())
+                    break
+                except (OSError, ValueError):
+                    time.sleep(0.05)
+            who = f"pid {holder}" if holder else "another process"
+            raise GenerateError(f"output folder {out} is in use by {who} (another generate is writing there): "
+                                "wait for it to finish or use another --out") from None
+        placematch_io.write_text_atomic(pid_file, f"{os.getpid()}\n")
+        try:
+            yield
+        finally:
+            pid_file.unlink(missing_ok=True)
+            fcntl.flock(fd, fcntl.LOCK_UN)
+    finally:
+        os.close(fd)
+
+
+def check_disk_space(out: Path, plans: list[RunPlan], size: list[int]) -> None:
+    """Refuse a generation whose frames would not fit on the disk of ``out`` (estimated)."""
+    frames = sum(len(p.poses) for p in plans)
+    need = int(frames * size[0] * size[1] * 3 * PNG_RATIO)
+    free = shutil.disk_usage(out).free
+    if need > free:
+        raise GenerateError(f"no space left for this dataset in {out}: {frames} frames of {size[0]}x{size[1]} need "
+                            f"about {need / 1e9:.2f} GB, {free / 1e9:.2f} GB are free")
 
 
 # --------------------------------------------------------------------------- main
@@ -300,13 +407,14 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
 
     Args:
         conf: a full configuration (:func:`scenes.presets.get_preset`).
-        out_dir: the dataset folder (created if needed).
+        out_dir: the dataset folder (created if needed); locked while generating.
         workers: rendering processes; None = all cores; 1 = render in this process.
         progress: show a tqdm progress bar over frames.
 
     Raises:
-        GenerateError: bad config or output folder, or a run on disk generated with a
-            different config (named); raised before anything is rendered.
+        GenerateError: bad config or output folder, the folder in use by another
+            generator, or a run on disk generated with a different config (named);
+            raised before anything is rendered.
     """
     from tqdm import tqdm
 
@@ -314,6 +422,11 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     if workers is not None and (not _is_int(workers) or workers < 1):
         raise GenerateError(f"workers must be a positive integer, got {workers!r}")
     out = check_out_dir(Path(out_dir))
+    with output_lock(out):
+        return _generate_locked(conf, out, workers, progress, tqdm)
+
+
+def _generate_locked(conf: dict[str, Any], out: Path, workers: int | None, progress: bool, tqdm) -> Path:
     plans = plan_runs(conf)
 
     dataset_meta = _canonical({
@@ -344,9 +457,11 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
         if d is not None:
             raise GenerateError(f"{ds_file} records a different dataset ({d}); not overwriting it: use another --out")
     todo = [p for p in plans if p.name not in done]
-    for leftover in out.glob(".*.partial-*"):
-        if any(leftover.name.startswith(f".{p.name}.partial-") for p in todo):
-            shutil.rmtree(leftover, ignore_errors=True)  # an interrupted attempt at a run we redo
+    check_disk_space(out, todo, conf["size"])
+    keep = {f".{p.name}.partial" for p in todo}  # resumed by RunWriter when its config matches
+    for leftover in partial_runs(out):
+        if leftover.name not in keep:
+            shutil.rmtree(leftover, ignore_errors=True)  # an interrupted attempt at a finished or old run
 
     gl_name = _render_runs(conf, todo, out, workers, progress, tqdm)
     if not ds_file.is_file():
@@ -367,63 +482,114 @@ def _start_method() -> str:
 
 
 def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: int | None, progress: bool, tqdm) -> str:
+    """Render the missing frames of every run in ``todo``; each run is renamed into place
+    as soon as its own frames are done (not when every run is)."""
     if not todo:
         return "unknown"
     world_spec = {"seed": int(conf["seed"]), "route": conf["route"], "world": conf["world"]}
     writers: dict[str, RunWriter] = {}
     remaining: dict[str, int] = {}
     n_frames = {p.name: len(p.poses) for p in todo}
-    tasks = []
+    tasks: list[dict[str, Any]] = []
     gl_name = "unknown"
+    state = {"gl": "unknown"}
     try:
         for plan in todo:
-            w = RunWriter(out, plan.name, plan.meta)
+            w = RunWriter(out, plan.name, plan.meta, resume=True)
             w.__enter__()
             w.set_poses(plan.poses)
             writers[plan.name] = w
-            blocks = [plan.view[i:i + BLOCK_FRAMES] for i in range(0, len(plan.view), BLOCK_FRAMES)]
+            missing = set(w.missing_frames(n_frames[plan.name]))
+            rows = plan.view[[int(r[0]) in missing for r in plan.view]]
+            blocks = [rows[i:i + BLOCK_FRAMES] for i in range(0, len(rows), BLOCK_FRAMES)]
             remaining[plan.name] = len(blocks)
             for b in blocks:
-                tasks.append({"run": plan.name, "view": b, "frames_dir": str(w.frames_dir), "world": world_spec,
-                              "condition": plan.condition, "camera": plan.camera, "size": conf["size"],
-                              "render": conf["render"]})
-        n_workers = min(int(workers or os.cpu_count() or 1), len(tasks))
-        total = sum(len(t["view"]) for t in tasks)
-        with tqdm(total=total, unit="frame", desc=f"generate {conf.get('name', '')}".strip(), disable=not progress,
-                  file=sys.stderr) as bar:
-            def finished(run: str, n: int) -> None:
-                bar.update(n)
-                remaining[run] -= 1
-                if remaining[run] == 0:
-                    w = writers.pop(run)
-                    w.adopt_frames(n_frames[run])
-                    w.__exit__(None, None, None)  # rename into place: the run now exists
+                tasks.append({"id": len(tasks), "run": plan.name, "view": b, "frames_dir": str(w.frames_dir),
+                              "world": world_spec, "condition": plan.condition, "camera": plan.camera,
+                              "size": conf["size"], "render": conf["render"]})
+        total = sum(n_frames.values())
+        todo_frames = sum(len(t["view"]) for t in tasks)
+        with tqdm(total=total, initial=total - todo_frames, unit="frame", disable=not progress, file=sys.stderr,
+                  desc=f"generate {conf.get('name', '')}".strip()) as bar:
+            reported = [0] * len(tasks)
 
+            def frame_done(task_id: Any) -> None:
+                if task_id is not None and reported[task_id] < len(tasks[task_id]["view"]):
+                    reported[task_id] += 1
+                    bar.update(1)
+
+            def finalise(run: str) -> None:
+                w = writers.pop(run)
+                w.adopt_frames(n_frames[run])
+                w.__exit__(None, None, None)  # rename into place: the run now exists
+
+            def block_done(task_id: int, gl: str) -> None:
+                state["gl"] = gl
+                task = tasks[task_id]
+                bar.update(len(task["view"]) - reported[task_id])  # frames whose report is still queued
+                reported[task_id] = len(task["view"])
+                remaining[task["run"]] -= 1
+                if remaining[task["run"]] == 0:
+                    finalise(task["run"])
+
+            for run in [r for r, n in remaining.items() if n == 0]:
+                finalise(run)  # every frame was already on disk (a resumed run)
+            n_workers = min(int(workers or os.cpu_count() or 1), len(tasks))
             if n_workers <= 1:
-                for t in tasks:
-                    run, n, gl_name = render_block(t)
-                    finished(run, n)
-            else:
-                import multiprocessing
-                from concurrent.futures import FIRST_EXCEPTION, ProcessPoolExecutor, wait
-
-                ctx = multiprocessing.get_context(_start_method())
-                with ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker, initargs=(True,)) as ex:
-                    futures = [ex.submit(render_block, t) for t in tasks]
-                    try:
-                        pending = set(futures)
-                        while pending:
-                            got, pending = wait(pending, return_when=FIRST_EXCEPTION)
-                            for f in futures:
-                                if f in got:
-                                    run, n, gl_name = f.result()
-                                    finished(run, n)
-                    except BaseException:
-                        for f in futures:
-                            f.cancel()
-                        raise
-    except BaseException:
+                _STATE["report"], _STATE["parent"] = frame_done, None
+                try:
+                    for t in tasks:
+                        _, _, gl = render_block(t)
+                        block_done(t["id"], gl)
+                finally:
+                    _STATE["report"] = None
+            elif tasks:
+                _render_in_pool(tasks, n_workers, frame_done, block_done)
+        gl_name = state["gl"]
+    except Exception:
         for w in writers.values():
             w.abort()
         raise
+    # KeyboardInterrupt / SystemExit (a signal): partial runs stay on disk and the next
+    # run with the same config resumes them
     return gl_name
+
+
+def _render_in_pool(tasks: list[dict[str, Any]], n_workers: int, frame_done: Callable[[Any], None],
+                    block_done: Callable[[int, str], None]) -> None:
+    import multiprocessing
+    import queue as queue_mod
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = multiprocessing.get_context(_start_method())
+    progress_queue = ctx.Queue()
+    ex = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(True, progress_queue, os.getpid()))
+
+    def drain() -> None:
+        while True:
+            try:
+                frame_done(progress_queue.get_nowait())
+            except queue_mod.Empty:
+                return
+
+    try:
+        futures = {ex.submit(render_block, t): t["id"] for t in tasks}
+        pending = set(futures)
+        while pending:
+            # FIRST_COMPLETED with a timeout: progress per frame, and every run finalised
+            # as soon as its last block is in (FIRST_EXCEPTION waited for all of them)
+            got, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            drain()
+            for f in sorted(got, key=futures.get):
+                _, _, gl = f.result()
+                block_done(futures[f], gl)
+        ex.shutdown(wait=True)
+    except BaseException:
+        # stop at once: waiting for the running blocks would keep Ctrl-C waiting for minutes
+        for p in list(getattr(ex, "_processes", {}).values()):
+            p.kill()
+        ex.shutdown(wait=False, cancel_futures=True)
+        raise
+    finally:
+        progress_queue.close()

@@ -280,7 +280,10 @@ class SceneRenderer:
 
     def _sky_image(self, pitch: float) -> np.ndarray:
         """``(H, W, 3)`` float 0-255 sky gradient for a camera pitch (cached per pitch)."""
-        key = round(float(pitch), 4)
+        # keyed on the exact pitch: a rounded key served the gradient of whichever frame
+        # filled the cache first, so a frame's sky depended on the frames rendered before
+        # it in that process (<= 1 grey level between 1 and 2 workers, demo dusk 160-161)
+        key = float(pitch)
         if self._sky is not None and self._sky[0] == key:
             return self._sky[1]
         w, h = self.size
