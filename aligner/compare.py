@@ -38,7 +38,7 @@ from .atomic import write_text_atomic
 from .baselines import get_baseline, load_colour
 from .matches import Matches
 from .metrics import GroundTruth, GroundTruthError, pr_curve, summary
-from .sequences import ImageSequence, list_images, load_sequence
+from .sequences import ImageSequence, list_images, load_sequence, read_image
 
 #: frames wider than this are shrunk to it (aspect kept) unless a size is given, as in ``align``
 DEFAULT_WIDTH = 320
@@ -240,13 +240,7 @@ def default_size(test: str | Path | ImageSequence | np.ndarray) -> tuple[int, in
     if isinstance(test, ImageSequence):
         w, h = test.size
     elif isinstance(test, (str, Path)):
-        import cv2
-
-        first = list_images(Path(test))[0]
-        im = cv2.imread(str(first), cv2.IMREAD_GRAYSCALE)
-        if im is None:
-            raise CompareError(f"image file {first} cannot be read as an image")
-        h, w = im.shape
+        h, w = read_image(list_images(Path(test))[0]).shape
     else:
         arr = np.asarray(test)
         if arr.ndim < 3 or 0 in arr.shape:

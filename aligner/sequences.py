@@ -6,7 +6,9 @@ results can point back at files.
 """
 from __future__ import annotations
 
+import os
 import re
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence as _Seq
@@ -20,6 +22,83 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pg
 
 class SequenceError(ValueError):
     """A sequence (folder, file or array) that cannot be used; the message names it."""
+
+
+class SequenceWarning(UserWarning):
+    """Input that is used but probably not what was meant (mixed frame sizes, one folder twice)."""
+
+
+_JPEG, _PNG = b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n"
+
+
+def _incomplete(data: bytes) -> str | None:
+    """Why the bytes of an image file cannot be a whole image, or None.
+
+    Decoders accept a truncated file: libjpeg only warns "Premature end of JPEG file" and
+    OpenCV returns the image with its missing part grey. A whole JPEG has an end-of-image
+    marker after its last scan (0xFFD9 cannot occur inside entropy-coded data, which
+    stuffs every 0xFF); a whole PNG has an IEND chunk.
+    """
+    if not data:
+        return "empty (0 bytes)"
+    if data.startswith(_JPEG):
+        if data.rfind(b"\xff\xd9") < max(data.rfind(b"\xff\xda"), 2):
+            return f"truncated ({len(data)} bytes, no JPEG end-of-image marker after its image data)"
+    elif data.startswith(_PNG):
+        if data.rfind(b"IEND") < 0:
+            return f"truncated ({len(data)} bytes, no PNG IEND chunk)"
+    return None
+
+
+def read_image(path: str | Path, colour: bool = False) -> np.ndarray:
+    """One image file as gray ``(H, W)`` (or BGR ``(H, W, 3)``) uint8.
+
+    Raises:
+        SequenceError: naming the file when it cannot be read, is truncated or empty, or
+            does not decode.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise SequenceError(f"image file {path} cannot be read: {e.strerror or e}") from None
+    problem = _incomplete(data)
+    if problem:
+        raise SequenceError(f"image file {path} is {problem}")
+    im = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR if colour else cv2.IMREAD_GRAYSCALE)
+    if im is None:
+        raise SequenceError(f"image file {path} cannot be read as an image")
+    return im
+
+
+def check_images(folder: Path) -> list[Path]:
+    """:func:`list_images`, and every file readable and whole (bytes checked, nothing
+    decoded), so a bad frame is named before any work rather than after minutes of it."""
+    paths = list_images(folder)
+    for p in paths:
+        try:
+            data = p.read_bytes()
+        except OSError as e:
+            raise SequenceError(f"image file {p} cannot be read: {e.strerror or e}") from None
+        problem = _incomplete(data)
+        if problem:
+            raise SequenceError(f"image file {p} is {problem}")
+    return paths
+
+
+def warn_same_folders(test: Path, refs: _Seq[Path]) -> None:
+    """A :class:`SequenceWarning` for a reference that is the test folder or another reference."""
+    seen: list[tuple[str, Path]] = [("--test", Path(test))]
+    for r in refs:
+        for flag, other in seen:
+            try:
+                same = os.path.samefile(r, other)
+            except OSError:
+                same = False
+            if same:
+                what = "every test frame will match itself" if flag == "--test" else "it is used twice"
+                warnings.warn(f"--ref {r} is the same folder as {flag} {other}: {what}", SequenceWarning, stacklevel=2)
+        seen.append(("--ref", Path(r)))
 
 
 def natural_key(name: str) -> list:
@@ -126,14 +205,36 @@ def image_size(source: str | Path | np.ndarray | ImageSequence) -> tuple[int, in
         return source.size
     if isinstance(source, (str, Path)):
         first = list_images(Path(source))[0]
-        im = cv2.imread(str(first), cv2.IMREAD_GRAYSCALE)
-        if im is None:
-            raise SequenceError(f"image file {first} cannot be read as an image")
+        im = read_image(first)
         return int(im.shape[1]), int(im.shape[0])
     arr = np.asarray(source[0])
     if arr.ndim not in (2, 3) or arr.size == 0:
         raise SequenceError(f"sequence <array>: frame 0 has shape {arr.shape}, not an image")
     return int(arr.shape[1]), int(arr.shape[0])
+
+
+class MixedSizes:
+    """Notes frames whose size differs from the first frame's, and warns once per sequence:
+    resizing them to one size stretches any whose aspect differs."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder, self.first, self.odd, self.count = folder, None, None, 0
+
+    def add(self, path: Path, im: np.ndarray) -> None:
+        wh = (int(im.shape[1]), int(im.shape[0]))
+        if self.first is None:
+            self.first = (path, wh)
+        elif wh != self.first[1]:
+            self.count += 1
+            self.odd = self.odd or (path, wh)
+
+    def warn(self, target: tuple[int, int]) -> None:
+        if self.count:
+            (p0, s0), (p1, s1) = self.first, self.odd
+            warnings.warn(
+                f"sequence folder {self.folder}: frames of mixed sizes ({self.count} differ from {p0.name}'s "
+                f"{s0[0]}x{s0[1]}, e.g. {p1.name} is {s1[0]}x{s1[1]}); all are resized to {target[0]}x{target[1]}",
+                SequenceWarning, stacklevel=3)
 
 
 def load_sequence(
@@ -164,14 +265,15 @@ def load_sequence(
         paths = list_images(folder)
         frames = []
         target = size
+        sizes = MixedSizes(folder)
         bar = tqdm(paths, desc=f"loading {folder.name}", unit="frame", leave=False, disable=None if progress else True)
         for p in bar:
-            im = cv2.imread(str(p), cv2.IMREAD_GRAYSCALE)
-            if im is None:
-                raise SequenceError(f"image file {p} cannot be read as an image")
+            im = read_image(p)
+            sizes.add(p, im)
             if target is None:
                 target = (im.shape[1], im.shape[0])
             frames.append(resize(im, target))
+        sizes.warn(target)
         return ImageSequence(np.stack(frames), tuple(p.name for p in paths), str(folder))
     arr_list = list(source) if not isinstance(source, np.ndarray) else source
     if len(arr_list) == 0:

@@ -6,13 +6,17 @@ runs, so ``placematch --help`` stays fast and ``align`` never loads the renderer
 Bad arguments exit with code 2 and a message naming the argument: every input error in
 this project is a ``ValueError`` (``SequenceError``, ``DatasetError``, ...) raised before
 any work, so the dispatcher turns those (and unreadable or unwritable paths, ``OSError``)
-into ``placematch CMD: error: ...`` and exit code 2.
+into ``placematch CMD: error: ...`` and exit code 2. Ctrl-C ends a command with one line
+and exit code 130; SIGTERM with 143, after the same clean-up (temporary files and folders
+removed, partial runs kept for a resume). Warnings print as ``placematch CMD: warning: ...``.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
+import warnings
 from typing import Sequence
 
 #: subcommand -> module implementing it
@@ -59,11 +63,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     module = importlib.import_module(COMMANDS[args.command])
+    formatwarning = warnings.formatwarning
+    warnings.formatwarning = lambda message, *_a, **_k: f"placematch {args.command}: warning: {message}\n"
+    previous = signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(module.run(args) or 0)
     except (ValueError, OSError) as e:
         parser.exit(2, f"placematch {args.command}: error: {e}\n")
+    except KeyboardInterrupt:
+        print(f"placematch {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except _Terminated:
+        print(f"placematch {args.command}: terminated", file=sys.stderr)
+        return 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        warnings.formatwarning = formatwarning
     return 0
+
+
+class _Terminated(BaseException):
+    """SIGTERM as an exception, so the clean-up of ``with`` blocks and ``finally`` runs."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise _Terminated()
 
 
 if __name__ == "__main__":

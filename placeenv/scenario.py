@@ -2,7 +2,7 @@
 
 A *scenario* is a :mod:`scenes` preset rendered with a seed at a frame size. It is
 generated on first use into the cache (``$PLACEMATCH_CACHE``, else
-``~/.cache/placematch``) under ``scenarios/<preset>-seed<seed>-<W>x<H>-<hash>/``, where
+``$XDG_CACHE_HOME/placematch``, else ``~/.cache/placematch``) under ``scenarios/<preset>-seed<seed>-<W>x<H>-<hash>/``, where
 the hash covers the preset's full configuration (so an edited preset is a new entry).
 Generation happens in ``<entry>.partial/`` (resumable: :mod:`scenes` writes runs
 atomically) and the folder is renamed into place when complete, under a file lock, so
@@ -39,9 +39,16 @@ class ScenarioError(ValueError):
 
 
 def cache_root() -> Path:
-    """The cache folder: ``$PLACEMATCH_CACHE`` if set, else ``~/.cache/placematch``."""
+    """The cache folder: ``$PLACEMATCH_CACHE`` if set, else ``$XDG_CACHE_HOME/placematch``,
+    else ``~/.cache/placematch`` (the XDG base directory rule: a relative
+    ``XDG_CACHE_HOME`` is invalid and ignored)."""
     env = os.environ.get("PLACEMATCH_CACHE")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "placematch"
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if xdg and Path(xdg).is_absolute():
+        return Path(xdg) / "placematch"
+    return Path.home() / ".cache" / "placematch"
 
 
 def _digest(data: Any, n: int = 12) -> str:

@@ -133,7 +133,7 @@ def check_output_folder(out: str | Path, flag: str = "output folder") -> Path:
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
-        raise NotADirectoryError(f"{flag} {out}: {parent} is not a folder")
+        raise PermissionError(f"{flag} {out} is not a writable folder ({parent} is not a folder)")
     try:
         with tempfile.TemporaryFile(dir=parent):
             pass
@@ -141,7 +141,7 @@ def check_output_folder(out: str | Path, flag: str = "output folder") -> Path:
             with tempfile.TemporaryFile(dir=out):
                 pass
     except OSError as e:
-        raise PermissionError(f"{flag} {out} is not writable ({e.strerror or e})") from None
+        raise PermissionError(f"{flag} {out} is not a writable folder ({e.strerror or e})") from None
     return out
 
 

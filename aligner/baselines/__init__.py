@@ -31,7 +31,7 @@ import numpy as np
 
 from ..descriptors import Extractor, get_extractor
 from ..matches import Matches
-from ..sequences import ImageSequence, list_images, load_sequence, resize
+from ..sequences import ImageSequence, list_images, load_sequence, read_image, resize
 
 #: baseline name -> module (imported when first used)
 BASELINES: dict[str, str] = {
@@ -98,9 +98,7 @@ def load_colour(folder: str | Path, size: tuple[int, int] | None = None) -> np.n
     frames = []
     target = size
     for p in list_images(Path(folder)):
-        im = cv2.imread(str(p), cv2.IMREAD_COLOR)
-        if im is None:
-            raise BaselineError(f"image file {p} cannot be read as an image")
+        im = read_image(p, colour=True)
         if target is None:
             target = (im.shape[1], im.shape[0])
         frames.append(cv2.cvtColor(resize(im, target), cv2.COLOR_BGR2RGB))

@@ -20,21 +20,21 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
+import sys
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
-from aligner.align import Alignment, AlignError, align, confs
+from aligner.align import DEFAULT_WIDTH, Alignment, AlignError, align, confs
 from aligner.costs import check_k_max
-from aligner.atomic import write_text_atomic
+from aligner.atomic import OutputSet, check_output_folder, write_text_atomic
+from aligner import resources
 from aligner.descriptors import available, get_extractor
 from aligner.experience_graph import build_experience_graph, write_graphml
 from aligner.network import FORMULATIONS, check_eta
 from aligner.plots.surface import plot_surface
-from aligner.sequences import list_images, parse_size
+from aligner.sequences import check_images, image_size, parse_size, warn_same_folders
 from aligner.solvers import SOLVERS, resolve_solver
 
 OUTPUTS = ("matches.csv", "surface.png", "alignment.json")
@@ -64,16 +64,8 @@ def display_name(folder: Path) -> str:
 
 
 def check_out_dir(out: Path) -> None:
-    """Create ``out`` and prove it writable now (OSError otherwise), before any work."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=out):
-            pass
-    except OSError as e:
-        raise PermissionError(f"--out {out} is not a writable folder ({e.strerror or e})") from None
+    """Prove ``out`` can receive the outputs (OSError otherwise), before any work; creates nothing."""
+    check_output_folder(out, "--out")
 
 
 def _jsonable(x: Any) -> Any:
@@ -131,10 +123,18 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         size=conf.get("size"),
         couple_references=not conf.get("uncoupled", False),
     )
-    out.mkdir(parents=True, exist_ok=True)
     names = [display_name(r) for r in refs]
     outputs = list(OUTPUTS) + (["experience.graphml"] if conf.get("graph") else [])
     result.info["outputs"] = outputs
+    # the whole set is written beside --out and renamed into place at the end: a failure
+    # leaves the previous set as it was, never a new matches.csv beside an old surface.png
+    with OutputSet(out, (*OUTPUTS, "experience.graphml"), "--out") as tmp:
+        _write_outputs(tmp, conf, result, test, refs, names, outputs)
+    return result
+
+
+def _write_outputs(out: Path, conf: dict[str, Any], result: Alignment, test: Path, refs: Sequence[Path],
+                   names: list[str], outputs: list[str]) -> None:
     write_text_atomic(out / "matches.csv", matches_csv(result, names))
     plot_surface(result, out / "surface.png", names, title=f"{display_name(test)} against {', '.join(names)}")
     record = {
@@ -165,7 +165,6 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
             test_name += " (test)"
         graph = build_experience_graph(result, test_name, names, result.ref_lengths)
         write_graphml(graph, out / "experience.graphml")
-    return result
 
 
 def _versions() -> dict[str, str]:
@@ -222,9 +221,23 @@ def run(args: argparse.Namespace) -> int:
     resolve_solver(args.solver, 1 if args.uncoupled and args.solver in ("auto", "dp") else len(args.ref))
     for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
         try:
-            list_images(folder)
+            check_images(folder)
         except ValueError as e:
             raise AlignError(f"{flag}: {e}") from None
+    warn_same_folders(args.test, args.ref)
+    names = [display_name(r) for r in args.ref]
+    if args.graph and len(set(names)) < len(names):
+        raise AlignError(f"--graph: reference run names must be distinct (node ids are <run>/<frame>), got {names}")
+    # memory from the arguments alone (frame counts, size, k_max), before any image is decoded
+    size = conf["size"]
+    if size is None:
+        w, h = image_size(args.test)
+        size = (DEFAULT_WIDTH, max(1, round(DEFAULT_WIDTH * h / w)))
+    conf["k_max"], note = resources.check_folders(
+        args.test, args.ref, size, conf["k_max"], what="align", solver=args.solver, formulation=args.formulation,
+        couple_references=not args.uncoupled)
+    if note:
+        print(note, file=sys.stderr)
     check_out_dir(args.out)
     result = main(conf, args.test, args.ref, args.out)
     print(summary(result, [display_name(r) for r in args.ref], args.out))

@@ -14,13 +14,18 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from ..compare import METHODS, CompareError, confs, count_frames, main, select_methods
+from .. import resources
+from ..atomic import OutputSet, check_output_folder
+from ..compare import METHODS, CompareError, confs, count_frames, default_size, main, select_methods
 from ..metrics import GroundTruth
-from ..sequences import parse_size
+from ..sequences import check_images, parse_size, warn_same_folders
+
+OUTPUTS = ("table.md", "table.json", "pr.png")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -100,6 +105,7 @@ def run(args: argparse.Namespace) -> int:
         if args.k_max < 0:
             raise CompareError(f"--k-max must be >= 0, got {args.k_max}")
         conf["k_max"] = int(args.k_max)
+    check_output_folder(args.out, "--out")  # a file as --out is an error now, not after the work
     if args.dataset is not None:
         if args.test is not None or args.ref:
             raise CompareError("give either --dataset or --test/--ref, not both")
@@ -113,6 +119,12 @@ def run(args: argparse.Namespace) -> int:
             raise CompareError("give --test DIR and at least one --ref DIR (or --dataset DIR)")
         if args.tolerance < 0:
             raise CompareError(f"--tolerance must be >= 0, got {args.tolerance}")
+        for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
+            try:
+                check_images(folder)  # an unreadable or truncated frame is named, not miscounted
+            except ValueError as e:
+                raise CompareError(f"{flag}: {e}") from None
+        warn_same_folders(args.test, args.ref)
         # lengths before loading anything: synchronised truth needs one length
         m = count_frames(args.test)
         for r in args.ref:
@@ -125,7 +137,12 @@ def run(args: argparse.Namespace) -> int:
         test, refs, ref_names = args.test, list(args.ref), [Path(r).name for r in args.ref]
         gt = GroundTruth.identity(m, len(refs), args.tolerance)
         title = f"test {args.test.name}, tolerance ±{args.tolerance:g} frames"
-    _, rows = main(conf, test, refs, gt=gt, out=args.out, names=ref_names, title=title, progress=not args.quiet)
+    conf["k_max"], note = resources.check_folders(test, refs, args.size or default_size(test), conf["k_max"],
+                                                  what="compare", colour=True)
+    if note:
+        print(note, file=sys.stderr)
+    with OutputSet(args.out, OUTPUTS, "--out") as tmp:  # the previous set stays whole until this one is
+        _, rows = main(conf, test, refs, gt=gt, out=tmp, names=ref_names, title=title, progress=not args.quiet)
     print((args.out / "table.md").read_text(), end="")
     print(f"wrote {args.out / 'table.md'}, {args.out / 'table.json'}, {args.out / 'pr.png'}")
     return 0
