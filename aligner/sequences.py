@@ -31,6 +31,19 @@ class SequenceWarning(UserWarning):
 _JPEG, _PNG = b"\xff\xd8\xff", b"\x89PNG\r\n\x1a\n"
 
 
+def _mismatch(path: Path, data: bytes) -> str | None:
+    """Why a ``.jpg``/``.png`` file's bytes are not of its format (or are not whole), or None."""
+    problem = _incomplete(data)
+    if problem:
+        return problem
+    suffix = path.suffix.lower()
+    if suffix in (".jpg", ".jpeg") and not data.startswith(_JPEG):
+        return f"not a JPEG file (it starts with {data[:8]!r})"
+    if suffix == ".png" and not data.startswith(_PNG):
+        return f"not a PNG file (it starts with {data[:8]!r})"
+    return None
+
+
 def _incomplete(data: bytes) -> str | None:
     """Why the bytes of an image file cannot be a whole image, or None.
 
@@ -80,7 +93,7 @@ def check_images(folder: Path) -> list[Path]:
             data = p.read_bytes()
         except OSError as e:
             raise SequenceError(f"image file {p} cannot be read: {e.strerror or e}") from None
-        problem = _incomplete(data)
+        problem = _mismatch(p, data)
         if problem:
             raise SequenceError(f"image file {p} is {problem}")
     return paths

@@ -13,11 +13,15 @@ removed, partial runs kept for a resume). Warnings print as ``placematch CMD: wa
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import signal
 import sys
+import threading
 import warnings
 from typing import Sequence
+
+import placematch_io
 
 #: subcommand -> module implementing it
 COMMANDS: dict[str, str] = {
@@ -62,13 +66,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
-    module = importlib.import_module(COMMANDS[args.command])
     formatwarning = warnings.formatwarning
     warnings.formatwarning = lambda message, *_a, **_k: f"placematch {args.command}: warning: {message}\n"
-    previous = signal.signal(signal.SIGTERM, _terminate)
+    main_thread = threading.current_thread() is threading.main_thread()  # signal handlers live there only
+    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
+        module = importlib.import_module(COMMANDS[args.command])
         return int(module.run(args) or 0)
     except (ValueError, OSError) as e:
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):  # however deep it came from
+            e = placematch_io.no_space(e, e.filename or "the output")
         parser.exit(2, f"placematch {args.command}: error: {e}\n")
     except KeyboardInterrupt:
         print(f"placematch {args.command}: interrupted", file=sys.stderr)
@@ -77,7 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"placematch {args.command}: terminated", file=sys.stderr)
         return 143
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
         warnings.formatwarning = formatwarning
     return 0
 

@@ -206,6 +206,9 @@ class OutputSet:
         assert self.tmp is not None
         if exc_type is not None:
             shutil.rmtree(self.tmp, ignore_errors=True)
+            err = no_space(exc, getattr(exc, "filename", None) or self.out)
+            if err is not exc:
+                raise err from exc
             return
         try:
             self._commit()
