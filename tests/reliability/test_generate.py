@@ -1,0 +1,231 @@
+"""Defects 2, 5 and part of 6 in `generate`: each run finalised as soon as its frames are
+done, resume after kill -9 rendering only the missing frames, no orphan workers, frames
+byte-identical for any worker count, a locked output folder, bounded route length, a full
+disk reported as such, Ctrl-C as one line and exit code 130."""
+from __future__ import annotations
+
+import errno
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import placematch_io
+import scenes.generate as gen
+from scenes.presets import get_preset
+
+from reliability_helpers import ROOT, alive, children, run_cli
+
+SIZE = "48x36"
+FRAMES = 80  # per run: two blocks of 40, so a run finishes while the next is rendering
+
+
+RUNS = {"winter": None, "dusk": None}  # the demo without two of its references: day and night
+
+
+def _conf() -> dict:
+    return get_preset("demo", {"size": [48, 36], "frames": FRAMES, "runs": RUNS})
+
+
+def _files(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def _start(out: Path, workers: int, **kw) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "placeenv.cli", "generate", "demo", "--out", str(out), "--size", SIZE,
+           "--frames", str(FRAMES), "--workers", str(workers), "--no-progress", "--set", json.dumps({"runs": RUNS})]
+    return subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _partial_frames(out: Path) -> list[Path]:
+    return sorted(out.glob(".*.partial/frames/*.png"))
+
+
+def _wait_for(cond, proc: subprocess.Popen, seconds: float = 60) -> None:
+    deadline = time.time() + seconds
+    while not cond():
+        assert proc.poll() is None, f"generate ended early: {proc.stderr.read()}"
+        assert time.time() < deadline, "timed out"
+        time.sleep(0.01)
+
+
+def _identity(paths) -> dict[str, tuple[int, int]]:
+    """``run/frame`` -> (inode, mtime) for frames of complete runs and of ``.<run>.partial`` folders."""
+    def key(p: Path) -> str:
+        run = p.parent.parent.name
+        run = run[1:-len(".partial")] if run.endswith(".partial") else run
+        return f"{run}/{p.name}"
+
+    return {key(p): (p.stat().st_ino, p.stat().st_mtime_ns) for p in paths}
+
+
+@pytest.fixture(scope="module")
+def reference_dataset(tmp_path_factory) -> Path:
+    """The same config rendered in one process, for byte comparisons."""
+    return gen.main(_conf(), tmp_path_factory.mktemp("one") / "ds", workers=1, progress=False)
+
+
+def test_kill_9_then_resume_renders_only_missing_frames_and_leaves_no_orphans(tmp_path, reference_dataset):
+    out = tmp_path / "ds"
+    proc = _start(out, workers=2)
+    workers: set[int] = set()
+    try:
+        def first_run_done() -> bool:
+            workers.update(children(proc.pid))
+            return (out / "day" / "run.json").is_file()
+
+        _wait_for(first_run_done, proc)
+        # a run is finalised while others still render (not all at the end)
+        total = 2 * FRAMES
+        on_disk = len(list(out.glob("*/frames/*.png"))) + len(_partial_frames(out))
+        assert on_disk < total, "the first run appeared only when every frame was done"
+        assert len(workers) >= 2, workers
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    # the kernel kills the workers with their parent: no orphans left rendering
+    deadline = time.time() + 10
+    while any(alive(p) for p in workers) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not [p for p in workers if alive(p)], "orphan workers outlived the killed parent"
+
+    kept = _identity([*out.glob("*/frames/*.png"), *_partial_frames(out)])
+    assert not (out / "dataset.json").exists()
+    missing = 2 * FRAMES - len(kept)
+    assert missing > 0
+
+    resume = _start(out, workers=2)
+    _, err = resume.communicate(timeout=120)
+    assert resume.returncode == 0, err
+    after = _identity(out.glob("*/frames/*.png"))
+    # every frame on disk before the resume is the same file (same inode, untouched): only
+    # the missing ones were rendered
+    assert all(after[k] == v for k, v in kept.items())
+    assert len([k for k in after if k not in kept]) == missing
+    assert not list(out.glob(".*"))
+    # and the whole dataset is byte-identical to one rendered by a single process
+    a, b = _files(reference_dataset), _files(out)
+    assert a.keys() == b.keys()
+    assert [k for k in a if a[k] != b[k]] == []
+
+
+def test_sky_does_not_depend_on_the_frames_rendered_before():
+    # the 1-vs-2-worker difference (demo dusk 160-161, <= 1 grey level): the sky gradient
+    # was cached under the pitch rounded to 1e-4, so frame 160 got frame 158's sky when the
+    # same process had rendered 158, and its own in a fresh worker
+    from scenes.render import SceneRenderer
+    from scenes.world import World
+    from scenes.route import Route
+
+    conf = gen.check_config(get_preset("demo"))
+    plan = {p.name: p for p in gen.plan_runs(conf)}["dusk"]
+    pitches = plan.view[:, 6]
+    assert round(float(pitches[158]), 4) == round(float(pitches[160]), 4) and pitches[158] != pitches[160]
+    world = World(Route(conf["route"], seed=conf["seed"]), conf["world"], seed=conf["seed"])
+
+    def frames(rows):
+        scene = SceneRenderer(world, plan.condition, plan.camera, tuple(conf["size"]), seed=conf["seed"],
+                              conf=conf["render"])
+        return {int(r[0]): scene.render(r[1], r[2:5], r[5], r[6], r[7]) for r in rows}
+
+    after_history = frames(plan.view[157:162])
+    fresh = frames(plan.view[160:162])
+    for j in (160, 161):
+        assert np.array_equal(after_history[j], fresh[j]), f"frame {j} depends on what was rendered before"
+
+
+def test_a_second_generate_into_the_same_folder_is_refused(tmp_path):
+    out = tmp_path / "ds"
+    out.mkdir()
+    with gen.output_lock(out):
+        p = run_cli("generate", "demo", "--out", str(out), "--size", SIZE, "--frames", "3", "--workers", "1",
+                    "--no-progress")
+        assert p.returncode == 2
+        assert f"in use by pid {os.getpid()}" in p.stderr and "Traceback" not in p.stderr
+        with pytest.raises(gen.GenerateError, match=f"in use by pid {os.getpid()}"):
+            gen.main(get_preset("demo", {"size": [48, 36], "frames": 3}), out, workers=1, progress=False)
+        assert sorted(p.name for p in out.iterdir()) == [gen.PID_FILE]  # nothing rendered, nothing deleted
+    assert not list(out.iterdir())  # the lock's pid file goes with the lock
+    gen.main(get_preset("demo", {"size": [48, 36], "frames": 3}), out, workers=1, progress=False)
+    assert (out / "dataset.json").is_file()
+
+
+@pytest.mark.parametrize("length, message", [
+    ("inf", "finite number of metres"),
+    ("1e7", "too long: at most 20000 m"),
+    ("nan", "--length must be > 0"),
+])
+def test_route_length_is_bounded(tmp_path, length, message):
+    out = tmp_path / "ds"
+    p = run_cli("generate", "demo", "--out", str(out), "--length", length)
+    assert p.returncode == 2 and message in p.stderr and "Traceback" not in p.stderr
+    assert not out.exists()
+
+
+def test_a_full_disk_while_writing_a_frame_is_named(tmp_path, monkeypatch):
+    real_open = open
+
+    def full(path, mode="r", *a, **k):
+        if "w" in mode and str(path).endswith(".png"):
+            raise OSError(errno.ENOSPC, "No space left on device", str(path))
+        return real_open(path, mode, *a, **k)
+
+    monkeypatch.setattr(placematch_io, "open", full, raising=False)
+    with pytest.raises(placematch_io.NoSpaceError, match=r"no space left on the device of .*000000\.png"):
+        gen.main(get_preset("demo", {"size": [32, 24], "frames": 2}), tmp_path / "ds", workers=1, progress=False)
+
+
+@pytest.fixture
+def tiny_disk(tmp_path):
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mnt)], capture_output=True).returncode:
+        pytest.skip("cannot mount a small tmpfs here (needs root)")
+    try:
+        yield mnt
+    finally:
+        subprocess.run(["umount", "-l", str(mnt)], capture_output=True)
+
+
+def test_a_real_full_disk_says_no_space_left(tiny_disk, monkeypatch):
+    # estimated before any work ...
+    p = run_cli("generate", "demo", "--out", str(tiny_disk / "a"), "--size", "160x120", "--no-progress")
+    assert p.returncode == 2 and "no space left" in p.stderr and "Traceback" not in p.stderr
+    # ... and met while writing (the estimate switched off): named, never "libpng error"
+    monkeypatch.setattr(gen, "check_disk_space", lambda *a: None)
+    with pytest.raises(placematch_io.NoSpaceError, match="no space left on the device of"):
+        gen.main(get_preset("demo", {"size": [160, 120], "frames": 20}), tiny_disk / "b", workers=1, progress=False)
+    assert not list(gen.partial_runs(tiny_disk / "b")) and not (tiny_disk / "b" / "dataset.json").exists()
+
+
+def test_ctrl_c_exits_130_with_one_line_and_stops_the_workers(tmp_path):
+    out = tmp_path / "ds"
+    proc = _start(out, workers=2, start_new_session=True)  # its own process group, like a terminal's job
+    workers: set[int] = set()
+    try:
+        def rendering() -> bool:
+            workers.update(children(proc.pid))
+            return len(_partial_frames(out)) >= 3
+
+        _wait_for(rendering, proc)
+        os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole group
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130
+    assert err.strip().splitlines() == ["placematch generate: interrupted"]
+    deadline = time.time() + 10
+    while any(alive(p) for p in workers) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not [p for p in workers if alive(p)]
+    assert _partial_frames(out)  # kept for the resume
