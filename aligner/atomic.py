@@ -12,7 +12,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from placematch_io import (NoSpaceError, OutputSet, atomic_path, check_output_folder,  # noqa: F401 (re-exported)
-                           write_bytes_atomic, write_json_atomic, write_text_atomic)
+                           save_figure, write_bytes_atomic, write_json_atomic, write_text_atomic)
 
 
 def jsonable(x: Any) -> Any:
@@ -34,18 +34,3 @@ def jsonable(x: Any) -> Any:
     if isinstance(x, Path):
         return str(x)
     return x
-
-
-def save_figure(fig: Any, path: str | Path, dpi: int = 100, **savefig_kwargs: Any) -> Path:
-    """Save a matplotlib figure as PNG atomically and release it.
-
-    ``savefig_kwargs`` go to :meth:`~matplotlib.figure.Figure.savefig` (e.g. ``bbox_inches``).
-    """
-    import matplotlib.pyplot as plt
-
-    try:
-        with atomic_path(path, ".png") as tmp:
-            fig.savefig(tmp, dpi=dpi, format="png", **savefig_kwargs)
-    finally:
-        plt.close(fig)
-    return Path(path)

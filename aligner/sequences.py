@@ -63,21 +63,27 @@ def _incomplete(data: bytes) -> str | None:
     return None
 
 
-def read_image(path: str | Path, colour: bool = False) -> np.ndarray:
-    """One image file as gray ``(H, W)`` (or BGR ``(H, W, 3)``) uint8.
-
-    Raises:
-        SequenceError: naming the file when it cannot be read, is truncated or empty, or
-            does not decode.
-    """
-    path = Path(path)
+def _whole_bytes(path: Path) -> bytes:
+    """The bytes of an image file, or a SequenceError naming it (unreadable, empty, truncated,
+    or not of the format its ``.jpg``/``.png`` suffix says)."""
     try:
         data = path.read_bytes()
     except OSError as e:
         raise SequenceError(f"image file {path} cannot be read: {e.strerror or e}") from None
-    problem = _incomplete(data)
+    problem = _mismatch(path, data)
     if problem:
         raise SequenceError(f"image file {path} is {problem}")
+    return data
+
+
+def read_image(path: str | Path, colour: bool = False) -> np.ndarray:
+    """One image file as gray ``(H, W)`` (or BGR ``(H, W, 3)``) uint8.
+
+    Raises:
+        SequenceError: naming the file when it cannot be read, is truncated or empty, is
+            not of its suffix's format, or does not decode.
+    """
+    data = _whole_bytes(Path(path))
     im = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR if colour else cv2.IMREAD_GRAYSCALE)
     if im is None:
         raise SequenceError(f"image file {path} cannot be read as an image")
@@ -89,13 +95,7 @@ def check_images(folder: Path) -> list[Path]:
     decoded), so a bad frame is named before any work rather than after minutes of it."""
     paths = list_images(folder)
     for p in paths:
-        try:
-            data = p.read_bytes()
-        except OSError as e:
-            raise SequenceError(f"image file {p} cannot be read: {e.strerror or e}") from None
-        problem = _mismatch(p, data)
-        if problem:
-            raise SequenceError(f"image file {p} is {problem}")
+        _whole_bytes(p)
     return paths
 
 

@@ -31,7 +31,7 @@ from typing import Any, Iterable, Iterator
 
 __all__ = [
     "NoSpaceError", "current_umask", "atomic_path", "write_bytes_atomic", "write_text_atomic",
-    "write_json_atomic", "make_temp_dir", "check_output_folder", "OutputSet", "no_space",
+    "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "no_space",
 ]
 
 
@@ -100,6 +100,22 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
 def write_json_atomic(path: str | Path, data: Any) -> Path:
     """JSON with sorted keys and a 2-space indent (stable bytes for the same data)."""
     return write_text_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def save_figure(fig: Any, path: str | Path, dpi: int = 100, close: bool = True, **savefig_kwargs: Any) -> Path:
+    """Save a matplotlib figure as PNG atomically (and release it unless ``close=False``).
+
+    ``savefig_kwargs`` go to :meth:`~matplotlib.figure.Figure.savefig` (e.g. ``bbox_inches``).
+    """
+    try:
+        with atomic_path(path, ".png") as tmp:
+            fig.savefig(tmp, dpi=dpi, format="png", **savefig_kwargs)
+    finally:
+        if close:
+            import matplotlib.pyplot as plt
+
+            plt.close(fig)
+    return Path(path)
 
 
 def make_temp_dir(parent: str | Path, prefix: str) -> Path:
@@ -197,6 +213,8 @@ class OutputSet:
 
     def __enter__(self) -> Path:
         check_output_folder(self.out, self.flag)
+        if self.out.is_symlink():  # replace the folder it points to, not the link
+            self.out = self.out.resolve()
         self.out.absolute().parent.mkdir(parents=True, exist_ok=True)
         self.remove_stale()
         self.tmp = make_temp_dir(self.out.absolute().parent, self._prefix("tmp"))

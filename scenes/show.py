@@ -7,28 +7,19 @@ ground-truth match, so a column is the same place seen under each condition.
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+import placematch_io
 
 from .dataset import Dataset, DatasetError, load_dataset
 
 
 def _save(fig, path: Path, dpi: int) -> Path:
     """Save a figure atomically: a temporary PNG beside ``path``, renamed into place."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return placematch_io.save_figure(fig, path, dpi, close=False)
 
 
 def places(ds: Dataset, n: int) -> np.ndarray:

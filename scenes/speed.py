@@ -33,12 +33,13 @@ from __future__ import annotations
 import copy
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
 import numpy as np
+
+import placematch_io
 
 KINDS = ("constant", "smooth", "stop_and_go")
 
@@ -604,14 +605,4 @@ def plot_profiles(profiles: Mapping[str, SpeedProfile], path: Path | str) -> Pat
     ax_v.legend(fontsize=8, loc="best")
     ax_v.set_title("speed profiles (shaded: stops)")
     fig.tight_layout()
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=100)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    finally:
-        plt.close(fig)
-    return path
+    return placematch_io.save_figure(fig, path, dpi=100)

@@ -42,6 +42,13 @@ def test_writer_helpers_honour_the_umask(tmp_path, umask_022):
     assert stat.S_IMODE(f.stat().st_mode) == 0o644
     assert stat.S_IMODE((tmp_path / "b.json").stat().st_mode) == 0o644
     assert stat.S_IMODE(d.stat().st_mode) == 0o755
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    png = placematch_io.save_figure(plt.figure(), tmp_path / "fig.png")  # scenes.show / speed plots / aligner plots
+    assert stat.S_IMODE(png.stat().st_mode) == 0o644
     os.umask(0o077)
     g = placematch_io.write_text_atomic(tmp_path / "c.txt", "x")
     assert stat.S_IMODE(g.stat().st_mode) == 0o600
