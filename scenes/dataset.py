@@ -216,7 +216,8 @@ class RunWriter:
     written by :func:`write_frame`, temporary file + rename), so only
     :meth:`missing_frames` need rendering. A partial folder for other ``meta`` is
     discarded. Frames may be written by other processes straight into
-    :attr:`frames_dir`; :meth:`adopt_frames` then counts them.
+    :attr:`frames_dir`; :meth:`adopt_frames` then counts them. One writer per run at a
+    time: ``scenes.generate`` holds a lock on the dataset folder while it writes.
     """
 
     def __init__(self, root: Path, name: str, meta: dict[str, Any], resume: bool = False) -> None:

@@ -118,6 +118,33 @@ def test_kill_9_then_resume_renders_only_missing_frames_and_leaves_no_orphans(tm
     assert [k for k in a if a[k] != b[k]] == []
 
 
+def test_progress_moves_per_frame_with_two_workers(tmp_path, monkeypatch):
+    import tqdm
+
+    updates: list[int] = []
+
+    class Bar:
+        def __init__(self, *a, total=None, initial=0, **k):
+            self.total, self.n = total, initial
+
+        def update(self, n=1):
+            updates.append(n)
+            self.n += n
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+    monkeypatch.setattr(tqdm, "tqdm", Bar)
+    conf = get_preset("demo", {"size": [32, 24], "frames": 30, "runs": RUNS})
+    gen.main(conf, tmp_path / "ds", workers=2, progress=True)
+    # one update per frame as the workers write them (the bar once sat at 0 % until the end);
+    # a frame whose report is still queued when its block completes is counted with the block
+    assert sum(updates) == 60 and updates.count(1) >= 40
+
+
 def test_sky_does_not_depend_on_the_frames_rendered_before():
     # the 1-vs-2-worker difference (demo dusk 160-161, <= 1 grey level): the sky gradient
     # was cached under the pitch rounded to 1e-4, so frame 160 got frame 158's sky when the

@@ -14,7 +14,7 @@ from aligner.align import align
 from aligner.network import build_network
 from placeenv.cli import main as cli_main
 
-from reliability_helpers import run_cli
+from reliability_helpers import run_cli, write_frames
 
 
 @pytest.mark.parametrize("command", ["align", "compare"])
@@ -45,7 +45,7 @@ def test_memory_limit_names_the_arguments(monkeypatch, frames, tmp_path, capsys)
     test, ref = frames
     monkeypatch.setenv("PLACEMATCH_MAX_MEMORY", "1M")
     with pytest.raises(SystemExit) as e:
-        cli_main(["align", "--test", str(test), "--ref", str(ref), "--ref", str(ref), "--k-max", "19",
+        cli_main(["align", "--test", str(test), "--ref", str(ref), "--ref", str(write_frames(tmp_path / "r2", 20)), "--k-max", "19",
                   "--size", "320x240", "--out", str(tmp_path / "o")])
     assert e.value.code == 2
     err = capsys.readouterr().err
