@@ -256,3 +256,19 @@ def test_ctrl_c_exits_130_with_one_line_and_stops_the_workers(tmp_path):
         time.sleep(0.05)
     assert not [p for p in workers if alive(p)]
     assert _partial_frames(out)  # kept for the resume
+
+
+def test_sigterm_cleans_up_and_keeps_the_partial_run(tmp_path):
+    out = tmp_path / "ds"
+    proc = _start(out, workers=1)
+    try:
+        _wait_for(lambda: len(_partial_frames(out)) >= 3, proc)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143 and err.strip().splitlines() == ["placematch generate: terminated"]
+    assert _partial_frames(out)  # whole frames kept for the resume ...
+    assert not list(out.glob(".*.partial/frames/.*"))  # ... and no half-written temporary
+    assert not (out / gen.PID_FILE).exists()
