@@ -72,7 +72,7 @@ def _whole_bytes(path: Path) -> bytes:
         raise SequenceError(f"image file {path} cannot be read: {e.strerror or e}") from None
     problem = _mismatch(path, data)
     if problem:
-        raise SequenceError(f"image file {path} is {problem}")
+        raise SequenceError(f"image file {path} cannot be read as an image: it is {problem}")
     return data
 
 

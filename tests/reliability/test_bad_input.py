@@ -33,7 +33,7 @@ def test_opencv_alone_accepts_a_truncated_jpeg(jpeg_frames):
     # the reason for the check: the decoder returns an image with its missing part grey
     bad = _truncate(jpeg_frames[0] / "000007.jpg")
     assert cv2.imread(str(bad), cv2.IMREAD_GRAYSCALE) is not None
-    with pytest.raises(SequenceError, match=r"000007\.jpg is truncated .*end-of-image"):
+    with pytest.raises(SequenceError, match=r"000007\.jpg cannot be read as an image: it is truncated .*end-of-image"):
         read_image(bad)
 
 
@@ -42,18 +42,18 @@ def test_a_truncated_jpeg_is_refused_naming_the_file(jpeg_frames, tmp_path):
     _truncate(test / "000007.jpg")
     out = tmp_path / "out"
     p = run_cli("align", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--out", str(out))
-    assert p.returncode == 2 and "--test: image file" in p.stderr and "000007.jpg is truncated" in p.stderr
+    assert p.returncode == 2 and "--test: image file" in p.stderr and "000007.jpg cannot be read as an image: it is truncated" in p.stderr
     assert not out.exists()
-    with pytest.raises(SequenceError, match="000007.jpg is truncated"):
+    with pytest.raises(SequenceError, match="000007.jpg cannot be read as an image: it is truncated"):
         load_sequence(test)
 
 
 def test_a_truncated_png_is_refused(frames):
     test, _ = frames
     _truncate(test / "000003.png", 0.9)
-    with pytest.raises(SequenceError, match=r"000003\.png is truncated .*IEND"):
+    with pytest.raises(SequenceError, match=r"000003\.png cannot be read as an image: it is truncated .*IEND"):
         check_images(test)
-    with pytest.raises(SequenceError, match="000003.png is truncated"):
+    with pytest.raises(SequenceError, match="000003.png cannot be read as an image: it is truncated"):
         load_sequence(test)
 
 
@@ -63,17 +63,17 @@ def test_compare_names_an_unreadable_jpg_rather_than_miscounting(jpeg_frames, tm
     lone.mkdir()
     (lone / "frame.jpg").write_bytes(b"this is not a picture")
     p = run_cli("compare", "--test", str(lone), "--ref", str(ref), "--out", str(tmp_path / "o"), "--quiet")
-    assert p.returncode == 2 and "frame.jpg is not a JPEG file" in p.stderr and "frames but" not in p.stderr
+    assert p.returncode == 2 and "frame.jpg cannot be read as an image: it is not a JPEG file" in p.stderr and "frames but" not in p.stderr
     _truncate(test / "000011.jpg")
     p = run_cli("compare", "--test", str(test), "--ref", str(ref), "--out", str(tmp_path / "o"), "--quiet")
-    assert p.returncode == 2 and "000011.jpg is truncated" in p.stderr
+    assert p.returncode == 2 and "000011.jpg cannot be read as an image: it is truncated" in p.stderr
     assert not (tmp_path / "o").exists()
 
 
 def test_an_empty_file_is_named(frames):
     test, _ = frames
     (test / "000004.png").write_bytes(b"")
-    with pytest.raises(SequenceError, match=r"000004\.png is empty"):
+    with pytest.raises(SequenceError, match=r"000004\.png cannot be read as an image: it is empty"):
         check_images(test)
 
 

@@ -27,10 +27,11 @@ FRAMES = 80  # per run: two blocks of 40, so a run finishes while the next is re
 
 
 RUNS = {"winter": None, "dusk": None}  # the demo without two of its references: day and night
+LENGTH = 140.0  # metres: enough for FRAMES frames of every run, half the demo's world to build
 
 
 def _conf() -> dict:
-    return get_preset("demo", {"size": [48, 36], "frames": FRAMES, "runs": RUNS})
+    return get_preset("demo", {"size": [48, 36], "frames": FRAMES, "runs": RUNS, "route": {"length": LENGTH}})
 
 
 def _files(root: Path) -> dict[str, bytes]:
@@ -39,7 +40,8 @@ def _files(root: Path) -> dict[str, bytes]:
 
 def _start(out: Path, workers: int, **kw) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "placeenv.cli", "generate", "demo", "--out", str(out), "--size", SIZE,
-           "--frames", str(FRAMES), "--workers", str(workers), "--no-progress", "--set", json.dumps({"runs": RUNS})]
+           "--frames", str(FRAMES), "--workers", str(workers), "--no-progress", "--set", json.dumps({"runs": RUNS}),
+           "--length", str(LENGTH)]
     return subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, **kw)
 
@@ -138,7 +140,7 @@ def test_progress_moves_per_frame_with_two_workers(tmp_path, monkeypatch):
             return False
 
     monkeypatch.setattr(tqdm, "tqdm", Bar)
-    conf = get_preset("demo", {"size": [32, 24], "frames": 30, "runs": RUNS})
+    conf = get_preset("demo", {"size": [32, 24], "frames": 30, "runs": RUNS, "route": {"length": LENGTH}})
     gen.main(conf, tmp_path / "ds", workers=2, progress=True)
     # one update per frame as the workers write them (the bar once sat at 0 % until the end);
     # a frame whose report is still queued when its block completes is counted with the block

@@ -22,16 +22,22 @@ from reliability_helpers import run_cli, write_frames
     (["--k-max", "1000000000"], "beyond any sequence"),
     (["--size", "100000x100000"], "would need about"),
 ])
-def test_huge_k_max_and_size_exit_2_at_once_with_nothing_written(frames, tmp_path, command, extra, message):
+def test_huge_k_max_and_size_exit_2_at_once_with_nothing_written(frames, tmp_path, command, extra, message, capsys):
     test, ref = frames
     out = tmp_path / "out"
-    t0 = time.perf_counter()
-    p = run_cli(command, "--test", str(test), "--ref", str(ref), "--out", str(out), *extra)
-    seconds = time.perf_counter() - t0  # includes starting Python; the check itself is arithmetic
+    args = [command, "--test", str(test), "--ref", str(ref), "--out", str(out), *extra]
+    p = run_cli(*args)
     assert p.returncode == 2, p.stderr
     assert message in p.stderr and "Traceback" not in p.stderr
     assert len(p.stderr.strip().splitlines()) == 1
     assert not out.exists() and not list(tmp_path.glob(".out.*"))
+    # the check is arithmetic on the arguments: timed in this process, without Python's start-up
+    # and imports (seconds on a loaded machine); measured in milliseconds, bounded loosely
+    t0 = time.perf_counter()
+    with pytest.raises(SystemExit) as e:
+        cli_main(args)
+    seconds = time.perf_counter() - t0
+    assert e.value.code == 2 and message in capsys.readouterr().err
     assert seconds < 10
 
 
