@@ -31,9 +31,7 @@ from aligner.costs import check_k_max
 from aligner.atomic import OutputSet, check_output_folder, write_text_atomic
 from aligner import resources
 from aligner.descriptors import available, get_extractor
-from aligner.experience_graph import build_experience_graph, write_graphml
 from aligner.network import FORMULATIONS, check_eta
-from aligner.plots.surface import plot_surface
 from aligner.sequences import check_images, image_size, parse_size, warn_same_folders
 from aligner.solvers import SOLVERS, resolve_solver
 
@@ -135,6 +133,11 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
 
 def _write_outputs(out: Path, conf: dict[str, Any], result: Alignment, test: Path, refs: Sequence[Path],
                    names: list[str], outputs: list[str]) -> None:
+    # imported here: matplotlib and networkx are half of this command's start-up, and a bad
+    # argument should be refused (exit 2) before paying for them
+    from aligner.experience_graph import build_experience_graph, write_graphml
+    from aligner.plots.surface import plot_surface
+
     write_text_atomic(out / "matches.csv", matches_csv(result, names))
     plot_surface(result, out / "surface.png", names, title=f"{display_name(test)} against {', '.join(names)}")
     record = {

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-import aligner.commands.align as align_cmd
+import aligner.experience_graph as experience_graph
 from placeenv.cli import main as cli_main
 from placematch_io import OutputSet, write_text_atomic
 
@@ -36,7 +36,7 @@ def test_a_failed_align_leaves_the_previous_set_intact(frames, tmp_path, monkeyp
     def full_disk(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(align_cmd, "write_graphml", full_disk)  # the last file of the set fails
+    monkeypatch.setattr(experience_graph, "write_graphml", full_disk)  # the last file of the set fails
     with pytest.raises(SystemExit) as e:
         _align(test, ref, out, "--k-max", "2", "--graph")
     assert e.value.code == 2
