@@ -491,7 +491,6 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: 
     remaining: dict[str, int] = {}
     n_frames = {p.name: len(p.poses) for p in todo}
     tasks: list[dict[str, Any]] = []
-    gl_name = "unknown"
     state = {"gl": "unknown"}
     try:
         for plan in todo:
@@ -545,14 +544,13 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: 
                     _STATE["report"] = None
             elif tasks:
                 _render_in_pool(tasks, n_workers, frame_done, block_done)
-        gl_name = state["gl"]
     except Exception:
         for w in writers.values():
             w.abort()
         raise
     # KeyboardInterrupt / SystemExit (a signal): partial runs stay on disk and the next
     # run with the same config resumes them
-    return gl_name
+    return state["gl"]
 
 
 def _render_in_pool(tasks: list[dict[str, Any]], n_workers: int, frame_done: Callable[[Any], None],

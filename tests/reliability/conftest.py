@@ -1,4 +1,4 @@
-"""Fixtures of the reliability tests."""
+"""Fixtures of the reliability tests (helpers live in reliability_helpers.py)."""
 from __future__ import annotations
 
 from pathlib import Path
