@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 import aligner.experience_graph as experience_graph
+from aligner.sequences import SequenceWarning
 from placeenv.cli import main as cli_main
 from placematch_io import OutputSet, write_text_atomic
 
@@ -68,7 +69,7 @@ def test_other_files_in_the_output_folder_are_kept(frames, tmp_path):
 def test_duplicate_run_names_with_graph_fail_before_anything_is_written(frames, tmp_path, capsys):
     test, ref = frames
     out = tmp_path / "out"
-    with pytest.raises(SystemExit) as e:
+    with pytest.raises(SystemExit) as e, pytest.warns(SequenceWarning, match="used twice"):
         cli_main(["align", "--test", str(test), "--ref", str(ref), "--ref", str(ref), "--graph", "--out", str(out)])
     assert e.value.code == 2 and "distinct" in capsys.readouterr().err
     assert not out.exists()
