@@ -284,6 +284,12 @@ class RunWriter:
             raise DatasetError(f"run {self.name}: {len(missing)} of {n} frames were not written, e.g. frame {missing[0]}")
         self._count = n
 
+    def discard_temporaries(self) -> None:
+        """Remove the temporary files of frame writes a signal or kill interrupted (whole
+        frames stay, for a resume)."""
+        for leftover in self.frames_dir.glob(".*"):
+            leftover.unlink(missing_ok=True)
+
     def abort(self) -> None:
         """Drop the temporary folder: nothing appears under the run's name."""
         if self.tmp is not None:
@@ -300,8 +306,7 @@ class RunWriter:
                     f"run {self.name}: {self._count} frames written but "
                     f"{0 if self._poses is None else len(self._poses)} poses"
                 )
-            for leftover in self.frames_dir.glob(".*"):  # temporaries of writes a kill interrupted
-                leftover.unlink()
+            self.discard_temporaries()
             write_poses(self.tmp / POSES_FILE, self._poses)
             meta = {**self.meta, "name": self.name, "num_frames": self._count, "complete": True}
             write_json_atomic(self.tmp / RUN_FILE, meta)

@@ -548,8 +548,12 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: 
         for w in writers.values():
             w.abort()
         raise
-    # KeyboardInterrupt / SystemExit (a signal): partial runs stay on disk and the next
-    # run with the same config resumes them
+    except BaseException:
+        # Ctrl-C, SIGTERM: partial runs stay on disk and the next run with the same config
+        # resumes them; only a frame write the signal cut short is dropped
+        for w in writers.values():
+            w.discard_temporaries()
+        raise
     return state["gl"]
 
 
@@ -585,8 +589,11 @@ def _render_in_pool(tasks: list[dict[str, Any]], n_workers: int, frame_done: Cal
         ex.shutdown(wait=True)
     except BaseException:
         # stop at once: waiting for the running blocks would keep Ctrl-C waiting for minutes
-        for p in list(getattr(ex, "_processes", {}).values()):
+        procs = list(getattr(ex, "_processes", {}).values())
+        for p in procs:
             p.kill()
+        for p in procs:
+            p.join(5)  # gone before the caller tidies their partial frames
         ex.shutdown(wait=False, cancel_futures=True)
         raise
     finally:
