@@ -17,6 +17,8 @@ handing a plan to :func:`resolve` returns it unchanged.
 """
 from __future__ import annotations
 
+import math
+
 import zlib
 from typing import Any, Mapping, NamedTuple
 
@@ -71,6 +73,25 @@ def derive_seed(seed: int, *keys: str | int) -> int:
     return int(np.random.SeedSequence(words).generate_state(1)[0])
 
 
+#: longest route in metres (10x the longest preset): the whole world is built in memory
+MAX_ROUTE_LENGTH = 20_000.0
+
+
+def check_route_extent(route: Any) -> None:
+    """Route length and margin finite and at most :data:`MAX_ROUTE_LENGTH` metres."""
+    if not isinstance(route, Mapping):
+        raise GenerateError(f"route must be a mapping of route settings, got {route!r}")
+    for key in ("length", "margin"):
+        if key not in route:
+            continue
+        v = route[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
+            raise GenerateError(f"route {key} must be a finite number of metres, got {v!r}")
+        if v > MAX_ROUTE_LENGTH:
+            raise GenerateError(f"route {key} {v:g} m is too long: at most {MAX_ROUTE_LENGTH:g} m "
+                                "(the world of the whole route is built in memory)")
+
+
 def check_size(size: Any) -> list[int]:
     """``[W, H]`` as ints, or GenerateError naming the bad size."""
     if not isinstance(size, (list, tuple)) or len(size) != 2 or not all(_is_int(v) for v in size):
@@ -97,6 +118,7 @@ def _check(conf: dict[str, Any]) -> tuple[dict[str, Any], tuple[RunSpec, ...]]:
         raise GenerateError(f"frames (the cap on frames per run) must be a positive integer or None, got {conf['frames']!r}")
     if not isinstance(conf["synchronised"], bool):
         raise GenerateError(f"synchronised must be true or false, got {conf['synchronised']!r}")
+    check_route_extent(conf["route"])
     conf["route"] = Route(conf["route"], seed=int(conf["seed"])).conf  # merged; RouteError names a bad field
     conf["world"] = merge_world(conf["world"])
     camera_mod.resolve_camera(conf["camera"])  # the dataset camera on its own: its errors unprefixed
@@ -152,4 +174,5 @@ def resolve(conf: Mapping[str, Any] | str, overrides: Mapping[str, Any] | None =
     return DatasetPlan(freeze(checked), specs)
 
 
-__all__ = ["DatasetPlan", "RunSpec", "GenerateError", "resolve", "check_size", "derive_seed", "MIN_SIZE", "MAX_SIZE"]
+__all__ = ["DatasetPlan", "RunSpec", "GenerateError", "resolve", "check_size", "check_route_extent", "derive_seed",
+           "MIN_SIZE", "MAX_SIZE", "MAX_ROUTE_LENGTH"]

@@ -11,12 +11,12 @@ and ``ref/``): columns are then equal fractions of every run, and there is no sp
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+import placematch_io
 
 from .dataset import DATASET_FILE, Dataset, DatasetError, load_dataset
 
@@ -26,16 +26,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pg
 
 def _save(fig, path: Path, dpi: int) -> Path:
     """Save a figure atomically: a temporary PNG beside ``path``, renamed into place."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=path.parent)
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=dpi)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
+    return placematch_io.save_figure(fig, path, dpi, close=False)
 
 
 def places(ds: Dataset, n: int) -> np.ndarray:

@@ -70,8 +70,8 @@ def plot(rows: dict[str, dict[str, float]], path: Path) -> None:
         ax.bar(x + (i - 2) * w, vals, w, label=key.replace("nearest_band", "nearest in the band"), color=colour)
     ax.set_xticks(x, [n.replace("gp:", "").replace("gen:", "") for n in names], rotation=35, ha="right", fontsize=8)
     ax.set_ylabel("share within tolerance")
-    ax.set_ylim(0, 1.05)
-    ax.legend(fontsize=8, ncol=5, loc="lower left")
+    ax.set_ylim(0, 1.22)
+    ax.legend(fontsize=8, ncol=5, loc="upper center", frameon=False)
     ax.set_title("desynchronised suite: the default (no tuning) against 24 hand-set settings and the baselines")
     fig.tight_layout()
     with atomic_path(path) as tmp:

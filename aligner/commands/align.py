@@ -35,15 +35,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from aligner.align import ALIGN_FORMULATIONS, Alignment, AlignError, align, confs
+from aligner.align import ALIGN_FORMULATIONS, DEFAULT_WIDTH, Alignment, AlignError, align, confs
 from aligner.costs import check_k_max
-from aligner.atomic import write_text_atomic
+from aligner.atomic import OutputSet, check_output_folder, write_text_atomic
+from aligner import resources
 from aligner.descriptors import available, get_extractor
-from aligner.experience_graph import build_experience_graph, write_graphml
 from aligner.features import resolve_features
 from aligner.network import check_eta
-from aligner.plots.surface import plot_surface
-from aligner.sequences import image_size, list_images, parse_size
+from aligner.sequences import check_images, image_size, list_images, parse_size, warn_same_folders
 from aligner.solvers import SOLVERS, resolve_solver
 
 OUTPUTS = ("matches.csv", "surface.png", "alignment.json")
@@ -93,16 +92,8 @@ def display_name(folder: Path) -> str:
 
 
 def check_out_dir(out: Path) -> None:
-    """Create ``out`` and prove it writable now (OSError otherwise), before any work."""
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise NotADirectoryError(f"--out {out} exists and is not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=out):
-            pass
-    except OSError as e:
-        raise PermissionError(f"--out {out} is not a writable folder ({e.strerror or e})") from None
+    """Prove ``out`` can receive the outputs (OSError otherwise), before any work; creates nothing."""
+    check_output_folder(out, "--out")
 
 
 def _jsonable(x: Any) -> Any:
@@ -173,11 +164,27 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         result.test_names = tuple(p.name for p in list_images(test))
         result.ref_names = tuple(tuple(p.name for p in list_images(r)) for r in refs)
         result.sources = tuple(str(x) for x in (test, *refs))
-    out.mkdir(parents=True, exist_ok=True)
     names = [display_name(r) for r in refs]
     gt = conf.get("truth")
     outputs = list(OUTPUTS) + (["pr.png"] if gt is not None else []) + (["experience.graphml"] if conf.get("graph") else [])
     result.info["outputs"] = outputs
+    # the whole set is written beside --out and renamed into place at the end: a failure
+    # leaves the previous set as it was, never a new matches.csv beside an old surface.png
+    with OutputSet(out, (*OUTPUTS, "pr.png", "experience.graphml"), "--out") as tmp:
+        _write_outputs(tmp, conf, result, test, refs, names, outputs)
+    result.info["seconds"]["outputs"] = time.perf_counter() - t_out
+    return result
+
+
+def _write_outputs(out: Path, conf: dict[str, Any], result: Alignment, test: Path, refs: Sequence[Path],
+                   names: list[str], outputs: list[str]) -> None:
+    # imported here: matplotlib and networkx are half of this command's start-up, and a bad
+    # argument should be refused (exit 2) before paying for them
+    from aligner.experience_graph import build_experience_graph, write_graphml
+    from aligner.plots.surface import plot_surface
+
+    gt = conf.get("truth")
+    features = conf.get("features")
     correct = gt.is_correct(result.best_ref, result.best_frame) if gt is not None else None
     write_text_atomic(out / "matches.csv", matches_csv(result, names, correct))
     plot_surface(result, out / "surface.png", names, title=f"{display_name(test)} against {', '.join(names)}")
@@ -222,9 +229,7 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
             test_name += " (test)"
         graph = build_experience_graph(result, test_name, names, result.ref_lengths)
         write_graphml(graph, out / "experience.graphml")
-    result.info["seconds"]["outputs"] = time.perf_counter() - t_out
     write_text_atomic(out / "alignment.json", json.dumps(_jsonable(record), indent=2) + "\n")
-    return result
 
 
 def _versions() -> dict[str, str]:
@@ -351,9 +356,13 @@ def run(args: argparse.Namespace) -> int:
     frames = {}
     for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
         try:
-            frames[folder] = list_images(folder)
+            frames[folder] = check_images(folder)
         except ValueError as e:
             raise AlignError(f"{flag}: {e}") from None
+    warn_same_folders(args.test, args.ref)
+    names = [display_name(r) for r in args.ref]
+    if args.graph and len(set(names)) < len(names):
+        raise AlignError(f"--graph: reference run names must be distinct (node ids are <run>/<frame>), got {names}")
     runs = [(display_name(f), len(frames[f])) for f in [args.test, *args.ref]]
     if args.features:
         if args.size is not None:
@@ -371,6 +380,26 @@ def run(args: argparse.Namespace) -> int:
         conf["truth_file"] = args.truth
     elif args.tolerance is not None or args.tolerance_m is not None:
         raise AlignError("--tolerance/--tolerance-m need --truth FILE")
+    # memory from the arguments alone (frame counts, size, k_max), before any image is decoded
+    size = conf["size"]
+    if size is None:
+        from aligner.sequences import working_size
+
+        size = working_size(*image_size(args.test), max_width=DEFAULT_WIDTH)
+    if velocity_path and conf["k_max"] == "auto":
+        # the velocity path's network is its band, not the whole reference: estimate that
+        from aligner.velocity_align import common_half_width
+
+        band = common_half_width(runs[0][1], [n for _, n in runs[1:]])
+        resources.check_folders(args.test, args.ref, size, band, what="align", solver="dp",
+                                formulation="exact", couple_references=False)
+    else:
+        conf["k_max"], note = resources.check_folders(
+            args.test, args.ref, size, conf["k_max"], what="align", solver=args.solver,
+            formulation="exact" if velocity_path else args.formulation,
+            couple_references=False if velocity_path else not args.uncoupled)
+        if note:
+            print(note, file=sys.stderr)
     check_out_dir(args.out)
     t_checks = time.perf_counter() - t_run
     result = main(conf, args.test, args.ref, args.out)

@@ -16,15 +16,20 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
-from ..compare import METHODS, CompareError, confs, count_frames, main, select_methods, split_method_list
+from .. import resources
+from ..align import ALIGN_FORMULATIONS
+from ..atomic import OutputSet, check_output_folder
+from ..compare import METHODS, CompareError, confs, count_frames, default_size, main, select_methods, split_method_list
 from ..datasets import SYNCHRONISED, DatasetRuns, open_dataset
 from ..features import resolve_features
 from ..metrics import GroundTruth
-from ..align import ALIGN_FORMULATIONS
-from ..sequences import parse_size
+from ..sequences import check_images, parse_size, warn_same_folders
 from ..truth import DEFAULT_TOLERANCE_FRAMES, DEFAULT_TOLERANCE_M, RunFrames, load_truth
+
+OUTPUTS = ("table.md", "table.json", "pr.png")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -140,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
     conf = build_conf(args)
     _check_tolerance("--tolerance", args.tolerance)
     _check_tolerance("--tolerance-m", args.tolerance_m)
+    check_output_folder(args.out, "--out")  # a file as --out is an error now, not after the work
     if args.dataset is not None:
         if args.test is not None or args.ref:
             raise CompareError("give either --dataset or --test/--ref, not both")
@@ -152,6 +158,12 @@ def run(args: argparse.Namespace) -> int:
             raise CompareError("give --test DIR and at least one --ref DIR (or --dataset DIR)")
         if args.test_run is not None:
             raise CompareError("--test-run goes with --dataset")
+        for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
+            try:
+                check_images(folder)  # an unreadable or truncated frame is named, not miscounted
+            except ValueError as e:
+                raise CompareError(f"{flag}: {e}") from None
+        warn_same_folders(args.test, args.ref)
         test, refs = args.test, list(args.ref)
         from .align import display_name  # "<run>/frames" is named after its run
 
@@ -180,8 +192,22 @@ def run(args: argparse.Namespace) -> int:
     if args.features:
         runs = [(test_name, count_frames(test))] + [(n, count_frames(r)) for n, r in zip(ref_names, refs)]
         features = resolve_features(args.features, runs)
-    _, rows = main(conf, test, refs, gt=gt, out=args.out, names=ref_names, title=title, progress=not args.quiet,
-                   features=features)
+    if features is None:
+        # memory from the arguments alone (frame counts, size, k_max), before any image is decoded
+        k_check = conf["k_max"]
+        if k_check is None:  # the whole reference: max-flow's default runs in its own band
+            from ..velocity_align import common_half_width
+
+            k_check = common_half_width(count_frames(test), [count_frames(r) for r in refs])
+        k_checked, note = resources.check_folders(test, refs, args.size or default_size(test), k_check,
+                                                  what="compare", colour=True)
+        if conf["k_max"] is not None:
+            conf["k_max"] = k_checked
+        if note:
+            print(note, file=sys.stderr)
+    with OutputSet(args.out, OUTPUTS, "--out") as tmp:  # the previous set stays whole until this one is
+        _, rows = main(conf, test, refs, gt=gt, out=tmp, names=ref_names, title=title, progress=not args.quiet,
+                       features=features)
     print((args.out / "table.md").read_text(), end="")
     print(f"wrote {args.out / 'table.md'}, {args.out / 'table.json'}, {args.out / 'pr.png'}")
     return 0
