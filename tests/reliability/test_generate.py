@@ -38,10 +38,10 @@ def _files(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
 
 
-def _start(out: Path, workers: int, **kw) -> subprocess.Popen:
+def _start(out: Path, workers: int, frames: int = FRAMES, length: float = LENGTH, **kw) -> subprocess.Popen:
     cmd = [sys.executable, "-m", "placeenv.cli", "generate", "demo", "--out", str(out), "--size", SIZE,
-           "--frames", str(FRAMES), "--workers", str(workers), "--no-progress", "--set", json.dumps({"runs": RUNS}),
-           "--length", str(LENGTH)]
+           "--frames", str(frames), "--workers", str(workers), "--no-progress", "--set", json.dumps({"runs": RUNS}),
+           "--length", str(length)]
     return subprocess.Popen(cmd, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, **kw)
 
@@ -262,7 +262,8 @@ def test_ctrl_c_exits_130_with_one_line_and_stops_the_workers(tmp_path):
 
 def test_sigterm_cleans_up_and_keeps_the_partial_run(tmp_path):
     out = tmp_path / "ds"
-    proc = _start(out, workers=1)
+    # a run long enough that it cannot finish between the poll and the signal on a busy machine
+    proc = _start(out, workers=1, frames=1000, length=600.0)
     try:
         _wait_for(lambda: len(_partial_frames(out)) >= 3, proc)
         proc.send_signal(signal.SIGTERM)
