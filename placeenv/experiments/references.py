@@ -9,12 +9,19 @@ protocol, ``order`` = in order) and, so that the answer does not hang on one ord
 *every* subset of n references (``subsets``: mean, min and max over them). k_max is fixed
 per scenario (``"covering"`` = the ground truth's covering k_max + 2, or a number).
 
+The paper's network ties the references together in one order (the occlusion edges
+(i, j, k) -> (i+1, j, k) run one way), so the joint result depends on that order:
+``orders`` also aligns the test to the full set of references in *every other order*
+(``permutation`` rows; N! - 1 of them, at most 119 for 5 references), and the summary
+gives the spread (``orders``, ``p100r_orders_min/mean/max``) beside the uncoupled
+``independent`` number, which no order changes.
+
 Two diagnostics come with every multi-reference row: ``independent`` -- the same
 subset with one network per reference (no edges between references, which tie the same
 shift k across them; the global pick unchanged), and ``local_oracle`` -- the share of
 queries whose local match is right in *some* reference (what a perfect pick would give).
 
-Writes ``references.csv/.json`` (one row per subset), ``references.md`` (the summary per n),
+Writes ``references.csv/.json`` (one row per subset or order), ``references.md`` (the summary per n),
 ``references.png`` (P@100R and AUC against n; the in-order PR curves, Fig. 7b).
 
     .venv/bin/python scripts/ablate_references.py --conf quick --out /tmp/refs
@@ -61,9 +68,11 @@ confs: dict[str, dict[str, Any]] = {
         "formulation": "paper",
         "max_references": 5,
         "subsets": True,
+        "orders": True,
     },
     "report": {
-        "scenarios": scenarios("report", "stlucia-like"),
+        # every scenario: the trend with n is not the same on all of them
+        "scenarios": scenarios("report", "iiith-like", "nordland-like", "stlucia-like"),
         "feature": "hog",
         "tolerance_m": 6.0,  # default; every scenario sets its own
         "k_max": "covering",
@@ -71,6 +80,7 @@ confs: dict[str, dict[str, Any]] = {
         "formulation": "paper",
         "max_references": 5,
         "subsets": True,
+        "orders": True,
     },
 }
 
@@ -86,8 +96,15 @@ def check_conf(conf: dict[str, Any]) -> dict[str, Any]:
     n = conf["max_references"]
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise ExperimentError(f"references conf: max_references must be an integer >= 1, got {n!r}")
+    if not isinstance(conf.setdefault("orders", False), bool):
+        raise ExperimentError(f"references conf: orders must be true or false, got {conf['orders']!r}")
     check_entries(conf["scenarios"], conf["tolerance_m"])
     return conf
+
+
+def reorderings(num: int) -> list[tuple[int, ...]]:
+    """Every order of all ``num`` references except the given one (that is a subset row already)."""
+    return [p for p in itertools.permutations(range(num)) if p != tuple(range(num))]
 
 
 def subsets(num: int, limit: int, every: bool) -> list[tuple[int, ...]]:
@@ -100,18 +117,22 @@ def subsets(num: int, limit: int, every: bool) -> list[tuple[int, ...]]:
 
 
 def run_task(task: tuple[str, tuple[int, ...], dict[str, Any]]) -> dict[str, Any]:
-    """One task, scenario x reference subset -> a row (and the PR curve of an in-order subset)."""
+    """One task, scenario x reference subset (or order) -> a row (and the PR curve of an in-order subset)."""
     name, refs, conf = task
     full = shared()["setups"][name]
     setup = full.subset(refs)
     opts = {"k_max": shared()["k_max"][name], "eta": conf["eta"], "formulation": conf["formulation"]}
     a = run_maxflow(setup, **opts)
-    row = {"scenario": name, "n": len(refs), "order": refs == tuple(range(len(refs))),
+    permutation = len(refs) == full.num_references and sorted(refs) != list(refs)
+    row = {"scenario": name, "n": len(refs), "order": refs == tuple(range(len(refs))), "permutation": permutation,
            "references": "+".join(full.references[i] for i in refs),
            **evaluate(a, setup.gt, error_thresholds_m=shared()["thresholds"][name])}
     row.setdefault("local_oracle", row["p100r_paper"])
-    ind = run_maxflow_independent(setup, **opts) if len(refs) > 1 else a
-    row["p100r_independent"] = evaluate(ind, setup.gt)["p100r_paper"]
+    if permutation:  # one network per reference: the order cannot matter, its subset row has the number
+        row["p100r_independent"] = None
+    else:
+        ind = run_maxflow_independent(setup, **opts) if len(refs) > 1 else a
+        row["p100r_independent"] = evaluate(ind, setup.gt)["p100r_paper"]
     # which reference the global best match came from, per reference: the "extra information"
     row["picked"] = "/".join(str(int((a.best_ref == i).sum())) for i in range(len(refs)))
     p, r = paper_pr_curve(a, setup.gt)
@@ -119,12 +140,16 @@ def run_task(task: tuple[str, tuple[int, ...], dict[str, Any]]) -> dict[str, Any
 
 
 def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per scenario and n: the in-order row and mean/min/max over every subset of n references."""
+    """Per scenario and n: the in-order row, mean/min/max over every subset of n references and,
+    for all references, over every order of them."""
     out = []
     for name in dict.fromkeys(r["scenario"] for r in rows):
         for n in sorted({r["n"] for r in rows if r["scenario"] == name}):
-            sel = [r for r in rows if r["scenario"] == name and r["n"] == n]
+            every = [r for r in rows if r["scenario"] == name and r["n"] == n]
+            sel = [r for r in every if not r.get("permutation")]
             first = next(r for r in sel if r["order"])
+            orders = [first] + [r for r in every if r.get("permutation")]
+            po = np.array([r["p100r_paper"] for r in orders])
             p = np.array([r["p100r_paper"] for r in sel])
             a = np.array([r["auc"] for r in sel])
             out.append({"scenario": name, "n": n, "references (in order)": first["references"],
@@ -134,7 +159,9 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                         "p100r_mean": float(p.mean()), "p100r_min": float(p.min()), "p100r_max": float(p.max()),
                         "p100r_independent_mean": float(np.mean([r["p100r_independent"] for r in sel])),
                         "local_oracle_mean": float(np.mean([r["local_oracle"] for r in sel])),
-                        "auc_mean": float(a.mean())})
+                        "auc_mean": float(a.mean()),
+                        "orders": len(orders), "p100r_orders_mean": float(po.mean()),
+                        "p100r_orders_min": float(po.min()), "p100r_orders_max": float(po.max())})
     return out
 
 
@@ -184,8 +211,8 @@ def plot(results: list[dict[str, Any]], summary: list[dict[str, Any]], path: Pat
     return save_figure(fig, path, dpi=72)
 
 
-COLUMNS = ("scenario", "n", "order", "references", "auc", "p100r_paper", "p100r_independent", "local_oracle", "r1",
-           "mean_err_m", "picked")
+COLUMNS = ("scenario", "n", "order", "permutation", "references", "auc", "p100r_paper", "p100r_independent",
+           "local_oracle", "r1", "mean_err_m", "picked")
 
 
 def prepare(conf: dict[str, Any], *, workers: int | None, progress: bool) -> dict[str, Any]:
@@ -198,9 +225,10 @@ def prepare(conf: dict[str, Any], *, workers: int | None, progress: bool) -> dic
 
 
 def make_tasks(conf: dict[str, Any], data: dict[str, Any]) -> list[tuple[str, tuple[int, ...], dict[str, Any]]]:
-    """Every independent (scenario, reference subset)."""
+    """Every independent (scenario, reference subset), then (``orders``) every other order of all references."""
     return [(n, refs, conf) for n, s in data["setups"].items()
-            for refs in subsets(s.num_references, conf["max_references"], conf["subsets"])]
+            for refs in subsets(s.num_references, conf["max_references"], conf["subsets"])
+            + (reorderings(s.num_references) if conf["orders"] and s.num_references <= conf["max_references"] else [])]
 
 
 def write_outputs(conf: dict[str, Any], data: dict[str, Any], results: list[dict[str, Any]],
@@ -241,16 +269,20 @@ def section(d: dict[str, Any] | None, out_dir: Path) -> str:
         return "## 3. Number of references\n\n(no results: run `scripts/ablate_references.py`)\n"
     out = ["## 3. Number of references (Fig. 7b)", ""]
     out.append(f"**The paper.** {PAPER_FIG7B} Here: the first n references in order (the paper's protocol) and "
-               "every subset of n (mean, min, max), k_max = covering + 2, eta = 0.01, paper graph. "
+               "every subset of n (mean, min, max), k_max = covering + 2, eta = 0.01, paper graph, every scenario. "
                "`independent`: the same references, one network each (no edges between references); "
-               "`oracle`: right in *some* reference's local match (a perfect global pick).")
+               "`oracle`: right in *some* reference's local match (a perfect global pick); `orders`: the full set "
+               "of references in every order (the paper's edges between references run one way, so the joint "
+               "result depends on the order), min and max of P@100R over them.")
     out.append("")
     out.append(fig("references/references.png", "P@100R against the number of references"))
     rows = [{"scenario": s["scenario"], "n": s["n"], "first n": s["references (in order)"],
              "P@100R": s["p100r_paper"], "independent": s["p100r_independent"], "oracle": s["local_oracle"],
              "AUC": s["auc"], "subsets": s["subsets"], "mean P@100R": s["p100r_mean"],
              "min": s["p100r_min"], "max": s["p100r_max"], "mean independent": s["p100r_independent_mean"],
-             "mean oracle": s["local_oracle_mean"]} for s in d["summary"]]
+             "mean oracle": s["local_oracle_mean"], "orders": s.get("orders"),
+             "orders min": s.get("p100r_orders_min"), "orders max": s.get("p100r_orders_max")}
+            for s in d["summary"]]
     out.append(markdown_table(rows))
     return "\n".join(out)
 
@@ -267,11 +299,21 @@ def findings(d: dict[str, Any] | None) -> list[str]:
         g12 = sel[1]["p100r_paper"] - sel[0]["p100r_paper"]
         gm = sel[1]["p100r_mean"] - sel[0]["p100r_mean"]
         last = sel[-1]
-        out.append(
-            f"**{name}**: one -> two references in order: P@100R {fmt(sel[0]['p100r_paper'])} -> "
-            f"{fmt(sel[1]['p100r_paper'])} ({100 * g12:+.1f} points; the paper: ~+15); averaged over every "
-            f"subset {fmt(sel[0]['p100r_mean'])} -> {fmt(sel[1]['p100r_mean'])} ({100 * gm:+.1f}); with all "
-            f"{last['n']}: {fmt(last['p100r_paper'])}. A perfect pick would reach {fmt(sel[1]['local_oracle'])} "
-            f"with two and {fmt(last['local_oracle'])} with {last['n']}; without the edges between references "
-            f"{fmt(sel[1]['p100r_independent'])} and {fmt(last['p100r_independent'])}.")
+        trend = [s["p100r_paper"] for s in sel]
+        rising = all(b >= a - 1e-12 for a, b in zip(trend, trend[1:]))
+        txt = (f"**{name}**: P@100R with the first n = 1..{last['n']} references in order "
+               f"{', '.join(fmt(v) for v in trend)} ({'never falls' if rising else 'not monotone'}); one -> two "
+               f"{100 * g12:+.1f} points (the paper: ~+15); averaged over every subset {fmt(sel[0]['p100r_mean'])} -> "
+               f"{fmt(sel[1]['p100r_mean'])} ({100 * gm:+.1f}). A perfect pick would reach "
+               f"{fmt(sel[1]['local_oracle'])} with two and {fmt(last['local_oracle'])} with {last['n']}; without the "
+               f"edges between references {fmt(sel[1]['p100r_independent'])} and {fmt(last['p100r_independent'])}.")
+        if (last.get("orders") or 0) > 1:
+            txt += (f" Over all {last['orders']} orders of the {last['n']} references the joint network gives "
+                    f"{fmt(last['p100r_orders_min'])} to {fmt(last['p100r_orders_max'])} (mean "
+                    f"{fmt(last['p100r_orders_mean'])}) against {fmt(last['p100r_independent'])} uncoupled: "
+                    + ("every order is below the uncoupled network." if last["p100r_orders_max"]
+                       < last["p100r_independent"] - 1e-12 else
+                       "the coupling's effect depends on the order." if last["p100r_orders_min"]
+                       < last["p100r_independent"] - 1e-12 else "no order is below the uncoupled network."))
+        out.append(txt)
     return out
