@@ -123,20 +123,28 @@ VPR_Tutorial's (`auc`; `auc_paper` is the area under the paper's curve).
 """
 
 
+def gp_p100r(row: dict[str, Any]) -> float:
+    """The paper's P@100R of a Gardens Point row (older outputs without it: R@1, equal when every query matches)."""
+    return row.get("p_at_100r_paper", row["recall@1"])
+
+
 def gardens_point_section(out_dir: Path) -> str:
     gp = out_dir / "results" / "gardens_point"
     out = ["## 6. Gardens Point Walking, the real data (Fig. 11)", ""]
     if not (gp / "paper_tol3.json").is_file():
         out.append("(no results: run `scripts/reproduce_gardens_point.py`)")
         return "\n".join(out) + "\n"
-    out.append("From `scripts/reproduce_gardens_point.py` (another engineer's; outputs in `docs/results/gardens_point/`, "
+    out.append("From `scripts/reproduce_gardens_point.py` (outputs in `docs/results/gardens_point/`, "
                "full tables in its `README.md`, the paper's claims checked in `claims.md`). Three rotations, "
-               "tolerance +-3 frames as in the paper; every query has a true match and every method matches "
-               "every query, so R@1 here *is* the paper's P@100R. `paper`: k_max = 5, SeqSLAM/ABLE-M over the "
-               "whole reference as published; `wide`: k_max = 100, every method over the whole reference (with "
-               "k_max = 5 a uniform guess in the window is right 7 times in 11).")
+               "tolerance +-3 frames as in the paper; P@100R is the paper's (every query matched: the share "
+               "right). Every method searches the same window; `:whole` rows are SeqSLAM / ABLE-M over the whole "
+               "reference as published. `paper`: k_max = 5, the paper's HOG (`hog-paper`); `wide`: k_max = 100. "
+               "The data are frame-synchronised, so the trivial `diagonal` (frame j = frame j) scores 1.000 by "
+               "construction: it is the floor these numbers are read against, with `random` (a uniform guess in "
+               "the window, right 7 times in 11 at k_max = 5).")
     out.append("")
-    methods = ("maxflow", "maxflow:eta=0.5", "seqslam", "ablem", "nearest", "random")
+    methods = ("maxflow", "maxflow:eta=0.5", "maxflow:hog-blocks", "seqslam", "seqslam:whole", "ablem",
+               "ablem:whole", "nearest", "random", "diagonal")
     for setting in ("paper", "wide"):
         f = gp / f"{setting}_tol3.json"
         if not f.is_file():
@@ -149,7 +157,7 @@ def gardens_point_section(out_dir: Path) -> str:
             for m in methods:
                 if m in byname:
                     row[f"{m} AUC"] = byname[m]["auc"]
-                    row[f"{m} P@100R"] = byname[m]["recall@1"]
+                    row[f"{m} P@100R"] = gp_p100r(byname[m])
             table.append(row)
         out.append(f"**{setting}** search ranges:")
         out.append("")
@@ -160,10 +168,11 @@ def gardens_point_section(out_dir: Path) -> str:
         c = json.loads(claims.read_text()).get("3", [])
         agg: dict[tuple, list] = {}
         for x in c:
-            agg.setdefault((x["claim"], x["setting"]), []).append(bool(x["holds"]))
-        out.append("**The paper's Fig. 11 claims** (all rivals and per-reference variants, +-3 frames):")
+            agg.setdefault((x["claim"], x["setting"], x.get("rival_window", "")), []).append(bool(x["holds"]))
+        out.append("**The paper's Fig. 11 claims** (all rivals and per-reference variants, +-3 frames; "
+                   "`rival window` same = inside max-flow's window, whole = as published):")
         out.append("")
-        out.append(markdown_table([{"claim": k[0], "setting": k[1], "holds": f"{sum(v)}/{len(v)}"}
+        out.append(markdown_table([{"claim": k[0], "setting": k[1], "rival window": k[2], "holds": f"{sum(v)}/{len(v)}"}
                                    for k, v in agg.items()]))
     return "\n".join(out)
 
@@ -173,18 +182,23 @@ def gardens_point_findings(out_dir: Path) -> list[str]:
     if not f.is_file():
         return []
     d = json.loads(f.read_text())
-    mf, e5, rnd = [], [], []
+    got: dict[str, list] = {}
     for panel in d["panels"].values():
         by = {r["name"]: r for r in panel["rows"]}
-        mf.append(by.get("maxflow", {}).get("recall@1"))
-        e5.append(by.get("maxflow:eta=0.5", {}).get("recall@1"))
-        rnd.append(by.get("random", {}).get("recall@1"))
-    if None in mf or None in e5:
+        for m in ("maxflow", "maxflow:eta=0.5", "seqslam", "seqslam:whole", "random", "diagonal"):
+            got.setdefault(m, []).append(gp_p100r(by[m]) if m in by else None)
+    if None in got["maxflow"] or None in got["maxflow:eta=0.5"]:
         return []
+
+    def ps(m: str) -> str:
+        return ", ".join(fmt(v) for v in got[m]) if None not in got[m] else "n/a"
+
     return [f"**Gardens Point (real, synchronised, k_max = 5, +-3 frames)**: P@100R with the paper's eta = 0.01 "
-            f"{', '.join(fmt(v) for v in mf)} in (a), (b), (c); with eta = 0.5 {', '.join(fmt(v) for v in e5)}; a "
-            f"uniform guess in the window {fmt(rnd[0])}. More smoothing helps on synchronised runs, as on the "
-            "Nordland-like ones in Section 2."]
+            f"{ps('maxflow')} in (a), (b), (c); with eta = 0.5 {ps('maxflow:eta=0.5')}; SeqSLAM in the same window "
+            f"{ps('seqslam')}, over the whole reference {ps('seqslam:whole')}; a uniform guess in the window "
+            f"{ps('random')}; the trivial diagonal {ps('diagonal')}. On frame-synchronised data more smoothing "
+            "moves max-flow towards the diagonal, which is right by construction: these numbers say how close a "
+            "method gets to that floor, not how well it matches."]
 
 
 def findings_section(results: dict[str, dict], out_dir: Path) -> str:
@@ -215,17 +229,16 @@ EXPLANATIONS = """### Why (the mechanisms, with the diagnostic that shows each)
 - **On desynchronised runs the window must cover the drift.** Below the covering k_max some
   queries have no correct frame in the window (`coverage` < 1), an upper bound no
   smoothing can beat; the controlled test asserts the covering window beats that bound.
-- **The edges between references do not help here.** The occlusion edge (i, j, k) ->
-  (i+1, j, k) ties the *same* shift k across references. Where the references are out of
-  sync with each other (IIIT-H-like: every run its own stop-and-go) that is a false
-  constraint, and the joint cut is far worse than one cut per reference at large k_max
-  (Section 1, `independent P@100R`). Even where it is true (the synchronised
-  Nordland-like runs) one network per reference is as good or better at every k_max: the
-  tie makes the references' errors agree -- a distractor that is cheap in one reference
-  drags the others' surfaces along -- so fewer queries have a right match in *some*
-  reference (`oracle` against `independent oracle`) and the global pick loses the
-  independent second opinions that several references are for. The exact graph, which pays
-  rises as well as drops, ties harder still (Section 2's exact rows, five references).
+- **The edges between references do not help here, and their effect depends on the order
+  of the references.** The occlusion edge (i, j, k) -> (i+1, j, k) ties the *same* shift k
+  across references, one way only. Where the references are out of sync with each other
+  (IIIT-H-like: every run its own stop-and-go) that is a false constraint, and the joint cut
+  is worse than one cut per reference at large k_max (Section 1, `independent P@100R`).
+  Section 3's `orders` columns give the joint result over every order of the references
+  against the one uncoupled number; Section 1's `oracle` against `independent oracle` says
+  whether the loss is in the local matches or in the global pick (the findings above state
+  which, scenario by scenario). The exact graph, which pays rises as well as drops, ties
+  harder still (Section 2's exact rows, five references).
 - **The global pick compares raw costs across references.** A test frame's match is the
   reference whose local match is cheapest (eq. 8), right or wrong, and costs from
   different references are not on one scale (a reference in a condition far from the

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from aligner.descriptors import deviation_table
 from placeenv.experiments.tables import fig, fmt, pick
 from placeenv.experiments import (
     ExperimentError,
@@ -286,6 +287,11 @@ def section(d: dict[str, Any] | None, out_dir: Path) -> str:
         out.append("")
         out.append(markdown_table(base))
     out.append("Extraction times (`ms/frame`) are measured on this shared machine, not reproducible to the byte.")
+    out.append("")
+    out.append("Every descriptor against its source (`aligner.descriptors.deviation_table()`, from the extractors' "
+               "docstrings):")
+    out.append("")
+    out.append(deviation_table())
     out.append("")
     return "\n".join(out)
 

@@ -365,5 +365,20 @@ def findings(d: dict[str, Any] | None) -> list[str]:
                 txt += (f" Without the edges between references: best {fmt(bi['p100r_paper'])} at k_max "
                         f"{bi['k_max']}, {fmt(ind[-1]['p100r_paper'])} at {ind[-1]['k_max']} (joint network "
                         f"{fmt(p[-1])}).")
+                txt += coupling_locus(mf[-1], ind[-1])
             out.append(txt)
     return out
+
+
+def coupling_locus(joint: dict[str, Any], independent: dict[str, Any]) -> str:
+    """Where the edges between references lose: in the local matches (oracle) or in the global pick."""
+    oj, oi = joint.get("local_oracle"), independent.get("local_oracle")
+    if oj is None or oi is None:
+        return ""
+    dp = independent["p100r_paper"] - joint["p100r_paper"]
+    do = oi - oj
+    where = ("in the global pick: the local matches are about as often right in some reference"
+             if abs(do) < 0.5 * abs(dp) else "in the local matches: fewer queries have a right match in some reference")
+    return (f" At k_max {joint['k_max']} the oracle (right in some reference) is {fmt(oj)} joint against "
+            f"{fmt(oi)} independent, P@100R {fmt(joint['p100r_paper'])} against {fmt(independent['p100r_paper'])}: "
+            f"the difference is {where}.")
