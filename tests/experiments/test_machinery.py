@@ -72,6 +72,31 @@ def test_paper_precision_at_full_recall_and_curve_by_hand():
     assert row["p100r"] == 0.0 and row["p100r_paper"] == pytest.approx(0.75)
 
 
+def test_paper_p100r_equals_aligner_metrics_and_its_definition_on_random_matches():
+    # the experiments' P@100R is aligner.metrics' one: the same number on random matches,
+    # unmatched queries (ref -1, infinite score) included, and both equal the count by hand
+    from aligner import metrics
+
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        n, m, tol = int(rng.integers(1, 4)), int(rng.integers(1, 30)), int(rng.integers(0, 3))
+        truth = rng.integers(0, 40, (n, m))
+        truth[:, 0] = rng.integers(0, 40, n)  # at least one query with a true match
+        truth[1:][rng.random((n - 1, m)) < 0.2] = -1
+        gt = GroundTruth.from_frames(truth, tolerance=tol)
+        ref = rng.integers(0, n, m)
+        frame = np.where(rng.random(m) < 0.5, truth[ref, np.arange(m)] + rng.integers(-3, 4, m), rng.integers(0, 40, m))
+        score = rng.random(m)
+        gone = rng.random(m) < 0.15
+        ref, frame, score = np.where(gone, -1, ref), np.where(gone, -1, np.maximum(frame, 0)), np.where(gone, np.inf, score)
+        mt = Matches("t", ref, frame, score, np.tile(np.maximum(frame, 0), (n, 1)), np.tile(score, (n, 1)))
+        accepted = [j for j in range(m) if ref[j] >= 0 and np.isfinite(score[j])]
+        right = sum(truth[ref[j], j] >= 0 and abs(frame[j] - truth[ref[j], j]) <= tol for j in accepted)
+        by_hand = right / len(accepted) if accepted else 0.0
+        assert ex.paper_precision_at_full_recall(mt, gt) == pytest.approx(by_hand, abs=1e-15), trial
+        assert metrics.paper_precision_at_full_recall(mt, gt) == ex.paper_precision_at_full_recall(mt, gt), trial
+
+
 def test_paper_p100r_is_one_when_every_query_is_right():
     gt = GroundTruth.from_frames(np.arange(3), tolerance=0)
     m = matches([0, 0, 0], [0, 1, 2], [0.3, 0.1, 0.2])
