@@ -21,7 +21,7 @@ The shared rooms, in pipeline order:
 2. :mod:`.features` -- cached per-run features (extractor + optional transform);
 3. :mod:`.setups` -- a test run against references with metric ground truth, and its facts;
 4. :mod:`.matchers` -- the max-flow aligner (optional seeded cost noise), baselines, energies;
-5. :mod:`.metrics` -- :func:`aligner.metrics.summary` plus the paper's own P@100R and Table I;
+5. :mod:`.metrics` -- :func:`aligner.metrics.summary` plus the paper's PR curve, AUC and Table I;
 6. :mod:`.parallel` -- tasks -> results over processes (the one fan-out);
 7. :mod:`.tables` -- CSV / Markdown / JSON / PNG writers; :mod:`.cli` -- the scripts' front end.
 

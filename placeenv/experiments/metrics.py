@@ -7,26 +7,13 @@ from typing import Any, Sequence
 import numpy as np
 
 from aligner.matches import Matches
-from aligner.metrics import ERROR_THRESHOLDS_M, GroundTruth, accepted_mask, localisation_errors, summary
+# the paper's P@100R (section V-A: a wrong match is an FP, only a rejected query an FN) is
+# aligner.metrics' own; re-exported here, where the experiments have always read it
+from aligner.metrics import (ERROR_THRESHOLDS_M, GroundTruth, accepted_mask, localisation_errors,
+                             paper_precision_at_full_recall, summary)  # noqa: F401
 
 from .matchers import local_oracle
 from .setups import Setup
-
-def paper_precision_at_full_recall(matches: Matches, gt: GroundTruth) -> float:
-    """The paper's precision at 100 % recall: precision with every query accepted.
-
-    Section V-A: ``P = TP / (TP + FP)``, ``R = TP / (TP + FN)`` with "all undetected matches
-    considered FN" -- a wrongly matched query is an FP, not an FN. Accepting every query
-    leaves no FN, so recall is 100 % and precision is the fraction of correct matches among
-    all matched queries. (The project's :func:`aligner.metrics.precision_at_full_recall`
-    follows VPR_Tutorial instead: a wrong match also costs recall, so 100 % recall needs
-    every query right and P@100R is 0 after the first mistake.)
-    """
-    ok = accepted_mask(matches)
-    if not ok.any():
-        return 0.0
-    correct = gt.is_correct(matches.best_ref, matches.best_frame)
-    return float(correct[ok].sum() / ok.sum())
 
 
 def paper_pr_curve(matches: Matches, gt: GroundTruth) -> tuple[np.ndarray, np.ndarray]:
@@ -76,7 +63,7 @@ def evaluate(matches: Matches, gt: GroundTruth, *, error_thresholds_m: Sequence[
     row: dict[str, Any] = {
         "auc": s["auc"],
         "auc_paper": paper_auc(matches, gt),
-        "p100r_paper": paper_precision_at_full_recall(matches, gt),
+        "p100r_paper": s["p_at_100r_paper"],
         "p100r": s["p_at_100r"],
         "r100p": s["r_at_100p"],
         "r1": s["recall@1"],
