@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import math
+import os
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -10,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from gymnasium.error import InvalidAction, ResetNeeded
-from gymnasium.vector.utils import batch_space
+from gymnasium.vector.utils import batch_space, iterate
 
 from scenes.dataset import Dataset, Run
 
@@ -23,6 +25,14 @@ ACTION_KEYS = frozenset({"reference", "frame", "abstain", "confidence"})
 OUTCOMES = ("TP", "FP", "FN", "TN")
 #: render() enlarges smaller frames to at least this height
 RENDER_MIN_HEIGHT = 240
+#: the registered spec's ``max_episode_steps``: a cap above any test run here (an episode
+#: ends by termination at the end of its test run long before), so RL libraries that read
+#: the spec get a finite horizon
+MAX_EPISODE_STEPS = 100_000
+#: configuration keys whose change needs the map and test runs loaded again (the others
+#: only change how the next episode is played)
+DATA_KEYS = frozenset({"dataset", "scenario", "scenario_seed", "size", "obs_type", "descriptor", "descriptor_conf",
+                       "test_run", "references", "tolerance_m", "progress"})
 
 
 class InvalidActionError(InvalidAction, ValueError):
@@ -36,7 +46,8 @@ class ReferenceMap:
     """The map: the N reference runs (earlier experiences) an agent localises against.
 
     Available from reset as ``env.unwrapped.map`` and ``info["map"]``; the same object for
-    the life of the environment (treat it as read-only: its arrays are).
+    the life of the environment unless ``configure()`` changes a data key (treat it as
+    read-only: its arrays are).
 
     Attributes:
         names: reference run names, in action order (``action["reference"]`` indexes them).
@@ -206,7 +217,12 @@ class MatchSpace(spaces.Dict):
         return out
 
     def contains(self, x: Any) -> bool:
-        return bool(super().contains(x) and int(x["frame"]) < self.lengths[int(x["reference"])])
+        """True exactly when :meth:`PlaceMatchEnv.step` accepts ``x`` (optional keys may be left out)."""
+        try:
+            parse_action(x, self.lengths)
+        except InvalidActionError:
+            return False
+        return True
 
     def __eq__(self, other: Any) -> bool:
         return isinstance(other, MatchSpace) and np.array_equal(self.lengths, other.lengths)
@@ -231,12 +247,42 @@ class BatchedMatchSpace(spaces.Dict):
         return out
 
     def contains(self, x: Any) -> bool:
-        return bool(super().contains(x) and (np.asarray(x["frame"]) < self.lengths[np.asarray(x["reference"])]).all())
+        """True when every sub-env's action is one that ``step()`` accepts (optional keys may be left out)."""
+        try:
+            for action in _iterate_batched(self, x):
+                parse_action(action, self.lengths)
+        except InvalidActionError:
+            return False
+        return True
 
 
 @batch_space.register(MatchSpace)
 def _batch_match_space(space: MatchSpace, n: int = 1) -> BatchedMatchSpace:
     return BatchedMatchSpace(space, n)
+
+
+@iterate.register(BatchedMatchSpace)
+def _iterate_batched(space: BatchedMatchSpace, items: Any) -> list[dict[str, Any]]:
+    """Split a batched action into the sub-envs' actions, keeping only the keys given.
+
+    Gymnasium's Dict version reads every key of the space, so a batch without the
+    optional ``abstain`` / ``confidence`` failed with ``KeyError`` in vector envs.
+    """
+    if not isinstance(items, Mapping):
+        raise InvalidActionError(f"a batched action must be a dict of arrays, got {type(items).__name__}")
+    unknown = set(items) - ACTION_KEYS
+    if unknown:
+        raise InvalidActionError(f"action has unknown key(s) {sorted(unknown)}; known: {sorted(ACTION_KEYS)}")
+    keys = [k for k in space.spaces if items.get(k) is not None]
+    if not keys:
+        raise InvalidActionError(f"a batched action needs at least one of {sorted(ACTION_KEYS)}, got {items!r}")
+    columns = []
+    for k in keys:
+        v = np.asarray(items[k])
+        if v.ndim == 0 or v.shape[0] != space.n:
+            raise InvalidActionError(f"batched action {k!r} must have {space.n} rows (one per sub-env), got shape {v.shape}")
+        columns.append(v)
+    return [{k: col[i] for k, col in zip(keys, columns)} for i in range(space.n)]
 
 
 def match_action(reference: int, frame: int, confidence: float | None = None, *, abstain: bool = False) -> dict[str, Any]:
@@ -326,12 +372,23 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     ## Episode End
 
     Termination after the last frame of the episode (the end of the test run, or
-    `episode_length` frames). No truncation. Stepping a finished episode raises
-    `gymnasium.error.ResetNeeded`; vector envs reset it automatically.
+    `episode_length` frames). The registered spec's `max_episode_steps` is
+    `MAX_EPISODE_STEPS` (100,000), a cap no test run reaches, so `gym.make` truncates
+    only beyond it. Stepping a finished episode raises `gymnasium.error.ResetNeeded`;
+    vector envs reset it automatically.
 
-    ## Arguments
+    ## Arguments (the configuration)
 
-    | Parameter         | Default    | Description                                                      |
+    Configured as in highway-env: `PlaceMatchEnv.default_config()` lists every key and
+    its default; `gym.make("PlaceMatch-v0", config={...})` overrides some, and the same
+    keys are accepted as plain keyword arguments (aliases; giving one key both ways with
+    different values is an error). `env.unwrapped.config` is the configuration in force;
+    `env.unwrapped.configure({...})` changes it from the next `reset()` (the map is
+    loaded again if a data key changed: dataset, scenario, scenario_seed, size, obs_type,
+    descriptor, descriptor_conf, test_run, references, tolerance_m; then the spaces may
+    change too). Unknown keys and bad values are rejected at once, naming the key.
+
+    | Key               | Default    | Description                                                      |
     |-------------------|------------|------------------------------------------------------------------|
     | `dataset`         | `None`     | a dataset folder written by `scenes`                             |
     | `scenario`        | `"demo"`   | a `scenes` preset, generated on first use and cached on disk     |
@@ -346,8 +403,24 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     | `episode_length`  | `None`     | frames per episode; `None`: to the end of the test run           |
     | `tolerance_m`     | `10.0`     | a match is correct within this many metres                       |
     | `reward_correct`, `reward_wrong`, `reward_abstain` | `1, -1, 0` | the three rewards             |
-    | `render_mode`     | `None`     | `"rgb_array"`: test frame, chosen frame, true frame side by side |
     | `progress`        | `True`     | a progress bar while a scenario is generated                     |
+
+    `render_mode` (not part of the configuration, as in Gymnasium): `None`, `"rgb_array"`
+    (`render()` returns the test frame, the chosen frame and the true frame side by side)
+    or `"human"` (that picture in a pygame window, drawn at every reset and step at
+    `metadata["render_fps"]`; needs a display, else the constructor raises a ValueError
+    saying so; `SDL_VIDEODRIVER=dummy` gives a hidden window).
+
+    ## Vectorized environment
+
+    `gym.make_vec("PlaceMatch-v0", num_envs=n, vectorization_mode="sync" | "async", ...)`
+    works with either observation type. The batched action space is a `Dict` whose keys
+    hold `(n,)` arrays; the optional keys (`abstain`, `confidence`) may be left out of a
+    batch as of a single action, and `sample()` stays inside each reference. Sub-envs
+    reset automatically when their episode ends (Gymnasium's next-step autoreset). The
+    map pickles cheaply (memory-mapped descriptors travel as file names), so async
+    workers load nothing twice. For Stable-Baselines3 use the discrete wrappers in
+    `placeenv.wrappers` (registered as `PlaceMatchDiscrete-v0` and `PlaceMatchWindowed-v0`).
 
     ## Info
 
@@ -365,49 +438,87 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     * v0: Initial version.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+    metadata = {"render_modes": ["rgb_array", "human"], "render_fps": 10}
 
-    def __init__(
-        self,
-        dataset: str | Path | None = None,
-        scenario: str | None = None,
-        scenario_seed: int = 0,
-        size: Any = None,
-        obs_type: str = "image",
-        descriptor: str = "hog",
-        descriptor_conf: dict[str, Any] | None = None,
-        test_run: str | Sequence[str] | None = None,
-        references: Sequence[str] | None = None,
-        start: str = "random",
-        episode_length: int | None = None,
-        tolerance_m: float = 10.0,
-        reward_correct: float = 1.0,
-        reward_wrong: float = -1.0,
-        reward_abstain: float = 0.0,
-        render_mode: str | None = None,
-        progress: bool = True,
-    ) -> None:
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        """Every configuration key and its default (see "Arguments" above)."""
+        return {
+            "dataset": None,
+            "scenario": None,
+            "scenario_seed": 0,
+            "size": None,
+            "obs_type": "image",
+            "descriptor": "hog",
+            "descriptor_conf": None,
+            "test_run": None,
+            "references": None,
+            "start": "random",
+            "episode_length": None,
+            "tolerance_m": 10.0,
+            "reward_correct": 1.0,
+            "reward_wrong": -1.0,
+            "reward_abstain": 0.0,
+            "progress": True,
+        }
+
+    def __init__(self, config: Mapping[str, Any] | None = None, render_mode: str | None = None, **kwargs: Any) -> None:
         # every argument is checked before any data is generated or loaded
-        if obs_type not in OBS_TYPES:
-            raise ValueError(f"obs_type {obs_type!r} must be one of {OBS_TYPES}")
-        if start not in START_MODES:
-            raise ValueError(f"start {start!r} must be one of {START_MODES}")
-        if episode_length is not None and (isinstance(episode_length, bool) or not isinstance(episode_length, (int, np.integer)) or episode_length < 1):
-            raise ValueError(f"episode_length {episode_length!r} must be a positive integer or None")
-        if not (isinstance(tolerance_m, (int, float)) and math.isfinite(tolerance_m) and tolerance_m >= 0):
-            raise ValueError(f"tolerance_m {tolerance_m!r} must be a finite number >= 0")
-        for name, value in (("reward_correct", reward_correct), ("reward_wrong", reward_wrong), ("reward_abstain", reward_abstain)):
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
-                raise ValueError(f"{name} {value!r} must be a finite number")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} must be None or one of {self.metadata['render_modes']}")
-
-        self.obs_type = obs_type
-        self.start = start
-        self.episode_length = None if episode_length is None else int(episode_length)
-        self.tolerance_m = float(tolerance_m)
-        self.rewards = {"correct": float(reward_correct), "wrong": float(reward_wrong), "abstain": float(reward_abstain)}
+        if render_mode == "human":
+            _check_display()
+        if config is not None and not isinstance(config, Mapping):
+            raise ValueError(f"config must be a dict of configuration keys, got {type(config).__name__}: {config!r} "
+                             f"(pass a dataset as dataset=...)")
+        for key, value in kwargs.items():
+            if config is not None and key in config and config[key] != value:
+                raise ValueError(f"configuration key {key!r} given twice with different values: "
+                                 f"config={config[key]!r}, keyword={value!r}")
+        #: the configuration in force (see "Arguments"); change it with :meth:`configure`
+        self.config: dict[str, Any] = self._merged_config(self.default_config(), {**(config or {}), **kwargs})
         self.render_mode = render_mode
+        self._window: Any = None  # the pygame window of render_mode="human"
+        self._clock: Any = None
+        self._pending: set[str] = set()
+        self._load()
+
+    def configure(self, config: Mapping[str, Any]) -> None:
+        """Merge ``config`` into :attr:`config`; it takes effect at the next ``reset()``.
+
+        Unknown keys and bad values raise a ValueError naming the key, and change nothing.
+        """
+        if not isinstance(config, Mapping):
+            raise ValueError(f"configure() needs a dict of configuration keys, got {type(config).__name__}")
+        merged = self._merged_config(self.config, config)
+        self._pending |= {k for k in merged if merged[k] != self.config[k]}
+        self.config = merged
+
+    @classmethod
+    def _merged_config(cls, base: Mapping[str, Any], update: Mapping[str, Any]) -> dict[str, Any]:
+        known = cls.default_config()
+        unknown = sorted(set(update) - set(known))
+        if unknown:
+            raise ValueError(f"unknown configuration key(s) {unknown}; known: {sorted(known)}")
+        merged = {**base, **update}
+        _check_config(merged)
+        return merged
+
+    def _apply_episode_config(self) -> None:
+        c = self.config
+        self.start = c["start"]
+        self.episode_length = None if c["episode_length"] is None else int(c["episode_length"])
+        self.rewards = {"correct": float(c["reward_correct"]), "wrong": float(c["reward_wrong"]), "abstain": float(c["reward_abstain"])}
+
+    def _load(self) -> None:
+        """Load the map and test runs that :attr:`config` names and define the spaces."""
+        c = self.config
+        dataset, scenario, scenario_seed, size = c["dataset"], c["scenario"], c["scenario_seed"], c["size"]
+        obs_type, descriptor, descriptor_conf = c["obs_type"], c["descriptor"], c["descriptor_conf"]
+        test_run, references, tolerance_m, progress = c["test_run"], c["references"], c["tolerance_m"], c["progress"]
+        self.obs_type = obs_type
+        self.tolerance_m = float(tolerance_m)
+        self._apply_episode_config()
         self._progress = progress
 
         from aligner.descriptors import get_extractor
@@ -422,7 +533,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
 
         refs = [self.dataset[n] for n in ref_names]
         ref_desc = [run_descriptors(r, descriptor, descriptor_conf, progress=progress) for r in refs]
-        #: the reference runs (see the class docstring); the same object for the env's life
+        #: the reference runs (see the class docstring); the same object until configure() changes a data key
         self.map = ReferenceMap(refs, ref_desc, descriptor, full_conf)
 
         self._tests = {name: self._load_test(self.dataset[name], descriptor, descriptor_conf) for name in self.test_runs}
@@ -472,10 +583,24 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     # -- Gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"reset options must be a dict, got {type(options).__name__}: {options!r}")
         options = dict(options or {})
         unknown = set(options) - {"test_run", "start"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; known: ['start', 'test_run']")
+        if "start" in options and (isinstance(options["start"], (bool, np.bool_)) or not isinstance(options["start"], (int, np.integer))):
+            raise ValueError(f"reset option 'start' must be an integer frame index, got {type(options['start']).__name__} {options['start']!r}")
+        if options.get("test_run") is not None and not isinstance(options["test_run"], str):
+            raise ValueError(f"reset option 'test_run' must be a run name (str), got {type(options['test_run']).__name__} {options['test_run']!r}")
+        if self._pending:
+            # configure() takes effect here, at the start of an episode
+            if self._pending & DATA_KEYS:
+                self._close_data()
+                self._load()
+            else:
+                self._apply_episode_config()
+            self._pending = set()
         name = options.get("test_run")
         if name is None:
             name = self.test_runs[int(self.np_random.integers(len(self.test_runs)))] if len(self.test_runs) > 1 else self.test_runs[0]
@@ -499,6 +624,8 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         self._last = None
         info = self._obs_info()
         info.update(map=self.map, start_frame=start, episode_length=self._end - start)
+        if self.render_mode == "human":
+            self._render_human()
         return self._observation(), info
 
     def step(self, action: dict[str, Any]) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -541,6 +668,8 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             self._j = j + 1
         info = self._obs_info()
         info["decision"] = dict(decision)
+        if self.render_mode == "human":
+            self._render_human()
         return self._observation(), float(reward), terminated, False, info
 
     def render(self) -> np.ndarray | None:
@@ -549,12 +678,40 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             return None
         if self._test is None:
             raise ResetNeeded("Cannot call render() before reset()")
+        if self.render_mode == "human":
+            self._render_human()
+            return None
         return self._render_frame()
 
     def close(self) -> None:
+        self._close_data()
+        if self._window is not None:
+            import pygame
+
+            pygame.display.quit()
+            self._window = self._clock = None
+        super().close()
+
+    def _close_data(self) -> None:
         self.map.release()
         self._test_frame_cache.clear()
-        super().close()
+
+    def _render_human(self) -> None:
+        import pygame
+
+        frame = self._render_frame()
+        h, w = frame.shape[:2]
+        if self._window is None:
+            pygame.display.init()
+            pygame.display.set_caption("PlaceMatch-v0")
+            self._window = pygame.display.set_mode((w, h))
+            self._clock = pygame.time.Clock()
+        elif self._window.get_size() != (w, h):
+            self._window = pygame.display.set_mode((w, h))
+        self._window.blit(pygame.surfarray.make_surface(np.ascontiguousarray(frame.swapaxes(0, 1))), (0, 0))
+        pygame.event.pump()
+        pygame.display.flip()
+        self._clock.tick(self.metadata["render_fps"])
 
     # -- helpers
     def _observation(self) -> np.ndarray:
@@ -574,36 +731,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         }
 
     def _parse_action(self, action: Any) -> tuple[int, int, int, float]:
-        if not isinstance(action, Mapping):
-            raise InvalidActionError(
-                f"action must be a dict with keys 'reference', 'frame' (and optional 'abstain', 'confidence'), "
-                f"got {type(action).__name__}: {action!r}"
-            )
-        unknown = set(action) - ACTION_KEYS
-        if unknown:
-            raise InvalidActionError(f"action has unknown key(s) {sorted(unknown)}; known: {sorted(ACTION_KEYS)}")
-        abstain = _scalar_int(action.get("abstain", 0), "abstain", 2)
-        has_ref, has_frame = action.get("reference") is not None, action.get("frame") is not None
-        if has_ref != has_frame or (not abstain and not has_ref):
-            raise InvalidActionError(f"a match needs both 'reference' and 'frame' (only abstaining may omit them); got {action!r}")
-        ref = frame = -1
-        if has_ref:
-            ref = _scalar_int(action["reference"], "reference", len(self.map))
-            frame = _scalar_int(action["frame"], "frame", self.map.max_length)
-            if frame >= self.map.lengths[ref]:
-                raise InvalidActionError(
-                    f"action frame {frame} is past the end of reference {ref} ({self.map.names[ref]!r} has "
-                    f"{self.map.lengths[ref]} frames, 0..{self.map.lengths[ref] - 1})"
-                )
-        confidence = math.nan
-        if action.get("confidence") is not None:
-            c = np.asarray(action["confidence"])
-            if c.shape != () or c.dtype.kind not in "fiu":
-                raise InvalidActionError(f"action confidence must be a scalar number, got shape {c.shape} dtype {c.dtype}")
-            confidence = float(c)
-            if not 0.0 <= confidence <= 1.0:
-                raise InvalidActionError(f"action confidence {confidence} is outside [0, 1]")
-        return abstain, ref, frame, confidence
+        return parse_action(action, self.map.lengths, self.map.names)
 
     def _test_image(self, j: int) -> np.ndarray:
         t = self._test
@@ -670,6 +798,81 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
 # --------------------------------------------------------------------------- helpers
 
 
+def parse_action(action: Any, lengths: Sequence[int], names: Sequence[str] | None = None) -> tuple[int, int, int, float]:
+    """Check an action against references of ``lengths`` frames: ``(abstain, reference,
+    frame, confidence)``, -1 / NaN for what is left out; :class:`InvalidActionError` with
+    the reason otherwise. ``step()`` and ``MatchSpace.contains()`` both use it, so they agree."""
+    if not isinstance(action, Mapping):
+        raise InvalidActionError(
+            f"action must be a dict with keys 'reference', 'frame' (and optional 'abstain', 'confidence'), "
+            f"got {type(action).__name__}: {action!r}"
+        )
+    unknown = set(action) - ACTION_KEYS
+    if unknown:
+        raise InvalidActionError(f"action has unknown key(s) {sorted(unknown)}; known: {sorted(ACTION_KEYS)}")
+    abstain = _scalar_int(action.get("abstain", 0), "abstain", 2)
+    has_ref, has_frame = action.get("reference") is not None, action.get("frame") is not None
+    if has_ref != has_frame or (not abstain and not has_ref):
+        raise InvalidActionError(f"a match needs both 'reference' and 'frame' (only abstaining may omit them); got {action!r}")
+    ref = frame = -1
+    if has_ref:
+        ref = _scalar_int(action["reference"], "reference", len(lengths))
+        frame = _scalar_int(action["frame"], "frame", int(max(lengths)))
+        if frame >= lengths[ref]:
+            name = f"{names[ref]!r} " if names is not None else ""
+            raise InvalidActionError(
+                f"action frame {frame} is past the end of reference {ref} ({name}has "
+                f"{lengths[ref]} frames, 0..{lengths[ref] - 1})"
+            )
+    confidence = math.nan
+    if action.get("confidence") is not None:
+        c = np.asarray(action["confidence"])
+        if c.shape != () or c.dtype.kind not in "fiu":
+            raise InvalidActionError(f"action confidence must be a scalar number, got shape {c.shape} dtype {c.dtype}")
+        confidence = float(c)
+        if not 0.0 <= confidence <= 1.0:
+            raise InvalidActionError(f"action confidence {confidence} is outside [0, 1]")
+    return abstain, ref, frame, confidence
+
+
+def _check_config(c: Mapping[str, Any]) -> None:
+    """Reject bad configuration values, naming the key (cheap: nothing is loaded)."""
+    if c["obs_type"] not in OBS_TYPES:
+        raise ValueError(f"obs_type {c['obs_type']!r} must be one of {OBS_TYPES}")
+    if c["start"] not in START_MODES:
+        raise ValueError(f"start {c['start']!r} must be one of {START_MODES}")
+    n = c["episode_length"]
+    if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
+        raise ValueError(f"episode_length {n!r} must be a positive integer or None")
+    t = c["tolerance_m"]
+    if isinstance(t, bool) or not (isinstance(t, (int, float)) and math.isfinite(t) and t >= 0):
+        raise ValueError(f"tolerance_m {t!r} must be a finite number >= 0")
+    for name in ("reward_correct", "reward_wrong", "reward_abstain"):
+        value = c[name]
+        if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)):
+            raise ValueError(f"{name} {value!r} must be a finite number")
+    seed = c["scenario_seed"]
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"scenario_seed {seed!r} must be an integer")
+    if not isinstance(c["progress"], bool):
+        raise ValueError(f"progress {c['progress']!r} must be True or False")
+    if c["descriptor_conf"] is not None and not isinstance(c["descriptor_conf"], Mapping):
+        raise ValueError(f"descriptor_conf {c['descriptor_conf']!r} must be a dict or None")
+
+
+def _check_display() -> None:
+    """render_mode="human" needs somewhere to draw: fail before any work if there is none."""
+    if os.environ.get("SDL_VIDEODRIVER") in ("dummy", "offscreen"):
+        return  # a hidden window, on purpose
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise ValueError("render_mode 'human' needs a display (DISPLAY and WAYLAND_DISPLAY are unset); "
+                         "use render_mode='rgb_array', or set SDL_VIDEODRIVER=dummy for a hidden window")
+    try:
+        import pygame  # noqa: F401  (highway-env brings it)
+    except ImportError as e:
+        raise ValueError(f"render_mode 'human' needs pygame ({e}); use render_mode='rgb_array'") from e
+
+
 def _scalar_int(value: Any, key: str, n: int) -> int:
     v = np.asarray(value)
     if v.shape != ():
@@ -727,5 +930,7 @@ __all__ = [
     "InvalidActionError",
     "match_action",
     "abstain_action",
+    "parse_action",
+    "MAX_EPISODE_STEPS",
     "OUTCOMES",
 ]

@@ -1,13 +1,28 @@
-"""Scoring wrappers for PlaceMatch-v0."""
+"""Wrappers for PlaceMatch-v0: scoring, and discrete action spaces for Stable-Baselines3.
+
+- :class:`LocalisationScore`: precision, recall, errors and the PR curve per episode.
+- :class:`DiscreteMatch`: ``Discrete(sum m_i + 1)``, every map frame plus abstain.
+- :class:`WindowedMatch`: ``Discrete(2w + 2)``, an offset in ``[-w, w]`` frames around a
+  proposal (the online max-flow agent's answer by default) plus abstain, and the
+  proposal's features appended to the observation; the action space stays small on
+  long maps.
+
+Both discrete wrappers keep to the spaces SB3 supports (``Discrete`` actions; a flat
+``Box`` or a ``Dict`` of ``Box`` observations), and are registered as
+``PlaceMatchDiscrete-v0`` and ``PlaceMatchWindowed-v0`` (descriptor observations by
+default), so ``PPO("MlpPolicy", gym.make("PlaceMatchWindowed-v0"))`` needs no user code.
+"""
 from __future__ import annotations
 
 import csv
 import math
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Any, Sequence
 
 import gymnasium as gym
 import numpy as np
+from gymnasium import spaces
 
 #: columns of the per-step log (one row per answered test frame)
 LOG_FIELDS = (
@@ -168,4 +183,266 @@ class LocalisationScore(gym.Wrapper):
         super().close()
 
 
-__all__ = ["LocalisationScore", "summarise", "pr_summary", "write_log_csv", "LOG_FIELDS", "WITHIN_M"]
+# --------------------------------------------------------------------------- discrete actions
+
+
+def _base(env: gym.Env) -> Any:
+    base = env.unwrapped
+    if not hasattr(base, "map") or not hasattr(base, "action_space") or type(base.action_space).__name__ != "MatchSpace":
+        raise TypeError(f"this wrapper needs a PlaceMatch-v0 environment, got {type(base).__name__}")
+    return base
+
+
+def _check_discrete(action: Any, n: int) -> int:
+    a = np.asarray(action)
+    if a.shape not in ((), (1,)) or a.dtype.kind not in "iu":
+        raise ValueError(f"action must be one integer in 0..{n - 1}, got {action!r}")
+    i = int(a.reshape(()))
+    if not 0 <= i < n:
+        raise ValueError(f"action {i} is out of range 0..{n - 1}")
+    return i
+
+
+class DiscreteMatch(gym.ActionWrapper):
+    """PlaceMatch-v0 with a flat ``Discrete(sum m_i + 1)`` action space.
+
+    Action ``a < sum m_i`` answers the ``a``-th frame of all reference frames in map
+    order (``map.locate(a)``: reference 0's frames first); the last action, ``sum m_i``,
+    abstains without a guess. Observations, rewards and info are the environment's.
+    The action space follows the map: if ``configure()`` changes it, it is redefined at
+    the next reset.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self._define(_base(env).map)
+
+    def _define(self, map_info: Any) -> None:
+        self._map = map_info
+        self.abstain_index = int(sum(map_info.lengths))
+        self.action_space = spaces.Discrete(self.abstain_index + 1)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        if info["map"] is not self._map:
+            self._define(info["map"])
+        return obs, info
+
+    def action(self, action: Any) -> dict[str, Any]:
+        from .env import abstain_action, match_action
+
+        a = _check_discrete(action, self.abstain_index + 1)
+        if a == self.abstain_index:
+            return abstain_action()
+        ref, frame = self._map.locate(a)
+        return match_action(int(ref), int(frame))
+
+
+#: the proposal features :class:`WindowedMatch` appends to the observation, in order
+#: (all in [-1, 1]; then one entry per reference: 1 for the proposal's reference)
+PROPOSAL_FEATURES = (
+    "proposal_confidence",  # 1 - cost of the proposal (max-flow: its newest-frame cost)
+    "proposal_window_confidence",  # 1 - mean cost along the proposal's path over the window
+    "proposal_mode_track", "proposal_mode_relocalised", "proposal_mode_global",  # how max-flow found it
+    "proposal_step",  # frames moved since the previous proposal, / 10, clipped
+    "proposal_position",  # frame / (m_i - 1)
+    "nearest_confidence",  # best single-frame cosine over the map
+    "proposal_vs_nearest",  # cosine at the proposal minus the best cosine (<= 0)
+    "nearest_agrees",  # 1 - |nearest frame - proposal frame| / 20 in the same reference, else -1
+    "reference_margin",  # cost of the second-best reference minus the best's, clipped (0 with one reference)
+)
+
+
+class Proposer:
+    """A proposal for every test frame, from an agent, with features saying how reliable it is.
+
+    Runs ``agent`` (``"maxflow"`` by default: the online max-flow alignment) on each
+    observation, exactly once per frame, and single-frame nearest neighbour beside it.
+    ``__call__`` returns ``(reference, frame, features)``: the agent's guess (nearest
+    neighbour's where the agent has none) and the :data:`PROPOSAL_FEATURES` plus a
+    one-hot of the reference, float32. Shared by :class:`WindowedMatch` and the learned
+    agent, so a trained policy sees the same features when it is run.
+    """
+
+    def __init__(self, agent: str = "maxflow", agent_config: Mapping[str, Any] | None = None) -> None:
+        from .agents import make_agent
+
+        self.agent_name = agent
+        self.agent_config = dict(agent_config or {})
+        self.agent = make_agent(agent, self.agent_config)  # a bad name or option fails here
+        self.map: Any = None
+
+    def num_features(self, num_references: int) -> int:
+        return len(PROPOSAL_FEATURES) + int(num_references)
+
+    def reset(self, map_info: Any, info: dict[str, Any] | None = None) -> None:
+        self.map = map_info
+        self.agent.reset(map_info, info)
+        self._prev_frame: int | None = None
+
+    def __call__(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[int, int, np.ndarray]:
+        m = self.map
+        action = self.agent.act(obs, info)
+        q = self.agent.describe(obs)
+        sims = m.stacked_descriptors() @ q
+        best = int(np.argmax(sims))
+        nn_ref, nn_frame = (int(x) for x in m.locate(best))
+        if action.get("reference") is None:
+            ref, frame, conf = nn_ref, nn_frame, float(sims[best])
+        else:
+            ref, frame = int(action["reference"]), int(action["frame"])
+            conf = float(action.get("confidence", sims[m.offsets[ref] + frame]))
+        last = getattr(self.agent, "last", {}) or {}
+        mode = last.get("mode", "")
+        window_cost = last.get("window_cost")
+        cost = last.get("cost")
+        f = np.zeros(self.num_features(len(m)), np.float32)
+        f[0] = conf
+        f[1] = 1.0 - float(window_cost[ref]) if window_cost is not None else conf
+        f[2], f[3], f[4] = mode == "track", mode == "relocalised", mode == "global"
+        f[5] = 0.0 if self._prev_frame is None else (frame - self._prev_frame) / 10.0
+        f[6] = frame / max(1, m.lengths[ref] - 1)
+        f[7] = float(sims[best])
+        f[8] = float(sims[m.offsets[ref] + frame] - sims[best])
+        f[9] = 1.0 - min(abs(nn_frame - frame), 40) / 20.0 if nn_ref == ref else -1.0
+        if cost is not None and len(cost) > 1 and np.isfinite(cost).sum() > 1:
+            c = np.sort(np.asarray(cost)[np.isfinite(cost)])
+            f[10] = c[1] - c[0]
+        f[len(PROPOSAL_FEATURES) + ref] = 1.0
+        self._prev_frame = frame
+        return ref, frame, np.clip(f, -1.0, 1.0)
+
+
+def offset_action(ref: int, frame: int, a: int, window: int, length: int, confidence: float | None = None) -> dict[str, Any]:
+    """:class:`WindowedMatch`'s action ``a`` around the proposal ``(ref, frame)`` as an env action.
+
+    ``a`` in ``0..2w`` answers ``frame + a - w`` (clipped to the reference); ``2w + 1``
+    abstains, naming the proposal as the guess.
+    """
+    from .env import match_action
+
+    if a == 2 * window + 1:
+        return match_action(ref, frame, confidence, abstain=True)
+    return match_action(ref, int(np.clip(frame + a - window, 0, length - 1)), confidence)
+
+
+class WindowedMatch(gym.Wrapper):
+    """PlaceMatch-v0 with a small ``Discrete(2w + 2)`` action around a proposal.
+
+    Every observation gets a proposal from a :class:`Proposer` (the online max-flow agent
+    by default). Action ``a`` in ``0..2w`` answers the proposal's reference, frame
+    ``proposal + a - w`` (clipped to the reference; ``a = w`` takes the proposal as it
+    is); action ``2w + 1`` abstains, naming the proposal as the guess. The policy's job
+    is to correct the proposal and, above all, to learn when not to trust it.
+
+    Observations: with ``features=True`` (default) the proposal's features (see
+    :data:`PROPOSAL_FEATURES`) are appended: descriptor observations become one flat
+    ``Box(-1, 1, (D + F,), float32)``; image observations a ``Dict`` of ``"image"`` and
+    ``"features"`` Boxes (SB3's ``MultiInputPolicy``). ``info["proposal"]`` holds
+    ``{"reference", "frame"}`` for the observation returned.
+
+    Args:
+        env: a PlaceMatch-v0 environment.
+        window: ``w``, the largest offset (frames).
+        proposer: the agent whose answer is the proposal (a name in ``placeenv.agents``).
+        proposer_config: its configuration.
+        features: append the proposal's features to the observation.
+    """
+
+    def __init__(self, env: gym.Env, window: int = 5, proposer: str | Proposer = "maxflow",
+                 proposer_config: Mapping[str, Any] | None = None, features: bool = True) -> None:
+        _check_window(window)
+        super().__init__(env)
+        base = _base(env)
+        self.window = int(window)
+        self.features = bool(features)
+        self.proposer = proposer if isinstance(proposer, Proposer) else Proposer(proposer, proposer_config)
+        self.abstain_index = 2 * self.window + 1
+        self.action_space = spaces.Discrete(2 * self.window + 2)
+        self._define(base)
+        self._proposal: tuple[int, int] | None = None
+
+    def _define(self, base: Any) -> None:
+        self._map = base.map
+        inner = base.observation_space
+        if not self.features:
+            self.observation_space = inner
+            return
+        box = spaces.Box(-1.0, 1.0, shape=(self.proposer.num_features(len(base.map)),), dtype=np.float32)
+        if len(inner.shape) == 1:
+            self.observation_space = spaces.Box(-1.0, 1.0, shape=(inner.shape[0] + box.shape[0],), dtype=np.float32)
+        else:
+            self.observation_space = spaces.Dict({"image": inner, "features": box})
+
+    def _observe(self, obs: np.ndarray, info: dict[str, Any]) -> Any:
+        ref, frame, feats = self.proposer(obs, info)
+        self._proposal = (ref, frame)
+        self._feats = feats
+        info["proposal"] = {"reference": ref, "frame": frame}
+        return self._combine(obs, feats)
+
+    def _combine(self, obs: np.ndarray, feats: np.ndarray) -> Any:
+        if not self.features:
+            return obs
+        if isinstance(self.observation_space, spaces.Dict):
+            return {"image": obs, "features": feats}
+        return np.concatenate([obs.astype(np.float32, copy=False), feats])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        if info["map"] is not self._map:
+            self._define(self.env.unwrapped)
+        self.proposer.reset(info["map"], info)
+        return self._observe(obs, info), info
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        if self._proposal is None:
+            from gymnasium.error import ResetNeeded
+
+            raise ResetNeeded("Cannot call step() before reset()")
+        a = _check_discrete(action, self.abstain_index + 1)
+        ref, frame = self._proposal
+        obs, reward, terminated, truncated, info = self.env.step(
+            offset_action(ref, frame, a, self.window, self._map.lengths[ref]))
+        if terminated or truncated:
+            # the last observation repeats the answered frame: the proposer must not see it twice
+            info["proposal"] = {"reference": ref, "frame": frame}
+            self._proposal = None
+            return self._combine(obs, self._feats), reward, terminated, truncated, info
+        return self._observe(obs, info), reward, terminated, truncated, info
+
+
+def _env_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+    # the discrete ids default to descriptor observations (an MLP's input), however given
+    if "obs_type" not in kwargs and "obs_type" not in (kwargs.get("config") or {}):
+        kwargs = {**kwargs, "obs_type": "descriptor"}
+    return kwargs
+
+
+def make_discrete_env(**kwargs: Any) -> DiscreteMatch:
+    """Entry point of ``PlaceMatchDiscrete-v0``: the env's keyword arguments / ``config``."""
+    from .env import PlaceMatchEnv
+
+    return DiscreteMatch(PlaceMatchEnv(**_env_kwargs(kwargs)))
+
+
+def make_windowed_env(window: int = 5, proposer: str = "maxflow", proposer_config: Mapping[str, Any] | None = None,
+                      features: bool = True, **kwargs: Any) -> WindowedMatch:
+    """Entry point of ``PlaceMatchWindowed-v0``: the wrapper's arguments, then the env's."""
+    from .env import PlaceMatchEnv
+
+    # the wrapper's arguments are checked before the env loads anything
+    _check_window(window)
+    made = Proposer(proposer, proposer_config)
+    return WindowedMatch(PlaceMatchEnv(**_env_kwargs(kwargs)), window, made, features=features)
+
+
+def _check_window(window: Any) -> None:
+    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 0:
+        raise ValueError(f"window {window!r} must be an integer >= 0")
+
+
+__all__ = [
+    "LocalisationScore", "DiscreteMatch", "WindowedMatch", "Proposer", "PROPOSAL_FEATURES", "offset_action",
+    "make_discrete_env", "make_windowed_env", "summarise", "pr_summary", "write_log_csv", "LOG_FIELDS", "WITHIN_M",
+]
