@@ -5,7 +5,16 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.placematch-installed
 
-.PHONY: setup demo test bench
+# The optional [rl] extra (stable-baselines3, torch) lives in its own venv, never in .venv:
+# torch from the default index brings ~6 GB of CUDA libraries. A CPU-only torch is
+# installed first (TORCH_INDEX: PyTorch's CPU wheel index; set it empty to use pip's
+# configured index, e.g. a local wheel folder). `make test-rl` runs the rl-marked tests.
+RL_VENV ?= .venv-rl
+RL_BIN := $(RL_VENV)/bin
+RL_STAMP := $(RL_VENV)/.placematch-installed
+TORCH_INDEX ?= --index-url https://download.pytorch.org/whl/cpu
+
+.PHONY: setup setup-rl demo test test-rl bench
 
 setup: $(STAMP)
 
@@ -21,6 +30,18 @@ demo: setup
 
 test: setup
 	$(BIN)/python -m pytest -n 2 --dist loadfile
+
+setup-rl: $(RL_STAMP)
+
+$(RL_STAMP): pyproject.toml
+	$(PYTHON) -m venv $(RL_VENV)
+	$(RL_BIN)/python -m pip install --quiet --upgrade pip
+	$(RL_BIN)/python -m pip install --quiet $(TORCH_INDEX) 'torch>=2.2,<3'
+	$(RL_BIN)/python -m pip install --quiet -e '.[test,rl]'
+	touch $(RL_STAMP)
+
+test-rl: setup-rl
+	$(RL_BIN)/python -m pytest -m rl -q
 
 bench: setup
 	$(BIN)/python scripts/bench_aligner.py

@@ -16,6 +16,8 @@ AGENTS: dict[str, str] = {
     "seqslam": "placeenv.agents.seqslam:SeqSLAMAgent",
     "oracle": "placeenv.agents.oracle:OracleAgent",
     "random": "placeenv.agents.random:RandomAgent",
+    # needs the [rl] extra; made only with a saved model (run-agent --model PATH.zip)
+    "ppo": "placeenv.agents.learned:LearnedAgent",
 }
 
 

@@ -31,7 +31,9 @@ TABLE_ROWS = (
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from ..agents import AGENTS
 
-    parser.add_argument("agents", nargs="+", metavar="AGENT", help=f"agents to run: {', '.join(AGENTS)}")
+    parser.add_argument("agents", nargs="*", metavar="AGENT", help=f"agents to run: {', '.join(AGENTS)}")
+    parser.add_argument("--model", type=Path, default=None, metavar="PATH.zip",
+                        help="a policy saved by scripts/train_agent.py, run as agent 'ppo' (needs the [rl] extra)")
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--scenario", default=None, help="scenes preset, generated on first use and cached (default: demo)")
     src.add_argument("--dataset", type=Path, default=None, help="a dataset folder written by scenes")
@@ -190,7 +192,15 @@ def plot_pr_curves(results: dict[str, dict[str, Any]], path: Path, title: str = 
 def run(args: argparse.Namespace) -> int:
     from ..agents import AGENTS
 
-    bad = [a for a in args.agents if a not in AGENTS]
+    agents = list(args.agents)
+    if args.model is not None:
+        if not args.model.is_file():
+            raise ValueError(f"--model {args.model} does not exist")
+        if "ppo" not in agents:
+            agents.append("ppo")
+    if not agents:
+        raise ValueError("name at least one agent (or give --model PATH.zip)")
+    bad = [a for a in agents if a not in AGENTS]
     if bad:
         raise ValueError(f"unknown agent(s) {bad}; agents: {', '.join(AGENTS)}")
     if args.episodes < 1:
@@ -209,10 +219,10 @@ def run(args: argparse.Namespace) -> int:
         env_kwargs["dataset"] = args.dataset
     else:
         env_kwargs.update(scenario=args.scenario or "demo", scenario_seed=args.scenario_seed, size=args.size)
-    results = main(
-        args.agents, env_kwargs, episodes=args.episodes, seed=args.seed,
-        agent_configs=parse_settings(args.settings, args.agents), out=args.out,
-    )
+    configs = parse_settings(args.settings, agents)
+    if args.model is not None:
+        configs["ppo"].setdefault("model", str(args.model))
+    results = main(agents, env_kwargs, episodes=args.episodes, seed=args.seed, agent_configs=configs, out=args.out)
     print(format_table(results))
     if args.out is not None:
         print(f"\nwrote {args.out / 'summary.json'}, per-step logs and {args.out / 'pr_curves.png'}")

@@ -1,0 +1,118 @@
+"""A policy trained with Stable-Baselines3 (``scripts/train_agent.py``), run as an agent.
+
+Needs the optional extra: ``pip install -e '.[rl]'``.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..env import ReferenceMap
+from .base import Agent
+
+#: SB3 algorithms a saved model may come from (name in the sidecar JSON -> class name)
+ALGORITHMS = {"ppo": "PPO", "a2c": "A2C", "dqn": "DQN"}
+
+
+def sidecar_path(model: Path) -> Path:
+    """The JSON saved beside ``model.zip``: the wrapper it was trained in, seed and config."""
+    return model.with_suffix(".json")
+
+
+def load_sb3(algorithm: str) -> Any:
+    """The SB3 algorithm class; a clear error when the [rl] extra is not installed."""
+    if algorithm not in ALGORITHMS:
+        raise ValueError(f"algorithm {algorithm!r} must be one of {sorted(ALGORITHMS)}")
+    try:
+        import stable_baselines3
+    except ImportError as e:
+        raise ImportError(f"the learned agent needs stable-baselines3 and torch: pip install -e '.[rl]' ({e})") from e
+    return getattr(stable_baselines3, ALGORITHMS[algorithm])
+
+
+class LearnedAgent(Agent):
+    """A policy trained in :class:`~placeenv.wrappers.WindowedMatch` (descriptor observations).
+
+    It sees what it was trained on: the frame's descriptor plus the proposal's features
+    from the same :class:`~placeenv.wrappers.Proposer` (the online max-flow agent, with
+    the configuration recorded at training). Its answer is the most probable offset
+    around the proposal; it abstains when "abstain" is the most probable action (still
+    naming that answer as the guess). Confidence = 1 - P(abstain), which the PR curve
+    sweeps.
+
+    Config: ``model`` (path of the saved ``.zip``; its sidecar ``.json`` written by
+    ``scripts/train_agent.py`` says how it was trained), ``deterministic`` (True: the
+    most probable action; False: sampled, seeded by ``seed``).
+    """
+
+    name = "ppo"
+    requires_obs = "descriptor"
+
+    @classmethod
+    def default_config(cls) -> dict[str, Any]:
+        return {"model": None, "deterministic": True, "seed": 0}
+
+    def __init__(self, config: dict[str, Any] | None = None) -> None:
+        super().__init__(config)
+        if self.config["model"] is None:
+            raise ValueError("agent 'ppo': needs a saved model (run-agent --model PATH.zip, or ppo.model=PATH)")
+        path = Path(self.config["model"])
+        if path.suffix != ".zip":
+            path = path.with_suffix(".zip")
+        if not path.is_file():
+            raise ValueError(f"agent 'ppo': model {path} does not exist")
+        side = sidecar_path(path)
+        if not side.is_file():
+            raise ValueError(f"agent 'ppo': {side} is missing (the training record saved beside the model)")
+        try:
+            self.trained = json.loads(side.read_text())
+            wrapper = self.trained["wrapper"]
+            algorithm = self.trained.get("algorithm", "ppo")
+        except (ValueError, KeyError, TypeError) as e:
+            raise ValueError(f"agent 'ppo': {side} is not a training record ({e})") from e
+        cls = load_sb3(algorithm)
+        self.window = int(wrapper["window"])
+        self._proposer_args = (wrapper["proposer"], wrapper.get("proposer_config") or {})
+        self.model = cls.load(str(path), device="cpu")
+        self._rng = np.random.default_rng(self.config["seed"])
+
+    def reset(self, map_info: ReferenceMap, info: dict[str, Any] | None = None) -> None:
+        from ..wrappers import Proposer
+
+        super().reset(map_info, info)
+        self.proposer = Proposer(*self._proposer_args)
+        self.proposer.reset(map_info, info)
+        expected = self.model.observation_space.shape[0]
+        got = map_info.descriptor_dim + self.proposer.num_features(len(map_info))
+        if got != expected:
+            raise ValueError(f"agent 'ppo': the model was trained on {expected}-dim observations, this map gives {got} "
+                             f"(descriptor {map_info.descriptor} D={map_info.descriptor_dim}, {len(map_info)} references)")
+
+    def probabilities(self, x: np.ndarray) -> np.ndarray:
+        """The policy's action probabilities for one wrapped observation."""
+        import torch
+
+        policy = self.model.policy
+        obs, _ = policy.obs_to_tensor(x)
+        with torch.no_grad():
+            return policy.get_distribution(obs).distribution.probs[0].cpu().numpy().astype(np.float64)
+
+    def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
+        from ..wrappers import offset_action
+
+        desc = self.describe(obs)
+        ref, frame, feats = self.proposer(desc, info)
+        p = self.probabilities(np.concatenate([desc, feats]))
+        abstain = 2 * self.window + 1
+        if self.config["deterministic"]:
+            a = int(np.argmax(p))
+        else:
+            a = int(self._rng.choice(len(p), p=p / p.sum()))
+        guess = int(np.argmax(p[:abstain])) if a == abstain else a
+        m = self.map.lengths[ref]
+        action = offset_action(ref, frame, guess, self.window, m, 1.0 - float(p[abstain]))
+        action["abstain"] = int(a == abstain)
+        return action

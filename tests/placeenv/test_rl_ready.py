@@ -1,0 +1,275 @@
+"""PlaceMatch-v0 for the RL ecosystem, without Stable-Baselines3 (so CI always runs it):
+highway-env-style configuration, spec, human rendering, contains() == step(), vector
+envs with the optional keys, strict reset options, and the discrete wrappers' spaces."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+import placeenv
+from placeenv.agents import make_agent
+from placeenv.env import MAX_EPISODE_STEPS, InvalidActionError, MatchSpace, PlaceMatchEnv, abstain_action, match_action
+from placeenv.wrappers import PROPOSAL_FEATURES, DiscreteMatch, WindowedMatch
+
+LENGTHS = (120, 100, 110)  # the synthetic dataset's references: day, dusk, winter
+
+
+def _descriptor_env(ds: Path, **kwargs) -> PlaceMatchEnv:
+    return PlaceMatchEnv(dataset=ds, obs_type="descriptor", **kwargs)
+
+
+# --------------------------------------------------------------------------- configuration
+
+
+def test_default_config_matches_the_documented_keys() -> None:
+    c = PlaceMatchEnv.default_config()
+    assert c["obs_type"] == "image" and c["start"] == "random" and c["tolerance_m"] == 10.0
+    assert c["reward_correct"] == 1.0 and c["reward_wrong"] == -1.0 and c["reward_abstain"] == 0.0
+    # every key is in the docstring's table
+    for key in c:
+        assert f"`{key}`" in PlaceMatchEnv.__doc__, key
+    assert "## Vectorized environment" in PlaceMatchEnv.__doc__
+
+
+def test_config_in_gym_make_and_keyword_aliases(synthetic_dataset: Path) -> None:
+    a = gym.make("PlaceMatch-v0", config={"dataset": synthetic_dataset, "obs_type": "descriptor", "episode_length": 7})
+    b = gym.make("PlaceMatch-v0", dataset=synthetic_dataset, obs_type="descriptor", episode_length=7)
+    c = gym.make("PlaceMatch-v0", config={"obs_type": "descriptor"}, dataset=synthetic_dataset, episode_length=7)
+    for e in (a, b, c):
+        assert e.unwrapped.config == {**PlaceMatchEnv.default_config(), "dataset": synthetic_dataset,
+                                      "obs_type": "descriptor", "episode_length": 7}
+        assert e.observation_space.shape == (e.unwrapped.map.descriptor_dim,)
+        assert e.reset(seed=0)[1]["episode_length"] == 7
+        e.close()
+    with pytest.raises(ValueError, match=r"unknown configuration key\(s\) \['episode_len'\]"):
+        gym.make("PlaceMatch-v0", config={"dataset": synthetic_dataset, "episode_len": 3})
+    with pytest.raises(ValueError, match="'obs_type' given twice"):
+        gym.make("PlaceMatch-v0", config={"obs_type": "image"}, obs_type="descriptor", dataset=synthetic_dataset)
+    with pytest.raises(ValueError, match="config must be a dict"):
+        PlaceMatchEnv(synthetic_dataset)
+
+
+def test_configure_takes_effect_at_the_next_reset(synthetic_dataset: Path) -> None:
+    e = gym.make("PlaceMatch-v0", dataset=synthetic_dataset, obs_type="descriptor", start="first")
+    base = e.unwrapped
+    _, info = e.reset(seed=0)
+    assert info["episode_length"] == 140 and info["test_run"] == "night"
+    map_before = base.map
+    # episode keys: no reload, the same map
+    base.configure({"episode_length": 5, "reward_wrong": -3.0})
+    assert base.config["episode_length"] == 5
+    _, r, *_ = e.step(match_action(0, 0))  # the running episode is unchanged ...
+    assert r in (1.0, -1.0)
+    _, info = e.reset(seed=0)  # ... the next one has the new settings
+    assert info["episode_length"] == 5 and info["map"] is map_before
+    far = int(np.argmax(np.abs(map_before.s[0] - info["s"])))
+    assert e.step(match_action(0, far))[1] == -3.0
+    # a data key: the map and test run are loaded again
+    base.configure({"test_run": "winter", "references": ["day", "dusk"]})
+    _, info = e.reset(seed=0)
+    assert info["test_run"] == "winter" and base.map is not map_before and base.map.names == ("day", "dusk")
+    assert base.action_space == MatchSpace((120, 100))
+    # bad keys and values are rejected at once, naming them, and change nothing
+    before = dict(base.config)
+    with pytest.raises(ValueError, match=r"unknown configuration key\(s\) \['tolerance'\]"):
+        base.configure({"tolerance": 3.0})
+    with pytest.raises(ValueError, match="tolerance_m"):
+        base.configure({"tolerance_m": -1.0})
+    with pytest.raises(ValueError, match="start"):
+        base.configure({"start": "middle"})
+    assert base.config == before
+    e.close()
+
+
+def test_spec_and_registered_ids() -> None:
+    for env_id in (placeenv.ENV_ID, placeenv.DISCRETE_ENV_ID, placeenv.WINDOWED_ENV_ID):
+        assert gym.spec(env_id).max_episode_steps == MAX_EPISODE_STEPS
+    assert gym.spec(placeenv.DISCRETE_ENV_ID).entry_point == "placeenv.wrappers:make_discrete_env"
+
+
+# --------------------------------------------------------------------------- human rendering
+
+
+def test_human_render_draws_a_window(synthetic_dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")  # a hidden window: works headless
+    e = gym.make("PlaceMatch-v0", dataset=synthetic_dataset, obs_type="descriptor", render_mode="human")
+    e.reset(seed=0)
+    window = e.unwrapped._window
+    assert window is not None and window.get_size()[0] == 3 * window.get_size()[1] * 64 // 48
+    e.step(match_action(0, 3))
+    assert e.render() is None
+    import pygame
+
+    drawn = pygame.surfarray.array3d(window).swapaxes(0, 1)
+    assert np.array_equal(drawn, e.unwrapped._render_frame())  # the rgb_array picture, shown
+    e.close()
+    assert e.unwrapped._window is None
+
+
+def test_human_render_without_a_display_is_a_clear_error(synthetic_dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    for var in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(var, raising=False)
+    with pytest.raises(ValueError, match="render_mode 'human' needs a display"):
+        PlaceMatchEnv(dataset=synthetic_dataset, render_mode="human")
+
+
+# --------------------------------------------------------------------------- contains() == step()
+
+
+def test_contains_agrees_with_step(synthetic_dataset: Path) -> None:
+    e = _descriptor_env(synthetic_dataset)
+    space = e.action_space
+    accepted = [
+        abstain_action(),
+        {"abstain": True},
+        {"reference": 0, "frame": 3},
+        {"reference": np.int64(2), "frame": np.int32(109)},
+        {"abstain": 1, "reference": 1, "frame": 99},
+        {"abstain": 0, "reference": 1, "frame": 4, "confidence": 0.25},
+        {"reference": 0, "frame": 3, "confidence": np.array(1.0, np.float32)},
+        {"abstain": 1, "reference": None, "frame": None},
+        match_action(1, 2, 0.7),
+        match_action(0, 5, abstain=True),
+    ]
+    rejected = [
+        5, {}, {"abstain": 0}, {"reference": 0}, {"frame": 3},
+        {"reference": 1, "frame": 100},  # past the end of the shorter reference
+        {"reference": 3, "frame": 0}, {"reference": 0, "frame": -1}, {"reference": 0, "frame": 1.5},
+        {"reference": True, "frame": 0}, {"reference": 0, "frame": 1, "speed": 2},
+        {"reference": 0, "frame": 1, "confidence": 1.5}, {"reference": 0, "frame": 1, "confidence": float("nan")},
+        {"abstain": 2}, {"reference": 0, "frame": np.array([1, 2])},
+    ]
+    for expected, actions in ((True, accepted), (False, rejected)):
+        for action in actions:
+            e.reset(seed=0)
+            try:
+                e.step(action)
+                stepped = True
+            except InvalidActionError:
+                stepped = False
+            assert space.contains(action) == stepped == expected, action
+    assert space.contains(abstain_action())
+
+
+def test_vector_envs_accept_the_optional_keys(synthetic_dataset: Path) -> None:
+    for mode in ("sync", "async"):
+        envs = gym.make_vec("PlaceMatch-v0", num_envs=3, vectorization_mode=mode,
+                            dataset=str(synthetic_dataset), obs_type="descriptor", episode_length=4)
+        try:
+            envs.reset(seed=0)
+            only_match = {"reference": np.array([0, 1, 2]), "frame": np.array([3, 4, 5])}
+            assert only_match in envs.action_space
+            _, r, *_ , info = envs.step(only_match)
+            assert list(info["decision"]["frame"]) == [3, 4, 5] and not info["decision"]["abstain"].any()
+            abstain_all = {"abstain": np.ones(3, np.int64)}
+            assert abstain_all in envs.action_space
+            _, r, *_ , info = envs.step(abstain_all)
+            assert (r == 0.0).all() and (info["decision"]["reference"] == -1).all()
+            assert {"reference": np.array([0, 1, 2]), "frame": np.array([3, 100, 5])} not in envs.action_space
+            with pytest.raises(InvalidActionError, match="must have 3 rows"):
+                envs.step({"reference": np.array([0, 1]), "frame": np.array([3, 4])})
+        finally:
+            envs.close()
+
+
+def test_reset_options_are_validated_strictly(synthetic_dataset: Path) -> None:
+    e = _descriptor_env(synthetic_dataset)
+    for bad in ("5", 5.7, True, np.bool_(True), None, [5]):
+        with pytest.raises(ValueError, match="reset option 'start' must be an integer"):
+            e.reset(options={"start": bad})
+    with pytest.raises(ValueError, match="reset option 'test_run' must be a run name"):
+        e.reset(options={"test_run": 3})
+    with pytest.raises(ValueError, match="reset options must be a dict"):
+        e.reset(options=[("start", 5)])
+    assert e.reset(options={"start": np.int64(5)})[1]["start_frame"] == 5
+    assert e.reset(options={"start": 7})[1]["start_frame"] == 7
+
+
+# --------------------------------------------------------------------------- the discrete wrappers
+
+#: what Stable-Baselines3 accepts (its check_env and its policies)
+SB3_ACTION_SPACES = (spaces.Discrete, spaces.Box, spaces.MultiDiscrete, spaces.MultiBinary)
+
+
+def _sb3_observation_space_ok(space: spaces.Space) -> bool:
+    if isinstance(space, spaces.Box):
+        return len(space.shape) in (1, 3) and np.isfinite(space.low).all() and np.isfinite(space.high).all()
+    if isinstance(space, spaces.Dict):
+        return all(isinstance(s, spaces.Box) for s in space.spaces.values()) and all(map(_sb3_observation_space_ok, space.spaces.values()))
+    return False
+
+
+@pytest.mark.parametrize("env_id", ["PlaceMatchDiscrete-v0", "PlaceMatchWindowed-v0"])
+def test_registered_wrappers_have_sb3_spaces(synthetic_dataset: Path, env_id: str) -> None:
+    e = gym.make(env_id, dataset=synthetic_dataset, episode_length=6)
+    assert isinstance(e.action_space, SB3_ACTION_SPACES) and _sb3_observation_space_ok(e.observation_space)
+    assert e.unwrapped.obs_type == "descriptor"  # the ids default to MLP-ready observations
+    obs, _ = e.reset(seed=0)
+    e.action_space.seed(0)
+    done = False
+    while not done:
+        assert obs in e.observation_space
+        obs, r, term, trunc, info = e.step(e.action_space.sample())
+        done = term or trunc
+    e.close()
+    # image observations of the windowed wrapper: a Dict of Boxes (SB3's MultiInputPolicy)
+    if env_id == "PlaceMatchWindowed-v0":
+        img = gym.make(env_id, dataset=synthetic_dataset, config={"obs_type": "image"}, episode_length=3)
+        assert isinstance(img.observation_space, spaces.Dict) and _sb3_observation_space_ok(img.observation_space)
+        obs, _ = img.reset(seed=0)
+        assert obs in img.observation_space
+        img.close()
+
+
+def test_discrete_match_maps_every_frame_and_abstain(synthetic_dataset: Path) -> None:
+    e = DiscreteMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=5))
+    assert e.action_space == spaces.Discrete(sum(LENGTHS) + 1)
+    e.reset(seed=0)
+    for a, (ref, frame) in ((0, (0, 0)), (119, (0, 119)), (120, (1, 0)), (220, (2, 0)), (329, (2, 109))):
+        d = e.step(a)[4]["decision"]
+        assert (d["reference"], d["frame"], d["abstain"]) == (ref, frame, False)
+    e.reset(seed=0)
+    d = e.step(sum(LENGTHS))[4]["decision"]
+    assert d["abstain"] and d["reference"] == -1
+    for bad in (sum(LENGTHS) + 1, -1, 1.5, np.array([1, 2])):
+        with pytest.raises(ValueError, match="action"):
+            e.step(bad)
+
+
+def test_windowed_match_offsets_around_the_proposal(synthetic_dataset: Path) -> None:
+    w = 2
+    e = WindowedMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=20), window=w)
+    n_ref = len(LENGTHS)
+    assert e.action_space == spaces.Discrete(2 * w + 2)
+    assert e.observation_space.shape == (e.unwrapped.map.descriptor_dim + len(PROPOSAL_FEATURES) + n_ref,)
+    obs, info = e.reset(seed=0)
+    # the proposal is what the max-flow agent answers on the same frames
+    mf = make_agent("maxflow")
+    mf.reset(info["map"])
+    inner_obs = obs[: e.unwrapped.map.descriptor_dim]
+    for step in range(19):
+        expected = mf.act(inner_obs, info)
+        prop = info["proposal"]
+        assert (prop["reference"], prop["frame"]) == (expected["reference"], expected["frame"])
+        feats = obs[-(len(PROPOSAL_FEATURES) + n_ref):]
+        assert feats[len(PROPOSAL_FEATURES) + prop["reference"]] == 1.0 and feats[-n_ref:].sum() == 1.0
+        assert np.isclose(feats[0], expected["confidence"], atol=1e-6)
+        a = [w, 0, 2 * w, 2 * w + 1][step % 4]  # the proposal, -w, +w, abstain
+        obs, _, done, _, info2 = e.step(a)
+        d = info2["decision"]
+        length = LENGTHS[prop["reference"]]
+        assert d["reference"] == prop["reference"]
+        if a == 2 * w + 1:
+            assert d["abstain"] and d["frame"] == prop["frame"]  # abstaining names the proposal
+        else:
+            assert not d["abstain"] and d["frame"] == min(max(prop["frame"] + a - w, 0), length - 1)
+        info = info2
+        inner_obs = obs[: e.unwrapped.map.descriptor_dim]
+    with pytest.raises(ValueError, match="window"):
+        WindowedMatch(_descriptor_env(synthetic_dataset), window=-1)
+    with pytest.raises(ValueError, match="unknown agent"):
+        gym.make("PlaceMatchWindowed-v0", dataset=synthetic_dataset, proposer="sift")
