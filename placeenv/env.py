@@ -32,7 +32,7 @@ MAX_EPISODE_STEPS = 100_000
 #: configuration keys whose change needs the map and test runs loaded again (the others
 #: only change how the next episode is played)
 DATA_KEYS = frozenset({"dataset", "scenario", "scenario_seed", "size", "obs_type", "descriptor", "descriptor_conf",
-                       "test_run", "references", "tolerance_m", "progress"})
+                       "test_run", "references", "tolerance_m"})
 
 
 class InvalidActionError(InvalidAction, ValueError):
@@ -509,6 +509,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         self.start = c["start"]
         self.episode_length = None if c["episode_length"] is None else int(c["episode_length"])
         self.rewards = {"correct": float(c["reward_correct"]), "wrong": float(c["reward_wrong"]), "abstain": float(c["reward_abstain"])}
+        self._progress = c["progress"]
 
     def _load(self) -> None:
         """Load the map and test runs that :attr:`config` names and define the spaces."""
@@ -519,7 +520,6 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         self.obs_type = obs_type
         self.tolerance_m = float(tolerance_m)
         self._apply_episode_config()
-        self._progress = progress
 
         from aligner.descriptors import get_extractor
 

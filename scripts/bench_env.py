@@ -2,11 +2,16 @@
 
 Rows: a random agent (``action_space.sample()``) with descriptor and with image
 observations, bare (through ``gym.make``'s wrappers) and under ``LocalisationScore``;
-then the agents (nearest neighbour, max-flow, SeqSLAM). Targets: >= 5,000 steps/s with
-descriptors and >= 1,000 with images for the random agent. The scenario is generated
-once into the cache if missing (that time is not measured); descriptors are cached too.
+then the agents (nearest neighbour, max-flow, SeqSLAM); then the discrete wrappers for
+Stable-Baselines3 with random actions (``PlaceMatchDiscrete-v0``; ``PlaceMatchWindowed-v0``,
+whose every step runs the max-flow proposer); then, when the [rl] extra is installed,
+SB3 PPO training steps/s (``MlpPolicy``, one env, collection and updates) on both.
+Targets: >= 5,000 steps/s with descriptors and >= 1,000 with images for the random agent.
+The scenario is generated once into the cache if missing (that time is not measured);
+descriptors are cached too.
 
     .venv/bin/python scripts/bench_env.py [--scenario demo [--size 320x240] | --dataset DIR] [--steps 5000]
+    /work/venv-rl/bin/python scripts/bench_env.py --ppo-steps 2048   # with the PPO rows
 """
 from __future__ import annotations
 
@@ -51,6 +56,7 @@ def main() -> None:
     p.add_argument("--size", default=None, help="frame size WxH of the scenario (default: the preset's)")
     p.add_argument("--steps", type=int, default=5000, help="steps per random-agent row (default 5000)")
     p.add_argument("--agent-steps", type=int, default=300, help="steps per agent row (default 300)")
+    p.add_argument("--ppo-steps", type=int, default=1024, help="PPO training steps per row, needs the [rl] extra (default 1024)")
     args = p.parse_args()
     source: dict[str, Any] = {"dataset": args.dataset} if args.dataset else {"scenario": args.scenario, "size": args.size}
 
@@ -89,12 +95,35 @@ def main() -> None:
         rows.append((name, obs_type, sps, args.agent_steps))
         env.close()
 
+    for env_id in ("PlaceMatchDiscrete-v0", "PlaceMatchWindowed-v0"):
+        env = gym.make(env_id, **source)
+        env.action_space.seed(0)
+        n = args.steps if env_id == "PlaceMatchDiscrete-v0" else args.agent_steps
+        sps = steps_per_second(env, lambda o, i, e=env: e.action_space.sample(), n, lambda i: None)
+        rows.append((f"random in {env_id}", "descriptor", sps, n))
+        env.close()
+
+    try:
+        import torch
+        from stable_baselines3 import PPO
+    except ImportError as e:
+        print(f"skipping the PPO rows (pip install -e '.[rl]'): {e}")
+    else:
+        torch.set_num_threads(1)
+        for env_id in ("PlaceMatchDiscrete-v0", "PlaceMatchWindowed-v0"):
+            env = gym.make(env_id, **source)
+            model = PPO("MlpPolicy", env, n_steps=256, batch_size=64, n_epochs=4, seed=0, device="cpu")
+            t0 = time.perf_counter()
+            model.learn(total_timesteps=args.ppo_steps)
+            rows.append((f"PPO training in {env_id}", "descriptor", model.num_timesteps / (time.perf_counter() - t0), model.num_timesteps))
+            env.close()
+
     print()
-    print(f"{'agent':<28} {'observation':<11} {'steps':>6} {'steps/s':>10} {'target':>8} {'x target':>9}")
+    print(f"{'agent':<44} {'observation':<11} {'steps':>6} {'steps/s':>10} {'target':>8} {'x target':>9}")
     for name, obs_type, sps, n in rows:
         target = TARGETS[obs_type] if name.startswith("random") else None
         tcol = f"{target:>8.0f} {sps / target:>8.1f}x" if target else f"{'-':>8} {'-':>9}"
-        print(f"{name:<28} {obs_type:<11} {n:>6} {sps:>10.0f} {tcol}")
+        print(f"{name:<44} {obs_type:<11} {n:>6} {sps:>10.0f} {tcol}")
     d = {r[1]: r[2] for r in rows if r[0] == "random"}
     print(f"\nimage / descriptor steps/s ratio (random agent): {d['image'] / d['descriptor']:.2f}")
 

@@ -17,6 +17,10 @@ from .base import Agent
 ALGORITHMS = {"ppo": "PPO", "a2c": "A2C", "dqn": "DQN"}
 
 
+class MissingExtraError(ImportError, ValueError):
+    """stable-baselines3 / torch are not installed (a ValueError too, so the CLI exits 2 with it)."""
+
+
 def sidecar_path(model: Path) -> Path:
     """The JSON saved beside ``model.zip``: the wrapper it was trained in, seed and config."""
     return model.with_suffix(".json")
@@ -29,7 +33,7 @@ def load_sb3(algorithm: str) -> Any:
     try:
         import stable_baselines3
     except ImportError as e:
-        raise ImportError(f"the learned agent needs stable-baselines3 and torch: pip install -e '.[rl]' ({e})") from e
+        raise MissingExtraError(f"the learned agent needs stable-baselines3 and torch: pip install -e '.[rl]' ({e})") from e
     return getattr(stable_baselines3, ALGORITHMS[algorithm])
 
 

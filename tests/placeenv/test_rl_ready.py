@@ -273,3 +273,24 @@ def test_windowed_match_offsets_around_the_proposal(synthetic_dataset: Path) -> 
         WindowedMatch(_descriptor_env(synthetic_dataset), window=-1)
     with pytest.raises(ValueError, match="unknown agent"):
         gym.make("PlaceMatchWindowed-v0", dataset=synthetic_dataset, proposer="sift")
+
+
+def test_learned_agent_without_the_rl_extra_is_a_clear_error(synthetic_dataset: Path, tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    import json
+    import sys
+
+    from placeenv.cli import main as cli
+
+    model = tmp_path / "model.zip"
+    model.write_bytes(b"PK")
+    (tmp_path / "model.json").write_text(json.dumps({"algorithm": "ppo", "wrapper": {"window": 2, "proposer": "maxflow"}}))
+    monkeypatch.setitem(sys.modules, "stable_baselines3", None)  # as if the [rl] extra were not installed
+    with pytest.raises(ImportError, match=r"pip install -e '\.\[rl\]'"):
+        make_agent("ppo", {"model": str(model)})
+    with pytest.raises(SystemExit) as e:
+        cli(["run-agent", "--model", str(model), "--dataset", str(synthetic_dataset)])
+    assert e.value.code == 2 and "[rl]" in capsys.readouterr().err
+    (tmp_path / "model.json").unlink()
+    with pytest.raises(ValueError, match="model.json is missing"):
+        make_agent("ppo", {"model": str(model)})
