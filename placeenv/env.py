@@ -513,7 +513,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
 
     def _load(self) -> None:
         """Load the map and test runs that :attr:`config` names and define the spaces."""
-        c = self.config
+        c = self._loaded_config = dict(self.config)
         dataset, scenario, scenario_seed, size = c["dataset"], c["scenario"], c["scenario_seed"], c["size"]
         obs_type, descriptor, descriptor_conf = c["obs_type"], c["descriptor"], c["descriptor_conf"]
         test_run, references, tolerance_m, progress = c["test_run"], c["references"], c["tolerance_m"], c["progress"]
@@ -595,12 +595,11 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             raise ValueError(f"reset option 'test_run' must be a run name (str), got {type(options['test_run']).__name__} {options['test_run']!r}")
         if self._pending:
             # configure() takes effect here, at the start of an episode
-            if self._pending & DATA_KEYS:
-                self._close_data()
-                self._load()
+            pending, self._pending = self._pending, set()
+            if pending & DATA_KEYS:
+                self._reload()
             else:
                 self._apply_episode_config()
-            self._pending = set()
         name = options.get("test_run")
         if name is None:
             name = self.test_runs[int(self.np_random.integers(len(self.test_runs)))] if len(self.test_runs) > 1 else self.test_runs[0]
@@ -691,6 +690,17 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             pygame.display.quit()
             self._window = self._clock = None
         super().close()
+
+    def _reload(self) -> None:
+        """Load what a changed configuration names; if that fails, the previous one is back."""
+        previous = self._loaded_config
+        self._close_data()
+        try:
+            self._load()
+        except Exception:
+            self.config = previous
+            self._load()
+            raise
 
     def _close_data(self) -> None:
         self.map.release()

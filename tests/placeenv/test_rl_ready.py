@@ -82,6 +82,12 @@ def test_configure_takes_effect_at_the_next_reset(synthetic_dataset: Path) -> No
     with pytest.raises(ValueError, match="start"):
         base.configure({"start": "middle"})
     assert base.config == before
+    # a configuration that fails to load leaves the previous one in force
+    base.configure({"dataset": synthetic_dataset.parent / "nowhere"})
+    with pytest.raises(ValueError, match="does not exist"):
+        e.reset(seed=0)
+    assert base.config == before and base.map.names == ("day", "dusk")
+    assert e.reset(seed=0)[1]["test_run"] == "winter"
     e.close()
 
 
