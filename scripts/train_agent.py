@@ -236,7 +236,9 @@ def main(conf: dict[str, Any], out: Path, *, progress: bool = True) -> dict[str,
         """tqdm over timesteps; training episode rewards; a held-apart evaluation every eval_every."""
 
         def _on_training_start(self) -> None:
-            self.bar = tqdm(total=conf["timesteps"], desc="train PPO", unit="step", disable=not progress)
+            # PPO collects whole rollouts: it stops at the first multiple of n_steps * n_envs
+            rollout = self.model.n_steps * self.training_env.num_envs
+            self.bar = tqdm(total=-(-conf["timesteps"] // rollout) * rollout, desc="train PPO", unit="step", disable=not progress)
             self.next_eval = 0
 
         def _on_step(self) -> bool:
