@@ -248,9 +248,16 @@ PROPOSAL_FEATURES = (
     "proposal_position",  # frame / (m_i - 1)
     "nearest_confidence",  # best single-frame cosine over the map
     "proposal_vs_nearest",  # cosine at the proposal minus the best cosine (<= 0)
-    "nearest_agrees",  # 1 - |nearest frame - proposal frame| / 20 in the same reference, else -1
+    "nearest_distance",  # |s of nearest's frame - s of the proposal's| / SPREAD_SCALE_M, clipped
     "reference_margin",  # cost of the second-best reference minus the best's, clipped (0 with one reference)
+    "reference_spread",  # max - min of the references' own matches' s / SPREAD_SCALE_M, clipped (0 with one)
+    "proposal_vs_others",  # |s of the proposal - median s of the other references' matches| / SPREAD_SCALE_M
 )
+#: metres that make a distance feature 1. Positions along the route of *map* frames
+#: (``map.s``) are part of the map, so an agent may compare where its matches in the
+#: different references lie: on the demo scenario the references' disagreement tells
+#: max-flow's errors apart better than its cost does (AUROC 0.80-0.85 against 0.70-0.73)
+SPREAD_SCALE_M = 20.0
 
 
 class Proposer:
@@ -304,10 +311,19 @@ class Proposer:
         f[6] = frame / max(1, m.lengths[ref] - 1)
         f[7] = float(sims[best])
         f[8] = float(sims[m.offsets[ref] + frame] - sims[best])
-        f[9] = 1.0 - min(abs(nn_frame - frame), 40) / 20.0 if nn_ref == ref else -1.0
+        s_prop = float(m.s[ref][frame])
+        f[9] = abs(float(m.s[nn_ref][nn_frame]) - s_prop) / SPREAD_SCALE_M
         if cost is not None and len(cost) > 1 and np.isfinite(cost).sum() > 1:
             c = np.sort(np.asarray(cost)[np.isfinite(cost)])
             f[10] = c[1] - c[0]
+        frames = last.get("frame")
+        if frames is not None and len(frames) > 1:
+            pos = np.array([m.s[i][k] for i, k in enumerate(frames) if k >= 0], dtype=np.float64)
+            others = np.array([m.s[i][k] for i, k in enumerate(frames) if k >= 0 and i != ref], dtype=np.float64)
+            if len(pos) > 1:
+                f[11] = (pos.max() - pos.min()) / SPREAD_SCALE_M
+            if len(others):
+                f[12] = abs(s_prop - float(np.median(others))) / SPREAD_SCALE_M
         f[len(PROPOSAL_FEATURES) + ref] = 1.0
         self._prev_frame = frame
         return ref, frame, np.clip(f, -1.0, 1.0)
@@ -443,6 +459,6 @@ def _check_window(window: Any) -> None:
 
 
 __all__ = [
-    "LocalisationScore", "DiscreteMatch", "WindowedMatch", "Proposer", "PROPOSAL_FEATURES", "offset_action",
+    "LocalisationScore", "DiscreteMatch", "WindowedMatch", "Proposer", "PROPOSAL_FEATURES", "SPREAD_SCALE_M", "offset_action",
     "make_discrete_env", "make_windowed_env", "summarise", "pr_summary", "write_log_csv", "LOG_FIELDS", "WITHIN_M",
 ]
