@@ -121,7 +121,7 @@ def main() -> None:
     print()
     print(f"{'agent':<44} {'observation':<11} {'steps':>6} {'steps/s':>10} {'target':>8} {'x target':>9}")
     for name, obs_type, sps, n in rows:
-        target = TARGETS[obs_type] if name.startswith("random") else None
+        target = TARGETS[obs_type] if name in ("random", "random + LocalisationScore") else None
         tcol = f"{target:>8.0f} {sps / target:>8.1f}x" if target else f"{'-':>8} {'-':>9}"
         print(f"{name:<44} {obs_type:<11} {n:>6} {sps:>10.0f} {tcol}")
     d = {r[1]: r[2] for r in rows if r[0] == "random"}
