@@ -74,6 +74,19 @@ confs: dict[str, dict[str, Any]] = {
         "ppo": {"n_steps": 512, "batch_size": 256, "n_epochs": 5, "learning_rate": 3e-4, "gamma": 0.0,
                 "gae_lambda": 1.0, "ent_coef": 0.01, "policy_kwargs": {"net_arch": [64, 64]}},
     },
+    # as demo-cautious with 5x the entropy bonus: there P(abstain) collapsed to 0.001
+    # everywhere early on (answering pays on average) and never came back
+    "demo-cautious-explore": {
+        "train": [{"scenario": "demo", "scenario_seed": 0}, {"scenario": "demo", "scenario_seed": 2}],
+        "eval": [{"scenario": "demo", "scenario_seed": 1}, {"scenario": "demo", "scenario_seed": 3}],
+        "env": {"obs_type": "descriptor", "start": "random", "episode_length": 64, "tolerance_m": 10.0, "reward_wrong": -3.0},
+        "wrapper": {"window": 3, "proposer": "maxflow", "proposer_config": {}},
+        "timesteps": 40_000,
+        "eval_every": 4_000,
+        "seed": 0,
+        "ppo": {"n_steps": 512, "batch_size": 256, "n_epochs": 5, "learning_rate": 3e-4, "gamma": 0.0,
+                "gae_lambda": 1.0, "ent_coef": 0.05, "policy_kwargs": {"net_arch": [64, 64]}},
+    },
     # seconds: for tests and a first look
     "tiny": {
         "train": [{"scenario": "demo", "scenario_seed": 0}],
