@@ -6,13 +6,15 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.placematch-installed
 
 # The optional [rl] extra (stable-baselines3, torch) lives in its own venv, never in .venv:
-# torch from the default index brings ~6 GB of CUDA libraries. A CPU-only torch is
-# installed first (TORCH_INDEX: PyTorch's CPU wheel index; set it empty to use pip's
-# configured index, e.g. a local wheel folder). `make test-rl` runs the rl-marked tests.
+# torch from the default index brings ~6 GB of CUDA libraries. torch is installed first,
+# as TORCH (a requirement) from TORCH_INDEX (pip options): point them at a CPU-only wheel
+# index or a local wheel (e.g. TORCH='torch==2.13.0') to avoid the CUDA build.
+# `make test-rl` runs the rl-marked tests.
 RL_VENV ?= .venv-rl
 RL_BIN := $(RL_VENV)/bin
 RL_STAMP := $(RL_VENV)/.placematch-installed
-TORCH_INDEX ?= --index-url https://download.pytorch.org/whl/cpu
+TORCH_INDEX ?=
+TORCH ?= torch>=2.2,<3
 
 .PHONY: setup setup-rl demo test test-rl bench
 
@@ -36,7 +38,7 @@ setup-rl: $(RL_STAMP)
 $(RL_STAMP): pyproject.toml
 	$(PYTHON) -m venv $(RL_VENV)
 	$(RL_BIN)/python -m pip install --quiet --upgrade pip
-	$(RL_BIN)/python -m pip install --quiet $(TORCH_INDEX) 'torch>=2.2,<3'
+	$(RL_BIN)/python -m pip install --quiet $(TORCH_INDEX) '$(TORCH)'
 	$(RL_BIN)/python -m pip install --quiet -e '.[test,rl]'
 	touch $(RL_STAMP)
 
