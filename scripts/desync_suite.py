@@ -30,6 +30,38 @@ from placeenv import desync_suite as ds  # noqa: E402
 
 GARDENS_POINT = ROOT.parent / "shared" / "data" / "gardens_point_walking"
 
+SECTION_INTRO = """## 7. The tuning-free default on desynchronised runs (issue 9)
+
+Written by `scripts/desync_suite.py` (outputs in `docs/results/desync/`). Synchronised
+data cannot show matching ability (the flat surface k = 0 is its answer: see the last
+table, where the trivial `diagonal` scores 1.000), so the suite re-times the real
+Gardens Point test walks (double speed, half speed, stop-and-go with repeated and
+skipped stretches, variable speed 0.5-2x, an offset of a sixth of the route; truth exact,
++-2 frames) and adds the generated desynchronised presets (iiith-like stop-and-go,
+stlucia-like varying speeds; truth in metres, 6 m). Rows: `default` = `aligner.align()`
+with no tuning argument (formulation `velocity`: coarse pass over the whole reference,
+band, row and column normalised costs, the prior on the matched frame's advance relative
+to the run's velocity, eta by held-out prediction, references solved exactly and fused
+on normalised costs); `best of grid` = the best of 24 hand-set (formulation, eta, k_max)
+settings for that case (8 velocity, 8 paper-graph, 8 exact-graph), picked in hindsight;
+`nearest_band` = single-frame nearest neighbour inside the default's own band, on the
+same normalised costs (what the sequence prior adds); `dag` = Naseer et al.'s DAG
+shortest path over the whole reference (advance 0..4, hidden no-match nodes). The
+paper's settings are their own rows (`paper eta=0.01 k=5`).
+"""
+
+SECTION_OUTRO = """Findings: the paper's fixed window around the diagonal cannot follow a run at
+another speed (double speed, offset: 0.00-0.17 whatever eta), while the default finds
+the alignment with no parameter set; it is never below nearest neighbour in its band
+and above the DAG baseline on every case. Its mean equals the best single setting
+chosen in hindsight on this very suite, but per case it trails the best of the 24 by
+more than 3 points on two cases (Gardens Point day_left stop-and-go and night_right half
+speed), where the held-out criterion picks a less suitable eta: eta="auto" is good on
+average, not an oracle. The criterion's design (block length, the three cheapest
+positions, the one-standard-error rule) was chosen on the re-timed Gardens Point walks;
+the generated presets are held-out checks.
+"""
+
 
 def synchronised_rows(descs: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
     """The walks as recorded (frame j = frame j): the default, the paper, and the floors."""
@@ -115,6 +147,8 @@ def main() -> int:
     ]
     text = "\n".join(md)
     write_text_atomic(args.out / "desync.md", text)
+    write_text_atomic(args.out / "section.md", SECTION_INTRO + "\n" + text.replace("## ", "### ")
+                      + "\n" + SECTION_OUTRO)
     write_json_atomic(args.out / "desync.json", {"rows": rows, "synchronised": sync, "summary": summary,
                                                  "grid_means": grid_means, "means": means, "grid": [list(g) for g in ds.GRID]})
     buf = io.StringIO()

@@ -265,6 +265,21 @@ EXPLANATIONS = """### Why (the mechanisms, with the diagnostic that shows each)
 # --------------------------------------------------------------------------- main
 
 
+#: sections written by other scripts, included as they are: (path under results/, how to make it)
+INCLUDED_SECTIONS = (
+    ("desync/section.md", "`.venv/bin/python scripts/desync_suite.py`"),
+    ("learned_agent/section.md", "`scripts/train_agent.py` runs (the `[rl]` extra), reported by hand"),
+)
+
+
+def included_section(out_dir: Path, rel: str, how: str) -> str:
+    """A section another script wrote (``results/<rel>``), or a line saying how to make it."""
+    path = out_dir / "results" / rel
+    if path.is_file():
+        return path.read_text().rstrip() + "\n"
+    return f"_(`results/{rel}` is missing: make it with {how}.)_\n"
+
+
 def write_report(out_dir: Path, run_conf: dict[str, Any], seconds: float | None = None,
                  rendered: list[str] | None = None) -> Path:
     """Write ``RESULTS.md`` from the experiments' outputs under ``out_dir/results``."""
@@ -285,6 +300,7 @@ def write_report(out_dir: Path, run_conf: dict[str, Any], seconds: float | None 
         *(module(name).section(results.get(name), out_dir) for name in EXPERIMENTS),
         gardens_point_section(out_dir),
         findings_section(results, out_dir),
+        *(included_section(out_dir, rel, how) for rel, how in INCLUDED_SECTIONS),
     ]
     return write_text_atomic(out_dir / "RESULTS.md", "\n".join(parts))
 
