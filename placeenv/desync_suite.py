@@ -33,6 +33,7 @@ from aligner.matches import Matches
 from aligner.metrics import GroundTruth
 from aligner.retime import VARIANTS, retime
 from aligner.sequences import load_sequence
+from placeenv.experiments.scenarios import scenarios
 
 #: the hand-set grid: 8 velocity, 8 paper, 8 exact settings (formulation, eta, k_max)
 GRID: tuple[tuple[str, float, Any], ...] = tuple(
@@ -51,13 +52,8 @@ GP_SIZE = (320, 180)
 
 #: generated desynchronised scenarios at test size (see :mod:`placeenv.experiments`)
 GENERATED: dict[str, dict[str, Any]] = {
-    "iiith-like": {
-        "preset": "iiith-like", "seed": 0, "size": [96, 72], "tolerance_m": 6.0,
-        "overrides": {"route": {"length": 200.0}, "speed": {"stops_per_km": 6.0},
-                      "runs": {"morning": None, "dusk": None,
-                               "winter": {"condition": {"preset": "winter", "dynamic_seed": 5},
-                                          "camera": {"jitter_seed": 5}}}},
-    },
+    # the experiments' quick IIIT-H-like scenario: stop-and-go, 200 m, references noon and winter
+    **scenarios("quick", "iiith-like"),
     "stlucia-like": {
         "preset": "stlucia-like", "seed": 0, "size": [96, 72], "tolerance_m": 6.0,
         "overrides": {"route": {"length": 300.0}},
