@@ -32,6 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .network import FORMULATIONS
 
 
@@ -68,44 +69,23 @@ def _check(shift: np.ndarray, occ: np.ndarray, formulation: str) -> tuple[np.nda
     m, n = shift.shape
     if occ.shape != (m - 1, n + 1):
         raise DPError(f"occlusion capacities must be (m-1, K) = ({m - 1}, {n + 1}), got {occ.shape}")
-    if not np.isfinite(shift).all() or (shift < 0).any():
+    # Reductions instead of elementwise masks: no (m, K) temporaries (NaN fails every test).
+    if not (shift.min() >= 0 and shift.max() < np.inf):
         raise DPError("shift capacities must be finite and >= 0")
-    if np.isnan(occ).any() or (occ < 0).any():
+    if occ.size == 0:
+        return shift, occ, False
+    lo, hi = occ.min(), occ.max()
+    if not lo >= 0:
         raise DPError("occlusion capacities must be >= 0 (inf allowed)")
-    inf = np.isinf(occ)
-    if inf.any() and not inf.all():
+    infinite = bool(hi == np.inf)
+    if infinite and lo != np.inf:
         raise DPError("occlusion capacities must be all finite or all infinite (eta = inf)")
-    return shift, occ, bool(inf.any())
+    return shift, occ, infinite
 
 
 def _coords(occ: np.ndarray, n: int, infinite: bool) -> np.ndarray:
     """W[j, a] = sum_{l=1..a} occ[j, l] for labels a in [0, n-1] (levels 0, K-1 never cut)."""
-    W = np.zeros((occ.shape[0], n))
-    if not infinite and n > 1:
-        W[:, 1:] = np.cumsum(occ[:, 1:n], axis=1)
-    return W
-
-
-def _relax(x: np.ndarray, W: np.ndarray | None, exact: bool) -> np.ndarray:
-    """min_a x[a] + P(a, b) for every b (the vertical moves inside one gap of the dual)."""
-    if W is None:  # eta = inf: no move across an occlusion edge is affordable
-        return x.copy() if exact else np.minimum.accumulate(x)
-    down = np.minimum.accumulate((x + W)[::-1])[::-1] - W  # from a >= b: pay W[a] - W[b]
-    if exact:
-        up = np.minimum.accumulate(x - W) + W  # from a <= b: pay W[b] - W[a]
-    else:
-        up = np.minimum.accumulate(x)  # the paper's graph: a rise is free
-    return np.minimum(up, down)
-
-
-def _pair_cost(W: np.ndarray | None, b: int, n: int, exact: bool) -> np.ndarray:
-    """P(a, b) for all a."""
-    a = np.arange(n)
-    if W is None:
-        ok = (a == b) if exact else (a <= b)
-        return np.where(ok, 0.0, np.inf)
-    d = W - W[b]
-    return np.abs(d) if exact else np.maximum(d, 0.0)
+    return kernels.chain_coords_numpy(occ, n, infinite)
 
 
 def chain_dp(shift: np.ndarray, occ: np.ndarray, formulation: str = "paper") -> ChainSolution:
@@ -118,23 +98,8 @@ def chain_dp(shift: np.ndarray, occ: np.ndarray, formulation: str = "paper") -> 
         formulation: "paper" (one-sided pairwise cost) or "exact" (two-sided).
     """
     shift, occ, infinite = _check(shift, occ, formulation)
-    exact = formulation == "exact"
-    m, n = shift.shape
-    W = _coords(occ, n, infinite)
-    gaps = np.zeros((m, n))
-    for j in range(m - 1):
-        gaps[j + 1] = _relax(gaps[j] + shift[j], None if infinite else W[j], exact)
-    last = gaps[-1] + shift[-1]
-    labels = np.empty(m, dtype=np.int64)
-    labels[-1] = int(np.argmin(last))
-    value = float(last[labels[-1]])
-    for j in range(m - 2, -1, -1):
-        pair = _pair_cost(None if infinite else W[j], int(labels[j + 1]), n, exact)
-        labels[j] = int(np.argmin(gaps[j] + shift[j] + pair))
-    # A leftward dual step is free in the paper graph; if none can lower any gap
-    # distance, the forward distances are shortest-path distances (Bellman-Ford's
-    # optimality condition) and the prefix labelling is a min cut.
-    certified = exact or bool(np.all(gaps[1:-1] <= gaps[2:]))
+    # The loop over columns runs compiled (aligner.kernels; its numpy twin without numba).
+    gaps, labels, value, certified = kernels.chain_dp(shift, occ, infinite, formulation == "exact")
     return ChainSolution(value, labels, certified, gaps)
 
 
@@ -156,27 +121,9 @@ def chain_min_cut_value(
     if sol.certified:
         return sol.value
     shift, occ, infinite = _check(shift, occ, formulation)
-    m, n = shift.shape
-    W = None if infinite else _coords(occ, n, infinite)
-    gaps = sol.gaps.copy()
-    target = sol.value
-
-    def improve(g: int, cand: np.ndarray) -> bool:
-        better = cand < gaps[g] - 1e-12 * (1.0 + np.abs(gaps[g]))
-        if better.any():
-            gaps[g] = np.minimum(gaps[g], cand)
-            return True
-        return False
-
-    for _ in range(max_sweeps):
-        changed = False
-        for g in range(m - 2, 0, -1):  # leftward across column g: gap g+1 -> gap g, free
-            changed |= improve(g, _relax(gaps[g + 1], None if W is None else W[g - 1], False))
-        for g in range(1, m):  # rightward across column g-1, paying its shift edge
-            changed |= improve(g, _relax(gaps[g - 1] + shift[g - 1], None if W is None else W[g - 1], False))
-        target = min(target, float(np.min(gaps[-1] + shift[-1])))
-        if not changed:
-            return target
+    target, converged = kernels.chain_sweeps(sol.gaps.copy(), shift, occ, infinite, sol.value, max_sweeps)
+    if converged:
+        return target
     raise RuntimeError(f"chain_min_cut_value: no fixpoint after {max_sweeps} sweeps")
 
 

@@ -99,3 +99,257 @@ def velocity_forward(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.n
         np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(delta, dtype=np.int64),
         np.ascontiguousarray(ds, dtype=np.int64), np.ascontiguousarray(pen, dtype=np.float64),
     )
+
+
+# --------------------------------------------------------------------------- chain DP
+# The min cut of one reference's graph (paper / exact) as a DP over test frames, see
+# aligner.dp. Arguments: shift (m, n) and occ (m-1, n+1) capacities (validated by the
+# caller), ``infinite`` (eta = inf: no occlusion move affordable), ``exact``.
+
+
+def chain_coords_numpy(occ: np.ndarray, n: int, infinite: bool) -> np.ndarray:
+    """W[j, a] = sum_{l=1..a} occ[j, l] for labels a in [0, n-1] (levels 0, K-1 never cut)."""
+    W = np.zeros((occ.shape[0], n))
+    if not infinite and n > 1:
+        W[:, 1:] = np.cumsum(occ[:, 1:n], axis=1)
+    return W
+
+
+def _relax_numpy(x: np.ndarray, W: np.ndarray | None, exact: bool) -> np.ndarray:
+    """min_a x[a] + P(a, b) for every b (the vertical moves inside one gap of the dual)."""
+    if W is None:  # eta = inf: no move across an occlusion edge is affordable
+        return x.copy() if exact else np.minimum.accumulate(x)
+    down = np.minimum.accumulate((x + W)[::-1])[::-1] - W  # from a >= b: pay W[a] - W[b]
+    if exact:
+        up = np.minimum.accumulate(x - W) + W  # from a <= b: pay W[b] - W[a]
+    else:
+        up = np.minimum.accumulate(x)  # the paper's graph: a rise is free
+    return np.minimum(up, down)
+
+
+def _pair_cost_numpy(W: np.ndarray | None, b: int, n: int, exact: bool) -> np.ndarray:
+    """P(a, b) for all a."""
+    a = np.arange(n)
+    if W is None:
+        ok = (a == b) if exact else (a <= b)
+        return np.where(ok, 0.0, np.inf)
+    d = W - W[b]
+    return np.abs(d) if exact else np.maximum(d, 0.0)
+
+
+def chain_dp_numpy(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """Forward distance transforms, backtrack and certificate of one chain.
+
+    Returns ``(gaps (m, n), labels (m,), value, certified)`` (see :class:`aligner.dp.ChainSolution`).
+    """
+    m, n = shift.shape
+    W = chain_coords_numpy(occ, n, infinite)
+    gaps = np.zeros((m, n))
+    for j in range(m - 1):
+        gaps[j + 1] = _relax_numpy(gaps[j] + shift[j], None if infinite else W[j], exact)
+    last = gaps[-1] + shift[-1]
+    labels = np.empty(m, dtype=np.int64)
+    labels[-1] = int(np.argmin(last))
+    value = float(last[labels[-1]])
+    for j in range(m - 2, -1, -1):
+        pair = _pair_cost_numpy(None if infinite else W[j], int(labels[j + 1]), n, exact)
+        labels[j] = int(np.argmin(gaps[j] + shift[j] + pair))
+    # A leftward dual step is free in the paper graph; if none can lower any gap
+    # distance, the forward distances are shortest-path distances (Bellman-Ford's
+    # optimality condition) and the prefix labelling is a min cut.
+    certified = exact or bool(np.all(gaps[1:-1] <= gaps[2:]))
+    return gaps, labels, value, certified
+
+
+def chain_sweeps_numpy(gaps: np.ndarray, shift: np.ndarray, occ: np.ndarray, infinite: bool, target: float,
+                       max_sweeps: int) -> tuple[float, bool]:
+    """Backward/forward relaxation sweeps of the paper graph's dual, in place on ``gaps``.
+
+    Returns ``(min-cut value, converged)``.
+    """
+    m, n = shift.shape
+    W = None if infinite else chain_coords_numpy(occ, n, infinite)
+
+    def improve(g: int, cand: np.ndarray) -> bool:
+        better = cand < gaps[g] - 1e-12 * (1.0 + np.abs(gaps[g]))
+        if better.any():
+            gaps[g] = np.minimum(gaps[g], cand)
+            return True
+        return False
+
+    for _ in range(max_sweeps):
+        changed = False
+        for g in range(m - 2, 0, -1):  # leftward across column g: gap g+1 -> gap g, free
+            changed |= improve(g, _relax_numpy(gaps[g + 1], None if W is None else W[g - 1], False))
+        for g in range(1, m):  # rightward across column g-1, paying its shift edge
+            changed |= improve(g, _relax_numpy(gaps[g - 1] + shift[g - 1], None if W is None else W[g - 1], False))
+        target = min(target, float(np.min(gaps[-1] + shift[-1])))
+        if not changed:
+            return target, True
+    return target, False
+
+
+@njit(cache=True, nogil=True)
+def _chain_coords_jit(occ, n, infinite):  # pragma: no cover - compiled
+    W = np.zeros((occ.shape[0], n))
+    if not infinite:
+        for j in range(occ.shape[0]):
+            s = 0.0
+            for a in range(1, n):
+                s = s + occ[j, a] if a > 1 else occ[j, a]  # cumsum starts at the first term
+                W[j, a] = s
+    return W
+
+
+@njit(cache=True, nogil=True)
+def _relax_jit(x, W, j, infinite, exact, out, tmp):  # pragma: no cover - compiled
+    """:func:`_relax_numpy` of ``x`` with coordinates ``W[j]`` into ``out`` (same operations, same order)."""
+    n = x.shape[0]
+    if infinite:
+        run = x[0]
+        for a in range(n):
+            if exact:
+                out[a] = x[a]
+            else:
+                if x[a] < run:
+                    run = x[a]
+                out[a] = run
+        return
+    run = x[n - 1] + W[j, n - 1]
+    for a in range(n - 1, -1, -1):  # down: running min of x + W from the top, minus W
+        v = x[a] + W[j, a]
+        if v < run:
+            run = v
+        tmp[a] = run - W[j, a]
+    run = x[0] - W[j, 0] if exact else x[0]
+    for a in range(n):
+        if exact:
+            v = x[a] - W[j, a]
+            if v < run:
+                run = v
+            up = run + W[j, a]
+        else:
+            if x[a] < run:
+                run = x[a]
+            up = run
+        d = tmp[a]
+        out[a] = up if up < d else d
+
+
+@njit(cache=True, nogil=True)
+def _chain_dp_jit(shift, occ, infinite, exact):  # pragma: no cover - compiled
+    m, n = shift.shape
+    W = _chain_coords_jit(occ, n, infinite)
+    gaps = np.zeros((m, n))
+    x = np.empty(n)
+    tmp = np.empty(n)
+    for j in range(m - 1):
+        for a in range(n):
+            x[a] = gaps[j, a] + shift[j, a]
+        _relax_jit(x, W, j, infinite, exact, gaps[j + 1], tmp)
+    labels = np.empty(m, dtype=np.int64)
+    best = gaps[m - 1, 0] + shift[m - 1, 0]
+    arg = 0
+    for a in range(1, n):
+        v = gaps[m - 1, a] + shift[m - 1, a]
+        if v < best:
+            best = v
+            arg = a
+    labels[m - 1] = arg
+    value = best
+    for j in range(m - 2, -1, -1):
+        b = labels[j + 1]
+        arg = 0
+        best = np.inf
+        for a in range(n):
+            if infinite:
+                ok = (a == b) if exact else (a <= b)
+                p = 0.0 if ok else np.inf
+            else:
+                d = W[j, a] - W[j, b]
+                if exact:
+                    p = abs(d)
+                else:
+                    p = d if d > 0.0 else 0.0
+            v = gaps[j, a] + shift[j, a] + p
+            if a == 0 or v < best:
+                best = v
+                arg = a
+        labels[j] = arg
+    certified = True
+    if not exact:
+        for g in range(1, m - 1):
+            for a in range(n):
+                if not (gaps[g, a] <= gaps[g + 1, a]):
+                    certified = False
+                    break
+            if not certified:
+                break
+    return gaps, labels, value, certified
+
+
+@njit(cache=True, nogil=True)
+def _improve_jit(gaps, g, cand):  # pragma: no cover - compiled
+    n = cand.shape[0]
+    better = False
+    for a in range(n):
+        if cand[a] < gaps[g, a] - 1e-12 * (1.0 + abs(gaps[g, a])):
+            better = True
+            break
+    if better:
+        for a in range(n):
+            if cand[a] < gaps[g, a]:
+                gaps[g, a] = cand[a]
+    return better
+
+
+@njit(cache=True, nogil=True)
+def _chain_sweeps_jit(gaps, shift, occ, infinite, target, max_sweeps):  # pragma: no cover - compiled
+    m, n = shift.shape
+    W = _chain_coords_jit(occ, n, infinite)
+    x = np.empty(n)
+    cand = np.empty(n)
+    tmp = np.empty(n)
+    for _ in range(max_sweeps):
+        changed = False
+        for g in range(m - 2, 0, -1):
+            for a in range(n):
+                x[a] = gaps[g + 1, a]
+            _relax_jit(x, W, g - 1, infinite, False, cand, tmp)
+            changed |= _improve_jit(gaps, g, cand)
+        for g in range(1, m):
+            for a in range(n):
+                x[a] = gaps[g - 1, a] + shift[g - 1, a]
+            _relax_jit(x, W, g - 1, infinite, False, cand, tmp)
+            changed |= _improve_jit(gaps, g, cand)
+        for a in range(n):
+            v = gaps[m - 1, a] + shift[m - 1, a]
+            if v < target:
+                target = v
+        if not changed:
+            return target, True
+    return target, False
+
+
+def chain_dp(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """:func:`chain_dp_numpy`, compiled when numba is there (same results, bit for bit)."""
+    if not HAVE_NUMBA:
+        return chain_dp_numpy(shift, occ, infinite, exact)
+    gaps, labels, value, certified = _chain_dp_jit(
+        np.ascontiguousarray(shift, dtype=np.float64), np.ascontiguousarray(occ, dtype=np.float64).reshape(-1, shift.shape[1] + 1),
+        bool(infinite), bool(exact),
+    )
+    return gaps, labels, float(value), bool(certified)
+
+
+def chain_sweeps(gaps: np.ndarray, shift: np.ndarray, occ: np.ndarray, infinite: bool, target: float,
+                 max_sweeps: int) -> tuple[float, bool]:
+    """:func:`chain_sweeps_numpy`, compiled when numba is there (same results, bit for bit)."""
+    if not HAVE_NUMBA:
+        return chain_sweeps_numpy(gaps, shift, occ, infinite, target, max_sweeps)
+    t, ok = _chain_sweeps_jit(
+        gaps, np.ascontiguousarray(shift, dtype=np.float64),
+        np.ascontiguousarray(occ, dtype=np.float64).reshape(-1, shift.shape[1] + 1),
+        bool(infinite), float(target), int(max_sweeps),
+    )
+    return float(t), bool(ok)
