@@ -168,7 +168,7 @@ def align_costs(
         if len(ref_lengths) != N or min(ref_lengths) < 1:
             raise AlignError(f"ref_lengths must be {N} positive lengths, got {ref_lengths}")
     chains = 1 if (not couple_references and solver in ("auto", "dp")) else N
-    concrete = resolve_solver(solver, chains) if K > 1 else "none"
+    concrete = resolve_solver(solver, chains, K) if K > 1 else "none"
     k_max = (K - 1) // 2
     lengths = tuple(ref_lengths) if ref_lengths is not None else (m,) * N
     t0 = time.perf_counter()

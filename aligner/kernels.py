@@ -206,47 +206,66 @@ def _relax_jit(x, W, j, infinite, exact, out, tmp):  # pragma: no cover - compil
     """:func:`_relax_numpy` of ``x`` with coordinates ``W[j]`` into ``out`` (same operations, same order)."""
     n = x.shape[0]
     if infinite:
-        run = x[0]
-        for a in range(n):
-            if exact:
+        if exact:
+            for a in range(n):
                 out[a] = x[a]
-            else:
-                if x[a] < run:
-                    run = x[a]
+        else:
+            run = x[0]
+            for a in range(n):
+                run = min(run, x[a])
                 out[a] = run
         return
-    run = x[n - 1] + W[j, n - 1]
+    w = W[j]
+    run = x[n - 1] + w[n - 1]
     for a in range(n - 1, -1, -1):  # down: running min of x + W from the top, minus W
-        v = x[a] + W[j, a]
-        if v < run:
-            run = v
-        tmp[a] = run - W[j, a]
-    run = x[0] - W[j, 0] if exact else x[0]
-    for a in range(n):
-        if exact:
-            v = x[a] - W[j, a]
-            if v < run:
-                run = v
-            up = run + W[j, a]
+        run = min(run, x[a] + w[a])
+        tmp[a] = run - w[a]
+    if exact:
+        run = x[0] - w[0]
+        for a in range(n):
+            run = min(run, x[a] - w[a])
+            out[a] = min(run + w[a], tmp[a])
+    else:
+        run = x[0]
+        for a in range(n):
+            run = min(run, x[a])
+            out[a] = min(run, tmp[a])
+
+
+@njit(cache=True, nogil=True)
+def _row_coords_jit(occ, j, infinite, w):  # pragma: no cover - compiled
+    """Row ``j`` of :func:`chain_coords_numpy` into ``w`` (a row at a time: no (m, n) array)."""
+    n = w.shape[0]
+    w[0] = 0.0
+    s = 0.0
+    for a in range(1, n):
+        if infinite:
+            w[a] = 0.0
         else:
-            if x[a] < run:
-                run = x[a]
-            up = run
-        d = tmp[a]
-        out[a] = up if up < d else d
+            s = s + occ[j, a] if a > 1 else occ[j, a]  # cumsum starts at the first term
+            w[a] = s
 
 
 @njit(cache=True, nogil=True)
 def _chain_dp_jit(shift, occ, infinite, exact):  # pragma: no cover - compiled
     m, n = shift.shape
-    W = _chain_coords_jit(occ, n, infinite)
+    W = np.empty((1, n))
+    w = W[0]
     gaps = np.zeros((m, n))
     x = np.empty(n)
     tmp = np.empty(n)
+    # certificate (paper): gaps[g] <= gaps[g + 1] for every interior gap, checked as rows appear
+    certified = True
     for j in range(m - 1):
         for a in range(n):
             x[a] = gaps[j, a] + shift[j, a]
-        _relax_jit(x, W, j, infinite, exact, gaps[j + 1], tmp)
+        _row_coords_jit(occ, j, infinite, w)
+        row = gaps[j + 1]
+        _relax_jit(x, W, 0, infinite, exact, row, tmp)
+        if not exact and certified and j >= 1:
+            prev = gaps[j]
+            for a in range(n):
+                certified &= prev[a] <= row[a]
     labels = np.empty(m, dtype=np.int64)
     best = gaps[m - 1, 0] + shift[m - 1, 0]
     arg = 0
@@ -259,14 +278,16 @@ def _chain_dp_jit(shift, occ, infinite, exact):  # pragma: no cover - compiled
     value = best
     for j in range(m - 2, -1, -1):
         b = labels[j + 1]
+        _row_coords_jit(occ, j, infinite, w)
         arg = 0
         best = np.inf
+        wb = w[b]
         for a in range(n):
             if infinite:
                 ok = (a == b) if exact else (a <= b)
                 p = 0.0 if ok else np.inf
             else:
-                d = W[j, a] - W[j, b]
+                d = w[a] - wb
                 if exact:
                     p = abs(d)
                 else:
@@ -276,15 +297,6 @@ def _chain_dp_jit(shift, occ, infinite, exact):  # pragma: no cover - compiled
                 best = v
                 arg = a
         labels[j] = arg
-    certified = True
-    if not exact:
-        for g in range(1, m - 1):
-            for a in range(n):
-                if not (gaps[g, a] <= gaps[g + 1, a]):
-                    certified = False
-                    break
-            if not certified:
-                break
     return gaps, labels, value, certified
 
 

@@ -25,7 +25,12 @@ loop over nodes except in the networkx reference, which is what it is for).
   sweeps on the dual grid) and where the paper graph's min cut cuts a column twice — no
   prefix labelling reaches it — it falls back to ``"maxflow"`` and says so in
   ``Cut.info``.
-- ``"auto"``: ``"dp"`` when N = 1, else ``"maxflow"``.
+- ``"auto"``: ``"dp"`` when N = 1, else ``"maxflow"``. The compiled DP
+  (:mod:`aligner.kernels`) is 8-80x faster than PyMaxflow at every N = 1 size measured
+  ((1, 400, 5) to (1, 10000, 5) and (1, 3600, 60), ``scripts/bench_aligner.py``); its
+  numpy twin (no numba, or ``PLACEMATCH_NO_JIT=1``) is slower than PyMaxflow up to
+  ``K`` ~ 41 levels (3-7x at K = 11) and faster above, so without numba "auto" takes
+  "maxflow" for ``K <=`` :data:`DP_NUMPY_MIN_LEVELS` when it knows ``K``.
 
 Different solvers may return different min cuts where several have the same capacity
 (PyMaxflow puts free nodes on the source side, networkx and scipy give the nodes
@@ -42,6 +47,8 @@ import numpy as np
 from .network import FlowNetwork, prefix_source_side
 
 SOLVERS = ("auto", "maxflow", "networkx", "scipy", "dp")
+#: without the compiled kernel, "auto" uses the numpy DP only above this many levels
+DP_NUMPY_MIN_LEVELS = 41
 
 
 class SolverError(ValueError):
@@ -74,11 +81,20 @@ def check_solver(solver: object) -> str:
     return str(solver)
 
 
-def resolve_solver(solver: str, num_references: int) -> str:
-    """The concrete solver "auto" stands for; "dp" needs N = 1."""
+def resolve_solver(solver: str, num_references: int, levels: int | None = None) -> str:
+    """The concrete solver "auto" stands for; "dp" needs N = 1.
+
+    ``levels``: ``K``, when known: the faster of dp and maxflow by size (module docstring).
+    """
     solver = check_solver(solver)
     if solver == "auto":
-        return "dp" if num_references == 1 else "maxflow"
+        if num_references != 1:
+            return "maxflow"
+        if levels is not None and levels <= DP_NUMPY_MIN_LEVELS:
+            from .kernels import HAVE_NUMBA  # imported here: numba costs ~0.2 s to import
+
+            return "dp" if HAVE_NUMBA else "maxflow"
+        return "dp"
     if solver == "dp" and num_references != 1:
         raise SolverError(f"solver 'dp' handles one reference only, got N = {num_references}; use maxflow")
     return solver
@@ -227,4 +243,4 @@ _SOLVE = {"maxflow": solve_maxflow, "networkx": solve_networkx, "scipy": solve_s
 
 def solve(net: FlowNetwork, solver: str = "auto") -> Cut:
     """Min cut of ``net`` with the named solver ("auto": dp for N = 1, else maxflow)."""
-    return _SOLVE[resolve_solver(solver, net.shape[0])](net)
+    return _SOLVE[resolve_solver(solver, net.shape[0], net.shape[2])](net)

@@ -1,0 +1,112 @@
+"""The compiled chain DPs equal their numpy twins bit for bit, and max flow in value."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from aligner import kernels
+from aligner.align import align_costs
+from aligner.costs import cost_volume
+from aligner.dp import _check, chain_energy, chain_min_cut_value
+from aligner.network import build_network, labelling_energy
+from aligner.solvers import DP_NUMPY_MIN_LEVELS, resolve_solver, solve, solve_maxflow
+from aligner.velocity import chain_dp as velocity_chain_dp
+from aligner.velocity import chain_energy as velocity_energy
+from aligner.velocity_network import build_velocity_graph, solve_velocity_graph
+
+pytestmark = pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="needs numba (the compiled side)")
+
+
+def _route_volume(rng: np.random.Generator, N: int, m: int, k_max: int, D: int = 32) -> np.ndarray:
+    """Costs made like real ones: runs along one smooth route at their own speeds."""
+    places = 2 * m + 2 * k_max
+    world = np.maximum(np.cumsum(rng.standard_normal((places, D)), axis=0) * 0.3, 0) + 0.1
+    runs = []
+    for _ in range(N + 1):
+        speed = np.clip(1 + 0.4 * np.sin(np.arange(m) / 15 + rng.uniform(0, 6)), 0, None)
+        pos = np.clip(np.cumsum(speed).astype(int), 0, places - 1)
+        runs.append((world[pos] + 0.2 * rng.random((m, D))).astype(np.float32))
+    return cost_volume(runs[0], runs[1:], k_max)
+
+
+def _volumes():
+    rng = np.random.default_rng(16)
+    for _ in range(300):  # small uniform noise: the paper graph's certificate fails on some
+        m, K = int(rng.integers(1, 8)), int(rng.choice([3, 5, 7]))
+        yield "random", rng.random((1, m, K)), float(rng.choice([0.01, 0.3, 1.0, 5.0, 20.0, np.inf]))
+    for m, k in [(60, 3), (150, 8), (300, 20)]:
+        yield "route", _route_volume(rng, 1, m, k), 0.01
+
+
+@pytest.mark.parametrize("formulation", ["paper", "exact"])
+def test_compiled_chain_dp_equals_numpy_twin_and_max_flow(formulation):
+    uncertified = 0
+    for kind, C, eta in _volumes():
+        net = build_network(C, eta, formulation)
+        sh, oc, inf = _check(net.shift[0], net.occ_j[0], formulation)
+        exact = formulation == "exact"
+        g1, l1, v1, c1 = kernels.chain_dp(sh, oc, inf, exact)
+        g2, l2, v2, c2 = kernels.chain_dp_numpy(sh, oc, inf, exact)
+        np.testing.assert_array_equal(g1, g2)
+        np.testing.assert_array_equal(l1, l2)
+        assert (v1, c1) == (v2, c2), kind
+        # the labels' energy is the DP's value, by the formula and as a cut of the network
+        assert chain_energy(l1, sh, oc, formulation) == pytest.approx(v1, rel=1e-12, abs=1e-12)
+        if np.isfinite(eta):
+            assert labelling_energy(net, l1[None]) == pytest.approx(v1, rel=1e-9, abs=1e-12)
+        flow = solve_maxflow(net).flow_value
+        if c1:
+            assert v1 == pytest.approx(flow, rel=1e-9, abs=1e-12), kind
+        else:
+            uncertified += 1
+            r1 = kernels.chain_sweeps(g1.copy(), sh, oc, inf, v1, 10_000)
+            r2 = kernels.chain_sweeps_numpy(g2.copy(), sh, oc, inf, v2, 10_000)
+            assert r1 == r2 and r1[1]
+            assert r1[0] == pytest.approx(flow, rel=1e-9, abs=1e-12)
+            assert chain_min_cut_value(sh, oc, formulation) == r1[0]
+    assert formulation == "exact" or uncertified > 0  # the sweeps were exercised
+
+
+def test_uncoupled_dp_equals_max_flow_and_the_numpy_twin(monkeypatch):
+    rng = np.random.default_rng(3)
+    C = _route_volume(rng, 3, 120, 6)
+    for formulation in ["paper", "exact"]:
+        dp = align_costs(C, eta=0.01, formulation=formulation, couple_references=False, solver="dp")
+        mf = align_costs(C, eta=0.01, formulation=formulation, couple_references=False, solver="maxflow")
+        assert dp.solver == "dp" and mf.solver == "maxflow"
+        assert dp.flow_value == pytest.approx(mf.flow_value, rel=1e-9)
+        monkeypatch.setattr(kernels, "HAVE_NUMBA", False)
+        twin = align_costs(C, eta=0.01, formulation=formulation, couple_references=False, solver="dp")
+        monkeypatch.setattr(kernels, "HAVE_NUMBA", True)
+        np.testing.assert_array_equal(dp.shift, twin.shift)
+        assert dp.flow_value == twin.flow_value
+
+
+def test_velocity_dp_compiled_equals_numpy_and_max_flow_on_route_costs(monkeypatch):
+    rng = np.random.default_rng(5)
+    for m, K in [(80, 9), (200, 15)]:
+        u = _route_volume(rng, 2, m, K // 2)
+        u = u - u.min()
+        centre = np.arange(m)
+        v = np.full(m - 1, 1.0) + 0.3 * rng.random(m - 1)
+        res = velocity_chain_dp(u, centre, v, 0.5, 4)
+        monkeypatch.setattr(kernels, "HAVE_NUMBA", False)
+        twin = velocity_chain_dp(u, centre, v, 0.5, 4)
+        monkeypatch.setattr(kernels, "HAVE_NUMBA", True)
+        np.testing.assert_array_equal(res.labels, twin.labels)
+        np.testing.assert_array_equal(res.value, twin.value)
+        labels, energy = solve_velocity_graph(build_velocity_graph(u, centre, v, 0.5, 4), "maxflow")
+        assert energy == pytest.approx(float(res.value.sum()), rel=1e-9)
+        for b in range(2):
+            assert velocity_energy(labels[b], u[b], centre, v, 0.5, 4) == pytest.approx(res.value[b], rel=1e-9)
+
+
+def test_auto_takes_the_faster_solver_by_size(monkeypatch):
+    assert resolve_solver("auto", 1, 11) == "dp"
+    assert resolve_solver("auto", 3, 101) == "maxflow"
+    monkeypatch.setattr(kernels, "HAVE_NUMBA", False)  # the numpy DP loses to PyMaxflow at small K
+    assert resolve_solver("auto", 1, 11) == "maxflow"
+    assert resolve_solver("auto", 1, DP_NUMPY_MIN_LEVELS + 2) == "dp"
+    C = np.random.default_rng(0).random((1, 30, 11))
+    assert solve(build_network(C), "auto").solver == "maxflow"
+    assert resolve_solver("dp", 1, 11) == "dp"  # asked for by name: always the DP
