@@ -20,7 +20,7 @@ from tqdm import tqdm
 from .costs import CostError, check_descriptors, check_k_max, cost_volume
 from .descriptors import get_extractor
 from .matches import Matches
-from .network import FORMULATIONS, build_network, check_eta, check_formulation
+from .network import FORMULATIONS, NetworkError, build_network, check_eta, check_formulation, check_memory
 from .sequences import ImageSequence, SequenceError, image_size, list_images, load_sequence, working_size
 from .solvers import SOLVERS, check_solver, resolve_solver, solve
 from .surface import read_surface, surface_from_levels
@@ -410,6 +410,16 @@ def align(
             if len(size) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v <= 0 for v in size):
                 raise AlignError(f"size must be (width, height) with positive integers, got {size!r}")
             size = (int(size[0]), int(size[1]))
+
+    if not velocity_path:
+        # The memory the network will take, known from the sizes alone: an impossible
+        # size fails here, before a frame is read, not as a killed process later.
+        N, K = len(refs_in), 2 * k_max + 1
+        chains = 1 if not couple_references and solver in ("auto", "dp") else N
+        try:
+            check_memory((N, inputs[0].length, K), formulation, resolve_solver(solver, chains, K), bool(couple_references))
+        except NetworkError as e:
+            raise AlignError(str(e)) from None
 
     # ---- work starts here
     t0 = time.perf_counter()

@@ -82,6 +82,7 @@ Paper graph: columns cut twice
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -296,3 +297,77 @@ def prefix_source_side(labels: np.ndarray, K: int) -> np.ndarray:
 def labelling_energy(network: FlowNetwork, labels: np.ndarray) -> float:
     """Capacity of the prefix cut given by ``labels`` (``(N, m)`` in ``[0, K-2]``)."""
     return network.cut_capacity(prefix_source_side(labels, network.shape[2]))
+
+
+# --------------------------------------------------------------------------- memory
+#: PyMaxflow's Boykov-Kolmogorov graph (double capacities): bytes per node and per arc
+#: (``struct node``: 3 pointers, 2 ints, flags, a double; ``struct arc``: 3 pointers, a double).
+BK_NODE_BYTES = 48
+BK_ARC_BYTES = 32
+
+
+def edge_count(shape: tuple[int, int, int], couple_references: bool = True) -> int:
+    """Internal edges one solver call adds, one arc pair each (forward and reverse capacity)."""
+    N, m, K = (int(v) for v in shape)
+    return N * m * (K - 1) + N * (m - 1) * K + ((N - 1) * m * K if couple_references else 0)
+
+
+def estimate_memory(
+    shape: tuple[int, int, int], formulation: str = "paper", solver: str = "maxflow", couple_references: bool = True
+) -> int:
+    """Bytes the cost volume, its network and the named solver need together (peak, estimated).
+
+    ``maxflow``: the cost volume and the network's three capacity arrays (float64, 32 B
+    a node), PyMaxflow's nodes and two arcs per edge (:func:`edge_count`; the exact
+    graph's reverse edges are the reverse capacities of the same arcs, so both
+    formulations reserve the same arcs), the int32 ids and the cut. ``dp``: the volume,
+    the network and the DP's gap distances (8 B a node). Other solvers (networkx, scipy)
+    are for small problems; they are estimated from their edge lists (about 10x maxflow).
+    """
+    N, m, K = (int(v) for v in shape)
+    nodes = N * m * K
+    arrays = 32 * nodes
+    if solver == "dp":
+        return arrays + 8 * nodes
+    graph = BK_NODE_BYTES * nodes + 2 * BK_ARC_BYTES * edge_count(shape, couple_references) + 6 * nodes
+    return arrays + (graph if solver in ("maxflow", "auto") else 10 * graph)
+
+
+def available_memory() -> int | None:
+    """Bytes the system can still give (``MemAvailable`` of /proc/meminfo), or None if unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_memory(
+    shape: tuple[int, int, int],
+    formulation: str = "paper",
+    solver: str = "maxflow",
+    couple_references: bool = True,
+    available: int | None = None,
+) -> int:
+    """The estimate of :func:`estimate_memory`, or a :class:`NetworkError` if it cannot fit.
+
+    Called before anything is allocated (by :func:`aligner.align.align` before the cost
+    volume, by the solvers before the graph) so an impossible size is a clear error
+    rather than the allocator killing the process with no message.
+    """
+    need = estimate_memory(shape, formulation, solver, couple_references)
+    have = available_memory() if available is None else int(available)
+    if have is not None and need > have:
+        N, m, K = (int(v) for v in shape)
+        raise NetworkError(
+            f"a {solver} network of (N, m, K) = ({N}, {m}, {K}) = {N * m * K:,} nodes needs ~{need / 2**30:.1f} GiB;"
+            f" {have / 2**30:.1f} GiB available: use fewer or shorter references, a smaller k_max,"
+            " formulation='velocity' (a band per reference), or couple_references=False (one DP per reference)"
+        )
+    return need

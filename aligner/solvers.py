@@ -44,7 +44,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .network import FlowNetwork, prefix_source_side
+from .network import FlowNetwork, check_memory, edge_count, prefix_source_side
 
 SOLVERS = ("auto", "maxflow", "networkx", "scipy", "dp")
 #: without the compiled kernel, "auto" uses the numpy DP only above this many levels
@@ -105,35 +105,48 @@ def _finite(cap: np.ndarray, big: float) -> np.ndarray:
 
 
 def solve_maxflow(net: FlowNetwork) -> Cut:
-    """PyMaxflow's Boykov-Kolmogorov, graph built from arrays."""
+    """PyMaxflow's Boykov-Kolmogorov, graph built from arrays.
+
+    Lean: the edges are counted from the shape and added a reference at a time straight
+    from the capacity arrays (int32 ids, no :attr:`FlowNetwork.edges` list), the graph
+    reserves exactly the arc pairs it gets (the exact graph's reverse edges are the
+    reverse capacities of the same arcs), and the memory is checked before anything is
+    allocated. Edges are added in the same order as one call per edge type would, so
+    the graph, hence the cut, is the same.
+    """
     import maxflow
 
     t0 = time.perf_counter()
     N, m, K = net.shape
+    check_memory(net.shape, net.formulation, "maxflow", net.occ_i.size > 0)
     big = net.infinity
     exact = net.formulation == "exact"
-    ids = net.node_ids
-    g = maxflow.GraphFloat(net.num_nodes, len(net.edges.tails))
-    nodes = g.add_grid_nodes(net.shape)
-    # add_grid_nodes numbers nodes in C order from 0, the same ids as the network's.
-    assert nodes.ravel()[0] == 0 and nodes.ravel()[-1] == net.num_nodes - 1
-    pairs = [
-        (ids[..., :-1], ids[..., 1:], net.shift, np.full(net.shift.shape, big if exact else 0.0)),
-        (ids[:, :-1], ids[:, 1:], net.occ_j, net.occ_j if exact else np.zeros_like(net.occ_j)),
-        (ids[:-1], ids[1:], net.occ_i, net.occ_i if exact else np.zeros_like(net.occ_i)),
-    ]
-    for lo, hi, cap, rcap in pairs:
+    ids = np.arange(net.num_nodes, dtype=np.int32).reshape(net.shape)
+    g = maxflow.GraphFloat(net.num_nodes, edge_count(net.shape, net.occ_i.size > 0))
+    first = g.add_nodes(net.num_nodes)
+    # add_nodes numbers nodes from 0 in order: the same ids as the network's C order.
+    assert first[0] == 0 and first[-1] == net.num_nodes - 1
+    del first
+
+    def add(lo: np.ndarray, hi: np.ndarray, cap: np.ndarray, reverse: float | None) -> None:
         if lo.size:
-            g.add_edges(
-                lo.ravel().astype(np.int32), hi.ravel().astype(np.int32),
-                _finite(cap, big).ravel(), _finite(rcap, big).ravel(),
-            )
+            c = _finite(cap, big).ravel()
+            r = np.full(c.shape, big) if reverse == np.inf else (c if reverse is None else np.zeros_like(c))
+            g.add_edges(lo.ravel(), hi.ravel(), c, r)
+
+    # reverse capacity: exact -> infinite reverse shift edges, symmetric occlusion edges
+    for i in range(N):
+        add(ids[i, :, :-1], ids[i, :, 1:], net.shift[i], np.inf if exact else 0.0)
+    for i in range(N):
+        add(ids[i, :-1], ids[i, 1:], net.occ_j[i], None if exact else 0.0)
+    for i in range(N - 1):
+        add(ids[i], ids[i + 1], net.occ_i[i], None if exact else 0.0)
     ones = np.ones((N, m))
-    g.add_grid_tedges(nodes[..., 0], big * ones, 0 * ones)
-    g.add_grid_tedges(nodes[..., -1], 0 * ones, big * ones)
+    g.add_grid_tedges(ids[..., 0], big * ones, 0 * ones)
+    g.add_grid_tedges(ids[..., -1], 0 * ones, big * ones)
     t1 = time.perf_counter()
     flow = float(g.maxflow())
-    source_side = ~g.get_grid_segments(nodes)
+    source_side = ~g.get_grid_segments(ids)
     t2 = time.perf_counter()
     return Cut(flow, source_side, "maxflow", t1 - t0, t2 - t1)
 

@@ -110,3 +110,33 @@ def test_auto_takes_the_faster_solver_by_size(monkeypatch):
     C = np.random.default_rng(0).random((1, 30, 11))
     assert solve(build_network(C), "auto").solver == "maxflow"
     assert resolve_solver("dp", 1, 11) == "dp"  # asked for by name: always the DP
+
+
+def test_an_oversized_network_is_refused_before_allocation(monkeypatch):
+    import maxflow
+
+    from aligner import align, network
+    from aligner.align import AlignError
+    from aligner.network import NetworkError, check_memory, estimate_memory
+
+    # St Lucia x 100: ~400 GiB for the paper graph, refused on an 8 GiB machine
+    with pytest.raises(NetworkError, match=r"\(N, m, K\) = \(100, 20000, 201\).*GiB.*available"):
+        check_memory((100, 20000, 201), "paper", "maxflow", available=8 * 2**30)
+    assert check_memory((5, 900, 101), "paper", "maxflow", available=8 * 2**30) == estimate_memory((5, 900, 101))
+    assert estimate_memory((1, 900, 101), solver="dp") < estimate_memory((1, 900, 101), solver="maxflow")
+
+    def no_graph(*args, **kwargs):
+        raise AssertionError("the graph was allocated")
+
+    monkeypatch.setattr(maxflow, "GraphFloat", no_graph)
+    monkeypatch.setattr(network, "available_memory", lambda: 10_000)
+    C = np.random.default_rng(0).random((2, 40, 5))
+    with pytest.raises(NetworkError, match="needs ~.*available"):
+        solve_maxflow(build_network(C))
+    # align(): refused from the sizes alone, before the cost volume
+    import sys
+
+    monkeypatch.setattr(sys.modules["aligner.align"], "cost_volume", no_graph)
+    d = np.random.default_rng(1).random((40, 16)).astype(np.float32)
+    with pytest.raises(AlignError, match="needs ~"):
+        align(d, [d, d], formulation="paper", k_max=2)
