@@ -55,7 +55,9 @@ def check_descriptors(desc: object, name: str) -> np.ndarray:
         raise CostError(f"{name}: no descriptors (0 frames)")
     if arr.shape[1] == 0:
         raise CostError(f"{name}: descriptors have length 0")
-    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr).all():
+    # One summing pass (no mask) clears finite input (NaN/inf always reach the sum;
+    # an overflowing sum only costs the exact check).
+    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr.sum()) and not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise CostError(f"{name}: descriptor of frame {bad[0]} has a non-finite value ({arr[bad[0], bad[1]]}) at {bad[1]}")
     return arr
