@@ -5,7 +5,8 @@
 - ``matches.csv``: one row per test frame — test frame and file, the global best match
   (reference index and name, frame and file, cost), and the local match (frame, cost)
   in every reference (``ref<i>_frame``, ``ref<i>_cost``; -1 / inf = no match);
-- ``surface.png``: the matching surface over the cost volume, one panel per reference;
+- ``surface.png``: the matching surface over the cost volume, one panel per reference
+  (not with ``--no-plot``, which also skips ``pr.png``: matplotlib is then never imported);
 - ``alignment.json``: parameters, references, timings, flow value;
 - with ``--graph``, ``experience.graphml``: the connected experiences (one node per frame
   of every run, temporal edges within runs, match edges with their cost);
@@ -39,10 +40,8 @@ from aligner.align import ALIGN_FORMULATIONS, Alignment, AlignError, align, conf
 from aligner.costs import check_k_max
 from aligner.atomic import write_text_atomic
 from aligner.descriptors import available, get_extractor
-from aligner.experience_graph import build_experience_graph, write_graphml
 from aligner.features import resolve_features
 from aligner.network import check_eta
-from aligner.plots.surface import plot_surface
 from aligner.sequences import image_size, list_images, parse_size
 from aligner.solvers import SOLVERS, resolve_solver
 
@@ -84,6 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(beyond the paper; better when the references are not synchronised)")
     parser.add_argument("--graph", action="store_true",
                         help="also write experience.graphml: every frame of every run, temporal and match edges")
+    parser.add_argument("--no-plot", action="store_true", help="write no PNG (surface.png, pr.png): faster")
 
 
 def display_name(folder: Path) -> str:
@@ -176,17 +176,24 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     out.mkdir(parents=True, exist_ok=True)
     names = [display_name(r) for r in refs]
     gt = conf.get("truth")
-    outputs = list(OUTPUTS) + (["pr.png"] if gt is not None else []) + (["experience.graphml"] if conf.get("graph") else [])
+    plot = conf.get("plot", True)
+    outputs = [o for o in OUTPUTS if plot or not o.endswith(".png")]
+    outputs += (["pr.png"] if gt is not None and plot else []) + (["experience.graphml"] if conf.get("graph") else [])
     result.info["outputs"] = outputs
     correct = gt.is_correct(result.best_ref, result.best_frame) if gt is not None else None
     write_text_atomic(out / "matches.csv", matches_csv(result, names, correct))
-    plot_surface(result, out / "surface.png", names, title=f"{display_name(test)} against {', '.join(names)}")
+    if plot:  # matplotlib (~0.3 s to import) only when a picture is written
+        from aligner.plots.surface import plot_surface
+
+        plot_surface(result, out / "surface.png", names, title=f"{display_name(test)} against {', '.join(names)}")
     if gt is not None:
         from aligner.metrics import pr_curve, summary as score_summary
-        from aligner.plots.pr import plot_pr_curves
 
         result.info["scores"] = {**score_summary(result, gt), "ground_truth": gt.describe(),
                                  "truth_file": str(conf.get("truth_file"))}
+    if gt is not None and plot:
+        from aligner.plots.pr import plot_pr_curves
+
         plot_pr_curves({"maxflow": pr_curve(result, gt)}, out / "pr.png",
                        f"{display_name(test)} against {', '.join(names)}")
     record = {
@@ -217,6 +224,8 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         "versions": _versions(),
     }
     if conf.get("graph"):
+        from aligner.experience_graph import build_experience_graph, write_graphml  # networkx: only for --graph
+
         test_name = display_name(test)
         if test_name in names:  # node ids are "<run>/<frame>": keep the runs apart
             test_name += " (test)"
@@ -342,6 +351,7 @@ def run(args: argparse.Namespace) -> int:
         raise AlignError(f"--descriptor {args.descriptor!r} is binary (Hamming); the max-flow cost is cosine")
     conf["size"] = parse_size(args.size) if args.size is not None else None
     conf["graph"] = args.graph
+    conf["plot"] = not args.no_plot
     conf["uncoupled"] = args.uncoupled
     if velocity_path:
         if args.solver not in ("auto", "dp", "maxflow", "networkx"):
