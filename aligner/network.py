@@ -329,7 +329,8 @@ def estimate_memory(
     arrays = 32 * nodes
     if solver == "dp":
         return arrays + 8 * nodes
-    graph = BK_NODE_BYTES * nodes + 2 * BK_ARC_BYTES * edge_count(shape, couple_references) + 6 * nodes
+    # + 16 B a node: int32 ids, the cut, the terminal arrays (measured: bench_aligner.py)
+    graph = BK_NODE_BYTES * nodes + 2 * BK_ARC_BYTES * edge_count(shape, couple_references) + 16 * nodes
     return arrays + (graph if solver in ("maxflow", "auto") else 10 * graph)
 
 

@@ -44,6 +44,9 @@ from aligner.surface import read_surface  # noqa: E402
 GARDENS_POINT = ROOT.parent / "shared" / "data" / "gardens_point_walking"
 SIZES = [(1, 400, 5), (2, 600, 5), (5, 900, 50)]
 SEED = 0
+#: this machine class (issue 16): sgemm with threads, streaming reads
+SGEMM_FLOPS = 297e9
+STREAM_BYTES = 16e9
 
 
 def synthetic_volume(N: int, m: int, k_max: int, seed: int = SEED, D: int = 256) -> np.ndarray:
@@ -291,11 +294,171 @@ def _chain(C):
     return net.shift[0], net.occ_j[0]
 
 
+def _ratio(t: float, bound: float) -> str:
+    return f"{t / bound:.1f}x"
+
+
+def bench_dp_limits() -> None:
+    from aligner import kernels
+    from aligner.dp import _check
+
+    print("## The N = 1 chain DP against the bandwidth bound: numpy twin vs compiled, and PyMaxflow\n")
+    print(f"bound = N m (2k+1) 8 B / {STREAM_BYTES / 1e9:.0f} GB/s (one read of a float64 volume). Kernel times: "
+          "best of 5; the compiled kernel's first call (loading its cache) is warmed up. `uniform noise`: the "
+          "paper certificate fails and the relaxation sweeps run.\n")
+    rows = []
+    cases = [("route", (1, 400, 5)), ("route", (1, 1000, 5)), ("route", (1, 10000, 5)), ("route", (1, 1000, 50)),
+             ("route", (1, 3600, 60)), ("uniform noise", (1, 2000, 5))]
+    for kind, (N, m, k) in cases:
+        C = synthetic_volume(N, m, k) if kind == "route" else np.random.default_rng(5).random((N, m, 2 * k + 1))
+        bound = N * m * (2 * k + 1) * 8 / STREAM_BYTES
+        for formulation in ["paper", "exact"]:
+            eta = 0.01 if kind == "route" else 1.0
+            net = build_network(C, eta, formulation)
+            sh, oc, inf = _check(net.shift[0], net.occ_j[0], formulation)
+            ex = formulation == "exact"
+            kernels.chain_dp(sh, oc, inf, ex)  # warm-up
+            t_np, sol = best_of(lambda: kernels.chain_dp_numpy(sh, oc, inf, ex), 3 if m > 5000 else 5)
+            t_jit, _ = best_of(lambda: kernels.chain_dp(sh, oc, inf, ex), 5)
+            t_call, _ = best_of(lambda: chain_dp(net.shift[0], net.occ_j[0], formulation), 5)
+            t_sw = ""
+            if not sol[3]:
+                g = sol[0]
+                t_sw_np, _ = best_of(lambda: kernels.chain_sweeps_numpy(g.copy(), sh, oc, inf, sol[2], 10_000), 1)
+                t_sw_jit, _ = best_of(lambda: kernels.chain_sweeps(g.copy(), sh, oc, inf, sol[2], 10_000), 3)
+                t_sw = f"{t_sw_np:.4f} / {t_sw_jit:.5f}"
+            t_mf, _ = best_of(lambda: solve(net, "maxflow"), 3)
+            rows.append([kind, f"({N}, {m}, {k})", formulation, f"{bound * 1e3:.4f}", f"{t_np * 1e3:.3f}", _ratio(t_np, bound),
+                         f"{t_jit * 1e3:.3f}", _ratio(t_jit, bound), f"{t_call * 1e3:.3f}", f"{t_np / t_jit:.0f}x",
+                         f"{t_mf * 1e3:.3f}", f"{t_mf / t_call:.1f}x", "yes" if sol[3] else "no", t_sw])
+    print(table(["volume", "(N, m, k_max)", "formulation", "bound (ms)", "numpy DP (ms)", "numpy / bound",
+                 "compiled DP (ms)", "compiled / bound", "chain_dp() with checks (ms)", "compiled vs numpy",
+                 "PyMaxflow (ms)", "PyMaxflow / chain_dp()", "certified", "sweeps numpy / compiled (s)"], rows))
+    print()
+
+
+def _graph_memory(tree: Path, volume: Path, formulation: str) -> dict:
+    """Memory and time of solve_maxflow on a built network, in a fresh process of ``tree``'s code.
+
+    The kernel's peak-RSS mark is reset (``/proc/self/clear_refs``) after the network is
+    built, so the growth is the solver's alone; ``all`` counts from before the volume is read.
+    """
+    import json
+
+    code = (
+        "import json, sys, time; import numpy as np; "
+        f"sys.path.insert(0, {str(tree)!r}); "
+        "from aligner.network import build_network; from aligner.solvers import solve_maxflow; "
+        "hwm = lambda: int([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]); "
+        "rss = lambda: int([l for l in open('/proc/self/status') if l.startswith('VmRSS')][0].split()[1]); "
+        f"r0 = rss(); C = np.load({str(volume)!r}); "
+        f"net = build_network(C, 0.01, {formulation!r}); "
+        "r1 = rss(); open('/proc/self/clear_refs', 'w').write('5'); t = time.perf_counter(); cut = solve_maxflow(net); "
+        "t = time.perf_counter() - t; r2 = hwm(); "
+        "print(json.dumps({'nodes': net.num_nodes, 'graph_kb': r2 - r1, 'all_kb': r2 - r0, "
+        "'seconds': t, 'build': cut.build_seconds, 'solve': cut.solve_seconds}))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env, cwd=tree)
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def bench_graph_memory(before: Path | None) -> None:
+    from aligner.network import BK_ARC_BYTES, BK_NODE_BYTES, edge_count, estimate_memory
+
+    print("## Max-flow graphs: bytes per node and time against the bandwidth bound\n")
+    print("Each row in a fresh process: peak RSS growth of `solve_maxflow` on a built network (the graph: "
+          "PyMaxflow's nodes and arcs plus the solver's temporaries) and of the whole pipeline (cost volume, "
+          f"network, graph). bound = one streaming pass over the graph's arcs and nodes at {STREAM_BYTES / 1e9:.0f} GB/s "
+          "(BK touches every arc at least once). Target: <= 250 B/node for the paper graph.\n")
+    rows = []
+    import tempfile
+
+    trees = [("now", ROOT)] + ([("before", before)] if before else [])
+    for N, m, k in [(5, 900, 50), (5, 3000, 50)]:
+        volume = Path(tempfile.mkdtemp()) / "volume.npy"
+        np.save(volume, synthetic_volume(N, m, k, D=64))
+        for formulation in ["paper", "exact"]:
+            est = estimate_memory((N, m, 2 * k + 1), formulation)
+            for label, tree in trees:
+                r = _graph_memory(tree, volume, formulation)
+                nodes = r["nodes"]
+                graph_bytes = BK_NODE_BYTES * nodes + 2 * BK_ARC_BYTES * edge_count((N, m, 2 * k + 1))
+                bound = graph_bytes / STREAM_BYTES
+                per = r["graph_kb"] * 1024 / nodes
+                rows.append([f"({N}, {m}, {k})", f"{nodes:,}", formulation, label, f"{r['build']:.3f}", f"{r['solve']:.3f}",
+                             f"{bound * 1e3:.2f}", _ratio(r["build"] + r["solve"], bound), f"{per:.0f}",
+                             f"{r['all_kb'] * 1024 / nodes:.0f}", f"{est / nodes:.0f}",
+                             ("yes" if per <= 250 else "NO") if formulation == "paper" else ""])
+        volume.unlink()
+        volume.parent.rmdir()
+    print(table(["(N, m, k_max)", "nodes", "formulation", "code", "build (s)", "solve (s)", "bound (ms)", "time / bound",
+                 "graph B/node (measured)", "pipeline B/node", "estimate B/node (check_memory)", "<= 250"], rows))
+    print()
+
+
+def bench_cost_limits() -> None:
+    print("## Cost volume against the sgemm bound\n")
+    print(f"bound = max(2 N m (2k+1) D / {SGEMM_FLOPS / 1e9:.0f} GFLOP/s, descriptor bytes / {STREAM_BYTES / 1e9:.0f} GB/s); "
+          "best of 5, 5 references of 900 float32 descriptors.\n")
+    rng = np.random.default_rng(2)
+    rows = []
+    for D in [4000]:
+        test = rng.random((900, D), dtype=np.float32)
+        refs = [rng.random((900, D), dtype=np.float32) for _ in range(5)]
+        for k in [50, 20, 5, 1]:
+            K = 2 * k + 1
+            bound = max(2 * 5 * 900 * K * D / SGEMM_FLOPS, 6 * 900 * D * 4 / STREAM_BYTES)
+            t, _ = best_of(lambda: cost_volume(test, refs, k), 5)
+            block = max(128, 2 * k)
+            rows.append([f"(5, 900, {k}), D = {D}", f"{bound * 1e3:.1f}", f"{t * 1e3:.1f}", _ratio(t, bound),
+                         f"{(block + 2 * k) / K:.1f}x"])
+    print(table(["volume", "bound (ms)", "measured (ms)", "measured / bound", "flops multiplied / band's flops"], rows))
+    print()
+
+
+def bench_velocity_limits() -> None:
+    from aligner import kernels
+
+    print("## The velocity DP kernel against the bandwidth bound\n")
+    rows = []
+    rng = np.random.default_rng(4)
+    for B, m, K, nd in [(2, 3600, 41, 5), (5, 900, 101, 5), (1, 10000, 21, 4)]:
+        u = rng.random((B, m, K))
+        delta = np.ones(m - 1, dtype=np.int64)
+        ds = np.arange(nd)
+        pen = rng.random((B, m - 1, nd))
+        kernels.velocity_forward(u, delta, ds, pen)
+        t_np, _ = best_of(lambda: kernels.velocity_forward_numpy(u, delta, ds, pen), 3)
+        t_jit, _ = best_of(lambda: kernels.velocity_forward(u, delta, ds, pen), 5)
+        bound = B * m * K * (8 + 2) / STREAM_BYTES  # read the unaries, write the int16 choices
+        rows.append([f"({B}, {m}, {K}), {nd} advances", f"{bound * 1e3:.3f}", f"{t_np * 1e3:.2f}", _ratio(t_np, bound),
+                     f"{t_jit * 1e3:.3f}", _ratio(t_jit, bound)])
+    print(table(["(B, m, K)", "bound (ms)", "numpy (ms)", "numpy / bound", "compiled (ms)", "compiled / bound"], rows))
+    print()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip networkx at (5, 900, 50) (~20 s)")
+    ap.add_argument("--limits", action="store_true", help="only the tables against the machine's limits")
+    ap.add_argument("--before", metavar="REV", help="graph memory rows also for this git revision (side by side)")
     args = ap.parse_args()
     print(f"# bench_aligner (seed {SEED}, {os.cpu_count()} cores, numpy {np.__version__})\n")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        before = None
+        if args.before:
+            tar = subprocess.run(["git", "-C", str(ROOT), "archive", args.before], capture_output=True, check=True).stdout
+            subprocess.run(["tar", "-x", "-C", tmp], input=tar, check=True)
+            before = Path(tmp)
+        bench_dp_limits()
+        bench_graph_memory(before)
+    bench_cost_limits()
+    bench_velocity_limits()
+    if args.limits:
+        return 0
     bench_solvers(args.quick)
     bench_dp()
     bench_inputs()
