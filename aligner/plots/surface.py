@@ -34,8 +34,12 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
     if len(names) != N:
         raise ValueError(f"ref_names has {len(names)} names for {N} references")
     path = Path(path)
-    fig = Figure(figsize=(10, 1.9 * N + 2.2), dpi=110, constrained_layout=True)
+    height = 1.9 * N + 2.2
+    fig = Figure(figsize=(10, height), dpi=110)
     FigureCanvasAgg(fig)
+    # Fixed margins (inches) rather than constrained layout, which took half the time
+    # of drawing; the colour bars sit in inset axes so every panel keeps the same width.
+    fig.subplots_adjust(left=0.75 / 10, right=1 - 1.0 / 10, bottom=0.5 / height, top=1 - 0.45 / height, hspace=0.32)
     axes = fig.subplots(N + 1, 1, sharex=True, squeeze=False)[:, 0]
     j = np.arange(m)
     # A banded alignment (formulation "velocity") stores its volume around the coarse
@@ -62,7 +66,7 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
         ax.plot(j[best], level[i][best], "o", ms=2.5, color="lime", label="global best from here")
         ax.set_ylabel(ylabel)
         ax.set_title(f"{names[i]}: matching surface over the cost volume", fontsize=9, loc="left")
-        fig.colorbar(im, ax=ax, pad=0.01, label="cost (grey: outside)")
+        fig.colorbar(im, cax=ax.inset_axes([1.01, 0.0, 0.012, 1.0]), label="cost (grey: outside)")
     axes[0].legend(loc="upper right", fontsize=7, framealpha=0.7)
     ax = axes[-1]
     score = np.asarray(alignment.score, dtype=float)
