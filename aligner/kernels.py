@@ -248,24 +248,48 @@ def _row_coords_jit(occ, j, infinite, w):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _chain_dp_jit(shift, occ, infinite, exact):  # pragma: no cover - compiled
+    # Two passes per column instead of numpy's five: up (with x and the coordinates
+    # W on the fly), then down (with the certificate); same operations, same order.
     m, n = shift.shape
-    W = np.empty((1, n))
-    w = W[0]
     gaps = np.zeros((m, n))
     x = np.empty(n)
-    tmp = np.empty(n)
-    # certificate (paper): gaps[g] <= gaps[g + 1] for every interior gap, checked as rows appear
+    w = np.zeros(n)
     certified = True
     for j in range(m - 1):
-        for a in range(n):
-            x[a] = gaps[j, a] + shift[j, a]
-        _row_coords_jit(occ, j, infinite, w)
+        g0 = gaps[j]
         row = gaps[j + 1]
-        _relax_jit(x, W, 0, infinite, exact, row, tmp)
+        s = 0.0
+        run = 0.0
+        for a in range(n):
+            xa = g0[a] + shift[j, a]
+            x[a] = xa
+            if not infinite and a >= 1:
+                s = s + occ[j, a] if a > 1 else occ[j, a]  # cumsum starts at the first term
+                w[a] = s
+            if infinite:
+                if exact:
+                    row[a] = xa
+                else:
+                    run = xa if a == 0 else min(run, xa)
+                    row[a] = run
+            elif exact:
+                v = xa - w[a]
+                run = v if a == 0 else min(run, v)
+                row[a] = run + w[a]
+            else:
+                run = xa if a == 0 else min(run, xa)
+                row[a] = run
+        if not infinite:
+            run = 0.0
+            for a in range(n - 1, -1, -1):
+                v = x[a] + w[a]
+                run = v if a == n - 1 else min(run, v)
+                d = run - w[a]
+                up = row[a]
+                row[a] = up if up < d else d
         if not exact and certified and j >= 1:
-            prev = gaps[j]
             for a in range(n):
-                certified &= prev[a] <= row[a]
+                certified &= g0[a] <= row[a]
     labels = np.empty(m, dtype=np.int64)
     best = gaps[m - 1, 0] + shift[m - 1, 0]
     arg = 0
@@ -278,7 +302,11 @@ def _chain_dp_jit(shift, occ, infinite, exact):  # pragma: no cover - compiled
     value = best
     for j in range(m - 2, -1, -1):
         b = labels[j + 1]
-        _row_coords_jit(occ, j, infinite, w)
+        if not infinite:
+            s = 0.0
+            for a in range(1, n):
+                s = s + occ[j, a] if a > 1 else occ[j, a]
+                w[a] = s
         arg = 0
         best = np.inf
         wb = w[b]
