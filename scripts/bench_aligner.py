@@ -16,8 +16,13 @@ Then the tuning-free default against today's fixed window (issue 9): at (5, 900)
 Then what the paper's one-sided smoothing does: paper vs exact graph on Gardens Point
 and on the synthetic volumes (columns cut twice, labellings that differ).
 
+Then (issue 16) every measurement against the machine's limit for its size (bandwidth
+or sgemm bound, the ratio), the numpy and compiled chain DPs side by side with
+PyMaxflow, and the max-flow graph's bytes per node in fresh processes.
+
     python scripts/bench_aligner.py            # everything (networkx at St Lucia size: ~20 s)
     python scripts/bench_aligner.py --quick    # skip networkx at (5, 900, 50)
+    python scripts/bench_aligner.py --limits --before e9abff4   # the limit tables, graph rows also for that revision
 """
 from __future__ import annotations
 
