@@ -12,7 +12,8 @@ its capacity is a chain energy (see :mod:`aligner.network`)::
 
 so the pairwise cost is a one-dimensional L1 distance (exact) or its one-sided version
 (paper) in the coordinates ``W_j``, and ``min_a D[a] + P(a, b)`` for all ``b`` is two
-running minima (a distance transform): O(K) numpy per column, O(m K) in all.
+running minima (a distance transform): O(K) per column, O(m K) in all (compiled with
+numba in :mod:`aligner.kernels`, which keeps the numpy loop as its bit-identical twin).
 
 Exactness. The exact graph's cuts are all prefix cuts, so the DP optimum *is* its min
 cut. The paper's graph also has non-prefix cuts (a column cut twice). By planar duality
@@ -24,7 +25,7 @@ edge it crosses goes from the sink side to the source side). So the DP is optima
 no leftward step shortens anything: ``G[g] <= G[g+1]`` for all interior gaps — one
 vectorised comparison (:func:`chain_dp` checks it). Where it fails,
 :func:`chain_min_cut_value` runs backward/forward relaxation sweeps (Bellman-Ford on
-the dual grid, numpy per column) to the exact min-cut value.
+the dual grid, compiled likewise) to the exact min-cut value.
 """
 from __future__ import annotations
 
