@@ -86,7 +86,10 @@ def test_kill_9_then_resume_renders_only_missing_frames_and_leaves_no_orphans(tm
         _wait_for(first_run_done, proc)
         # a run is finalised while others still render (not all at the end)
         total = 2 * FRAMES
-        on_disk = len(list(out.glob("*/frames/*.png"))) + len(_partial_frames(out))
+        # partial frames first, then finished runs, counted by (run, frame): a run renamed
+        # between the two globs is then seen twice and counted once, never missed
+        partial = list(_partial_frames(out))
+        on_disk = len(_identity([*partial, *out.glob("*/frames/*.png")]))
         assert on_disk < total, "the first run appeared only when every frame was done"
         assert len(workers) >= 2, workers
         proc.send_signal(signal.SIGKILL)
