@@ -1,306 +1,39 @@
-"""PlaceMatch-v0: visual localisation against earlier experiences, one test frame per step."""
+"""PlaceMatch-v0: visual localisation against earlier experiences, one test frame per step.
+
+The environment class and its configuration; its parts live beside it by name and are
+re-exported here (import paths unchanged): the action space and action checking in
+:mod:`placeenv.spaces`, the map in :mod:`placeenv.referencemap`, the picture that
+``render()`` draws in :mod:`placeenv.render`, the valid configuration values in
+:mod:`placeenv.config`. This file stays over ~400 lines because the
+class docstring is the environment's spec (about 140 lines) and belongs with the
+class, and the class (loading, reset, step) is one concept.
+"""
 from __future__ import annotations
 
 import math
-import os
-import sys
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
-from gymnasium.error import InvalidAction, ResetNeeded
-from gymnasium.vector.utils import batch_space, iterate
+from gymnasium.error import ResetNeeded
 
 from scenes.dataset import Dataset, Run
 
+from .config import DATA_KEYS, OBS_TYPES, START_MODES, check_config  # noqa: F401  (OBS_TYPES, START_MODES: re-exported)
+from .referencemap import ReferenceMap, _readonly
+from .render import RENDER_MIN_HEIGHT, check_display, decision_panels, show
 from .scenario import ScenarioError, resolve_dataset, run_descriptors
+from .spaces import (ACTION_KEYS, BatchedMatchSpace, InvalidActionError, MatchSpace, abstain_action, match_action,
+                     parse_action)
 
-OBS_TYPES = ("image", "descriptor")
-START_MODES = ("random", "first")
-ACTION_KEYS = frozenset({"reference", "frame", "abstain", "confidence"})
 #: outcome labels of one decision (see the class docstring)
 OUTCOMES = ("TP", "FP", "FN", "TN")
-#: render() enlarges smaller frames to at least this height
-RENDER_MIN_HEIGHT = 240
 #: the registered spec's ``max_episode_steps``: a cap above any test run here (an episode
 #: ends by termination at the end of its test run long before), so RL libraries that read
 #: the spec get a finite horizon
 MAX_EPISODE_STEPS = 100_000
-#: configuration keys whose change needs the map and test runs loaded again (the others
-#: only change how the next episode is played)
-DATA_KEYS = frozenset({"dataset", "scenario", "scenario_seed", "size", "obs_type", "descriptor", "descriptor_conf",
-                       "test_run", "references", "tolerance_m"})
-
-
-class InvalidActionError(InvalidAction, ValueError):
-    """An action outside the action space: wrong type, key, shape or range; the message says which."""
-
-
-# --------------------------------------------------------------------------- the map
-
-
-class ReferenceMap:
-    """The map: the N reference runs (earlier experiences) an agent localises against.
-
-    Available from reset as ``env.unwrapped.map`` and ``info["map"]``; the same object for
-    the life of the environment unless ``configure()`` changes a data key (treat it as
-    read-only: its arrays are).
-
-    Attributes:
-        names: reference run names, in action order (``action["reference"]`` indexes them).
-        lengths: frames per reference.
-        s: per reference, ``(m_i,)`` arc length along the route (m) of every frame.
-        xy: per reference, ``(m_i, 2)`` positions (m).
-        conditions: per reference, its ``run.json`` (condition, speed profile, camera).
-        descriptors: per reference, ``(m_i, D)`` float32 L2-normalised descriptors
-            (cosine similarity = dot product), computed with :attr:`descriptor`.
-        descriptor, descriptor_conf: the extractor's name and full configuration.
-    """
-
-    def __init__(self, runs: Sequence[Run], descriptors: Sequence[np.ndarray], descriptor: str, descriptor_conf: dict[str, Any]) -> None:
-        self._runs = tuple(runs)
-        self.names: tuple[str, ...] = tuple(r.name for r in runs)
-        self.lengths: tuple[int, ...] = tuple(len(r) for r in runs)
-        self.s: tuple[np.ndarray, ...] = tuple(_readonly(r.s.copy()) for r in runs)
-        self.xy: tuple[np.ndarray, ...] = tuple(_readonly(r.xy.copy()) for r in runs)
-        self.conditions: tuple[dict[str, Any], ...] = tuple(dict(r.meta) for r in runs)
-        self.descriptors: tuple[np.ndarray, ...] = tuple(_readonly(d) for d in descriptors)
-        self.descriptor = descriptor
-        self.descriptor_conf = dict(descriptor_conf)
-        self._init_caches()
-
-    def _init_caches(self) -> None:
-        self._frames: dict[tuple[int, bool], np.ndarray] = {}
-        self._frame_lru: dict[tuple[int, int], np.ndarray] = {}
-        self._stacked: tuple[np.ndarray, np.ndarray] | None = None
-        self._extractor = None
-
-    # -- sizes
-    def __len__(self) -> int:
-        return len(self.names)
-
-    @property
-    def num_references(self) -> int:
-        return len(self.names)
-
-    @property
-    def max_length(self) -> int:
-        return max(self.lengths)
-
-    @property
-    def descriptor_dim(self) -> int:
-        return int(self.descriptors[0].shape[1])
-
-    # -- all frames as one table (for single-frame search)
-    @property
-    def offsets(self) -> np.ndarray:
-        """``(N + 1,)`` start of each reference in :meth:`stacked_descriptors`."""
-        return np.concatenate([[0], np.cumsum(self.lengths)]).astype(np.int64)
-
-    def stacked_descriptors(self) -> np.ndarray:
-        """``(sum m_i, D)`` descriptors of all references, concatenated in order."""
-        if self._stacked is None:
-            self._stacked = (_readonly(np.concatenate(self.descriptors)), self.offsets)
-        return self._stacked[0]
-
-    def locate(self, flat: np.ndarray | int) -> tuple[np.ndarray, np.ndarray]:
-        """Row(s) of :meth:`stacked_descriptors` -> (reference, frame)."""
-        flat = np.asarray(flat)
-        ref = np.searchsorted(self.offsets, flat, side="right") - 1
-        return ref, flat - self.offsets[ref]
-
-    # -- images (read from disk on demand: the map itself stays small)
-    def frames(self, reference: int, gray: bool = False) -> np.ndarray:
-        """All frames of one reference: ``(m_i, H, W, 3)`` RGB uint8, or ``(m_i, H, W)`` gray."""
-        key = (int(reference), bool(gray))
-        if key not in self._frames:
-            self._frames[key] = _readonly(self._runs[key[0]].images(gray=gray))
-        return self._frames[key]
-
-    def frame(self, reference: int, frame: int) -> np.ndarray:
-        """One RGB frame, read from disk (a few recent ones are kept)."""
-        key = (int(reference), int(frame))
-        if (key[0], False) in self._frames:
-            return self._frames[(key[0], False)][key[1]]
-        if key not in self._frame_lru:
-            import cv2
-
-            im = cv2.imread(str(self._runs[key[0]].frame_paths()[key[1]]), cv2.IMREAD_COLOR)
-            if im is None:
-                raise OSError(f"frame {key[1]} of reference {self.names[key[0]]} cannot be read")
-            if len(self._frame_lru) >= 32:
-                self._frame_lru.pop(next(iter(self._frame_lru)))
-            self._frame_lru[key] = _readonly(np.ascontiguousarray(im[..., ::-1]))
-        return self._frame_lru[key]
-
-    def describe(self, images: np.ndarray) -> np.ndarray:
-        """Descriptors of new frames, comparable with :attr:`descriptors`.
-
-        ``images``: one frame or a stack, RGB ``(..., H, W, 3)`` or gray ``(..., H, W)`` uint8.
-        Returns ``(n, D)`` float32, L2-normalised.
-        """
-        from .scenario import normalise_rows, to_gray
-
-        if self._extractor is None:
-            from aligner.descriptors import get_extractor
-
-            if self.descriptor == "features":
-                raise ValueError("the map's descriptors were given (descriptor='features'): new frames cannot be "
-                                 "described; use obs_type='descriptor'")
-
-            self._extractor = get_extractor(self.descriptor, self.descriptor_conf)
-        return normalise_rows(self._extractor(to_gray(images)))
-
-    def release(self) -> None:
-        """Drop the images read so far."""
-        self._init_caches()
-
-    # -- pickling: a memory-mapped descriptor cache travels as its file name, not its bytes,
-    # so handing the map to async vector-env callers is cheap.
-    def __getstate__(self) -> dict[str, Any]:
-        state = {k: v for k, v in self.__dict__.items() if not k.startswith("_") or k == "_runs"}
-        state["descriptors"] = tuple(
-            ("mmap", d.filename) if isinstance(d, np.memmap) and d.filename else ("array", np.asarray(d))
-            for d in self.descriptors
-        )
-        return state
-
-    def __setstate__(self, state: dict[str, Any]) -> None:
-        descs = []
-        for kind, value in state.pop("descriptors"):
-            descs.append(np.load(value, mmap_mode="r") if kind == "mmap" else _readonly(value))
-        self.__dict__.update(state)
-        self.descriptors = tuple(descs)
-        self._init_caches()
-
-    def __repr__(self) -> str:
-        runs = ", ".join(f"{n}:{m}" for n, m in zip(self.names, self.lengths))
-        return f"ReferenceMap({runs}; {self.descriptor} D={self.descriptor_dim})"
-
-
-def _readonly(a: np.ndarray) -> np.ndarray:
-    a = np.asarray(a) if not isinstance(a, np.memmap) else a
-    if a.flags.writeable:
-        a.setflags(write=False)
-    return a
-
-
-# --------------------------------------------------------------------------- action space
-
-
-class MatchSpace(spaces.Dict):
-    """The action space: ``{"abstain", "reference", "frame", "confidence"}``.
-
-    A :class:`gymnasium.spaces.Dict` that knows each reference's length: ``sample()``
-    draws a frame inside the drawn reference and ``contains()`` rejects frames past the
-    end of a shorter reference.
-    """
-
-    def __init__(self, lengths: Sequence[int], seed: int | None = None) -> None:
-        self.lengths = np.asarray(lengths, dtype=np.int64)
-        if self.lengths.ndim != 1 or len(self.lengths) == 0 or (self.lengths <= 0).any():
-            raise ValueError(f"MatchSpace needs positive reference lengths, got {lengths!r}")
-        super().__init__(
-            {
-                "abstain": spaces.Discrete(2),
-                "reference": spaces.Discrete(len(self.lengths)),
-                "frame": spaces.Discrete(int(self.lengths.max())),
-                "confidence": spaces.Box(0.0, 1.0, shape=(), dtype=np.float32),
-            },
-            seed=seed,
-        )
-
-    def sample(self, mask: dict[str, Any] | None = None, probability: dict[str, Any] | None = None) -> dict[str, Any]:
-        out = super().sample(mask=mask, probability=probability)
-        if mask is None and probability is None:
-            # uniform over the frames of the drawn reference, never past its end
-            out["frame"] = np.int64(self.spaces["frame"].np_random.integers(self.lengths[out["reference"]]))
-        return out
-
-    def contains(self, x: Any) -> bool:
-        """True exactly when :meth:`PlaceMatchEnv.step` accepts ``x`` (optional keys may be left out)."""
-        try:
-            parse_action(x, self.lengths)
-        except InvalidActionError:
-            return False
-        return True
-
-    def __eq__(self, other: Any) -> bool:
-        return isinstance(other, MatchSpace) and np.array_equal(self.lengths, other.lengths)
-
-    def __repr__(self) -> str:
-        return f"MatchSpace(lengths={self.lengths.tolist()})"
-
-
-class BatchedMatchSpace(spaces.Dict):
-    """``MatchSpace`` batched for vector envs: each key batched, frames sampled in range."""
-
-    def __init__(self, space: MatchSpace, n: int) -> None:
-        self.lengths = space.lengths
-        self.n = int(n)
-        super().__init__({k: batch_space(v, n) for k, v in space.spaces.items()})
-
-    def sample(self, mask: dict[str, Any] | None = None, probability: dict[str, Any] | None = None) -> dict[str, Any]:
-        out = super().sample(mask=mask, probability=probability)
-        if mask is None and probability is None:
-            rng = self.spaces["frame"].np_random
-            out["frame"] = np.floor(rng.random(self.n) * self.lengths[out["reference"]]).astype(out["frame"].dtype)
-        return out
-
-    def contains(self, x: Any) -> bool:
-        """True when every sub-env's action is one that ``step()`` accepts (optional keys may be left out)."""
-        try:
-            for action in _iterate_batched(self, x):
-                parse_action(action, self.lengths)
-        except InvalidActionError:
-            return False
-        return True
-
-
-@batch_space.register(MatchSpace)
-def _batch_match_space(space: MatchSpace, n: int = 1) -> BatchedMatchSpace:
-    return BatchedMatchSpace(space, n)
-
-
-@iterate.register(BatchedMatchSpace)
-def _iterate_batched(space: BatchedMatchSpace, items: Any) -> list[dict[str, Any]]:
-    """Split a batched action into the sub-envs' actions, keeping only the keys given.
-
-    Gymnasium's Dict version reads every key of the space, so a batch without the
-    optional ``abstain`` / ``confidence`` failed with ``KeyError`` in vector envs.
-    """
-    if not isinstance(items, Mapping):
-        raise InvalidActionError(f"a batched action must be a dict of arrays, got {type(items).__name__}")
-    unknown = set(items) - ACTION_KEYS
-    if unknown:
-        raise InvalidActionError(f"action has unknown key(s) {sorted(unknown)}; known: {sorted(ACTION_KEYS)}")
-    keys = [k for k in space.spaces if items.get(k) is not None]
-    if not keys:
-        raise InvalidActionError(f"a batched action needs at least one of {sorted(ACTION_KEYS)}, got {items!r}")
-    columns = []
-    for k in keys:
-        v = np.asarray(items[k])
-        if v.ndim == 0 or v.shape[0] != space.n:
-            raise InvalidActionError(f"batched action {k!r} must have {space.n} rows (one per sub-env), got shape {v.shape}")
-        columns.append(v)
-    return [{k: col[i] for k, col in zip(keys, columns)} for i in range(space.n)]
-
-
-def match_action(reference: int, frame: int, confidence: float | None = None, *, abstain: bool = False) -> dict[str, Any]:
-    """An action answering "reference ``reference``, frame ``frame``" (optionally abstaining
-    but still naming the best guess, which the PR curve uses)."""
-    action: dict[str, Any] = {"abstain": int(bool(abstain)), "reference": int(reference), "frame": int(frame)}
-    if confidence is not None:
-        action["confidence"] = np.array(min(1.0, max(0.0, float(confidence))), dtype=np.float32)
-    return action
-
-
-def abstain_action() -> dict[str, Any]:
-    """An action that abstains without a guess."""
-    return {"abstain": 1}
 
 
 # --------------------------------------------------------------------------- the environment
@@ -478,7 +211,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode {render_mode!r} must be None or one of {self.metadata['render_modes']}")
         if render_mode == "human":
-            _check_display()
+            check_display()
         if config is not None and not isinstance(config, Mapping):
             raise ValueError(f"config must be a dict of configuration keys, got {type(config).__name__}: {config!r} "
                              f"(pass a dataset as dataset=...)")
@@ -512,7 +245,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         if unknown:
             raise ValueError(f"unknown configuration key(s) {unknown}; known: {sorted(known)}")
         merged = {**base, **update}
-        _check_config(merged)
+        check_config(merged)
         return merged
 
     def _apply_episode_config(self) -> None:
@@ -740,21 +473,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         self._test_frame_cache.clear()
 
     def _render_human(self) -> None:
-        import pygame
-
-        frame = self._render_frame()
-        h, w = frame.shape[:2]
-        if self._window is None:
-            pygame.display.init()
-            pygame.display.set_caption("PlaceMatch-v0")
-            self._window = pygame.display.set_mode((w, h))
-            self._clock = pygame.time.Clock()
-        elif self._window.get_size() != (w, h):
-            self._window = pygame.display.set_mode((w, h))
-        self._window.blit(pygame.surfarray.make_surface(np.ascontiguousarray(frame.swapaxes(0, 1))), (0, 0))
-        pygame.event.pump()
-        pygame.display.flip()
-        self._clock.tick(self.metadata["render_fps"])
+        self._window, self._clock = show(self._window, self._clock, self._render_frame(), self.metadata["render_fps"])
 
     # -- helpers
     def _observation(self) -> np.ndarray:
@@ -791,143 +510,12 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         return self._test_frame_cache[key]
 
     def _render_frame(self) -> np.ndarray:
-        import cv2
-
-        t = self._test
         d = self._last
         j = d["test_frame"] if d is not None else self._j
-        h, w = self.frame_shape[:2]
-        # small frames are enlarged (nearest neighbour) so that the labels stay legible
-        up = max(1, int(np.ceil(RENDER_MIN_HEIGHT / h)))
-
-        h, w = h * up, w * up
-
-        def panel(img: np.ndarray) -> np.ndarray:
-            return cv2.resize(img, (w, h), interpolation=cv2.INTER_NEAREST) if up > 1 else img.copy()
-
-        blank = np.full((h, w, 3), 40, np.uint8)
-        test_panel = panel(self._test_image(j))
-        if d is not None and d["reference"] >= 0:
-            ref = d["reference"]
-            chosen = panel(self.map.frame(ref, d["frame"]))
-        else:
-            ref, chosen = int(np.argmin(t["truth_error"][j])), blank.copy()
-        true_frame = int(t["truth_frame"][j, ref])
-        true_panel = panel(self.map.frame(ref, true_frame))
-
-        scale = h / 480
-        thick = max(1, int(round(scale * 2)))
-
-        def label(img: np.ndarray, lines: list[str], colour: tuple[int, int, int] = (255, 255, 255)) -> np.ndarray:
-            step = int(22 * scale) + 4
-            cv2.rectangle(img, (0, 0), (w, step * len(lines) + 4), (0, 0, 0), -1)
-            for k, text in enumerate(lines):
-                cv2.putText(img, text, (4, step * (k + 1)), cv2.FONT_HERSHEY_SIMPLEX, scale, colour, thick, cv2.LINE_AA)
-            return img
-
-        label(test_panel, [f"test {t['run'].name} #{j}", f"s = {t['s'][j]:.1f} m"])
-        if d is None:
-            label(chosen, ["no answer yet"])
-        elif d["reference"] < 0:
-            label(chosen, ["abstained", d["outcome"]], (200, 200, 200))
-        else:
-            colour = (80, 255, 80) if d["correct"] else (255, 80, 80)
-            verb = "guess (abstained)" if d["abstain"] else "chosen"
-            label(chosen, [f"{verb} {self.map.names[ref]} #{d['frame']}", f"error {d['error_m']:.1f} m  {d['outcome']}"], colour)
-        label(true_panel, [f"true {self.map.names[ref]} #{true_frame}", f"off by {t['truth_error'][j, ref]:.1f} m"])
-        return np.concatenate([test_panel, chosen, true_panel], axis=1)
+        return decision_panels(self.map, self._test, j, d, self._test_image(j), self.frame_shape)
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def parse_action(action: Any, lengths: Sequence[int], names: Sequence[str] | None = None) -> tuple[int, int, int, float]:
-    """Check an action against references of ``lengths`` frames: ``(abstain, reference,
-    frame, confidence)``, -1 / NaN for what is left out; :class:`InvalidActionError` with
-    the reason otherwise. ``step()`` and ``MatchSpace.contains()`` both use it, so they agree."""
-    if not isinstance(action, Mapping):
-        raise InvalidActionError(
-            f"action must be a dict with keys 'reference', 'frame' (and optional 'abstain', 'confidence'), "
-            f"got {type(action).__name__}: {action!r}"
-        )
-    unknown = set(action) - ACTION_KEYS
-    if unknown:
-        raise InvalidActionError(f"action has unknown key(s) {sorted(unknown)}; known: {sorted(ACTION_KEYS)}")
-    abstain = _scalar_int(action.get("abstain", 0), "abstain", 2)
-    has_ref, has_frame = action.get("reference") is not None, action.get("frame") is not None
-    if has_ref != has_frame or (not abstain and not has_ref):
-        raise InvalidActionError(f"a match needs both 'reference' and 'frame' (only abstaining may omit them); got {action!r}")
-    ref = frame = -1
-    if has_ref:
-        ref = _scalar_int(action["reference"], "reference", len(lengths))
-        frame = _scalar_int(action["frame"], "frame", int(max(lengths)))
-        if frame >= lengths[ref]:
-            name = f"{names[ref]!r} " if names is not None else ""
-            raise InvalidActionError(
-                f"action frame {frame} is past the end of reference {ref} ({name}has "
-                f"{lengths[ref]} frames, 0..{lengths[ref] - 1})"
-            )
-    confidence = math.nan
-    if action.get("confidence") is not None:
-        c = np.asarray(action["confidence"])
-        if c.shape != () or c.dtype.kind not in "fiu":
-            raise InvalidActionError(f"action confidence must be a scalar number, got shape {c.shape} dtype {c.dtype}")
-        confidence = float(c)
-        if not 0.0 <= confidence <= 1.0:
-            raise InvalidActionError(f"action confidence {confidence} is outside [0, 1]")
-    return abstain, ref, frame, confidence
-
-
-def _check_config(c: Mapping[str, Any]) -> None:
-    """Reject bad configuration values, naming the key (cheap: nothing is loaded)."""
-    if c["obs_type"] not in OBS_TYPES:
-        raise ValueError(f"obs_type {c['obs_type']!r} must be one of {OBS_TYPES}")
-    if c["start"] not in START_MODES:
-        raise ValueError(f"start {c['start']!r} must be one of {START_MODES}")
-    n = c["episode_length"]
-    if n is not None and (isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1):
-        raise ValueError(f"episode_length {n!r} must be a positive integer or None")
-    t = c["tolerance_m"]
-    if isinstance(t, bool) or not (isinstance(t, (int, float)) and math.isfinite(t) and t >= 0):
-        raise ValueError(f"tolerance_m {t!r} must be a finite number >= 0")
-    for name in ("reward_correct", "reward_wrong", "reward_abstain"):
-        value = c[name]
-        if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)):
-            raise ValueError(f"{name} {value!r} must be a finite number")
-    seed = c["scenario_seed"]
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise ValueError(f"scenario_seed {seed!r} must be an integer")
-    if not isinstance(c["progress"], bool):
-        raise ValueError(f"progress {c['progress']!r} must be True or False")
-    if c["descriptor_conf"] is not None and not isinstance(c["descriptor_conf"], Mapping):
-        raise ValueError(f"descriptor_conf {c['descriptor_conf']!r} must be a dict or None")
-
-
-def _check_display() -> None:
-    """render_mode="human" needs somewhere to draw: fail before any work if there is none."""
-    if os.environ.get("SDL_VIDEODRIVER") in ("dummy", "offscreen"):
-        return  # a hidden window, on purpose
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise ValueError("render_mode 'human' needs a display (DISPLAY and WAYLAND_DISPLAY are unset); "
-                         "use render_mode='rgb_array', or set SDL_VIDEODRIVER=dummy for a hidden window")
-    try:
-        import pygame  # noqa: F401  (highway-env brings it)
-    except ImportError as e:
-        raise ValueError(f"render_mode 'human' needs pygame ({e}); use render_mode='rgb_array'") from e
-
-
-def _scalar_int(value: Any, key: str, n: int) -> int:
-    v = np.asarray(value)
-    if v.shape != ():
-        raise InvalidActionError(f"action {key} must be a scalar, got shape {v.shape}: {value!r}")
-    if v.dtype.kind == "b" and key == "abstain":
-        return int(v)
-    if v.dtype.kind not in "iu":
-        raise InvalidActionError(f"action {key} must be an integer, got {v.dtype}: {value!r}")
-    i = int(v)
-    if not 0 <= i < n:
-        raise InvalidActionError(f"action {key} {i} is out of range 0..{n - 1}")
-    return i
 
 
 def _nearest(s_ref: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -974,6 +562,9 @@ __all__ = [
     "match_action",
     "abstain_action",
     "parse_action",
+    "BatchedMatchSpace",
     "MAX_EPISODE_STEPS",
     "OUTCOMES",
+    "RENDER_MIN_HEIGHT",
+    "ACTION_KEYS",
 ]
