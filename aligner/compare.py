@@ -29,6 +29,10 @@ or a number. A method key may name a variant after a colon, e.g. ``"maxflow:eta=
 ``"seqslam:no-ce"``: the part before the colon picks the method, the key's dict is its
 configuration, and the key is its label in the table.
 
+The method configurations (:data:`confs`, method specs on the command line) live in
+:mod:`aligner.compare_confs` and the table rules in :mod:`aligner.tables`; both are
+re-exported here.
+
 Tables (:func:`format_table`) follow the rules of :data:`TABLE_COLUMNS`: the paper's P@100R
 (named so), VPR_Tutorial's AUC, R@100P and P@100R, recall@K only for the K every row's
 method offers candidates for (max-flow offers one per reference), and no column that is the
@@ -37,7 +41,6 @@ column is deterministic for a given seed.
 """
 from __future__ import annotations
 
-import copy
 import platform
 import time
 from dataclasses import dataclass, field
@@ -50,157 +53,17 @@ from tqdm import tqdm
 from . import atomic
 from .atomic import write_text_atomic
 from .baselines import get_baseline, load_colour
+from .compare_confs import (DESCRIPTOR, FEATURE_METHODS, METHODS, CompareError, base_method, check_conf, confs,
+                            method_keywords, parse_method_spec, parse_value, select_methods, split_method_list)
 from .matches import Matches
 from .metrics import GroundTruth, GroundTruthError, pr_curve, summary
 from .sequences import ImageSequence, list_images, load_sequence, read_image, working_size
+from .tables import TABLE_COLUMNS, format_table, table_columns, window_label
 from .truth import DEFAULT_TOLERANCE_FRAMES
+
 
 #: frames wider than this are shrunk to it (aspect kept) unless a size is given, as in ``align``
 DEFAULT_WIDTH = 320
-
-#: every method `compare` knows: the aligner and the baselines
-METHODS = ("maxflow", "seqslam", "ablem", "nearest", "dag", "random", "diagonal")
-#: methods that use ``--features`` instead of describing frames (the others need images)
-FEATURE_METHODS = ("maxflow", "nearest", "dag")
-
-#: the descriptor of max-flow and nearest neighbour: the paper's HOG (aligner.descriptors.hog)
-DESCRIPTOR = "hog-paper"
-
-
-def base_method(key: str) -> str:
-    """``"maxflow:eta=0.5"`` -> ``"maxflow"``: a key after ``:`` names a variant with its own conf."""
-    return key.split(":", 1)[0]
-
-
-def parse_value(text: str) -> Any:
-    """A configuration value from text: int, float, true/false, none, else the string."""
-    t = text.strip()
-    low = t.lower()
-    if low in ("true", "yes", "on"):
-        return True
-    if low in ("false", "no", "off"):
-        return False
-    if low in ("none", "null", "whole"):
-        return None
-    for cast in (int, float):
-        try:
-            return cast(t)
-        except ValueError:
-            pass
-    return t
-
-
-def split_method_list(text: str) -> list[str]:
-    """``"maxflow:eta=0.3,formulation=exact,seqslam"`` -> ``["maxflow:eta=0.3,formulation=exact", "seqslam"]``.
-
-    A comma starts a new method unless what follows is ``key=value`` without a colon before
-    its ``=``: that continues the previous method's configuration.
-    """
-    out: list[str] = []
-    for part in (p.strip() for p in str(text).split(",")):
-        if not part:
-            continue
-        eq, colon = part.find("="), part.find(":")
-        if out and eq > 0 and (colon < 0 or colon > eq) and ":" in out[-1]:
-            out[-1] += "," + part
-        else:
-            out.append(part)
-    return out
-
-
-def method_keywords(name: str) -> set[str] | None:
-    """The configuration keys a method accepts (``None``: the method checks its own).
-
-    ``maxflow``: the keyword arguments of :func:`aligner.align.align`; a baseline: the keys
-    of its ``default_conf``. Any method added to :data:`METHODS` gets the same treatment.
-    """
-    import inspect
-
-    if name == "maxflow":
-        from .align import align
-
-        return {k for k, v in inspect.signature(align).parameters.items() if v.kind is v.KEYWORD_ONLY}
-    try:
-        return set(get_baseline(name).default_conf) | {"k_max"}
-    except ValueError:
-        return None
-
-
-def parse_method_spec(spec: str) -> tuple[str, dict[str, Any]]:
-    """``"maxflow:eta=0.3,formulation=exact"`` -> ``("maxflow", {"eta": 0.3, "formulation": "exact"})``.
-
-    Dotted keys reach nested dicts (``ablem:descriptor_conf.illumination_invariant=false``).
-    Unknown methods or keys are a :class:`CompareError` naming them. A variant without
-    ``=`` (``"seqslam:no-ce"``) parses to no options: only a named configuration knows it.
-    """
-    base, _, rest = spec.partition(":")
-    base = base.strip()
-    if base not in METHODS:
-        raise CompareError(f"compare: unknown method {base!r} in {spec!r}; choose from {list(METHODS)}")
-    opts: dict[str, Any] = {}
-    known = method_keywords(base)
-    for item in (x.strip() for x in rest.split(",") if x.strip()):
-        if "=" not in item:
-            if rest.count("=") == 0:
-                return base, {}
-            raise CompareError(f"compare: {spec!r}: {item!r} is not key=value")
-        key, _, value = item.partition("=")
-        key = key.strip()
-        head = key.split(".", 1)[0]
-        if known is not None and head not in known:
-            raise CompareError(f"compare: {spec!r}: {base} has no option {head!r}; its options: {sorted(known)}")
-        target = opts
-        parts = key.split(".")
-        for k in parts[:-1]:
-            target = target.setdefault(k, {})
-        target[parts[-1]] = parse_value(value)
-    return base, opts
-
-_BASE: dict[str, Any] = {
-    "k_max": 5,
-    "size": None,
-    "seed": 0,
-    "methods": {
-        # the aligner's tuning-free default (velocity prior, eta auto) inside the same range
-        "maxflow": {"eta": "auto", "formulation": "velocity", "solver": "auto", "descriptor": DESCRIPTOR},
-        # the paper's settings, always their own labelled row
-        "maxflow:paper": {"eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": DESCRIPTOR},
-        "dag": {"k_max": "same", "descriptor": DESCRIPTOR},
-        "seqslam": {"k_max": "same"},
-        "ablem": {"k_max": "same"},
-        "nearest": {"k_max": "same", "descriptor": DESCRIPTOR},
-        "random": {"k_max": "same"},
-        # k = 0 only, in every window
-        "diagonal": {"k_max": 0},
-    },
-    # methods also run on each reference alone (as published), besides "best over references"
-    "per_reference": ["seqslam", "ablem"],
-}
-
-
-def _variant(k_max: int = 5, whole: Sequence[str] = ()) -> dict[str, Any]:
-    """Every method in ``±k_max``, plus a labelled ``<method>:whole`` row for each of ``whole``."""
-    conf = copy.deepcopy(_BASE)
-    conf["k_max"] = k_max
-    for name in whole:
-        conf["methods"][f"{name}:whole"] = {**copy.deepcopy(conf["methods"][name]), "k_max": None}
-    return conf
-
-
-#: named configurations (see the module docstring)
-confs: dict[str, dict[str, Any]] = {
-    "same-window": _variant(),
-    "paper": _variant(whole=("seqslam", "ablem")),
-    "wide": _variant(k_max=100, whole=("seqslam", "ablem", "nearest", "random")),
-    # every method over the whole reference: the setting that tests matching, not the window
-    # (max-flow's default finds its own band with a coarse pass; the paper's graph takes the
-    # paper's rule, k_max = half the shortest reference)
-    "whole": _variant(k_max=None),
-}
-
-
-class CompareError(ValueError):
-    """Bad input to a comparison (unknown method, mismatched lengths, ...); the message names it."""
 
 
 @dataclass
@@ -257,16 +120,6 @@ class Comparison:
         return out
 
 
-def window_label(run: Run) -> str:
-    """``"±5"``, ``"whole"``, or ``"k=0"`` for the diagonal (one candidate per reference)."""
-    if base_method(run.method) == "diagonal":
-        return "k=0"
-    if run.k_max is None and getattr(run.matches, "formulation", "velocity") in ("paper", "exact"):
-        # the paper's graphs over "the whole reference" take the paper's rule: say which window
-        return f"±{run.matches.k_max}"
-    return "whole" if run.k_max is None else f"±{run.k_max}"
-
-
 def candidates(matches: Matches) -> int:
     """Ranked candidates a method offers a query (the most any query gets; 1 without a ranking).
 
@@ -276,63 +129,6 @@ def candidates(matches: Matches) -> int:
     if matches.ranked_ref is None:
         return 1
     return max(1, int((matches.ranked_ref >= 0).sum(axis=1).max(initial=0)))
-
-
-def check_conf(conf: Mapping[str, Any]) -> dict[str, Any]:
-    """A configuration merged over the defaults; unknown methods or keys are errors."""
-    unknown = set(conf) - set(_BASE)
-    if unknown:
-        raise CompareError(f"compare: unknown configuration key(s) {sorted(unknown)}; known: {sorted(_BASE)}")
-    out = copy.deepcopy(_BASE)
-    for k, v in conf.items():
-        out[k] = copy.deepcopy(v)
-    bad = [m for m in out["methods"] if base_method(m) not in METHODS]
-    if bad:
-        raise CompareError(f"compare: unknown method(s) {bad}; choose from {list(METHODS)}")
-    if not out["methods"]:
-        raise CompareError("compare: no methods to run")
-    bad = [m for m in out["per_reference"] if m not in out["methods"]]
-    if bad:
-        raise CompareError(f"compare: per_reference names method(s) {bad} that are not run")
-    k = out["k_max"]
-    if k is not None and (isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0):
-        raise CompareError(f"compare: k_max must be None (whole reference) or an integer >= 0, got {k!r}")
-    return out
-
-
-def select_methods(conf: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
-    """``conf`` restricted to the named methods (in the given order); unknown names are errors.
-
-    A base name (``"seqslam"``) also keeps that method's labelled rows (``"seqslam:whole"``),
-    so choosing methods never drops the explicitly labelled other-range rows of a conf.
-    """
-    bad = [n for n in names if base_method(n) not in METHODS]
-    if bad:
-        raise CompareError(f"compare: unknown method(s) {bad}; choose from {list(METHODS)}")
-    methods: dict[str, Any] = {}
-    for n in names:
-        if n in conf["methods"]:  # a method or a named variant of this configuration
-            methods[n] = copy.deepcopy(conf["methods"][n])
-            if ":" not in n:  # a method name keeps its labelled rows (e.g. "seqslam:whole")
-                for k in conf["methods"]:
-                    if ":" in k and base_method(k) == n and k not in methods:
-                        methods[k] = copy.deepcopy(conf["methods"][k])
-            continue
-        base, opts = parse_method_spec(n)
-        if base not in conf["methods"] or (":" in n and not opts):
-            raise CompareError(f"compare: method(s) {[n]} have no configuration here")
-        methods[n] = _merge(conf["methods"][base], opts)
-    out = copy.deepcopy(conf)
-    out["methods"] = methods
-    out["per_reference"] = [n for n in conf["per_reference"] if n in methods]
-    return out
-
-
-def _merge(base: Mapping[str, Any] | None, opts: Mapping[str, Any]) -> dict[str, Any]:
-    out = copy.deepcopy(dict(base or {}))
-    for k, v in opts.items():
-        out[k] = _merge(out.get(k), v) if isinstance(v, dict) else v
-    return out
 
 
 @dataclass
@@ -511,62 +307,6 @@ def run_methods(conf: Mapping[str, Any], inputs: Inputs, progress: bool = True) 
 
 
 # -- output --------------------------------------------------------------------------------
-#: (row key, header) of every column a table may show, in order. Rules (:func:`table_columns`):
-#: ``name`` always; recall@K only if every row's method offers K candidates; any other column
-#: whose printed value is the same in every row (of two or more) is left out and named below
-#: the table.
-TABLE_COLUMNS = (
-    ("name", "method"), ("window", "window"),
-    ("p_at_100r_paper", "P@100R (paper)"), ("auc", "AUC"), ("r_at_100p", "R@100P"),
-    ("p_at_100r", "P@100R (VPR_Tutorial)"),
-    ("recall@1", "R@1"), ("recall@5", "R@5"), ("recall@10", "R@10"),
-    ("seconds", "seconds"),
-)
-
-
-def _cell(key: str, v: Any) -> str:
-    if isinstance(v, float):
-        return f"{v:.2f}" if key == "seconds" else f"{v:.3f}"
-    return "" if v is None else str(v)
-
-
-def table_columns(rows: Sequence[Mapping[str, Any]]) -> tuple[list[tuple[str, str]], list[str]]:
-    """The columns :func:`format_table` shows for ``rows``, and notes on the ones it leaves out."""
-    shown, notes = [], []
-    offered = min((int(r.get("candidates", 1)) for r in rows), default=1)
-    hidden_k = []
-    for key, head in TABLE_COLUMNS:
-        if not any(key in r for r in rows):
-            continue
-        if key.startswith("recall@") and int(key.split("@")[1]) > offered:
-            hidden_k.append(head)
-            continue
-        values = {_cell(key, r.get(key)) for r in rows}
-        if key != "name" and len(rows) > 1 and len(values) == 1:
-            notes.append(f"{head} {values.pop()}")
-            continue
-        shown.append((key, head))
-    out = []
-    if notes:
-        out.append("Same for every row: " + ", ".join(notes) + ".")
-    if hidden_k:
-        out.append(f"{', '.join(hidden_k)} not shown: some method offers only {offered} candidate(s) per query "
-                   "(max-flow: one per reference).")
-    return shown, out
-
-
-def format_table(rows: Sequence[Mapping[str, Any]], title: str | None = None) -> str:
-    """Rows as a Markdown table, the columns chosen by :func:`table_columns`."""
-    cols, notes = table_columns(rows)
-    head = "| " + " | ".join(h for _, h in cols) + " |"
-    sep = "|" + "|".join("---" if k in ("name", "window") else "---:" for k, _ in cols) + "|"
-    lines = [f"### {title}", ""] if title else []
-    lines += [head, sep]
-    for r in rows:
-        lines.append("| " + " | ".join(_cell(k, r.get(k)) for k, _ in cols) + " |")
-    if notes:
-        lines += [""] + notes
-    return "\n".join(lines) + "\n"
 
 
 def write_json_atomic(path: Path, data: Any) -> Path:
@@ -659,4 +399,7 @@ def count_frames(folder: str | Path) -> int:
 __all__ = [
     "METHODS", "confs", "CompareError", "Comparison", "Inputs", "Run", "check_conf", "select_methods",
     "load_inputs", "run_methods", "format_table", "write_outputs", "main", "count_frames",
+    # re-exported from compare_confs / tables, where they live
+    "DESCRIPTOR", "FEATURE_METHODS", "base_method", "parse_value", "split_method_list", "parse_method_spec",
+    "method_keywords", "TABLE_COLUMNS", "table_columns", "window_label",
 ]
