@@ -18,7 +18,8 @@
    (``workers=1`` renders in this process), written one by one (each whole: temporary
    file + rename) into each run's partial folder, and each run is renamed into place as
    soon as its own last block is done (see :class:`scenes.dataset.RunWriter`). Workers
-   die with the parent (``PR_SET_PDEATHSIG``) and ignore Ctrl-C, which the parent handles.
+   die with the parent (``PR_SET_PDEATHSIG``) and ignore Ctrl-C, which the parent handles
+   (the worker side is :mod:`scenes.workers`).
 5. ``dataset.json`` (seed, full config, package versions, runs, test, synchronised) is
    written last, so a dataset folder without it is an unfinished generation that the
    loader refuses.
@@ -28,20 +29,16 @@ Same config -> byte-identical PNGs and CSVs, whatever the number of workers.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import fcntl
 import json
-import math
 import os
 import platform
 import shutil
-import signal
 import sys
 import time
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 
@@ -49,12 +46,12 @@ import placematch_io
 
 from . import camera as camera_mod
 from . import speed as speed_mod
-from .dataset import (DATASET_FILE, RUN_FILE, RunWriter, is_complete_run, partial_runs,
-                      write_frame, write_json_atomic)
+from .dataset import DATASET_FILE, RUN_FILE, RunWriter, is_complete_run, partial_runs, write_json_atomic
 from .frozen import thaw
 from .plan import (MAX_ROUTE_LENGTH, MAX_SIZE, MIN_SIZE, DatasetPlan, GenerateError,  # noqa: F401
                    check_route_extent, check_size, derive_seed, resolve)
 from .route import Route
+from .workers import render_block, render_in_pool, reporting_here
 
 BLOCK_FRAMES = 40  # frames per task: small enough to balance the workers
 #: a rendered PNG is about this fraction of its raw RGB bytes (measured on the presets: 0.1-0.3)
@@ -195,85 +192,6 @@ def versions() -> dict[str, str]:
     return out
 
 
-# --------------------------------------------------------------------------- rendering (workers)
-
-_STATE: dict[str, Any] = {"world_key": None, "world": None, "scene_key": None, "scene": None,
-                          "report": None, "parent": None}
-
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
-def _die_with_parent(parent: int) -> None:
-    """Have the kernel SIGKILL this worker when its parent dies (Linux prctl), so a killed
-    ``generate`` leaves no orphans rendering or blocked on a pipe; elsewhere (and as a
-    second line) :func:`render_block` checks the parent between frames."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
-    if os.getppid() != parent:  # the parent died before prctl took effect
-        os._exit(1)
-
-
-def _init_worker(single_thread_gl: bool, progress_queue: Any = None, parent: int | None = None) -> None:
-    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    if single_thread_gl:
-        # N processes on N cores: llvmpipe's own rasteriser threads would only contend
-        os.environ.setdefault("LP_NUM_THREADS", "1")
-    # Ctrl-C reaches the whole foreground process group; the parent handles it (and stops
-    # the workers), so a worker neither dies mid-frame nor prints its own traceback
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if parent is not None:
-        _STATE["parent"] = parent
-        _die_with_parent(parent)
-    if progress_queue is not None:
-        _STATE["report"] = progress_queue.put
-
-
-def _world(world_spec: dict[str, Any]):
-    from .world import World
-
-    key = json.dumps(world_spec, sort_keys=True)
-    if _STATE["world_key"] != key:
-        route = Route(world_spec["route"], seed=world_spec["seed"])
-        _STATE.update(world_key=key, world=World(route, world_spec["world"], seed=world_spec["seed"]),
-                      scene_key=None, scene=None)
-    return _STATE["world"]
-
-
-def render_block(task: dict[str, Any]) -> tuple[str, int, str]:
-    """Render frames ``task["view"]`` of one run into ``task["frames_dir"]`` as PNGs.
-
-    Runs in a worker process (or in this one); the world and the current run's scene are
-    cached per process, so a run's blocks after the first cost only their frames. Every
-    frame is written whole (temporary file + rename) and reported as soon as it is on disk
-    (``task["id"]`` to the progress callback), so progress moves per frame and a kill loses
-    at most the frames being rendered.
-    """
-    from .render import SceneRenderer, gl_renderer_name
-
-    world = _world(task["world"])
-    key = json.dumps([task["condition"], task["camera"], task["size"], task["render"], task["world"]["seed"]], sort_keys=True)
-    if _STATE["scene_key"] != key:
-        _STATE.update(scene=None)
-        _STATE.update(scene_key=key, scene=SceneRenderer(world, task["condition"], task["camera"], tuple(task["size"]),
-                                                         seed=task["world"]["seed"], conf=task["render"]))
-    scene = _STATE["scene"]
-    out = Path(task["frames_dir"])
-    report: Callable[[Any], None] | None = _STATE["report"]
-    for row in task["view"]:
-        if _STATE["parent"] is not None and os.getppid() != _STATE["parent"]:
-            os._exit(1)  # orphaned: nobody will collect this frame
-        j, s, x, y, z, yaw, pitch, roll = row
-        rgb = scene.render(s, np.array([x, y, z]), yaw, pitch, roll)
-        write_frame(out / f"{int(j):06d}.png", rgb)
-        if report is not None:
-            report(task.get("id"))
-    return task["run"], len(task["view"]), gl_renderer_name()
-
-
 # --------------------------------------------------------------------------- locking
 
 @contextlib.contextmanager
@@ -391,17 +309,6 @@ def _generate_locked(conf: dict[str, Any], out: Path, workers: int | None, progr
     return out
 
 
-def _start_method() -> str:
-    """``fork`` while this process holds no GL context (fast, and callers need no
-    ``if __name__ == "__main__"`` guard); ``spawn`` once it does, since a forked child
-    must not inherit a live EGL context."""
-    from . import render
-
-    if render._OFFSCREEN or "fork" not in __import__("multiprocessing").get_all_start_methods():
-        return "spawn"
-    return "fork"
-
-
 def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: int | None, progress: bool, tqdm) -> str:
     """Render the missing frames of every run in ``todo``; each run is renamed into place
     as soon as its own frames are done (not when every run is)."""
@@ -456,15 +363,12 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: 
                 finalise(run)  # every frame was already on disk (a resumed run)
             n_workers = min(int(workers or os.cpu_count() or 1), len(tasks))
             if n_workers <= 1:
-                _STATE["report"], _STATE["parent"] = frame_done, None
-                try:
+                with reporting_here(frame_done):
                     for t in tasks:
-                        _, _, gl = render_block(t)
+                        _, _, gl = render_block(t)  # looked up here: tests replace generate.render_block
                         block_done(t["id"], gl)
-                finally:
-                    _STATE["report"] = None
             elif tasks:
-                _render_in_pool(tasks, n_workers, frame_done, block_done)
+                render_in_pool(tasks, n_workers, frame_done, block_done)
     except Exception:
         for w in writers.values():
             w.abort()
@@ -476,46 +380,3 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: 
             w.discard_temporaries()
         raise
     return state["gl"]
-
-
-def _render_in_pool(tasks: list[dict[str, Any]], n_workers: int, frame_done: Callable[[Any], None],
-                    block_done: Callable[[int, str], None]) -> None:
-    import multiprocessing
-    import queue as queue_mod
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-
-    ctx = multiprocessing.get_context(_start_method())
-    progress_queue = ctx.Queue()
-    ex = ProcessPoolExecutor(n_workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(True, progress_queue, os.getpid()))
-
-    def drain() -> None:
-        while True:
-            try:
-                frame_done(progress_queue.get_nowait())
-            except queue_mod.Empty:
-                return
-
-    try:
-        futures = {ex.submit(render_block, t): t["id"] for t in tasks}
-        pending = set(futures)
-        while pending:
-            # FIRST_COMPLETED with a timeout: progress per frame, and every run finalised
-            # as soon as its last block is in (FIRST_EXCEPTION waited for all of them)
-            got, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            drain()
-            for f in sorted(got, key=futures.get):
-                _, _, gl = f.result()
-                block_done(futures[f], gl)
-        ex.shutdown(wait=True)
-    except BaseException:
-        # stop at once: waiting for the running blocks would keep Ctrl-C waiting for minutes
-        procs = list(getattr(ex, "_processes", {}).values())
-        for p in procs:
-            p.kill()
-        for p in procs:
-            p.join(5)  # gone before the caller tidies their partial frames
-        ex.shutdown(wait=False, cancel_futures=True)
-        raise
-    finally:
-        progress_queue.close()
