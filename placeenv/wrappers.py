@@ -1,6 +1,7 @@
 """Wrappers for PlaceMatch-v0: scoring, and discrete action spaces for Stable-Baselines3.
 
-- :class:`LocalisationScore`: precision, recall, errors and the PR curve per episode.
+- :class:`LocalisationScore`: precision, recall, errors and the PR curve per episode
+  (it and its figures live in :mod:`placeenv.scoring`, re-exported here).
 - :class:`DiscreteMatch`: ``Discrete(sum m_i + 1)``, every map frame plus abstain.
 - :class:`WindowedMatch`: ``Discrete(2w + 2)``, an offset in ``[-w, w]`` frames around a
   proposal (the online max-flow agent's answer by default) plus abstain, and the
@@ -14,173 +15,14 @@ default), so ``PPO("MlpPolicy", gym.make("PlaceMatchWindowed-v0"))`` needs no us
 """
 from __future__ import annotations
 
-import csv
-import math
-from pathlib import Path
 from collections.abc import Mapping
-from typing import Any, Sequence
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-#: columns of the per-step log (one row per answered test frame)
-LOG_FIELDS = (
-    "episode", "step", "test_run", "test_frame", "s", "reference", "frame", "abstain",
-    "confidence", "error_m", "correct", "has_match", "outcome", "reward",
-)
-#: the "share within X m" figures of a summary
-WITHIN_M = (5.0, 10.0, 15.0)
-
-
-def summarise(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tolerance_m: float) -> dict[str, Any]:
-    """Localisation figures of a list of per-step decisions (rows of :data:`LOG_FIELDS`).
-
-    Precision = TP / committed answers; recall = TP / frames that have a true match (the
-    field's convention: a wrong answer where a match exists is a miss too). Errors are
-    over committed answers. When every answered frame carries a confidence, the PR curve
-    sweeps it (accept when confidence >= threshold) over the agent's best guesses,
-    abstentions included, with :mod:`aligner.metrics`; its thresholds are confidences.
-    """
-    n = len(rows)
-    outcome = np.array([r["outcome"] for r in rows], dtype=object)
-    committed = np.array([not r["abstain"] for r in rows], dtype=bool)
-    has_match = np.array([r["has_match"] for r in rows], dtype=bool)
-    err = np.array([r["error_m"] for r in rows], dtype=np.float64)
-    counts = {k: int((outcome == k).sum()) for k in ("TP", "FP", "FN", "TN")}
-    err_c = err[committed & np.isfinite(err)]
-    out: dict[str, Any] = {
-        "steps": n,
-        "answered": int(committed.sum()),
-        "abstained": int(n - committed.sum()),
-        **{k.lower(): v for k, v in counts.items()},
-        "precision": counts["TP"] / (counts["TP"] + counts["FP"]) if counts["TP"] + counts["FP"] else math.nan,
-        "recall": counts["TP"] / int(has_match.sum()) if has_match.any() else math.nan,
-        "mean_error_m": float(err_c.mean()) if len(err_c) else math.nan,
-        "median_error_m": float(np.median(err_c)) if len(err_c) else math.nan,
-        "reward": float(sum(r["reward"] for r in rows)),
-        "tolerance_m": float(tolerance_m),
-    }
-    for x in WITHIN_M:
-        out[f"within_{x:g}m"] = float((err_c <= x).mean()) if len(err_c) else math.nan
-    out.update(pr_summary(rows, ref_s, tolerance_m))
-    return out
-
-
-def pr_summary(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tolerance_m: float) -> dict[str, Any]:
-    """PR curve, AUC, P@100R and R@100P over the agent's confidences (empty if any is missing)."""
-    conf = np.array([r["confidence"] for r in rows], dtype=np.float64)
-    if len(rows) == 0 or not np.isfinite(conf).all():
-        return {}
-    from aligner.matches import Matches
-    from aligner.metrics import GroundTruth, GroundTruthError, auc, pr_curve, precision_at_full_recall, recall_at_full_precision
-
-    ref = np.array([r["reference"] for r in rows], dtype=np.int64)
-    frame = np.array([r["frame"] for r in rows], dtype=np.int64)
-    s = np.array([r["s"] for r in rows], dtype=np.float64)
-    m, n_ref = len(rows), len(ref_s)
-    local_frame = np.full((n_ref, m), -1, dtype=np.int64)
-    local_cost = np.full((n_ref, m), np.inf)
-    guessed = ref >= 0
-    local_frame[ref[guessed], np.flatnonzero(guessed)] = frame[guessed]
-    local_cost[ref[guessed], np.flatnonzero(guessed)] = 1.0 - conf[guessed]
-    matches = Matches("agent", ref, frame, np.where(guessed, 1.0 - conf, np.inf), local_frame, local_cost)
-    try:
-        curve = pr_curve(matches, GroundTruth.from_arclength(s, ref_s, tolerance_m))
-    except GroundTruthError:
-        return {}  # no frame had a true match: recall is undefined
-    return {
-        "auc": auc(curve),
-        "precision_at_full_recall": precision_at_full_recall(curve),
-        "recall_at_full_precision": recall_at_full_precision(curve),
-        "pr_curve": {
-            "precision": curve.precision.tolist(),
-            "recall": curve.recall.tolist(),
-            # lower-is-better scores back to confidences (accept when confidence >= threshold)
-            "confidence": (1.0 - curve.thresholds).tolist(),
-        },
-    }
-
-
-def write_log_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
-    """Write per-step rows as CSV into a temporary file beside ``path``, then rename it."""
-    from aligner.atomic import atomic_path  # lazily, like the other aligner imports here
-
-    with atomic_path(path, ".tmp") as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=LOG_FIELDS, lineterminator="\n")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: _fmt(r[k]) for k in LOG_FIELDS})
-
-
-def _fmt(v: Any) -> Any:
-    if isinstance(v, float):
-        return "nan" if math.isnan(v) else f"{v:.6f}"
-    if isinstance(v, (bool, np.bool_)):
-        return int(v)
-    return v
-
-
-class LocalisationScore(gym.Wrapper):
-    """Scores localisation step by step and sums it up at the end of every episode.
-
-    Per step it records the decision the environment reports in ``info["decision"]``
-    (reference and frame answered, abstained or not, confidence, error in metres and the
-    outcome TP / FP / FN / TN) and the reward. When an episode ends, ``info["localisation"]``
-    holds its summary (see :func:`summarise`: precision, recall, mean and median error,
-    share within 5 / 10 / 15 m, and the PR curve over the agent's confidences when it
-    gave one at every step). :meth:`summary` pools every episode recorded so far.
-
-    Args:
-        env: a PlaceMatch-v0 environment (possibly wrapped).
-        log_path: if given, the per-step log of all episodes is written there as CSV
-            (columns :data:`LOG_FIELDS`) at the end of every episode and on ``close()``,
-            atomically.
-    """
-
-    def __init__(self, env: gym.Env, log_path: str | Path | None = None) -> None:
-        super().__init__(env)
-        self.log_path = Path(log_path) if log_path is not None else None
-        self.rows: list[dict[str, Any]] = []  # every step of every episode
-        self.episodes: list[dict[str, Any]] = []  # one summary per finished episode
-        self._episode = -1
-        self._episode_start = 0
-        self._step = 0
-
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
-        obs, info = self.env.reset(seed=seed, options=options)
-        self._episode += 1
-        self._episode_start = len(self.rows)
-        self._step = 0
-        return obs, info
-
-    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
-        obs, reward, terminated, truncated, info = self.env.step(action)
-        d = info.get("decision")
-        if d is None:
-            raise RuntimeError("LocalisationScore needs a PlaceMatch environment (info['decision'] missing)")
-        self.rows.append({**{k: d[k] for k in LOG_FIELDS if k in d}, "episode": self._episode, "step": self._step, "reward": float(reward)})
-        self._step += 1
-        if terminated or truncated:
-            summary = {"episode": self._episode, **self._summarise(self.rows[self._episode_start :])}
-            self.episodes.append(summary)
-            info["localisation"] = summary
-            if self.log_path is not None:
-                write_log_csv(self.log_path, self.rows)
-        return obs, reward, terminated, truncated, info
-
-    def summary(self) -> dict[str, Any]:
-        """Figures over every step recorded so far (all episodes pooled)."""
-        return {"episodes": len(self.episodes), **self._summarise(self.rows)}
-
-    def _summarise(self, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
-        base = self.env.unwrapped
-        return summarise(rows, base.map.s, base.tolerance_m)
-
-    def close(self) -> None:
-        if self.log_path is not None and self.rows:
-            write_log_csv(self.log_path, self.rows)
-        super().close()
+from .scoring import LOG_FIELDS, WITHIN_M, LocalisationScore, pr_summary, summarise, write_log_csv
 
 
 # --------------------------------------------------------------------------- discrete actions
