@@ -3,7 +3,7 @@
 One pipeline step per module: sequences -> descriptors -> :mod:`~aligner.costs` ->
 :mod:`~aligner.network` -> :mod:`~aligner.solvers` -> :mod:`~aligner.surface`. This
 module validates everything first (a ``ValueError`` naming the bad input, before any
-work), then runs the steps and times each.
+work; what each input is: :mod:`~aligner.inputs`), then runs the steps and times each.
 
 ``align_costs(cost)`` is the same pipeline from a cost volume on (ablations, tests).
 """
@@ -17,11 +17,13 @@ from typing import Any, Sequence, Union
 import numpy as np
 from tqdm import tqdm
 
-from .costs import CostError, check_descriptors, check_k_max, cost_volume
+from .costs import CostError, check_k_max, cost_volume
 from .descriptors import get_extractor
+from .inputs import AlignError, Input
+from .inputs import classify as classify_input
 from .matches import Matches
 from .network import FORMULATIONS, build_network, check_eta, check_formulation
-from .sequences import ImageSequence, SequenceError, image_size, list_images, load_sequence, working_size
+from .sequences import ImageSequence, SequenceError, image_size, load_sequence, working_size
 from .solvers import SOLVERS, check_solver, resolve_solver, solve
 from .surface import read_surface, surface_from_levels
 from .velocity import VelocityError
@@ -45,10 +47,6 @@ DEFAULT_WIDTH = 320
 PROGRESS_MIN_FRAMES = 100
 
 SequenceLike = Union[str, Path, np.ndarray, ImageSequence, Sequence[np.ndarray]]
-
-
-class AlignError(ValueError):
-    """Bad input to :func:`align` / :func:`align_costs`; the message names it."""
 
 
 @dataclass
@@ -235,58 +233,10 @@ def align_costs(
     )
 
 
-# --------------------------------------------------------------------------- inputs
+# --------------------------------------------------------------------------- loading and describing
 
 
-@dataclass
-class _Input:
-    """One validated input: either image frames (to describe) or descriptors."""
-
-    kind: str  # "folder", "images" or "descriptors"
-    name: str
-    length: int
-    value: Any
-    names: tuple[str, ...] = ()
-
-
-def _classify(x: object, name: str) -> _Input:
-    if isinstance(x, (str, Path)):
-        try:
-            paths = list_images(Path(x))
-        except SequenceError as e:
-            raise AlignError(f"{name}: {e}") from None
-        return _Input("folder", name, len(paths), Path(x), tuple(p.name for p in paths))
-    if isinstance(x, ImageSequence):
-        return _Input("images", name, len(x), x, x.names)
-    if isinstance(x, np.ndarray):
-        if x.ndim == 2:
-            if not np.issubdtype(x.dtype, np.floating):
-                raise AlignError(
-                    f"{name}: a 2-D array is taken as (frames, D) descriptors and must be float, got {x.dtype}"
-                    " (images go as an (n, H, W) uint8 stack)"
-                )
-            try:
-                d = check_descriptors(x, name)
-            except CostError as e:
-                raise AlignError(str(e)) from None
-            return _Input("descriptors", name, len(d), d)
-        if x.ndim in (3, 4):
-            if x.dtype != np.uint8:
-                raise AlignError(f"{name}: an image stack must be uint8, got {x.dtype} with shape {x.shape}")
-            if len(x) == 0:
-                raise AlignError(f"{name}: the image stack is empty")
-            if x.ndim == 4 and x.shape[3] not in (3, 4):
-                raise AlignError(f"{name}: a 4-D image stack must be (n, H, W, 3|4), got {x.shape}")
-            return _Input("images", name, len(x), x)
-        raise AlignError(f"{name}: expected a folder, (n, H, W) uint8 images or (n, D) float descriptors, got shape {x.shape}")
-    if isinstance(x, (list, tuple)):
-        if len(x) == 0:
-            raise AlignError(f"{name}: the sequence is empty")
-        return _Input("images", name, len(x), list(x))
-    raise AlignError(f"{name}: expected a folder path, an ImageSequence or an array, got {type(x).__name__}")
-
-
-def _load(inp: _Input, size: tuple[int, int]) -> ImageSequence:
+def _load(inp: Input, size: tuple[int, int]) -> ImageSequence:
     try:
         return load_sequence(inp.value, size=size, progress=inp.length >= PROGRESS_MIN_FRAMES)
     except SequenceError as e:
@@ -376,7 +326,7 @@ def align(
         if not isinstance(couple_references, (bool, np.bool_)):
             raise AlignError(f"couple_references must be True or False, got {couple_references!r}")
         resolve_solver(solver, 1 if not couple_references and solver in ("auto", "dp") else len(refs_in))
-    inputs = [_classify(test, "test")] + [_classify(r, f"reference {i}") for i, r in enumerate(refs_in)]
+    inputs = [classify_input(test, "test")] + [classify_input(r, f"reference {i}") for i, r in enumerate(refs_in)]
     kinds = {"descriptors" if i.kind == "descriptors" else "images" for i in inputs}
     if len(kinds) > 1:
         raise AlignError("inputs mix descriptors and images: give all as (n, D) descriptors or all as images")
