@@ -18,6 +18,11 @@
 
 and prints a short summary. Every bad argument is reported (exit code 2) before any
 image is read.
+
+This module stays whole although it is just over ~400 lines: it is one command (its
+arguments, their checks, and the files listed above), and each of those files is written
+by a function here that only this command calls; the aligning itself is
+:mod:`aligner.align`.
 """
 from __future__ import annotations
 
