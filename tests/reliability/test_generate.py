@@ -89,7 +89,8 @@ def test_kill_9_then_resume_renders_only_missing_frames_and_leaves_no_orphans(tm
         # partial frames first, then finished runs, counted by (run, frame): a run renamed
         # between the two globs is then seen twice and counted once, never missed
         partial = list(_partial_frames(out))
-        on_disk = len(_identity([*partial, *out.glob("*/frames/*.png")]))
+        done = list(out.glob("*/frames/*.png"))
+        on_disk = len({(p.parent.parent.name.strip(".").removesuffix(".partial"), p.name) for p in [*partial, *done]})
         assert on_disk < total, "the first run appeared only when every frame was done"
         assert len(workers) >= 2, workers
         proc.send_signal(signal.SIGKILL)
