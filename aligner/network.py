@@ -82,7 +82,6 @@ Paper graph: columns cut twice
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -335,18 +334,10 @@ def estimate_memory(
 
 
 def available_memory() -> int | None:
-    """Bytes the system can still give (``MemAvailable`` of /proc/meminfo), or None if unknown."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except OSError:
-        pass
-    try:
-        return int(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
-    except (ValueError, OSError, AttributeError):
-        return None
+    """Bytes the system can still give, or None if unknown (:func:`aligner.resources.available_memory`)."""
+    from .resources import available_memory as free  # one reading of /proc/meminfo for the project
+
+    return free()
 
 
 def check_memory(
