@@ -47,7 +47,9 @@ def _start(out: Path, workers: int, frames: int = FRAMES, length: float = LENGTH
 
 
 def _partial_frames(out: Path) -> list[Path]:
-    return sorted(out.glob(".*.partial/frames/*.png"))
+    # whole frames only: pathlib's "*" also matches a frame's hidden temporary (".000006.x.png"),
+    # which a kill may leave behind and the resume removes
+    return sorted(p for p in out.glob(".*.partial/frames/*.png") if not p.name.startswith("."))
 
 
 def _wait_for(cond, proc: subprocess.Popen, seconds: float = 60) -> None:
