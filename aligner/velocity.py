@@ -31,7 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .costs import OUTSIDE_COST
 from .kernels import velocity_forward
 
 #: default lower bound on the advance (monotone forward progress)
@@ -186,5 +185,5 @@ def chain_energy(
 
 __all__ = [
     "ChainResult", "VelocityError", "chain_dp", "chain_energy", "expected_velocity", "normalise",
-    "D_MIN", "OUTSIDE_Z", "OUTSIDE_COST",
+    "D_MIN", "OUTSIDE_Z",
 ]

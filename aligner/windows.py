@@ -7,15 +7,14 @@ frames, and a window wide enough for the whole reference costs ``m x m_i`` nodes
 
 Coarse to fine instead:
 
-1. **Coarse pass** over the whole reference on subsampled frames: test and reference are
-   cut into blocks of ``stride`` frames (``stride`` grows with the length, so the coarse
-   problem stays about :data:`COARSE_FRAMES` on a side), each block's descriptor is the
-   mean of its frames; the whole coarse cost matrix is computed, every row is
-   contrast-normalised (robust z-score over the reference, as SeqSLAM's local contrast
-   enhancement does), and a monotone path with free start and end (each coarse test step
-   advances the reference 0..``max_step`` coarse frames) is found by dynamic
-   programming. This is Naseer et al.'s DAG shortest path at coarse resolution; it only
-   has to get within a few blocks of the truth.
+1. **Coarse pass** over the whole reference on subsampled frames: every ``stride``-th
+   test and reference frame (``stride`` grows with the length, so the coarse problem
+   stays about :data:`COARSE_FRAMES` on a side); the whole coarse cost matrix is computed
+   and contrast-normalised along rows *and* columns (robust z-scores, :class:`CoarseCosts`;
+   their statistics also normalise the fine band). The coarse path is then the velocity
+   prior's chain over the whole reference (:mod:`aligner.velocity_align`: each coarse
+   test step advances the reference 0..:data:`COARSE_STEP` coarse frames, free start and
+   end); it only has to get within a few blocks of the truth.
 2. **Band**: the coarse path, interpolated to every test frame, is the centre ``c_j`` of
    a band of ``2 half_width + 1`` reference frames; the fine network lives in the band
    (node ``(j, a)`` = reference frame ``c_j + a - half_width``). No reference frame is ever
@@ -78,14 +77,6 @@ def unit_rows(x: np.ndarray) -> np.ndarray:
     x = np.asarray(x, dtype=np.float32)
     n = np.sqrt(np.einsum("ij,ij->i", x, x))
     return x / np.where(n > 0, n, 1.0)[:, None]
-
-
-def robust_z(c: np.ndarray, axis: int = -1) -> np.ndarray:
-    """``(c - median) / (1.4826 MAD)`` along ``axis`` (MAD floored so flat rows stay finite)."""
-    med = np.median(c, axis=axis, keepdims=True)
-    mad = np.median(np.abs(c - med), axis=axis, keepdims=True) * 1.4826
-    floor = 1e-6 + 1e-3 * np.abs(med)
-    return (c - med) / np.maximum(mad, floor)
 
 
 def choose_stride(m: int, n: int, coarse_frames: int = COARSE_FRAMES) -> int:

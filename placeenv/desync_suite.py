@@ -32,6 +32,7 @@ from aligner.descriptors import get_extractor
 from aligner.matches import Matches
 from aligner.metrics import GroundTruth
 from aligner.retime import VARIANTS, retime
+from aligner.velocity import normalise
 from aligner.sequences import load_sequence
 from placeenv.experiments.scenarios import scenarios
 
@@ -118,11 +119,8 @@ def nearest_in_band(result: Any) -> Matches:
     c = np.where(inside, result.cost, np.inf)
     a = np.argmin(c, axis=2)
     fr = np.take_along_axis(frames, a[..., None], axis=2)[..., 0]
-    cost = np.take_along_axis(c, a[..., None], axis=2)[..., 0]
-    # the same scale as the default's pick: each reference's costs as robust z-scores
-    med = np.array([np.median(c[i][inside[i]]) for i in range(N)])[:, None]
-    mad = np.array([np.median(np.abs(c[i][inside[i]] - med[i])) for i in range(N)])[:, None] + 1e-9
-    z = (cost - med) / mad
+    # the same scale as the default's pick: each reference's band costs as robust z-scores
+    z = np.stack([normalise(c[i], inside[i])[np.arange(m), a[i]] for i in range(N)])
     best = np.argmin(z, axis=0)
     cols = np.arange(m)
     return Matches("nearest-band", best, fr[best, cols], z[best, cols], fr, z)
