@@ -1,10 +1,26 @@
-"""``eta="auto"``: the smoothness weight chosen from the data, by a label-free criterion.
+"""``eta="auto"``: the smoothness weight chosen from the data, by label-free criteria.
 
 Costs are normalised (robust z-scores, :mod:`aligner.windows`), so ``eta`` already means
 the same for any descriptor and dataset; what is left to choose is how much a sequence
 should trust its neighbours over its own frames, and that depends on how informative the
-frames are. The criterion is cross-validation on the sequence itself: **predict the cheap
-positions of held-out columns**.
+frames are. The two passes of :mod:`aligner.velocity_align` ask different questions, so
+each has its criterion:
+
+**Coarse pass: the evidence** (:func:`evidence_eta`). The chain is a hidden Markov model:
+the matched reference frame advances by ``d`` with probability ``p(d) ∝ exp(-eta |d - v|)``
+over the allowed advances, and a frame's normalised costs are standard normal except at
+its true match, where they are shifted down by ``mu`` (the contrast of a match). The
+likelihood ratio of "frame ``j`` matches ``a``" is then ``exp(-mu z_ja - mu²/2)``, and the
+model's evidence for ``(eta, mu)`` is, in the Viterbi approximation, the best path's
+``-mu Σ z - m mu²/2 + Σ log p(d)``: one batched chain DP over the grid. ``mu`` is
+profiled out (the best of :data:`MU_GRID`) and the ``eta`` of :data:`ETA_GRID` with the
+highest evidence wins. The normaliser of ``p(d)`` is what makes this work: a small
+``eta`` spreads the prior over every advance and pays ``log`` of their number at every
+frame; a large one pays ``eta |d - v|`` wherever the run changes speed.
+
+**Fine pass: predicting held-out frames** (:func:`select_eta`). In the band, the expected
+velocity follows the coarse path stretch by stretch, so what is left is how closely the
+fine chain should follow it:
 
 - The test frames are cut into blocks of :data:`BLOCK` frames; fold ``f`` (of
   :data:`FOLDS`) holds out every ``FOLDS``-th block, starting at block ``f``.
@@ -12,18 +28,22 @@ positions of held-out columns**.
   held-out frames' evidence removed (their costs set to a constant), so their labels
   are predicted from the neighbouring frames through the velocity prior alone.
 - A held-out frame is *hit* when its predicted reference frame is within
-  :data:`HIT_TOLERANCE` of one of the :data:`CHEAPEST` frames its own costs rank cheapest
-  (one is too noisy a target where single frames are ambiguous). The smoothest ``eta``
-  whose hit count is within one binomial standard error of the best count wins (the
-  one-standard-error rule of cross-validation: a count is that noisy).
+  :data:`HIT_TOLERANCE` of one of the :data:`CHEAPEST` frames its own costs rank cheapest.
+  The smoothest ``eta`` whose hit count is within one binomial standard error of the best
+  count wins (the one-standard-error rule of cross-validation).
 
-Too small an ``eta`` lets the path follow noise into wrong neighbours, too large a one
-holds it to a velocity the run does not have; both predict held-out frames badly. No
-label is used. Chosen on the re-timed Gardens Point walks (36 test/reference pairs and
-re-timings, per reference, within +-2 frames): the criterion as here 0.887; with only
-the single cheapest frame as target 0.872, and without the one-SE rule 0.862; the best
-fixed eta of the grid 0.865, the worst 0.72. The generated presets were not used to
-choose it (docs/RESULTS.md reports them as held-out checks).
+Why not one criterion for both. Held-out prediction on the coarse pass prefers small
+``eta``: neighbouring frames share their confusions (a stretch of test frames that all
+resemble the same wrong place), so a rough chain "predicts" a held-out frame's cheapest
+frames by copying its neighbours' mistakes. It chose 0.2-0.5 where 2 was right on the
+re-timed Gardens Point walks, and the coarse path it gave lost up to 18 points. The
+evidence does not reward copying. On the fine pass the evidence chose rougher chains than
+the held-out criterion and lost 1.6 points on average. Measured on the Gardens Point suite
+(:mod:`placeenv.desync_suite`, 10 re-timed cases, with the sequence-score pick and the
+realised velocity): held-out prediction on both passes averages 0.928; evidence on both
+passes 0.953; evidence coarse and held-out fine 0.965; the best fixed ``eta`` of the grid
+0.954. The generated presets were not used to choose (docs/RESULTS.md reports them as
+held-out checks).
 """
 from __future__ import annotations
 
@@ -45,6 +65,47 @@ CHEAPEST = 3
 ONE_SE = 1.0
 #: the value held-out costs are set to (any constant: only differences matter)
 HELD_OUT_COST = 0.0
+#: candidate contrasts of a match (how far below the rest a true match's z-score lies)
+MU_GRID = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0)
+
+
+def evidence_eta(
+    z: np.ndarray,
+    advances: np.ndarray,
+    v: float | np.ndarray,
+    solve: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    grid: tuple[float, ...] | None = None,
+) -> tuple[float, dict[float, float]]:
+    """The ``eta`` of ``grid`` with the highest (Viterbi) evidence (module docstring).
+
+    Args:
+        z: ``(m, K)`` normalised costs of one chain (standard normal away from matches).
+        advances: the allowed advances ``d`` per test frame (the prior's support).
+        v: expected advance (scalar or ``(m-1,)``).
+        solve: ``solve(unary_batch (B, m, K), eta_batch (B,)) -> energies (B,)``, the
+            chain solver's optimal energies (batched: the whole grid is one DP).
+
+    Returns:
+        the chosen ``eta`` and every candidate's log evidence (``mu`` profiled out).
+    """
+    grid = ETA_GRID if grid is None else tuple(grid)
+    z = np.asarray(z, dtype=np.float64)
+    m = z.shape[0]
+    etas = np.repeat(np.asarray(grid, dtype=np.float64), len(MU_GRID))
+    mus = np.tile(np.asarray(MU_GRID, dtype=np.float64), len(grid))
+    z0 = float(z.min())
+    value = solve(mus[:, None, None] * (z - z0)[None], etas)
+    d = np.asarray(advances, dtype=np.float64)
+    vv = np.broadcast_to(np.asarray(v, dtype=np.float64), (max(m - 1, 0),))
+    # log of the prior's normaliser, per step: sum over the allowed advances
+    dev = np.abs(d[None, :] - vv[:, None])  # (m-1, nd)
+    log_norm = np.array([float(np.sum(np.logaddexp.reduce(-e * dev, axis=1))) for e in grid])
+    # the best path's energy is mu*(sum z - m z0) + eta*sum|d - v|: undo the shift, add
+    # the match term's -m mu^2/2 and the prior's normalisers
+    log_ev = -(value + mus * m * z0) - m * mus ** 2 / 2 - np.repeat(log_norm, len(MU_GRID))
+    profile = log_ev.reshape(len(grid), len(MU_GRID)).max(axis=1)
+    chosen = float(grid[int(np.argmax(profile))])
+    return chosen, {float(e): float(p) for e, p in zip(grid, profile)}
 
 
 def held_out(m: int, fold: int, block: int | None = None, folds: int | None = None) -> np.ndarray:

@@ -4,21 +4,22 @@
 
 1. **Coarse pass** (:mod:`aligner.windows`): the whole reference, subsampled so the
    problem is about 400 frames on a side; costs contrast-normalised along rows and
-   columns. The run's overall velocity (reference frames per test frame) is the one of
-   :data:`VELOCITY_GRID` whose velocity-prior chain has the lowest energy at
-   :data:`ETA_PROBE`; ``eta="auto"`` is then chosen by :func:`aligner.smoothness.select_eta`,
-   and the coarse chain solved with both.
+   columns. The run's overall velocity (reference frames per test frame) is the mean
+   advance realised by a chain that expects the fastest run, :data:`PROBE_VELOCITY`
+   (:func:`realised_velocity`); ``eta="auto"`` is then chosen by the evidence
+   (:func:`aligner.smoothness.evidence_eta`), and the coarse chain solved with both.
 2. **Band** (``k_max="auto"``): around the coarse path, so no frame is out of reach and
    the cost grows with the band; an integer ``k_max`` gives the paper's window around
    the diagonal instead.
 3. **Fine chain** in the band: the normalised costs (coarse statistics of each frame's
    row and column block) and the velocity prior with the expected velocity *per
    stretch* — the coarse path's local slope — solved exactly by
-   :func:`aligner.velocity.chain_dp`.
+   :func:`aligner.velocity.chain_dp`, with its own ``eta="auto"`` chosen by predicting
+   held-out frames (:func:`aligner.smoothness.select_eta`).
 
 References are aligned independently (each chain exact) and fused in the global pick,
-which compares *normalised* costs, so every order of the references gives the same
-matches. The paper couples references by tying equal shifts; references move at their
+which compares each chain's *normalised* costs averaged over :data:`PICK_WINDOW` frames
+(:func:`sequence_score`), so every order of the references gives the same matches. The paper couples references by tying equal shifts; references move at their
 own speeds, so equal shifts are wrong for them (docs/RESULTS.md measures both).
 """
 from __future__ import annotations
@@ -31,17 +32,23 @@ from typing import Any, Sequence
 import numpy as np
 
 from .costs import band_cost
-from .smoothness import select_eta
+from .smoothness import evidence_eta, select_eta
 from .velocity import VelocityError, chain_dp, expected_velocity
 from .windows import COARSE_STEP, MIN_HALF_WIDTH, Band, band_from_path, choose_stride, coarse_costs, diagonal_band, unit_rows
 
-#: candidate overall velocities (reference frames per test frame): speed ratios 1/4 .. 4
-VELOCITY_GRID = (0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0)
-#: eta at which the overall velocity is chosen (the middle of the smoothness grid)
+#: the velocity the probe chain expects (reference frames per test frame): the fastest
+#: speed ratio considered; its chain's realised advance is the run's velocity
+PROBE_VELOCITY = 4.0
+#: eta of the probe chain (the middle of the smoothness grid)
 ETA_PROBE = 1.0
 #: the expected velocity of a stretch is the coarse path's slope over this many frames either side
 SLOPE_WINDOW = 5
+#: the global pick compares each reference's chain by its normalised cost averaged over
+#: this many test frames centred on the frame (a sequence score, not a single frame's)
+PICK_WINDOW = 17
 DIRECTIONS = ("forward", "backward")
+#: the frame number given to band levels outside the reference (never a hit)
+OUT_OF_REFERENCE = -(10**9)
 
 
 @dataclass
@@ -54,7 +61,9 @@ class ReferenceMatch:
             references and datasets).
         band: the band the fine chain searched; band_cost ``(m, K)`` its raw costs.
         labels: ``(m,)`` level of the match in the band.
-        eta: the smoothness weight used; eta_hits the auto criterion's counts ({} if given).
+        eta: the fine chain's smoothness weight; eta_hits the held-out criterion's counts
+            ({} if given); eta_coarse the coarse chain's weight, eta_evidence its criterion's
+            log evidence per candidate ({} if given).
         velocity: overall velocity; expected ``(m-1,)`` the per-stretch expected advance.
         d_max: the hard bound on the advance per test frame.
     """
@@ -66,6 +75,8 @@ class ReferenceMatch:
     labels: np.ndarray
     eta: float
     eta_hits: dict[float, int]
+    eta_coarse: float
+    eta_evidence: dict[float, float]
     velocity: float
     expected: np.ndarray
     d_max: int
@@ -77,6 +88,54 @@ def check_direction(direction: object) -> str:
     if direction not in DIRECTIONS:
         raise VelocityError(f"direction must be one of {', '.join(DIRECTIONS)}, got {direction!r}")
     return str(direction)
+
+
+def realised_velocity(labels: np.ndarray) -> float:
+    """The velocity a chain realises (levels of a flat band): the median of its slopes
+    over windows of a tenth of its length.
+
+    Used on the probe chain, which expects :data:`PROBE_VELOCITY`. Its own energy cannot
+    choose a velocity: when the true advance alternates 0 and 1 (half speed), ``|d - v|``
+    costs the same for every ``v`` in [0, 1], and a lower ``v`` only makes standing still
+    cheaper, so "the velocity with the lowest chain energy" went to 0.25 on both
+    half-speed Gardens Point walks. A chain that stands still is a cheap fixed point
+    wherever frames are ambiguous, so the probe comes from the other side: a chain that
+    expects the fastest run is held back by the data to the run's true slope. The median
+    of windowed slopes, not the end-to-end slope, because where the test run ends before
+    the reference the probe runs ahead over the last frames (2.51 for a true 2 on a
+    synthetic route; the median gave 2.00, and within 0.05 of the true speed on every
+    steadily re-timed Gardens Point walk).
+    """
+    labels = np.asarray(labels, dtype=np.float64)
+    m = len(labels)
+    if m < 2:
+        return 1.0
+    w = max(1, m // 10)
+    return float(np.median((labels[w:] - labels[:-w]) / w))
+
+
+def sequence_score(z: np.ndarray, window: int = PICK_WINDOW) -> np.ndarray:
+    """``(N, m)`` per-frame normalised costs -> each chain's mean over ``window`` frames.
+
+    Which reference to trust at a frame is a question about the chains, not the frame: a
+    reference whose chain is right has low costs all along the stretch, one that lost
+    its way has a single cheap frame at best (a night frame's nearest day frame is
+    cheap by chance as often as not). Measured on the re-timed Gardens Point walks (10
+    cases, chains otherwise as then): the share right within +-2 frames was 0.906
+    picking by the frame's own cost, 0.926 over 9 frames, 0.936 over 17, 0.937 over 33;
+    either reference right, 0.975, is the ceiling. Frames matched outside their
+    reference (``inf``) stay ``inf``; the mean is over the window's finite frames.
+    """
+    z = np.asarray(z, dtype=np.float64)
+    finite = np.isfinite(z)
+    half = window // 2
+    N, m = z.shape
+    csum = np.concatenate([np.zeros((N, 1)), np.cumsum(np.where(finite, z, 0.0), axis=1)], axis=1)
+    ccount = np.concatenate([np.zeros((N, 1)), np.cumsum(finite, axis=1)], axis=1)
+    lo = np.clip(np.arange(m) - half, 0, m)
+    hi = np.clip(np.arange(m) + half + 1, 0, m)
+    total, count = csum[:, hi] - csum[:, lo], ccount[:, hi] - ccount[:, lo]
+    return np.where(finite, total / np.maximum(count, 1), np.inf)
 
 
 def common_half_width(m: int, ref_lengths: Sequence[int]) -> int:
@@ -105,18 +164,16 @@ def match_reference(
     u = cc.z - cc.z.min()
     flat = np.zeros(M, dtype=np.int64)  # the coarse "band" is the whole reference: level = block
     if velocity is None:
-        VG = np.asarray(VELOCITY_GRID)
-        probe = chain_dp(np.broadcast_to(u, (len(VG), M, Nc)), flat, np.broadcast_to(VG[:, None], (len(VG), max(M - 1, 0))), ETA_PROBE, COARSE_STEP)
-        v_all = float(VG[int(np.argmin(probe.value))])
+        v_all = realised_velocity(chain_dp(u, flat, PROBE_VELOCITY, ETA_PROBE, COARSE_STEP).labels[0])
     else:
         v_all = float(velocity)
-    hits: dict[float, int] = {}
+    evidence: dict[float, float] = {}
     if eta == "auto":
-        blocks = np.broadcast_to(np.arange(Nc), (M, Nc))
-        eta_v, hits = select_eta(u, blocks, lambda U, E: chain_dp(U, flat, v_all, E, COARSE_STEP).labels)
+        eta_c, evidence = evidence_eta(cc.z, np.arange(COARSE_STEP + 1), v_all,
+                                       lambda U, E: chain_dp(U, flat, v_all, E, COARSE_STEP).value)
     else:
-        eta_v = float(eta)
-    path = chain_dp(u, flat, v_all, eta_v, COARSE_STEP).labels[0]
+        eta_c = float(eta)
+    path = chain_dp(u, flat, v_all, eta_c, COARSE_STEP).labels[0]
     t1 = time.perf_counter()
     coarse_band = band_from_path(path, cc.stride, m, n, half_width)
     band = coarse_band if k_max == "auto" else diagonal_band(m, int(k_max))
@@ -131,12 +188,19 @@ def match_reference(
     # A diagonal band (integer k_max) must still contain a feasible path: the bounds allow
     # the band's own slope (1) whatever the prior says.
     d_min = min(0, int(steps.min(initial=0)))
+    unary = z - z.min()
+    hits: dict[float, int] = {}
+    if eta == "auto":
+        eta_v, hits = select_eta(unary, np.where(inside, frames, OUT_OF_REFERENCE), lambda U, E: chain_dp(
+            U, band.centre, expected, E, int(d_max), d_min).labels)
+    else:
+        eta_v = float(eta)
     if solver in ("auto", "dp"):
-        labels = chain_dp(z - z.min(), band.centre, expected, eta_v, int(d_max), d_min).labels[0]
+        labels = chain_dp(unary, band.centre, expected, eta_v, int(d_max), d_min).labels[0]
     else:
         from .velocity_network import build_velocity_graph, solve_velocity_graph
 
-        graph = build_velocity_graph(z - z.min(), band.centre, expected, eta_v, int(d_max), d_min)
+        graph = build_velocity_graph(unary, band.centre, expected, eta_v, int(d_max), d_min)
         labels = solve_velocity_graph(graph, solver)[0][0]
     rows = np.arange(m)
     frame = frames[rows, labels]
@@ -150,6 +214,8 @@ def match_reference(
         labels=labels,
         eta=eta_v,
         eta_hits=hits,
+        eta_coarse=eta_c,
+        eta_evidence=evidence,
         velocity=v_all,
         expected=expected,
         d_max=int(d_max),
@@ -185,8 +251,8 @@ def align_velocity(
         for r in refs
     ]
     frame = np.stack([x.frame for x in ms])
-    z = np.stack([x.z for x in ms])
-    order = np.argsort(z.T, axis=1, kind="stable")  # (m, N) best first: lowest normalised cost
+    z = sequence_score(np.stack([x.z for x in ms]))
+    order = np.argsort(z.T, axis=1, kind="stable")  # (m, N) best first: lowest sequence score
     ranked_z = np.take_along_axis(z.T, order, axis=1)
     ranked_frame = np.take_along_axis(frame.T, order, axis=1)
     ranked_ref = np.where(np.isfinite(ranked_z), order, -1)
@@ -198,6 +264,8 @@ def align_velocity(
         "eta": eta if eta == "auto" else float(eta),
         "eta_per_reference": [x.eta for x in ms],
         "eta_hits": [{str(k): v for k, v in x.eta_hits.items()} for x in ms],
+        "eta_coarse_per_reference": [x.eta_coarse for x in ms],
+        "eta_evidence": [{str(k): round(v, 3) for k, v in x.eta_evidence.items()} for x in ms],
         "velocity_per_reference": [x.velocity for x in ms],
         "d_max_per_reference": [x.d_max for x in ms],
         "coarse_stride_per_reference": [x.band.stride for x in ms],

@@ -43,14 +43,21 @@ def test_default_beats_the_dag_baseline_on_average(rows):
     assert np.mean([r["default"] for r in rows.values()]) > np.mean([r["dag"] for r in rows.values()])
 
 
-def test_default_is_far_above_every_paper_setting_and_near_the_best_in_hindsight(rows):
-    # Measured (docs/RESULTS.md): the default's suite mean is 0.906; the best single
-    # hand-set setting, picked in hindsight on this very suite, 0.921 (velocity, eta 2);
+def test_default_is_far_above_every_paper_setting_and_above_the_best_in_hindsight(rows):
+    # Measured (docs/RESULTS.md): the default's suite mean is 0.967; the best single
+    # hand-set setting, picked in hindsight on this very suite, 0.954 (velocity, eta 2);
     # the best of the paper's and the exact graph's 16 settings below 0.55.
     mean = {s: np.mean([r[s] for r in rows.values()]) for s in (f"{f} eta={e} k={k}" for f, e, k in ds.GRID)}
     mean_default = np.mean([r["default"] for r in rows.values()])
     assert mean_default > max(v for s, v in mean.items() if not s.startswith("velocity")) + 0.3
-    assert mean_default >= max(mean.values()) - 0.02
+    assert mean_default >= max(mean.values())
+
+
+@pytest.mark.xfail(strict=True, reason="open (issue 9): Gardens Point day_left at half speed scores 0.805, "
+                   "4.0 points below eta 2 set by hand (0.845); every other case is within 3 points")
+def test_default_is_within_3_points_of_the_best_hand_set_setting_on_every_case(rows):
+    for name, s in ds.summarise(rows).items():
+        assert s["gap"] >= -0.03, (name, s)
 
 
 def test_the_papers_settings_collapse_on_desynchronised_runs(rows):

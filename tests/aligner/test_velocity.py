@@ -9,7 +9,8 @@ import pytest
 from aligner import align
 from aligner.align import AlignError
 from aligner.retime import VARIANTS, RetimeError, retime
-from aligner.smoothness import ETA_GRID, FOLDS, held_out, select_eta
+from aligner.smoothness import ETA_GRID, FOLDS, evidence_eta, held_out, select_eta
+from aligner.velocity_align import PICK_WINDOW, realised_velocity, sequence_score
 from aligner.velocity import VelocityError, chain_dp, chain_energy, expected_velocity
 from aligner.velocity_network import build_velocity_graph, solve_velocity_graph
 from aligner.windows import band_from_path, coarse_costs, unit_rows
@@ -132,6 +133,71 @@ def test_eta_auto_picks_a_good_eta_without_labels():
     assert acc[eta] > 0.8
 
 
+def _evidence_pick(u: np.ndarray, v: float, d_max: int = 6) -> float:
+    flat = np.zeros(len(u), dtype=np.int64)
+    return evidence_eta(u, np.arange(d_max + 1), v, lambda U, E: chain_dp(U, flat, v, E, d_max).value)
+
+
+def _noisy_chain(rng: np.random.Generator, truth: np.ndarray, n: int, contrast: float) -> np.ndarray:
+    u = rng.normal(size=(len(truth), n))
+    u[np.arange(len(truth)), truth] -= contrast
+    return u
+
+
+def test_evidence_trusts_neighbours_more_the_weaker_the_frames_and_the_steadier_the_run():
+    rng = np.random.default_rng(11)
+    m, n = 200, 420
+    steady = np.cumsum(np.full(m, 2))[:m] - 2
+    # an uneven walk: advances of 1, 2 or 3 frames, 2 on average
+    uneven = np.cumsum(rng.integers(1, 4, m)) - 1
+    weak = _evidence_pick(_noisy_chain(rng, uneven, n * 2, 1.5), 2.0)
+    strong = _evidence_pick(_noisy_chain(rng, uneven, n * 2, 6.0), 2.0)
+    # stop and go: the advance jumps between 0 and 4, far from the expected 2 every frame
+    jerky = np.cumsum(np.where(np.arange(m) % 20 < 10, 0, 4))[:m]
+    rough = _evidence_pick(_noisy_chain(rng, jerky, n, 6.0), 2.0)
+    rigid = _evidence_pick(_noisy_chain(rng, steady, n, 6.0), 2.0)
+    assert weak[0] > strong[0] >= rough[0] and rough[0] <= 0.5 and rigid[0] == max(ETA_GRID)
+    assert set(weak[1]) == set(ETA_GRID)
+    # and what it picks is right: on the weak steady chain the pick is within 2 frames far
+    # more often than the roughest candidate
+    u = _noisy_chain(np.random.default_rng(12), steady, n, 1.2)
+    flat = np.zeros(m, dtype=np.int64)
+    acc = {e: np.mean(np.abs(chain_dp(u - u.min(), flat, 2.0, e, 6).labels[0] - steady) <= 2) for e in ETA_GRID}
+    pick = _evidence_pick(u, 2.0)[0]
+    assert acc[pick] >= max(acc.values()) - 0.05 and acc[pick] > acc[min(ETA_GRID)] + 0.2
+
+
+def test_realised_velocity_is_the_median_slope_not_the_end_to_end_one():
+    path = np.concatenate([np.arange(0, 200, 2), 200 + np.arange(1, 21) * 6])  # runs away at the end
+    assert realised_velocity(path) == pytest.approx(2.0)
+    assert realised_velocity(np.repeat(np.arange(100), 2)) == pytest.approx(0.5, abs=0.03)
+    assert realised_velocity(np.array([7])) == 1.0
+
+
+def test_sequence_score_averages_each_chain_over_its_window_and_keeps_outside_frames_out():
+    z = np.array([[0.0, 1.0, 2.0, 3.0, np.inf, 5.0], [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]])
+    s = sequence_score(z, window=3)
+    np.testing.assert_allclose(s[0, :4], [0.5, 1.0, 2.0, 2.5])
+    assert s[0, 4] == np.inf and s[0, 5] == 5.0  # the window's finite frames only
+    np.testing.assert_allclose(s[1], 1.0)
+    # one cheap frame in an otherwise bad chain does not win the pick over a steady chain
+    bad = np.full(40, 1.5)
+    bad[20] = -3.0
+    s = sequence_score(np.stack([bad, np.zeros(40)]), PICK_WINDOW)
+    assert s[0, 20] > s[1, 20]
+
+
+def test_default_finds_half_speed():
+    rng = np.random.default_rng(13)
+    place = _route(rng, 200)
+    ref = place + rng.normal(size=place.shape)
+    idx = retime(200, "half_speed")
+    test = place[idx] + rng.normal(size=(len(idx), place.shape[1]))
+    a = align(test, [ref])
+    assert a.info["velocity_per_reference"][0] == pytest.approx(0.5, abs=0.05)
+    assert np.mean(np.abs(a.best_frame - idx) <= 2) > 0.95
+
+
 def test_retimed_variants_are_exact_and_deterministic():
     for name in VARIANTS:
         a, b = retime(200, name), retime(200, name)
@@ -161,7 +227,7 @@ def test_default_aligns_a_double_speed_run_that_the_paper_window_cannot_reach():
     test = place[idx] + rng.normal(size=(len(idx), place.shape[1]))
     a = align(test, [ref])
     assert a.formulation == "velocity" and a.info["eta"] == "auto"
-    assert a.info["velocity_per_reference"] == [2.0]
+    assert a.info["velocity_per_reference"][0] == pytest.approx(2.0, abs=0.1)
     assert np.mean(np.abs(a.best_frame - idx) <= 2) > 0.95
     paper = align(test, [ref], formulation="paper", eta=0.01, k_max=5)
     assert np.mean(np.abs(paper.best_frame - idx) <= 2) < 0.2
