@@ -12,9 +12,8 @@ over the allowed advances, and a frame's normalised costs are standard normal ex
 its true match, where they are shifted down by ``mu`` (the contrast of a match). The
 likelihood ratio of "frame ``j`` matches ``a``" is then ``exp(-mu z_ja - mu²/2)``, and the
 model's evidence for ``(eta, mu)`` is, in the Viterbi approximation, the best path's
-``-mu Σ z - m mu²/2 + Σ log p(d)``: one batched chain DP over the grid. ``mu`` is
-profiled out (the best of :data:`MU_GRID`) and the ``eta`` of :data:`ETA_GRID` with the
-highest evidence wins. The normaliser of ``p(d)`` is what makes this work: a small
+``-mu Σ z - m mu²/2 + Σ log p(d)``. ``mu`` is maximised out (alternating with the path)
+and the ``eta`` of :data:`ETA_GRID` with the highest evidence wins. The normaliser of ``p(d)`` is what makes this work: a small
 ``eta`` spreads the prior over every advance and pays ``log`` of their number at every
 frame; a large one pays ``eta |d - v|`` wherever the run changes speed.
 
@@ -47,7 +46,7 @@ held-out checks).
 """
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -65,47 +64,61 @@ CHEAPEST = 3
 ONE_SE = 1.0
 #: the value held-out costs are set to (any constant: only differences matter)
 HELD_OUT_COST = 0.0
-#: candidate contrasts of a match (how far below the rest a true match's z-score lies)
-MU_GRID = (0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0)
+#: the evidence's match contrast (how far below the rest a true match's z-score lies):
+#: where its alternating maximisation starts, how many rounds, and its floor
+MU_START = 2.0
+MU_ROUNDS = 3
+MU_MIN = 0.05
 
 
 def evidence_eta(
     z: np.ndarray,
     advances: np.ndarray,
     v: float | np.ndarray,
-    solve: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    solve: Callable[[np.ndarray], Any],
     grid: tuple[float, ...] | None = None,
 ) -> tuple[float, dict[float, float]]:
     """The ``eta`` of ``grid`` with the highest (Viterbi) evidence (module docstring).
 
+    For a path with match costs ``S = Σ z`` and prior deviations ``D = Σ |d - v|``, the log
+    evidence is ``-mu S - m mu²/2 - eta D - Σ log norm(eta)``. The best path for
+    ``(eta, mu)`` is the chain at smoothness ``eta / mu`` (the energy is ``mu`` times the
+    chain's), and the best ``mu`` for a path is ``-S / m`` (its matches' mean z): the two
+    are alternated from ``mu`` = :data:`MU_START`, :data:`MU_ROUNDS` times, each round one
+    batched DP over the grid; every round can only raise the evidence.
+
     Args:
         z: ``(m, K)`` normalised costs of one chain (standard normal away from matches).
-        advances: the allowed advances ``d`` per test frame (the prior's support).
+        advances: ``(m-1, nd)`` (or ``(nd,)``) the allowed advances ``d`` per step.
         v: expected advance (scalar or ``(m-1,)``).
-        solve: ``solve(unary_batch (B, m, K), eta_batch (B,)) -> energies (B,)``, the
-            chain solver's optimal energies (batched: the whole grid is one DP).
+        solve: ``solve(smoothness (B,)) -> ChainResult`` of the chains on ``z - z.min()``
+            (``labels`` (B, m) and ``value`` (B,)), batched: one DP per round.
 
     Returns:
-        the chosen ``eta`` and every candidate's log evidence (``mu`` profiled out).
+        the chosen ``eta`` and every candidate's log evidence.
     """
     grid = ETA_GRID if grid is None else tuple(grid)
+    eta = np.asarray(grid, dtype=np.float64)
     z = np.asarray(z, dtype=np.float64)
     m = z.shape[0]
-    etas = np.repeat(np.asarray(grid, dtype=np.float64), len(MU_GRID))
-    mus = np.tile(np.asarray(MU_GRID, dtype=np.float64), len(grid))
     z0 = float(z.min())
-    value = solve(mus[:, None, None] * (z - z0)[None], etas)
-    d = np.asarray(advances, dtype=np.float64)
     vv = np.broadcast_to(np.asarray(v, dtype=np.float64), (max(m - 1, 0),))
-    # log of the prior's normaliser, per step: sum over the allowed advances
-    dev = np.abs(d[None, :] - vv[:, None])  # (m-1, nd)
-    log_norm = np.array([float(np.sum(np.logaddexp.reduce(-e * dev, axis=1))) for e in grid])
-    # the best path's energy is mu*(sum z - m z0) + eta*sum|d - v|: undo the shift, add
-    # the match term's -m mu^2/2 and the prior's normalisers
-    log_ev = -(value + mus * m * z0) - m * mus ** 2 / 2 - np.repeat(log_norm, len(MU_GRID))
-    profile = log_ev.reshape(len(grid), len(MU_GRID)).max(axis=1)
-    chosen = float(grid[int(np.argmax(profile))])
-    return chosen, {float(e): float(p) for e, p in zip(grid, profile)}
+    d = np.broadcast_to(np.asarray(advances, dtype=np.float64), (len(vv), np.shape(advances)[-1]))
+    dev = np.abs(d - vv[:, None])  # (m-1, nd)
+    # the prior's log normaliser summed over the steps, per candidate
+    log_norm = np.array([float(np.logaddexp.reduce(-e * dev, axis=1).sum()) for e in eta])
+    mu = np.full(len(eta), MU_START)
+    best = np.full(len(eta), -np.inf)
+    rows = np.arange(m)
+    for _ in range(MU_ROUNDS):
+        lam = eta / mu
+        res = solve(lam)
+        S = z[rows[None, :], res.labels].sum(axis=1)  # match costs of each path (unshifted)
+        D = (res.value - (S - m * z0)) / lam  # the paths' prior deviations
+        mu = np.maximum(-S / m, MU_MIN)
+        best = np.maximum(best, -mu * S - m * mu ** 2 / 2 - eta * D - log_norm)
+    chosen = float(eta[int(np.argmax(best))])
+    return chosen, {float(e): float(b) for e, b in zip(eta, best)}
 
 
 def held_out(m: int, fold: int, block: int | None = None, folds: int | None = None) -> np.ndarray:

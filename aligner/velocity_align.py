@@ -169,8 +169,8 @@ def match_reference(
         v_all = float(velocity)
     evidence: dict[float, float] = {}
     if eta == "auto":
-        eta_c, evidence = evidence_eta(cc.z, np.arange(COARSE_STEP + 1), v_all,
-                                       lambda U, E: chain_dp(U, flat, v_all, E, COARSE_STEP).value)
+        eta_c, evidence = evidence_eta(cc.z, np.arange(COARSE_STEP + 1), v_all, lambda lam: chain_dp(
+            np.broadcast_to(u, (len(lam), M, Nc)), flat, v_all, lam, COARSE_STEP))
     else:
         eta_c = float(eta)
     path = chain_dp(u, flat, v_all, eta_c, COARSE_STEP).labels[0]

@@ -135,7 +135,8 @@ def test_eta_auto_picks_a_good_eta_without_labels():
 
 def _evidence_pick(u: np.ndarray, v: float, d_max: int = 6) -> float:
     flat = np.zeros(len(u), dtype=np.int64)
-    return evidence_eta(u, np.arange(d_max + 1), v, lambda U, E: chain_dp(U, flat, v, E, d_max).value)
+    return evidence_eta(u, np.arange(d_max + 1), v, lambda lam: chain_dp(
+        np.broadcast_to(u - u.min(), (len(lam),) + u.shape), flat, v, lam, d_max))
 
 
 def _noisy_chain(rng: np.random.Generator, truth: np.ndarray, n: int, contrast: float) -> np.ndarray:
