@@ -34,7 +34,7 @@ ALIGN_FORMULATIONS = ("velocity",) + FORMULATIONS
 
 #: Named configurations (hloc style); ``align(..., **confs["exact"])`` etc.
 confs: dict[str, dict[str, Any]] = {
-    # The default: no tuning (coarse-to-fine band, normalised costs, velocity prior, eta by held-out prediction).
+    # The default: no tuning (coarse-to-fine band, normalised costs, velocity prior, eta from the data).
     "velocity": {"k_max": "auto", "eta": "auto", "formulation": "velocity", "solver": "auto", "descriptor": "hog"},
     # The paper: its directed graph, eta = 0.01, its HOG (50-bin cells, ~32 cells across).
     "paper": {"k_max": None, "eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog-paper"},
@@ -270,8 +270,9 @@ def align(
     With no tuning argument this is the tuning-free path (``formulation="velocity"``,
     :mod:`aligner.velocity_align`): a coarse pass over every whole reference, a band
     around its path (``k_max="auto"``), costs normalised per reference, a prior on the
-    matched frame's advance relative to the run's own velocity, ``eta="auto"`` chosen by
-    held-out prediction, each reference solved exactly and fused by normalised cost.
+    matched frame's advance relative to the run's own velocity, ``eta="auto"`` chosen from
+    the data (:mod:`aligner.smoothness`), each reference solved exactly and fused by its
+    chain's normalised cost over a stretch (:func:`aligner.velocity_align.sequence_score`).
     ``formulation="paper"`` (or ``"exact"``) is the paper's max-flow network
     (eqs. 2-5); ``align(..., formulation="paper", eta=0.01, k_max=5)`` reproduces it.
 

@@ -41,8 +41,9 @@ skipped stretches, variable speed 0.5-2x, an offset of a sixth of the route; tru
 stlucia-like varying speeds; truth in metres, 6 m). Rows: `default` = `aligner.align()`
 with no tuning argument (formulation `velocity`: coarse pass over the whole reference,
 band, row and column normalised costs, the prior on the matched frame's advance relative
-to the run's velocity, eta by held-out prediction, references solved exactly and fused
-on normalised costs); `best of grid` = the best of 24 hand-set (formulation, eta, k_max)
+to the run's velocity (a probe chain's median slope, then the coarse path's slope per
+stretch), eta by the evidence on the coarse pass and by held-out prediction on the fine
+one, references solved exactly and fused on each chain's normalised cost over 17 frames); `best of grid` = the best of 24 hand-set (formulation, eta, k_max)
 settings for that case (8 velocity, 8 paper-graph, 8 exact-graph), picked in hindsight;
 `nearest_band` = single-frame nearest neighbour inside the default's own band, on the
 same normalised costs (what the sequence prior adds); `dag` = Naseer et al.'s DAG
@@ -50,17 +51,40 @@ shortest path over the whole reference (advance 0..4, hidden no-match nodes). Th
 paper's settings are their own rows (`paper eta=0.01 k=5`).
 """
 
-SECTION_OUTRO = """Findings: the paper's fixed window around the diagonal cannot follow a run at
-another speed (double speed, offset: 0.00-0.17 whatever eta), while the default finds
-the alignment with no parameter set; it is never below nearest neighbour in its band
-and above the DAG baseline on every case. Its mean equals the best single setting
-chosen in hindsight on this very suite, but per case it trails the best of the 24 by
-more than 3 points on two cases (Gardens Point day_left stop-and-go and night_right half
-speed), where the held-out criterion picks a less suitable eta: eta="auto" is good on
-average, not an oracle. The criterion's design (block length, the three cheapest
-positions, the one-standard-error rule) was chosen on the re-timed Gardens Point walks;
-the generated presets are held-out checks.
-"""
+def findings(rows: dict[str, dict[str, float]], summary: dict[str, dict], grid_means: dict[str, float]) -> str:
+    """The section's findings, each computed from the numbers it states."""
+    paper_best = {n: max(v for k, v in r.items() if k.startswith(("paper", "exact"))) for n, r in rows.items()}
+    fast = [n for n in rows if n.endswith(("double_speed", "offset"))]
+    below_nn = [n for n, r in rows.items() if r["default"] < r["nearest_band"]]
+    below_dag = [n for n, r in rows.items() if r["default"] <= r["dag"]]
+    misses = {n: s for n, s in summary.items() if s["gap"] < -0.03}
+    best_fixed = max(grid_means, key=grid_means.get)
+    mean_default = float(np.mean([r["default"] for r in rows.values()]))
+    out = [
+        "Findings: the paper's fixed window around the diagonal cannot follow a run at another speed "
+        f"(double speed, offset: {min(paper_best[n] for n in fast):.2f}-{max(paper_best[n] for n in fast):.2f} "
+        "for the best of its 16 settings), while the default finds the alignment with no parameter set; "
+        + ("it is never below nearest neighbour in its band" if not below_nn else
+           f"it is below nearest neighbour in its band on {', '.join(below_nn)}")
+        + (" and above the DAG baseline on every case. " if not below_dag else
+           f"; not above the DAG baseline on {', '.join(below_dag)}. ")
+        + f"Its mean, {mean_default:.3f}, is {'above' if mean_default > grid_means[best_fixed] else 'not above'} "
+        f"the best single setting chosen in hindsight on this very suite ({best_fixed}, "
+        f"{grid_means[best_fixed]:.3f}).",
+    ]
+    if misses:
+        out.append("Per case it trails the best of the 24 by more than 3 points on "
+                   + "; ".join(f"{n} ({s['default']:.3f} against {s['best_grid']:.3f}, {s['best_setting']})"
+                               for n, s in misses.items())
+                   + ": eta=\"auto\" is good, not an oracle.")
+    else:
+        out.append("It is within 3 points of the best of the 24 settings on every case.")
+    out.append("The criteria (the evidence on the coarse pass, held-out prediction on the fine pass, the "
+               "sequence score of the pick, the probe of the velocity) were chosen on the re-timed Gardens "
+               "Point walks; the generated presets are held-out checks.")
+    return " ".join(out) + "\n"
+
+
 
 
 def synchronised_rows(descs: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
@@ -148,7 +172,7 @@ def main() -> int:
     text = "\n".join(md)
     write_text_atomic(args.out / "desync.md", text)
     write_text_atomic(args.out / "section.md", SECTION_INTRO + "\n" + text.replace("## ", "### ")
-                      + "\n" + SECTION_OUTRO)
+                      + "\n" + findings(rows, summary, grid_means))
     write_json_atomic(args.out / "desync.json", {"rows": rows, "synchronised": sync, "summary": summary,
                                                  "grid_means": grid_means, "means": means, "grid": [list(g) for g in ds.GRID]})
     buf = io.StringIO()
