@@ -11,6 +11,121 @@ from .base import Agent
 
 #: the velocity formulation's eta online (normalised units; see the class docstring)
 VELOCITY_ETA = 1.0
+#: where the graph search's similarities come from: "block" computes only the frames a
+#: tracked window can reach (the whole map only for a global search), "map" multiplies
+#: the whole map every step (the reference the block search is tested against)
+SIMILARITIES = ("block", "map")
+
+
+#: map rows per block of the block search: BLAS (OpenBLAS's sgemv) groups a product's
+#: rows 4 or 8 at a time, and a slice of the map gives the whole-map product's bits only
+#: when it starts on such a group; blocks start at multiples of this, which
+#: :func:`blocks_match_whole_map` checks once per map
+BLOCK_ROWS = 32
+
+
+def blocks_match_whole_map(stacked: np.ndarray, block_rows: int = BLOCK_ROWS) -> bool:
+    """Whether products over aligned slices of ``stacked`` equal the whole-map product, bit for bit.
+
+    BLAS kernels do not branch on values, so a random probe shows how this BLAS (and its
+    thread count) sums: each single block and the map split into runs of 1-3 blocks.
+    """
+    probe = np.random.default_rng(0).standard_normal(stacked.shape[1]).astype(np.float32)
+    full = stacked @ probe
+    n = len(stacked)
+    starts = list(range(0, n, block_rows))
+    spans = [(s, min(n, s + block_rows * k)) for k in (1, 2, 3) for s in starts]
+    return all(np.array_equal(stacked[x:y] @ probe, full[x:y]) for x, y in spans)
+
+
+class WindowSimilarities:
+    """Cosine similarities of the window's test frames to the map, computed where asked.
+
+    One row per window frame (oldest first) over every map frame, filled in blocks of
+    :data:`BLOCK_ROWS` map rows; entries not computed are NaN, so a cost volume that read
+    one would fail :func:`aligner.align.align_costs`' finiteness check, never use it.
+
+    While tracking only the blocks around the window's centres are needed
+    (:meth:`ensure_block`); a global search needs the whole map (:meth:`ensure_all`).
+    Every value is the one the whole-map product ``stacked @ descriptor`` gives, bit for
+    bit: blocks are aligned slices, checked by :func:`blocks_match_whole_map` (if this
+    BLAS fails the check, or with ``whole_map=True``, every frame gets the whole-map
+    product when it arrives, as before the block search).
+    """
+
+    _checked: dict[int, bool] = {}  # id of a map's stacked array -> its check (one per map)
+
+    def __init__(self, stacked: np.ndarray, offsets: np.ndarray, window: int, whole_map: bool = False) -> None:
+        self.stacked = stacked
+        self.offsets = np.asarray(offsets, dtype=np.int64)
+        self.lengths = np.diff(self.offsets)
+        key = id(stacked)
+        if not whole_map and key not in self._checked:
+            self._checked.clear()  # the check of an earlier map would go stale with its id
+            self._checked[key] = blocks_match_whole_map(stacked)
+        self.whole_map = whole_map or not self._checked[key]
+        total = int(self.offsets[-1])
+        self._sims = np.full((window, total), np.nan, dtype=np.float32)
+        self._descs: deque[np.ndarray] = deque(maxlen=window)  # the window's descriptors, oldest first
+        self._done = np.zeros((window, -(-total // BLOCK_ROWS)), dtype=bool)  # blocks computed
+        self.count = 0  # frames in the window
+        self.products = 0  # map rows multiplied so far (what the block search saves)
+
+    @property
+    def rows(self) -> np.ndarray:
+        """``(count, total)`` similarities, oldest window frame first."""
+        return self._sims[len(self._sims) - self.count :]
+
+    def push(self, desc: np.ndarray) -> None:
+        """A new test frame enters the window (the oldest leaves once it is full)."""
+        self._sims[:-1] = self._sims[1:]
+        self._done[:-1] = self._done[1:]
+        self._sims[-1] = np.nan
+        self._done[-1] = False
+        self._descs.append(desc)
+        self.count = min(self.count + 1, len(self._sims))
+        if self.whole_map:
+            self.ensure_all()
+
+    def _fill(self, need: np.ndarray) -> None:
+        """Compute the blocks ``need`` ``(count, blocks)`` marks that are not done yet."""
+        w0 = len(self._sims) - self.count
+        todo = need & ~self._done[w0:]
+        n = len(self.stacked)
+        for j in np.flatnonzero(todo.any(axis=1)):
+            row, desc = w0 + j, self._descs[j]
+            if todo[j].all():  # the whole map: the same product as before the block search
+                self._sims[row] = self.stacked @ desc
+                self.products += n
+                continue
+            # runs of consecutive missing blocks, one product each
+            edges = np.flatnonzero(np.diff(np.concatenate([[0], todo[j].view(np.int8), [0]])))
+            for a, b in zip(edges[::2], edges[1::2]):
+                x, y = int(a) * BLOCK_ROWS, min(n, int(b) * BLOCK_ROWS)
+                self._sims[row, x:y] = self.stacked[x:y] @ desc
+                self.products += y - x
+        self._done[w0:] |= need
+
+    def ensure_all(self) -> None:
+        """Every window frame's whole row."""
+        self._fill(np.ones((self.count, self._done.shape[1]), dtype=bool))
+
+    def ensure_block(self, centre: np.ndarray, k_max: int, margin: int = 0) -> None:
+        """The frames ``centre[i] + j + k`` (``|k| <= k_max``) of window frame ``j`` in reference ``i``.
+
+        The range is widened by ``margin`` frames either side (clipped to the reference):
+        the centres move by a few frames a step, and a wider product now saves the small
+        ones later.
+        """
+        j = np.arange(self.count)[:, None]
+        c = np.asarray(centre, dtype=np.int64)[None, :] + j
+        lo = self.offsets[:-1] + np.clip(c - k_max - margin, 0, self.lengths)  # (count, N) map rows
+        hi = self.offsets[:-1] + np.clip(c + k_max + margin + 1, 0, self.lengths)
+        blocks = np.arange(self._done.shape[1])
+        first, last = lo // BLOCK_ROWS, -(-hi // BLOCK_ROWS)  # blocks [first, last) hold [lo, hi)
+        need = ((blocks[None, None, :] >= first[..., None]) & (blocks[None, None, :] < last[..., None])
+                & (hi > lo)[..., None]).any(axis=1)
+        self._fill(need)
 
 
 def windowed_cost_volume(sims: list[np.ndarray], centre: np.ndarray, k_max: int) -> tuple[np.ndarray, np.ndarray]:
@@ -86,6 +201,13 @@ class MaxFlowAgent(Agent):
       whenever the tracked cost exceeds ``lost_cost``, a global search runs too and
       wins if its newest-frame cost is lower.
 
+    Similarities (``similarities="block"``, :class:`WindowSimilarities`): a tracked step
+    multiplies only the map blocks its window can reach; the whole map is multiplied
+    for a global search, for each window frame that lacks it. Every frame joins one
+    global search when ``relocalise_every <= window`` (the default), so the saving grows
+    with ``relocalise_every / window``. The answers are those of ``similarities="map"``
+    (the whole map every step) bit for bit.
+
     Default ``formulation="velocity"`` (the aligner's tuning-free path,
     :mod:`aligner.velocity_align`): every step, the window is aligned to each whole
     reference on its own — a velocity-prior chain over normalised costs, the velocity
@@ -111,6 +233,7 @@ class MaxFlowAgent(Agent):
             "relocalise_every": 10,
             "lost_cost": None,
             "max_cost": None,
+            "similarities": "block",
         }
 
     def __init__(self, config: dict[str, Any] | None = None) -> None:
@@ -125,6 +248,8 @@ class MaxFlowAgent(Agent):
             raise ValueError(f"agent 'maxflow': search must be 'track' or 'global', got {c['search']!r}")
         if c["track_k_max"] is not None and (not isinstance(c["track_k_max"], int) or c["track_k_max"] < 1):
             raise ValueError(f"agent 'maxflow': track_k_max must be a positive integer or None, got {c['track_k_max']!r}")
+        if c["similarities"] not in SIMILARITIES:
+            raise ValueError(f"agent 'maxflow': similarities must be one of {', '.join(SIMILARITIES)}, got {c['similarities']!r}")
         if not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
             raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer, got {c['relocalise_every']!r}")
         if c["formulation"] == "velocity":
@@ -145,9 +270,10 @@ class MaxFlowAgent(Agent):
         self._stacked = map_info.stacked_descriptors()
         self._offsets = map_info.offsets
         self._lengths = np.asarray(map_info.lengths, dtype=np.int64)
-        # per window frame its cosine similarity to every map frame: one matrix-vector
-        # product per step, the window's older rows are reused
-        self._window: deque[np.ndarray] = deque(maxlen=self.config["window"])
+        if self.config["formulation"] != "velocity":
+            # the window frames' similarities to the map, computed only where a search looks
+            self._sims = WindowSimilarities(self._stacked, self._offsets, self.config["window"],
+                                            whole_map=self.config["similarities"] == "map")
         self._pred: np.ndarray | None = None  # per reference: predicted frame of the next test frame
         self._descs: deque[np.ndarray] = deque(maxlen=self.config["window"])
         if self.config["formulation"] == "velocity":
@@ -170,7 +296,7 @@ class MaxFlowAgent(Agent):
 
         refs = list(range(len(self._lengths))) if refs is None else refs
         lengths = self._lengths[refs]
-        rows = np.stack(self._window)  # (w, sum m_i): similarities to every map frame
+        rows = self._sims.rows  # (w, sum m_i); NaN where no search of this step looks
         off = self._offsets
         C, frames = windowed_cost_volume([rows[:, off[i] : off[i + 1]] for i in refs], centre, k_max)
         c = self.config
@@ -189,7 +315,8 @@ class MaxFlowAgent(Agent):
         }
 
     def _global(self) -> dict[str, np.ndarray]:
-        w = len(self._window)
+        w = self._sims.count
+        self._sims.ensure_all()
         parts = []
         for i in range(len(self._lengths)):
             n = int(self._lengths[i])
@@ -201,8 +328,10 @@ class MaxFlowAgent(Agent):
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def _tracked(self) -> dict[str, np.ndarray]:
-        w = len(self._window)
-        return self._align(self._pred - (w - 1), self.track_k_max)
+        w = self._sims.count
+        centre = self._pred - (w - 1)
+        self._sims.ensure_block(centre, self.track_k_max)
+        return self._align(centre, self.track_k_max)
 
     def _act_velocity(self, obs: np.ndarray) -> dict[str, Any]:
         from aligner.velocity_align import match_reference
@@ -226,10 +355,10 @@ class MaxFlowAgent(Agent):
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
         if self.config["formulation"] == "velocity":
             return self._act_velocity(obs)
-        self._window.append(self._stacked @ self.describe(obs))
+        self._sims.push(self.describe(obs))
         self._steps += 1
         c = self.config
-        full = len(self._window) == c["window"]
+        full = self._sims.count == c["window"]
         if c["search"] == "global" or self._pred is None or not full:
             res, mode = self._global(), "global"
         else:
