@@ -17,57 +17,68 @@ VELOCITY_ETA = 1.0
 SIMILARITIES = ("block", "map")
 
 
-#: map rows per block of the block search: BLAS (OpenBLAS's sgemv) groups a product's
-#: rows 4 or 8 at a time, and a slice of the map gives the whole-map product's bits only
-#: when it starts on such a group; blocks start at multiples of this, which
-#: :func:`blocks_match_whole_map` checks once per map
+#: map rows per block of the block search (at most; see :func:`block_edges`)
 BLOCK_ROWS = 32
 
 
-def blocks_match_whole_map(stacked: np.ndarray, block_rows: int = BLOCK_ROWS) -> bool:
-    """Whether products over aligned slices of ``stacked`` equal the whole-map product, bit for bit.
+def block_edges(stacked: np.ndarray, block_rows: int = BLOCK_ROWS) -> np.ndarray | None:
+    """Row boundaries of map blocks whose products give the whole-map product's bits, or None.
 
-    BLAS kernels do not branch on values, so a random probe shows how this BLAS (and its
-    thread count) sums: each single block and the map split into runs of 1-3 blocks.
+    BLAS (OpenBLAS's sgemv) sums each row's dot product in an order set by where the row
+    falls in the kernel's groups of 4-8 rows, and each thread starts its own groups: a
+    slice of the map gives the whole-map product's bits only when it starts on a group of
+    the whole-map call. Kernels do not branch on values, so probes show the groups: from
+    each boundary, the block is the longest slice (at most ``block_rows``) whose product
+    equals the whole map's for two random probes. None if none does (a single row that
+    differs), and the block search then falls back to the whole map.
     """
-    probe = np.random.default_rng(0).standard_normal(stacked.shape[1]).astype(np.float32)
-    full = stacked @ probe
+    rng = np.random.default_rng(0)
+    probes = [rng.standard_normal(stacked.shape[1]).astype(np.float32) for _ in range(2)]
+    full = [stacked @ p for p in probes]
     n = len(stacked)
-    starts = list(range(0, n, block_rows))
-    spans = [(s, min(n, s + block_rows * k)) for k in (1, 2, 3) for s in starts]
-    return all(np.array_equal(stacked[x:y] @ probe, full[x:y]) for x, y in spans)
+    edges = [0]
+    while edges[-1] < n:
+        x = edges[-1]
+        for y in range(min(n, x + block_rows), x, -1):
+            if all(np.array_equal(stacked[x:y] @ p, f[x:y]) for p, f in zip(probes, full)):
+                break
+        else:
+            return None
+        edges.append(y)
+    return np.asarray(edges, dtype=np.int64)
 
 
 class WindowSimilarities:
     """Cosine similarities of the window's test frames to the map, computed where asked.
 
-    One row per window frame (oldest first) over every map frame, filled in blocks of
-    :data:`BLOCK_ROWS` map rows; entries not computed are NaN, so a cost volume that read
-    one would fail :func:`aligner.align.align_costs`' finiteness check, never use it.
+    One row per window frame (oldest first) over every map frame, filled by blocks of at
+    most :data:`BLOCK_ROWS` map rows; entries not computed are NaN, so a cost volume that
+    read one would fail :func:`aligner.align.align_costs`' finiteness check, never use it.
 
     While tracking only the blocks around the window's centres are needed
     (:meth:`ensure_block`); a global search needs the whole map (:meth:`ensure_all`).
     Every value is the one the whole-map product ``stacked @ descriptor`` gives, bit for
-    bit: blocks are aligned slices, checked by :func:`blocks_match_whole_map` (if this
-    BLAS fails the check, or with ``whole_map=True``, every frame gets the whole-map
-    product when it arrives, as before the block search).
+    bit: blocks are the slices :func:`block_edges` found to sum as the whole map does (if
+    it finds none, or with ``whole_map=True``, every frame gets the whole-map product when
+    it arrives, as before the block search).
     """
 
-    _checked: dict[int, bool] = {}  # id of a map's stacked array -> its check (one per map)
+    _edges: dict[int, np.ndarray | None] = {}  # id of a map's stacked array -> its blocks (found once per map)
 
     def __init__(self, stacked: np.ndarray, offsets: np.ndarray, window: int, whole_map: bool = False) -> None:
         self.stacked = stacked
         self.offsets = np.asarray(offsets, dtype=np.int64)
         self.lengths = np.diff(self.offsets)
         key = id(stacked)
-        if not whole_map and key not in self._checked:
-            self._checked.clear()  # the check of an earlier map would go stale with its id
-            self._checked[key] = blocks_match_whole_map(stacked)
-        self.whole_map = whole_map or not self._checked[key]
+        if not whole_map and key not in self._edges:
+            self._edges.clear()  # an earlier map's blocks would go stale with its id
+            self._edges[key] = block_edges(stacked)
+        self.edges = None if whole_map else self._edges[key]
+        self.whole_map = self.edges is None
         total = int(self.offsets[-1])
         self._sims = np.full((window, total), np.nan, dtype=np.float32)
         self._descs: deque[np.ndarray] = deque(maxlen=window)  # the window's descriptors, oldest first
-        self._done = np.zeros((window, -(-total // BLOCK_ROWS)), dtype=bool)  # blocks computed
+        self._done = np.zeros((window, 1 if self.edges is None else len(self.edges) - 1), dtype=bool)  # blocks computed
         self.count = 0  # frames in the window
         self.products = 0  # map rows multiplied so far (what the block search saves)
 
@@ -91,17 +102,17 @@ class WindowSimilarities:
         """Compute the blocks ``need`` ``(count, blocks)`` marks that are not done yet."""
         w0 = len(self._sims) - self.count
         todo = need & ~self._done[w0:]
-        n = len(self.stacked)
+        n, edges = len(self.stacked), self.edges
         for j in np.flatnonzero(todo.any(axis=1)):
             row, desc = w0 + j, self._descs[j]
-            if todo[j].all():  # the whole map: the same product as before the block search
+            if edges is None or 2 * todo[j].sum() > len(todo[j]):
+                # most of the map: the whole-map product (the same bits as the blocks done)
                 self._sims[row] = self.stacked @ desc
                 self.products += n
+                self._done[row] = True
                 continue
-            # runs of consecutive missing blocks, one product each
-            edges = np.flatnonzero(np.diff(np.concatenate([[0], todo[j].view(np.int8), [0]])))
-            for a, b in zip(edges[::2], edges[1::2]):
-                x, y = int(a) * BLOCK_ROWS, min(n, int(b) * BLOCK_ROWS)
+            for b in np.flatnonzero(todo[j]):
+                x, y = int(edges[b]), int(edges[b + 1])
                 self._sims[row, x:y] = self.stacked[x:y] @ desc
                 self.products += y - x
         self._done[w0:] |= need
@@ -110,21 +121,18 @@ class WindowSimilarities:
         """Every window frame's whole row."""
         self._fill(np.ones((self.count, self._done.shape[1]), dtype=bool))
 
-    def ensure_block(self, centre: np.ndarray, k_max: int, margin: int = 0) -> None:
-        """The frames ``centre[i] + j + k`` (``|k| <= k_max``) of window frame ``j`` in reference ``i``.
-
-        The range is widened by ``margin`` frames either side (clipped to the reference):
-        the centres move by a few frames a step, and a wider product now saves the small
-        ones later.
-        """
+    def ensure_block(self, centre: np.ndarray, k_max: int) -> None:
+        """The frames ``centre[i] + j + k`` (``|k| <= k_max``) of window frame ``j`` in reference ``i``."""
+        if self.edges is None:
+            return self.ensure_all()
         j = np.arange(self.count)[:, None]
         c = np.asarray(centre, dtype=np.int64)[None, :] + j
-        lo = self.offsets[:-1] + np.clip(c - k_max - margin, 0, self.lengths)  # (count, N) map rows
-        hi = self.offsets[:-1] + np.clip(c + k_max + margin + 1, 0, self.lengths)
+        lo = self.offsets[:-1] + np.clip(c - k_max, 0, self.lengths)  # (count, N) map rows [lo, hi)
+        hi = self.offsets[:-1] + np.clip(c + k_max + 1, 0, self.lengths)
+        first = np.searchsorted(self.edges, lo, side="right") - 1  # blocks [first, last) hold [lo, hi)
+        last = np.searchsorted(self.edges, hi, side="left")
         blocks = np.arange(self._done.shape[1])
-        first, last = lo // BLOCK_ROWS, -(-hi // BLOCK_ROWS)  # blocks [first, last) hold [lo, hi)
-        need = ((blocks[None, None, :] >= first[..., None]) & (blocks[None, None, :] < last[..., None])
-                & (hi > lo)[..., None]).any(axis=1)
+        need = ((blocks >= first[..., None]) & (blocks < last[..., None]) & (hi > lo)[..., None]).any(axis=1)
         self._fill(need)
 
 
@@ -203,10 +211,11 @@ class MaxFlowAgent(Agent):
 
     Similarities (``similarities="block"``, :class:`WindowSimilarities`): a tracked step
     multiplies only the map blocks its window can reach; the whole map is multiplied
-    for a global search, for each window frame that lacks it. Every frame joins one
-    global search when ``relocalise_every <= window`` (the default), so the saving grows
-    with ``relocalise_every / window``. The answers are those of ``similarities="map"``
-    (the whole map every step) bit for bit.
+    for a global search, for each window frame that lacks it. When every frame joins a
+    global search anyway (``relocalise_every <= window``, the default, or
+    ``search="global"``) each frame's whole row is computed on arrival, as before; with
+    rarer checks the saving grows with ``relocalise_every / window``. The answers are
+    those of ``similarities="map"`` (the whole map every step) bit for bit.
 
     Default ``formulation="velocity"`` (the aligner's tuning-free path,
     :mod:`aligner.velocity_align`): every step, the window is aligned to each whole
@@ -270,10 +279,15 @@ class MaxFlowAgent(Agent):
         self._stacked = map_info.stacked_descriptors()
         self._offsets = map_info.offsets
         self._lengths = np.asarray(map_info.lengths, dtype=np.int64)
-        if self.config["formulation"] != "velocity":
-            # the window frames' similarities to the map, computed only where a search looks
-            self._sims = WindowSimilarities(self._stacked, self._offsets, self.config["window"],
-                                            whole_map=self.config["similarities"] == "map")
+        c = self.config
+        if c["formulation"] != "velocity":
+            # the window frames' similarities to the map, computed only where a search looks;
+            # when every frame joins a global search anyway (a periodic one at least once in
+            # any `window` steps), its whole row on arrival costs least: blocks first would
+            # be spent twice
+            every_frame_global = c["search"] == "global" or c["relocalise_every"] <= c["window"]
+            self._sims = WindowSimilarities(self._stacked, self._offsets, c["window"],
+                                            whole_map=c["similarities"] == "map" or every_frame_global)
         self._pred: np.ndarray | None = None  # per reference: predicted frame of the next test frame
         self._descs: deque[np.ndarray] = deque(maxlen=self.config["window"])
         if self.config["formulation"] == "velocity":

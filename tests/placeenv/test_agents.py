@@ -225,3 +225,99 @@ def test_run_agent_cli_runs_and_references(synthetic_dataset: Path, tmp_path: Pa
     with pytest.raises(SystemExit):
         cli(["run-agent", "nearest", "--dataset", str(synthetic_dataset), "--references", "evening"])
     assert "references ['evening'] not in dataset" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("config", [
+    {"formulation": "paper", "eta": 0.01, "window": 6, "relocalise_every": 10},
+    # rare periodic checks and a lost-track rule: relocalisations mid-track, blocks reused
+    {"formulation": "exact", "relocalise_every": 40, "lost_cost": 0.3},
+])
+def test_maxflow_block_search_answers_as_the_whole_map(synthetic_moderate: Path, config: dict) -> None:
+    from agent_runs import episode_actions
+
+    env = gym.make("PlaceMatch-v0", dataset=synthetic_moderate, obs_type="descriptor", start="first")
+    whole = make_agent("maxflow", {**config, "similarities": "map"})
+    block = make_agent("maxflow", config)
+    expected, got = episode_actions(env, whole), episode_actions(env, block)
+    # step by step, confidences compared exactly: the blocks hold the whole-map product's bits
+    assert got == expected
+    modes = {step[-1] for step in got}
+    assert {"global", "track"} <= modes
+    assert not block._sims.whole_map and whole._sims.whole_map
+    # the block search multiplied fewer map rows (this map is small: a block is a fifth of
+    # a reference; test_demo.py measures the saving on a larger one)
+    assert block._sims.products < whole._sims.products
+    env.close()
+
+
+def test_maxflow_whole_rows_when_every_frame_joins_a_global_search(synthetic_moderate: Path) -> None:
+    env = gym.make("PlaceMatch-v0", dataset=synthetic_moderate, obs_type="descriptor", start="first", episode_length=30)
+    for config in ({"formulation": "exact"}, {"formulation": "exact", "search": "global", "relocalise_every": 50}):
+        agent = make_agent("maxflow", config)  # relocalise_every 10 <= window 10: a frame's row is needed whole
+        run_episode(LocalisationScore(env), agent, seed=0)
+        assert agent._sims.whole_map and agent._sims.products == 30 * len(env.unwrapped.map.stacked_descriptors())
+    env.close()
+
+
+def test_maxflow_block_search_falls_back_to_the_whole_map(synthetic_moderate: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from placeenv.agents import maxflow
+
+    env = gym.make("PlaceMatch-v0", dataset=synthetic_moderate, obs_type="descriptor", start="first", episode_length=15)
+    stacked = env.unwrapped.map.stacked_descriptors()
+    edges = maxflow.block_edges(stacked)
+    assert edges[0] == 0 and edges[-1] == len(stacked) and np.diff(edges).max() <= maxflow.BLOCK_ROWS
+    probe = np.random.default_rng(5).standard_normal(stacked.shape[1]).astype(np.float32)
+    full = stacked @ probe
+    assert all(np.array_equal(stacked[x:y] @ probe, full[x:y]) for x, y in zip(edges[:-1], edges[1:]))
+    # a BLAS whose slices never sum as the whole map: every frame gets the whole-map product
+    monkeypatch.setattr(maxflow, "block_edges", lambda stacked, block_rows=maxflow.BLOCK_ROWS: None)
+    monkeypatch.setattr(maxflow.WindowSimilarities, "_edges", {})
+    agent = make_agent("maxflow", {"formulation": "exact", "relocalise_every": 40})
+    run_episode(LocalisationScore(env), agent, seed=0)
+    assert agent._sims.whole_map and agent._sims.products == 15 * len(stacked)
+    with pytest.raises(ValueError, match="similarities must be one of block, map"):
+        make_agent("maxflow", {"similarities": "some"})
+
+
+def test_log_appends_each_episode_in_one_write(synthetic_dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import os
+
+    from placeenv import scoring
+
+    log = tmp_path / "steps.csv"
+    log.write_text("an older run's log\n")
+    writes: list[int] = []
+    real_write = os.write
+
+    def counting_write(fd: int, data: bytes) -> int:
+        writes.append(len(data))
+        return real_write(fd, data)
+
+    monkeypatch.setattr(os, "write", counting_write)
+    env = LocalisationScore(gym.make("PlaceMatch-v0", dataset=synthetic_dataset, obs_type="descriptor", episode_length=6), log)
+    agent = make_agent("nearest")
+    for e in range(5):
+        run_episode(env, agent, seed=e)
+        expected = scoring.log_csv_text(env.rows)
+        assert log.read_bytes() == expected.encode()  # what rewriting the whole file gave
+    # the first end replaced the older file (temporary + rename); each later end appended
+    # its own episode's rows in one write: the bytes per end do not grow with the log
+    episode_bytes = [len(scoring.log_csv_text(env.rows[6 * e : 6 * e + 6], header=False).encode()) for e in range(1, 5)]
+    assert writes == episode_bytes
+    rewritten = tmp_path / "rewritten.csv"
+    scoring.write_log_csv(rewritten, env.rows)
+    assert log.read_bytes() == rewritten.read_bytes()
+    # an unfinished episode's rows are appended on close, once
+    env.reset(seed=9)
+    for _ in range(3):
+        env.step(match_action(0, 0, 0.5))
+    env.close()
+    env.close()
+    assert log.read_bytes() == scoring.log_csv_text(env.rows).encode() and len(env.rows) == 33
+    assert len(writes) == 5
+    # a new wrapper on the same path starts a fresh file
+    env = LocalisationScore(gym.make("PlaceMatch-v0", dataset=synthetic_dataset, obs_type="descriptor", episode_length=6), log)
+    run_episode(env, agent, seed=0)
+    assert log.read_bytes() == scoring.log_csv_text(env.rows).encode() and len(env.rows) == 6
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rewritten.csv", "steps.csv"]
+    env.close()

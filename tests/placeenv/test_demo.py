@@ -82,3 +82,23 @@ def test_maxflow_beats_nearest_day_to_night(demo_root: Path) -> None:
     assert mf["precision"] >= nn["precision"] + 0.03
     assert mf["auc"] >= nn["auc"] + 0.03
     assert mf["mean_error_m"] < nn["mean_error_m"]
+
+
+@pytest.mark.parametrize("config, max_share", [
+    ({"formulation": "exact", "relocalise_every": 50}, 0.6),
+    # often lost: many global searches, each needing whole rows
+    ({"formulation": "paper", "eta": 0.01, "relocalise_every": 30, "lost_cost": 0.5}, 1.0),
+])
+def test_maxflow_block_search_answers_as_the_whole_map_on_demo(demo_root: Path, config: dict, max_share: float) -> None:
+    """A whole demo episode: the block search's answers are the whole-map product's, step by step."""
+    from agent_runs import episode_actions
+
+    env = gym.make("PlaceMatch-v0", dataset=demo_root, obs_type="descriptor", start="first")
+    whole = make_agent("maxflow", {**config, "similarities": "map"})
+    block = make_agent("maxflow", config)
+    expected, got = episode_actions(env, whole), episode_actions(env, block)
+    assert got == expected and len(got) == 189  # confidences compared exactly
+    assert {"global", "track"} <= {step[-1] for step in got}
+    assert not block._sims.whole_map
+    assert block._sims.products < max_share * whole._sims.products  # map rows multiplied
+    env.close()
