@@ -1,13 +1,16 @@
 """Scoring a PlaceMatch-v0 run: :class:`LocalisationScore` and the figures it reports.
 
 Precision, recall, errors and the PR curve per episode (:func:`summarise`,
-:func:`pr_summary`) and the per-step log (:data:`LOG_FIELDS`, :func:`write_log_csv`).
+:func:`pr_summary`) and the per-step log (:data:`LOG_FIELDS`, :func:`write_log_csv`,
+:func:`append_log_csv`).
 Re-exported by :mod:`placeenv.wrappers`.
 """
 from __future__ import annotations
 
 import csv
+import io
 import math
+import os
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -92,15 +95,47 @@ def pr_summary(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tole
     }
 
 
+def log_csv_text(rows: Sequence[dict[str, Any]], header: bool = True) -> str:
+    """Per-step rows as CSV text (columns :data:`LOG_FIELDS`), with the header line or without."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=LOG_FIELDS, lineterminator="\n")
+    if header:
+        w.writeheader()
+    for r in rows:
+        w.writerow({k: _fmt(r[k]) for k in LOG_FIELDS})
+    return buf.getvalue()
+
+
 def write_log_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     """Write per-step rows as CSV into a temporary file beside ``path``, then rename it."""
-    from aligner.atomic import atomic_path  # lazily, like the other aligner imports here
+    from aligner.atomic import write_bytes_atomic  # lazily, like the other aligner imports here
 
-    with atomic_path(path, ".tmp") as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=LOG_FIELDS, lineterminator="\n")
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: _fmt(r[k]) for k in LOG_FIELDS})
+    write_bytes_atomic(path, log_csv_text(rows).encode())
+
+
+def append_log_csv(path: Path, rows: Sequence[dict[str, Any]]) -> int:
+    """Append per-step rows (no header) to the CSV at ``path`` in one write; returns the bytes written.
+
+    One ``write`` of whole lines to a file opened for appending: a kill leaves the lines
+    before it, never half of one (the kernel appends a regular file's write whole).
+    """
+    from placematch_io import no_space
+
+    data = log_csv_text(rows, header=False).encode()
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+        try:
+            n = os.write(fd, data)
+        finally:
+            os.close(fd)
+    except OSError as e:
+        err = no_space(e, path)
+        if err is not e:
+            raise err from e
+        raise
+    if n != len(data):  # only a full disk writes short
+        raise OSError(f"{path}: appended {n} of {len(data)} bytes of the step log (disk full?)")
+    return n
 
 
 def _fmt(v: Any) -> Any:
@@ -124,8 +159,10 @@ class LocalisationScore(gym.Wrapper):
     Args:
         env: a PlaceMatch-v0 environment (possibly wrapped).
         log_path: if given, the per-step log of all episodes is written there as CSV
-            (columns :data:`LOG_FIELDS`) at the end of every episode and on ``close()``,
-            atomically.
+            (columns :data:`LOG_FIELDS`): the first episode's end starts a fresh file
+            (header and rows into a temporary file, renamed onto ``log_path``), each later
+            end appends that episode's rows in one write, ``close()`` the rows of an
+            unfinished one. The cost of an episode end is its own rows, not the log's.
     """
 
     def __init__(self, env: gym.Env, log_path: str | Path | None = None) -> None:
@@ -136,6 +173,7 @@ class LocalisationScore(gym.Wrapper):
         self._episode = -1
         self._episode_start = 0
         self._step = 0
+        self._logged = 0  # rows of self.rows in the log file; 0: this instance has not written it yet
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
@@ -155,8 +193,7 @@ class LocalisationScore(gym.Wrapper):
             summary = {"episode": self._episode, **self._summarise(self.rows[self._episode_start :])}
             self.episodes.append(summary)
             info["localisation"] = summary
-            if self.log_path is not None:
-                write_log_csv(self.log_path, self.rows)
+            self._write_log()
         return obs, reward, terminated, truncated, info
 
     def summary(self) -> dict[str, Any]:
@@ -167,10 +204,20 @@ class LocalisationScore(gym.Wrapper):
         base = self.env.unwrapped
         return summarise(rows, base.map.s, base.tolerance_m)
 
-    def close(self) -> None:
-        if self.log_path is not None and self.rows:
+    def _write_log(self) -> None:
+        """Bring the log file up to ``self.rows`` (a fresh file first, then appends)."""
+        if self.log_path is None or self._logged == len(self.rows):
+            return
+        if self._logged == 0:
             write_log_csv(self.log_path, self.rows)
+        else:
+            append_log_csv(self.log_path, self.rows[self._logged :])
+        self._logged = len(self.rows)
+
+    def close(self) -> None:
+        self._write_log()
         super().close()
 
 
-__all__ = ["LocalisationScore", "summarise", "pr_summary", "write_log_csv", "LOG_FIELDS", "WITHIN_M"]
+__all__ = ["LocalisationScore", "summarise", "pr_summary", "write_log_csv", "append_log_csv", "log_csv_text", "LOG_FIELDS",
+           "WITHIN_M"]
