@@ -2,7 +2,11 @@
 
 Rows: a random agent (``action_space.sample()``) with descriptor and with image
 observations, bare (through ``gym.make``'s wrappers) and under ``LocalisationScore``;
-then the agents (nearest neighbour, max-flow, SeqSLAM); then the discrete wrappers for
+then the agents (nearest neighbour, max-flow, SeqSLAM); the max-flow graph search with the
+whole-map product every step (before issue 16) and with the block search, side by side
+(target >= 2,000 steps/s at window 10); the step that ends an episode under
+``LocalisationScore(log_path=...)`` at episodes 1 and 30, the log rewritten (before) and
+appended; then the discrete wrappers for
 Stable-Baselines3 with random actions (``PlaceMatchDiscrete-v0``; ``PlaceMatchWindowed-v0``,
 whose every step runs the max-flow proposer); then, when the [rl] extra is installed,
 SB3 PPO training steps/s (``MlpPolicy``, one env, collection and updates) on both.
@@ -22,6 +26,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -30,9 +35,26 @@ import gymnasium as gym
 
 import placeenv  # noqa: F401  (registers PlaceMatch-v0)
 from placeenv.agents import make_agent
-from placeenv.wrappers import LocalisationScore
+from placeenv.wrappers import LocalisationScore, write_log_csv
 
 TARGETS = {"descriptor": 5000.0, "image": 1000.0}
+#: steps/s the max-flow agent's block search aims at (window 10, demo map)
+MAXFLOW_TARGET = 2000.0
+#: the graph search's settings timed before / after the block search (label, config)
+MAXFLOW_GRAPH = (
+    ("exact, default checks (every 10 steps)", {"formulation": "exact"}),
+    ("exact, relocalise_every=50", {"formulation": "exact", "relocalise_every": 50}),
+    ("paper eta 0.01, relocalise_every=50", {"formulation": "paper", "eta": 0.01, "relocalise_every": 50}),
+)
+
+
+class RewritingScore(LocalisationScore):
+    """The log as before issue 16: the whole file rewritten at every episode end."""
+
+    def _write_log(self) -> None:
+        if self.log_path is not None and self.rows:
+            write_log_csv(self.log_path, self.rows)
+            self._logged = len(self.rows)
 
 
 def steps_per_second(env: gym.Env, policy: Callable[[Any, dict], Any], steps: int, on_reset: Callable[[dict], None]) -> float:
@@ -48,6 +70,22 @@ def steps_per_second(env: gym.Env, policy: Callable[[Any, dict], Any], steps: in
     return steps / (time.perf_counter() - t0)
 
 
+def episode_end_ms(env: gym.Env, episodes: int) -> list[float]:
+    """Milliseconds of the step that ends each of ``episodes`` episodes (random actions)."""
+    env.action_space.seed(0)
+    out = []
+    for e in range(episodes):
+        env.reset(seed=e)
+        while True:
+            a = env.action_space.sample()
+            t0 = time.perf_counter()
+            *_, term, trunc, _ = env.step(a)
+            if term or trunc:
+                out.append(1e3 * (time.perf_counter() - t0))
+                break
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     src = p.add_mutually_exclusive_group()
@@ -56,6 +94,7 @@ def main() -> None:
     p.add_argument("--size", default=None, help="frame size WxH of the scenario (default: the preset's)")
     p.add_argument("--steps", type=int, default=5000, help="steps per random-agent row (default 5000)")
     p.add_argument("--agent-steps", type=int, default=300, help="steps per agent row (default 300)")
+    p.add_argument("--log-episodes", type=int, default=30, help="episodes of the log rows (default 30)")
     p.add_argument("--ppo-steps", type=int, default=1024, help="PPO training steps per row, needs the [rl] extra (default 1024)")
     args = p.parse_args()
     source: dict[str, Any] = {"dataset": args.dataset} if args.dataset else {"scenario": args.scenario, "size": args.size}
@@ -95,6 +134,26 @@ def main() -> None:
         rows.append((name, obs_type, sps, args.agent_steps))
         env.close()
 
+    graph_rows = []
+    for label, config in MAXFLOW_GRAPH:
+        sps = {}
+        for _ in range(2):  # before and after alternately, best of two: the machine is shared
+            for sims in ("map", "block"):
+                agent = make_agent("maxflow", {**config, "similarities": sims})
+                env = LocalisationScore(gym.make("PlaceMatch-v0", obs_type="descriptor", **source))
+                v = steps_per_second(env, agent.act, args.agent_steps, lambda i, a=agent: a.reset(i["map"], i))
+                sps[sims] = max(sps.get(sims, 0.0), v)
+                env.close()
+        graph_rows.append((label, sps["map"], sps["block"]))
+
+    log_rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, wrapper in (("rewritten (before)", RewritingScore), ("appended", LocalisationScore)):
+            env = wrapper(gym.make("PlaceMatch-v0", obs_type="descriptor", **source), log_path=Path(tmp) / f"{wrapper.__name__}.csv")
+            ends = episode_end_ms(env, args.log_episodes)
+            log_rows.append((name, ends[0], ends[-1], len(env.rows)))
+            env.close()
+
     for env_id in ("PlaceMatchDiscrete-v0", "PlaceMatchWindowed-v0"):
         env = gym.make(env_id, **source)
         env.action_space.seed(0)
@@ -126,6 +185,15 @@ def main() -> None:
         print(f"{name:<44} {obs_type:<11} {n:>6} {sps:>10.0f} {tcol}")
     d = {r[1]: r[2] for r in rows if r[0] == "random"}
     print(f"\nimage / descriptor steps/s ratio (random agent): {d['image'] / d['descriptor']:.2f}")
+
+    print(f"\nmax-flow graph search, window 10, {args.agent_steps} steps (best of 2), target {MAXFLOW_TARGET:.0f} steps/s")
+    print(f"{'settings':<40} {'whole map':>10} {'block':>10} {'after/before':>13} {'x target':>9}")
+    for label, before, after in graph_rows:
+        print(f"{label:<40} {before:>10.0f} {after:>10.0f} {after / before:>12.2f}x {after / MAXFLOW_TARGET:>8.2f}x")
+    print(f"\nLocalisationScore(log_path=...), random agent: the step that ends an episode (ms)")
+    print(f"{'log':<20} {'episode 1':>10} {f'episode {args.log_episodes}':>11} {'rows logged':>12}")
+    for name, first, last, n in log_rows:
+        print(f"{name:<20} {first:>10.2f} {last:>11.2f} {n:>12}")
 
 
 if __name__ == "__main__":

@@ -136,18 +136,21 @@ class WindowSimilarities:
         self._fill(need)
 
 
-def windowed_cost_volume(sims: list[np.ndarray], centre: np.ndarray, k_max: int) -> tuple[np.ndarray, np.ndarray]:
+def windowed_cost_volume(rows: np.ndarray, offsets: np.ndarray, refs: list[int], centre: np.ndarray,
+                         k_max: int) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (1)'s cost volume for a window of test frames around chosen centres.
 
-    Node ``(i, j, k)`` means "window frame ``j`` matches reference ``i``'s frame
+    Node ``(i, j, k)`` means "window frame ``j`` matches reference ``refs[i]``'s frame
     ``centre[i] + j + k``" (the paper's node with its diagonal moved to ``centre[i]``):
     ``C[i, j, k + k_max] = 1 - cos``; frames outside the reference get the worst cosine
     distance, 2 (:data:`aligner.costs.OUTSIDE_COST`), as in the aligner.
 
     Args:
-        sims: per reference ``(w, m_i)`` cosine similarities of the window's frames
-            (oldest first) to every frame of the reference.
-        centre: ``(N,)`` int, the reference frame that window frame 0 is centred on.
+        rows: ``(w, total)`` cosine similarities of the window's frames (oldest first)
+            to every map frame (only the frames the volume reaches are read).
+        offsets: ``(n_ref + 1,)`` first map row of each reference (and the total).
+        refs: the references of the volume, in its order.
+        centre: ``(len(refs),)`` int, the reference frame that window frame 0 is centred on.
         k_max: half-width of the search.
 
     Returns:
@@ -155,16 +158,16 @@ def windowed_cost_volume(sims: list[np.ndarray], centre: np.ndarray, k_max: int)
     """
     from aligner.costs import OUTSIDE_COST
 
-    w = sims[0].shape[0]
+    w = rows.shape[0]
     K = 2 * k_max + 1
     grid = np.arange(w)[:, None] + (np.arange(K) - k_max)[None, :]  # (w, K) offset from centre
     frames = np.asarray(centre, dtype=np.int64)[:, None, None] + grid[None]
-    C = np.full(frames.shape, OUTSIDE_COST)
-    for i, s in enumerate(sims):
-        f = frames[i]
-        inside = (f >= 0) & (f < s.shape[1])
-        vals = np.take_along_axis(s, np.clip(f, 0, s.shape[1] - 1), axis=1)
-        C[i] = np.where(inside, 1.0 - np.clip(vals, -1.0, 1.0), OUTSIDE_COST)
+    start = np.asarray(offsets)[refs][:, None, None]
+    n = (np.asarray(offsets)[np.asarray(refs) + 1])[:, None, None] - start
+    inside = (frames >= 0) & (frames < n)
+    # one gather for every reference; cosines as float32, like the product that made them
+    vals = rows[np.arange(w)[None, :, None], start + np.clip(frames, 0, n - 1)]
+    C = np.where(inside, 1.0 - np.clip(vals, -1.0, 1.0), OUTSIDE_COST).astype(np.float64)
     return C, frames
 
 
@@ -310,9 +313,8 @@ class MaxFlowAgent(Agent):
 
         refs = list(range(len(self._lengths))) if refs is None else refs
         lengths = self._lengths[refs]
-        rows = self._sims.rows  # (w, sum m_i); NaN where no search of this step looks
-        off = self._offsets
-        C, frames = windowed_cost_volume([rows[:, off[i] : off[i + 1]] for i in refs], centre, k_max)
+        # (w, sum m_i) similarities; NaN where no search of this step looks
+        C, frames = windowed_cost_volume(self._sims.rows, self._offsets, refs, centre, k_max)
         c = self.config
         alignment = align_costs(C, eta=c["eta"], formulation=c["formulation"], solver=c["solver"])
         # the aligner gives IV-D's chosen shift k* per column; the frame it stands for is
