@@ -136,15 +136,23 @@ def main() -> None:
 
     graph_rows = []
     for label, config in MAXFLOW_GRAPH:
-        sps = {}
-        for _ in range(2):  # before and after alternately, best of two: the machine is shared
-            for sims in ("map", "block"):
+        sps: dict[str, float] = {}
+        products: dict[str, float] = {}  # map rows multiplied per step: what the block search saves, free of noise
+        for order in (("map", "block"), ("block", "map")):  # each first once, best of two: the machine is shared
+            for sims in order:
                 agent = make_agent("maxflow", {**config, "similarities": sims})
+                done: list[int] = []
+
+                def on_reset(i: dict, a: Any = agent, done: list[int] = done) -> None:
+                    done.append(a._sims.products if hasattr(a, "_sims") else 0)
+                    a.reset(i["map"], i)
+
                 env = LocalisationScore(gym.make("PlaceMatch-v0", obs_type="descriptor", **source))
-                v = steps_per_second(env, agent.act, args.agent_steps, lambda i, a=agent: a.reset(i["map"], i))
+                v = steps_per_second(env, agent.act, args.agent_steps, on_reset)
                 sps[sims] = max(sps.get(sims, 0.0), v)
+                products[sims] = (sum(done) + agent._sims.products) / args.agent_steps
                 env.close()
-        graph_rows.append((label, sps["map"], sps["block"]))
+        graph_rows.append((label, sps["map"], sps["block"], products["map"], products["block"]))
 
     log_rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -187,9 +195,10 @@ def main() -> None:
     print(f"\nimage / descriptor steps/s ratio (random agent): {d['image'] / d['descriptor']:.2f}")
 
     print(f"\nmax-flow graph search, window 10, {args.agent_steps} steps (best of 2), target {MAXFLOW_TARGET:.0f} steps/s")
-    print(f"{'settings':<40} {'whole map':>10} {'block':>10} {'after/before':>13} {'x target':>9}")
-    for label, before, after in graph_rows:
-        print(f"{label:<40} {before:>10.0f} {after:>10.0f} {after / before:>12.2f}x {after / MAXFLOW_TARGET:>8.2f}x")
+    print(f"{'settings':<40} {'whole map':>10} {'block':>10} {'after/before':>13} {'x target':>9} {'map rows/step: whole':>21} {'block':>6}")
+    for label, before, after, rows_before, rows_after in graph_rows:
+        print(f"{label:<40} {before:>10.0f} {after:>10.0f} {after / before:>12.2f}x {after / MAXFLOW_TARGET:>8.2f}x "
+              f"{rows_before:>21.0f} {rows_after:>6.0f}")
     print(f"\nLocalisationScore(log_path=...), random agent: the step that ends an episode (ms)")
     print(f"{'log':<20} {'episode 1':>10} {f'episode {args.log_episodes}':>11} {'rows logged':>12}")
     for name, first, last, n in log_rows:
