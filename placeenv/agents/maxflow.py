@@ -11,20 +11,146 @@ from .base import Agent
 
 #: the velocity formulation's eta online (normalised units; see the class docstring)
 VELOCITY_ETA = 1.0
+#: where the graph search's similarities come from: "block" computes only the frames a
+#: tracked window can reach (the whole map only for a global search), "map" multiplies
+#: the whole map every step (the reference the block search is tested against)
+SIMILARITIES = ("block", "map")
 
 
-def windowed_cost_volume(sims: list[np.ndarray], centre: np.ndarray, k_max: int) -> tuple[np.ndarray, np.ndarray]:
+#: map rows per block of the block search (at most; see :func:`block_edges`)
+BLOCK_ROWS = 32
+
+
+def block_edges(stacked: np.ndarray, block_rows: int = BLOCK_ROWS) -> np.ndarray | None:
+    """Row boundaries of map blocks whose products give the whole-map product's bits, or None.
+
+    BLAS (OpenBLAS's sgemv) sums each row's dot product in an order set by where the row
+    falls in the kernel's groups of 4-8 rows, and each thread starts its own groups: a
+    slice of the map gives the whole-map product's bits only when it starts on a group of
+    the whole-map call. Kernels do not branch on values, so probes show the groups: from
+    each boundary, the block is the longest slice (at most ``block_rows``) whose product
+    equals the whole map's for two random probes. None if none does (a single row that
+    differs), and the block search then falls back to the whole map.
+    """
+    rng = np.random.default_rng(0)
+    probes = [rng.standard_normal(stacked.shape[1]).astype(np.float32) for _ in range(2)]
+    full = [stacked @ p for p in probes]
+    n = len(stacked)
+    edges = [0]
+    while edges[-1] < n:
+        x = edges[-1]
+        for y in range(min(n, x + block_rows), x, -1):
+            if all(np.array_equal(stacked[x:y] @ p, f[x:y]) for p, f in zip(probes, full)):
+                break
+        else:
+            return None
+        edges.append(y)
+    return np.asarray(edges, dtype=np.int64)
+
+
+class WindowSimilarities:
+    """Cosine similarities of the window's test frames to the map, computed where asked.
+
+    One row per window frame (oldest first) over every map frame, filled by blocks of at
+    most :data:`BLOCK_ROWS` map rows; entries not computed are NaN, so a cost volume that
+    read one would fail :func:`aligner.align.align_costs`' finiteness check, never use it.
+
+    While tracking only the blocks around the window's centres are needed
+    (:meth:`ensure_block`); a global search needs the whole map (:meth:`ensure_all`).
+    Every value is the one the whole-map product ``stacked @ descriptor`` gives, bit for
+    bit: blocks are the slices :func:`block_edges` found to sum as the whole map does (if
+    it finds none, or with ``whole_map=True``, every frame gets the whole-map product when
+    it arrives, as before the block search).
+    """
+
+    _edges: dict[int, np.ndarray | None] = {}  # id of a map's stacked array -> its blocks (found once per map)
+
+    def __init__(self, stacked: np.ndarray, offsets: np.ndarray, window: int, whole_map: bool = False) -> None:
+        self.stacked = stacked
+        self.offsets = np.asarray(offsets, dtype=np.int64)
+        self.lengths = np.diff(self.offsets)
+        key = id(stacked)
+        if not whole_map and key not in self._edges:
+            self._edges.clear()  # an earlier map's blocks would go stale with its id
+            self._edges[key] = block_edges(stacked)
+        self.edges = None if whole_map else self._edges[key]
+        self.whole_map = self.edges is None
+        total = int(self.offsets[-1])
+        self._sims = np.full((window, total), np.nan, dtype=np.float32)
+        self._descs: deque[np.ndarray] = deque(maxlen=window)  # the window's descriptors, oldest first
+        self._done = np.zeros((window, 1 if self.edges is None else len(self.edges) - 1), dtype=bool)  # blocks computed
+        self.count = 0  # frames in the window
+        self.products = 0  # map rows multiplied so far (what the block search saves)
+
+    @property
+    def rows(self) -> np.ndarray:
+        """``(count, total)`` similarities, oldest window frame first."""
+        return self._sims[len(self._sims) - self.count :]
+
+    def push(self, desc: np.ndarray) -> None:
+        """A new test frame enters the window (the oldest leaves once it is full)."""
+        self._sims[:-1] = self._sims[1:]
+        self._done[:-1] = self._done[1:]
+        self._sims[-1] = np.nan
+        self._done[-1] = False
+        self._descs.append(desc)
+        self.count = min(self.count + 1, len(self._sims))
+        if self.whole_map:
+            self.ensure_all()
+
+    def _fill(self, need: np.ndarray) -> None:
+        """Compute the blocks ``need`` ``(count, blocks)`` marks that are not done yet."""
+        w0 = len(self._sims) - self.count
+        todo = need & ~self._done[w0:]
+        n, edges = len(self.stacked), self.edges
+        for j in np.flatnonzero(todo.any(axis=1)):
+            row, desc = w0 + j, self._descs[j]
+            if edges is None or 2 * todo[j].sum() > len(todo[j]):
+                # most of the map: the whole-map product (the same bits as the blocks done)
+                self._sims[row] = self.stacked @ desc
+                self.products += n
+                self._done[row] = True
+                continue
+            for b in np.flatnonzero(todo[j]):
+                x, y = int(edges[b]), int(edges[b + 1])
+                self._sims[row, x:y] = self.stacked[x:y] @ desc
+                self.products += y - x
+        self._done[w0:] |= need
+
+    def ensure_all(self) -> None:
+        """Every window frame's whole row."""
+        self._fill(np.ones((self.count, self._done.shape[1]), dtype=bool))
+
+    def ensure_block(self, centre: np.ndarray, k_max: int) -> None:
+        """The frames ``centre[i] + j + k`` (``|k| <= k_max``) of window frame ``j`` in reference ``i``."""
+        if self.edges is None:
+            return self.ensure_all()
+        j = np.arange(self.count)[:, None]
+        c = np.asarray(centre, dtype=np.int64)[None, :] + j
+        lo = self.offsets[:-1] + np.clip(c - k_max, 0, self.lengths)  # (count, N) map rows [lo, hi)
+        hi = self.offsets[:-1] + np.clip(c + k_max + 1, 0, self.lengths)
+        first = np.searchsorted(self.edges, lo, side="right") - 1  # blocks [first, last) hold [lo, hi)
+        last = np.searchsorted(self.edges, hi, side="left")
+        blocks = np.arange(self._done.shape[1])
+        need = ((blocks >= first[..., None]) & (blocks < last[..., None]) & (hi > lo)[..., None]).any(axis=1)
+        self._fill(need)
+
+
+def windowed_cost_volume(rows: np.ndarray, offsets: np.ndarray, refs: list[int], centre: np.ndarray,
+                         k_max: int) -> tuple[np.ndarray, np.ndarray]:
     """Eq. (1)'s cost volume for a window of test frames around chosen centres.
 
-    Node ``(i, j, k)`` means "window frame ``j`` matches reference ``i``'s frame
+    Node ``(i, j, k)`` means "window frame ``j`` matches reference ``refs[i]``'s frame
     ``centre[i] + j + k``" (the paper's node with its diagonal moved to ``centre[i]``):
     ``C[i, j, k + k_max] = 1 - cos``; frames outside the reference get the worst cosine
     distance, 2 (:data:`aligner.costs.OUTSIDE_COST`), as in the aligner.
 
     Args:
-        sims: per reference ``(w, m_i)`` cosine similarities of the window's frames
-            (oldest first) to every frame of the reference.
-        centre: ``(N,)`` int, the reference frame that window frame 0 is centred on.
+        rows: ``(w, total)`` cosine similarities of the window's frames (oldest first)
+            to every map frame (only the frames the volume reaches are read).
+        offsets: ``(n_ref + 1,)`` first map row of each reference (and the total).
+        refs: the references of the volume, in its order.
+        centre: ``(len(refs),)`` int, the reference frame that window frame 0 is centred on.
         k_max: half-width of the search.
 
     Returns:
@@ -32,16 +158,16 @@ def windowed_cost_volume(sims: list[np.ndarray], centre: np.ndarray, k_max: int)
     """
     from aligner.costs import OUTSIDE_COST
 
-    w = sims[0].shape[0]
+    w = rows.shape[0]
     K = 2 * k_max + 1
     grid = np.arange(w)[:, None] + (np.arange(K) - k_max)[None, :]  # (w, K) offset from centre
     frames = np.asarray(centre, dtype=np.int64)[:, None, None] + grid[None]
-    C = np.full(frames.shape, OUTSIDE_COST)
-    for i, s in enumerate(sims):
-        f = frames[i]
-        inside = (f >= 0) & (f < s.shape[1])
-        vals = np.take_along_axis(s, np.clip(f, 0, s.shape[1] - 1), axis=1)
-        C[i] = np.where(inside, 1.0 - np.clip(vals, -1.0, 1.0), OUTSIDE_COST)
+    start = np.asarray(offsets)[refs][:, None, None]
+    n = (np.asarray(offsets)[np.asarray(refs) + 1])[:, None, None] - start
+    inside = (frames >= 0) & (frames < n)
+    # one gather for every reference; cosines as float32, like the product that made them
+    vals = rows[np.arange(w)[None, :, None], start + np.clip(frames, 0, n - 1)]
+    C = np.where(inside, 1.0 - np.clip(vals, -1.0, 1.0), OUTSIDE_COST).astype(np.float64)
     return C, frames
 
 
@@ -86,6 +212,14 @@ class MaxFlowAgent(Agent):
       whenever the tracked cost exceeds ``lost_cost``, a global search runs too and
       wins if its newest-frame cost is lower.
 
+    Similarities (``similarities="block"``, :class:`WindowSimilarities`): a tracked step
+    multiplies only the map blocks its window can reach; the whole map is multiplied
+    for a global search, for each window frame that lacks it. When every frame joins a
+    global search anyway (``relocalise_every <= window``, the default, or
+    ``search="global"``) each frame's whole row is computed on arrival, as before; with
+    rarer checks the saving grows with ``relocalise_every / window``. The answers are
+    those of ``similarities="map"`` (the whole map every step) bit for bit.
+
     Default ``formulation="velocity"`` (the aligner's tuning-free path,
     :mod:`aligner.velocity_align`): every step, the window is aligned to each whole
     reference on its own — a velocity-prior chain over normalised costs, the velocity
@@ -111,6 +245,7 @@ class MaxFlowAgent(Agent):
             "relocalise_every": 10,
             "lost_cost": None,
             "max_cost": None,
+            "similarities": "block",
         }
 
     def __init__(self, config: dict[str, Any] | None = None) -> None:
@@ -125,6 +260,8 @@ class MaxFlowAgent(Agent):
             raise ValueError(f"agent 'maxflow': search must be 'track' or 'global', got {c['search']!r}")
         if c["track_k_max"] is not None and (not isinstance(c["track_k_max"], int) or c["track_k_max"] < 1):
             raise ValueError(f"agent 'maxflow': track_k_max must be a positive integer or None, got {c['track_k_max']!r}")
+        if c["similarities"] not in SIMILARITIES:
+            raise ValueError(f"agent 'maxflow': similarities must be one of {', '.join(SIMILARITIES)}, got {c['similarities']!r}")
         if not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
             raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer, got {c['relocalise_every']!r}")
         if c["formulation"] == "velocity":
@@ -145,9 +282,15 @@ class MaxFlowAgent(Agent):
         self._stacked = map_info.stacked_descriptors()
         self._offsets = map_info.offsets
         self._lengths = np.asarray(map_info.lengths, dtype=np.int64)
-        # per window frame its cosine similarity to every map frame: one matrix-vector
-        # product per step, the window's older rows are reused
-        self._window: deque[np.ndarray] = deque(maxlen=self.config["window"])
+        c = self.config
+        if c["formulation"] != "velocity":
+            # the window frames' similarities to the map, computed only where a search looks;
+            # when every frame joins a global search anyway (a periodic one at least once in
+            # any `window` steps), its whole row on arrival costs least: blocks first would
+            # be spent twice
+            every_frame_global = c["search"] == "global" or c["relocalise_every"] <= c["window"]
+            self._sims = WindowSimilarities(self._stacked, self._offsets, c["window"],
+                                            whole_map=c["similarities"] == "map" or every_frame_global)
         self._pred: np.ndarray | None = None  # per reference: predicted frame of the next test frame
         self._descs: deque[np.ndarray] = deque(maxlen=self.config["window"])
         if self.config["formulation"] == "velocity":
@@ -170,9 +313,8 @@ class MaxFlowAgent(Agent):
 
         refs = list(range(len(self._lengths))) if refs is None else refs
         lengths = self._lengths[refs]
-        rows = np.stack(self._window)  # (w, sum m_i): similarities to every map frame
-        off = self._offsets
-        C, frames = windowed_cost_volume([rows[:, off[i] : off[i + 1]] for i in refs], centre, k_max)
+        # (w, sum m_i) similarities; NaN where no search of this step looks
+        C, frames = windowed_cost_volume(self._sims.rows, self._offsets, refs, centre, k_max)
         c = self.config
         alignment = align_costs(C, eta=c["eta"], formulation=c["formulation"], solver=c["solver"])
         # the aligner gives IV-D's chosen shift k* per column; the frame it stands for is
@@ -189,7 +331,8 @@ class MaxFlowAgent(Agent):
         }
 
     def _global(self) -> dict[str, np.ndarray]:
-        w = len(self._window)
+        w = self._sims.count
+        self._sims.ensure_all()
         parts = []
         for i in range(len(self._lengths)):
             n = int(self._lengths[i])
@@ -201,8 +344,10 @@ class MaxFlowAgent(Agent):
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
     def _tracked(self) -> dict[str, np.ndarray]:
-        w = len(self._window)
-        return self._align(self._pred - (w - 1), self.track_k_max)
+        w = self._sims.count
+        centre = self._pred - (w - 1)
+        self._sims.ensure_block(centre, self.track_k_max)
+        return self._align(centre, self.track_k_max)
 
     def _act_velocity(self, obs: np.ndarray) -> dict[str, Any]:
         from aligner.velocity_align import match_reference
@@ -226,10 +371,10 @@ class MaxFlowAgent(Agent):
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
         if self.config["formulation"] == "velocity":
             return self._act_velocity(obs)
-        self._window.append(self._stacked @ self.describe(obs))
+        self._sims.push(self.describe(obs))
         self._steps += 1
         c = self.config
-        full = len(self._window) == c["window"]
+        full = self._sims.count == c["window"]
         if c["search"] == "global" or self._pred is None or not full:
             res, mode = self._global(), "global"
         else:
