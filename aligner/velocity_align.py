@@ -39,6 +39,12 @@ from .windows import COARSE_STEP, MIN_HALF_WIDTH, Band, band_from_path, choose_s
 #: the velocity the probe chain expects (reference frames per test frame): the fastest
 #: speed ratio considered; its chain's realised advance is the run's velocity
 PROBE_VELOCITY = 4.0
+#: below this many (coarse) test frames the probe's prior pull outweighs the data (a
+#: 10-frame online window ran ahead at 3-4x): the velocity of :data:`VELOCITY_GRID` whose
+#: chain has the lowest energy instead
+MIN_PROBE_FRAMES = 48
+#: candidate velocities of short chains: speed ratios 1/4 .. 4
+VELOCITY_GRID = (0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0, 2.8, 4.0)
 #: eta of the probe chain (the middle of the smoothness grid)
 ETA_PROBE = 1.0
 #: the expected velocity of a stretch is the coarse path's slope over this many frames either side
@@ -100,7 +106,9 @@ def realised_velocity(labels: np.ndarray) -> float:
     cheaper, so "the velocity with the lowest chain energy" went to 0.25 on both
     half-speed Gardens Point walks. A chain that stands still is a cheap fixed point
     wherever frames are ambiguous, so the probe comes from the other side: a chain that
-    expects the fastest run is held back by the data to the run's true slope. The median
+    expects the fastest run is held back to the run's true slope by the data and by the
+    reference's end, which it cannot pass (so it needs a chain of
+    :data:`MIN_PROBE_FRAMES` or more: on a 10-frame window the prior's pull wins). The median
     of windowed slopes, not the end-to-end slope, because where the test run ends before
     the reference the probe runs ahead over the last frames (2.51 for a true 2 on a
     synthetic route; the median gave 2.00, and within 0.05 of the true speed on every
@@ -163,8 +171,13 @@ def match_reference(
     M, Nc = cc.z.shape
     u = cc.z - cc.z.min()
     flat = np.zeros(M, dtype=np.int64)  # the coarse "band" is the whole reference: level = block
-    if velocity is None:
+    if velocity is None and M >= MIN_PROBE_FRAMES:
         v_all = realised_velocity(chain_dp(u, flat, PROBE_VELOCITY, ETA_PROBE, COARSE_STEP).labels[0])
+    elif velocity is None:
+        VG = np.asarray(VELOCITY_GRID)
+        probe = chain_dp(np.broadcast_to(u, (len(VG), M, Nc)), flat, np.broadcast_to(VG[:, None], (len(VG), max(M - 1, 0))),
+                         ETA_PROBE, COARSE_STEP)
+        v_all = float(VG[int(np.argmin(probe.value))])
     else:
         v_all = float(velocity)
     evidence: dict[float, float] = {}
