@@ -87,8 +87,10 @@ class WindowSimilarities:
         """``(count, total)`` similarities, oldest window frame first."""
         return self._sims[len(self._sims) - self.count :]
 
-    def push(self, desc: np.ndarray) -> None:
-        """A new test frame enters the window (the oldest leaves once it is full)."""
+    def push(self, desc: np.ndarray, whole_row: bool = False) -> None:
+        """A new test frame enters the window (the oldest leaves once it is full);
+        ``whole_row``: it will join a global search, so its whole row now (blocks first
+        would be spent twice)."""
         self._sims[:-1] = self._sims[1:]
         self._done[:-1] = self._done[1:]
         self._sims[-1] = np.nan
@@ -97,6 +99,10 @@ class WindowSimilarities:
         self.count = min(self.count + 1, len(self._sims))
         if self.whole_map:
             self.ensure_all()
+        elif whole_row:
+            need = np.zeros((self.count, self._done.shape[1]), dtype=bool)
+            need[-1] = True
+            self._fill(need)
 
     def _fill(self, need: np.ndarray) -> None:
         """Compute the blocks ``need`` ``(count, blocks)`` marks that are not done yet."""
@@ -371,9 +377,12 @@ class MaxFlowAgent(Agent):
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
         if self.config["formulation"] == "velocity":
             return self._act_velocity(obs)
-        self._sims.push(self.describe(obs))
-        self._steps += 1
         c = self.config
+        step, w, every = self._steps + 1, c["window"], c["relocalise_every"]
+        # a frame joins a global search if one is due while it is in the window (the
+        # window filling, or a periodic check); lost-track checks cannot be foreseen
+        self._sims.push(self.describe(obs), whole_row=step <= w or -(-step // every) * every <= step + w - 1)
+        self._steps += 1
         full = self._sims.count == c["window"]
         if c["search"] == "global" or self._pred is None or not full:
             res, mode = self._global(), "global"
