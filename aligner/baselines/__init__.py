@@ -34,7 +34,7 @@ import numpy as np
 
 from ..descriptors import Extractor, get_extractor
 from ..matches import Matches
-from ..sequences import ImageSequence, list_images, load_sequence, read_image, resize
+from ..sequences import ImageSequence, list_images, load_sequence, read_frames, resize
 
 #: baseline name -> module (imported when first used)
 BASELINES: dict[str, str] = {
@@ -100,14 +100,7 @@ def as_reference_list(references: Any, who: str) -> list:
 
 def load_colour(folder: str | Path, size: tuple[int, int] | None = None) -> np.ndarray:
     """A folder of images as ``(n, H, W, 3)`` RGB uint8 (natural order, resized to ``size``)."""
-    frames = []
-    target = size
-    for p in list_images(Path(folder)):
-        im = read_image(p, colour=True)
-        if target is None:
-            target = (im.shape[1], im.shape[0])
-        frames.append(cv2.cvtColor(resize(im, target), cv2.COLOR_BGR2RGB))
-    return np.stack(frames)
+    return read_frames(list_images(Path(folder)), size, rgb=True)[0]
 
 
 def frames_of(source: SequenceLike, size: tuple[int, int] | None, colour: bool, label: str) -> np.ndarray:

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from aligner.descriptors import available, extract, get_extractor
-from aligner.sequences import SequenceError, load_sequence, parse_size
+from aligner.sequences import MAX_DECODE_THREADS, SequenceError, SequenceWarning, decode_threads, load_sequence, parse_size, read_frames
 
 
 def _write(folder: Path, names: list[str], size=(40, 30)) -> None:
@@ -74,3 +74,59 @@ def test_hog_registry_and_agreement():
         get_extractor("sift-ultra")
     with pytest.raises(ValueError, match="unknown option"):
         get_extractor("hog", {"cells": 3})
+
+
+def _jpegs(folder: Path, n: int, size=(96, 64)) -> list[Path]:
+    """Smooth random frames as JPEGs (decoding them exercises the JPEG path, as real data does)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(3)
+    paths = []
+    for i in range(n):
+        im = cv2.GaussianBlur(rng.integers(0, 255, (size[1], size[0], 3), dtype=np.uint8), (5, 5), 2)
+        paths.append(folder / f"f{i:03d}.jpg")
+        cv2.imwrite(str(paths[-1]), im)
+    return paths
+
+
+@pytest.mark.parametrize("size", [None, (40, 30)])
+def test_parallel_decoding_is_byte_identical_to_serial(tmp_path, size):
+    _jpegs(tmp_path / "run", 23)
+    _jpegs(tmp_path / "run", 1, size=(120, 80))  # f000 at another size: resized like the rest
+    with pytest.warns(SequenceWarning, match="mixed sizes"):
+        serial = load_sequence(tmp_path / "run", size, threads=1)
+    for threads in (2, 5):
+        with pytest.warns(SequenceWarning, match=r"mixed sizes \(22 differ from f000.jpg's 120x80"):
+            par = load_sequence(tmp_path / "run", size, threads=threads)
+        assert par.names == serial.names
+        assert par.images.dtype == np.uint8 and par.images.tobytes() == serial.images.tobytes()
+    # and both are what decoding one file at a time gives
+    first = cv2.imread(str(tmp_path / "run" / "f005.jpg"), cv2.IMREAD_GRAYSCALE)
+    want = first if size is None and first.shape == serial.images.shape[1:] else cv2.resize(
+        first, (serial.images.shape[2], serial.images.shape[1]), interpolation=cv2.INTER_AREA)
+    assert np.array_equal(serial.images[5], want)
+
+
+def test_parallel_colour_frames_equal_serial(tmp_path):
+    from aligner.baselines import load_colour
+
+    paths = _jpegs(tmp_path / "run", 9)
+    rgb, native = read_frames(paths, (48, 32), rgb=True, threads=1)
+    assert rgb.shape == (9, 32, 48, 3) and native == [(96, 64)] * 9
+    assert np.array_equal(rgb[4], cv2.cvtColor(cv2.resize(cv2.imread(str(paths[4])), (48, 32), interpolation=cv2.INTER_AREA),
+                                               cv2.COLOR_BGR2RGB))
+    assert load_colour(tmp_path / "run", (48, 32)).tobytes() == rgb.tobytes()
+
+
+@pytest.mark.parametrize("threads", [1, 4])
+def test_an_unreadable_frame_gives_the_same_error_with_threads(tmp_path, threads):
+    paths = _jpegs(tmp_path / "run", 12)
+    paths[7].write_bytes(b"\xff\xd8\xff" + b"garbage" * 10 + b"\xff\xd9")  # whole-looking, not decodable
+    paths[9].write_bytes(b"")  # a later bad frame: the first in order is the one named
+    with pytest.raises(SequenceError, match=r"image file .*f007\.jpg cannot be read as an image$"):
+        load_sequence(tmp_path / "run", threads=threads)
+
+
+def test_thread_count_is_checked():
+    with pytest.raises(SequenceError, match="threads must be a positive integer"):
+        decode_threads(0)
+    assert 1 <= decode_threads() <= MAX_DECODE_THREADS and decode_threads(3) == 3
