@@ -313,14 +313,14 @@ def test_cli_bad_folders_and_outputs(small_run, tmp_path, capsys):
     assert e.value.code == 2
 
 
-def test_no_plot_writes_no_png_and_never_imports_matplotlib_or_networkx(small_run, tmp_path):
+def test_no_plot_writes_no_png_and_never_imports_matplotlib_networkx_or_gymnasium(small_run, tmp_path):
     test, r1, r2 = small_run
     plotted = tmp_path / "plotted"
     assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--out", str(plotted)]) == 0
     out = tmp_path / "lean"
     args = ["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--no-plot", "--out", str(out)]
     code = ("import sys; from placeenv.cli import main; rc = main(sys.argv[1:]); "
-            "print('LOADED', [m for m in ('matplotlib', 'networkx') if m in sys.modules]); sys.exit(rc)")
+            "print('LOADED', [m for m in ('matplotlib', 'networkx', 'gymnasium') if m in sys.modules]); sys.exit(rc)")
     done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "LOADED []" in done.stdout

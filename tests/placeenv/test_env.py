@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import pickle
+import subprocess
 import sys
 from pathlib import Path
 
@@ -39,6 +40,27 @@ def test_import_is_light_and_registers(synthetic_dataset: Path) -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "False", "False"]
+
+
+@pytest.mark.parametrize("code", [
+    # placeenv first: gymnasium is not imported by it, and the envs appear once it is
+    "import sys, placeenv; assert 'gymnasium' not in sys.modules; import gymnasium as gym",
+    # the command's module (every placematch command imports it) does not import gymnasium either
+    "import sys, placeenv.cli; assert 'gymnasium' not in sys.modules; from gymnasium.envs.registration import registry; import gymnasium as gym",
+    "import gymnasium as gym, placeenv",
+    "import gymnasium as gym",  # gym.make('placeenv:...') imports placeenv itself
+])
+def test_registered_whichever_is_imported_first(synthetic_dataset: Path, code: str) -> None:
+    namespace = "" if "placeenv" in code else "placeenv:"
+    code += (f"; e = gym.make('{namespace}PlaceMatch-v0', dataset={str(synthetic_dataset)!r}, obs_type='descriptor'); "
+             "print(type(e.unwrapped).__name__, sorted(i for i in gym.registry if i.startswith('PlaceMatch')), "
+             "type(sys.modules['gymnasium'].__loader__).__name__)")
+    code = "import sys; " + code
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    # all three registered; gymnasium keeps its own loader (the hook only watches it load)
+    assert out.stdout.split() == ["PlaceMatchEnv", "['PlaceMatch-v0',", "'PlaceMatchDiscrete-v0',", "'PlaceMatchWindowed-v0']",
+                                  "SourceFileLoader"]
 
 
 def test_namespaced_make(synthetic_dataset: Path) -> None:
