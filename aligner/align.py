@@ -23,7 +23,7 @@ from .inputs import AlignError, Input
 from .inputs import classify as classify_input
 from .matches import Matches
 from .network import FORMULATIONS, NetworkError, build_network, check_eta, check_formulation, check_memory
-from .sequences import ImageSequence, SequenceError, image_size, load_sequence, working_size
+from .sequences import ImageSequence, SequenceError, frame_threads, image_size, load_sequence, map_in_threads, working_size
 from .solvers import SOLVERS, check_solver, resolve_solver, solve
 from .surface import read_surface, surface_from_levels
 from .velocity import VelocityError
@@ -245,9 +245,18 @@ def _load(inp: Input, size: tuple[int, int]) -> ImageSequence:
 
 def _describe(seq: ImageSequence, extractor: Any, label: str, chunk: int = 256) -> np.ndarray:
     n = len(seq)
+    threads = frame_threads() if getattr(extractor, "per_frame", False) else 1
+    if threads > 1:  # a few chunks per thread, so that the threads finish together
+        chunk = min(chunk, max(8, -(-n // (4 * threads))))
     starts = range(0, n, chunk)
-    bar = tqdm(starts, desc=f"descriptors {label}", unit="chunk", leave=False, disable=None if n >= PROGRESS_MIN_FRAMES else True)
-    return np.concatenate([extractor(seq.images[s : s + chunk]) for s in bar])
+    bar = tqdm(total=len(starts), desc=f"descriptors {label}", unit="chunk", leave=False,
+               disable=None if n >= PROGRESS_MIN_FRAMES else True)
+    parts = []
+    with bar:
+        for d in map_in_threads(lambda s: extractor(seq.images[s : s + chunk]), starts, threads):
+            parts.append(d)
+            bar.update()
+    return np.concatenate(parts)
 
 
 def align(

@@ -12,12 +12,14 @@ import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterator, TypeVar
 from typing import Sequence as _Seq
 
 import cv2
 import numpy as np
 from tqdm import tqdm
+
+_T, _R = TypeVar("_T"), TypeVar("_R")
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 
@@ -274,14 +276,14 @@ class MixedSizes:
                 SequenceWarning, stacklevel=3)
 
 
-#: most threads that decode frames: decoding is a few ms per frame, more threads than this
-#: only add start-up and memory traffic
-MAX_DECODE_THREADS = 8
+#: most threads for work frame by frame (decoding, describing): a frame is a few ms of work,
+#: more threads than this only add start-up and memory traffic
+MAX_FRAME_THREADS = 8
 
 
-def decode_threads(threads: int | None = None) -> int:
-    """Threads that decode frames: ``threads`` when given, else one per core this process
-    may run on (its CPU affinity, not the machine's count), at most :data:`MAX_DECODE_THREADS`."""
+def frame_threads(threads: int | None = None) -> int:
+    """Threads for work frame by frame: ``threads`` when given, else one per core this
+    process may run on (its CPU affinity, not the machine's count), at most :data:`MAX_FRAME_THREADS`."""
     if threads is not None:
         if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
             raise SequenceError(f"threads must be a positive integer, got {threads!r}")
@@ -290,25 +292,23 @@ def decode_threads(threads: int | None = None) -> int:
         cores = len(os.sched_getaffinity(0))
     except (AttributeError, OSError):  # not on Linux
         cores = os.cpu_count() or 1
-    return max(1, min(cores, MAX_DECODE_THREADS))
+    return max(1, min(cores, MAX_FRAME_THREADS))
 
 
-def _in_order(work: Callable[[int], None], n: int, threads: int) -> Iterator[int]:
-    """Run ``work(i)`` for ``i < n`` on ``threads`` threads; yield each ``i`` in order once it is done.
+def map_in_threads(fn: Callable[[_T], _R], items: _Seq[_T], threads: int) -> Iterator[_R]:
+    """``fn`` over ``items`` on ``threads`` threads; the results in order, each once it is ready.
 
-    Frames are independent, so the result does not depend on the thread count. The first
-    failing frame in order raises (the error a serial loop would give); frames not yet
-    started are cancelled rather than decoded for nothing.
+    For work that releases the GIL (OpenCV, most of numpy) on independent items, so the
+    results do not depend on the thread count. The first failing item in order raises (the
+    error a serial loop would give); items not yet started are cancelled rather than
+    worked on for nothing.
     """
-    if threads <= 1 or n <= 1:
-        for i in range(n):
-            work(i)
-            yield i
+    if threads <= 1 or len(items) <= 1:
+        yield from map(fn, items)
         return
-    pool = ThreadPoolExecutor(min(threads, n), thread_name_prefix="decode")
+    pool = ThreadPoolExecutor(min(threads, len(items)), thread_name_prefix="placematch")
     try:
-        for i, _ in enumerate(pool.map(work, range(n))):
-            yield i
+        yield from pool.map(fn, items)
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -330,7 +330,7 @@ def read_frames(
         paths: the files, in the order of the stack.
         size: ``(width, height)`` of every frame; ``None``: the first frame's size.
         rgb: ``(n, H, W, 3)`` RGB instead of ``(n, H, W)`` grey.
-        threads: decoding threads (default :func:`decode_threads`; 1 decodes serially).
+        threads: decoding threads (default :func:`frame_threads`; 1 decodes serially).
         desc: a tqdm bar with this label (shown on a terminal only); ``None``: no bar.
 
     Returns:
@@ -340,7 +340,7 @@ def read_frames(
         SequenceError: naming the first file in order that cannot be read or decoded.
     """
     _check_size(size)
-    threads = decode_threads(threads)
+    threads = frame_threads(threads)
     paths = list(paths)
     if not paths:
         raise SequenceError("no image files to read")
@@ -357,7 +357,7 @@ def read_frames(
 
     bar = tqdm(total=len(paths), desc=desc, unit="frame", leave=False, disable=None if desc else True)
     with bar:
-        for _ in _in_order(work, len(paths), threads):
+        for _ in map_in_threads(work, range(len(paths)), threads):
             bar.update()
     return out, native
 
@@ -377,7 +377,7 @@ def load_sequence(
             frame's size (later frames of another size are resized to it).
         progress: a tqdm bar while reading a folder (shown on a terminal only).
         threads: threads decoding a folder's frames (default: one per core, at most
-            :data:`MAX_DECODE_THREADS`; 1: serial); the stack is the same for any count.
+            :data:`MAX_FRAME_THREADS`; 1: serial); the stack is the same for any count.
 
     Raises:
         SequenceError: empty folder or array, a file that is not a readable image (named).

@@ -31,8 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import velocity_forward
-
 #: default lower bound on the advance (monotone forward progress)
 D_MIN = 0
 #: the normalised cost of a node outside the reference (far above any real match)
@@ -133,7 +131,11 @@ def chain_dp(
     # penalties of every advance at every step: (B, m-1, nd)
     pen = e[:, None, None] * np.abs(ds[None, None, :] - vv[:, :, None])
     if bool((c == c[:1]).all()):
-        # One centre for the whole batch (the common case): the compiled kernel.
+        # One centre for the whole batch (the common case): the compiled kernel. Imported
+        # here: numba takes ~0.2 s to import, and aligner.align (hence every formulation,
+        # and every command that aligns) imports this module for VelocityError.
+        from .kernels import velocity_forward
+
         D, back = velocity_forward(u, np.diff(c[0]), ds, pen)
     else:
         D = u[:, 0].copy()

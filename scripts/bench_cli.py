@@ -27,8 +27,11 @@ GARDENS_POINT = ROOT.parent / "shared" / "data" / "gardens_point_walking"
 if not GARDENS_POINT.is_dir():  # a worktree: shared/ sits beside the main checkout
     GARDENS_POINT = Path(os.environ.get("PLACEMATCH_SHARED", "/work/shared")) / "data" / "gardens_point_walking"
 REPEATS = 5
-#: the parts of ``alignment.json``'s "seconds", in pipeline order
-PARTS = ("load", "descriptors", "cost_volume", "build", "solve", "surface", "outputs")
+#: the command's own timings (``alignment.json`` "seconds") shown as columns; the rest of
+#: what it records (cost volume, network, solve, surface; coarse and fine passes of the
+#: velocity formulation) is summed into "algorithm"
+STAGES = ("load", "descriptors", "outputs")
+TARGETS = {"--help": 0.15, "align": 0.6}
 
 
 def commands(out: Path) -> dict[str, list[str]]:
@@ -44,34 +47,35 @@ def commands(out: Path) -> dict[str, list[str]]:
 
 
 def run_once(tree: Path, argv: list[str], out: Path) -> tuple[float, dict | None]:
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    # bytecode is written (the first run of a tree is a warm-up): an installed package has
+    # its .pyc files, and a tree without them would be timed compiling itself
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPATH"] = str(tree)
     cmd = [sys.executable, "-c", "import aligner.commands.align"] if not argv else [sys.executable, "-m", "placeenv.cli", *argv]
+    record = out / "alignment.json"
+    record.unlink(missing_ok=True)
     t = time.perf_counter()
     done = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} in {tree}: exit {done.returncode}: {done.stderr.strip()[-300:]}")
-    record = out / "alignment.json"
-    seconds = json.loads(record.read_text())["seconds"] if argv[:1] == ["align"] and record.exists() else None
+    seconds = json.loads(record.read_text())["seconds"] if argv[:1] == ["align"] else None
     return wall, seconds
 
 
-def measure(tree: Path, argv: list[str], out: Path) -> dict | None:
-    if "--no-plot" in argv and "--no-plot" not in (tree / "aligner" / "commands" / "align.py").read_text():
-        return None  # that revision has no such flag
-    walls, parts = [], []
-    for _ in range(REPEATS):
-        wall, seconds = run_once(tree, argv, out)
-        walls.append(wall)
-        if seconds is not None:
-            parts.append(seconds)
+def supported(tree: Path, argv: list[str]) -> bool:
+    return "--no-plot" not in argv or "--no-plot" in (tree / "aligner" / "commands" / "align.py").read_text()
+
+
+def summarise(walls: list[float], parts: list[dict]) -> dict[str, float]:
+    """Medians of the walls and of every part; ``start`` = wall minus the time inside the command."""
     res = {"wall": statistics.median(walls)}
-    for p in PARTS:
-        vals = [s[p] for s in parts if p in s]
-        if vals:
-            res[p] = statistics.median(vals)
     if parts:
-        res["in_command"] = statistics.median(s["total"] + s.get("outputs", 0.0) for s in parts)
+        for p in STAGES:
+            res[p] = statistics.median(s.get(p, 0.0) for s in parts)
+        res["algorithm"] = statistics.median(
+            s["total"] - s.get("load", 0.0) - s.get("descriptors", 0.0) for s in parts)
+        res["start"] = statistics.median(w - s["total"] - s.get("outputs", 0.0) for w, s in zip(walls, parts))
     return res
 
 
@@ -98,26 +102,43 @@ def main() -> int:
         if args.before:
             (tmp / "before").mkdir()
             trees[args.before] = checkout(args.before, tmp / "before")
-        print(f"# bench_cli ({os.cpu_count()} cores; wall = median of {REPEATS} processes; parts = medians of "
-              "the command's own alignment.json timings)\n")
-        header = ["command", "tree", "wall (s)", "imports + start (s)", *PARTS, "target", "met"]
+        print(f"# bench_cli ({os.cpu_count()} cores; wall = median of {REPEATS} processes, the trees taking turns "
+              "after one warm-up run each; parts = medians of the command's own alignment.json timings)\n")
+        header = ["command", "tree", "wall (s)", "start (s)", *(f"{p} (s)" for p in STAGES), "algorithm (s)",
+                  "before / now", "target", "met"]
         rows = []
         for name, argv in commands(tmp / "out").items():
-            for label, tree in trees.items():
-                r = measure(tree, argv, tmp / "out")
-                if r is None:
-                    rows.append([name, label, "n/a", "", *[""] * len(PARTS), "", ""])
+            runnable = {label: tree for label, tree in trees.items() if supported(tree, argv)}
+            walls: dict[str, list[float]] = {label: [] for label in runnable}
+            parts: dict[str, list[dict]] = {label: [] for label in runnable}
+            for label, tree in runnable.items():
+                run_once(tree, argv, tmp / "out")  # warm-up: bytecode, numba's cache, the page cache
+            for _ in range(REPEATS):  # side by side: the machine's load changes both alike
+                for label, tree in runnable.items():
+                    wall, seconds = run_once(tree, argv, tmp / "out")
+                    walls[label].append(wall)
+                    if seconds is not None:
+                        parts[label].append(seconds)
+            res = {label: summarise(walls[label], parts[label]) for label in runnable}
+            target = TARGETS.get(argv[0]) if argv else None
+            for label in trees:
+                if label not in res:
+                    rows.append([name, label, "n/a", *[""] * (len(header) - 3)])
                     continue
-                target = 0.15 if argv == ["--help"] else (0.6 if argv[:1] == ["align"] else None)
-                start = r["wall"] - r["in_command"] if "in_command" in r else None
-                rows.append([name, label, fmt(r["wall"]), fmt(start), *[fmt(r.get(p)) for p in PARTS],
-                             f"< {target} s" if target else "", ("yes" if r["wall"] < target else "NO") if target else ""])
+                r = res[label]
+                ratio = (f"{r['wall'] / res['now']['wall']:.2f}x" if label != "now" and "now" in res else "")
+                rows.append([name, label, fmt(r["wall"]), fmt(r.get("start")), *[fmt(r.get(p)) for p in STAGES],
+                             fmt(r.get("algorithm")), ratio, f"< {target} s" if target else "",
+                             ("yes" if r["wall"] < target else "NO") if target else ""])
         print("| " + " | ".join(header) + " |")
         print("|" + "|".join("---" for _ in header) + "|")
         for row in rows:
             print("| " + " | ".join(row) + " |")
-        print("\n`imports + start` = wall minus the time inside the command (interpreter, imports, argument checks, "
-              "listing the folders). `outputs` = writing the CSV, JSON and PNGs.")
+        print("\n`start` = wall minus the time inside the command: interpreter, imports, argument checks (every "
+              "frame's bytes are checked before any work), listing the folders. `outputs` = writing the CSV, the "
+              "PNGs and the JSON (a revision that did not record it counts it in `start`). `algorithm` = cost "
+              "volume, network, solve and surface, or the velocity formulation's passes. `before / now` = the "
+              "other revision's wall over this tree's, measured in the same run.")
     return 0
 
 

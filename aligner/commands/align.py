@@ -180,13 +180,13 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     # the whole set is written beside --out and renamed into place at the end: a failure
     # leaves the previous set as it was, never a new matches.csv beside an old surface.png
     with OutputSet(out, (*OUTPUTS, "pr.png", "experience.graphml"), "--out") as tmp:
-        _write_outputs(tmp, conf, result, test, refs, names, outputs)
+        _write_outputs(tmp, conf, result, test, refs, names, outputs, t_out)
     result.info["seconds"]["outputs"] = time.perf_counter() - t_out
     return result
 
 
 def _write_outputs(out: Path, conf: dict[str, Any], result: Alignment, test: Path, refs: Sequence[Path],
-                   names: list[str], outputs: list[str]) -> None:
+                   names: list[str], outputs: list[str], started: float) -> None:
     # matplotlib and networkx are imported only where a picture or a graph is written: they
     # are half of this command's start-up, and a bad argument is refused before paying for them
     gt = conf.get("truth")
@@ -208,6 +208,16 @@ def _write_outputs(out: Path, conf: dict[str, Any], result: Alignment, test: Pat
 
         plot_pr_curves({"maxflow": pr_curve(result, gt)}, out / "pr.png",
                        f"{display_name(test)} against {', '.join(names)}")
+    if conf.get("graph"):
+        from aligner.experience_graph import build_experience_graph, write_graphml  # networkx: only for --graph
+
+        test_name = display_name(test)
+        if test_name in names:  # node ids are "<run>/<frame>": keep the runs apart
+            test_name += " (test)"
+        graph = build_experience_graph(result, test_name, names, result.ref_lengths)
+        write_graphml(graph, out / "experience.graphml")
+    # the outputs so far (everything but this JSON); main() records the whole afterwards
+    result.info["seconds"]["outputs"] = time.perf_counter() - started
     record = {
         "test": str(test),
         "references": [{"index": i, "name": n, "folder": str(r), "frames": int(L)} for i, (n, r, L) in enumerate(zip(names, refs, result.ref_lengths))],
@@ -235,14 +245,6 @@ def _write_outputs(out: Path, conf: dict[str, Any], result: Alignment, test: Pat
         "outputs": outputs,
         "versions": _versions(),
     }
-    if conf.get("graph"):
-        from aligner.experience_graph import build_experience_graph, write_graphml  # networkx: only for --graph
-
-        test_name = display_name(test)
-        if test_name in names:  # node ids are "<run>/<frame>": keep the runs apart
-            test_name += " (test)"
-        graph = build_experience_graph(result, test_name, names, result.ref_lengths)
-        write_graphml(graph, out / "experience.graphml")
     write_text_atomic(out / "alignment.json", json.dumps(_jsonable(record), indent=2) + "\n")
 
 

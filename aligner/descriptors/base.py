@@ -17,6 +17,9 @@ class Extractor:
     default_conf: ClassVar[dict[str, Any]] = {}
     #: descriptor rows are bit-packed uint8 (compared by Hamming distance), not floats
     binary: ClassVar[bool] = False
+    #: every row depends on its own frame only and the work releases the GIL (OpenCV,
+    #: numpy), so a stack may be described in chunks on parallel threads with the same result
+    per_frame: ClassVar[bool] = False
     #: what the extractor reproduces, and how it departs from it (the table of
     #: :func:`aligner.descriptors.deviation_table`, docs/RESULTS.md)
     source: ClassVar[str] = ""

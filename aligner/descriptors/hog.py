@@ -110,6 +110,7 @@ class PaperHOG(Extractor):
     """The paper's HOG: 50-bin histograms of 30x30-px cells (at 960 wide), concatenated, no blocks."""
 
     name = "hog-paper"
+    per_frame = True
     source = "the paper (III-A: 50-bin histograms of 30x30 px cells at 960x540, concatenated) after Dalal & Triggs 2005"
     deviation = ("unstated choices taken from Dalal & Triggs: unsigned 0-180 degrees, centred [-1, 0, 1] gradients, "
                  "votes split between the two nearest bins; no block or cell normalisation (as the paper says); "
@@ -138,6 +139,7 @@ class BlockHOG(Extractor):
     """OpenCV's ``HOGDescriptor``: 9 bins, 2x2-cell L2-Hys blocks (not the paper's layout)."""
 
     name = "hog-blocks"
+    per_frame = True
     source = "OpenCV HOGDescriptor (Dalal & Triggs' block HOG)"
     deviation = ("not the paper's HOG: 9 bins, 2x2-cell blocks stepped by a block, L2-Hys block normalisation "
                  "(OpenCV's defaults); cell scaled as hog-paper")

@@ -98,3 +98,22 @@ def test_every_descriptor_states_its_source_and_deviation():
         assert cls.source and cls.deviation, name
         assert f"| {name} |" in table
     assert "| hog-blocks | hog |" in table  # the alias is named beside the honest name
+
+
+@pytest.mark.parametrize("name", ["hog-paper", "hog-blocks", "seqslam"])
+def test_describing_in_threads_gives_the_rows_of_one_call(name, monkeypatch):
+    # align describes per_frame extractors in chunks on threads; the rows must be the ones
+    # describing the whole stack at once gives, bit for bit, in order
+    import sys
+
+    from aligner.sequences import ImageSequence
+
+    align_mod = sys.modules["aligner.align"]  # the module (the package's ``align`` is the function)
+
+    rng = np.random.default_rng(5)
+    seq = ImageSequence(rng.integers(0, 255, (37, 48, 64), dtype=np.uint8))
+    ex = get_extractor(name)
+    monkeypatch.setattr(align_mod, "frame_threads", lambda: 3)
+    got = align_mod._describe(seq, ex, "test")
+    assert got.tobytes() == ex(seq.images).tobytes() and got.shape[0] == 37
+    assert get_extractor(name).per_frame == (name != "seqslam")  # seqslam: one call, on this thread

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from aligner.descriptors import available, extract, get_extractor
-from aligner.sequences import MAX_DECODE_THREADS, SequenceError, SequenceWarning, decode_threads, load_sequence, parse_size, read_frames
+from aligner.sequences import MAX_FRAME_THREADS, SequenceError, SequenceWarning, frame_threads, load_sequence, parse_size, read_frames
 
 
 def _write(folder: Path, names: list[str], size=(40, 30)) -> None:
@@ -128,5 +128,5 @@ def test_an_unreadable_frame_gives_the_same_error_with_threads(tmp_path, threads
 
 def test_thread_count_is_checked():
     with pytest.raises(SequenceError, match="threads must be a positive integer"):
-        decode_threads(0)
-    assert 1 <= decode_threads() <= MAX_DECODE_THREADS and decode_threads(3) == 3
+        frame_threads(0)
+    assert 1 <= frame_threads() <= MAX_FRAME_THREADS and frame_threads(3) == 3
