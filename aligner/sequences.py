@@ -226,15 +226,15 @@ def list_images(folder: Path) -> list[Path]:
         raise SequenceError(f"sequence folder {folder} does not exist")
     if not folder.is_dir():
         raise SequenceError(f"sequence folder {folder} is not a folder")
-    files = sorted(
-        (p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")),
-        key=lambda p: natural_key(p.name),
-    )
-    images = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
+    # scandir: the entry's type comes with the listing (no stat per file); one command lists
+    # each folder several times (checks, sizes, memory estimate, loading)
+    with os.scandir(folder) as entries:
+        files = [e.name for e in entries if not e.name.startswith(".") and e.is_file()]
+    images = sorted((n for n in files if os.path.splitext(n)[1].lower() in IMAGE_SUFFIXES), key=natural_key)
     if not images:
-        others = f" (it holds {len(files)} other files, e.g. {files[0].name})" if files else ""
+        others = f" (it holds {len(files)} other files, e.g. {min(files, key=natural_key)})" if files else ""
         raise SequenceError(f"sequence folder {folder} holds no images{others}")
-    return images
+    return [folder / n for n in images]
 
 
 def image_size(source: str | Path | np.ndarray | ImageSequence) -> tuple[int, int]:
