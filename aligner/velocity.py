@@ -105,6 +105,13 @@ def _check_chain(unary: np.ndarray, centre: np.ndarray, v: np.ndarray, eta: np.n
     return u, c, vv, e, int(d_min), int(d_max)
 
 
+def load_kernel() -> None:
+    """Load the compiled kernel of :func:`chain_dp` now: numba's import and its cached
+    machine code take ~0.3 s that the first call would otherwise pay (``placematch align``
+    does it on a thread while the frames are decoded). Same argument types as every call."""
+    chain_dp(np.zeros((1, 2, 1)), np.zeros(2, dtype=np.int64), np.zeros(1), 0.0, d_max=0)
+
+
 def chain_dp(
     unary: np.ndarray,
     centre: np.ndarray,

@@ -28,16 +28,19 @@ by a function here that only this command calls; the aligning itself is
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
+import importlib
 import io
 import json
 import math
 import os
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -153,19 +156,27 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     :class:`~aligner.metrics.GroundTruth` to score with) and write the outputs."""
     check_out_dir(out)
     features = conf.get("features")
-    result = align(
-        features[0] if features else test,
-        list(features[1:]) if features else list(refs),
-        k_max=conf["k_max"],
-        eta=conf["eta"],
-        formulation=conf["formulation"],
-        solver=conf["solver"],
-        descriptor=conf["descriptor"],
-        size=conf.get("size"),
-        couple_references=(None if conf["formulation"] == "velocity" else not conf.get("uncoupled", False)),
-        **({"velocity": conf.get("velocity"), "direction": conf.get("direction", "forward")}
-           if conf["formulation"] == "velocity" else {}),
-    )
+    plot = conf.get("plot", True)
+    # What only the end needs and costs ~0.3 s on one core (matplotlib's import; the
+    # velocity DP's compiled kernel) is loaded on a thread while the frames are decoded by
+    # threads that release the GIL, instead of after them.
+    with _alongside(
+        *([lambda: importlib.import_module("aligner.plots.surface")] if plot else []),
+        *([lambda: importlib.import_module("aligner.velocity").load_kernel()] if conf["formulation"] == "velocity" else []),
+    ):
+        result = align(
+            features[0] if features else test,
+            list(features[1:]) if features else list(refs),
+            k_max=conf["k_max"],
+            eta=conf["eta"],
+            formulation=conf["formulation"],
+            solver=conf["solver"],
+            descriptor=conf["descriptor"],
+            size=conf.get("size"),
+            couple_references=(None if conf["formulation"] == "velocity" else not conf.get("uncoupled", False)),
+            **({"velocity": conf.get("velocity"), "direction": conf.get("direction", "forward")}
+               if conf["formulation"] == "velocity" else {}),
+        )
     t_out = time.perf_counter()
     if features:  # frame names from the folders, not frame_000000
         result.test_names = tuple(p.name for p in list_images(test))
@@ -173,7 +184,6 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         result.sources = tuple(str(x) for x in (test, *refs))
     names = [display_name(r) for r in refs]
     gt = conf.get("truth")
-    plot = conf.get("plot", True)
     outputs = [o for o in OUTPUTS if plot or not o.endswith(".png")]
     outputs += (["pr.png"] if gt is not None and plot else []) + (["experience.graphml"] if conf.get("graph") else [])
     result.info["outputs"] = outputs
@@ -183,6 +193,28 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         _write_outputs(tmp, conf, result, test, refs, names, outputs, t_out)
     result.info["seconds"]["outputs"] = time.perf_counter() - t_out
     return result
+
+
+@contextlib.contextmanager
+def _alongside(*tasks: Callable[[], object]) -> Iterator[None]:
+    """Run ``tasks`` in order on a thread during the ``with`` block, and wait for them at its
+    end (nothing is left running behind a caller). Their errors are left for the real use
+    (the import, the call) to raise where it is reported properly."""
+    def run() -> None:
+        for task in tasks:
+            try:
+                task()
+            except Exception:  # noqa: BLE001 - see the docstring
+                pass
+
+    thread = threading.Thread(target=run, name="placematch-alongside") if tasks else None
+    if thread is not None:
+        thread.start()
+    try:
+        yield
+    finally:
+        if thread is not None:
+            thread.join()
 
 
 def _write_outputs(out: Path, conf: dict[str, Any], result: Alignment, test: Path, refs: Sequence[Path],

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import itertools
+import os
 
 import numpy as np
 import pytest
@@ -246,3 +247,22 @@ def test_compiled_kernel_equals_its_numpy_twin_bit_for_bit():
     both = chain_dp(u, centre, 1.0, 0.5, 4)
     for b in range(2):
         assert both.value[b] == pytest.approx(chain_dp(u[b], centre[b], 1.0, 0.5, 4).value[0])
+
+
+@pytest.mark.skipif(bool(os.environ.get("PLACEMATCH_NO_JIT")), reason="numba disabled: nothing to load")
+def test_load_kernel_loads_the_machine_code_every_call_uses():
+    # align loads the kernel on a thread while frames are decoded: that only helps if it
+    # is the specialisation real calls use (one signature after both, not two)
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, sys; import aligner.velocity as v; assert 'numba' not in sys.modules; "
+        "v.load_kernel(); from aligner import kernels; n = len(kernels._velocity_forward_jit.signatures); "
+        "rng = np.random.default_rng(0); "
+        "r = v.chain_dp(rng.random((3, 20, 7)), np.arange(20), np.full(19, 1.0), 0.5, d_max=3); "
+        "print(n, len(kernels._velocity_forward_jit.signatures), kernels.HAVE_NUMBA)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["1", "1", "True"]
