@@ -59,7 +59,10 @@ def _incomplete(data: bytes) -> str | None:
     if not data:
         return "empty (0 bytes)"
     if data.startswith(_JPEG):
-        if data.rfind(b"\xff\xd9") < max(data.rfind(b"\xff\xda"), 2):
+        # no end-of-image marker, or a scan (0xFFDA) starting after the last one; searched
+        # forward from that marker, not backward over the whole image data for the last scan
+        eoi = data.rfind(b"\xff\xd9")
+        if eoi < 2 or data.find(b"\xff\xda", eoi) >= 0:
             return f"truncated ({len(data)} bytes, no JPEG end-of-image marker after its image data)"
     elif data.startswith(_PNG):
         if data.rfind(b"IEND") < 0:
