@@ -130,3 +130,16 @@ def test_thread_count_is_checked():
     with pytest.raises(SequenceError, match="threads must be a positive integer"):
         frame_threads(0)
     assert 1 <= frame_threads() <= MAX_FRAME_THREADS and frame_threads(3) == 3
+
+
+def test_a_jpeg_is_whole_only_with_an_end_marker_after_its_last_scan(tmp_path):
+    from aligner.sequences import _incomplete
+
+    im = cv2.GaussianBlur(np.random.default_rng(0).integers(0, 255, (64, 96), dtype=np.uint8), (5, 5), 2)
+    for progressive in (0, 1):  # a progressive JPEG has many scans, each one 0xFFDA
+        data = cv2.imencode(".jpg", im, [cv2.IMWRITE_JPEG_PROGRESSIVE, progressive])[1].tobytes()
+        assert data.count(b"\xff\xda") >= (2 if progressive else 1)
+        assert _incomplete(data) is None
+        assert "truncated" in _incomplete(data[: len(data) // 2])
+        assert "truncated" in _incomplete(data[:-2])  # the end marker itself cut off
+        assert "truncated" in _incomplete(data + b"\xff\xda\x00\x0c" + b"\x01" * 20)  # a scan begun after it
