@@ -396,8 +396,8 @@ def load_sequence(
         paths = list_images(folder)
         images, native = read_frames(paths, size, threads=threads, desc=f"loading {folder.name}" if progress else None)
         sizes = MixedSizes(folder)
-        for p, (w, h) in zip(paths, native):
-            sizes.add(p, (w, h))
+        for p, wh in zip(paths, native):
+            sizes.add(p, wh)
         sizes.warn((images.shape[2], images.shape[1]))
         return ImageSequence(images, tuple(p.name for p in paths), str(folder))
     arr_list = list(source) if not isinstance(source, np.ndarray) else source

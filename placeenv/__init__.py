@@ -17,7 +17,7 @@ Importing this package is light on purpose (no renderer, no aligner, and not eve
 gymnasium): the environment class lives in :mod:`placeenv.env` and is only imported by
 ``gym.make``. The ``placematch`` command lives in :mod:`placeenv.cli`, so every command
 imports this package; gymnasium takes ~0.1 s to import (more than ``placematch --help``
-may take in all) and no command but ``run-agent`` and ``demo`` needs it. So the
+may take in all) and only the commands that run the environment need it. So the
 environments are registered as soon as gymnasium is there: now, if it is already
 imported, or else by a one-shot import hook the moment it is (``import placeenv`` then
 ``import gymnasium`` works as well as the other order; a vector-env worker that imports

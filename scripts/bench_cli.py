@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -46,7 +47,8 @@ def commands(out: Path) -> dict[str, list[str]]:
     }
 
 
-def run_once(tree: Path, argv: list[str], out: Path) -> tuple[float, dict | None]:
+def run_once(tree: Path, argv: list[str], out: Path) -> tuple[float, float, dict | None]:
+    """Wall and CPU seconds (user + system, every thread) of one command, and its own timings."""
     # bytecode is written (the first run of a tree is a warm-up): an installed package has
     # its .pyc files, and a tree without them would be timed compiling itself
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
@@ -54,22 +56,25 @@ def run_once(tree: Path, argv: list[str], out: Path) -> tuple[float, dict | None
     cmd = [sys.executable, "-c", "import aligner.commands.align"] if not argv else [sys.executable, "-m", "placeenv.cli", *argv]
     record = out / "alignment.json"
     record.unlink(missing_ok=True)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
     done = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} in {tree}: exit {done.returncode}: {done.stderr.strip()[-300:]}")
     seconds = json.loads(record.read_text())["seconds"] if argv[:1] == ["align"] else None
-    return wall, seconds
+    return wall, cpu, seconds
 
 
 def supported(tree: Path, argv: list[str]) -> bool:
     return "--no-plot" not in argv or "--no-plot" in (tree / "aligner" / "commands" / "align.py").read_text()
 
 
-def summarise(walls: list[float], parts: list[dict]) -> dict[str, float]:
-    """Medians of the walls and of every part; ``start`` = wall minus the time inside the command."""
-    res = {"wall": statistics.median(walls)}
+def summarise(walls: list[float], cpus: list[float], parts: list[dict]) -> dict[str, float]:
+    """Medians of the walls, CPU times and of every part; ``start`` = wall minus the time inside the command."""
+    res = {"wall": statistics.median(walls), "cpu": statistics.median(cpus)}
     if parts:
         for p in STAGES:
             res[p] = statistics.median(s.get(p, 0.0) for s in parts)
@@ -104,22 +109,24 @@ def main() -> int:
             trees[args.before] = checkout(args.before, tmp / "before")
         print(f"# bench_cli ({os.cpu_count()} cores; wall = median of {REPEATS} processes, the trees taking turns "
               "after one warm-up run each; parts = medians of the command's own alignment.json timings)\n")
-        header = ["command", "tree", "wall (s)", "start (s)", *(f"{p} (s)" for p in STAGES), "algorithm (s)",
+        header = ["command", "tree", "wall (s)", "cpu (s)", "start (s)", *(f"{p} (s)" for p in STAGES), "algorithm (s)",
                   "before / now", "target", "met"]
         rows = []
         for name, argv in commands(tmp / "out").items():
             runnable = {label: tree for label, tree in trees.items() if supported(tree, argv)}
             walls: dict[str, list[float]] = {label: [] for label in runnable}
+            cpus: dict[str, list[float]] = {label: [] for label in runnable}
             parts: dict[str, list[dict]] = {label: [] for label in runnable}
             for label, tree in runnable.items():
                 run_once(tree, argv, tmp / "out")  # warm-up: bytecode, numba's cache, the page cache
             for _ in range(REPEATS):  # side by side: the machine's load changes both alike
                 for label, tree in runnable.items():
-                    wall, seconds = run_once(tree, argv, tmp / "out")
+                    wall, cpu, seconds = run_once(tree, argv, tmp / "out")
                     walls[label].append(wall)
+                    cpus[label].append(cpu)
                     if seconds is not None:
                         parts[label].append(seconds)
-            res = {label: summarise(walls[label], parts[label]) for label in runnable}
+            res = {label: summarise(walls[label], cpus[label], parts[label]) for label in runnable}
             target = TARGETS.get(argv[0]) if argv else None
             for label in trees:
                 if label not in res:
@@ -127,13 +134,17 @@ def main() -> int:
                     continue
                 r = res[label]
                 ratio = (f"{r['wall'] / res['now']['wall']:.2f}x" if label != "now" and "now" in res else "")
-                rows.append([name, label, fmt(r["wall"]), fmt(r.get("start")), *[fmt(r.get(p)) for p in STAGES],
+                rows.append([name, label, fmt(r["wall"]), fmt(r["cpu"]), fmt(r.get("start")), *[fmt(r.get(p)) for p in STAGES],
                              fmt(r.get("algorithm")), ratio, f"< {target} s" if target else "",
                              ("yes" if r["wall"] < target else "NO") if target else ""])
         print("| " + " | ".join(header) + " |")
         print("|" + "|".join("---" for _ in header) + "|")
         for row in rows:
             print("| " + " | ".join(row) + " |")
+        load = os.getloadavg()
+        print(f"\nLoad average during the run (1, 5, 15 min): {load[0]:.1f}, {load[1]:.1f}, {load[2]:.1f} "
+              f"on {os.cpu_count()} cores: with more runnable threads than cores, wall times grow and `cpu` "
+              "(user + system seconds of all the command's threads) is the steadier measure of its work.")
         print("\n`start` = wall minus the time inside the command: interpreter, imports, argument checks (every "
               "frame's bytes are checked before any work), listing the folders. `outputs` = writing the CSV, the "
               "PNGs and the JSON (a revision that did not record it counts it in `start`). `algorithm` = cost "
