@@ -326,8 +326,9 @@ def read_frames(
     """Decode image files into one stack, every frame resized to ``size``, in parallel threads.
 
     ``cv2.imdecode`` and ``cv2.resize`` release the GIL, so threads decode frames at the
-    same time (1.9x on two cores); each frame is decoded and resized on its own, so the
-    stack is byte for byte the one a serial loop gives, whatever the thread count.
+    same time (two threads: 1.87x on two idle cores, issue 16); each frame is decoded and
+    resized on its own, so the stack is byte for byte the one a serial loop gives,
+    whatever the thread count.
 
     Args:
         paths: the files, in the order of the stack.
