@@ -9,13 +9,17 @@ from __future__ import annotations
 import os
 import re
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable, Iterator, TypeVar
 from typing import Sequence as _Seq
 
 import cv2
 import numpy as np
 from tqdm import tqdm
+
+_T, _R = TypeVar("_T"), TypeVar("_R")
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".ppm", ".pgm", ".webp")
 
@@ -55,7 +59,10 @@ def _incomplete(data: bytes) -> str | None:
     if not data:
         return "empty (0 bytes)"
     if data.startswith(_JPEG):
-        if data.rfind(b"\xff\xd9") < max(data.rfind(b"\xff\xda"), 2):
+        # no end-of-image marker, or a scan (0xFFDA) starting after the last one; searched
+        # forward from that marker, not backward over the whole image data for the last scan
+        eoi = data.rfind(b"\xff\xd9")
+        if eoi < 2 or data.find(b"\xff\xda", eoi) >= 0:
             return f"truncated ({len(data)} bytes, no JPEG end-of-image marker after its image data)"
     elif data.startswith(_PNG):
         if data.rfind(b"IEND") < 0:
@@ -222,15 +229,15 @@ def list_images(folder: Path) -> list[Path]:
         raise SequenceError(f"sequence folder {folder} does not exist")
     if not folder.is_dir():
         raise SequenceError(f"sequence folder {folder} is not a folder")
-    files = sorted(
-        (p for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")),
-        key=lambda p: natural_key(p.name),
-    )
-    images = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
+    # scandir: the entry's type comes with the listing (no stat per file); one command lists
+    # each folder several times (checks, sizes, memory estimate, loading)
+    with os.scandir(folder) as entries:
+        files = [e.name for e in entries if not e.name.startswith(".") and e.is_file()]
+    images = sorted((n for n in files if os.path.splitext(n)[1].lower() in IMAGE_SUFFIXES), key=natural_key)
     if not images:
-        others = f" (it holds {len(files)} other files, e.g. {files[0].name})" if files else ""
+        others = f" (it holds {len(files)} other files, e.g. {min(files, key=natural_key)})" if files else ""
         raise SequenceError(f"sequence folder {folder} holds no images{others}")
-    return images
+    return [folder / n for n in images]
 
 
 def image_size(source: str | Path | np.ndarray | ImageSequence) -> tuple[int, int]:
@@ -254,8 +261,9 @@ class MixedSizes:
     def __init__(self, folder: Path) -> None:
         self.folder, self.first, self.odd, self.count = folder, None, None, 0
 
-    def add(self, path: Path, im: np.ndarray) -> None:
-        wh = (int(im.shape[1]), int(im.shape[0]))
+    def add(self, path: Path, wh: tuple[int, int]) -> None:
+        """Note one frame's native ``(width, height)``."""
+        wh = (int(wh[0]), int(wh[1]))
         if self.first is None:
             self.first = (path, wh)
         elif wh != self.first[1]:
@@ -271,10 +279,98 @@ class MixedSizes:
                 SequenceWarning, stacklevel=3)
 
 
+#: most threads for work frame by frame (decoding, describing): a frame is a few ms of work,
+#: more threads than this only add start-up and memory traffic
+MAX_FRAME_THREADS = 8
+
+
+def frame_threads(threads: int | None = None) -> int:
+    """Threads for work frame by frame: ``threads`` when given, else one per core this
+    process may run on (its CPU affinity, not the machine's count), at most :data:`MAX_FRAME_THREADS`."""
+    if threads is not None:
+        if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise SequenceError(f"threads must be a positive integer, got {threads!r}")
+        return int(threads)
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        cores = os.cpu_count() or 1
+    return max(1, min(cores, MAX_FRAME_THREADS))
+
+
+def map_in_threads(fn: Callable[[_T], _R], items: _Seq[_T], threads: int) -> Iterator[_R]:
+    """``fn`` over ``items`` on ``threads`` threads; the results in order, each once it is ready.
+
+    For work that releases the GIL (OpenCV, most of numpy) on independent items, so the
+    results do not depend on the thread count. The first failing item in order raises (the
+    error a serial loop would give); items not yet started are cancelled rather than
+    worked on for nothing.
+    """
+    if threads <= 1 or len(items) <= 1:
+        yield from map(fn, items)
+        return
+    pool = ThreadPoolExecutor(min(threads, len(items)), thread_name_prefix="placematch")
+    try:
+        yield from pool.map(fn, items)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def read_frames(
+    paths: _Seq[Path],
+    size: tuple[int, int] | None = None,
+    rgb: bool = False,
+    threads: int | None = None,
+    desc: str | None = None,
+) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Decode image files into one stack, every frame resized to ``size``, in parallel threads.
+
+    ``cv2.imdecode`` and ``cv2.resize`` release the GIL, so threads decode frames at the
+    same time (two threads: 1.87x on two idle cores, issue 16); each frame is decoded and
+    resized on its own, so the stack is byte for byte the one a serial loop gives,
+    whatever the thread count.
+
+    Args:
+        paths: the files, in the order of the stack.
+        size: ``(width, height)`` of every frame; ``None``: the first frame's size.
+        rgb: ``(n, H, W, 3)`` RGB instead of ``(n, H, W)`` grey.
+        threads: decoding threads (default :func:`frame_threads`; 1 decodes serially).
+        desc: a tqdm bar with this label (shown on a terminal only); ``None``: no bar.
+
+    Returns:
+        ``(stack, native)``: the uint8 stack and every file's own ``(width, height)``.
+
+    Raises:
+        SequenceError: naming the first file in order that cannot be read or decoded.
+    """
+    _check_size(size)
+    threads = frame_threads(threads)
+    paths = list(paths)
+    if not paths:
+        raise SequenceError("no image files to read")
+    first = read_image(paths[0], colour=rgb)
+    target = tuple(size) if size is not None else (first.shape[1], first.shape[0])
+    out = np.empty((len(paths), target[1], target[0], *((3,) if rgb else ())), dtype=np.uint8)
+    native: list[tuple[int, int]] = [(0, 0)] * len(paths)
+
+    def work(i: int) -> None:
+        im = first if i == 0 else read_image(paths[i], colour=rgb)
+        native[i] = (int(im.shape[1]), int(im.shape[0]))
+        im = resize(im, target)
+        out[i] = cv2.cvtColor(im, cv2.COLOR_BGR2RGB) if rgb else im
+
+    bar = tqdm(total=len(paths), desc=desc, unit="frame", leave=False, disable=None if desc else True)
+    with bar:
+        for _ in map_in_threads(work, range(len(paths)), threads):
+            bar.update()
+    return out, native
+
+
 def load_sequence(
     source: str | Path | np.ndarray | ImageSequence | _Seq[np.ndarray],
     size: tuple[int, int] | None = None,
     progress: bool = False,
+    threads: int | None = None,
 ) -> ImageSequence:
     """Load a sequence from a folder of images or an array stack.
 
@@ -284,6 +380,8 @@ def load_sequence(
         size: ``(width, height)`` every frame is resized to; ``None`` keeps the first
             frame's size (later frames of another size are resized to it).
         progress: a tqdm bar while reading a folder (shown on a terminal only).
+        threads: threads decoding a folder's frames (default: one per core, at most
+            :data:`MAX_FRAME_THREADS`; 1: serial); the stack is the same for any count.
 
     Raises:
         SequenceError: empty folder or array, a file that is not a readable image (named).
@@ -297,18 +395,12 @@ def load_sequence(
     if isinstance(source, (str, Path)):
         folder = Path(source)
         paths = list_images(folder)
-        frames = []
-        target = size
+        images, native = read_frames(paths, size, threads=threads, desc=f"loading {folder.name}" if progress else None)
         sizes = MixedSizes(folder)
-        bar = tqdm(paths, desc=f"loading {folder.name}", unit="frame", leave=False, disable=None if progress else True)
-        for p in bar:
-            im = read_image(p)
-            sizes.add(p, im)
-            if target is None:
-                target = (im.shape[1], im.shape[0])
-            frames.append(resize(im, target))
-        sizes.warn(target)
-        return ImageSequence(np.stack(frames), tuple(p.name for p in paths), str(folder))
+        for p, wh in zip(paths, native):
+            sizes.add(p, wh)
+        sizes.warn((images.shape[2], images.shape[1]))
+        return ImageSequence(images, tuple(p.name for p in paths), str(folder))
     arr_list = list(source) if not isinstance(source, np.ndarray) else source
     if len(arr_list) == 0:
         raise SequenceError("sequence <array> is empty")

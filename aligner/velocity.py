@@ -31,8 +31,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import velocity_forward
-
 #: default lower bound on the advance (monotone forward progress)
 D_MIN = 0
 #: the normalised cost of a node outside the reference (far above any real match)
@@ -107,6 +105,13 @@ def _check_chain(unary: np.ndarray, centre: np.ndarray, v: np.ndarray, eta: np.n
     return u, c, vv, e, int(d_min), int(d_max)
 
 
+def load_kernel() -> None:
+    """Load the compiled kernel of :func:`chain_dp` now: numba's import and its cached
+    machine code take ~0.3 s that the first call would otherwise pay (``placematch align``
+    does it on a thread while the frames are decoded). Same argument types as every call."""
+    chain_dp(np.zeros((1, 2, 1)), np.zeros(2, dtype=np.int64), np.zeros(1), 0.0, d_max=0)
+
+
 def chain_dp(
     unary: np.ndarray,
     centre: np.ndarray,
@@ -133,7 +138,11 @@ def chain_dp(
     # penalties of every advance at every step: (B, m-1, nd)
     pen = e[:, None, None] * np.abs(ds[None, None, :] - vv[:, :, None])
     if bool((c == c[:1]).all()):
-        # One centre for the whole batch (the common case): the compiled kernel.
+        # One centre for the whole batch (the common case): the compiled kernel. Imported
+        # here: numba takes ~0.2 s to import, and aligner.align (hence every formulation,
+        # and every command that aligns) imports this module for VelocityError.
+        from .kernels import velocity_forward
+
         D, back = velocity_forward(u, np.diff(c[0]), ds, pen)
     else:
         D = u[:, 0].copy()
