@@ -64,41 +64,160 @@ def velocity_forward_numpy(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen
 
 
 @njit(cache=True, nogil=True)
+def _velocity_chain_forward_jit(u, b, delta, ds, pen, choice, P):  # pragma: no cover - compiled
+    """Forward pass of chain ``b``: ``choice[j, a]`` = index into ``ds`` of the best advance
+    into level ``a`` of column ``j`` (-1 where none is finite); returns the row of ``P``
+    holding the final costs (``P[row, K:2K]``).
+
+    Column ``j + 1``: ``min_n D[a + delta_j - ds[n]] + pen[b, j, n]``, plus ``u[b, j + 1]``.
+    The advances are the outer loop, ascending, as in the numpy twin, and the levels
+    the inner one, which has no branch and no bounds test, so it compiles to vector
+    compares and blends instead of unpredictable jumps:
+
+    - ``P`` ``(2, 3K)``: the costs of the previous and the next column, read from one row
+      and written to the other, padded with ``K`` infinite levels on each side so every
+      advance is one pass over all ``K`` levels (an out-of-range predecessor is an
+      infinite candidate, never strictly better: as the twin, which skips it);
+    - the running best is read from one buffer and written to another (a store back to
+      where it was read becomes a masked store, slow on this machine class), the old
+      index loaded unconditionally (else a masked load);
+    - ``min(cur, c)`` is numba's ``select(c < cur, c, cur)``: the twin's strict ``<``,
+      ties keep the first (smallest) advance; same additions in the same order;
+    - one flat loop nest with no array views or calls inside (each would cost reference
+      counting per column, which was half the time).
+    """
+    m, K = u.shape[1], u.shape[2]
+    nd = ds.shape[0]
+    A = np.empty(K)
+    B = np.empty(K)
+    IA = np.empty(K, dtype=np.int64)
+    IB = np.empty(K, dtype=np.int64)
+    r = 0
+    for a in range(K):
+        P[r, K + a] = u[b, 0, a]
+        choice[0, a] = -1
+    for j in range(m - 1):
+        for a in range(K):
+            A[a] = np.inf
+            IA[a] = -1  # nothing better than inf: the twin leaves its choice at 0
+        flip = False  # the running best is in A (False) or B (True)
+        for n in range(nd):
+            s = delta[j] - ds[n]  # predecessor level = level + s
+            if s <= -K or s >= K:
+                continue  # no level has this predecessor
+            off = np.uint64(K + s)  # unsigned: no negative-index wrapping in the loop
+            p = pen[b, j, n]
+            if flip:
+                for i in range(np.uint64(K)):
+                    c = P[r, off + i] + p
+                    cur = B[i]
+                    was = IB[i]
+                    A[i] = min(cur, c)
+                    IA[i] = n if c < cur else was
+            else:
+                for i in range(np.uint64(K)):
+                    c = P[r, off + i] + p
+                    cur = A[i]
+                    was = IA[i]
+                    B[i] = min(cur, c)
+                    IB[i] = n if c < cur else was
+            flip = not flip
+        if flip:
+            for a in range(K):
+                P[1 - r, K + a] = B[a] + u[b, j + 1, a]
+                choice[j + 1, a] = IB[a]
+        else:
+            for a in range(K):
+                P[1 - r, K + a] = A[a] + u[b, j + 1, a]
+                choice[j + 1, a] = IA[a]
+        r = 1 - r
+    return r
+
+
+@njit(cache=True, nogil=True)
 def _velocity_forward_jit(u, delta, ds, pen):  # pragma: no cover - compiled
     B, m, K = u.shape
-    nd = ds.shape[0]
-    back = np.zeros((B, m, K), dtype=np.int16)
-    D = np.empty((B, K))
-    nxt = np.empty((B, K))
+    back = np.empty((B, m, K), dtype=np.int16)
+    out = np.empty((B, K))
+    P = np.full((2, 3 * K), np.inf)
+    choice = np.empty((m, K), dtype=np.int64)
     for b in range(B):
-        for a in range(K):
-            D[b, a] = u[b, 0, a]
-    for j in range(m - 1):
-        for b in range(B):
+        r = _velocity_chain_forward_jit(u, b, delta, ds, pen, choice, P)
+        for j in range(m):
             for a in range(K):
-                best = np.inf
-                arg = 0
-                for n in range(nd):
-                    p = a + delta[j] - ds[n]
-                    if p >= 0 and p < K:
-                        c = D[b, p] + pen[b, j, n]
-                        if c < best:
-                            best = c
-                            arg = ds[n]
-                nxt[b, a] = best + u[b, j + 1, a]
-                back[b, j + 1, a] = arg
-        D, nxt = nxt, D
-    return D, back
+                back[b, j, a] = ds[choice[j, a]] if choice[j, a] >= 0 else 0
+        for a in range(K):
+            out[b, a] = P[r, K + a]
+    return out, back
+
+
+@njit(cache=True, nogil=True)
+def _velocity_chain_jit(u, delta, ds, pen, choice):  # pragma: no cover - compiled
+    # Forward and backtrack per chain: the choices of one chain only ((m, K) advance
+    # indices, one byte each, reused), never a (B, m, K) array, and no Python loop over m.
+    B, m, K = u.shape
+    P = np.full((2, 3 * K), np.inf)
+    labels = np.zeros((B, m), dtype=np.int64)
+    value = np.empty(B)
+    for b in range(B):
+        r = _velocity_chain_forward_jit(u, b, delta, ds, pen, choice, P)
+        best = P[r, K]
+        lab = 0
+        for a in range(1, K):  # np.argmin: the first minimum
+            if P[r, K + a] < best:
+                best = P[r, K + a]
+                lab = a
+        value[b] = best
+        if not best < np.inf:
+            continue  # no labelling within the bounds: the caller says so
+        labels[b, m - 1] = lab
+        for j in range(m - 1, 0, -1):
+            lab = lab + delta[j - 1] - ds[choice[j, lab]]
+            labels[b, j - 1] = lab
+    return labels, value
 
 
 def velocity_forward(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`velocity_forward_numpy`, compiled when numba is there (same results)."""
     if not HAVE_NUMBA:
         return velocity_forward_numpy(u, delta, ds, pen)
-    return _velocity_forward_jit(
-        np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(delta, dtype=np.int64),
-        np.ascontiguousarray(ds, dtype=np.int64), np.ascontiguousarray(pen, dtype=np.float64),
-    )
+    return _velocity_forward_jit(*_velocity_args(u, delta, ds, pen))
+
+
+def _velocity_args(u, delta, ds, pen):
+    return (np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(delta, dtype=np.int64),
+            np.ascontiguousarray(ds, dtype=np.int64), np.ascontiguousarray(pen, dtype=np.float64))
+
+
+def velocity_chain_numpy(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The velocity chain DP with one band centre: forward (:func:`velocity_forward_numpy`) and backtrack.
+
+    Returns ``(labels (B, m) int64, value (B,))``: the level of every test frame
+    (ties: the smaller advance, then the lower last level) and the optimal energy
+    (``inf`` where no labelling fits the bounds; its labels are then meaningless).
+    """
+    D, back = velocity_forward_numpy(u, delta, ds, pen)
+    B, m, _ = back.shape
+    labels = np.zeros((B, m), dtype=np.int64)
+    labels[:, -1] = np.argmin(D, axis=1)
+    value = D[np.arange(B), labels[:, -1]]
+    ok = np.isfinite(value)
+    for j in range(m - 1, 0, -1):
+        d = back[np.arange(B), j, labels[:, j]]
+        labels[:, j - 1] = np.where(ok, labels[:, j] + delta[j - 1] - d, 0)
+    labels[~ok] = 0
+    return labels, value
+
+
+def velocity_chain(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`velocity_chain_numpy`, compiled when numba is there (same results, bit for bit)."""
+    if not HAVE_NUMBA:
+        return velocity_chain_numpy(u, delta, ds, pen)
+    args = _velocity_args(u, delta, ds, pen)
+    nd = args[2].shape[0]
+    # the choice is stored as an advance index: one byte per node for up to 127 advances
+    back = np.empty(args[0].shape[1:], dtype=np.int8 if nd <= 127 else np.int32)
+    return _velocity_chain_jit(*args, back)
 
 
 # --------------------------------------------------------------------------- chain DP

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import velocity_forward
+from .kernels import velocity_chain
 
 #: default lower bound on the advance (monotone forward progress)
 D_MIN = 0
@@ -107,6 +107,12 @@ def _check_chain(unary: np.ndarray, centre: np.ndarray, v: np.ndarray, eta: np.n
     return u, c, vv, e, int(d_min), int(d_max)
 
 
+def _check_finite(value: np.ndarray, d_min: int, d_max: int) -> None:
+    if not np.isfinite(value).all():
+        bad = int(np.flatnonzero(~np.isfinite(value))[0])
+        raise VelocityError(f"chain {bad} has no labelling within the bounds {d_min}..{d_max} (band too narrow?)")
+
+
 def chain_dp(
     unary: np.ndarray,
     centre: np.ndarray,
@@ -133,27 +139,26 @@ def chain_dp(
     # penalties of every advance at every step: (B, m-1, nd)
     pen = e[:, None, None] * np.abs(ds[None, None, :] - vv[:, :, None])
     if bool((c == c[:1]).all()):
-        # One centre for the whole batch (the common case): the compiled kernel.
-        D, back = velocity_forward(u, np.diff(c[0]), ds, pen)
-    else:
-        D = u[:, 0].copy()
-        back = np.zeros((B, m, K), dtype=np.int16)
-        levels = np.arange(K)
-        rows = np.arange(B)[:, None, None]
-        for j in range(m - 1):
-            delta = (c[:, j + 1] - c[:, j])[:, None, None]
-            prev = levels[None, None, :] + delta - ds[None, :, None]  # (B, nd, K) predecessor level
-            ok = (prev >= 0) & (prev < K)
-            cnd = np.where(ok, D[rows, np.clip(prev, 0, K - 1)], np.inf) + pen[:, j, :, None]
-            k = np.argmin(cnd, axis=1)  # (B, K); ties: the smallest advance
-            D = np.take_along_axis(cnd, k[:, None, :], axis=1)[:, 0] + u[:, j + 1]
-            back[:, j + 1] = ds[k]
+        # One centre for the whole batch (the common case): forward and backtrack compiled.
+        labels, value = velocity_chain(u, np.diff(c[0]), ds, pen)
+        _check_finite(value, d_min, d_max)
+        return ChainResult(labels=labels, value=value)
+    D = u[:, 0].copy()
+    back = np.zeros((B, m, K), dtype=np.int16)
+    levels = np.arange(K)
+    rows = np.arange(B)[:, None, None]
+    for j in range(m - 1):
+        delta = (c[:, j + 1] - c[:, j])[:, None, None]
+        prev = levels[None, None, :] + delta - ds[None, :, None]  # (B, nd, K) predecessor level
+        ok = (prev >= 0) & (prev < K)
+        cnd = np.where(ok, D[rows, np.clip(prev, 0, K - 1)], np.inf) + pen[:, j, :, None]
+        k = np.argmin(cnd, axis=1)  # (B, K); ties: the smallest advance
+        D = np.take_along_axis(cnd, k[:, None, :], axis=1)[:, 0] + u[:, j + 1]
+        back[:, j + 1] = ds[k]
     labels = np.empty((B, m), dtype=np.int64)
     labels[:, -1] = np.argmin(D, axis=1)
     value = D[np.arange(B), labels[:, -1]]
-    if not np.isfinite(value).all():
-        bad = int(np.flatnonzero(~np.isfinite(value))[0])
-        raise VelocityError(f"chain {bad} has no labelling within the bounds {d_min}..{d_max} (band too narrow?)")
+    _check_finite(value, d_min, d_max)
     for j in range(m - 1, 0, -1):
         d = back[np.arange(B), j, labels[:, j]]
         labels[:, j - 1] = labels[:, j] + (c[:, j] - c[:, j - 1]) - d

@@ -140,3 +140,43 @@ def test_an_oversized_network_is_refused_before_allocation(monkeypatch):
     d = np.random.default_rng(1).random((40, 16)).astype(np.float32)
     with pytest.raises(AlignError, match="needs ~"):
         align(d, [d, d], formulation="paper", k_max=2)
+
+
+def test_velocity_chain_kernel_equals_its_numpy_twin_and_the_formula():
+    """Forward + backtrack compiled (int8 choices, padded branch-free levels) = the numpy twin, bit for bit."""
+    rng = np.random.default_rng(11)
+    infeasible = 0
+    for trial in range(300):
+        B, m, K = int(rng.integers(1, 4)), int(rng.integers(1, 30)), int(rng.integers(1, 25))
+        u = rng.random((B, m, K)) * 3
+        if trial % 7 == 0:
+            u = np.round(u)  # exact ties between advances and between levels
+        delta = rng.integers(-3, 5, max(m - 1, 0))
+        lo = int(rng.integers(-2, 2))
+        ds = np.arange(lo, lo + int(rng.integers(1, 7)))
+        pen = rng.random((B, max(m - 1, 0), len(ds))) * rng.choice([0.0, 1.0, 4.0])
+        l1, v1 = kernels.velocity_chain(u, delta, ds, pen)
+        l2, v2 = kernels.velocity_chain_numpy(u, delta, ds, pen)
+        np.testing.assert_array_equal(v1, v2)
+        ok = np.isfinite(v1)
+        infeasible += int((~ok).sum())
+        np.testing.assert_array_equal(l1[ok], l2[ok])
+        D, _ = kernels.velocity_forward(u, delta, ds, pen)
+        np.testing.assert_array_equal(v1, D.min(axis=1))
+        for b in np.flatnonzero(ok):  # the labels reach the value by the formula
+            lab = l1[b]
+            assert ((lab >= 0) & (lab < K)).all()
+            d = np.diff(lab) + delta
+            n = d - ds[0]
+            assert ((n >= 0) & (n < len(ds))).all()
+            energy = u[b, np.arange(m), lab].sum() + pen[b, np.arange(m - 1), n].sum()
+            assert energy == pytest.approx(v1[b], rel=1e-12, abs=1e-12)
+    assert infeasible > 0  # chains with no labelling in the bounds were exercised
+    # more than 127 advances: the choices no longer fit a byte
+    u = rng.random((1, 40, 300))
+    ds = np.arange(0, 200)
+    pen = rng.random((1, 39, 200))
+    l1, v1 = kernels.velocity_chain(u, np.ones(39, dtype=np.int64), ds, pen)
+    l2, v2 = kernels.velocity_chain_numpy(u, np.ones(39, dtype=np.int64), ds, pen)
+    np.testing.assert_array_equal(l1, l2)
+    np.testing.assert_array_equal(v1, v2)
