@@ -352,20 +352,6 @@ def _relax_jit(x, W, j, infinite, exact, out, tmp):  # pragma: no cover - compil
 
 
 @njit(cache=True, nogil=True)
-def _row_coords_jit(occ, j, infinite, w):  # pragma: no cover - compiled
-    """Row ``j`` of :func:`chain_coords_numpy` into ``w`` (a row at a time: no (m, n) array)."""
-    n = w.shape[0]
-    w[0] = 0.0
-    s = 0.0
-    for a in range(1, n):
-        if infinite:
-            w[a] = 0.0
-        else:
-            s = s + occ[j, a] if a > 1 else occ[j, a]  # cumsum starts at the first term
-            w[a] = s
-
-
-@njit(cache=True, nogil=True)
 def _chain_dp_jit(shift, occ, infinite, exact):  # pragma: no cover - compiled
     # Two passes per column instead of numpy's five: up (with x and the coordinates
     # W on the fly), then down (with the certificate); same operations, same order.
