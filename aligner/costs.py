@@ -13,11 +13,11 @@ Conventions (every matcher that reads this volume relies on them):
   its cosine with anything, itself included, is taken as 0, i.e. cost 1.0 — "no
   evidence either way", the cost of two orthogonal descriptors.
 
-Only the band ``|f - j| <= k_max`` of the similarity matrix is ever used, so for long
-sequences it is computed block by block (one matrix product per block of test rows
-against the reference rows it can reach); for short ones it is one product per
-reference. Products run in float32 when the descriptors are float32 (HOG is), which
-changes costs by ~1e-7 at most; the volume is returned as float64.
+Only the band ``|f - j| <= k_max`` of the similarity matrix is ever used, so it is
+computed in tiles along the diagonal, of fixed shapes (:func:`_band`): a node's cost is
+then the same to the last bit whatever k_max or block size it is computed with.
+Products run in float32 when the descriptors are float32 (HOG is), which changes costs
+by ~1e-7 at most; the volume is returned as float64.
 """
 from __future__ import annotations
 
@@ -85,26 +85,76 @@ def _row_norms(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.einsum("ij,ij->i", x, x).astype(np.float64))
 
 
+#: The band's products are computed in tiles of fixed shapes, so that the value of a node
+#: never depends on k_max, on the block size or on which other nodes are computed (BLAS
+#: results for one element can change in the last bit with the shape of the product it
+#: is part of). Test rows go in tiles of TILE_ROWS; each tile row ``i`` (test frames
+#: ``[iT, iT + T)``) meets the reference in fixed segments of reference frames: a
+#: centre ``[iT - TILE_REACH, iT + T + TILE_REACH)`` (all of the band for k_max <=
+#: TILE_REACH) and, further out, side segments of TILE_SIDE frames on both sides, as many
+#: as k_max needs. Shapes picked by scripts/bench_aligner.py's cost-volume table: small
+#: tiles waste fewer products on a narrow band, large ones run BLAS faster.
+TILE_ROWS = 32
+TILE_REACH = 8
+TILE_SIDE = 48
+
+
+def _segments(k_max: int) -> tuple[int, list[tuple[int, int]]]:
+    """Reach ``L`` left of a tile row's first frame, and the segments as column ranges of ``[0, T + 2L)``."""
+    T, W, S = TILE_ROWS, TILE_REACH, TILE_SIDE
+    sides = -(-max(k_max - W, 0) // S)
+    L = W + sides * S
+    centre = sides * S
+    segs = [(s * S, (s + 1) * S) for s in range(sides)] + [(centre, centre + T + 2 * W)]
+    segs += [(centre + T + 2 * W + s * S, centre + T + 2 * W + (s + 1) * S) for s in range(sides)]
+    return L, segs
+
+
 def _band(test: np.ndarray, ref: np.ndarray, k_max: int, block: int) -> np.ndarray:
-    """Raw dot products P[j, a] = <test_j, ref_{j + a - k_max}>, NaN outside the reference."""
-    m, n = len(test), len(ref)
+    """Raw dot products P[j, a] = <test_j, ref_{j + a - k_max}>, NaN outside the reference.
+
+    Fixed-shape tiles (see :data:`TILE_ROWS`): ``P[j, a]`` comes from the same product
+    shape whatever ``k_max`` and ``block``, so it is the same to the last bit. Tile rows
+    whose segments all lie inside the reference go in one batched product per segment
+    (strided views of the reference, no copies); the few at the ends take each segment's
+    part inside the reference (a fixed shape too). ``block``: test rows per pass, rounded
+    to whole tile rows (memory of the temporaries only).
+    """
+    m, n, D = len(test), len(ref), test.shape[1]
+    T = TILE_ROWS
     K = 2 * k_max + 1
-    out = np.full((m, K), np.nan, dtype=np.float64)
+    L, segs = _segments(k_max)
+    width = T + 2 * L
+    tiles = -(-m // T)
+    # tile rows that are full and whose window [iT - L, iT + T + L) lies inside the reference
+    i_lo, i_hi = -(-L // T), min(m // T, (n - T - L) // T + 1)
+    out = np.empty((m, K))
+    step = max(1, block // T)
     offs = np.arange(K) - k_max
-    # One product for the whole reference when the band covers most of it anyway.
-    if block >= m or (2 * k_max + block) >= n:
-        block = m
-    for j0 in range(0, m, block):
-        j1 = min(m, j0 + block)
-        f0, f1 = max(0, j0 - k_max), min(n, j1 + k_max)
-        if f0 >= f1:
-            continue
-        dots = test[j0:j1] @ ref[f0:f1].T
-        frames = np.arange(j0, j1)[:, None] + offs[None, :]
+    for t0 in range(0, tiles, step):
+        t1 = min(tiles, t0 + step)
+        G = np.empty((t1 - t0, T, width), dtype=test.dtype)  # G[i, r, c] = <test_{iT + r}, ref_{iT - L + c}>
+        b0, b1 = max(t0, i_lo), min(t1, i_hi)
+        if b0 < b1:
+            A = test[b0 * T : b1 * T].reshape(b1 - b0, T, D)
+            for c0, c1 in segs:
+                start = b0 * T - L + c0
+                R = np.lib.stride_tricks.as_strided(ref[start:], shape=(b1 - b0, c1 - c0, D),
+                                                    strides=(T * ref.strides[0], *ref.strides), writeable=False)
+                G[b0 - t0 : b1 - t0, :, c0:c1] = np.matmul(A, R.transpose(0, 2, 1))
+        for i in [*range(t0, min(t1, b0)), *range(max(t0, b1), t1)]:
+            rows = test[i * T : (i + 1) * T]
+            f0 = i * T - L
+            for c0, c1 in segs:  # a segment cut by an end of the reference: its part inside
+                lo, hi = max(0, f0 + c0), min(n, f0 + c1)
+                if lo < hi:
+                    G[i - t0, : len(rows), lo - f0 : hi - f0] = rows @ ref[lo:hi].T
+        j = np.arange(t0 * T, min(m, t1 * T))[:, None]
+        frames = j + offs[None, :]
         inside = (frames >= 0) & (frames < n)
-        cols = np.clip(frames - f0, 0, f1 - f0 - 1)
-        vals = np.take_along_axis(dots, cols, axis=1)
-        out[j0:j1] = np.where(inside, vals, np.nan)
+        cols = np.clip(frames, 0, n - 1) - (j // T) * T + L
+        vals = G[j // T - t0, j % T, np.clip(cols, 0, width - 1)]
+        out[j[:, 0]] = np.where(inside, vals, np.nan)
     return out
 
 
@@ -121,8 +171,8 @@ def cost_volume(
         test_desc: ``(m, D)`` test descriptors.
         ref_descs: one ``(m_i, D)`` array per reference.
         k_max: largest shift, >= 0.
-        block: test rows per matrix product (default ``max(128, 2 k_max)``: the band
-            product then costs ``m (block + 2 k_max) D`` instead of ``m m_i D``).
+        block: test rows per pass (default 4096; memory of the temporaries only: the
+            costs are the same for any block, k_max and band, see :func:`_band`).
 
     Returns:
         ``(N, m, 2 k_max + 1)`` float64; ``C[i, j, k + k_max] = 1 - cos(test_j, ref_i[j + k])``,
@@ -134,7 +184,7 @@ def cost_volume(
     """
     test, refs, k_max = check_inputs(test_desc, ref_descs, k_max)
     if block is None:
-        block = max(128, 2 * k_max)
+        block = 4096
     if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
         raise CostError(f"block must be a positive integer, got {block!r}")
     dtype = np.float32 if all(a.dtype == np.float32 for a in [test, *refs]) else np.float64

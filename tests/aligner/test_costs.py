@@ -103,3 +103,25 @@ GOOD = np.ones((4, 3))
 def test_bad_inputs_are_named(test, refs, k_max, match):
     with pytest.raises(CostError, match=match):
         cost_volume(test, refs, k_max)
+
+
+def test_a_node_costs_the_same_to_the_bit_whatever_k_max_and_block():
+    """BLAS results can change in the last bit with the shape of a product; the band's
+    tiles have fixed shapes, so a node's cost does not depend on k_max or the block size."""
+    rng = np.random.default_rng(7)
+    test = rng.random((200, 300), dtype=np.float32)
+    refs = [rng.random((230, 300), dtype=np.float32), rng.random((70, 300), dtype=np.float32)]
+    wide = cost_volume(test, refs, 70)
+    for k_max in [0, 3, 9, 20, 57]:
+        for block in [None, 1, 64]:
+            C = cost_volume(test, refs, k_max, block=block)
+            np.testing.assert_array_equal(C, wide[..., 70 - k_max : 71 + k_max], err_msg=f"k_max={k_max} block={block}")
+    # and the values are eq. (1): one plain product per reference, within float32 rounding
+    for i, r in enumerate(refs):
+        full = test.astype(np.float64) @ r.T.astype(np.float64)
+        norms = np.linalg.norm(test.astype(np.float64), axis=1)[:, None] * np.linalg.norm(r.astype(np.float64), axis=1)[None]
+        j = np.arange(len(test))[:, None]
+        f = j + np.arange(141)[None] - 70
+        inside = (f >= 0) & (f < len(r))
+        expected = np.where(inside, 1 - (full / norms)[j, np.clip(f, 0, len(r) - 1)], OUTSIDE_COST)
+        np.testing.assert_allclose(wide[i], expected, atol=2e-6)
