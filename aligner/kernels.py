@@ -2,9 +2,15 @@
 
 The DPs loop over test frames in Python; each step is a handful of numpy operations on
 ``(B, K)`` arrays, so for small ``K`` the interpreter, not the memory, is the bound.
-The same loop compiled with numba runs at memory speed. Every kernel here has a numpy
+The same loop compiled with numba runs near memory speed. Every kernel here has a numpy
 twin that computes the same thing bit for bit (tests hold them to it), used when numba
-is not installed or ``PLACEMATCH_NO_JIT=1`` is set.
+is not installed or ``PLACEMATCH_NO_JIT=1`` is set. No fastmath: results must not
+depend on it. ``scripts/bench_aligner.py --limits`` measures each against its bound.
+
+- the velocity chain (:func:`velocity_chain`, the default formulation's DP): forward
+  pass and backtrack in one compiled call, branch-free vector passes, one byte of
+  choice per node;
+- the paper / exact chain (:func:`chain_dp`, :func:`chain_sweeps`).
 """
 from __future__ import annotations
 
@@ -107,6 +113,8 @@ def _velocity_chain_forward_jit(u, b, delta, ds, pen, choice, P):  # pragma: no 
                 continue  # no level has this predecessor
             off = np.uint64(K + s)  # unsigned: no negative-index wrapping in the loop
             p = pen[b, j, n]
+            # the same loop twice, buffers swapped: a helper taking them as arguments
+            # (even inlined) measured 1.5-2x slower
             if flip:
                 for i in range(np.uint64(K)):
                     c = P[r, off + i] + p

@@ -22,7 +22,8 @@ PyMaxflow, and the max-flow graph's bytes per node in fresh processes.
 
     python scripts/bench_aligner.py            # everything (networkx at St Lucia size: ~20 s)
     python scripts/bench_aligner.py --quick    # skip networkx at (5, 900, 50)
-    python scripts/bench_aligner.py --limits --before e9abff4   # the limit tables, graph rows also for that revision
+    python scripts/bench_aligner.py --limits --compare-ref e9abff4   # the limit tables, that revision side by side
+    OPENBLAS_NUM_THREADS=1 python scripts/bench_aligner.py --limits  # one BLAS thread (a shared machine)
 """
 from __future__ import annotations
 
@@ -303,29 +304,115 @@ def _ratio(t: float, bound: float) -> str:
     return f"{t / bound:.1f}x"
 
 
-def bench_dp_limits() -> None:
+#: One BLAS thread: every measurement in the limit tables is single-threaded, and is timed
+#: by the thread's CPU time, so that other processes on a shared machine do not count
+#: against it (with BLAS threads, the cost volume and sgemm are timed by the wall clock).
+ONE_THREAD = os.environ.get("OPENBLAS_NUM_THREADS") == "1"
+
+
+def _blas_clock():
+    return time.thread_time if ONE_THREAD else time.perf_counter
+
+
+def measure_limits() -> tuple[float, float]:
+    """This machine's sgemm FLOP/s (BLAS threads as set) and streaming-read bytes/s, best of 3."""
+    rng = np.random.default_rng(0)
+    a = rng.random((2000, 2000), dtype=np.float32)
+    b = rng.random((2000, 2000), dtype=np.float32)
+    t_mm = side_by_side([lambda: a @ b], 3, _blas_clock())[0]
+    x = rng.random(256 * 2**20 // 8)  # 256 MiB, far past the caches
+    t_rd = side_by_side([x.sum], 3, time.thread_time)[0]
+    return 2 * 2000**3 / t_mm, x.nbytes / t_rd
+
+
+def _status_kb(field: str) -> int:
+    return int([line for line in open("/proc/self/status") if line.startswith(field)][0].split()[1])
+
+
+def peak_bytes(fn) -> int:
+    """Peak RSS growth while ``fn`` runs: freed heap memory handed back first (glibc's
+    malloc_trim), so that what ``fn`` allocates must be mapped anew, then the kernel's
+    high-water mark reset (Linux; 0 elsewhere)."""
+    import ctypes
+
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        return 0
+    before = _status_kb("VmRSS")
+    fn()
+    return max(0, _status_kb("VmHWM") - before) * 1024
+
+
+def side_by_side(fns: list, repeats: int, clock=time.perf_counter) -> list[float]:
+    """Best time of each of ``fns`` by ``clock``, run in turns (so a busy spell hits them alike)."""
+    best = [np.inf] * len(fns)
+    for _ in range(repeats):
+        for i, fn in enumerate(fns):
+            t = clock()
+            fn()
+            best[i] = min(best[i], clock() - t)
+    return best
+
+
+def load_revision(rev: str, tmp: Path) -> tuple[Path, dict]:
+    """``rev``'s tree in ``tmp`` and its kernel and cost modules, importable side by side with today's."""
+    import importlib.util
+
+    tar = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(tmp)], input=tar, check=True)
+    mods = {}
+    for name in ("kernels", "costs"):
+        if not (tmp / "aligner" / f"{name}.py").is_file():
+            continue  # older than that module: its tables show today's code only
+        spec = importlib.util.spec_from_file_location(f"ref_{name}", tmp / "aligner" / f"{name}.py")
+        mods[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mods[name])
+    return tmp, mods
+
+
+def _ref_cols(t_now: float, t_ref: float | None, bound: float) -> list[str]:
+    if t_ref is None:
+        return []
+    return [f"{t_ref * 1e3:.3f}", _ratio(t_ref, bound), f"{t_ref / t_now:.1f}x"]
+
+
+def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
     from aligner import kernels
     from aligner.dp import _check
 
+    ref = ref if ref and "kernels" in ref else None
     print("## The N = 1 chain DP against the bandwidth bound: numpy twin vs compiled, and PyMaxflow\n")
-    print(f"bound = N m (2k+1) 8 B / {STREAM_BYTES / 1e9:.0f} GB/s (one read of a float64 volume). Kernel times: "
-          "best of 5; the compiled kernel's first call (loading its cache) is warmed up. `uniform noise`: the "
-          "paper certificate fails and the relaxation sweeps run.\n")
+    print(f"bound = N m (2k+1) 8 B / {stream / 1e9:.1f} GB/s (one read of a float64 volume). Kernel times: "
+          "best of 5 by the thread's CPU time, run in turns; the compiled kernel's first call (loading its cache) is warmed up. `uniform "
+          "noise`: the paper certificate fails and the relaxation sweeps run. Peak: RSS growth of one "
+          f"compiled call (freed heap memory handed back first, so its arrays are mapped anew).{' `' + rev + '`: the same kernel at that revision, same inputs, same run.' if ref else ''}\n")
     rows = []
     cases = [("route", (1, 400, 5)), ("route", (1, 1000, 5)), ("route", (1, 10000, 5)), ("route", (1, 1000, 50)),
              ("route", (1, 3600, 60)), ("uniform noise", (1, 2000, 5))]
     for kind, (N, m, k) in cases:
         C = synthetic_volume(N, m, k) if kind == "route" else np.random.default_rng(5).random((N, m, 2 * k + 1))
-        bound = N * m * (2 * k + 1) * 8 / STREAM_BYTES
+        nodes = N * m * (2 * k + 1)
+        bound = nodes * 8 / stream
         for formulation in ["paper", "exact"]:
             eta = 0.01 if kind == "route" else 1.0
             net = build_network(C, eta, formulation)
             sh, oc, inf = _check(net.shift[0], net.occ_j[0], formulation)
             ex = formulation == "exact"
-            kernels.chain_dp(sh, oc, inf, ex)  # warm-up
-            t_np, sol = best_of(lambda: kernels.chain_dp_numpy(sh, oc, inf, ex), 3 if m > 5000 else 5)
-            t_jit, _ = best_of(lambda: kernels.chain_dp(sh, oc, inf, ex), 5)
+            now = lambda: kernels.chain_dp(sh, oc, inf, ex)
+            fns = [now] + ([lambda: ref["kernels"].chain_dp(sh, oc, inf, ex)] if ref else [])
+            for fn in fns:
+                fn()  # warm-up
+            sol = now()
+            if ref:
+                old = fns[1]()
+                assert all(np.array_equal(x, y) for x, y in zip(sol, old)), "the compiled DP changed its results"
+            t_np, _ = best_of(lambda: kernels.chain_dp_numpy(sh, oc, inf, ex), 3 if m > 5000 else 5)
+            times = side_by_side(fns, 5, time.thread_time)
             t_call, _ = best_of(lambda: chain_dp(net.shift[0], net.occ_j[0], formulation), 5)
+            peak = peak_bytes(now)
             t_sw = ""
             if not sol[3]:
                 g = sol[0]
@@ -334,11 +421,68 @@ def bench_dp_limits() -> None:
                 t_sw = f"{t_sw_np:.4f} / {t_sw_jit:.5f}"
             t_mf, _ = best_of(lambda: solve(net, "maxflow"), 3)
             rows.append([kind, f"({N}, {m}, {k})", formulation, f"{bound * 1e3:.4f}", f"{t_np * 1e3:.3f}", _ratio(t_np, bound),
-                         f"{t_jit * 1e3:.3f}", _ratio(t_jit, bound), f"{t_call * 1e3:.3f}", f"{t_np / t_jit:.0f}x",
+                         f"{times[0] * 1e3:.3f}", _ratio(times[0], bound),
+                         *_ref_cols(times[0], times[1] if ref else None, bound),
+                         f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}", f"{t_call * 1e3:.3f}",
                          f"{t_mf * 1e3:.3f}", f"{t_mf / t_call:.1f}x", "yes" if sol[3] else "no", t_sw])
+    ref_head = [f"{rev} (ms)", f"{rev} / bound", f"{rev} / now"] if ref else []
     print(table(["volume", "(N, m, k_max)", "formulation", "bound (ms)", "numpy DP (ms)", "numpy / bound",
-                 "compiled DP (ms)", "compiled / bound", "chain_dp() with checks (ms)", "compiled vs numpy",
-                 "PyMaxflow (ms)", "PyMaxflow / chain_dp()", "certified", "sweeps numpy / compiled (s)"], rows))
+                 "compiled DP (ms)", "compiled / bound", *ref_head, "peak (MB)", "peak B/node",
+                 "chain_dp() with checks (ms)", "PyMaxflow (ms)", "PyMaxflow / chain_dp()", "certified",
+                 "sweeps numpy / compiled (s)"], rows))
+    print()
+
+
+def _velocity_chain_before(kern, u, delta, ds, pen):
+    """What velocity.chain_dp ran before the compiled backtrack: ``kern``'s forward kernel, then numpy."""
+    D, back = kern.velocity_forward(u, delta, ds, pen)
+    B, m, _ = back.shape
+    labels = np.empty((B, m), dtype=np.int64)
+    labels[:, -1] = np.argmin(D, axis=1)
+    value = D[np.arange(B), labels[:, -1]]
+    for j in range(m - 1, 0, -1):
+        labels[:, j - 1] = labels[:, j] + delta[j - 1] - back[np.arange(B), j, labels[:, j]]
+    return labels, value
+
+
+def bench_velocity_limits(stream: float, ref: dict | None, rev: str) -> None:
+    from aligner import kernels
+
+    ref = ref if ref and "kernels" in ref else None
+    print("## The velocity DP against the bandwidth bound\n")
+    print(f"bound = B m K (8 + 1) B / {stream / 1e9:.1f} GB/s: read the unaries once, write one byte of choice per "
+          "node. `chain`: forward pass and backtrack (what velocity.chain_dp runs); `forward`: the forward kernel "
+          "alone (velocity_forward, int16 choices out). Best of 5 by the thread's CPU time, run in turns."
+          f"{' `' + rev + '` chain = its forward kernel, then the numpy backtrack velocity.chain_dp ran then.' if ref else ''}\n")
+    rows = []
+    rng = np.random.default_rng(4)
+    for B, m, K, nd in [(2, 3600, 41, 5), (5, 900, 101, 5), (1, 10000, 21, 4), (1, 3600, 121, 5)]:
+        u = rng.random((B, m, K))
+        delta = np.ones(m - 1, dtype=np.int64)
+        ds = np.arange(nd)
+        pen = rng.random((B, m - 1, nd))
+        nodes = B * m * K
+        bound = nodes * 9 / stream
+        fns = [lambda: kernels.velocity_chain(u, delta, ds, pen), lambda: kernels.velocity_forward(u, delta, ds, pen)]
+        if ref:
+            fns += [lambda: _velocity_chain_before(ref["kernels"], u, delta, ds, pen),
+                    lambda: ref["kernels"].velocity_forward(u, delta, ds, pen)]
+        outs = [fn() for fn in fns]  # warm-up, and the results side by side
+        if ref:
+            assert np.array_equal(outs[0][0], outs[2][0]) and np.array_equal(outs[0][1], outs[2][1])
+            assert np.array_equal(outs[1][0], outs[3][0]) and np.array_equal(outs[1][1], outs[3][1])
+        t_np, _ = best_of(lambda: kernels.velocity_forward_numpy(u, delta, ds, pen), 3)
+        t = side_by_side(fns, 5, time.thread_time)
+        peak = peak_bytes(fns[0])
+        extra = [f"{t[2] * 1e3:.3f}", _ratio(t[2], bound), f"{t[2] / t[0]:.1f}x", f"{t[3] * 1e3:.3f}",
+                 f"{t[3] / t[1]:.1f}x"] if ref else []
+        rows.append([f"({B}, {m}, {K}), {nd} advances", f"{bound * 1e3:.3f}", f"{t_np * 1e3:.2f}", _ratio(t_np, bound),
+                     f"{t[0] * 1e3:.3f}", _ratio(t[0], bound), f"{t[1] * 1e3:.3f}", _ratio(t[1], bound), *extra,
+                     f"{peak / 2**20:.1f}", f"{peak / nodes:.1f}"])
+    ref_head = [f"{rev} chain (ms)", f"{rev} chain / bound", f"{rev} / now (chain)", f"{rev} forward (ms)",
+                f"{rev} / now (forward)"] if ref else []
+    print(table(["(B, m, K)", "bound (ms)", "numpy forward (ms)", "numpy / bound", "chain (ms)", "chain / bound",
+                 "forward (ms)", "forward / bound", *ref_head, "peak (MB)", "peak B/node"], rows))
     print()
 
 
@@ -368,13 +512,13 @@ def _graph_memory(tree: Path, volume: Path, formulation: str) -> dict:
     return json.loads(res.stdout.strip().splitlines()[-1])
 
 
-def bench_graph_memory(before: Path | None) -> None:
+def bench_graph_memory(before: Path | None, stream: float) -> None:
     from aligner.network import BK_ARC_BYTES, BK_NODE_BYTES, edge_count, estimate_memory
 
     print("## Max-flow graphs: bytes per node and time against the bandwidth bound\n")
     print("Each row in a fresh process: peak RSS growth of `solve_maxflow` on a built network (the graph: "
           "PyMaxflow's nodes and arcs plus the solver's temporaries) and of the whole pipeline (cost volume, "
-          f"network, graph). bound = one streaming pass over the graph's arcs and nodes at {STREAM_BYTES / 1e9:.0f} GB/s "
+          f"network, graph). bound = one streaming pass over the graph's arcs and nodes at {stream / 1e9:.1f} GB/s "
           "(BK touches every arc at least once). Target: <= 250 B/node for the paper graph.\n")
     rows = []
     import tempfile
@@ -389,7 +533,7 @@ def bench_graph_memory(before: Path | None) -> None:
                 r = _graph_memory(tree, volume, formulation)
                 nodes = r["nodes"]
                 graph_bytes = BK_NODE_BYTES * nodes + 2 * BK_ARC_BYTES * edge_count((N, m, 2 * k + 1))
-                bound = graph_bytes / STREAM_BYTES
+                bound = graph_bytes / stream
                 per = r["graph_kb"] * 1024 / nodes
                 rows.append([f"({N}, {m}, {k})", f"{nodes:,}", formulation, label, f"{r['build']:.3f}", f"{r['solve']:.3f}",
                              f"{bound * 1e3:.2f}", _ratio(r["build"] + r["solve"], bound), f"{per:.0f}",
@@ -402,44 +546,40 @@ def bench_graph_memory(before: Path | None) -> None:
     print()
 
 
-def bench_cost_limits() -> None:
+def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -> None:
+    from aligner import costs
+
+    ref = ref if ref and "costs" in ref else None
     print("## Cost volume against the sgemm bound\n")
-    print(f"bound = max(2 N m (2k+1) D / {SGEMM_FLOPS / 1e9:.0f} GFLOP/s, descriptor bytes / {STREAM_BYTES / 1e9:.0f} GB/s); "
-          "best of 5, 5 references of 900 float32 descriptors.\n")
+    print(f"bound = max(2 N m (2k+1) D / {flops / 1e9:.0f} GFLOP/s, descriptor bytes / {stream / 1e9:.1f} GB/s); "
+          f"best of 5 run in turns ({'CPU time of the thread' if ONE_THREAD else 'wall clock'}), 5 references of 900 float32 descriptors. Products per node: what the "
+          "band's tiles multiply over what the band needs. Peak: RSS growth of one call.\n")
     rng = np.random.default_rng(2)
     rows = []
-    for D in [4000]:
-        test = rng.random((900, D), dtype=np.float32)
-        refs = [rng.random((900, D), dtype=np.float32) for _ in range(5)]
-        for k in [50, 20, 5, 1]:
-            K = 2 * k + 1
-            bound = max(2 * 5 * 900 * K * D / SGEMM_FLOPS, 6 * 900 * D * 4 / STREAM_BYTES)
-            t, _ = best_of(lambda: cost_volume(test, refs, k), 5)
-            block = max(128, 2 * k)
-            rows.append([f"(5, 900, {k}), D = {D}", f"{bound * 1e3:.1f}", f"{t * 1e3:.1f}", _ratio(t, bound),
-                         f"{(block + 2 * k) / K:.1f}x"])
-    print(table(["volume", "bound (ms)", "measured (ms)", "measured / bound", "flops multiplied / band's flops"], rows))
-    print()
-
-
-def bench_velocity_limits() -> None:
-    from aligner import kernels
-
-    print("## The velocity DP kernel against the bandwidth bound\n")
-    rows = []
-    rng = np.random.default_rng(4)
-    for B, m, K, nd in [(2, 3600, 41, 5), (5, 900, 101, 5), (1, 10000, 21, 4)]:
-        u = rng.random((B, m, K))
-        delta = np.ones(m - 1, dtype=np.int64)
-        ds = np.arange(nd)
-        pen = rng.random((B, m - 1, nd))
-        kernels.velocity_forward(u, delta, ds, pen)
-        t_np, _ = best_of(lambda: kernels.velocity_forward_numpy(u, delta, ds, pen), 3)
-        t_jit, _ = best_of(lambda: kernels.velocity_forward(u, delta, ds, pen), 5)
-        bound = B * m * K * (8 + 2) / STREAM_BYTES  # read the unaries, write the int16 choices
-        rows.append([f"({B}, {m}, {K}), {nd} advances", f"{bound * 1e3:.3f}", f"{t_np * 1e3:.2f}", _ratio(t_np, bound),
-                     f"{t_jit * 1e3:.3f}", _ratio(t_jit, bound)])
-    print(table(["(B, m, K)", "bound (ms)", "numpy (ms)", "numpy / bound", "compiled (ms)", "compiled / bound"], rows))
+    D = 4000
+    test = rng.random((900, D), dtype=np.float32)
+    refs = [rng.random((900, D), dtype=np.float32) for _ in range(5)]
+    for k in [50, 20, 5, 1]:
+        K = 2 * k + 1
+        nodes = 5 * 900 * K
+        bound = max(2 * nodes * D / flops, 6 * 900 * D * 4 / stream)
+        fns = [lambda: costs.cost_volume(test, refs, k)] + ([lambda: ref["costs"].cost_volume(test, refs, k)] if ref else [])
+        outs = [fn() for fn in fns]
+        t = side_by_side(fns, 5, _blas_clock())
+        peak = peak_bytes(fns[0])
+        L, _ = costs._segments(k)
+        extra = []
+        if ref:
+            old_block = max(128, 2 * k)
+            diff = np.abs(outs[0] - outs[1])
+            extra = [f"{t[1] * 1e3:.1f}", _ratio(t[1], bound), f"{t[1] / t[0]:.1f}x", f"{(old_block + 2 * k) / K:.1f}x",
+                     f"{diff.max():.1e}", f"{(diff > 0).mean():.0%}"]
+        rows.append([f"(5, 900, {k}), D = {D}", f"{bound * 1e3:.1f}", f"{t[0] * 1e3:.1f}", _ratio(t[0], bound),
+                     f"{(costs.TILE_ROWS + 2 * L) / K:.1f}x", *extra, f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}"])
+    ref_head = [f"{rev} (ms)", f"{rev} / bound", f"{rev} / now", f"{rev} products per node", f"max |now - {rev}|",
+                "nodes whose bits changed"] if ref else []
+    print(table(["volume", "bound (ms)", "measured (ms)", "measured / bound", "products per node", *ref_head,
+                 "peak (MB)", "peak B/node"], rows))
     print()
 
 
@@ -447,21 +587,27 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="skip networkx at (5, 900, 50) (~20 s)")
     ap.add_argument("--limits", action="store_true", help="only the tables against the machine's limits")
-    ap.add_argument("--before", metavar="REV", help="graph memory rows also for this git revision (side by side)")
+    ap.add_argument("--before", "--compare-ref", metavar="REV", dest="before",
+                    help="the limit tables also for this git revision's kernels and cost volume (loaded side by side, "
+                         "same inputs, same run) and its graphs (fresh processes)")
     args = ap.parse_args()
-    print(f"# bench_aligner (seed {SEED}, {os.cpu_count()} cores, numpy {np.__version__})\n")
+    threads = os.environ.get("OPENBLAS_NUM_THREADS", "unset")
+    print(f"# bench_aligner (seed {SEED}, {os.cpu_count()} cores, numpy {np.__version__}, OPENBLAS_NUM_THREADS={threads})\n")
+    flops, stream = measure_limits()
+    print(f"Limits measured now: sgemm {flops / 1e9:.0f} GFLOP/s (2000^3 float32, BLAS threads as set; "
+          f"{'CPU time' if ONE_THREAD else 'wall clock'}), streaming read {stream / 1e9:.1f} GB/s (sum of 256 MiB, "
+          "CPU time); issue 16's figures for this machine class: "
+          f"{SGEMM_FLOPS / 1e9:.0f} GFLOP/s with threads, {STREAM_BYTES / 1e9:.0f} GB/s. Bounds below use the measured ones.\n")
     import tempfile
 
     with tempfile.TemporaryDirectory() as tmp:
-        before = None
+        before, ref, rev = None, None, args.before or ""
         if args.before:
-            tar = subprocess.run(["git", "-C", str(ROOT), "archive", args.before], capture_output=True, check=True).stdout
-            subprocess.run(["tar", "-x", "-C", tmp], input=tar, check=True)
-            before = Path(tmp)
-        bench_dp_limits()
-        bench_graph_memory(before)
-    bench_cost_limits()
-    bench_velocity_limits()
+            before, ref = load_revision(args.before, Path(tmp))
+        bench_dp_limits(stream, ref, rev)
+        bench_velocity_limits(stream, ref, rev)
+        bench_cost_limits(flops, stream, ref, rev)
+        bench_graph_memory(before, stream)
     if args.limits:
         return 0
     bench_solvers(args.quick)
