@@ -91,23 +91,32 @@ def _row_norms(x: np.ndarray) -> np.ndarray:
 #: is part of). Test rows go in tiles of TILE_ROWS; each tile row ``i`` (test frames
 #: ``[iT, iT + T)``) meets the reference in fixed segments of reference frames: a
 #: centre ``[iT - TILE_REACH, iT + T + TILE_REACH)`` (all of the band for k_max <=
-#: TILE_REACH) and, further out, side segments of TILE_SIDE frames on both sides, as many
+#: TILE_REACH) and, further out, side segments of TILE_SIDES frames on both sides, as many
 #: as k_max needs. Shapes picked by scripts/bench_aligner.py's cost-volume table: small
 #: tiles waste fewer products on a narrow band, large ones run BLAS faster.
 TILE_ROWS = 32
 TILE_REACH = 8
-TILE_SIDE = 48
+#: widths of the side segments, outwards (the last one repeats)
+TILE_SIDES = (16, 32, 48)
 
 
 def _segments(k_max: int) -> tuple[int, list[tuple[int, int]]]:
     """Reach ``L`` left of a tile row's first frame, and the segments as column ranges of ``[0, T + 2L)``."""
-    T, W, S = TILE_ROWS, TILE_REACH, TILE_SIDE
-    sides = -(-max(k_max - W, 0) // S)
-    L = W + sides * S
-    centre = sides * S
-    segs = [(s * S, (s + 1) * S) for s in range(sides)] + [(centre, centre + T + 2 * W)]
-    segs += [(centre + T + 2 * W + s * S, centre + T + 2 * W + (s + 1) * S) for s in range(sides)]
-    return L, segs
+    T, L = TILE_ROWS, TILE_REACH
+    sides = []
+    while L < k_max:
+        sides.append(TILE_SIDES[min(len(sides), len(TILE_SIDES) - 1)])
+        L += sides[-1]
+    left, c = [], L - TILE_REACH  # the left sides, from the outermost in
+    for w in reversed(sides):
+        left.append((L - TILE_REACH - c, L - TILE_REACH - c + w))
+        c -= w
+    centre = (L - TILE_REACH, L + T + TILE_REACH)
+    right, c = [], centre[1]
+    for w in sides:
+        right.append((c, c + w))
+        c += w
+    return L, [*left, centre, *right]
 
 
 def _band(test: np.ndarray, ref: np.ndarray, k_max: int, block: int) -> np.ndarray:
