@@ -84,9 +84,11 @@ def _velocity_chain_forward_jit(u, b, delta, ds, pen, choice, P):  # pragma: no 
       and written to the other, padded with ``K`` infinite levels on each side so every
       advance is one pass over all ``K`` levels (an out-of-range predecessor is an
       infinite candidate, never strictly better: as the twin, which skips it);
-    - the running best is read from one buffer and written to another (a store back to
-      where it was read becomes a masked store, slow on this machine class), the old
-      index loaded unconditionally (else a masked load);
+    - the running best is read from one row of ``V, I`` and written to the other (a
+      store back to where it was read becomes a masked store, slow on this machine
+      class), the old index loaded unconditionally (else a masked load);
+    - two advances per pass over the levels (half the passes and stores; a last one
+      alone is paired with a candidate that never wins);
     - ``min(cur, c)`` is numba's ``select(c < cur, c, cur)``: the twin's strict ``<``,
       ties keep the first (smallest) advance; same additions in the same order;
     - one flat loop nest with no array views or calls inside (each would cost reference
@@ -94,50 +96,53 @@ def _velocity_chain_forward_jit(u, b, delta, ds, pen, choice, P):  # pragma: no 
     """
     m, K = u.shape[1], u.shape[2]
     nd = ds.shape[0]
-    A = np.empty(K)
-    B = np.empty(K)
-    IA = np.empty(K, dtype=np.int64)
-    IB = np.empty(K, dtype=np.int64)
+    V = np.empty((2, K))  # the running best, read from row h and written to row 1 - h
+    I = np.empty((2, K), dtype=np.int64)
     r = 0
     for a in range(K):
         P[r, K + a] = u[b, 0, a]
         choice[0, a] = -1
     for j in range(m - 1):
+        h = 0
         for a in range(K):
-            A[a] = np.inf
-            IA[a] = -1  # nothing better than inf: the twin leaves its choice at 0
-        flip = False  # the running best is in A (False) or B (True)
-        for n in range(nd):
-            s = delta[j] - ds[n]  # predecessor level = level + s
-            if s <= -K or s >= K:
-                continue  # no level has this predecessor
-            off = np.uint64(K + s)  # unsigned: no negative-index wrapping in the loop
-            p = pen[b, j, n]
-            # the same loop twice, buffers swapped: a helper taking them as arguments
-            # (even inlined) measured 1.5-2x slower
-            if flip:
-                for i in range(np.uint64(K)):
-                    c = P[r, off + i] + p
-                    cur = B[i]
-                    was = IB[i]
-                    A[i] = min(cur, c)
-                    IA[i] = n if c < cur else was
-            else:
-                for i in range(np.uint64(K)):
-                    c = P[r, off + i] + p
-                    cur = A[i]
-                    was = IA[i]
-                    B[i] = min(cur, c)
-                    IB[i] = n if c < cur else was
-            flip = not flip
-        if flip:
-            for a in range(K):
-                P[1 - r, K + a] = B[a] + u[b, j + 1, a]
-                choice[j + 1, a] = IB[a]
-        else:
-            for a in range(K):
-                P[1 - r, K + a] = A[a] + u[b, j + 1, a]
-                choice[j + 1, a] = IA[a]
+            V[h, a] = np.inf
+            I[h, a] = -1  # nothing better than inf: the twin leaves its choice at 0
+        pend = -1  # an advance waiting for a second one: two per pass halve the passes
+        for n in range(nd + 1):
+            if n < nd:
+                s = delta[j] - ds[n]  # predecessor level = level + s
+                if s <= -K or s >= K:
+                    continue  # no level has this predecessor
+                if pend < 0:
+                    pend = n
+                    continue
+            elif pend < 0:
+                break
+            s1 = delta[j] - ds[pend]
+            o1 = np.uint64(K + s1)  # unsigned: no negative-index wrapping in the loop
+            p1 = pen[b, j, pend]
+            if n < nd:
+                o2 = np.uint64(K + s)
+                p2 = pen[b, j, n]
+                n2 = n
+            else:  # the last one alone: a second candidate that never wins
+                o2 = o1
+                p2 = np.inf
+                n2 = pend
+            for i in range(np.uint64(K)):
+                c1 = P[r, o1 + i] + p1
+                c2 = P[r, o2 + i] + p2
+                cur = V[h, i]
+                was = I[h, i]
+                t = min(cur, c1)
+                ti = pend if c1 < cur else was
+                V[1 - h, i] = min(t, c2)
+                I[1 - h, i] = n2 if c2 < t else ti
+            h = 1 - h
+            pend = -1
+        for a in range(K):
+            P[1 - r, K + a] = V[h, a] + u[b, j + 1, a]
+            choice[j + 1, a] = I[h, a]
         r = 1 - r
     return r
 
