@@ -112,6 +112,12 @@ def load_kernel() -> None:
     chain_dp(np.zeros((1, 2, 1)), np.zeros(2, dtype=np.int64), np.zeros(1), 0.0, d_max=0)
 
 
+def _check_finite(value: np.ndarray, d_min: int, d_max: int) -> None:
+    if not np.isfinite(value).all():
+        bad = int(np.flatnonzero(~np.isfinite(value))[0])
+        raise VelocityError(f"chain {bad} has no labelling within the bounds {d_min}..{d_max} (band too narrow?)")
+
+
 def chain_dp(
     unary: np.ndarray,
     centre: np.ndarray,
@@ -138,31 +144,30 @@ def chain_dp(
     # penalties of every advance at every step: (B, m-1, nd)
     pen = e[:, None, None] * np.abs(ds[None, None, :] - vv[:, :, None])
     if bool((c == c[:1]).all()):
-        # One centre for the whole batch (the common case): the compiled kernel. Imported
-        # here: numba takes ~0.2 s to import, and aligner.align (hence every formulation,
-        # and every command that aligns) imports this module for VelocityError.
-        from .kernels import velocity_forward
+        # One centre for the whole batch (the common case): forward and backtrack compiled.
+        # Imported here: numba takes ~0.2 s to import, and aligner.align (hence every
+        # formulation, and every command that aligns) imports this module for VelocityError.
+        from .kernels import velocity_chain
 
-        D, back = velocity_forward(u, np.diff(c[0]), ds, pen)
-    else:
-        D = u[:, 0].copy()
-        back = np.zeros((B, m, K), dtype=np.int16)
-        levels = np.arange(K)
-        rows = np.arange(B)[:, None, None]
-        for j in range(m - 1):
-            delta = (c[:, j + 1] - c[:, j])[:, None, None]
-            prev = levels[None, None, :] + delta - ds[None, :, None]  # (B, nd, K) predecessor level
-            ok = (prev >= 0) & (prev < K)
-            cnd = np.where(ok, D[rows, np.clip(prev, 0, K - 1)], np.inf) + pen[:, j, :, None]
-            k = np.argmin(cnd, axis=1)  # (B, K); ties: the smallest advance
-            D = np.take_along_axis(cnd, k[:, None, :], axis=1)[:, 0] + u[:, j + 1]
-            back[:, j + 1] = ds[k]
+        labels, value = velocity_chain(u, np.diff(c[0]), ds, pen)
+        _check_finite(value, d_min, d_max)
+        return ChainResult(labels=labels, value=value)
+    D = u[:, 0].copy()
+    back = np.zeros((B, m, K), dtype=np.int16)
+    levels = np.arange(K)
+    rows = np.arange(B)[:, None, None]
+    for j in range(m - 1):
+        delta = (c[:, j + 1] - c[:, j])[:, None, None]
+        prev = levels[None, None, :] + delta - ds[None, :, None]  # (B, nd, K) predecessor level
+        ok = (prev >= 0) & (prev < K)
+        cnd = np.where(ok, D[rows, np.clip(prev, 0, K - 1)], np.inf) + pen[:, j, :, None]
+        k = np.argmin(cnd, axis=1)  # (B, K); ties: the smallest advance
+        D = np.take_along_axis(cnd, k[:, None, :], axis=1)[:, 0] + u[:, j + 1]
+        back[:, j + 1] = ds[k]
     labels = np.empty((B, m), dtype=np.int64)
     labels[:, -1] = np.argmin(D, axis=1)
     value = D[np.arange(B), labels[:, -1]]
-    if not np.isfinite(value).all():
-        bad = int(np.flatnonzero(~np.isfinite(value))[0])
-        raise VelocityError(f"chain {bad} has no labelling within the bounds {d_min}..{d_max} (band too narrow?)")
+    _check_finite(value, d_min, d_max)
     for j in range(m - 1, 0, -1):
         d = back[np.arange(B), j, labels[:, j]]
         labels[:, j - 1] = labels[:, j] + (c[:, j] - c[:, j - 1]) - d
