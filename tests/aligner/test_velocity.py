@@ -325,10 +325,10 @@ def test_load_kernel_loads_the_machine_code_every_call_uses():
 
     code = (
         "import numpy as np, sys; import aligner.velocity as v; assert 'numba' not in sys.modules; "
-        "v.load_kernel(); from aligner import kernels; n = len(kernels._velocity_forward_jit.signatures); "
+        "v.load_kernel(); from aligner import kernels; n = len(kernels._velocity_chain_jit.signatures); "
         "rng = np.random.default_rng(0); "
         "r = v.chain_dp(rng.random((3, 20, 7)), np.arange(20), np.full(19, 1.0), 0.5, d_max=3); "
-        "print(n, len(kernels._velocity_forward_jit.signatures), kernels.HAVE_NUMBA)"
+        "print(n, len(kernels._velocity_chain_jit.signatures), kernels.HAVE_NUMBA)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
