@@ -19,12 +19,14 @@
    file + rename) into each run's partial folder, and each run is renamed into place as
    soon as its own last block is done (see :class:`scenes.dataset.RunWriter`). Workers
    die with the parent (``PR_SET_PDEATHSIG``) and ignore Ctrl-C, which the parent handles
-   (the worker side is :mod:`scenes.workers`).
+   (the worker side is :mod:`scenes.workers`). With a Dask scheduler the same blocks are
+   Dask tasks (retried when a worker is lost) and each run is finalised here when its
+   last block reports.
 5. ``dataset.json`` (seed, full config, package versions, runs, test, synchronised) is
    written last, so a dataset folder without it is an unfinished generation that the
    loader refuses.
 
-Same config -> byte-identical PNGs and CSVs, whatever the number of workers.
+Same config -> byte-identical PNGs and CSVs, whatever the number of workers or the cluster.
 """
 from __future__ import annotations
 
@@ -43,6 +45,7 @@ from typing import Any, Iterator
 import numpy as np
 
 import placematch_io
+from placematch_io.execution import Executor
 
 from . import camera as camera_mod
 from . import speed as speed_mod
@@ -51,7 +54,7 @@ from .frozen import thaw
 from .plan import (MAX_ROUTE_LENGTH, MAX_SIZE, MIN_SIZE, DatasetPlan, GenerateError,  # noqa: F401
                    check_route_extent, check_size, derive_seed, resolve)
 from .route import Route
-from .workers import render_block, render_in_pool, reporting_here
+from .workers import render_block, render_in_pool, render_on_cluster, reporting_here
 
 BLOCK_FRAMES = 40  # frames per task: small enough to balance the workers
 #: a rendered PNG is about this fraction of its raw RGB bytes (measured on the presets: 0.1-0.3)
@@ -240,7 +243,8 @@ def check_disk_space(out: Path, plans: list[RunPlan], size: list[int]) -> None:
 
 # --------------------------------------------------------------------------- main
 
-def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True) -> Path:
+def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True,
+         scheduler: str | None = None, executor: Executor | None = None) -> Path:
     """Generate (or resume) the dataset ``conf`` into ``out_dir``; returns the folder.
 
     Args:
@@ -248,7 +252,13 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
             configuration (:func:`scenes.presets.get_preset`), resolved here.
         out_dir: the dataset folder (created if needed); locked while generating.
         workers: rendering processes; None = all cores; 1 = render in this process.
-        progress: show a tqdm progress bar over frames.
+        progress: show a tqdm progress bar over frames (per block on a cluster).
+        scheduler: a Dask scheduler address or ``"local"`` (see
+            :mod:`placematch_io.execution`): render on that cluster, one task per block of
+            frames, the workers writing into ``out_dir`` (shared storage for a cluster of
+            several machines); the client finalises each run when all its blocks report.
+        executor: an :class:`~placematch_io.execution.Executor` to use instead of
+            ``workers``/``scheduler`` (e.g. one shared by the command's other steps).
 
     Raises:
         GenerateError: bad config or output folder, the folder in use by another
@@ -260,12 +270,15 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
     conf = resolve(conf)
     if workers is not None and (not _is_int(workers) or workers < 1):
         raise GenerateError(f"workers must be a positive integer, got {workers!r}")
+    if executor is None:
+        executor = Executor(workers=workers, scheduler=scheduler)
     out = check_out_dir(Path(out_dir))
-    with output_lock(out):
-        return _generate_locked(conf, out, workers, progress, tqdm)
+    # the scheduler is reached (or the LocalCluster started) before any run folder is touched
+    with output_lock(out), executor:
+        return _generate_locked(conf, out, executor, progress, tqdm)
 
 
-def _generate_locked(conf: dict[str, Any], out: Path, workers: int | None, progress: bool, tqdm) -> Path:
+def _generate_locked(conf: dict[str, Any], out: Path, executor: Executor, progress: bool, tqdm) -> Path:
     plans = plan_runs(conf)
 
     dataset_meta = _canonical({
@@ -302,14 +315,14 @@ def _generate_locked(conf: dict[str, Any], out: Path, workers: int | None, progr
         if leftover.name not in keep:
             shutil.rmtree(leftover, ignore_errors=True)  # an interrupted attempt at a finished or old run
 
-    gl_name = _render_runs(conf, todo, out, workers, progress, tqdm)
+    gl_name = _render_runs(conf, todo, out, executor, progress, tqdm)
     if not ds_file.is_file():
         meta = {**dataset_meta, "versions": versions(), "renderer": gl_name, "generator": "scenes.generate"}
         write_json_atomic(ds_file, meta)
     return out
 
 
-def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: int | None, progress: bool, tqdm) -> str:
+def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, executor: Executor, progress: bool, tqdm) -> str:
     """Render the missing frames of every run in ``todo``; each run is renamed into place
     as soon as its own frames are done (not when every run is)."""
     if not todo:
@@ -331,7 +344,8 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: 
             blocks = [rows[i:i + BLOCK_FRAMES] for i in range(0, len(rows), BLOCK_FRAMES)]
             remaining[plan.name] = len(blocks)
             for b in blocks:
-                tasks.append({"id": len(tasks), "run": plan.name, "view": b, "frames_dir": str(w.frames_dir),
+                # absolute: a cluster's workers need not share this process's working folder
+                tasks.append({"id": len(tasks), "run": plan.name, "view": b, "frames_dir": str(w.frames_dir.absolute()),
                               "world": world_spec, "condition": plan.condition, "camera": plan.camera,
                               "size": conf["size"], "render": conf["render"]})
         total = sum(n_frames.values())
@@ -361,8 +375,10 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, workers: 
 
             for run in [r for r, n in remaining.items() if n == 0]:
                 finalise(run)  # every frame was already on disk (a resumed run)
-            n_workers = min(int(workers or os.cpu_count() or 1), len(tasks))
-            if n_workers <= 1:
+            n_workers = executor.local_workers(len(tasks))
+            if executor.is_cluster and tasks:
+                render_on_cluster(executor, tasks, block_done)
+            elif n_workers <= 1:
                 with reporting_here(frame_done):
                     for t in tasks:
                         _, _, gl = render_block(t)  # looked up here: tests replace generate.render_block

@@ -3,42 +3,32 @@
 :func:`render_block` renders one block of one run (the world and the run's scene cached
 per process); :func:`render_in_pool` runs blocks in worker processes that die with their
 parent (``PR_SET_PDEATHSIG``) and ignore Ctrl-C, which the parent handles, and stops them
-at once on any error or interrupt. Planning, resuming and writing the dataset stay in
+at once on any error or interrupt; :func:`render_on_cluster` runs the same blocks as Dask
+tasks (:mod:`placematch_io.execution`), each worker keeping one EGL context on one thread. Planning, resuming and writing the dataset stay in
 :mod:`scenes.generate`, which re-exports :func:`render_block`.
 """
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import os
 import signal
+import threading
 from pathlib import Path
 from typing import Any, Callable, Iterator
 
 import numpy as np
+
+from placematch_io.execution import WORKER_ENV, die_with_parent, kill_pool
 
 from .dataset import write_frame
 from .route import Route
 
 _STATE: dict[str, Any] = {"world_key": None, "world": None, "scene_key": None, "scene": None,
                           "report": None, "parent": None}
-
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
-
-
-def _die_with_parent(parent: int) -> None:
-    """Have the kernel SIGKILL this worker when its parent dies (Linux prctl), so a killed
-    ``generate`` leaves no orphans rendering or blocked on a pipe; elsewhere (and as a
-    second line) :func:`render_block` checks the parent between frames."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
-    if os.getppid() != parent:  # the parent died before prctl took effect
-        os._exit(1)
-
+#: the one thread of a Dask worker process that renders (see :func:`render_block_on_worker`)
+_RENDER_THREAD: dict[str, Any] = {"pool": None}
+_RENDER_LOCK = threading.Lock()
 
 def _init_worker(single_thread_gl: bool, progress_queue: Any = None, parent: int | None = None) -> None:
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
@@ -51,7 +41,7 @@ def _init_worker(single_thread_gl: bool, progress_queue: Any = None, parent: int
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     if parent is not None:
         _STATE["parent"] = parent
-        _die_with_parent(parent)
+        die_with_parent(parent)
     if progress_queue is not None:
         _STATE["report"] = progress_queue.put
 
@@ -151,16 +141,42 @@ def render_in_pool(tasks: list[dict[str, Any]], n_workers: int, frame_done: Call
                 block_done(futures[f], gl)
         ex.shutdown(wait=True)
     except BaseException:
-        # stop at once: waiting for the running blocks would keep Ctrl-C waiting for minutes
-        procs = list(getattr(ex, "_processes", {}).values())
-        for p in procs:
-            p.kill()
-        for p in procs:
-            p.join(5)  # gone before the caller tidies their partial frames
-        ex.shutdown(wait=False, cancel_futures=True)
+        # stop at once (waiting for the running blocks would keep Ctrl-C waiting for
+        # minutes); the processes are gone before the caller tidies their partial frames
+        kill_pool(ex)
         raise
     finally:
         progress_queue.close()
 
 
-__all__ = ["render_block", "render_in_pool", "reporting_here"]
+def render_block_on_worker(task: dict[str, Any]) -> tuple[str, int, str]:
+    """:func:`render_block` as a Dask task: on one thread kept for the worker's life.
+
+    An EGL context is current in the thread that made it, and a Dask worker may run its
+    tasks on different threads; so every task of this process renders on the same
+    dedicated thread, and the world, the scene and the OffscreenRenderer (one EGL
+    context) made by the first task serve all the others.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    for k, v in WORKER_ENV.items():  # before pyrender is first imported in this process
+        os.environ.setdefault(k, v)
+    with _RENDER_LOCK:
+        if _RENDER_THREAD["pool"] is None:
+            _RENDER_THREAD["pool"] = ThreadPoolExecutor(1, thread_name_prefix="placematch-render")
+    return _RENDER_THREAD["pool"].submit(render_block, task).result()
+
+
+def render_on_cluster(executor: Any, tasks: list[dict[str, Any]], block_done: Callable[[int, str], None],
+                      progress_desc: str = "blocks") -> None:
+    """Render ``tasks`` on ``executor``'s Dask cluster, one task per block (run, chunk of
+    frames); the workers write the frames into each task's ``frames_dir`` (a folder every
+    worker must see: shared storage), and ``block_done(task id, GL renderer)`` runs here as
+    each block reports, so the caller finalises a run only when all its blocks are in. A
+    lost worker's block is run again (Dask retries), which rewrites the same frames."""
+    for i, (_, _, gl) in executor.as_completed(render_block_on_worker, tasks, desc=progress_desc, unit="block",
+                                               progress=False):
+        block_done(tasks[i]["id"], gl)
+
+
+__all__ = ["render_block", "render_block_on_worker", "render_in_pool", "render_on_cluster", "reporting_here"]

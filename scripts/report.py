@@ -30,6 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
+from placematch_io import execution  # noqa: E402
 from placeenv.experiments import EXPERIMENTS as MODULES  # noqa: E402
 from placeenv.experiments.tables import fig, fmt  # noqa: E402
 from placeenv.experiments import (  # noqa: E402
@@ -306,8 +307,11 @@ def write_report(out_dir: Path, run_conf: dict[str, Any], seconds: float | None 
 
 
 def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True,
-         reuse: bool = False) -> Path:
-    """Run the configured experiments into ``out_dir/results/`` (unless ``reuse``) and write ``RESULTS.md``."""
+         reuse: bool = False, executor: Any = None) -> Path:
+    """Run the configured experiments into ``out_dir/results/`` (unless ``reuse``) and write ``RESULTS.md``.
+
+    ``executor`` (a :class:`placematch_io.execution.Executor`, default: ``workers`` local
+    processes) runs every experiment's tasks; speed is timed in its own process, locally."""
     unknown = set(conf["experiments"]) - set(EXPERIMENTS)
     if unknown:
         raise ExperimentError(f"report: unknown experiment(s) {sorted(unknown)}; known: {list(EXPERIMENTS)}")
@@ -338,7 +342,7 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
                 subprocess.run(cmd, check=True)
             else:
                 modules[name].main(copy.deepcopy(modules[name].confs[c]), out_dir / "results" / name,
-                                   workers=workers, progress=progress)
+                                   workers=workers, progress=progress, executor=executor)
             timings[name] = time.perf_counter() - t
         write_json_atomic(out_dir / "results" / "report_timings.json",
                           {"seconds": timings, "conf": conf, "rendered": to_render})
@@ -360,7 +364,7 @@ def cli(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--conf", default="report", help=f"named configuration: {', '.join(confs)} (default report)")
     p.add_argument("--out", type=Path, default=ROOT / "docs", help="folder of RESULTS.md and results/ (default docs/)")
-    p.add_argument("--workers", type=int, default=None, help="processes per experiment (default: all cores)")
+    execution.add_arguments(p, what="each experiment's settings")
     p.add_argument("--reuse", action="store_true", help="only rewrite RESULTS.md from the existing outputs")
     p.add_argument("--gardens-point", choices=("read", "run"), default=None,
                    help="read docs/results/gardens_point/ (default) or run reproduce_gardens_point.py first")
@@ -368,13 +372,16 @@ def cli(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.conf not in confs:
         p.error(f"--conf {args.conf!r}: unknown configuration; choose from {', '.join(confs)}")
-    if args.workers is not None and args.workers < 1:
-        p.error(f"--workers {args.workers}: must be >= 1")
+    try:
+        executor = execution.Executor.from_args(args)
+    except execution.ExecutionError as e:
+        p.error(str(e))
     conf = copy.deepcopy(confs[args.conf])
     if args.gardens_point:
         conf["gardens_point"] = args.gardens_point
     try:
-        main(conf, args.out, workers=args.workers, progress=not args.quiet, reuse=args.reuse)
+        with executor:
+            main(conf, args.out, workers=args.workers, progress=not args.quiet, reuse=args.reuse, executor=executor)
     except (ExperimentError, OSError, ValueError) as e:
         print(f"report.py: error: {e}", file=sys.stderr)
         return 2

@@ -22,7 +22,8 @@ The shared rooms, in pipeline order:
 3. :mod:`.setups` -- a test run against references with metric ground truth, and its facts;
 4. :mod:`.matchers` -- the max-flow aligner (optional seeded cost noise), baselines, energies;
 5. :mod:`.metrics` -- :func:`aligner.metrics.summary` plus the paper's PR curve, AUC and Table I;
-6. :mod:`.parallel` -- tasks -> results over processes (the one fan-out);
+6. :mod:`.parallel` -- tasks -> results on the executor (local processes or a Dask cluster),
+   cached per task (the one fan-out);
 7. :mod:`.tables` -- CSV / Markdown / JSON / PNG writers; :mod:`.cli` -- the scripts' front end.
 
 Every public name of the rooms is re-exported here, so ``from placeenv.experiments import
@@ -39,7 +40,7 @@ from .features import FEATURE_CACHE_VERSION, TRANSFORMS, feature_cache_key, feat
 from .matchers import (BASELINE_FEATURES, cut_labels, exact_energy, local_oracle, noisy_costs, run_baseline,
                        run_maxflow, run_maxflow_independent, setup_costs, synthetic_runs)
 from .metrics import evaluate, paper_auc, paper_pr_curve, paper_precision_at_full_recall, scaled_thresholds
-from .parallel import resolve_workers, run_parallel, shared
+from .parallel import resolve_workers, run_parallel, shared, task_cache
 from .scenarios import (SCENARIOS, check_scenario, is_rendered, scenario_dataset, scenario_generator_config, scenario_plan,
                         scenario_path, scenarios)
 from .setups import (SETUP_KEYS, Setup, check_entries, condition_name, covering_k_max, describe_setup, make_setup,
@@ -64,7 +65,7 @@ __all__ = [
     "local_oracle", "run_baseline",
     "BASELINE_FEATURES", "cut_labels", "exact_energy", "paper_precision_at_full_recall", "paper_pr_curve",
     "paper_auc", "scaled_thresholds", "synthetic_runs",
-    "evaluate", "run_parallel", "shared", "resolve_workers", "rows_to_csv", "markdown_table",
+    "evaluate", "run_parallel", "shared", "resolve_workers", "task_cache", "rows_to_csv", "markdown_table",
     "write_text_atomic", "write_json_atomic", "save_figure", "versions", "write_results", "experiment_cli",
     "EXPERIMENTS", "FEATURE_CACHE_VERSION", "TRANSFORMS", "feature_cache_key",
 ]

@@ -33,6 +33,8 @@ import numpy as np
 
 from aligner.descriptors import deviation_table
 from placeenv.experiments.tables import fig, fmt, pick
+from placematch_io.execution import Executor
+
 from placeenv.experiments import (
     ExperimentError,
     check_entries,
@@ -47,6 +49,7 @@ from placeenv.experiments import (
     run_baseline,
     run_maxflow,
     run_parallel,
+    task_cache,
     save_figure,
     scaled_thresholds,
     scenarios,
@@ -238,14 +241,16 @@ def write_outputs(conf: dict[str, Any], data: dict[str, Any], rows: list[dict[st
     return rows
 
 
-def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
+def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True,
+         executor: Executor | None = None, cache_dir: Path | None = None) -> list[dict[str, Any]]:
     """Run every feature x method of ``conf``; write the outputs to ``out_dir``; return the rows."""
     conf = check_conf(conf)
     data = prepare(conf, workers=workers, progress=progress)
     # the tasks read setups, k_max and thresholds only
     shared_data = {k: data[k] for k in ("setups", "k_max", "thresholds")}
     rows = run_parallel(run_task, make_tasks(conf, data), workers=workers, shared_data=shared_data,
-                        desc="descriptors", progress=progress)
+                        desc="descriptors", progress=progress, executor=executor,
+                           cache=task_cache(out_dir, conf, cache_dir))
     return write_outputs(conf, data, rows, out_dir)
 
 

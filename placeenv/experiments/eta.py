@@ -37,6 +37,8 @@ import numpy as np
 
 from aligner.costs import OUTSIDE_COST
 from placeenv.experiments.tables import fig, fmt, pick
+from placematch_io.execution import Executor
+
 from placeenv.experiments import (
     ExperimentError,
     check_entries,
@@ -49,6 +51,7 @@ from placeenv.experiments import (
     prepare_setups,
     run_maxflow,
     run_parallel,
+    task_cache,
     save_figure,
     scaled_thresholds,
     scenarios,
@@ -229,12 +232,14 @@ def write_outputs(conf: dict[str, Any], data: dict[str, Any], results: list[list
     return rows
 
 
-def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
+def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True,
+         executor: Executor | None = None, cache_dir: Path | None = None) -> list[dict[str, Any]]:
     """Run the eta x formulation x noise grid of ``conf``; write the outputs to ``out_dir``; return the rows."""
     conf = check_conf(conf)
     data = prepare(conf, workers=workers, progress=progress)
     results = run_parallel(run_task, make_tasks(conf, data), workers=workers, shared_data=data, desc="eta",
-                           progress=progress)
+                           progress=progress, executor=executor,
+                           cache=task_cache(out_dir, conf, cache_dir))
     return write_outputs(conf, data, results, out_dir)
 
 

@@ -27,6 +27,8 @@ from typing import Any
 import numpy as np
 
 from placeenv.experiments.tables import fig, fmt, pick
+from placematch_io.execution import Executor
+
 from placeenv.experiments import (
     ExperimentError,
     check_entries,
@@ -40,6 +42,7 @@ from placeenv.experiments import (
     run_maxflow,
     run_maxflow_independent,
     run_parallel,
+    task_cache,
     save_figure,
     scaled_thresholds,
     scenarios,
@@ -249,12 +252,14 @@ def write_outputs(conf: dict[str, Any], data: dict[str, Any], results: list[dict
     return rows
 
 
-def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True) -> list[dict[str, Any]]:
+def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True,
+         executor: Executor | None = None, cache_dir: Path | None = None) -> list[dict[str, Any]]:
     """Run the k_max sweep of ``conf``; write the CSV/JSON/PNG/Markdown to ``out_dir``; return the rows."""
     conf = check_conf(conf)
     data = prepare(conf, workers=workers, progress=progress)
     results = run_parallel(run_task, make_tasks(conf, data), workers=workers, shared_data=data, desc="k_max",
-                           progress=progress)
+                           progress=progress, executor=executor,
+                           cache=task_cache(out_dir, conf, cache_dir))
     return write_outputs(conf, data, results, out_dir)
 
 

@@ -1,34 +1,35 @@
 """Independent tasks -> results, in order: the one place the experiments fan out.
 
 Every experiment is a list of independent tasks (scenario, seed, setting), each mapped by
-a module-level function to its row(s); the reduce to tables is separate. Here the tasks
-run over local processes with the shared data (the setups) sent once per worker.
+a module-level function to its row(s); the reduce to tables is separate. The tasks run on
+a :class:`placematch_io.execution.Executor` -- local processes (``--workers``, the
+default) or a Dask cluster (``--scheduler``) -- with the shared data (the setups) sent
+once per worker, and every result kept in a :class:`~placematch_io.execution.TaskCache`
+under the output folder, so an interrupted sweep resumes running only the missing tasks.
 """
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from placematch_io.execution import Executor, TaskCache, shared, source_fingerprint
+
 from .errors import ExperimentError
 
-_SHARED: dict[str, Any] = {}
+__all__ = ["resolve_workers", "run_parallel", "shared", "task_cache", "CACHE_DIR", "CODE_PACKAGES"]
 
-
-def _init_worker(shared: dict[str, Any]) -> None:
-    _SHARED.clear()
-    _SHARED.update(shared)
-
-
-def shared() -> dict[str, Any]:
-    """The data :func:`run_parallel` gave every worker (and the parent, when run inline)."""
-    return _SHARED
+#: the per-task result cache's default folder, inside the experiment's output folder
+CACHE_DIR = ".task-cache"
+#: the code a task's result depends on: a change to any of its sources is a new cache key
+CODE_PACKAGES = ("aligner", "scenes", "placeenv", "placematch_io")
 
 
 def resolve_workers(workers: int | None) -> int:
     """``None`` -> all cores; otherwise a positive integer."""
+    import os
+
     if workers is None:
         return max(1, os.cpu_count() or 1)
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 1:
@@ -36,18 +37,23 @@ def resolve_workers(workers: int | None) -> int:
     return int(workers)
 
 
+def task_cache(out_dir: Path, conf: Any, cache_dir: Path | None = None) -> TaskCache:
+    """The result cache of an experiment run: ``cache_dir`` or ``out_dir/.task-cache``, keyed
+    on each task, the experiment's ``conf`` (the shared data comes from it) and the code."""
+    folder = Path(cache_dir) if cache_dir is not None else Path(out_dir) / CACHE_DIR
+    return TaskCache(folder, context=conf, code=source_fingerprint(*CODE_PACKAGES))
+
+
 def run_parallel(fn: Callable[[Any], Any], tasks: Sequence[Any], *, workers: int | None = None,
-                 shared_data: dict[str, Any] | None = None, desc: str = "settings", progress: bool = True) -> list[Any]:
-    """``[fn(t) for t in tasks]`` over processes, in order; ``shared_data`` reaches every worker once.
+                 shared_data: dict[str, Any] | None = None, desc: str = "settings", progress: bool = True,
+                 executor: Executor | None = None, cache: TaskCache | None = None) -> list[Any]:
+    """``[fn(t) for t in tasks]`` on ``executor`` (default: ``workers`` local processes), in order.
 
-    ``fn`` must be a module-level function; it reads the shared data with :func:`shared`.
+    ``fn`` must be a module-level function; it reads ``shared_data`` with :func:`shared`.
+    With ``cache``, finished tasks are taken from it and new results written to it.
     """
-    from tqdm import tqdm
-
-    n = min(resolve_workers(workers), max(1, len(tasks)))
-    if n == 1:
-        _init_worker(shared_data or {})
-        return [fn(t) for t in tqdm(tasks, desc=desc, unit="setting", disable=not progress, leave=False)]
-    with ProcessPoolExecutor(max_workers=n, initializer=_init_worker, initargs=(shared_data or {},)) as pool:
-        return list(tqdm(pool.map(fn, tasks), total=len(tasks), desc=desc, unit="setting",
-                         disable=not progress, leave=False))
+    if executor is None:
+        resolve_workers(workers)
+        executor = Executor(workers=workers)
+    with executor:
+        return executor.map(fn, tasks, shared=shared_data, desc=desc, unit="setting", progress=progress, cache=cache)

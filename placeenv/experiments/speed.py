@@ -37,6 +37,8 @@ import numpy as np
 from aligner.align import align_costs
 from aligner.costs import cost_volume
 from placeenv.experiments.tables import fig
+from placematch_io.execution import Executor
+
 from placeenv.experiments import (
     ExperimentError,
     markdown_table,
@@ -262,10 +264,15 @@ def write_outputs(conf: dict[str, Any], per_size: list[list[dict[str, Any]]], ba
 DEFAULT_WORKERS = 1
 
 
-def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = 1, progress: bool = True) -> list[dict[str, Any]]:
-    """Time every size of ``conf``; write ``speed.csv/.json/.png`` and ``table2.md`` to ``out_dir``."""
+def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = 1, progress: bool = True,
+         executor: Executor | None = None, cache_dir: Path | None = None) -> list[dict[str, Any]]:
+    """Time every size of ``conf``; write ``speed.csv/.json/.png`` and ``table2.md`` to ``out_dir``.
+
+    Timings are measurements of this run, not results to keep: no task cache (``cache_dir``
+    is accepted for the shared front end and unused)."""
     conf = check_conf(conf)
-    per_size = run_parallel(run_task, make_tasks(conf), workers=workers or 1, desc="speed", progress=progress)
+    per_size = run_parallel(run_task, make_tasks(conf), workers=workers or 1, desc="speed", progress=progress,
+                            executor=executor)
     base = time_baselines(conf) if conf["baselines"] else []
     return write_outputs(conf, per_size, base, out_dir)
 

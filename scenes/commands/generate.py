@@ -1,8 +1,10 @@
 """render a dataset of runs from a named preset
 
 ``placematch generate PRESET --out DIR [--seed N] [--frames N] [--size WxH] [--length M]
-[--workers N] [--set JSON]`` renders every run of the preset into DIR with a progress bar,
-using all cores by default (processes, each with its own renderer). Re-running the same
+[--workers N | --scheduler ADDRESS|local] [--set JSON]`` renders every run of the preset into
+DIR with a progress bar, using all cores by default (processes, each with its own renderer),
+or on a Dask cluster (one task per run and block of frames; DIR must be on storage every
+worker sees). Re-running the same
 command resumes: finished runs are checked against their recorded config and skipped.
 Every bad argument is reported (exit code 2) before anything is rendered.
 """
@@ -14,6 +16,7 @@ import re
 from pathlib import Path
 from typing import Any
 
+from placematch_io import execution
 from scenes.generate import GenerateError, check_out_dir, check_size, main
 from scenes.plan import DatasetPlan, resolve
 from scenes.presets import PRESETS
@@ -34,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frames", type=int, default=None, help="cap on frames per run (default: the whole route)")
     parser.add_argument("--size", default=None, help="frame size WxH (default: the preset's, e.g. 320x240)")
     parser.add_argument("--length", type=float, default=None, help="route length in metres (default: the preset's)")
-    parser.add_argument("--workers", type=int, default=None, help="rendering processes (default: all cores)")
+    execution.add_arguments(parser, what="rendering")
     parser.add_argument("--set", dest="overrides", default=None, metavar="JSON",
                         help='nested overrides of the preset, e.g. \'{"world": {"repetitiveness": 0.5}}\'')
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -64,15 +67,14 @@ def config_from_args(args: argparse.Namespace) -> DatasetPlan:
         if not args.length > 0:
             raise GenerateError(f"--length must be > 0 metres, got {args.length}")
         overrides.setdefault("route", {})["length"] = args.length
-    if args.workers is not None and args.workers < 1:
-        raise GenerateError(f"--workers must be >= 1, got {args.workers}")
+    execution.Executor.from_args(args)  # --workers / --scheduler checked before any work
     return resolve(args.preset, overrides)
 
 
 def run(args: argparse.Namespace) -> int:
     conf = config_from_args(args)
     check_out_dir(args.out)
-    out = main(conf, args.out, workers=args.workers, progress=not args.no_progress)
+    out = main(conf, args.out, progress=not args.no_progress, executor=execution.Executor.from_args(args))
     runs = ", ".join(conf["runs"])
     print(f"dataset {out}: runs {runs}; test {conf['test']}; {conf['size'][0]}x{conf['size'][1]}")
     return 0

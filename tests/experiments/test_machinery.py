@@ -187,7 +187,10 @@ def test_kmax_script_writes_outputs_and_repeats_byte_for_byte(setups, tmp_path):
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
     for f in ("kmax.png", "kmax_pr.png"):
         assert 0 < (tmp_path / "a" / f).stat().st_size < 200_000
-    assert not list((tmp_path / "a").glob(".*"))  # no temporary files left
+    # no temporary files left; the per-task result cache stays (a resume reads it), whole files only
+    assert [p.name for p in (tmp_path / "a").glob(".*")] == [".task-cache"]
+    cached = list((tmp_path / "a" / ".task-cache").rglob("*.pkl"))
+    assert len(cached) == len(rows) and not list((tmp_path / "a" / ".task-cache").rglob(".*"))
 
 
 def test_eta_script_energy_gap_never_negative(setups, tmp_path):
