@@ -27,6 +27,7 @@ import placematch_io
 COMMANDS: dict[str, str] = {
     "align": "aligner.commands.align",
     "compare": "aligner.commands.compare",
+    "localise": "aligner.commands.localise",
     "generate": "scenes.commands.generate",
     "show": "scenes.commands.show",
     "run-agent": "placeenv.commands.run_agent",
@@ -37,6 +38,7 @@ COMMANDS: dict[str, str] = {
 HELP: dict[str, str] = {
     "align": "align a test sequence to one or more references with the max-flow network",
     "compare": "run the max-flow aligner and the baselines on the same data; table + PR curves",
+    "localise": "localise many test runs against a map of reference runs, one task per test run",
     "generate": "render a dataset of runs from a named preset",
     "show": "contact sheet and speed profiles of a generated dataset",
     "run-agent": "run agents in PlaceMatch-v0 and print their scored summaries side by side",

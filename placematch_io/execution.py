@@ -54,6 +54,11 @@ LOCAL = "local"
 #: environment of every Dask worker process we start: headless EGL rendering, and one
 #: llvmpipe thread per worker (N single-threaded workers on N cores; more would contend)
 WORKER_ENV = {"PYOPENGL_PLATFORM": "egl", "SDL_VIDEODRIVER": "dummy", "LP_NUM_THREADS": "1"}
+#: BLAS/OpenMP thread caps the Dask nanny sets by default (to 1). The aligner's float32 cost
+#: products round differently with another OpenBLAS thread count (~1e-7 relative), so a
+#: LocalCluster's workers keep this process's settings, as the local pool's processes do:
+#: then the cluster's output is byte-identical to the local pool's
+BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 #: Dask retries of a task that raised or whose worker was lost
 DEFAULT_RETRIES = 3
 #: seconds to wait for a scheduler to answer before refusing its address
@@ -290,13 +295,19 @@ class Executor:
     def _connect(self) -> None:
         import logging
 
+        import dask
         from distributed import Client, LocalCluster
 
         if self.scheduler == LOCAL:
             # processes (not threads): GIL-bound numpy/python work and one EGL context per
-            # worker; the nanny restarts a worker that dies, and the env reaches its process
-            self._cluster = LocalCluster(n_workers=self.local_workers(), threads_per_worker=1, processes=True,
-                                         dashboard_address=None, silence_logs=logging.ERROR, env=dict(WORKER_ENV))
+            # worker; the nanny restarts a worker that dies, and the env reaches its process.
+            # The nanny also writes its pre-spawn variables into this process's environment:
+            # only the thread settings this process already has (see BLAS_THREAD_VARS)
+            keep = {k: os.environ[k] for k in BLAS_THREAD_VARS if k in os.environ}
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": keep}):
+                self._cluster = LocalCluster(n_workers=self.local_workers(), threads_per_worker=1, processes=True,
+                                             dashboard_address=None, silence_logs=logging.ERROR,
+                                             env=dict(WORKER_ENV))
             self.client = Client(self._cluster)
             return
         try:

@@ -57,6 +57,24 @@ OUTPUTS = ("matches.csv", "surface.png", "alignment.json")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test", required=True, type=Path, help="folder of test frames")
     parser.add_argument("--ref", required=True, type=Path, action="append", help="folder of reference frames (repeat)")
+    add_alignment_arguments(parser)
+    parser.add_argument("--features", type=Path, action="append", default=[], metavar="FILE.npy",
+                        help="your own (frames, D) float descriptors instead of --descriptor: one .npy per run "
+                             "(repeat: the test's first, then each --ref's) or one folder holding <run>.npy")
+    parser.add_argument("--truth", type=Path, default=None,
+                        help="ground truth to score the matches: correspondence CSV, VPR-Bench ground_truth_new.npy "
+                             "or positions CSV (x,y metres or lat,lon); adds pr.png and the scores")
+    parser.add_argument("--tolerance", type=float, default=None,
+                        help="frames, with --truth (default 2 for a correspondence CSV, 0 for VPR-Bench lists)")
+    parser.add_argument("--tolerance-m", type=float, default=None, help="metres, with a positions --truth (default 5)")
+    parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    parser.add_argument("--graph", action="store_true",
+                        help="also write experience.graphml: every frame of every run, temporal and match edges")
+
+
+def add_alignment_arguments(parser: argparse.ArgumentParser) -> None:
+    """The arguments of the alignment itself (formulation, k_max, eta, solver, descriptor,
+    size, ...), shared with ``localise``."""
     parser.add_argument("--k-max", default=None,
                         help="'auto' (velocity default: a band around a coarse pass over the whole reference) or the "
                              "largest shift around the diagonal (paper/exact default: half the shortest reference)")
@@ -74,21 +92,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--size", default=None,
                         help="WxH frames are resized to (default: native size, shrunk to 320 wide if wider; "
                              "never enlarged unless given)")
-    parser.add_argument("--features", type=Path, action="append", default=[], metavar="FILE.npy",
-                        help="your own (frames, D) float descriptors instead of --descriptor: one .npy per run "
-                             "(repeat: the test's first, then each --ref's) or one folder holding <run>.npy")
-    parser.add_argument("--truth", type=Path, default=None,
-                        help="ground truth to score the matches: correspondence CSV, VPR-Bench ground_truth_new.npy "
-                             "or positions CSV (x,y metres or lat,lon); adds pr.png and the scores")
-    parser.add_argument("--tolerance", type=float, default=None,
-                        help="frames, with --truth (default 2 for a correspondence CSV, 0 for VPR-Bench lists)")
-    parser.add_argument("--tolerance-m", type=float, default=None, help="metres, with a positions --truth (default 5)")
-    parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
     parser.add_argument("--uncoupled", action="store_true",
                         help="no occlusion edges between references: align each reference on its own "
                              "(beyond the paper; better when the references are not synchronised)")
-    parser.add_argument("--graph", action="store_true",
-                        help="also write experience.graphml: every frame of every run, temporal and match edges")
     parser.add_argument("--no-plot", action="store_true", help="write no PNG (surface.png, pr.png): faster")
 
 
@@ -317,7 +323,19 @@ def summary(result: Alignment, names: Sequence[str], out: Path, wall: dict[str, 
 def run(args: argparse.Namespace) -> int:
     t_run = time.perf_counter()
     started = process_seconds()
-    # Everything is checked here, before any image is read (errors -> exit 2).
+    conf = conf_from_args(args)
+    t_checks = time.perf_counter() - t_run
+    result = main(conf, args.test, args.ref, args.out)
+    wall = {"startup": started if started is not None else 0.0, "checks": t_checks}
+    wall["total"] = wall["startup"] + time.perf_counter() - t_run
+    print(summary(result, [display_name(r) for r in args.ref], args.out, wall))
+    return 0
+
+
+def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """The :func:`main` configuration the arguments describe, every argument and input folder
+    checked (and the memory the network would need), before any image is read: errors are
+    :class:`AlignError` (or another ``ValueError``/``OSError``) naming the argument."""
     conf = dict(confs[args.formulation])
     conf["solver"] = args.solver
     conf["descriptor"] = args.descriptor
@@ -416,9 +434,4 @@ def run(args: argparse.Namespace) -> int:
         if note:
             print(note, file=sys.stderr)
     check_out_dir(args.out)
-    t_checks = time.perf_counter() - t_run
-    result = main(conf, args.test, args.ref, args.out)
-    wall = {"startup": started if started is not None else 0.0, "checks": t_checks}
-    wall["total"] = wall["startup"] + time.perf_counter() - t_run
-    print(summary(result, [display_name(r) for r in args.ref], args.out, wall))
-    return 0
+    return conf
