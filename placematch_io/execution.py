@@ -61,7 +61,8 @@ WORKER_ENV = {"PYOPENGL_PLATFORM": "egl", "SDL_VIDEODRIVER": "dummy", "LP_NUM_TH
 BLAS_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 #: Dask retries of a task that raised or whose worker was lost
 DEFAULT_RETRIES = 3
-#: seconds to wait for a scheduler to answer before refusing its address
+#: seconds to wait for a scheduler to answer before refusing its address (environment
+#: PLACEMATCH_SCHEDULER_TIMEOUT overrides it, e.g. for a scheduler that is slow to start)
 CONNECT_TIMEOUT = 10.0
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
@@ -246,7 +247,7 @@ class Executor:
     """
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, *,
-                 retries: int = DEFAULT_RETRIES, connect_timeout: float = CONNECT_TIMEOUT) -> None:
+                 retries: int = DEFAULT_RETRIES, connect_timeout: float | None = None) -> None:
         self.workers = check_workers(workers)
         self.scheduler = check_scheduler(scheduler)
         if self.scheduler not in (None, LOCAL) and self.workers is not None:
@@ -254,6 +255,12 @@ class Executor:
                                  "its own workers (start more with `dask worker`); use --workers alone for the "
                                  "local pool, or with --scheduler local for a LocalCluster")
         self.retries = int(retries)
+        if connect_timeout is None:
+            text = os.environ.get("PLACEMATCH_SCHEDULER_TIMEOUT", "")
+            try:
+                connect_timeout = float(text) if text else CONNECT_TIMEOUT
+            except ValueError:
+                raise ExecutionError(f"PLACEMATCH_SCHEDULER_TIMEOUT must be a number of seconds, got {text!r}") from None
         self.connect_timeout = float(connect_timeout)
         self.client: Any = None
         self._cluster: Any = None

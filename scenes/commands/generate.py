@@ -73,8 +73,10 @@ def config_from_args(args: argparse.Namespace) -> DatasetPlan:
 
 def run(args: argparse.Namespace) -> int:
     conf = config_from_args(args)
-    check_out_dir(args.out)
-    out = main(conf, args.out, progress=not args.no_progress, executor=execution.Executor.from_args(args))
+    # the scheduler is reached (or a LocalCluster started) before the output folder is made
+    with execution.Executor.from_args(args) as executor:
+        check_out_dir(args.out)
+        out = main(conf, args.out, progress=not args.no_progress, executor=executor)
     runs = ", ".join(conf["runs"])
     print(f"dataset {out}: runs {runs}; test {conf['test']}; {conf['size'][0]}x{conf['size'][1]}")
     return 0
