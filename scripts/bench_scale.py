@@ -4,7 +4,9 @@
                                                          [--noop 2000] [--out docs/results/scale]
 
 Three measurements, each repeated with the two executors alternating (so both see the same
-machine load; the ratio of medians is the figure, not the seconds):
+machine load; the ratios are the figures, not the seconds): wall time (median and best of
+the repeats) and CPU seconds of every process involved, which other jobs on shared cores
+disturb less:
 
 1. **generation**: the demo preset's four runs, ``--frames`` frames each at 96x72, rendered
    by ``scenes.generate.main`` -- with the local pool (``--workers`` processes, per-frame
@@ -13,12 +15,15 @@ machine load; the ratio of medians is the figure, not the seconds):
    workers as the forked pool inherits them, before the clock; each worker builds its world
    and EGL context in the timing, as the pool's do). Target: cluster within 15 % of the
    local pool.
-2. **sweep**: the k_max experiment's tasks (every k_max x method on that dataset) through
-   ``run_parallel`` with an empty per-task cache, the setups sent once per worker.
+2. **sweep**: the k_max experiment's quick tasks (every k_max x method) on a demo dataset of
+   ``--sweep-frames`` frames per run (rendered once, untimed) through ``run_parallel`` with
+   an empty per-task cache, the setups sent once per worker.
 3. **scheduler overhead per task**: ``--noop`` tasks that return at once, the wall time
    divided by their number, for the cluster and for the local pool.
 
-Writes ``scale.md`` and ``scale.json`` to ``--out`` and prints the table.
+Writes ``scale.md`` and ``scale.json`` to ``--out`` and prints the table. ``--sizing``
+instead measures the per-frame figures docs/SCALING.md sizes a city-scale study from
+(``sizing.md``).
 """
 from __future__ import annotations
 
@@ -46,14 +51,18 @@ def noop(x: Any) -> Any:
     return x
 
 
-def _generate(frames: int, out: Path, executor: Executor) -> float:
+def _generate(frames: int, out: Path, executor: Executor) -> None:
     from scenes.generate import main
     from scenes.presets import get_preset
 
-    conf = get_preset("demo", {"size": [96, 72], "frames": frames, "route": {"length": 260.0}})
-    t0 = time.perf_counter()
-    main(conf, out, progress=False, executor=executor)
-    return time.perf_counter() - t0
+    main(get_preset("demo", {"size": [96, 72], "frames": frames}), out, progress=False, executor=executor)
+
+
+def _generate_dataset(frames: int, out: Path) -> Path:
+    from scenes.generate import main
+    from scenes.presets import get_preset
+
+    return Path(main(get_preset("demo", {"size": [96, 72], "frames": frames}), out, progress=False))
 
 
 def _sweep_parts(dataset: Path) -> tuple[Callable, list, dict]:
@@ -79,82 +88,182 @@ def warmed(ex: Executor) -> Executor:
     return ex
 
 
-def _timed(fn: Callable[[], Any]) -> float:
-    t0 = time.perf_counter()
+def _cpu() -> float:
+    """CPU seconds (user + system) of this process and of its children that have ended."""
+    import resource
+
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+
+def _own_cpu() -> float:
+    import resource
+
+    a = resource.getrusage(resource.RUSAGE_SELF)
+    return a.ru_utime + a.ru_stime
+
+
+def measured(fn: Callable[[], Any], cluster: Executor | None = None) -> tuple[float, float]:
+    """Wall and CPU seconds of ``fn()``: this process, the pool's processes (ended and reaped
+    by then) or the cluster's live workers."""
+    workers = (lambda: sum(cluster.client.run(_own_cpu).values())) if cluster is not None else (lambda: 0.0)
+    c0, w0, t0 = _cpu(), workers(), time.perf_counter()
     fn()
-    return time.perf_counter() - t0
+    t = time.perf_counter() - t0
+    return t, _cpu() - c0 + workers() - w0
+
+
+def sizing(work: Path) -> str:
+    """The per-frame figures docs/SCALING.md sizes a city-scale study from, measured here:
+    PNG bytes of a generated 320x240 frame, decoding and HOG per frame, the default
+    alignment's time per test frame and reference, and the networks' bytes per node."""
+    import cv2
+    import numpy as np
+
+    from aligner.align import align
+    from aligner.descriptors import get_extractor
+    from aligner.network import estimate_memory
+    from aligner.sequences import load_sequence
+    from scenes.generate import main as generate
+    from scenes.presets import get_preset
+
+    ds = Path(generate(get_preset("stlucia-like", {"size": [320, 240], "frames": 60}), work / "sizing", workers=2,
+                       progress=False))
+    pngs = sorted((ds / "day").glob("frames/*.png")) if (ds / "day").is_dir() else sorted(ds.glob("*/frames/*.png"))
+    png_kb = float(np.mean([p.stat().st_size for p in pngs])) / 1e3
+    t0 = time.perf_counter()
+    imgs = [cv2.imread(str(p)) for p in pngs]
+    decode_ms = 1e3 * (time.perf_counter() - t0) / len(pngs)
+    hog = get_extractor("hog")
+    gray = np.stack([cv2.cvtColor(i, cv2.COLOR_BGR2GRAY) for i in imgs])
+    hog(gray[:2])
+    t0 = time.perf_counter()
+    desc = hog(gray)
+    hog_ms = 1e3 * (time.perf_counter() - t0) / len(gray)
+    gp = ROOT.parent / "shared" / "data" / "gardens_point_walking"
+    test = load_sequence(gp / "day_left", size=(320, 180))
+    refs = [load_sequence(gp / r, size=(320, 180)) for r in ("day_right", "night_right")]
+    td, rd = hog(test.images), [hog(r.images) for r in refs]
+    align(td, rd)  # compiled kernels loaded
+    t0 = time.perf_counter()
+    res = align(td, rd)
+    per_frame_ref = (time.perf_counter() - t0) / (len(td) * len(rd))
+    band = int(res.k_max)
+    rows = [
+        ("PNG per 320x240 generated frame", f"{png_kb:.1f} kB"),
+        ("decode one PNG (OpenCV)", f"{decode_ms:.2f} ms"),
+        ("HOG per 320x240 frame", f"{hog_ms:.2f} ms, {desc.shape[1]} float32 = {4 * desc.shape[1] / 1e3:.1f} kB"),
+        ("default align (velocity), Gardens Point 200 x 2 refs, per test frame and reference",
+         f"{1e3 * per_frame_ref:.2f} ms (band ±{band})"),
+        ("bytes per node, paper graph, coupled (check_memory estimate; measured 273-274 by bench_aligner)",
+         f"{estimate_memory((5, 3000, 101), 'paper') / (5 * 3000 * 101):.0f} B"),
+        ("bytes per node, paper graph, uncoupled",
+         f"{estimate_memory((5, 3000, 101), 'paper', couple_references=False) / (5 * 3000 * 101):.0f} B"),
+        ("bytes per node, chain DP (velocity default, per reference)",
+         f"{estimate_memory((1, 3000, 101), 'exact', solver='dp') / (3000 * 101):.0f} B"),
+    ]
+    return "| figure | measured |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows) + "\n"
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2, help="local processes = LocalCluster workers (default 2)")
     ap.add_argument("--frames", type=int, default=120, help="frames per run of the generation (default 120)")
+    ap.add_argument("--sweep-frames", type=int, default=300, help="frames per run of the sweep's dataset (default 300)")
     ap.add_argument("--repeats", type=int, default=3, help="alternating repeats of each measurement (default 3)")
     ap.add_argument("--noop", type=int, default=2000, help="no-op tasks for the overhead (default 2000)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "scale")
+    ap.add_argument("--sizing", action="store_true", help="only the per-frame figures of docs/SCALING.md (sizing.md)")
     args = ap.parse_args(argv)
+    if args.sizing:
+        text = sizing(Path(tempfile.mkdtemp(prefix="bench-sizing-")))
+        print(text)
+        write_text_atomic(args.out / "sizing.md", text)
+        return 0
     from placeenv.experiments import run_parallel
     from placematch_io.execution import TaskCache
 
     n = args.workers
     work = Path(tempfile.mkdtemp(prefix="bench-scale-"))
     os.environ.setdefault("PLACEMATCH_CACHE", str(work / "cache"))  # features of the sweep: cached once
-    times: dict[str, list[float]] = {k: [] for k in ("gen local", "gen cluster", "sweep local", "sweep cluster",
-                                                     "noop local", "noop cluster", "cluster start")}
-    dataset = None
+    wall: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}
+
+    def record(name: str, w: float, c: float) -> None:
+        wall.setdefault(name, []).append(w)
+        cpu.setdefault(name, []).append(c)
+
+    starts = []
     for r in range(args.repeats):
         # generation: fresh executors each time, so no worker reuses a world built before
-        times["gen local"].append(_generate(args.frames, work / f"local-{r}", Executor(workers=n)))
+        record("gen local", *measured(lambda: _generate(args.frames, work / f"local-{r}", Executor(workers=n))))
         t0 = time.perf_counter()
         with Executor(workers=n, scheduler="local") as ex:
-            times["cluster start"].append(time.perf_counter() - t0)
-            times["gen cluster"].append(_generate(args.frames, work / f"cluster-{r}", warmed(ex)))
-        dataset = work / "local-0"
-        print(f"generation {r + 1}/{args.repeats}: local {times['gen local'][-1]:.2f} s, "
-              f"cluster {times['gen cluster'][-1]:.2f} s", file=sys.stderr)
-    fn, tasks, data = _sweep_parts(dataset)
+            starts.append(time.perf_counter() - t0)
+            warmed(ex)
+            record("gen cluster", *measured(lambda: _generate(args.frames, work / f"cluster-{r}", ex), ex))
+        print(f"generation {r + 1}/{args.repeats}: local {wall['gen local'][-1]:.2f} s, "
+              f"cluster {wall['gen cluster'][-1]:.2f} s", file=sys.stderr)
+    # the sweep's own dataset, rendered once and not timed: long enough runs that a task is
+    # an alignment of the size a real sweep runs (tenths of a second), not a few milliseconds
+    sweep_ds = Path(_generate_dataset(args.sweep_frames, work / "sweep-data"))
+    fn, tasks, data = _sweep_parts(sweep_ds)
     for r in range(args.repeats):
-        with Executor(workers=n) as ex:
-            times["sweep local"].append(_timed(lambda: run_parallel(
-                fn, tasks, shared_data=data, progress=False, executor=ex, cache=TaskCache(work / f"sl{r}"))))
+        record("sweep local", *measured(lambda: run_parallel(fn, tasks, shared_data=data, progress=False,
+                                                             executor=Executor(workers=n),
+                                                             cache=TaskCache(work / f"sl{r}"))))
         with Executor(workers=n, scheduler="local") as ex:
             warmed(ex)
-            times["sweep cluster"].append(_timed(lambda: run_parallel(
-                fn, tasks, shared_data=data, progress=False, executor=ex, cache=TaskCache(work / f"sc{r}"))))
-            times["noop cluster"].append(_timed(lambda: ex.map(noop, range(args.noop), progress=False)) / args.noop)
-        with Executor(workers=n) as ex:
-            times["noop local"].append(_timed(lambda: ex.map(noop, range(args.noop), progress=False)) / args.noop)
-        print(f"sweep {r + 1}/{args.repeats}: local {times['sweep local'][-1]:.2f} s, "
-              f"cluster {times['sweep cluster'][-1]:.2f} s", file=sys.stderr)
-    med = {k: statistics.median(v) for k, v in times.items()}
+            record("sweep cluster", *measured(lambda: run_parallel(fn, tasks, shared_data=data, progress=False,
+                                                                   executor=ex, cache=TaskCache(work / f"sc{r}")), ex))
+            record("noop cluster", *measured(lambda: ex.map(noop, range(args.noop), progress=False), ex))
+        record("noop local", *measured(lambda: Executor(workers=n).map(noop, range(args.noop), progress=False)))
+        print(f"sweep {r + 1}/{args.repeats}: local {wall['sweep local'][-1]:.2f} s, "
+              f"cluster {wall['sweep cluster'][-1]:.2f} s", file=sys.stderr)
+    med = {k: statistics.median(v) for k, v in wall.items()}
+    best = {k: min(v) for k, v in wall.items()}
+    cmed = {k: statistics.median(v) for k, v in cpu.items()}
+
+    def cells(key: str, amount: float, unit: str) -> dict[str, str]:
+        lo, cl = f"{key} local", f"{key} cluster"
+        return {"local pool": f"{med[lo]:.2f} s ({amount / med[lo]:.1f} {unit}/s)",
+                "LocalCluster": f"{med[cl]:.2f} s ({amount / med[cl]:.1f} {unit}/s)",
+                "cluster / local (median wall)": f"{med[cl] / med[lo]:.3f}",
+                "(best wall)": f"{best[cl] / best[lo]:.3f}",
+                "(median CPU s)": f"{cmed[cl] / cmed[lo]:.3f} ({cmed[lo]:.1f} / {cmed[cl]:.1f})"}
+
     frames_total = 4 * args.frames
     rows = [
         {"work": f"generation: demo, 4 runs x {args.frames} frames at 96x72 ({frames_total // 40} tasks)",
-         "local pool": f"{med['gen local']:.2f} s ({frames_total / med['gen local']:.1f} frames/s)",
-         "LocalCluster": f"{med['gen cluster']:.2f} s ({frames_total / med['gen cluster']:.1f} frames/s)",
-         "cluster / local": f"{med['gen cluster'] / med['gen local']:.3f}"},
-        {"work": f"sweep: k_max experiment's {len(tasks)} tasks, setups sent once per worker",
-         "local pool": f"{med['sweep local']:.2f} s ({len(tasks) / med['sweep local']:.1f} tasks/s)",
-         "LocalCluster": f"{med['sweep cluster']:.2f} s ({len(tasks) / med['sweep cluster']:.1f} tasks/s)",
-         "cluster / local": f"{med['sweep cluster'] / med['sweep local']:.3f}"},
-        {"work": f"overhead per no-op task ({args.noop} tasks)",
-         "local pool": f"{1e3 * med['noop local']:.3f} ms", "LocalCluster": f"{1e3 * med['noop cluster']:.3f} ms",
-         "cluster / local": f"{med['noop cluster'] / med['noop local']:.1f}"},
+         **cells("gen", frames_total, "frames")},
+        {"work": f"sweep: the k_max experiment's {len(tasks)} tasks on 4 runs x {args.sweep_frames} frames",
+         **cells("sweep", len(tasks), "tasks")},
+        {"work": f"{args.noop} no-op tasks",
+         "local pool": f"{1e3 * med['noop local'] / args.noop:.3f} ms per task",
+         "LocalCluster": f"{1e3 * med['noop cluster'] / args.noop:.3f} ms per task",
+         "cluster / local (median wall)": f"{med['noop cluster'] / med['noop local']:.1f}",
+         "(best wall)": f"{best['noop cluster'] / best['noop local']:.1f}",
+         "(median CPU s)": f"{cmed['noop cluster'] / cmed['noop local']:.1f} "
+                           f"({cmed['noop local']:.1f} / {cmed['noop cluster']:.1f})"},
     ]
     cols = list(rows[0])
     md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     md += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
     verdict = {k: med[f"{k} cluster"] / med[f"{k} local"] <= TARGET_RATIO for k in ("gen", "sweep")}
+    load = os.getloadavg()[0]
     text = ("\n".join(md) + "\n\n"
-            f"{n} workers on {os.cpu_count()} cores, median of {args.repeats} alternating repeats; LocalCluster "
-            f"start-up {med['cluster start']:.2f} s (not in the timings: a cluster is started once and kept). "
-            f"Target cluster / local <= {TARGET_RATIO}: generation {'met' if verdict['gen'] else 'NOT met'}, "
-            f"sweep {'met' if verdict['sweep'] else 'NOT met'}.\n")
+            f"{n} workers on {os.cpu_count()} cores (load average {load:.1f} when done: the cores are shared, so "
+            f"wall times move by tens of percent between repeats), {args.repeats} alternating repeats; CPU s = "
+            "user + system of this process (client; a LocalCluster's scheduler and nannies run here too) and of "
+            f"every worker process. LocalCluster start-up {statistics.median(starts):.2f} s, not in the timings "
+            f"(a cluster is started once and kept). Target cluster / local <= {TARGET_RATIO} (median wall): "
+            f"generation {'met' if verdict['gen'] else 'NOT met'}, sweep {'met' if verdict['sweep'] else 'NOT met'}.\n")
     print(text)
     write_text_atomic(args.out / "scale.md", text)
-    write_text_atomic(args.out / "scale.json", json.dumps({"seconds": times, "median": med, "workers": n,
+    write_text_atomic(args.out / "scale.json", json.dumps({"wall_seconds": wall, "cpu_seconds": cpu, "workers": n,
                                                            "frames_per_run": args.frames, "sweep_tasks": len(tasks),
-                                                           "noop_tasks": args.noop, "cores": os.cpu_count()},
+                                                           "noop_tasks": args.noop, "cores": os.cpu_count(),
+                                                           "cluster_start_seconds": starts},
                                                           indent=2, sort_keys=True) + "\n")
     return 0
 

@@ -7,7 +7,7 @@ Writes ``desync.md``, ``desync.json``, ``desync.csv`` and ``desync.png`` into ``
 (default docs/results/desync) and prints the table. Also the synchronised rows: the
 walks as recorded, where the trivial ``diagonal`` (frame j = frame j) is the answer.
 
-    python scripts/desync_suite.py [--out DIR] [--no-generated]
+    python scripts/desync_suite.py [--out DIR] [--no-generated] [--workers N | --scheduler ADDRESS|local]
 """
 from __future__ import annotations
 
@@ -27,6 +27,7 @@ from aligner.atomic import write_json_atomic, write_text_atomic  # noqa: E402
 from aligner.baselines import diagonal, random_window  # noqa: E402
 from aligner.metrics import GroundTruth  # noqa: E402
 from placeenv import desync_suite as ds  # noqa: E402
+from placematch_io import execution  # noqa: E402
 
 GARDENS_POINT = ROOT.parent / "shared" / "data" / "gardens_point_walking"
 
@@ -115,10 +116,16 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "desync")
     ap.add_argument("--no-generated", action="store_true", help="Gardens Point only (no rendering)")
+    execution.add_arguments(ap, what="the cases")
     args = ap.parse_args()
+    try:
+        executor = execution.Executor.from_args(args)
+    except execution.ExecutionError as e:
+        ap.error(str(e))
     descs = ds.gardens_point_descriptors(GARDENS_POINT)
     cases = ds.gardens_point_cases(descs) + ([] if args.no_generated else ds.generated_cases(progress=True))
-    rows = {c.name: ds.run_case(c) for c in cases}
+    with executor:  # one task per case (its descriptors travel with it)
+        rows = dict(zip([c.name for c in cases], executor.map(ds.run_case, cases, desc="cases", unit="case")))
     summary = ds.summarise(rows)
     for name, s in summary.items():
         rows[name]["best of grid"] = s["best_grid"]
