@@ -1,7 +1,8 @@
 """Local process pool vs a 2-worker Dask LocalCluster on the same work, side by side in one run.
 
-    OPENBLAS_NUM_THREADS=1 python scripts/bench_scale.py [--workers 2] [--frames 120] [--repeats 3]
-                                                         [--noop 2000] [--out docs/results/scale]
+    OPENBLAS_NUM_THREADS=1 python scripts/bench_scale.py [--workers 2] [--frames 120] [--sweep-frames 300]
+                                                         [--repeats 3] [--noop 2000] [--out docs/results/scale]
+    python scripts/bench_scale.py --sizing
 
 Three measurements, each repeated with the two executors alternating (so both see the same
 machine load; the ratios are the figures, not the seconds): wall time (median and best of
@@ -20,6 +21,10 @@ disturb less:
    an empty per-task cache, the setups sent once per worker.
 3. **scheduler overhead per task**: ``--noop`` tasks that return at once, the wall time
    divided by their number, for the cluster and for the local pool.
+
+Each cluster row of 1 and 2 is also run a second time on the same (kept) cluster, whose
+workers then have their code, compiled kernels, worlds and EGL contexts: a cluster is
+started once and serves many commands, while the local pool is made afresh by every command.
 
 Writes ``scale.md`` and ``scale.json`` to ``--out`` and prints the table. ``--sizing``
 instead measures the per-frame figures docs/SCALING.md sizes a city-scale study from
@@ -75,16 +80,25 @@ def _sweep_parts(dataset: Path) -> tuple[Callable, list, dict]:
     return kmax.run_task, kmax.make_tasks(conf, data), data
 
 
-#: what the parent has imported when the local pool forks its workers: a cluster's workers
-#: load the same before the clock starts (a kept cluster loads it once for all its tasks)
-WARM = ("scenes.generate", "placeenv.experiments.kmax")
+#: packages whose modules the forked local pool inherits from this process already imported
+WARM_PACKAGES = ("aligner", "scenes", "placeenv", "placematch_io", "numba", "cv2", "scipy", "trimesh", "pyrender")
+
+
+def _import_all(names: list[str]) -> None:
+    import importlib
+
+    for name in names:
+        try:
+            importlib.import_module(name)
+        except Exception:  # a module that only imports in its parent's context: its package still loads
+            pass
 
 
 def warmed(ex: Executor) -> Executor:
-    import importlib
-
-    for name in WARM:
-        ex.client.run(importlib.import_module, name)
+    """The cluster's workers import what this process has imported (what a forked pool
+    inherits), before the clock starts: a kept cluster pays that once for all its tasks."""
+    names = sorted(m for m in list(sys.modules) if m.split(".")[0] in WARM_PACKAGES)
+    ex.client.run(_import_all, names)
     return ex
 
 
@@ -127,9 +141,11 @@ def sizing(work: Path) -> str:
     from scenes.generate import main as generate
     from scenes.presets import get_preset
 
-    ds = Path(generate(get_preset("stlucia-like", {"size": [320, 240], "frames": 60}), work / "sizing", workers=2,
+    t0 = time.perf_counter()
+    ds = Path(generate(get_preset("stlucia-like", {"size": [320, 240], "frames": 150}), work / "sizing", workers=1,
                        progress=False))
-    pngs = sorted((ds / "day").glob("frames/*.png")) if (ds / "day").is_dir() else sorted(ds.glob("*/frames/*.png"))
+    pngs = sorted(ds.glob("*/frames/*.png"))
+    render_ms = 1e3 * (time.perf_counter() - t0) / len(pngs)
     png_kb = float(np.mean([p.stat().st_size for p in pngs])) / 1e3
     t0 = time.perf_counter()
     imgs = [cv2.imread(str(p)) for p in pngs]
@@ -150,6 +166,7 @@ def sizing(work: Path) -> str:
     per_frame_ref = (time.perf_counter() - t0) / (len(td) * len(rd))
     band = int(res.k_max)
     rows = [
+        ("generate, one process, stlucia-like 320x240 (world build included), per frame", f"{render_ms:.1f} ms"),
         ("PNG per 320x240 generated frame", f"{png_kb:.1f} kB"),
         ("decode one PNG (OpenCV)", f"{decode_ms:.2f} ms"),
         ("HOG per 320x240 frame", f"{hog_ms:.2f} ms, {desc.shape[1]} float32 = {4 * desc.shape[1] / 1e3:.1f} kB"),
@@ -202,6 +219,8 @@ def main(argv: list[str] | None = None) -> int:
             starts.append(time.perf_counter() - t0)
             warmed(ex)
             record("gen cluster", *measured(lambda: _generate(args.frames, work / f"cluster-{r}", ex), ex))
+            # the same work again on the kept cluster: its workers' worlds and EGL contexts are made
+            record("gen warm", *measured(lambda: _generate(args.frames, work / f"warm-{r}", ex), ex))
         print(f"generation {r + 1}/{args.repeats}: local {wall['gen local'][-1]:.2f} s, "
               f"cluster {wall['gen cluster'][-1]:.2f} s", file=sys.stderr)
     # the sweep's own dataset, rendered once and not timed: long enough runs that a task is
@@ -216,6 +235,8 @@ def main(argv: list[str] | None = None) -> int:
             warmed(ex)
             record("sweep cluster", *measured(lambda: run_parallel(fn, tasks, shared_data=data, progress=False,
                                                                    executor=ex, cache=TaskCache(work / f"sc{r}")), ex))
+            record("sweep warm", *measured(lambda: run_parallel(fn, tasks, shared_data=data, progress=False,
+                                                                executor=ex, cache=TaskCache(work / f"sw{r}")), ex))
             record("noop cluster", *measured(lambda: ex.map(noop, range(args.noop), progress=False), ex))
         record("noop local", *measured(lambda: Executor(workers=n).map(noop, range(args.noop), progress=False)))
         print(f"sweep {r + 1}/{args.repeats}: local {wall['sweep local'][-1]:.2f} s, "
@@ -224,8 +245,8 @@ def main(argv: list[str] | None = None) -> int:
     best = {k: min(v) for k, v in wall.items()}
     cmed = {k: statistics.median(v) for k, v in cpu.items()}
 
-    def cells(key: str, amount: float, unit: str) -> dict[str, str]:
-        lo, cl = f"{key} local", f"{key} cluster"
+    def cells(key: str, amount: float, unit: str, cluster: str = "cluster") -> dict[str, str]:
+        lo, cl = f"{key} local", f"{key} {cluster}"
         return {"local pool": f"{med[lo]:.2f} s ({amount / med[lo]:.1f} {unit}/s)",
                 "LocalCluster": f"{med[cl]:.2f} s ({amount / med[cl]:.1f} {unit}/s)",
                 "cluster / local (median wall)": f"{med[cl] / med[lo]:.3f}",
@@ -236,8 +257,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = [
         {"work": f"generation: demo, 4 runs x {args.frames} frames at 96x72 ({frames_total // 40} tasks)",
          **cells("gen", frames_total, "frames")},
+        {"work": "... the same again on the kept cluster (worlds and EGL contexts already made)",
+         **cells("gen", frames_total, "frames", "warm")},
         {"work": f"sweep: the k_max experiment's {len(tasks)} tasks on 4 runs x {args.sweep_frames} frames",
          **cells("sweep", len(tasks), "tasks")},
+        {"work": "... the same again on the kept cluster (code and compiled kernels loaded)",
+         **cells("sweep", len(tasks), "tasks", "warm")},
         {"work": f"{args.noop} no-op tasks",
          "local pool": f"{1e3 * med['noop local'] / args.noop:.3f} ms per task",
          "LocalCluster": f"{1e3 * med['noop cluster'] / args.noop:.3f} ms per task",
@@ -249,15 +274,18 @@ def main(argv: list[str] | None = None) -> int:
     cols = list(rows[0])
     md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     md += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
-    verdict = {k: med[f"{k} cluster"] / med[f"{k} local"] <= TARGET_RATIO for k in ("gen", "sweep")}
+    verdict = {f"{k} {c}": med[f"{k} {c}"] / med[f"{k} local"] <= TARGET_RATIO
+               for k in ("gen", "sweep") for c in ("cluster", "warm")}
     load = os.getloadavg()[0]
     text = ("\n".join(md) + "\n\n"
             f"{n} workers on {os.cpu_count()} cores (load average {load:.1f} when done: the cores are shared, so "
             f"wall times move by tens of percent between repeats), {args.repeats} alternating repeats; CPU s = "
             "user + system of this process (client; a LocalCluster's scheduler and nannies run here too) and of "
             f"every worker process. LocalCluster start-up {statistics.median(starts):.2f} s, not in the timings "
-            f"(a cluster is started once and kept). Target cluster / local <= {TARGET_RATIO} (median wall): "
-            f"generation {'met' if verdict['gen'] else 'NOT met'}, sweep {'met' if verdict['sweep'] else 'NOT met'}.\n")
+            f"(a cluster is started once and kept; a local pool is made by every command). Target cluster / local "
+            f"<= {TARGET_RATIO} (median wall), fresh cluster / kept cluster: generation "
+            f"{'met' if verdict['gen cluster'] else 'NOT met'} / {'met' if verdict['gen warm'] else 'NOT met'}, sweep "
+            f"{'met' if verdict['sweep cluster'] else 'NOT met'} / {'met' if verdict['sweep warm'] else 'NOT met'}.\n")
     print(text)
     write_text_atomic(args.out / "scale.md", text)
     write_text_atomic(args.out / "scale.json", json.dumps({"wall_seconds": wall, "cpu_seconds": cpu, "workers": n,
