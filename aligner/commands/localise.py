@@ -171,7 +171,8 @@ def run(args: argparse.Namespace) -> int:
             conf = align_cmd.conf_from_args(ns)  # align's own checks, for every run before any work
         except AlignError as e:
             raise LocaliseError(f"test run {t}: {e}") from None
-        tasks.append((conf, str(t), [str(r) for r in refs], str(out)))
+        # absolute: a cluster's workers need not share this process's working folder
+        tasks.append((conf, str(t.absolute()), [str(r.absolute()) for r in refs], str(out.absolute())))
     with executor:
         rows = executor.map(localise_run, tasks, desc="localise", unit="run", progress=True)
     csv_text, md = summary_tables(rows)

@@ -98,8 +98,14 @@ def test_a_sweep_interrupted_resumes_running_only_the_missing_tasks(cluster, add
     kmax, conf = _kmax(local_dataset)
     kmax.main(copy.deepcopy(conf), tmp_path / "local", workers=2, progress=False)  # the reference: the local pool
     cache = tmp_path / "cluster" / ".task-cache"
-    with StopAfter(3, scheduler=address) as ex, pytest.raises(KeyboardInterrupt):
-        kmax.main(copy.deepcopy(conf), tmp_path / "cluster", progress=False, executor=ex)
+    with StopAfter(3, scheduler=address) as ex:
+        with pytest.raises(KeyboardInterrupt):
+            kmax.main(copy.deepcopy(conf), tmp_path / "cluster", progress=False, executor=ex)
+        # Ctrl-C cancelled the sweep's tasks on the cluster, this client still connected
+        deadline = time.time() + 10
+        while any(ex.client.processing().values()):
+            assert time.time() < deadline, ex.client.processing()
+            time.sleep(0.05)
     done = len(list(cache.rglob("*.pkl")))
     assert not (tmp_path / "cluster" / "kmax.csv").exists()  # no table from a stopped sweep
     assert not list(cache.rglob(".*"))  # only whole results
