@@ -94,6 +94,8 @@ def record(tree: Path, work: Path) -> dict[str, str]:
             rel = f.relative_to(work).as_posix()
             if kind == "experiments" and f.parent.name == "experiment_speed" and f.name != "speed.csv":
                 continue  # times only
+            if ".task-cache" in f.relative_to(work).parts:
+                continue  # the per-task result cache: a means of resuming, not an output
             manifest[rel] = _digest(_normalised(f, work / "cache"))
     return manifest
 
