@@ -14,7 +14,7 @@ import pytest
 
 from placematch_io.execution import Executor
 
-from conftest import FRAMES, files, small_conf
+from execution_helpers import FRAMES, files, small_conf
 
 ROOT = Path(__file__).resolve().parents[2]
 
