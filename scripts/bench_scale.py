@@ -80,25 +80,17 @@ def _sweep_parts(dataset: Path) -> tuple[Callable, list, dict]:
     return kmax.run_task, kmax.make_tasks(conf, data), data
 
 
-#: packages whose modules the forked local pool inherits from this process already imported
-WARM_PACKAGES = ("aligner", "scenes", "placeenv", "placematch_io", "numba", "cv2", "scipy", "trimesh", "pyrender")
-
-
-def _import_all(names: list[str]) -> None:
-    import importlib
-
-    for name in names:
-        try:
-            importlib.import_module(name)
-        except Exception:  # a module that only imports in its parent's context: its package still loads
-            pass
+#: the modules this process has imported when the local pool forks its workers (which inherit
+#: them): a cluster's workers import the same before the clock starts, as a kept cluster
+#: does once for all its tasks
+WARM = ("scenes.generate", "placeenv.experiments.kmax")
 
 
 def warmed(ex: Executor) -> Executor:
-    """The cluster's workers import what this process has imported (what a forked pool
-    inherits), before the clock starts: a kept cluster pays that once for all its tasks."""
-    names = sorted(m for m in list(sys.modules) if m.split(".")[0] in WARM_PACKAGES)
-    ex.client.run(_import_all, names)
+    import importlib
+
+    for name in WARM:
+        ex.client.run(importlib.import_module, name)
     return ex
 
 
