@@ -1,0 +1,292 @@
+"""Local process pool vs a 2-worker Dask LocalCluster on the same work, side by side in one run.
+
+    OPENBLAS_NUM_THREADS=1 python scripts/bench_scale.py [--workers 2] [--frames 120] [--sweep-frames 300]
+                                                         [--repeats 3] [--noop 2000] [--out docs/results/scale]
+    python scripts/bench_scale.py --sizing
+
+Three measurements, each repeated with the two executors alternating (so both see the same
+machine load; the ratios are the figures, not the seconds): wall time (median and best of
+the repeats) and CPU seconds of every process involved, which other jobs on shared cores
+disturb less:
+
+1. **generation**: the demo preset's four runs, ``--frames`` frames each at 96x72, rendered
+   by ``scenes.generate.main`` -- with the local pool (``--workers`` processes, per-frame
+   progress; its start-up and each worker's world build are paid in the timing) and on a
+   fresh LocalCluster of as many workers (started, and the project's modules loaded in its
+   workers as the forked pool inherits them, before the clock; each worker builds its world
+   and EGL context in the timing, as the pool's do). Target: cluster within 15 % of the
+   local pool.
+2. **sweep**: the k_max experiment's quick tasks (every k_max x method) on a demo dataset of
+   ``--sweep-frames`` frames per run (rendered once, untimed) through ``run_parallel`` with
+   an empty per-task cache, the setups sent once per worker.
+3. **scheduler overhead per task**: ``--noop`` tasks that return at once, the wall time
+   divided by their number, for the cluster and for the local pool.
+
+Each cluster row of 1 and 2 is also run a second time on the same (kept) cluster, whose
+workers then have their code, compiled kernels, worlds and EGL contexts: a cluster is
+started once and serves many commands, while the local pool is made afresh by every command.
+
+Writes ``scale.md`` and ``scale.json`` to ``--out`` and prints the table. ``--sizing``
+instead measures the per-frame figures docs/SCALING.md sizes a city-scale study from
+(``sizing.md``).
+"""
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from placematch_io import write_text_atomic  # noqa: E402
+from placematch_io.execution import Executor  # noqa: E402
+
+TARGET_RATIO = 1.15
+
+
+def noop(x: Any) -> Any:
+    return x
+
+
+def _generate(frames: int, out: Path, executor: Executor) -> None:
+    from scenes.generate import main
+    from scenes.presets import get_preset
+
+    main(get_preset("demo", {"size": [96, 72], "frames": frames}), out, progress=False, executor=executor)
+
+
+def _generate_dataset(frames: int, out: Path) -> Path:
+    from scenes.generate import main
+    from scenes.presets import get_preset
+
+    return Path(main(get_preset("demo", {"size": [96, 72], "frames": frames}), out, progress=False))
+
+
+def _sweep_parts(dataset: Path) -> tuple[Callable, list, dict]:
+    from placeenv.experiments import kmax
+
+    conf = copy.deepcopy(kmax.confs["quick"])
+    conf["scenarios"] = {"demo": {"dataset": str(dataset), "tolerance_m": 6.0}}
+    conf = kmax.check_conf(conf)
+    data = kmax.prepare(conf, workers=1, progress=False)
+    return kmax.run_task, kmax.make_tasks(conf, data), data
+
+
+#: the modules this process has imported when the local pool forks its workers (which inherit
+#: them): a cluster's workers import the same before the clock starts, as a kept cluster
+#: does once for all its tasks
+WARM = ("scenes.generate", "placeenv.experiments.kmax")
+
+
+def warmed(ex: Executor) -> Executor:
+    import importlib
+
+    for name in WARM:
+        ex.client.run(importlib.import_module, name)
+    return ex
+
+
+def _cpu() -> float:
+    """CPU seconds (user + system) of this process and of its children that have ended."""
+    import resource
+
+    a, b = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return a.ru_utime + a.ru_stime + b.ru_utime + b.ru_stime
+
+
+def _own_cpu() -> float:
+    import resource
+
+    a = resource.getrusage(resource.RUSAGE_SELF)
+    return a.ru_utime + a.ru_stime
+
+
+def measured(fn: Callable[[], Any], cluster: Executor | None = None) -> tuple[float, float]:
+    """Wall and CPU seconds of ``fn()``: this process, the pool's processes (ended and reaped
+    by then) or the cluster's live workers."""
+    workers = (lambda: sum(cluster.client.run(_own_cpu).values())) if cluster is not None else (lambda: 0.0)
+    c0, w0, t0 = _cpu(), workers(), time.perf_counter()
+    fn()
+    t = time.perf_counter() - t0
+    return t, _cpu() - c0 + workers() - w0
+
+
+def sizing(work: Path) -> str:
+    """The per-frame figures docs/SCALING.md sizes a city-scale study from, measured here:
+    PNG bytes of a generated 320x240 frame, decoding and HOG per frame, the default
+    alignment's time per test frame and reference, and the networks' bytes per node."""
+    import cv2
+    import numpy as np
+
+    from aligner.align import align
+    from aligner.descriptors import get_extractor
+    from aligner.network import estimate_memory
+    from aligner.sequences import load_sequence
+    from scenes.generate import main as generate
+    from scenes.presets import get_preset
+
+    t0 = time.perf_counter()
+    ds = Path(generate(get_preset("stlucia-like", {"size": [320, 240], "frames": 150}), work / "sizing", workers=1,
+                       progress=False))
+    pngs = sorted(ds.glob("*/frames/*.png"))
+    render_ms = 1e3 * (time.perf_counter() - t0) / len(pngs)
+    png_kb = float(np.mean([p.stat().st_size for p in pngs])) / 1e3
+    t0 = time.perf_counter()
+    imgs = [cv2.imread(str(p)) for p in pngs]
+    decode_ms = 1e3 * (time.perf_counter() - t0) / len(pngs)
+    hog = get_extractor("hog")
+    gray = np.stack([cv2.cvtColor(i, cv2.COLOR_BGR2GRAY) for i in imgs])
+    hog(gray[:2])
+    t0 = time.perf_counter()
+    desc = hog(gray)
+    hog_ms = 1e3 * (time.perf_counter() - t0) / len(gray)
+    gp = ROOT.parent / "shared" / "data" / "gardens_point_walking"
+    test = load_sequence(gp / "day_left", size=(320, 180))
+    refs = [load_sequence(gp / r, size=(320, 180)) for r in ("day_right", "night_right")]
+    td, rd = hog(test.images), [hog(r.images) for r in refs]
+    align(td, rd)  # compiled kernels loaded
+    t0 = time.perf_counter()
+    res = align(td, rd)
+    per_frame_ref = (time.perf_counter() - t0) / (len(td) * len(rd))
+    band = int(res.k_max)
+    rows = [
+        ("generate, one process, stlucia-like 320x240 (world build included), per frame", f"{render_ms:.1f} ms"),
+        ("PNG per 320x240 generated frame", f"{png_kb:.1f} kB"),
+        ("decode one PNG (OpenCV)", f"{decode_ms:.2f} ms"),
+        ("HOG per 320x240 frame", f"{hog_ms:.2f} ms, {desc.shape[1]} float32 = {4 * desc.shape[1] / 1e3:.1f} kB"),
+        ("default align (velocity), Gardens Point 200 x 2 refs, per test frame and reference",
+         f"{1e3 * per_frame_ref:.2f} ms (band ±{band})"),
+        ("bytes per node, paper graph, coupled (check_memory estimate; measured 273-274 by bench_aligner)",
+         f"{estimate_memory((5, 3000, 101), 'paper') / (5 * 3000 * 101):.0f} B"),
+        ("bytes per node, paper graph, uncoupled",
+         f"{estimate_memory((5, 3000, 101), 'paper', couple_references=False) / (5 * 3000 * 101):.0f} B"),
+        ("bytes per node, chain DP (velocity default, per reference)",
+         f"{estimate_memory((1, 3000, 101), 'exact', solver='dp') / (3000 * 101):.0f} B"),
+    ]
+    return "| figure | measured |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workers", type=int, default=2, help="local processes = LocalCluster workers (default 2)")
+    ap.add_argument("--frames", type=int, default=120, help="frames per run of the generation (default 120)")
+    ap.add_argument("--sweep-frames", type=int, default=300, help="frames per run of the sweep's dataset (default 300)")
+    ap.add_argument("--repeats", type=int, default=3, help="alternating repeats of each measurement (default 3)")
+    ap.add_argument("--noop", type=int, default=2000, help="no-op tasks for the overhead (default 2000)")
+    ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "scale")
+    ap.add_argument("--sizing", action="store_true", help="only the per-frame figures of docs/SCALING.md (sizing.md)")
+    args = ap.parse_args(argv)
+    if args.sizing:
+        text = sizing(Path(tempfile.mkdtemp(prefix="bench-sizing-")))
+        print(text)
+        write_text_atomic(args.out / "sizing.md", text)
+        return 0
+    from placeenv.experiments import run_parallel
+    from placematch_io.execution import TaskCache
+
+    n = args.workers
+    work = Path(tempfile.mkdtemp(prefix="bench-scale-"))
+    os.environ.setdefault("PLACEMATCH_CACHE", str(work / "cache"))  # features of the sweep: cached once
+    wall: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}
+
+    def record(name: str, w: float, c: float) -> None:
+        wall.setdefault(name, []).append(w)
+        cpu.setdefault(name, []).append(c)
+
+    starts = []
+    for r in range(args.repeats):
+        # generation: fresh executors each time, so no worker reuses a world built before
+        record("gen local", *measured(lambda: _generate(args.frames, work / f"local-{r}", Executor(workers=n))))
+        t0 = time.perf_counter()
+        with Executor(workers=n, scheduler="local") as ex:
+            starts.append(time.perf_counter() - t0)
+            warmed(ex)
+            record("gen cluster", *measured(lambda: _generate(args.frames, work / f"cluster-{r}", ex), ex))
+            # the same work again on the kept cluster: its workers' worlds and EGL contexts are made
+            record("gen warm", *measured(lambda: _generate(args.frames, work / f"warm-{r}", ex), ex))
+        print(f"generation {r + 1}/{args.repeats}: local {wall['gen local'][-1]:.2f} s, "
+              f"cluster {wall['gen cluster'][-1]:.2f} s", file=sys.stderr)
+    # the sweep's own dataset, rendered once and not timed: long enough runs that a task is
+    # an alignment of the size a real sweep runs (tenths of a second), not a few milliseconds
+    sweep_ds = Path(_generate_dataset(args.sweep_frames, work / "sweep-data"))
+    fn, tasks, data = _sweep_parts(sweep_ds)
+    for r in range(args.repeats):
+        record("sweep local", *measured(lambda: run_parallel(fn, tasks, shared_data=data, progress=False,
+                                                             executor=Executor(workers=n),
+                                                             cache=TaskCache(work / f"sl{r}"))))
+        with Executor(workers=n, scheduler="local") as ex:
+            warmed(ex)
+            record("sweep cluster", *measured(lambda: run_parallel(fn, tasks, shared_data=data, progress=False,
+                                                                   executor=ex, cache=TaskCache(work / f"sc{r}")), ex))
+            record("sweep warm", *measured(lambda: run_parallel(fn, tasks, shared_data=data, progress=False,
+                                                                executor=ex, cache=TaskCache(work / f"sw{r}")), ex))
+            record("noop cluster", *measured(lambda: ex.map(noop, range(args.noop), progress=False), ex))
+        record("noop local", *measured(lambda: Executor(workers=n).map(noop, range(args.noop), progress=False)))
+        print(f"sweep {r + 1}/{args.repeats}: local {wall['sweep local'][-1]:.2f} s, "
+              f"cluster {wall['sweep cluster'][-1]:.2f} s", file=sys.stderr)
+    med = {k: statistics.median(v) for k, v in wall.items()}
+    best = {k: min(v) for k, v in wall.items()}
+    cmed = {k: statistics.median(v) for k, v in cpu.items()}
+
+    def cells(key: str, amount: float, unit: str, cluster: str = "cluster") -> dict[str, str]:
+        lo, cl = f"{key} local", f"{key} {cluster}"
+        return {"local pool": f"{med[lo]:.2f} s ({amount / med[lo]:.1f} {unit}/s)",
+                "LocalCluster": f"{med[cl]:.2f} s ({amount / med[cl]:.1f} {unit}/s)",
+                "cluster / local (median wall)": f"{med[cl] / med[lo]:.3f}",
+                "(best wall)": f"{best[cl] / best[lo]:.3f}",
+                "(median CPU s)": f"{cmed[cl] / cmed[lo]:.3f} ({cmed[lo]:.1f} / {cmed[cl]:.1f})"}
+
+    frames_total = 4 * args.frames
+    rows = [
+        {"work": f"generation: demo, 4 runs x {args.frames} frames at 96x72 ({frames_total // 40} tasks)",
+         **cells("gen", frames_total, "frames")},
+        {"work": "... the same again on the kept cluster (worlds and EGL contexts already made)",
+         **cells("gen", frames_total, "frames", "warm")},
+        {"work": f"sweep: the k_max experiment's {len(tasks)} tasks on 4 runs x {args.sweep_frames} frames",
+         **cells("sweep", len(tasks), "tasks")},
+        {"work": "... the same again on the kept cluster (code and compiled kernels loaded)",
+         **cells("sweep", len(tasks), "tasks", "warm")},
+        {"work": f"{args.noop} no-op tasks",
+         "local pool": f"{1e3 * med['noop local'] / args.noop:.3f} ms per task",
+         "LocalCluster": f"{1e3 * med['noop cluster'] / args.noop:.3f} ms per task",
+         "cluster / local (median wall)": f"{med['noop cluster'] / med['noop local']:.1f}",
+         "(best wall)": f"{best['noop cluster'] / best['noop local']:.1f}",
+         "(median CPU s)": f"{cmed['noop cluster'] / cmed['noop local']:.1f} "
+                           f"({cmed['noop local']:.1f} / {cmed['noop cluster']:.1f})"},
+    ]
+    cols = list(rows[0])
+    md = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    md += ["| " + " | ".join(r[c] for c in cols) + " |" for r in rows]
+    verdict = {f"{k} {c}": med[f"{k} {c}"] / med[f"{k} local"] <= TARGET_RATIO
+               for k in ("gen", "sweep") for c in ("cluster", "warm")}
+    load = os.getloadavg()[0]
+    text = ("\n".join(md) + "\n\n"
+            f"{n} workers on {os.cpu_count()} cores (load average {load:.1f} when done: the cores are shared, so "
+            f"wall times move by tens of percent between repeats), {args.repeats} alternating repeats; CPU s = "
+            "user + system of this process (client; a LocalCluster's scheduler and nannies run here too) and of "
+            f"every worker process. LocalCluster start-up {statistics.median(starts):.2f} s, not in the timings "
+            f"(a cluster is started once and kept; a local pool is made by every command). Target cluster / local "
+            f"<= {TARGET_RATIO} (median wall), fresh cluster / kept cluster: generation "
+            f"{'met' if verdict['gen cluster'] else 'NOT met'} / {'met' if verdict['gen warm'] else 'NOT met'}, sweep "
+            f"{'met' if verdict['sweep cluster'] else 'NOT met'} / {'met' if verdict['sweep warm'] else 'NOT met'}.\n")
+    print(text)
+    write_text_atomic(args.out / "scale.md", text)
+    write_text_atomic(args.out / "scale.json", json.dumps({"wall_seconds": wall, "cpu_seconds": cpu, "workers": n,
+                                                           "frames_per_run": args.frames, "sweep_tasks": len(tasks),
+                                                           "noop_tasks": args.noop, "cores": os.cpu_count(),
+                                                           "cluster_start_seconds": starts},
+                                                          indent=2, sort_keys=True) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
