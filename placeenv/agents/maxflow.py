@@ -8,6 +8,7 @@ import numpy as np
 
 from ..env import ReferenceMap, match_action
 from .base import Agent
+from .tracker import BAND_HALF_WIDTH, RELOCALISE_EVERY
 
 #: the velocity formulation's eta online (normalised units; see the class docstring)
 VELOCITY_ETA = 1.0
@@ -242,10 +243,11 @@ class MaxFlowAgent(Agent):
             "solver": "auto",
             "search": "track",
             "track_k_max": None,
-            "relocalise_every": 10,
+            "relocalise_every": None,
             "lost_cost": None,
             "max_cost": None,
             "similarities": "block",
+            "online": True,
         }
 
     def __init__(self, config: dict[str, Any] | None = None) -> None:
@@ -262,8 +264,16 @@ class MaxFlowAgent(Agent):
             raise ValueError(f"agent 'maxflow': track_k_max must be a positive integer or None, got {c['track_k_max']!r}")
         if c["similarities"] not in SIMILARITIES:
             raise ValueError(f"agent 'maxflow': similarities must be one of {', '.join(SIMILARITIES)}, got {c['similarities']!r}")
-        if not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
-            raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer, got {c['relocalise_every']!r}")
+        if c["relocalise_every"] is None:
+            # a check multiplies the whole map for every buffered frame: rare while tracking online
+            c["relocalise_every"] = RELOCALISE_EVERY if c["formulation"] == "velocity" and c["online"] else 10
+        if isinstance(c["relocalise_every"], bool) or not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
+            raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer or None, got {c['relocalise_every']!r}")
+        if not isinstance(c["online"], bool):
+            raise ValueError(f"agent 'maxflow': online must be True or False, got {c['online']!r}")
+        if c["online"] and c["eta"] == "auto":
+            raise ValueError("agent 'maxflow': eta='auto' needs the window path (online=False): "
+                             "held-out selection has no frames to hold out online")
         if c["formulation"] == "velocity":
             if c["eta"] is None:
                 c["eta"] = VELOCITY_ETA
@@ -275,7 +285,8 @@ class MaxFlowAgent(Agent):
             check_eta(c["eta"])
             check_formulation(c["formulation"])
         check_solver(c["solver"])
-        self.track_k_max = int(c["track_k_max"] or c["window"] + 5)
+        online = c["formulation"] == "velocity" and c["online"]
+        self.track_k_max = int(c["track_k_max"] or (BAND_HALF_WIDTH if online else c["window"] + 5))
 
     def reset(self, map_info: ReferenceMap, info: dict[str, Any] | None = None) -> None:
         super().reset(map_info, info)
@@ -293,7 +304,12 @@ class MaxFlowAgent(Agent):
                                             whole_map=c["similarities"] == "map" or every_frame_global)
         self._pred: np.ndarray | None = None  # per reference: predicted frame of the next test frame
         self._descs: deque[np.ndarray] = deque(maxlen=self.config["window"])
-        if self.config["formulation"] == "velocity":
+        if c["formulation"] == "velocity" and c["online"]:
+            from .tracker import OnlineTracker
+
+            self._tracker = OnlineTracker(map_info, float(c["eta"]), c["window"], self.track_k_max,
+                                          c["relocalise_every"], c["lost_cost"])
+        elif c["formulation"] == "velocity":
             from aligner.windows import unit_rows
 
             off = self._offsets
@@ -360,17 +376,27 @@ class MaxFlowAgent(Agent):
         ref = int(np.argmin(z))
         self.last = {"mode": "velocity", "frame": np.array([x.frame[-1] for x in ms]), "cost": z,
                      "path": np.stack([x.frame for x in ms])}
-        if not np.isfinite(z[ref]):
+        return self._velocity_action(ref, int(ms[ref].frame[-1]), float(z[ref]))
+
+    def _act_online(self, obs: np.ndarray) -> dict[str, Any]:
+        res = self._tracker.step(self.describe(obs))
+        score = res["cost"]
+        ref = int(np.argmin(score))
+        self.last = {"mode": res["modes"][ref], **res}
+        return self._velocity_action(ref, int(res["frame"][ref]), float(score[ref]))
+
+    def _velocity_action(self, ref: int, frame: int, z: float) -> dict[str, Any]:
+        if not np.isfinite(z):
             return {"abstain": 1}
         max_cost = self.config["max_cost"]
         # a logistic of -z: in [0, 1] as the action space wants, and monotone, so the PR
         # curve ranks answers exactly as the normalised costs do
-        confidence = float(1.0 / (1.0 + np.exp(np.clip(z[ref], -50, 50))))
-        return match_action(ref, int(ms[ref].frame[-1]), confidence, abstain=max_cost is not None and z[ref] > max_cost)
+        confidence = float(1.0 / (1.0 + np.exp(np.clip(z, -50, 50))))
+        return match_action(ref, frame, confidence, abstain=max_cost is not None and z > max_cost)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
         if self.config["formulation"] == "velocity":
-            return self._act_velocity(obs)
+            return self._act_online(obs) if self.config["online"] else self._act_velocity(obs)
         self._sims.push(self.describe(obs))
         self._steps += 1
         c = self.config

@@ -1,0 +1,174 @@
+"""The velocity agent's online tracker: one forward DP per reference, a band while tracking."""
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from aligner.online import ForwardChain, filter_chain, robust_stats
+
+from ..env import ReferenceMap
+
+#: frames per reference whose costs give each test frame's row statistics (spread evenly)
+SAMPLE_FRAMES = 32
+#: half-width of the tracked band (reference frames either side of the predicted frame)
+BAND_HALF_WIDTH = 10
+#: largest advance per test frame (reference frames): speed ratios to about 2 plus jitter
+D_MAX = 4
+#: the velocity expected before the path says otherwise, and the range an estimate is held to
+V_START, V_MIN = 1.0, 0.5
+#: a periodic whole-reference check every this many steps (when the agent's option is None)
+RELOCALISE_EVERY = 50
+
+_cache: dict[int, tuple[np.ndarray, ...]] = {}  # id(stacked) -> per-map arrays
+
+
+def _map_arrays(stacked: np.ndarray, offsets: np.ndarray, samples: int) -> tuple[np.ndarray, ...]:
+    """Unit rows of the map, the row-statistics sample (contiguous) and its frame indices.
+
+    Computed once per map (episodes share the env's map): ``(S_total, D)`` sample rows,
+    ``(N, S)`` their map rows, the same count ``S`` per reference so one median serves all.
+    """
+    from aligner.windows import unit_rows
+
+    key = id(stacked)
+    if key not in _cache:
+        _cache.clear()  # an earlier map's arrays would go stale with its id
+        unit = unit_rows(stacked)
+        lengths = np.diff(offsets)
+        s = int(min(samples, lengths.min()))
+        idx = np.stack([offsets[i] + np.linspace(0, n - 1, s).round().astype(np.int64) for i, n in enumerate(lengths)])
+        rows = np.ascontiguousarray(unit[idx.ravel()])
+        # every map frame against the sample: how alike a frame is to frames elsewhere
+        col_med, col_mad = robust_stats(1.0 - (unit @ rows.T).astype(np.float64), axis=1)
+        _cache[key] = (unit, rows, idx, col_med, col_mad)
+    return _cache[key]
+
+
+class OnlineTracker:
+    """Per-reference forward DPs over a moving band, relocalised over the whole reference.
+
+    See :class:`placeenv.agents.maxflow.MaxFlowAgent` (``online=True``) for the design; this
+    class holds the state of one episode.
+
+    Args:
+        map_info: the env's map.
+        eta: weight of the velocity prior in normalised units.
+        window: steps of path kept: the sequence score, the velocity estimate and a
+            relocalisation's frames.
+        half_width: the tracked band's half-width.
+        relocalise_every: steps between whole-reference checks.
+        lost_cost: a reference whose sequence score exceeds this is checked at once (None: never).
+    """
+
+    def __init__(self, map_info: ReferenceMap, eta: float, window: int, half_width: int = BAND_HALF_WIDTH,
+                 relocalise_every: int = RELOCALISE_EVERY, lost_cost: float | None = None,
+                 d_max: int = D_MAX, columns: bool = True) -> None:
+        self.columns = columns
+        stacked = map_info.stacked_descriptors()
+        self.offsets = np.asarray(map_info.offsets, dtype=np.int64)
+        self.lengths = np.diff(self.offsets)
+        self.unit, self.sample_rows, self.sample_idx, self.col_med, self.col_mad = _map_arrays(stacked, self.offsets, SAMPLE_FRAMES)
+        self.window, self.half_width = window, half_width
+        self.relocalise_every, self.lost_cost = relocalise_every, lost_cost
+        self.chains = [ForwardChain(int(n), eta, d_max, history=window) for n in self.lengths]
+        self.v = np.full(len(self.lengths), V_START)
+        self.d_max = d_max
+        self._descs: deque[np.ndarray] = deque(maxlen=window)
+        self.steps = 0
+        self.products = 0  # map rows multiplied (the sample included)
+        self.relocalisations = 0  # whole-reference checks run (per reference)
+
+    def _ref_rows(self, i: int, lo: int, hi: int) -> np.ndarray:
+        o = int(self.offsets[i])
+        return self.unit[o + lo : o + hi]
+
+    def _z(self, cost: np.ndarray, med: Any, mad: Any, row0: int) -> np.ndarray:
+        z = (cost - med) / mad
+        if self.columns:
+            cols = slice(row0, row0 + cost.shape[-1])
+            z = z + (cost - self.col_med[cols]) / self.col_mad[cols]
+        return z
+
+    def step(self, desc: np.ndarray) -> dict[str, Any]:
+        """Take the next test descriptor; per reference the answer, its score and the mode."""
+        q = np.asarray(desc, dtype=np.float32)
+        q = q / max(float(np.sqrt(q @ q)), 1e-30)
+        self._descs.append(q)
+        self.steps += 1
+        N = len(self.lengths)
+        sample_cost = 1.0 - (self.sample_rows @ q).astype(np.float64).reshape(N, -1)
+        self.products += len(self.sample_rows)
+        med, mad = robust_stats(sample_cost)
+        periodic = self.steps % self.relocalise_every == 0
+        frame = np.empty(N, dtype=np.int64)
+        score = np.empty(N)
+        modes = []
+        paths = []
+        for i, chain in enumerate(self.chains):
+            n = int(self.lengths[i])
+            width = min(n, 2 * self.half_width + 1)
+            # localising (the first `window` frames): the whole reference; then the band
+            # around where the answer's chain goes next
+            if not chain.started or chain.steps < self.window:
+                lo, hi, mode = 0, n, "global"
+            else:
+                c = chain.frame + int(round(self.v[i]))
+                lo = int(np.clip(c - self.half_width, 0, n - width))
+                hi, mode = lo + width, "track"
+            cost = 1.0 - (self._ref_rows(i, lo, hi) @ q).astype(np.float64)
+            u = self._z(cost, med[i], mad[i], int(self.offsets[i]) + lo)
+            self.products += hi - lo
+            chain.step(u, lo, self.v[i])
+            lost = not np.isfinite(chain.value) or chain.at_edge
+            path, costs = chain.path()
+            s = float(sum(costs.tolist())) / len(costs)
+            if self.lost_cost is not None and s > self.lost_cost:
+                lost = True
+            if mode == "track" and (periodic or lost):
+                if self._relocalise(i, path, costs):
+                    mode = "relocalised"
+                    path, costs = chain.path()
+                    s = float(sum(costs.tolist())) / len(costs)
+            self.v[i] = self._velocity(path)
+            frame[i], score[i] = chain.frame, s
+            modes.append(mode)
+            paths.append(path)
+        return {"frame": frame, "cost": score, "modes": modes, "paths": paths}
+
+    def _velocity(self, path: np.ndarray) -> float:
+        """Reference frames per test frame along the recent path: the median of its slopes
+        over half the path (robust to one jump), held to ``[V_MIN, d_max - 1]``."""
+        k = len(path)
+        if k < 3:
+            return float(V_START)
+        h = k // 2
+        p = path.tolist()  # a handful of numbers: plain Python beats numpy's per-call cost
+        slopes = sorted((p[j + h] - p[j]) / h for j in range(k - h))
+        mid = len(slopes) // 2
+        med = slopes[mid] if len(slopes) % 2 else 0.5 * (slopes[mid - 1] + slopes[mid])
+        return min(max(med, V_MIN), self.d_max - 1.0)
+
+    def _relocalise(self, i: int, path: np.ndarray, costs: np.ndarray) -> bool:
+        """Filter the buffered frames over the whole reference; adopt it if its path is cheaper.
+
+        Both paths are scored on the same frames with the same statistics (the sample's),
+        so the comparison is the sequence score of two hypotheses.
+        """
+        self.relocalisations += 1
+        n = int(self.lengths[i])
+        W = np.stack(self._descs)  # (k, D) oldest first
+        k = len(W)
+        cost = 1.0 - (W @ self._ref_rows(i, 0, n).T).astype(np.float64)  # (k, n)
+        sample = 1.0 - (W @ self.unit[self.sample_idx[i]].T).astype(np.float64)  # (k, S)
+        self.products += k * (n + self.sample_idx.shape[1])
+        med, mad = robust_stats(sample)
+        u = self._z(cost, med[:, None], mad[:, None], int(self.offsets[i]))
+        cand = filter_chain(u, self.v[i], self.chains[i].eta, self.d_max, self.chains[i].d_min, history=self.window)
+        _, cand_costs = cand.path(k)
+        own = costs[-k:]
+        if len(own) == k and cand_costs.mean() >= own.mean():
+            return False
+        self.chains[i] = cand
+        return True
