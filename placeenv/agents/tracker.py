@@ -59,7 +59,8 @@ class OnlineTracker:
             relocalisation's frames.
         half_width: the tracked band's half-width.
         relocalise_every: steps between whole-reference checks.
-        lost_cost: a reference whose sequence score exceeds this is checked at once (None: never).
+        lost_cost: a reference whose newest frame's normalised cost exceeds this is checked
+            at once (None: only by the periodic checks and the beam-edge rule).
     """
 
     def __init__(self, map_info: ReferenceMap, eta: float, window: int, half_width: int = BAND_HALF_WIDTH,
@@ -124,11 +125,14 @@ class OnlineTracker:
             lost = not np.isfinite(chain.value) or chain.at_edge
             path, costs = chain.path()
             s = float(sum(costs.tolist())) / len(costs)
-            if self.lost_cost is not None and s > self.lost_cost:
+            # lost by the newest frame's own cost: the window's mean lags a jump by half a window
+            if self.lost_cost is not None and costs[-1] > self.lost_cost:
                 lost = True
             if mode == "track" and (periodic or lost):
+                # "checked": the whole reference was searched and the track kept
+                mode = "checked"
                 if self._relocalise(i, path, costs):
-                    mode = "relocalised"
+                    chain, mode = self.chains[i], "relocalised"
                     path, costs = chain.path()
                     s = float(sum(costs.tolist())) / len(costs)
             self.v[i] = self._velocity(path)

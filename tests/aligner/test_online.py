@@ -1,0 +1,117 @@
+"""The online forward DP (aligner.online) against the offline chain DP, and the online tracker."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from aligner.online import ForwardChain, OnlineError, filter_chain, forward_step, robust_stats
+from aligner.velocity import chain_dp, chain_energy
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_filtering_equals_the_offline_chain_dp(seed: int) -> None:
+    """With the whole reference in the beam, the forward DP's argmin after every frame is
+    the last label of chain_dp's optimum over the frames so far, with its energy."""
+    rng = np.random.default_rng(seed)
+    m, n = int(rng.integers(2, 30)), int(rng.integers(5, 60))
+    u = rng.standard_normal((m, n)) if seed % 2 else rng.integers(0, 3, (m, n)).astype(float)  # ties too
+    v = rng.uniform(0, 3, m - 1)
+    eta, d_max = float(rng.uniform(0, 2)), int(rng.integers(1, 6))
+    chain = ForwardChain(n, eta, d_max, history=m)
+    for j in range(m):
+        chain.step(u[j], 0, float(v[j - 1]) if j else 0.0)
+        off = chain_dp(u[: j + 1], np.zeros(j + 1, dtype=np.int64), v[:j], eta, d_max)
+        assert chain.frame == off.labels[0, -1]
+        assert chain.value == pytest.approx(off.value[0], rel=1e-12, abs=1e-9)
+    frames, costs = chain.path()
+    np.testing.assert_array_equal(frames, off.labels[0])  # the Viterbi path read back is the optimum
+    np.testing.assert_array_equal(costs, u[np.arange(m), frames])
+    assert chain_energy(frames, u, np.zeros(m, dtype=np.int64), v, eta, d_max) == pytest.approx(chain.value)
+    again = filter_chain(u, v, eta, d_max)
+    assert again.frame == chain.frame and again.value == chain.value
+
+
+def test_a_beam_reaches_only_its_predecessors() -> None:
+    prev = np.array([0.0, 5.0, 1.0])  # frames 10..12
+    D, back = forward_step(prev, 10, np.zeros(6), 9, v=1.0, eta=1.0, d_max=2)  # frames 9..14
+    assert np.isinf(D[0])  # frame 9: behind the whole previous beam (advance >= 0)
+    # frame 11 from 10 (d=1, pen 0) = 0; frame 14 from 12 (d=2, pen 1) = 2; 15 unreachable
+    assert D[2] == 0.0 and back[2] == 1 and D[5] == 2.0 and back[5] == 2
+    chain = ForwardChain(20, 1.0, 2, history=3)
+    chain.step(np.zeros(3), 0, 1.0)
+    chain.step(np.zeros(3), 10, 1.0)  # a beam out of reach: no chain fits the bounds
+    assert not np.isfinite(chain.value)
+
+
+def test_config_errors_are_named() -> None:
+    for kwargs, msg in ((dict(n=0, eta=1.0, d_max=2), "reference length"), (dict(n=5, eta=-1.0, d_max=2), "eta"),
+                        (dict(n=5, eta=1.0, d_max=1, d_min=2), "d_min 2 > d_max 1"),
+                        (dict(n=5, eta=1.0, d_max=2, history=0), "history")):
+        with pytest.raises(OnlineError, match=msg):
+            ForwardChain(**kwargs)
+    chain = ForwardChain(5, 1.0, 2)
+    with pytest.raises(OnlineError, match="inside the reference"):
+        chain.step(np.zeros(3), 4, 1.0)
+    with pytest.raises(OnlineError, match="NaN"):
+        chain.step(np.array([0.0, np.nan]), 0, 1.0)
+    with pytest.raises(OnlineError, match="non-empty"):
+        filter_chain(np.zeros((0, 3)), 1.0, 1.0, 2)
+    med, spread = robust_stats(np.array([[1.0, 2.0, 3.0, 100.0]]))
+    assert med[0] == 2.5 and spread[0] == pytest.approx(1.4826)
+
+
+def _route(seed: int = 0, n: int = 200, dim: int = 64) -> tuple[SimpleNamespace, np.ndarray]:
+    """One reference of smoothly varying random descriptors (neighbours alike, like a route)."""
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((n + 8, dim))
+    ref = np.stack([x[i : i + 8].mean(axis=0) for i in range(n)]).astype(np.float32)
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    return SimpleNamespace(stacked_descriptors=lambda: ref, offsets=np.array([0, n])), ref
+
+
+def _noisy(ref: np.ndarray, frames: np.ndarray, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return ref[frames] + 0.08 * rng.standard_normal((len(frames), ref.shape[1])).astype(np.float32)
+
+
+@pytest.mark.parametrize("lost_cost, within", [(None, 15 + 5), (-6.0, 10)])
+def test_tracker_relocalises_after_a_teleport(lost_cost: float | None, within: int) -> None:
+    """Lost without a rule: the first periodic check (every 15 steps) finds the new place,
+    a few frames later its chain holds only frames after the jump; with a lost rule
+    (the newest frame's cost above -6; true matches here cost below -9, the best of a band of wrong frames -1 to -5) checks run from the jump on and the first with most
+    of the window after the jump wins: back within one window."""
+    from placeenv.agents.tracker import OnlineTracker
+
+    route, ref = _route()
+    truth = np.concatenate([np.arange(20, 80), np.arange(150, 199)])  # a jump of 70 frames at step 60
+    tracker = OnlineTracker(route, eta=1.0, window=10, relocalise_every=15, lost_cost=lost_cost)
+    got, modes, rows = [], [], []
+    for j, q in enumerate(_noisy(ref, truth, 1)):
+        before = tracker.products
+        res = tracker.step(q)
+        got.append(int(res["frame"][0]))
+        modes.append(res["modes"][0])
+        rows.append(tracker.products - before)
+    err = np.abs(np.array(got) - truth)
+    assert (err[12:60] <= 1).all()  # tracked
+    assert err[60] > 50  # the jump itself is missed ...
+    back = 60 + int(np.flatnonzero(np.cumsum((err[60:] > 1)[::-1])[::-1] == 0)[0])  # from here on within 1
+    # ... and found again by a whole-reference check
+    assert back <= 60 + within and "relocalised" in modes[60 : back + 1]
+    # a tracked step multiplies the sample and the band, never the whole reference
+    tracked = [r for r, m in zip(rows, modes) if m == "track"]
+    assert tracked and max(tracked) == tracker.sample_idx.size + 2 * tracker.half_width + 1 < len(ref)
+
+
+def test_tracker_is_deterministic() -> None:
+    from placeenv.agents.tracker import OnlineTracker
+
+    route, ref = _route(3)
+    test = _noisy(ref, np.arange(0, 190, 1), 4)
+    outs = []
+    for _ in range(2):
+        t = OnlineTracker(route, eta=1.0, window=10, relocalise_every=20)
+        outs.append([(int(r["frame"][0]), float(r["cost"][0]).hex(), r["modes"][0]) for r in map(t.step, test)])
+    assert outs[0] == outs[1]
