@@ -4,7 +4,8 @@ Rows: a random agent (``action_space.sample()``) with descriptor and with image
 observations, bare (through ``gym.make``'s wrappers) and under ``LocalisationScore``;
 then the agents (nearest neighbour, max-flow, SeqSLAM); the max-flow graph search with the
 whole-map product every step (before issue 16) and with the block search, side by side
-(target >= 2,000 steps/s at window 10); the step that ends an episode under
+(target >= 2,000 steps/s at window 10); the default velocity agent's window path
+(every step) vs its online tracker, steps/s and map rows multiplied per step; the step that ends an episode under
 ``LocalisationScore(log_path=...)`` at episodes 1 and 30, the log rewritten (before) and
 appended; then the discrete wrappers for
 Stable-Baselines3 with random actions (``PlaceMatchDiscrete-v0``; ``PlaceMatchWindowed-v0``,
@@ -154,6 +155,27 @@ def main() -> None:
                 env.close()
         graph_rows.append((label, sps["map"], sps["block"], products["map"], products["block"]))
 
+    # the default velocity agent: the window path every step (before) vs the online tracker
+    velocity_rows: dict[str, float] = {}
+    velocity_products: dict[str, float] = {}
+    for order in ((False, True), (True, False)):  # each first once, best of two: the machine is shared
+        for online in order:
+            agent = make_agent("maxflow", {"online": online})
+            done: list[int] = []
+
+            def on_reset(i: dict, a: Any = agent, done: list[int] = done) -> None:
+                done.append(a._tracker.products if hasattr(a, "_tracker") else 0)
+                a.reset(i["map"], i)
+
+            env = LocalisationScore(gym.make("PlaceMatch-v0", obs_type="descriptor", **source))
+            key = "online" if online else "window"
+            v = steps_per_second(env, agent.act, args.agent_steps, on_reset)
+            velocity_rows[key] = max(velocity_rows.get(key, 0.0), v)
+            if online:
+                velocity_products[key] = (sum(done) + agent._tracker.products) / args.agent_steps
+            env.close()
+    map_rows = len(desc.stacked_descriptors())
+
     log_rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name, wrapper in (("rewritten (before)", RewritingScore), ("appended", LocalisationScore)):
@@ -199,6 +221,12 @@ def main() -> None:
     for label, before, after, rows_before, rows_after in graph_rows:
         print(f"{label:<40} {before:>10.0f} {after:>10.0f} {after / before:>12.2f}x {after / MAXFLOW_TARGET:>8.2f}x "
               f"{rows_before:>21.0f} {rows_after:>6.0f}")
+    print(f"\nvelocity agent (the default), window 10, {args.agent_steps} steps (best of 2), target {MAXFLOW_TARGET:.0f} steps/s")
+    print(f"{'path':<40} {'steps/s':>10} {'x window':>9} {'x target':>9} {'map rows/step':>14}")
+    for key, label in (("window", "window path (online=False, before)"), ("online", "online tracker (default)")):
+        rows_per = velocity_products.get(key, 10.0 * map_rows)  # the window path: every frame against the whole map
+        print(f"{label:<40} {velocity_rows[key]:>10.0f} {velocity_rows[key] / velocity_rows['window']:>8.1f}x "
+              f"{velocity_rows[key] / MAXFLOW_TARGET:>8.2f}x {rows_per:>14.0f}")
     print(f"\nLocalisationScore(log_path=...), random agent: the step that ends an episode (ms)")
     print(f"{'log':<20} {'episode 1':>10} {f'episode {args.log_episodes}':>11} {'rows logged':>12}")
     for name, first, last, n in log_rows:

@@ -221,15 +221,42 @@ class MaxFlowAgent(Agent):
     rarer checks the saving grows with ``relocalise_every / window``. The answers are
     those of ``similarities="map"`` (the whole map every step) bit for bit.
 
-    Default ``formulation="velocity"`` (the aligner's tuning-free path,
-    :mod:`aligner.velocity_align`): every step, the window is aligned to each whole
-    reference on its own — a velocity-prior chain over normalised costs, the velocity
-    estimated from the window — and the newest frame's match with the lowest normalised
-    cost ``z`` over references is the answer (confidence ``1 / (1 + e^z)``). ``max_cost``
-    then thresholds ``z``.
-    No diagonal, no track to lose: the window is placed by the data every step. ``eta``
-    is the normalised weight (default 1.0: held-out selection needs about 50 frames, more
-    than a window). ``formulation="exact"`` / ``"paper"`` run the graph search below.
+    Default ``formulation="velocity"`` with ``online=True``: the tracker of
+    :class:`placeenv.agents.tracker.OnlineTracker`, one velocity-prior chain per
+    reference (:mod:`aligner.velocity`'s energy) solved online by the forward DP of
+    :mod:`aligner.online`, carried from step to step:
+
+    - **State**: per reference, forward values over a beam of reference frames and the
+      last ``window`` steps' back-pointers. The answer for the newest frame is the
+      filtering argmin (no lag), i.e. the last label of the offline chain optimum over
+      the frames seen (exact while the beam holds every frame the optimum uses).
+    - **Prior**: ``eta |d - v|``, advance ``0 <= d <= 4`` (monotone; speed ratios to ~2
+      plus jitter); ``v`` is the median slope over half the recent Viterbi path, held to
+      ``[0.5, 3]`` (a stuck chain realises ``v = 0``, which makes standing still cheaper
+      still: on the demo night vs day a floor of 0.25 gave precision 0.61, 0.5 0.64).
+    - **Costs**: ``1 - cos`` as robust z-scores: per test frame, median and MAD over 32
+      frames spread over each reference (a fixed sample, so a tracked band and a whole
+      reference are on one scale); plus per reference frame, statistics of its cost
+      to that sample precomputed once per map in ``reset()`` (a "hub" frame that looks like
+      every frame gains nothing: without them the chain parked on one hub of the demo's day
+      run, precision 0.10 instead of 0.61).
+    - **Search**: the first ``window`` frames of an episode search each whole reference;
+      then only a band of ``2 track_k_max + 1`` frames (default 21) around the answer plus
+      ``v`` is multiplied (no whole-map product while tracking: see
+      ``self._tracker.products``). A **check** filters the buffered window frames over
+      the whole reference (one matrix product) every ``relocalise_every`` steps (default
+      50), and at once when the answer sits on the band's edge or its normalised cost
+      exceeds ``lost_cost``; the check's chain replaces the track if its path over the
+      window is cheaper (``mode`` "relocalised", else "checked").
+    - **Answer**: the reference whose Viterbi path over the last ``window`` frames has
+      the lowest mean normalised cost ``z`` (a sequence score, as the offline pick's),
+      confidence ``1 / (1 + e^z)``; ``max_cost`` thresholds ``z``.
+
+    ``online=False`` keeps the window path (before issue 16's item 5): every step the
+    window is aligned to each whole reference by :func:`aligner.velocity_align.match_reference`
+    and the newest frame's lowest normalised cost answers. ``eta`` is the normalised weight
+    (default 1.0; ``"auto"`` only with the window path). ``formulation="exact"`` /
+    ``"paper"`` run the graph search above.
     """
 
     name = "maxflow"

@@ -191,11 +191,31 @@ def test_maxflow_agent_velocity_default_abstains_above_max_cost(synthetic_modera
     while True:
         a = agent.act(obs, info)
         assert a["abstain"] == 1 and 0 <= a["frame"] < agent.map.lengths[a["reference"]]
-        assert agent.last["mode"] == "velocity" and 0.0 <= float(a["confidence"]) <= 1.0
+        assert agent.last["mode"] in ("global", "track", "checked", "relocalised") and 0.0 <= float(a["confidence"]) <= 1.0
         obs, _, done, _, info = env.step(a)
         if done:
             break
     assert info["localisation"]["answered"] == 0 and info["localisation"]["auc"] > 0.5
+
+
+def test_maxflow_online_tracker_config_and_determinism(synthetic_moderate: Path) -> None:
+    from agent_runs import episode_actions
+
+    for bad, msg in (({"online": 1}, "online must be True or False"), ({"eta": "auto"}, "eta='auto' needs the window path"),
+                     ({"relocalise_every": 0}, "relocalise_every")):
+        with pytest.raises(ValueError, match=msg):
+            make_agent("maxflow", bad)
+    assert make_agent("maxflow", {"online": False, "eta": "auto"}).config["relocalise_every"] == 10
+    assert make_agent("maxflow").config["relocalise_every"] == 50 and make_agent("maxflow").config["online"] is True
+    env = gym.make("PlaceMatch-v0", dataset=synthetic_moderate, obs_type="descriptor", start="first")
+    first, agent = episode_actions(env, make_agent("maxflow")), make_agent("maxflow")
+    assert episode_actions(env, agent) == first  # same episode, same answers and confidences, bit for bit
+    modes = [step[-1] for step in first]
+    assert modes[:10] == ["global"] * 10 and modes.count("track") > len(modes) // 2
+    # the window path on the same episode: a different algorithm, the same kind of answers
+    window = episode_actions(env, make_agent("maxflow", {"online": False}))
+    assert len(window) == len(first) and {step[-1] for step in window} == {"velocity"}
+    env.close()
 
 
 def test_true_negatives_where_no_reference_frame_is_close(synthetic_dataset: Path) -> None:
