@@ -8,6 +8,7 @@ import numpy as np
 
 from ..env import ReferenceMap, match_action
 from .base import Agent
+from .tracker import BAND_HALF_WIDTH, RELOCALISE_EVERY
 
 #: the velocity formulation's eta online (normalised units; see the class docstring)
 VELOCITY_ETA = 1.0
@@ -226,15 +227,42 @@ class MaxFlowAgent(Agent):
     rarer checks the saving grows with ``relocalise_every / window``. The answers are
     those of ``similarities="map"`` (the whole map every step) bit for bit.
 
-    Default ``formulation="velocity"`` (the aligner's tuning-free path,
-    :mod:`aligner.velocity_align`): every step, the window is aligned to each whole
-    reference on its own — a velocity-prior chain over normalised costs, the velocity
-    estimated from the window — and the newest frame's match with the lowest normalised
-    cost ``z`` over references is the answer (confidence ``1 / (1 + e^z)``). ``max_cost``
-    then thresholds ``z``.
-    No diagonal, no track to lose: the window is placed by the data every step. ``eta``
-    is the normalised weight (default 1.0: held-out selection needs about 50 frames, more
-    than a window). ``formulation="exact"`` / ``"paper"`` run the graph search below.
+    Default ``formulation="velocity"`` with ``online=True``: the tracker of
+    :class:`placeenv.agents.tracker.OnlineTracker`, one velocity-prior chain per
+    reference (:mod:`aligner.velocity`'s energy) solved online by the forward DP of
+    :mod:`aligner.online`, carried from step to step:
+
+    - **State**: per reference, forward values over a beam of reference frames and the
+      last ``window`` steps' back-pointers. The answer for the newest frame is the
+      filtering argmin (no lag), i.e. the last label of the offline chain optimum over
+      the frames seen (exact while the beam holds every frame the optimum uses).
+    - **Prior**: ``eta |d - v|``, advance ``0 <= d <= 4`` (monotone; speed ratios to ~2
+      plus jitter); ``v`` is the median slope over half the recent Viterbi path, held to
+      ``[0.5, 3]`` (a stuck chain realises ``v = 0``, which makes standing still cheaper
+      still: on the demo night vs day a floor of 0.25 gave precision 0.61, 0.5 0.64).
+    - **Costs**: ``1 - cos`` as robust z-scores: per test frame, median and MAD over 32
+      frames spread over each reference (a fixed sample, so a tracked band and a whole
+      reference are on one scale); plus per reference frame, statistics of its cost
+      to that sample precomputed once per map in ``reset()`` (a "hub" frame that looks like
+      every frame gains nothing: without them the chain parked on one hub of the demo's day
+      run, precision 0.10 instead of 0.61).
+    - **Search**: the first ``window`` frames of an episode search each whole reference;
+      then only a band of ``2 track_k_max + 1`` frames (default 21) around the answer plus
+      ``v`` is multiplied (no whole-map product while tracking: see
+      ``self._tracker.products``). A **check** filters the buffered window frames over
+      the whole reference (one matrix product) every ``relocalise_every`` steps (default
+      50), and at once when the answer sits on the band's edge or its normalised cost
+      exceeds ``lost_cost``; the check's chain replaces the track if its path over the
+      window is cheaper (``mode`` "relocalised", else "checked").
+    - **Answer**: the reference whose Viterbi path over the last ``window`` frames has
+      the lowest mean normalised cost ``z`` (a sequence score, as the offline pick's),
+      confidence ``1 / (1 + e^z)``; ``max_cost`` thresholds ``z``.
+
+    ``online=False`` keeps the window path (before issue 16's item 5): every step the
+    window is aligned to each whole reference by :func:`aligner.velocity_align.match_reference`
+    and the newest frame's lowest normalised cost answers. ``eta`` is the normalised weight
+    (default 1.0; ``"auto"`` only with the window path). ``formulation="exact"`` /
+    ``"paper"`` run the graph search above.
     """
 
     name = "maxflow"
@@ -248,10 +276,11 @@ class MaxFlowAgent(Agent):
             "solver": "auto",
             "search": "track",
             "track_k_max": None,
-            "relocalise_every": 10,
+            "relocalise_every": None,
             "lost_cost": None,
             "max_cost": None,
             "similarities": "block",
+            "online": True,
         }
 
     def __init__(self, config: dict[str, Any] | None = None) -> None:
@@ -268,8 +297,16 @@ class MaxFlowAgent(Agent):
             raise ValueError(f"agent 'maxflow': track_k_max must be a positive integer or None, got {c['track_k_max']!r}")
         if c["similarities"] not in SIMILARITIES:
             raise ValueError(f"agent 'maxflow': similarities must be one of {', '.join(SIMILARITIES)}, got {c['similarities']!r}")
-        if not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
-            raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer, got {c['relocalise_every']!r}")
+        if c["relocalise_every"] is None:
+            # a check multiplies the whole map for every buffered frame: rare while tracking online
+            c["relocalise_every"] = RELOCALISE_EVERY if c["formulation"] == "velocity" and c["online"] else 10
+        if isinstance(c["relocalise_every"], bool) or not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
+            raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer or None, got {c['relocalise_every']!r}")
+        if not isinstance(c["online"], bool):
+            raise ValueError(f"agent 'maxflow': online must be True or False, got {c['online']!r}")
+        if c["online"] and c["eta"] == "auto":
+            raise ValueError("agent 'maxflow': eta='auto' needs the window path (online=False): "
+                             "held-out selection has no frames to hold out online")
         if c["formulation"] == "velocity":
             if c["eta"] is None:
                 c["eta"] = VELOCITY_ETA
@@ -281,7 +318,8 @@ class MaxFlowAgent(Agent):
             check_eta(c["eta"])
             check_formulation(c["formulation"])
         check_solver(c["solver"])
-        self.track_k_max = int(c["track_k_max"] or c["window"] + 5)
+        online = c["formulation"] == "velocity" and c["online"]
+        self.track_k_max = int(c["track_k_max"] or (BAND_HALF_WIDTH if online else c["window"] + 5))
 
     def reset(self, map_info: ReferenceMap, info: dict[str, Any] | None = None) -> None:
         super().reset(map_info, info)
@@ -299,7 +337,12 @@ class MaxFlowAgent(Agent):
                                             whole_map=c["similarities"] == "map" or every_frame_global)
         self._pred: np.ndarray | None = None  # per reference: predicted frame of the next test frame
         self._descs: deque[np.ndarray] = deque(maxlen=self.config["window"])
-        if self.config["formulation"] == "velocity":
+        if c["formulation"] == "velocity" and c["online"]:
+            from .tracker import OnlineTracker
+
+            self._tracker = OnlineTracker(map_info, float(c["eta"]), c["window"], self.track_k_max,
+                                          c["relocalise_every"], c["lost_cost"])
+        elif c["formulation"] == "velocity":
             from aligner.windows import unit_rows
 
             off = self._offsets
@@ -366,17 +409,27 @@ class MaxFlowAgent(Agent):
         ref = int(np.argmin(z))
         self.last = {"mode": "velocity", "frame": np.array([x.frame[-1] for x in ms]), "cost": z,
                      "path": np.stack([x.frame for x in ms])}
-        if not np.isfinite(z[ref]):
+        return self._velocity_action(ref, int(ms[ref].frame[-1]), float(z[ref]))
+
+    def _act_online(self, obs: np.ndarray) -> dict[str, Any]:
+        res = self._tracker.step(self.describe(obs))
+        score = res["cost"]
+        ref = int(np.argmin(score))
+        self.last = {"mode": res["modes"][ref], **res}
+        return self._velocity_action(ref, int(res["frame"][ref]), float(score[ref]))
+
+    def _velocity_action(self, ref: int, frame: int, z: float) -> dict[str, Any]:
+        if not np.isfinite(z):
             return {"abstain": 1}
         max_cost = self.config["max_cost"]
         # a logistic of -z: in [0, 1] as the action space wants, and monotone, so the PR
         # curve ranks answers exactly as the normalised costs do
-        confidence = float(1.0 / (1.0 + np.exp(np.clip(z[ref], -50, 50))))
-        return match_action(ref, int(ms[ref].frame[-1]), confidence, abstain=max_cost is not None and z[ref] > max_cost)
+        confidence = float(1.0 / (1.0 + np.exp(np.clip(z, -50, 50))))
+        return match_action(ref, frame, confidence, abstain=max_cost is not None and z > max_cost)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
         if self.config["formulation"] == "velocity":
-            return self._act_velocity(obs)
+            return self._act_online(obs) if self.config["online"] else self._act_velocity(obs)
         c = self.config
         step, w, every = self._steps + 1, c["window"], c["relocalise_every"]
         # a frame joins a global search if one is due while it is in the window (the
