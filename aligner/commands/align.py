@@ -91,7 +91,8 @@ def add_alignment_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--direction", choices=("forward", "backward"), default="forward",
                         help="velocity only: backward for references driven the other way")
     parser.add_argument("--solver", choices=SOLVERS, default="auto")
-    parser.add_argument("--descriptor", default="hog", help=f"descriptor extractor (default hog)")
+    parser.add_argument("--descriptor", default=None,
+                        help="descriptor extractor (default: hog; hog-paper, the paper's, with --formulation paper)")
     parser.add_argument("--size", default=None,
                         help="WxH frames are resized to (default: native size, shrunk to 320 wide if wider; "
                              "never enlarged unless given)")
@@ -372,6 +373,9 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
     :class:`AlignError` (or another ``ValueError``/``OSError``) naming the argument."""
     conf = dict(confs[args.formulation])
     conf["solver"] = args.solver
+    # the formulation's own descriptor unless one is named: `--formulation paper --eta 0.01
+    # --k-max 5` is the paper's whole method, its HOG included
+    args.descriptor = args.descriptor or conf["descriptor"]
     conf["descriptor"] = args.descriptor
     velocity_path = args.formulation == "velocity"
     if args.k_max is not None:

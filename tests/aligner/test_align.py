@@ -386,3 +386,15 @@ def test_couple_references_must_be_a_bool():
         align_costs(np.ones((2, 5, 3)), couple_references="no")
     with pytest.raises(AlignError, match="couple_references"):
         align(np.ones((5, 4)), [np.ones((5, 4))], couple_references=1)
+
+
+def test_cli_paper_formulation_uses_the_papers_descriptor_unless_one_is_named(small_run, tmp_path):
+    test, r1, _ = small_run
+    base = ["align", "--test", str(test), "--ref", str(r1), "--k-max", "3", "--size", "64x48", "--no-plot"]
+    used = {}
+    for name, extra in {"paper": ["--formulation", "paper"], "paper+hog": ["--formulation", "paper", "--descriptor", "hog"],
+                        "exact": ["--formulation", "exact"]}.items():
+        out = tmp_path / name
+        assert cli_main([*base, *extra, "--out", str(out)]) == 0
+        used[name] = json.loads((out / "alignment.json").read_text())["params"]["descriptor"]
+    assert used == {"paper": "hog-paper", "paper+hog": "hog", "exact": "hog"}
