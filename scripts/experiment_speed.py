@@ -14,9 +14,12 @@ import sys
 from pathlib import Path
 
 # before numpy loads OpenBLAS: a second BLAS thread on a shared machine spins while another
-# process holds the core (see placeenv.experiments.speed)
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# process holds the core (see placeenv.experiments.speed). Once numpy is loaded (this
+# module imported by a test or another script) it would change nothing here and only leak
+# into child processes, whose BLAS would then round differently from this one's.
+if "numpy" not in sys.modules:
+    for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_var, "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))

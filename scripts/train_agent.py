@@ -32,9 +32,12 @@ agent that abstains). Writes into ``--out``:
 from __future__ import annotations
 
 import os
+import sys
 
-# small products on a shared machine: BLAS / torch threads only add synchronisation
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# small products on a shared machine: BLAS / torch threads only add synchronisation (only
+# before numpy loads: afterwards it would change nothing here and leak into child processes)
+if "numpy" not in sys.modules:
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
 import copy

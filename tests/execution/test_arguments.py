@@ -141,3 +141,29 @@ def test_task_cache_keys_change_with_the_task_the_context_and_the_code(tmp_path)
     assert a.get(key) == (True, {"row": 1.5})
     with pytest.raises(ExecutionError, match="no stable hash"):
         a.key(_add_shared, object())
+
+
+def test_scripts_imported_after_numpy_leave_the_blas_settings_alone():
+    # a LocalCluster's workers take this process's BLAS settings from its environment; a
+    # script that set them after numpy loaded (changing nothing here) made the workers'
+    # costs round differently from the client's, and localise != align under xdist
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    code = (
+        "import os, sys, importlib.util, numpy\n"
+        "for v in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS'): os.environ.pop(v, None)\n"
+        f"sys.path.insert(0, {str(root)!r})\n"
+        "for name in ('experiment_speed', 'train_agent'):\n"
+        f"    spec = importlib.util.spec_from_file_location(name, {str(root / 'scripts')!r} + '/' + name + '.py')\n"
+        "    try:\n"
+        "        spec.loader.exec_module(importlib.util.module_from_spec(spec))\n"
+        "    except ImportError:\n"
+        "        pass  # train_agent needs the [rl] extra; its environment lines run first\n"
+        "print([v for v in ('OPENBLAS_NUM_THREADS', 'OMP_NUM_THREADS', 'MKL_NUM_THREADS') if v in os.environ])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
