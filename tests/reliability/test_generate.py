@@ -111,6 +111,15 @@ def test_kill_9_then_resume_renders_only_missing_frames_and_leaves_no_orphans(tm
     missing = 2 * FRAMES - len(kept)
     assert missing > 0
 
+    # the folder's lock goes with the last process holding it: on a loaded machine the
+    # kernel may still be tearing one down (a resume then refuses, rightly); wait for it
+    deadline = time.time() + 20
+    while time.time() < deadline:
+        try:
+            with gen.output_lock(out):
+                break
+        except gen.GenerateError:
+            time.sleep(0.1)
     resume = _start(out, workers=2)
     _, err = resume.communicate(timeout=120)
     assert resume.returncode == 0, err
