@@ -71,10 +71,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     formatwarning = warnings.formatwarning
     warnings.formatwarning = lambda message, *_a, **_k: f"placematch {args.command}: warning: {message}\n"
     main_thread = threading.current_thread() is threading.main_thread()  # signal handlers live there only
+    placematch_io.clear_termination()
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         module = importlib.import_module(COMMANDS[args.command])
-        return int(module.run(args) or 0)
+        try:
+            return int(module.run(args) or 0)
+        except Exception:
+            # SIGTERM raised inside a library that turned it into its own error (or
+            # swallowed it and failed later): still a termination, with its exit code
+            if placematch_io.termination_requested():
+                raise placematch_io.Terminated() from None
+            raise
     except (ValueError, OSError) as e:
         if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):  # however deep it came from
             e = placematch_io.no_space(e, e.filename or "the output")
@@ -92,12 +100,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 0
 
 
-class _Terminated(BaseException):
-    """SIGTERM as an exception, so the clean-up of ``with`` blocks and ``finally`` runs."""
+_Terminated = placematch_io.Terminated
 
 
 def _terminate(signum: int, frame: object) -> None:
-    raise _Terminated()
+    placematch_io.request_termination()
 
 
 if __name__ == "__main__":

@@ -32,7 +32,40 @@ from typing import Any, Iterable, Iterator
 __all__ = [
     "NoSpaceError", "current_umask", "atomic_path", "write_bytes_atomic", "write_text_atomic",
     "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "no_space",
+    "Terminated", "request_termination", "check_terminated", "termination_requested", "clear_termination",
 ]
+
+
+class Terminated(BaseException):
+    """SIGTERM as an exception, so the clean-up of ``with`` blocks and ``finally`` runs."""
+
+
+_TERMINATING = {"requested": False}
+
+
+def request_termination() -> None:
+    """The SIGTERM handler's body: remember the request, then raise :class:`Terminated`.
+
+    The exception lands wherever the main thread is, and a library's bare ``except:``
+    there (PyOpenGL has them) can swallow it; long loops call :func:`check_terminated`
+    at their safe points, so a swallowed request still ends the work.
+    """
+    _TERMINATING["requested"] = True
+    raise Terminated()
+
+
+def check_terminated() -> None:
+    """Raise :class:`Terminated` if SIGTERM was requested (see :func:`request_termination`)."""
+    if _TERMINATING["requested"]:
+        raise Terminated()
+
+
+def termination_requested() -> bool:
+    return bool(_TERMINATING["requested"])
+
+
+def clear_termination() -> None:
+    _TERMINATING["requested"] = False
 
 
 class NoSpaceError(OSError):

@@ -19,6 +19,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+import placematch_io
 from placematch_io.execution import WORKER_ENV, die_with_parent, kill_pool
 
 from .dataset import write_frame
@@ -80,6 +81,7 @@ def render_block(task: dict[str, Any]) -> tuple[str, int, str]:
     for row in task["view"]:
         if _STATE["parent"] is not None and os.getppid() != _STATE["parent"]:
             os._exit(1)  # orphaned: nobody will collect this frame
+        placematch_io.check_terminated()  # a SIGTERM that a GL call's bare except swallowed
         j, s, x, y, z, yaw, pitch, roll = row
         rgb = scene.render(s, np.array([x, y, z]), yaw, pitch, roll)
         write_frame(out / f"{int(j):06d}.png", rgb)

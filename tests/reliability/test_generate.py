@@ -290,3 +290,32 @@ def test_sigterm_cleans_up_and_keeps_the_partial_run(tmp_path):
     assert _partial_frames(out)  # whole frames kept for the resume ...
     assert not list(out.glob(".*.partial/frames/.*"))  # ... and no half-written temporary
     assert not (out / gen.PID_FILE).exists()
+
+
+@pytest.mark.parametrize("after", ["library error", "checked later"])
+def test_a_sigterm_swallowed_by_a_library_still_ends_the_command_as_terminated(monkeypatch, capsys, after):
+    # PyOpenGL has bare excepts: a SIGTERM raised inside a GL call could be swallowed (the
+    # command then ran to the end, exit 0) or turned into the library's own error (exit 1)
+    import types
+
+    import placematch_io
+    from placeenv import cli
+
+    def run(args):
+        try:
+            placematch_io.request_termination()  # what the SIGTERM handler does
+        except BaseException:
+            pass  # the library's bare except
+        if after == "library error":
+            raise RuntimeError("GLError: invalid operation")
+        placematch_io.check_terminated()  # the next safe point of a long loop
+        return 0
+
+    fake = types.ModuleType("fake_command")
+    fake.add_arguments = lambda parser: None
+    fake.run = run
+    monkeypatch.setitem(sys.modules, "fake_command", fake)
+    monkeypatch.setitem(cli.COMMANDS, "fake", "fake_command")
+    monkeypatch.setitem(cli.HELP, "fake", "a command that is terminated")
+    assert cli.main(["fake"]) == 143
+    assert capsys.readouterr().err.strip() == "placematch fake: terminated"
