@@ -94,6 +94,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"placematch {args.command}: terminated", file=sys.stderr)
         return 143
     finally:
+        placematch_io.clear_termination()  # a request ends with its command (main may run again in-process)
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
         warnings.formatwarning = formatwarning

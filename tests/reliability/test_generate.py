@@ -319,3 +319,6 @@ def test_a_sigterm_swallowed_by_a_library_still_ends_the_command_as_terminated(m
     monkeypatch.setitem(cli.HELP, "fake", "a command that is terminated")
     assert cli.main(["fake"]) == 143
     assert capsys.readouterr().err.strip() == "placematch fake: terminated"
+    # the request ends with its command: later work in this process is not terminated
+    assert not placematch_io.termination_requested()
+    placematch_io.check_terminated()
