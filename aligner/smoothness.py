@@ -17,6 +17,15 @@ and the ``eta`` of :data:`ETA_GRID` with the highest evidence wins. The normalis
 ``eta`` spreads the prior over every advance and pays ``log`` of their number at every
 frame; a large one pays ``eta |d - v|`` wherever the run changes speed.
 
+A test run slower than the reference (``v < 1``) sees each stretch between two reference
+frames in ``1 / v`` frames, and their costs against the reference share that stretch's
+errors: counting them as independent looks overstates the data by ``1 / v`` against the
+prior, and the evidence then prefers chains rough enough to follow those shared errors. The
+data term is therefore weighted by ``w = min(1, v)`` (floored at :data:`WEIGHT_MIN`): a test
+frame counts for the new ground it covers. On the half-speed Gardens Point walk (every
+frame twice) the unweighted evidence chose ``eta`` 1 for the day_right reference where 2 and
+5 score 2-4 points more; the other cases of the suite keep their choices.
+
 **Fine pass: predicting held-out frames** (:func:`select_eta`). In the band, the expected
 velocity follows the coarse path stretch by stretch, so what is left is how closely the
 fine chain should follow it:
@@ -69,6 +78,8 @@ HELD_OUT_COST = 0.0
 MU_START = 2.0
 MU_ROUNDS = 3
 MU_MIN = 0.05
+#: the floor of the evidence's data weight ``min(1, v)`` (a test run that barely moves)
+WEIGHT_MIN = 0.05
 
 
 def evidence_eta(
@@ -81,8 +92,9 @@ def evidence_eta(
     """The ``eta`` of ``grid`` with the highest (Viterbi) evidence (module docstring).
 
     For a path with match costs ``S = Σ z`` and prior deviations ``D = Σ |d - v|``, the log
-    evidence is ``-mu S - m mu²/2 - eta D - Σ log norm(eta)``. The best path for
-    ``(eta, mu)`` is the chain at smoothness ``eta / mu`` (the energy is ``mu`` times the
+    evidence is ``w (-mu S - m mu²/2) - eta D - Σ log norm(eta)``, with the data weight
+    ``w = min(1, mean v)`` of a slow run (module docstring). The best path for
+    ``(eta, mu)`` is the chain at smoothness ``eta / (w mu)`` (the energy is ``w mu`` times the
     chain's), and the best ``mu`` for a path is ``-S / m`` (its matches' mean z): the two
     are alternated from ``mu`` = :data:`MU_START`, :data:`MU_ROUNDS` times, each round one
     batched DP over the grid; every round can only raise the evidence.
@@ -107,18 +119,28 @@ def evidence_eta(
     dev = np.abs(d - vv[:, None])  # (m-1, nd)
     # the prior's log normaliser summed over the steps, per candidate
     log_norm = np.array([float(np.logaddexp.reduce(-e * dev, axis=1).sum()) for e in eta])
+    w = data_weight(vv)
     mu = np.full(len(eta), MU_START)
     best = np.full(len(eta), -np.inf)
     rows = np.arange(m)
     for _ in range(MU_ROUNDS):
-        lam = eta / mu
+        lam = eta / (w * mu)
         res = solve(lam)
         S = z[rows[None, :], res.labels].sum(axis=1)  # match costs of each path (unshifted)
         D = (res.value - (S - m * z0)) / lam  # the paths' prior deviations
         mu = np.maximum(-S / m, MU_MIN)
-        best = np.maximum(best, -mu * S - m * mu ** 2 / 2 - eta * D - log_norm)
+        best = np.maximum(best, w * (-mu * S - m * mu ** 2 / 2) - eta * D - log_norm)
     chosen = float(eta[int(np.argmax(best))])
     return chosen, {float(e): float(b) for e, b in zip(eta, best)}
+
+
+def data_weight(v: float | np.ndarray) -> float:
+    """The evidence's weight of a frame's costs, ``min(1, mean v)`` floored at
+    :data:`WEIGHT_MIN`: a test frame of a run slower than the reference counts for the share
+    of a reference frame's stretch it newly covers (module docstring)."""
+    vv = np.asarray(v, dtype=np.float64)
+    mean = float(vv.mean()) if vv.size else 1.0
+    return float(min(1.0, max(WEIGHT_MIN, mean)))
 
 
 def held_out(m: int, fold: int, block: int | None = None, folds: int | None = None) -> np.ndarray:

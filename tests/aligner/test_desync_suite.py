@@ -53,8 +53,6 @@ def test_default_is_far_above_every_paper_setting_and_above_the_best_in_hindsigh
     assert mean_default >= max(mean.values())
 
 
-@pytest.mark.xfail(strict=True, reason="open (issue 9): Gardens Point day_left at half speed scores 0.805, "
-                   "4.0 points below eta 2 set by hand (0.845); every other case is within 3 points")
 def test_default_is_within_3_points_of_the_best_hand_set_setting_on_every_case(rows):
     for name, s in ds.summarise(rows).items():
         assert s["gap"] >= -0.03, (name, s)

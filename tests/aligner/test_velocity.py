@@ -10,7 +10,8 @@ import pytest
 from aligner import align
 from aligner.align import AlignError
 from aligner.retime import VARIANTS, RetimeError, retime
-from aligner.smoothness import ETA_GRID, FOLDS, evidence_eta, held_out, select_eta
+from aligner import smoothness
+from aligner.smoothness import ETA_GRID, FOLDS, WEIGHT_MIN, data_weight, evidence_eta, held_out, select_eta
 from aligner.velocity_align import PICK_WINDOW, realised_velocity, sequence_score
 from aligner.velocity import VelocityError, chain_dp, chain_energy, expected_velocity
 from aligner.velocity_network import build_velocity_graph, solve_velocity_graph
@@ -167,6 +168,36 @@ def test_evidence_trusts_neighbours_more_the_weaker_the_frames_and_the_steadier_
     acc = {e: np.mean(np.abs(chain_dp(u - u.min(), flat, 2.0, e, 6).labels[0] - steady) <= 2) for e in ETA_GRID}
     pick = _evidence_pick(u, 2.0)[0]
     assert acc[pick] >= max(acc.values()) - 0.05 and acc[pick] > acc[min(ETA_GRID)] + 0.2
+
+
+def test_evidence_weights_a_slow_runs_frames_by_the_ground_they_cover():
+    assert data_weight(0.5) == 0.5 and data_weight(np.array([0.25, 0.75])) == 0.5
+    assert data_weight(1.0) == data_weight(3.0) == 1.0 and data_weight(np.array([])) == 1.0
+    assert data_weight(0.0) == WEIGHT_MIN
+
+
+def test_evidence_does_not_count_repeated_frames_twice(monkeypatch):
+    # every frame twice (half speed) with the repeats sharing their errors, as a slow run's
+    # frames do: counted as independent looks they outweigh the prior and the evidence picks
+    # a chain rough enough to follow the shared errors
+    def accuracy_of_pick(weighted: bool, seed: int) -> float:
+        rng = np.random.default_rng(seed)
+        m = 150
+        truth = np.cumsum(rng.integers(0, 3, m))
+        u = rng.normal(size=(m, int(truth[-1]) + 20))
+        u[np.arange(m), truth] -= 1.5
+        u, truth = np.repeat(u, 2, axis=0), np.repeat(truth, 2)
+        with monkeypatch.context() as mp:
+            if not weighted:
+                mp.setattr(smoothness, "data_weight", lambda v: 1.0)
+            eta = _evidence_pick(u, 0.5)[0]
+        labels = chain_dp(u - u.min(), np.zeros(len(u), dtype=np.int64), 0.5, eta, 6).labels[0]
+        return float(np.mean(np.abs(labels - truth) <= 2))
+
+    weighted = np.array([accuracy_of_pick(True, s) for s in range(20)])
+    unweighted = np.array([accuracy_of_pick(False, s) for s in range(20)])
+    assert (weighted > unweighted).sum() > 2 * (weighted < unweighted).sum()
+    assert weighted.mean() > unweighted.mean() + 0.003
 
 
 def test_realised_velocity_is_the_median_slope_not_the_end_to_end_one():
