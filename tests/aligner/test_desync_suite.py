@@ -44,7 +44,7 @@ def test_default_beats_the_dag_baseline_on_average(rows):
 
 
 def test_default_is_far_above_every_paper_setting_and_above_the_best_in_hindsight(rows):
-    # Measured (docs/RESULTS.md): the default's suite mean is 0.967; the best single
+    # Measured (docs/RESULTS.md): the default's suite mean is 0.968; the best single
     # hand-set setting, picked in hindsight on this very suite, 0.954 (velocity, eta 2);
     # the best of the paper's and the exact graph's 16 settings below 0.55.
     mean = {s: np.mean([r[s] for r in rows.values()]) for s in (f"{f} eta={e} k={k}" for f, e, k in ds.GRID)}
