@@ -69,82 +69,110 @@ def velocity_forward_numpy(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen
     return D, back
 
 
+#: advances taken per pass over a column's levels, each in registers (more: several passes)
+VELOCITY_SLOTS = 5
+#: levels are processed in whole vectors of this many float64 (AVX2), the last one padded
+VELOCITY_LANES = 4
+
+
+@njit(inline="always")
+def _velocity_slot(K, dj, d, p, real):  # pragma: no cover - compiled
+    """Offset into the padded previous column and penalty of the advance ``d``; a slot
+    past the last advance (``not real``) has a candidate that never wins (penalty inf),
+    and an advance with no predecessor level reads only the infinite padding (offset
+    clamped). Scalars only: an array argument would cost reference counting per column."""
+    return np.uint64(K + min(max(dj - d, -K), K)), (p if real else np.inf)
+
+
+@njit(inline="always")
+def _velocity_best(c0, c1, c2, c3, c4, n0, n1, n2, n3, n4, cur, idx):  # pragma: no cover - compiled
+    # the twin's strict <, advance by advance in ascending order: a tie keeps the earlier
+    # (smaller) advance; compiles to vector compares, mins and blends
+    for c, n in ((c0, n0), (c1, n1), (c2, n2), (c3, n3), (c4, n4)):
+        k = c < cur
+        cur = c if k else cur
+        idx = n if k else idx
+    return cur, idx
+
+
 @njit(cache=True, nogil=True)
-def _velocity_chain_forward_jit(u, b, delta, ds, pen, choice, P):  # pragma: no cover - compiled
+def _velocity_chain_forward_jit(uf, b, B, m, K, delta, ds, pen, choice, P, V, I):  # pragma: no cover - compiled
     """Forward pass of chain ``b``: ``choice[j, a]`` = index into ``ds`` of the best advance
     into level ``a`` of column ``j`` (-1 where none is finite); returns the row of ``P``
     holding the final costs (``P[row, K:2K]``).
 
     Column ``j + 1``: ``min_n D[a + delta_j - ds[n]] + pen[b, j, n]``, plus ``u[b, j + 1]``.
-    The advances are the outer loop, ascending, as in the numpy twin, and the levels
-    the inner one, which has no branch and no bounds test, so it compiles to vector
-    compares and blends instead of unpredictable jumps:
+    Per column this is one pass over the levels for every :data:`VELOCITY_SLOTS` advances,
+    the slots' running best and index held in vector registers (no store and reload
+    between advances), the level loop with no branch, no bounds test and no scalar tail:
 
-    - ``P`` ``(2, 3K)``: the costs of the previous and the next column, read from one row
-      and written to the other, padded with ``K`` infinite levels on each side so every
-      advance is one pass over all ``K`` levels (an out-of-range predecessor is an
-      infinite candidate, never strictly better: as the twin, which skips it);
-    - the running best is read from one row of ``V, I`` and written to the other (a
-      store back to where it was read becomes a masked store, slow on this machine
-      class), the old index loaded unconditionally (else a masked load);
-    - two advances per pass over the levels (half the passes and stores; a last one
-      alone is paired with a candidate that never wins);
-    - ``min(cur, c)`` is numba's ``select(c < cur, c, cur)``: the twin's strict ``<``,
-      ties keep the first (smallest) advance; same additions in the same order;
+    - ``P`` ``(2, 2K + Kp)``: the previous and the next column, read from one row and
+      written to the other, with ``K`` infinite levels to the left and ``Kp`` to the right
+      (``Kp`` = ``K`` rounded up to :data:`VELOCITY_LANES`): every advance is one pass of
+      ``Kp`` levels, an out-of-range predecessor an infinite candidate (never strictly
+      better: as the twin, which skips it), and the padded levels ``K..Kp-1`` are written
+      inf again (their candidates are discarded);
+    - ``uf``: the unaries flat, so the padded levels read the next column's (in bounds)
+      except in the very last column of the last chain, which runs ``K`` levels;
+    - more than :data:`VELOCITY_SLOTS` advances: the running best between passes in ``V, I``;
+    - ``min(cur, c)`` is ``select(c < cur, c, cur)``: the twin's strict ``<``, ties keep the
+      first (smallest) advance; the same additions in the same order;
     - one flat loop nest with no array views or calls inside (each would cost reference
-      counting per column, which was half the time).
+      counting per column).
     """
-    m, K = u.shape[1], u.shape[2]
     nd = ds.shape[0]
-    V = np.empty((2, K))  # the running best, read from row h and written to row 1 - h
-    I = np.empty((2, K), dtype=np.int64)
-    r = 0
-    for a in range(K):
-        P[r, K + a] = u[b, 0, a]
+    Kp = choice.shape[1]
+    G = VELOCITY_SLOTS
+    r = np.uint64(0)
+    one = np.uint64(1)
+    bu = np.uint64(b)
+    Ku = np.uint64(K)
+    for a in range(Ku):
+        P[r, Ku + a] = uf[bu * np.uint64(m * K) + a]
         choice[0, a] = -1
-    for j in range(m - 1):
-        h = 0
-        for a in range(K):
-            V[h, a] = np.inf
-            I[h, a] = -1  # nothing better than inf: the twin leaves its choice at 0
-        pend = -1  # an advance waiting for a second one: two per pass halve the passes
-        for n in range(nd + 1):
-            if n < nd:
-                s = delta[j] - ds[n]  # predecessor level = level + s
-                if s <= -K or s >= K:
-                    continue  # no level has this predecessor
-                if pend < 0:
-                    pend = n
-                    continue
-            elif pend < 0:
-                break
-            s1 = delta[j] - ds[pend]
-            o1 = np.uint64(K + s1)  # unsigned: no negative-index wrapping in the loop
-            p1 = pen[b, j, pend]
-            if n < nd:
-                o2 = np.uint64(K + s)
-                p2 = pen[b, j, n]
-                n2 = n
-            else:  # the last one alone: a second candidate that never wins
-                o2 = o1
-                p2 = np.inf
-                n2 = pend
-            for i in range(np.uint64(K)):
-                c1 = P[r, o1 + i] + p1
-                c2 = P[r, o2 + i] + p2
-                cur = V[h, i]
-                was = I[h, i]
-                t = min(cur, c1)
-                ti = pend if c1 < cur else was
-                V[1 - h, i] = min(t, c2)
-                I[1 - h, i] = n2 if c2 < t else ti
-            h = 1 - h
-            pend = -1
-        for a in range(K):
-            P[1 - r, K + a] = V[h, a] + u[b, j + 1, a]
-            choice[j + 1, a] = I[h, a]
-        r = 1 - r
+    for j in range(np.uint64(m - 1)):
+        jn = j + one
+        w = one - r
+        dj = delta[j]
+        base = (bu * np.uint64(m) + jn) * Ku
+        L = np.uint64(K if (b == B - 1 and jn == m - 1) else Kp)
+        if nd > G:  # several passes: the running best in V, I between them
+            for i in range(L):
+                V[i] = np.inf
+                I[i] = -1
+        for g in range(0, nd, G):
+            t0, t1, t2, t3, t4 = g, min(g + 1, nd - 1), min(g + 2, nd - 1), min(g + 3, nd - 1), min(g + 4, nd - 1)
+            o0, p0 = _velocity_slot(K, dj, ds[t0], pen[bu, j, t0], True)
+            o1, p1 = _velocity_slot(K, dj, ds[t1], pen[bu, j, t1], g + 1 < nd)
+            o2, p2 = _velocity_slot(K, dj, ds[t2], pen[bu, j, t2], g + 2 < nd)
+            o3, p3 = _velocity_slot(K, dj, ds[t3], pen[bu, j, t3], g + 3 < nd)
+            o4, p4 = _velocity_slot(K, dj, ds[t4], pen[bu, j, t4], g + 4 < nd)
+            if nd <= G:  # one pass (the common case): the running best never leaves the registers
+                for i in range(L):
+                    cur, idx = _velocity_best(P[r, o0 + i] + p0, P[r, o1 + i] + p1, P[r, o2 + i] + p2, P[r, o3 + i] + p3,
+                                              P[r, o4 + i] + p4, t0, t1, t2, t3, t4, np.inf, -1)
+                    x = cur + uf[base + i]  # loaded unconditionally: a select, not a branch
+                    P[w, Ku + i] = x if i < Ku else np.inf
+                    choice[jn, i] = idx
+            else:
+                for i in range(L):
+                    V[i], I[i] = _velocity_best(P[r, o0 + i] + p0, P[r, o1 + i] + p1, P[r, o2 + i] + p2, P[r, o3 + i] + p3,
+                                                P[r, o4 + i] + p4, t0, t1, t2, t3, t4, V[i], I[i])
+        if nd > G:
+            for i in range(L):
+                x = V[i] + uf[base + i]
+                P[w, Ku + i] = x if i < Ku else np.inf
+                choice[jn, i] = I[i]
+        r = w
     return r
+
+
+def _velocity_buffers(K: int, nd: int):  # numba compiles this too when called from a kernel
+    Kp = -(-K // VELOCITY_LANES) * VELOCITY_LANES
+    return np.full((2, 2 * K + Kp), np.inf), np.empty(Kp), np.empty(Kp, dtype=np.int64), Kp
+
+
+_velocity_buffers_jit = njit(cache=True, nogil=True)(_velocity_buffers)
 
 
 @njit(cache=True, nogil=True)
@@ -152,10 +180,11 @@ def _velocity_forward_jit(u, delta, ds, pen):  # pragma: no cover - compiled
     B, m, K = u.shape
     back = np.empty((B, m, K), dtype=np.int16)
     out = np.empty((B, K))
-    P = np.full((2, 3 * K), np.inf)
-    choice = np.empty((m, K), dtype=np.int64)
+    P, V, I, Kp = _velocity_buffers_jit(K, ds.shape[0])
+    choice = np.empty((m, Kp), dtype=np.int32)
+    uf = u.reshape(-1)
     for b in range(B):
-        r = _velocity_chain_forward_jit(u, b, delta, ds, pen, choice, P)
+        r = _velocity_chain_forward_jit(uf, b, B, m, K, delta, ds, pen, choice, P, V, I)
         for j in range(m):
             for a in range(K):
                 back[b, j, a] = ds[choice[j, a]] if choice[j, a] >= 0 else 0
@@ -166,14 +195,15 @@ def _velocity_forward_jit(u, delta, ds, pen):  # pragma: no cover - compiled
 
 @njit(cache=True, nogil=True)
 def _velocity_chain_jit(u, delta, ds, pen, choice):  # pragma: no cover - compiled
-    # Forward and backtrack per chain: the choices of one chain only ((m, K) advance
+    # Forward and backtrack per chain: the choices of one chain only ((m, Kp) advance
     # indices, one byte each, reused), never a (B, m, K) array, and no Python loop over m.
     B, m, K = u.shape
-    P = np.full((2, 3 * K), np.inf)
+    P, V, I, Kp = _velocity_buffers_jit(K, ds.shape[0])
+    uf = u.reshape(-1)
     labels = np.zeros((B, m), dtype=np.int64)
     value = np.empty(B)
     for b in range(B):
-        r = _velocity_chain_forward_jit(u, b, delta, ds, pen, choice, P)
+        r = _velocity_chain_forward_jit(uf, b, B, m, K, delta, ds, pen, choice, P, V, I)
         best = P[r, K]
         lab = 0
         for a in range(1, K):  # np.argmin: the first minimum
@@ -227,9 +257,11 @@ def velocity_chain(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.nda
     if not HAVE_NUMBA:
         return velocity_chain_numpy(u, delta, ds, pen)
     args = _velocity_args(u, delta, ds, pen)
-    nd = args[2].shape[0]
-    # the choice is stored as an advance index: one byte per node for up to 127 advances
-    back = np.empty(args[0].shape[1:], dtype=np.int8 if nd <= 127 else np.int32)
+    K, nd = args[0].shape[2], args[2].shape[0]
+    # the choice is stored as an advance index: one byte per node for up to 127 advances;
+    # its rows padded to whole vectors of levels (see _velocity_chain_forward_jit)
+    Kp = -(-K // VELOCITY_LANES) * VELOCITY_LANES
+    back = np.empty((args[0].shape[1], Kp), dtype=np.int8 if nd <= 127 else np.int32)
     return _velocity_chain_jit(*args, back)
 
 
