@@ -167,12 +167,17 @@ def _velocity_chain_forward_jit(uf, b, B, m, K, delta, ds, pen, choice, P, V, I)
     return r
 
 
-def _velocity_buffers(K: int, nd: int):  # numba compiles this too when called from a kernel
-    Kp = -(-K // VELOCITY_LANES) * VELOCITY_LANES
+@njit(cache=True, nogil=True)
+def _padded_levels(K):  # pragma: no cover - compiled (called from Python too)
+    """``K`` rounded up to whole vectors of :data:`VELOCITY_LANES` levels."""
+    return -(-K // VELOCITY_LANES) * VELOCITY_LANES
+
+
+@njit(cache=True, nogil=True)
+def _velocity_buffers(K):  # pragma: no cover - compiled
+    """The two padded columns ``P`` and the running best ``V, I`` of one chain (see above)."""
+    Kp = _padded_levels(K)
     return np.full((2, 2 * K + Kp), np.inf), np.empty(Kp), np.empty(Kp, dtype=np.int64), Kp
-
-
-_velocity_buffers_jit = njit(cache=True, nogil=True)(_velocity_buffers)
 
 
 @njit(cache=True, nogil=True)
@@ -180,7 +185,7 @@ def _velocity_forward_jit(u, delta, ds, pen):  # pragma: no cover - compiled
     B, m, K = u.shape
     back = np.empty((B, m, K), dtype=np.int16)
     out = np.empty((B, K))
-    P, V, I, Kp = _velocity_buffers_jit(K, ds.shape[0])
+    P, V, I, Kp = _velocity_buffers(K)
     choice = np.empty((m, Kp), dtype=np.int32)
     uf = u.reshape(-1)
     for b in range(B):
@@ -198,7 +203,7 @@ def _velocity_chain_jit(u, delta, ds, pen, choice):  # pragma: no cover - compil
     # Forward and backtrack per chain: the choices of one chain only ((m, Kp) advance
     # indices, one byte each, reused), never a (B, m, K) array, and no Python loop over m.
     B, m, K = u.shape
-    P, V, I, Kp = _velocity_buffers_jit(K, ds.shape[0])
+    P, V, I, Kp = _velocity_buffers(K)
     uf = u.reshape(-1)
     labels = np.zeros((B, m), dtype=np.int64)
     value = np.empty(B)
@@ -260,8 +265,7 @@ def velocity_chain(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.nda
     K, nd = args[0].shape[2], args[2].shape[0]
     # the choice is stored as an advance index: one byte per node for up to 127 advances;
     # its rows padded to whole vectors of levels (see _velocity_chain_forward_jit)
-    Kp = -(-K // VELOCITY_LANES) * VELOCITY_LANES
-    back = np.empty((args[0].shape[1], Kp), dtype=np.int8 if nd <= 127 else np.int32)
+    back = np.empty((args[0].shape[1], _padded_levels(K)), dtype=np.int8 if nd <= 127 else np.int32)
     return _velocity_chain_jit(*args, back)
 
 

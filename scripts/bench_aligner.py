@@ -434,7 +434,10 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
 
 
 def _velocity_chain_before(kern, u, delta, ds, pen):
-    """What velocity.chain_dp ran before the compiled backtrack: ``kern``'s forward kernel, then numpy."""
+    """What velocity.chain_dp ran at ``kern``'s revision: its compiled chain kernel where it has one,
+    else (before the compiled backtrack) its forward kernel, then numpy."""
+    if hasattr(kern, "velocity_chain"):
+        return kern.velocity_chain(u, delta, ds, pen)
     D, back = kern.velocity_forward(u, delta, ds, pen)
     B, m, _ = back.shape
     labels = np.empty((B, m), dtype=np.int64)
@@ -452,11 +455,14 @@ def bench_velocity_limits(stream: float, ref: dict | None, rev: str) -> None:
     print("## The velocity DP against the bandwidth bound\n")
     print(f"bound = B m K (8 + 1) B / {stream / 1e9:.1f} GB/s: read the unaries once, write one byte of choice per "
           "node. `chain`: forward pass and backtrack (what velocity.chain_dp runs); `forward`: the forward kernel "
-          "alone (velocity_forward, int16 choices out). Best of 5 by the thread's CPU time, run in turns."
-          f"{' `' + rev + '` chain = its forward kernel, then the numpy backtrack velocity.chain_dp ran then.' if ref else ''}\n")
+          "alone (velocity_forward, int16 choices out). Best of 5 by the thread's CPU time, run in turns. "
+          "A column costs a fixed ~25-40 ns (offsets and penalties of its advances, the vector loop's alias checks, "
+          "the backtrack's dependent loads) besides ~1 cycle per 4 levels per advance: the `(1, 10000, 1)` row "
+          "measures that floor, which is why the small-K rows stay above 3x (at K = 21 the bound is 13 ns a column)."
+          f"{' `' + rev + '` chain = what velocity.chain_dp ran at that revision (its compiled chain, or its forward kernel and the numpy backtrack).' if ref else ''}\n")
     rows = []
     rng = np.random.default_rng(4)
-    for B, m, K, nd in [(2, 3600, 41, 5), (5, 900, 101, 5), (1, 10000, 21, 4), (1, 3600, 121, 5)]:
+    for B, m, K, nd in [(2, 3600, 41, 5), (5, 900, 101, 5), (1, 10000, 21, 4), (1, 3600, 121, 5), (1, 10000, 1, 4)]:
         u = rng.random((B, m, K))
         delta = np.ones(m - 1, dtype=np.int64)
         ds = np.arange(nd)

@@ -180,3 +180,36 @@ def test_velocity_chain_kernel_equals_its_numpy_twin_and_the_formula():
     l2, v2 = kernels.velocity_chain_numpy(u, np.ones(39, dtype=np.int64), ds, pen)
     np.testing.assert_array_equal(l1, l2)
     np.testing.assert_array_equal(v1, v2)
+
+
+def test_velocity_kernel_padding_and_passes_equal_the_twin():
+    """Levels padded to whole vectors, five advances per pass: every level count around
+    a vector, one pass and several (the running best kept between passes), advances whose
+    predecessors lie past the band (clamped offsets), infinite unaries and ties."""
+    rng = np.random.default_rng(23)
+    for K in range(1, 10):
+        for nd in [1, 4, 5, 6, 10, 11]:
+            B, m = 2, 12
+            u = np.round(rng.random((B, m, K)) * 2)  # ties between advances and levels
+            u[rng.random(u.shape) < 0.1] = np.inf  # nodes no labelling may use
+            delta = rng.integers(-K - 3, K + nd + 3, m - 1)  # some with no predecessor at all
+            ds = np.arange(-1, nd - 1)
+            pen = np.round(rng.random((B, m - 1, nd)) * 2)
+            D1, b1 = kernels.velocity_forward(u, delta, ds, pen)
+            D2, b2 = kernels.velocity_forward_numpy(u, delta, ds, pen)
+            np.testing.assert_array_equal(D1, D2)
+            np.testing.assert_array_equal(b1, b2)
+            l1, v1 = kernels.velocity_chain(u, delta, ds, pen)
+            l2, v2 = kernels.velocity_chain_numpy(u, delta, ds, pen)
+            np.testing.assert_array_equal(v1, v2)
+            ok = np.isfinite(v1)
+            np.testing.assert_array_equal(l1[ok], l2[ok])
+    # a feasible chain through several passes: the labels are the twin's and reach the value
+    u = rng.random((3, 50, 7))
+    ds = np.arange(0, 13)
+    pen = rng.random((3, 49, 13))
+    l1, v1 = kernels.velocity_chain(u, np.full(49, 6), ds, pen)
+    l2, v2 = kernels.velocity_chain_numpy(u, np.full(49, 6), ds, pen)
+    assert np.isfinite(v1).all()
+    np.testing.assert_array_equal(l1, l2)
+    np.testing.assert_array_equal(v1, v2)
