@@ -13,11 +13,12 @@ Conventions (every matcher that reads this volume relies on them):
   its cosine with anything, itself included, is taken as 0, i.e. cost 1.0 — "no
   evidence either way", the cost of two orthogonal descriptors.
 
-Only the band ``|f - j| <= k_max`` of the similarity matrix is ever used, so it is
-computed in tiles along the diagonal, of fixed shapes (:func:`_band`): a node's cost is
-then the same to the last bit whatever k_max or block size it is computed with.
-Products run in float32 when the descriptors are float32 (HOG is), which changes costs
-by ~1e-7 at most; the volume is returned as float64.
+Only the band ``|f - j| <= k_max`` of the similarity matrix is ever used, and only it
+is computed: a compiled kernel (numba; a numpy twin gives the same bits without it)
+sums each node's dot product in one fixed order (:data:`LANES`), so a node's cost is the
+same to the last bit whatever k_max, band, block or other nodes it is computed with,
+and normalises it on the spot. Products and sums run in float32 when the descriptors
+are float32 (HOG is), which changes costs by ~1e-7; the volume is returned as float64.
 """
 from __future__ import annotations
 
@@ -44,8 +45,11 @@ def check_k_max(k_max: object, name: str = "k_max") -> int:
     return int(k_max)
 
 
-def check_descriptors(desc: object, name: str) -> np.ndarray:
-    """A ``(n, D)`` real, finite, non-empty descriptor array, or an error naming ``name``."""
+def check_descriptors(desc: object, name: str, *, finite: bool = True) -> np.ndarray:
+    """A ``(n, D)`` real, finite, non-empty descriptor array, or an error naming ``name``.
+
+    ``finite=False`` skips the pass over the values (a caller that reads them anyway
+    checks them on the way, see :func:`cost_volume`)."""
     arr = np.asarray(desc)
     if arr.dtype == object or not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise CostError(f"{name}: descriptors must be a real numeric array, got dtype {arr.dtype}")
@@ -57,21 +61,23 @@ def check_descriptors(desc: object, name: str) -> np.ndarray:
         raise CostError(f"{name}: descriptors have length 0")
     # One summing pass (no mask) clears finite input (NaN/inf always reach the sum;
     # an overflowing sum only costs the exact check).
-    if np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr.sum()) and not np.isfinite(arr).all():
+    if finite and np.issubdtype(arr.dtype, np.floating) and not np.isfinite(arr.sum()) and not np.isfinite(arr).all():
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise CostError(f"{name}: descriptor of frame {bad[0]} has a non-finite value ({arr[bad[0], bad[1]]}) at {bad[1]}")
     return arr
 
 
-def check_inputs(test_desc: object, ref_descs: Sequence[object], k_max: object) -> tuple[np.ndarray, list[np.ndarray], int]:
-    """Validate everything :func:`cost_volume` takes, before any work."""
-    test = check_descriptors(test_desc, "test")
+def check_inputs(test_desc: object, ref_descs: Sequence[object], k_max: object, *,
+                 finite: bool = True) -> tuple[np.ndarray, list[np.ndarray], int]:
+    """Validate everything :func:`cost_volume` takes, before any work (``finite``: see
+    :func:`check_descriptors`)."""
+    test = check_descriptors(test_desc, "test", finite=finite)
     if isinstance(ref_descs, np.ndarray) and ref_descs.ndim == 2:
         raise CostError("references must be a list of (n_i, D) arrays, got one 2-D array (wrap it in a list)")
     refs = list(ref_descs)
     if not refs:
         raise CostError("references: no reference sequences given")
-    refs = [check_descriptors(r, f"reference {i}") for i, r in enumerate(refs)]
+    refs = [check_descriptors(r, f"reference {i}", finite=finite) for i, r in enumerate(refs)]
     for i, r in enumerate(refs):
         if r.shape[1] != test.shape[1]:
             raise CostError(
@@ -80,91 +86,183 @@ def check_inputs(test_desc: object, ref_descs: Sequence[object], k_max: object) 
     return test, refs, check_k_max(k_max)
 
 
-def _row_norms(x: np.ndarray) -> np.ndarray:
-    # einsum avoids the (n, D) temporary that linalg.norm and a division would make.
-    return np.sqrt(np.einsum("ij,ij->i", x, x).astype(np.float64))
+#: Every dot product <x, y> is summed in one fixed order, whatever k_max, band, block or
+#: machine: element ``d`` goes to lane ``d % LANES`` (lanes accumulate in increasing
+#: ``d``, in the descriptors' dtype), then the lanes are added in order 0, 1, .. So a
+#: node's cost is a function of its two descriptors only, never of which other nodes
+#: are computed with it (BLAS results change in the last bit with the product's shape).
+#: 16 lanes: the compiled loop runs as two 8-wide vector registers per pair (numba does
+#: not vectorise 8), and the partial sums make it more accurate than one running sum.
+LANES = 16
+#: test rows x reference rows per compiled micro-kernel: the test rows' loads are shared
+#: by the reference rows and back; 2 x 4 was the fastest of 1x4 .. 4x4 at k_max 1..50
+#: (scripts/bench_aligner.py's cost-volume table); it does not change any value.
+MICRO_ROWS, MICRO_REFS = 2, 4
 
 
-#: The band's products are computed in tiles of fixed shapes, so that the value of a node
-#: never depends on k_max, on the block size or on which other nodes are computed (BLAS
-#: results for one element can change in the last bit with the shape of the product it
-#: is part of). Test rows go in tiles of TILE_ROWS; each tile row ``i`` (test frames
-#: ``[iT, iT + T)``) meets the reference in fixed segments of reference frames: a
-#: centre ``[iT - TILE_REACH, iT + T + TILE_REACH)`` (all of the band for k_max <=
-#: TILE_REACH) and, further out, side segments of TILE_SIDES frames on both sides, as many
-#: as k_max needs. Shapes picked by scripts/bench_aligner.py's cost-volume table: small
-#: tiles waste fewer products on a narrow band, large ones run BLAS faster.
-TILE_ROWS = 32
-TILE_REACH = 8
-#: widths of the side segments, outwards (the last one repeats)
-TILE_SIDES = (16, 32, 48)
+def _dots_2x4(x0, x1, y0, y1, y2, y3, out):  # pragma: no cover - compiled (see _compiled)
+    """``out[s * 2 + r] = <x_r, y_s>`` in the order of :data:`LANES`.
 
-
-def _segments(k_max: int) -> tuple[int, list[tuple[int, int]]]:
-    """Reach ``L`` left of a tile row's first frame, and the segments as column ranges of ``[0, T + 2L)``."""
-    T, L = TILE_ROWS, TILE_REACH
-    sides = []
-    while L < k_max:
-        sides.append(TILE_SIDES[min(len(sides), len(TILE_SIDES) - 1)])
-        L += sides[-1]
-    left, c = [], L - TILE_REACH  # the left sides, from the outermost in
-    for w in reversed(sides):
-        left.append((L - TILE_REACH - c, L - TILE_REACH - c + w))
-        c -= w
-    centre = (L - TILE_REACH, L + T + TILE_REACH)
-    right, c = [], centre[1]
-    for w in sides:
-        right.append((c, c + w))
-        c += w
-    return L, [*left, centre, *right]
-
-
-def _band(test: np.ndarray, ref: np.ndarray, k_max: int, block: int) -> np.ndarray:
-    """Raw dot products P[j, a] = <test_j, ref_{j + a - k_max}>, NaN outside the reference.
-
-    Fixed-shape tiles (see :data:`TILE_ROWS`): ``P[j, a]`` comes from the same product
-    shape whatever ``k_max`` and ``block``, so it is the same to the last bit. Tile rows
-    whose segments all lie inside the reference go in one batched product per segment
-    (strided views of the reference, no copies); the few at the ends take each segment's
-    part inside the reference (a fixed shape too). ``block``: test rows per pass, rounded
-    to whole tile rows (memory of the temporaries only).
+    Compiled, the lane loop becomes vector multiplies and adds (no fastmath: each lane
+    is still mul then add, in order); ``acc`` must be allocated here, where LLVM can see
+    that it aliases nothing, or the loop stays scalar.
     """
-    m, n, D = len(test), len(ref), test.shape[1]
-    T = TILE_ROWS
-    K = 2 * k_max + 1
-    L, segs = _segments(k_max)
-    width = T + 2 * L
-    tiles = -(-m // T)
-    # tile rows that are full and whose window [iT - L, iT + T + L) lies inside the reference
-    i_lo, i_hi = -(-L // T), min(m // T, (n - T - L) // T + 1)
-    out = np.empty((m, K))
-    step = max(1, block // T)
-    offs = np.arange(K) - k_max
-    for t0 in range(0, tiles, step):
-        t1 = min(tiles, t0 + step)
-        G = np.empty((t1 - t0, T, width), dtype=test.dtype)  # G[i, r, c] = <test_{iT + r}, ref_{iT - L + c}>
-        b0, b1 = max(t0, i_lo), min(t1, i_hi)
-        if b0 < b1:
-            A = test[b0 * T : b1 * T].reshape(b1 - b0, T, D)
-            for c0, c1 in segs:
-                start = b0 * T - L + c0
-                R = np.lib.stride_tricks.as_strided(ref[start:], shape=(b1 - b0, c1 - c0, D),
-                                                    strides=(T * ref.strides[0], *ref.strides), writeable=False)
-                G[b0 - t0 : b1 - t0, :, c0:c1] = np.matmul(A, R.transpose(0, 2, 1))
-        for i in [*range(t0, min(t1, b0)), *range(max(t0, b1), t1)]:
-            rows = test[i * T : (i + 1) * T]
-            f0 = i * T - L
-            for c0, c1 in segs:  # a segment cut by an end of the reference: its part inside
-                lo, hi = max(0, f0 + c0), min(n, f0 + c1)
-                if lo < hi:
-                    G[i - t0, : len(rows), lo - f0 : hi - f0] = rows @ ref[lo:hi].T
-        j = np.arange(t0 * T, min(m, t1 * T))[:, None]
-        frames = j + offs[None, :]
-        inside = (frames >= 0) & (frames < n)
-        cols = np.clip(frames, 0, n - 1) - (j // T) * T + L
-        vals = G[j // T - t0, j % T, np.clip(cols, 0, width - 1)]
-        out[j[:, 0]] = np.where(inside, vals, np.nan)
+    D = x0.shape[0]
+    acc = np.zeros((8, LANES), dtype=x0.dtype)
+    for q in range(D // LANES):
+        b = q * LANES
+        for lane in range(LANES):
+            p0 = x0[b + lane]
+            p1 = x1[b + lane]
+            c = y0[b + lane]
+            acc[0, lane] += p0 * c
+            acc[1, lane] += p1 * c
+            c = y1[b + lane]
+            acc[2, lane] += p0 * c
+            acc[3, lane] += p1 * c
+            c = y2[b + lane]
+            acc[4, lane] += p0 * c
+            acc[5, lane] += p1 * c
+            c = y3[b + lane]
+            acc[6, lane] += p0 * c
+            acc[7, lane] += p1 * c
+    b = D // LANES * LANES
+    for lane in range(D - b):  # the tail: the first lanes, after the full steps
+        p0 = x0[b + lane]
+        p1 = x1[b + lane]
+        acc[0, lane] += p0 * y0[b + lane]
+        acc[1, lane] += p1 * y0[b + lane]
+        acc[2, lane] += p0 * y1[b + lane]
+        acc[3, lane] += p1 * y1[b + lane]
+        acc[4, lane] += p0 * y2[b + lane]
+        acc[5, lane] += p1 * y2[b + lane]
+        acc[6, lane] += p0 * y3[b + lane]
+        acc[7, lane] += p1 * y3[b + lane]
+    for g in range(8):
+        t = acc[g, 0]
+        for lane in range(1, LANES):
+            t += acc[g, lane]
+        out[g] = t
+
+
+def _band_costs_rows(x, y, xn, yn, centre, h, ja, jb, dots, out):  # pragma: no cover - compiled
+    """Nodes of test rows ``ja, jb`` (``jb == ja``: one row): every reference row their
+    bands reach, four at a time (the last group repeats its last row)."""
+    n = y.shape[0]
+    K = 2 * h + 1
+    lo = max(0, min(centre[ja], centre[jb]) - h)
+    hi = min(n, max(centre[ja], centre[jb]) + h + 1)
+    for f0 in range(lo, hi, 4):
+        f1, f2, f3 = min(f0 + 1, hi - 1), min(f0 + 2, hi - 1), min(f0 + 3, hi - 1)
+        _dots_2x4(x[ja], x[jb], y[f0], y[f1], y[f2], y[f3], dots)
+        for s in range(4):
+            f = min(f0 + s, hi - 1)
+            for r in range(2):
+                j = ja if r == 0 else jb
+                a = f - centre[j] + h
+                if 0 <= a < K:
+                    denom = xn[j] * yn[f]
+                    if denom > 0:
+                        # float32 rounding can push |cos| a hair past 1; keep costs in [0, 2]
+                        cos = min(1.0, max(-1.0, np.float64(dots[s * 2 + r]) / denom))
+                        out[j, a] = 1.0 - cos
+                    else:
+                        out[j, a] = ZERO_NORM_COST
+
+
+def _band_costs_kernel(x, y, xn, yn, centre, h, out):  # pragma: no cover - compiled
+    """``out[j, a] = 1 - cos(x_j, y_{centre_j + a - h})`` where that frame exists (the rest
+    of ``out`` is left as it is); test rows two at a time when their bands overlap."""
+    m = x.shape[0]
+    dots = np.empty(8, dtype=x.dtype)
+    j = 0
+    while j < m:
+        if j + 1 < m and abs(centre[j + 1] - centre[j]) <= 2 * h + 1:
+            _band_costs_rows(x, y, xn, yn, centre, h, j, j + 1, dots, out)
+            j += 2
+        else:
+            _band_costs_rows(x, y, xn, yn, centre, h, j, j, dots, out)
+            j += 1
+
+
+_COMPILED: dict = {}
+
+
+def _compiled() -> dict | None:
+    """The kernels compiled with numba on first use (importing numba costs ~0.2 s, so a
+    command that never builds a volume never pays it); None without numba."""
+    if not _COMPILED:
+        from .kernels import HAVE_NUMBA, njit
+
+        if not HAVE_NUMBA:
+            return None
+        g = globals()
+        # the kernels call each other by their global names: compile the callees first
+        for name in ("_dots_2x4", "_band_costs_rows", "_band_costs_kernel"):
+            if not hasattr(g[name], "py_func"):
+                g[name] = njit(cache=True, nogil=True)(g[name])
+        _COMPILED.update(band=g["_band_costs_kernel"])
+    return _COMPILED
+
+
+def _lane_dots(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``<x_p, y_p>`` for each row pair ``p``, in the order of :data:`LANES` (the compiled
+    kernels' numpy twin, bit for bit: float32 stays float32, no pairwise summation)."""
+    P, D = x.shape
+    out = np.empty(P, dtype=x.dtype)
+    q = D // LANES
+    step = max(1, 2**22 // D)  # pairs per pass: ~16 MB of float32 products
+    for p0 in range(0, P, step):
+        a, b = x[p0 : p0 + step], y[p0 : p0 + step]
+        prods = a[:, : q * LANES].reshape(len(a), q, LANES) * b[:, : q * LANES].reshape(len(a), q, LANES)
+        acc = np.zeros((len(a), LANES), dtype=x.dtype)
+        for i in range(q):
+            acc += prods[:, i]
+        tail = D - q * LANES
+        acc[:, :tail] += a[:, q * LANES :] * b[:, q * LANES :]
+        t = acc[:, 0].copy()
+        for lane in range(1, LANES):
+            t += acc[:, lane]
+        out[p0 : p0 + step] = t
     return out
+
+
+def _row_norms(x: np.ndarray, name: str) -> np.ndarray:
+    """Row norms (float64), and the finite check of :func:`check_descriptors` on the way:
+    a NaN or inf reaches its row's sum, so only a non-finite norm costs the exact check
+    (one pass over the descriptors instead of two). einsum: no ``(n, D)`` temporary."""
+    sq = np.einsum("ij,ij->i", x, x)
+    if not np.isfinite(sq).all():
+        check_descriptors(x, name)  # names the bad value; passes if the squares overflowed
+        sq = np.einsum("ij,ij->i", x, x, dtype=np.float64)
+    return np.sqrt(sq.astype(np.float64))
+
+
+def _band_costs(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarray, centre: np.ndarray, h: int,
+                out: np.ndarray, block: int) -> None:
+    """Fill ``out[j, a]`` with ``1 - cos(x_j, y_{centre_j + a - h})`` where that frame exists.
+
+    ``xn``, ``yn``: the rows' norms (float64; 0 gives :data:`ZERO_NORM_COST`). Compiled
+    when numba is there; else the same sums in numpy, ``block`` test rows at a time
+    (memory of the temporaries only). Bit for bit the same either way.
+    """
+    kern = _compiled()
+    if kern is not None:
+        kern["band"](x, y, xn, yn, centre, int(h), out)
+        return
+    m, n, K = len(x), len(y), 2 * h + 1
+    offs = np.arange(K) - h
+    for j0 in range(0, m, block):
+        frames = centre[j0 : j0 + block, None] + offs[None, :]
+        jj, aa = np.nonzero((frames >= 0) & (frames < n))
+        if len(jj) == 0:
+            continue
+        ff = frames[jj, aa]
+        dots = _lane_dots(x[j0 + jj], y[ff]).astype(np.float64)
+        denom = xn[j0 + jj] * yn[ff]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cos = np.minimum(1.0, np.maximum(-1.0, dots / np.where(denom > 0, denom, 1.0)))
+        out[j0 + jj, aa] = np.where(denom > 0, 1.0 - cos, ZERO_NORM_COST)
 
 
 def cost_volume(
@@ -191,28 +289,21 @@ def cost_volume(
     Raises:
         CostError: empty input, NaN/inf, zero-length or mismatched descriptors, k_max < 0.
     """
-    test, refs, k_max = check_inputs(test_desc, ref_descs, k_max)
+    test, refs, k_max = check_inputs(test_desc, ref_descs, k_max, finite=False)  # finite: by the norms
     if block is None:
         block = 4096
     if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
         raise CostError(f"block must be a positive integer, got {block!r}")
     dtype = np.float32 if all(a.dtype == np.float32 for a in [test, *refs]) else np.float64
-    t = test.astype(dtype, copy=False)
-    t_norm = _row_norms(t)
-    K = 2 * k_max + 1
-    frames = np.arange(len(t))[:, None] + (np.arange(K) - k_max)[None, :]
-    out = np.empty((len(refs), len(t), K), dtype=np.float64)
+    t = np.ascontiguousarray(test, dtype=dtype)
+    refs = [np.ascontiguousarray(r, dtype=dtype) for r in refs]
+    # every norm (and so every finite check) before the first product
+    t_norm = _row_norms(t, "test")
+    r_norms = [_row_norms(r, f"reference {i}") for i, r in enumerate(refs)]
+    centre = np.arange(len(t))
+    out = np.full((len(refs), len(t), 2 * k_max + 1), OUTSIDE_COST)
     for i, r in enumerate(refs):
-        r = r.astype(dtype, copy=False)
-        r_norm = _row_norms(r)
-        dots = _band(t, r, k_max, int(block))
-        # Normalise after the product, on the band only: cheaper than normalising rows.
-        denom = t_norm[:, None] * r_norm[np.clip(frames, 0, len(r) - 1)]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cos = np.where(denom > 0, dots / np.where(denom > 0, denom, 1.0), 0.0)
-        # float32 rounding can push |cos| a hair past 1; keep costs inside [0, 2].
-        cost = 1.0 - np.clip(cos, -1.0, 1.0)
-        out[i] = np.where(np.isnan(dots), OUTSIDE_COST, cost)
+        _band_costs(t, r, t_norm, r_norms[i], centre, k_max, out[i], int(block))
     return out
 
 
@@ -229,25 +320,18 @@ def band_cost(test_unit: np.ndarray, ref_unit: np.ndarray, centre: np.ndarray, h
     The generalisation of the paper's window around the diagonal (``centre = j``) to a
     band around any path (see :mod:`aligner.windows`). Rows must already be unit length
     (zero rows allowed: their cosine is 0). :data:`OUTSIDE_COST` where the frame does not
-    exist. One matrix product per block of test rows against the reference frames the
-    block's band reaches.
+    exist. The same kernel as :func:`cost_volume` (norms taken as 1), so a node's value
+    depends on its two rows only, not on the band, its centres or ``block`` (test rows
+    per pass without numba: memory of the temporaries only).
     """
     m, n = len(test_unit), len(ref_unit)
     centre = np.asarray(centre, dtype=np.int64)
     if centre.shape != (m,):
         raise CostError(f"band centre must have one entry per test frame ({m}), got shape {centre.shape}")
-    K = 2 * int(half_width) + 1
-    offs = np.arange(K) - int(half_width)
-    out = np.full((m, K), OUTSIDE_COST, dtype=np.float64)
-    for j0 in range(0, m, block):
-        j1 = min(m, j0 + block)
-        frames = centre[j0:j1, None] + offs[None, :]
-        f0, f1 = max(0, int(frames.min())), min(n, int(frames.max()) + 1)
-        if f0 >= f1:
-            continue
-        dots = test_unit[j0:j1] @ ref_unit[f0:f1].T
-        inside = (frames >= 0) & (frames < n)
-        cols = np.clip(frames - f0, 0, f1 - f0 - 1)
-        vals = np.take_along_axis(dots, cols, axis=1).astype(np.float64)
-        out[j0:j1] = np.where(inside, 1.0 - np.clip(vals, -1.0, 1.0), OUTSIDE_COST)
+    h = check_k_max(half_width, "half_width")
+    dtype = np.float32 if test_unit.dtype == np.float32 and ref_unit.dtype == np.float32 else np.float64
+    out = np.full((m, 2 * h + 1), OUTSIDE_COST, dtype=np.float64)
+    ones = np.ones(max(m, n))
+    _band_costs(np.ascontiguousarray(test_unit, dtype=dtype), np.ascontiguousarray(ref_unit, dtype=dtype),
+                ones[:m], ones[:n], centre, h, out, max(1, int(block)))
     return out

@@ -546,6 +546,17 @@ def bench_graph_memory(before: Path | None, stream: float) -> None:
     print()
 
 
+def _products_per_node(mod, k: int) -> float:
+    """Dot products ``mod``'s cost volume computes per node of the band (away from the ends)."""
+    K = 2 * k + 1
+    if hasattr(mod, "MICRO_REFS"):  # micro-kernels: R test rows x every reference row their bands reach, S at a time
+        R, S = mod.MICRO_ROWS, mod.MICRO_REFS
+        return -(-(K + R - 1) // S) * S / K
+    if hasattr(mod, "_segments"):  # fixed tiles along the diagonal
+        return (mod.TILE_ROWS + 2 * mod._segments(k)[0]) / K
+    return (max(128, 2 * k) + 2 * k) / K  # band-sized blocks
+
+
 def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -> None:
     from aligner import costs
 
@@ -553,7 +564,7 @@ def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -
     print("## Cost volume against the sgemm bound\n")
     print(f"bound = max(2 N m (2k+1) D / {flops / 1e9:.0f} GFLOP/s, descriptor bytes / {stream / 1e9:.1f} GB/s); "
           f"best of 5 run in turns ({'CPU time of the thread' if ONE_THREAD else 'wall clock'}), 5 references of 900 float32 descriptors. Products per node: what the "
-          "band's tiles multiply over what the band needs. Peak: RSS growth of one call.\n")
+          "band's blocks multiply over what the band needs. Peak: RSS growth of one call.\n")
     rng = np.random.default_rng(2)
     rows = []
     D = 4000
@@ -564,20 +575,18 @@ def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -
         nodes = 5 * 900 * K
         bound = max(2 * nodes * D / flops, 6 * 900 * D * 4 / stream)
         fns = [lambda: costs.cost_volume(test, refs, k)] + ([lambda: ref["costs"].cost_volume(test, refs, k)] if ref else [])
-        outs = [fn() for fn in fns]
+        outs = [fn() for fn in fns]  # also compiles the kernels before the clock runs
         t = side_by_side(fns, 5, _blas_clock())
         peak = peak_bytes(fns[0])
-        L, _ = costs._segments(k)
         extra = []
         if ref:
-            old_block = max(128, 2 * k)
             diff = np.abs(outs[0] - outs[1])
-            extra = [f"{t[1] * 1e3:.1f}", _ratio(t[1], bound), f"{t[1] / t[0]:.1f}x", f"{(old_block + 2 * k) / K:.1f}x",
-                     f"{diff.max():.1e}", f"{(diff > 0).mean():.0%}"]
+            extra = [f"{t[1] * 1e3:.1f}", _ratio(t[1], bound), f"{t[1] / t[0]:.1f}x", f"{_products_per_node(ref['costs'], k):.1f}x",
+                     f"{diff.max():.1e}", f"{(diff / outs[1]).max():.1e}", f"{(diff > 0).mean():.0%}"]
         rows.append([f"(5, 900, {k}), D = {D}", f"{bound * 1e3:.1f}", f"{t[0] * 1e3:.1f}", _ratio(t[0], bound),
-                     f"{(costs.TILE_ROWS + 2 * L) / K:.1f}x", *extra, f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}"])
+                     f"{_products_per_node(costs, k):.1f}x", *extra, f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}"])
     ref_head = [f"{rev} (ms)", f"{rev} / bound", f"{rev} / now", f"{rev} products per node", f"max |now - {rev}|",
-                "nodes whose bits changed"] if ref else []
+                "max relative", "nodes whose bits changed"] if ref else []
     print(table(["volume", "bound (ms)", "measured (ms)", "measured / bound", "products per node", *ref_head,
                  "peak (MB)", "peak B/node"], rows))
     print()

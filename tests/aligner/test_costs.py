@@ -125,3 +125,95 @@ def test_a_node_costs_the_same_to_the_bit_whatever_k_max_and_block():
         inside = (f >= 0) & (f < len(r))
         expected = np.where(inside, 1 - (full / norms)[j, np.clip(f, 0, len(r) - 1)], OUTSIDE_COST)
         np.testing.assert_allclose(wide[i], expected, atol=2e-6)
+
+
+def _without_numba(monkeypatch):
+    from aligner import costs
+
+    monkeypatch.setattr(costs, "_compiled", lambda: None)
+
+
+@pytest.mark.parametrize("dtype, D", [(np.float32, 300), (np.float32, 37), (np.float64, 53), (np.float32, 5)])
+def test_compiled_kernel_and_numpy_twin_agree_to_the_bit(monkeypatch, dtype, D):
+    """Same lane order in both: the volume without numba is the volume with it, bit for bit
+    (D not a multiple of the 16 lanes exercises the tail; zero rows the ZERO_NORM_COST path)."""
+    from aligner import costs
+
+    if costs._compiled() is None:
+        pytest.skip("needs numba (the compiled side)")
+    rng = np.random.default_rng(11)
+    test = rng.standard_normal((41, D)).astype(dtype)
+    refs = [rng.standard_normal((37, D)).astype(dtype), rng.standard_normal((9, D)).astype(dtype)]
+    test[5] = 0
+    refs[0][7] = 0
+    jit = cost_volume(test, refs, 6)
+    assert np.array_equal(jit, cost_volume(test, refs, 6))  # deterministic
+    with monkeypatch.context() as mp:
+        _without_numba(mp)
+        twin = cost_volume(test, refs, 6, block=5)
+    np.testing.assert_array_equal(jit, twin)
+    with np.errstate(invalid="ignore"):
+        expected = loop_volume(test.astype(np.float64), [r.astype(np.float64) for r in refs], 6)
+    expected[np.isnan(expected)] = ZERO_NORM_COST  # a zero row's 0/0
+    np.testing.assert_allclose(jit, expected, atol=2e-6 if dtype == np.float32 else 1e-12)
+
+
+def test_band_cost_does_not_depend_on_the_band():
+    """A node of band_cost is a function of its two rows only: any centres, any half width,
+    the same bits, and the same as cost_volume's node for the same frames."""
+    from aligner.costs import band_cost
+
+    rng = np.random.default_rng(12)
+    test = rng.random((120, 200), dtype=np.float32)
+    ref = rng.random((150, 200), dtype=np.float32)
+    test /= np.linalg.norm(test, axis=1, keepdims=True)
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    full = cost_volume(test, [ref], 150)[0]  # every (j, f) pair: f = j + a - 150
+    j = np.arange(len(test))
+    for centre, h in [(j, 3), (j, 40), (np.clip(2 * j - 30, 0, 149), 7), (np.full(120, 75), 0), ((j * 7) % 150, 12)]:
+        C = band_cost(test, ref, centre, h)
+        f = centre[:, None] + np.arange(2 * h + 1)[None] - h
+        inside = (f >= 0) & (f < len(ref))
+        np.testing.assert_array_equal(C[~inside], OUTSIDE_COST)
+        jj = np.broadcast_to(j[:, None], f.shape)
+        # unit rows: norms 1 in band_cost, ~1 in cost_volume; the dot products are the same bits
+        np.testing.assert_allclose(C[inside], full[jj[inside], (f - jj + 150)[inside]], rtol=0, atol=1e-6)
+        for block in [1, 64]:
+            np.testing.assert_array_equal(band_cost(test, ref, centre, h, block=block), C)
+    wide = band_cost(test, ref, j, 40)
+    np.testing.assert_array_equal(band_cost(test, ref, j, 3), wide[:, 37:44])
+
+
+def test_band_cost_twin_agrees_to_the_bit(monkeypatch):
+    from aligner.costs import band_cost
+
+    rng = np.random.default_rng(13)
+    test, ref = rng.standard_normal((30, 70)), rng.standard_normal((25, 70))
+    centre = np.clip(np.arange(30) // 2 + 3, 0, 24)
+    C = band_cost(test, ref, centre, 4)
+    with monkeypatch.context() as mp:
+        _without_numba(mp)
+        np.testing.assert_array_equal(band_cost(test, ref, centre, 4, block=7), C)
+
+
+def test_a_bad_reference_is_refused_before_any_product(monkeypatch):
+    """The finite check rides on the norms, all taken before the first band is computed."""
+    from aligner import costs
+
+    rng = np.random.default_rng(14)
+    refs = [rng.random((20, 8)) for _ in range(3)]
+    refs[2][13, 4] = np.inf
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("a band was computed before the bad reference was refused")
+
+    monkeypatch.setattr(costs, "_band_costs", no_work)
+    with pytest.raises(CostError, match=r"reference 2: descriptor of frame 13 has a non-finite value \(inf\) at 4"):
+        cost_volume(rng.random((20, 8)), refs, 3)
+
+
+def test_band_cost_bad_half_width_is_named():
+    from aligner.costs import band_cost
+
+    with pytest.raises(CostError, match="half_width must be >= 0"):
+        band_cost(np.ones((3, 2)), np.ones((3, 2)), np.arange(3), -1)
