@@ -87,8 +87,10 @@ def check_inputs(test_desc: object, ref_descs: Sequence[object], k_max: object, 
 
 
 #: Every dot product <x, y> is summed in one fixed order, whatever k_max, band, block or
-#: machine: element ``d`` goes to lane ``d % LANES`` (lanes accumulate in increasing
-#: ``d``, in the descriptors' dtype), then the lanes are added in order 0, 1, .. So a
+#: machine: in steps of 2 LANES elements, lane ``l`` adds ``x[b+l] y[b+l] + x[b+L+l]
+#: y[b+L+l]`` (``L`` = LANES) to its sum, the last ``D % 2L`` products go round the
+#: lanes one at a time, all in the descriptors' dtype; then the lanes are added in
+#: order 0, 1, .. So a
 #: node's cost is a function of its two descriptors only, never of which other nodes
 #: are computed with it (BLAS results change in the last bit with the product's shape).
 #: 16 lanes: the compiled loop runs as two 8-wide vector registers per pair (numba does
@@ -98,46 +100,50 @@ LANES = 16
 #: by the reference rows and back; 2 x 4 was the fastest of 1x4 .. 4x4 at k_max 1..50
 #: (scripts/bench_aligner.py's cost-volume table); it does not change any value.
 MICRO_ROWS, MICRO_REFS = 2, 4
+#: test rows per pass over the references (1 MB of 4,000-long float32 rows: stays in cache)
+TEST_CHUNK = 64
 
 
 def _dots_2x4(x0, x1, y0, y1, y2, y3, out):  # pragma: no cover - compiled (see _compiled)
     """``out[s * 2 + r] = <x_r, y_s>`` in the order of :data:`LANES`.
 
-    Compiled, the lane loop becomes vector multiplies and adds (no fastmath: each lane
-    is still mul then add, in order); ``acc`` must be allocated here, where LLVM can see
-    that it aliases nothing, or the loop stays scalar.
+    Compiled, the lane loop becomes vector multiplies and adds (no fastmath: every lane
+    is still the same multiplies and adds in the same order); ``acc`` must be allocated
+    here, where LLVM can see that it aliases nothing, or the loop stays scalar. ``acc``
+    stays in memory all the same (numba vectorises no scalar accumulators), so each
+    step adds two products before it touches ``acc``: half the loads and stores.
     """
     D = x0.shape[0]
     acc = np.zeros((8, LANES), dtype=x0.dtype)
-    for q in range(D // LANES):
-        b = q * LANES
+    for q in range(D // (2 * LANES)):
+        b = q * 2 * LANES
         for lane in range(LANES):
-            p0 = x0[b + lane]
-            p1 = x1[b + lane]
-            c = y0[b + lane]
-            acc[0, lane] += p0 * c
-            acc[1, lane] += p1 * c
-            c = y1[b + lane]
-            acc[2, lane] += p0 * c
-            acc[3, lane] += p1 * c
-            c = y2[b + lane]
-            acc[4, lane] += p0 * c
-            acc[5, lane] += p1 * c
-            c = y3[b + lane]
-            acc[6, lane] += p0 * c
-            acc[7, lane] += p1 * c
-    b = D // LANES * LANES
-    for lane in range(D - b):  # the tail: the first lanes, after the full steps
-        p0 = x0[b + lane]
-        p1 = x1[b + lane]
-        acc[0, lane] += p0 * y0[b + lane]
-        acc[1, lane] += p1 * y0[b + lane]
-        acc[2, lane] += p0 * y1[b + lane]
-        acc[3, lane] += p1 * y1[b + lane]
-        acc[4, lane] += p0 * y2[b + lane]
-        acc[5, lane] += p1 * y2[b + lane]
-        acc[6, lane] += p0 * y3[b + lane]
-        acc[7, lane] += p1 * y3[b + lane]
+            p0, q0 = x0[b + lane], x0[b + LANES + lane]
+            p1, q1 = x1[b + lane], x1[b + LANES + lane]
+            c, e = y0[b + lane], y0[b + LANES + lane]
+            acc[0, lane] += p0 * c + q0 * e
+            acc[1, lane] += p1 * c + q1 * e
+            c, e = y1[b + lane], y1[b + LANES + lane]
+            acc[2, lane] += p0 * c + q0 * e
+            acc[3, lane] += p1 * c + q1 * e
+            c, e = y2[b + lane], y2[b + LANES + lane]
+            acc[4, lane] += p0 * c + q0 * e
+            acc[5, lane] += p1 * c + q1 * e
+            c, e = y3[b + lane], y3[b + LANES + lane]
+            acc[6, lane] += p0 * c + q0 * e
+            acc[7, lane] += p1 * c + q1 * e
+    b = D // (2 * LANES) * 2 * LANES
+    for i in range(D - b):  # the tail, one product at a time, round the lanes
+        lane = i % LANES
+        p0, p1 = x0[b + i], x1[b + i]
+        acc[0, lane] += p0 * y0[b + i]
+        acc[1, lane] += p1 * y0[b + i]
+        acc[2, lane] += p0 * y1[b + i]
+        acc[3, lane] += p1 * y1[b + i]
+        acc[4, lane] += p0 * y2[b + i]
+        acc[5, lane] += p1 * y2[b + i]
+        acc[6, lane] += p0 * y3[b + i]
+        acc[7, lane] += p1 * y3[b + i]
     for g in range(8):
         t = acc[g, 0]
         for lane in range(1, LANES):
@@ -210,16 +216,17 @@ def _lane_dots(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     kernels' numpy twin, bit for bit: float32 stays float32, no pairwise summation)."""
     P, D = x.shape
     out = np.empty(P, dtype=x.dtype)
-    q = D // LANES
+    q = D // (2 * LANES)
+    b = q * 2 * LANES
     step = max(1, 2**22 // D)  # pairs per pass: ~16 MB of float32 products
     for p0 in range(0, P, step):
-        a, b = x[p0 : p0 + step], y[p0 : p0 + step]
-        prods = a[:, : q * LANES].reshape(len(a), q, LANES) * b[:, : q * LANES].reshape(len(a), q, LANES)
-        acc = np.zeros((len(a), LANES), dtype=x.dtype)
+        u, v = x[p0 : p0 + step], y[p0 : p0 + step]
+        prods = (u[:, :b] * v[:, :b]).reshape(len(u), q, 2, LANES)
+        acc = np.zeros((len(u), LANES), dtype=x.dtype)
         for i in range(q):
-            acc += prods[:, i]
-        tail = D - q * LANES
-        acc[:, :tail] += a[:, q * LANES :] * b[:, q * LANES :]
+            acc += prods[:, i, 0] + prods[:, i, 1]
+        for i in range(D - b):
+            acc[:, i % LANES] += u[:, b + i] * v[:, b + i]
         t = acc[:, 0].copy()
         for lane in range(1, LANES):
             t += acc[:, lane]
@@ -302,8 +309,12 @@ def cost_volume(
     r_norms = [_row_norms(r, f"reference {i}") for i, r in enumerate(refs)]
     centre = np.arange(len(t))
     out = np.full((len(refs), len(t), 2 * k_max + 1), OUTSIDE_COST)
-    for i, r in enumerate(refs):
-        _band_costs(t, r, t_norm, r_norms[i], centre, k_max, out[i], int(block))
+    # test rows a chunk at a time against every reference: the chunk is read from memory
+    # once, not once per reference (the values do not depend on it)
+    for j0 in range(0, len(t), TEST_CHUNK):
+        j1 = min(len(t), j0 + TEST_CHUNK)
+        for i, r in enumerate(refs):
+            _band_costs(t[j0:j1], r, t_norm[j0:j1], r_norms[i], centre[j0:j1], k_max, out[i, j0:j1], int(block))
     return out
 
 
