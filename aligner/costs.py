@@ -90,15 +90,16 @@ def check_inputs(test_desc: object, ref_descs: Sequence[object], k_max: object, 
 #: machine: in steps of 2 LANES elements, lane ``l`` adds ``x[b+l] y[b+l] + x[b+L+l]
 #: y[b+L+l]`` (``L`` = LANES) to its sum, the last ``D % 2L`` products go round the
 #: lanes one at a time, all in the descriptors' dtype; then the lanes are added in
-#: order 0, 1, .. So a
-#: node's cost is a function of its two descriptors only, never of which other nodes
-#: are computed with it (BLAS results change in the last bit with the product's shape).
+#: order 0, 1, .. So a node's cost is a function of its two descriptors only, never of
+#: which other nodes are computed with it (BLAS results change in the last bit with the
+#: product's shape, which is why this is not a matrix product).
 #: 16 lanes: the compiled loop runs as two 8-wide vector registers per pair (numba does
 #: not vectorise 8), and the partial sums make it more accurate than one running sum.
 LANES = 16
 #: test rows x reference rows per compiled micro-kernel: the test rows' loads are shared
-#: by the reference rows and back; 2 x 4 was the fastest of 1x4 .. 4x4 at k_max 1..50
-#: (scripts/bench_aligner.py's cost-volume table); it does not change any value.
+#: by the reference rows and back. 2 x 4 was the fastest of 1x4, 2x2, 2x3, 3x3, 4x2 and
+#: 4x4 over k_max 1..50 at D = 4000 (within 10 % of 4x4 at k_max 50, faster below);
+#: it changes no value.
 MICRO_ROWS, MICRO_REFS = 2, 4
 #: test rows per pass over the references (1 MB of 4,000-long float32 rows: stays in cache)
 TEST_CHUNK = 64
@@ -285,8 +286,9 @@ def cost_volume(
         test_desc: ``(m, D)`` test descriptors.
         ref_descs: one ``(m_i, D)`` array per reference.
         k_max: largest shift, >= 0.
-        block: test rows per pass (default 4096; memory of the temporaries only: the
-            costs are the same for any block, k_max and band, see :func:`_band`).
+        block: test rows per pass of the numpy twin, used without numba (default 4096;
+            memory of the temporaries only: the costs are the same for any block, k_max
+            and band, see :data:`LANES`).
 
     Returns:
         ``(N, m, 2 k_max + 1)`` float64; ``C[i, j, k + k_max] = 1 - cos(test_j, ref_i[j + k])``,
