@@ -43,7 +43,7 @@ stlucia-like varying speeds; truth in metres, 6 m). Rows: `default` = `aligner.a
 with no tuning argument (formulation `velocity`: coarse pass over the whole reference,
 band, row and column normalised costs, the prior on the matched frame's advance relative
 to the run's velocity (a probe chain's median slope, then the coarse path's slope per
-stretch), eta by the evidence on the coarse pass and by held-out prediction on the fine
+stretch), eta by the evidence on the coarse pass (a slow run's frames weighted by its velocity) and by held-out prediction on the fine
 one, references solved exactly and fused on each chain's normalised cost over 17 frames); `best of grid` = the best of 24 hand-set (formulation, eta, k_max)
 settings for that case (8 velocity, 8 paper-graph, 8 exact-graph), picked in hindsight;
 `nearest_band` = single-frame nearest neighbour inside the default's own band, on the
