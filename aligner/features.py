@@ -11,13 +11,44 @@ first, then each reference's), or once as a folder holding ``<run name>.npy`` pe
 Everything is checked before any work: a file that is missing, not a 2-D float array,
 holds a non-finite value, has another row count than the run has frames, or a length
 that differs between runs, is an error naming the file.
+
+The same stored form serves the **descriptor cache** (:class:`FeatureCache`): the
+descriptors ``placematch align`` computes for a folder of frames are kept, as hloc keeps
+its features, and a later run with the same frames and the same extractor reads them
+instead of decoding and describing every frame again. An entry is keyed by
+
+- the frames' content: the SHA-256 of every frame's name and bytes, hashed from the bytes
+  the command reads anyway to check every frame before any work (so a frame rewritten
+  with its old size and mtime still misses);
+- the extractor's name and its whole conf, the working size, and the code version: the
+  SHA-256 of the source files that make the descriptors (the extractor's module, the
+  extractor base, the frame decoding) and the numpy and OpenCV versions.
+
+An entry is one ``.npz`` (the descriptors and the key's JSON), written to a temporary file
+and renamed into place, so concurrent writers of one entry each put a whole file there. It
+is used only if it reads back whole (the zip's CRC-32), its key JSON equals the one asked
+for and its shape fits; otherwise it is recomputed and rewritten, with a warning. Only the
+built-in extractors are cached (their code is known); a registered function or a
+third-party class is described every time.
+
+Where: ``$PLACEMATCH_FEATURE_CACHE`` (a folder, or ``off``), else
+``<cache root>/features`` (:func:`placematch_io.cache_root`: ``$PLACEMATCH_CACHE``, else
+``~/.cache/placematch``); ``--no-cache`` turns it off for one command. Remove the folder to
+empty it.
 """
 from __future__ import annotations
 
+import hashlib
+import json
+import os
+import warnings
+import zipfile
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
+
+from placematch_io import atomic_path, cache_root, check_output_folder
 
 
 class FeaturesError(ValueError):
@@ -75,4 +106,154 @@ def resolve_features(specs: Sequence[str | Path], runs: Sequence[tuple[str, int]
     return out
 
 
-__all__ = ["FeaturesError", "load_features", "resolve_features"]
+# --------------------------------------------------------------------------- the descriptor cache
+
+#: the cache's folder ("off" disables it); unset: <cache root>/features
+CACHE_ENV = "PLACEMATCH_FEATURE_CACHE"
+_OFF = ("off", "0", "no", "false", "none")
+#: the entry format: part of every key, so a new format never reads an old entry
+CACHE_FORMAT = 1
+
+
+class FeatureCacheWarning(UserWarning):
+    """A cache entry that could not be used or written; the work is done without it."""
+
+
+def cache_folder(enabled: bool = True) -> Path | None:
+    """The descriptor cache's folder, or None when it is off (``enabled=False`` or
+    ``$PLACEMATCH_FEATURE_CACHE=off``).
+
+    Raises:
+        FeaturesError: ``$PLACEMATCH_FEATURE_CACHE`` set but empty.
+        OSError: the folder named by it is a file or not writable (nothing is created).
+    """
+    if not enabled:
+        return None
+    env = os.environ.get(CACHE_ENV)
+    if env is None:
+        folder = cache_root() / "features"
+        try:
+            return check_output_folder(folder, "descriptor cache")
+        except OSError as e:  # the default place is a convenience: without it, work uncached
+            warnings.warn(f"{e}; descriptors are not cached (set {CACHE_ENV})", FeatureCacheWarning, stacklevel=2)
+            return None
+    if not env.strip():
+        raise FeaturesError(f"{CACHE_ENV} is set but empty: give the cache's folder, or 'off' to disable it")
+    if env.strip().lower() in _OFF:
+        return None
+    return check_output_folder(Path(env).expanduser(), CACHE_ENV)
+
+
+def _code_version(extractor: Any) -> str | None:
+    """SHA-256 of what makes ``extractor``'s descriptors of a folder, or None when unknown
+    (a registered function or a class from outside this package: its code is not ours to hash)."""
+    import cv2
+    import inspect
+
+    from . import sequences
+    from .descriptors import base
+
+    cls = type(extractor)
+    if not cls.__module__.startswith("aligner.descriptors."):  # function extractors live in the package itself
+        return None
+    h = hashlib.sha256()
+    for mod in (inspect.getfile(cls), base.__file__, sequences.__file__):
+        h.update(Path(mod).read_bytes())
+    h.update(f"numpy {np.__version__} opencv {cv2.__version__}".encode())
+    return h.hexdigest()
+
+
+class FeatureCache:
+    """Descriptors of folders of frames, stored once per content and extractor (see the module)."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+
+    def describe_key(self, frames: str, length: int, extractor: Any, size: Sequence[int]) -> dict[str, Any] | None:
+        """Everything an entry depends on (``frames``: :func:`aligner.sequences.frames_digest`
+        of the ``length`` frames), or None when ``extractor`` is not cacheable."""
+        code = _code_version(extractor)
+        if code is None:
+            return None
+        return {"format": CACHE_FORMAT, "frames": frames, "length": int(length), "extractor": extractor.name,
+                "conf": extractor.conf, "size": [int(size[0]), int(size[1])], "code": code}
+
+    def path(self, key: dict[str, Any]) -> Path:
+        blob = json.dumps(key, sort_keys=True, default=list).encode()
+        return self.folder / f"{key['extractor']}-{hashlib.sha256(blob).hexdigest()[:40]}.npz"
+
+    def load(self, key: dict[str, Any]) -> np.ndarray | None:
+        """The stored descriptors for ``key``, or None (absent; unreadable or not this key's:
+        a warning, the caller recomputes and :meth:`store` replaces it)."""
+        path = self.path(key)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                stored = json.loads(str(z["key"]))
+                desc = z["descriptors"]  # reading the member whole checks its CRC-32
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as e:
+            warnings.warn(f"descriptor cache entry {path} is unreadable ({e}); recomputed", FeatureCacheWarning,
+                          stacklevel=2)
+            return None
+        expected = json.loads(json.dumps(key, default=list))
+        if stored != expected or desc.ndim != 2 or len(desc) != key["length"] or desc.dtype != np.float32:
+            warnings.warn(f"descriptor cache entry {path} is not the one asked for (shape {desc.shape}, "
+                          f"dtype {desc.dtype}); recomputed", FeatureCacheWarning, stacklevel=2)
+            return None
+        return desc
+
+    def store(self, key: dict[str, Any], desc: np.ndarray) -> Path | None:
+        """Write the entry whole (temporary file + rename) and return its path; a failure
+        (full disk, no permission) is a warning, never the command's failure."""
+        path = self.path(key)
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+            with atomic_path(path, ".npz") as tmp:
+                with open(tmp, "wb") as f:
+                    np.savez(f, descriptors=np.ascontiguousarray(desc, dtype=np.float32),
+                             key=np.array(json.dumps(key, sort_keys=True, default=list)))
+        except OSError as e:
+            warnings.warn(f"descriptor cache entry {path} cannot be written ({e}); not cached", FeatureCacheWarning,
+                          stacklevel=2)
+            return None
+        return path
+
+
+def cached_descriptors(
+    cache: FeatureCache | None,
+    folder: Path,
+    frames: str | None,
+    extractor: Any,
+    size: Sequence[int],
+    describe: Callable[[Path, Callable[[int, bytes], None]], np.ndarray],
+) -> tuple[np.ndarray, bool]:
+    """The descriptors of ``folder``'s frames: from ``cache`` when it holds them, else
+    ``describe(folder, on_bytes)`` (which must pass ``on_bytes`` every file's bytes as it
+    decodes them) and stored under the digest of the bytes described -- not of those
+    checked earlier, so a frame changed in between is never stored under the old content.
+
+    Returns ``(descriptors, hit)``.
+    """
+    from .sequences import file_digest, frames_digest, list_images
+
+    paths = list_images(folder)
+    key = cache.describe_key(frames, len(paths), extractor, size) if cache is not None and frames else None
+    if key is not None:
+        desc = cache.load(key)
+        if desc is not None:
+            return desc, True
+    digests: dict[int, bytes] = {}
+
+    def on_bytes(i: int, data: bytes) -> None:
+        digests[i] = file_digest(data)
+
+    desc = describe(folder, on_bytes)
+    # stored only if every frame listed was described (a folder changed in between is not)
+    if key is not None and len(desc) == len(paths) and sorted(digests) == list(range(len(paths))):
+        cache.store({**key, "frames": frames_digest(paths, [digests[i] for i in range(len(paths))])}, desc)
+    return desc, False
+
+
+__all__ = ["FeaturesError", "load_features", "resolve_features", "CACHE_ENV", "FeatureCache", "FeatureCacheWarning",
+           "cache_folder", "cached_descriptors"]

@@ -6,6 +6,7 @@ results can point back at files.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import re
 import warnings
@@ -90,20 +91,47 @@ def read_image(path: str | Path, colour: bool = False) -> np.ndarray:
         SequenceError: naming the file when it cannot be read, is truncated or empty, is
             not of its suffix's format, or does not decode.
     """
-    data = _whole_bytes(Path(path))
+    return _decode(Path(path), _whole_bytes(Path(path)), colour)
+
+
+def _decode(path: Path, data: bytes, colour: bool = False) -> np.ndarray:
     im = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR if colour else cv2.IMREAD_GRAYSCALE)
     if im is None:
         raise SequenceError(f"image file {path} cannot be read as an image")
     return im
 
 
-def check_images(folder: Path) -> list[Path]:
+def check_images(folder: Path, threads: int | None = None) -> list[Path]:
     """:func:`list_images`, and every file readable and whole (bytes checked, nothing
-    decoded), so a bad frame is named before any work rather than after minutes of it."""
+    decoded), so a bad frame is named before any work rather than after minutes of it.
+    Files are read on ``threads`` threads (default :func:`frame_threads`): reading releases the GIL."""
     paths = list_images(folder)
-    for p in paths:
-        _whole_bytes(p)
+    for _ in map_in_threads(_whole_bytes, paths, frame_threads(threads)):
+        pass
     return paths
+
+
+def file_digest(data: bytes) -> bytes:
+    """The SHA-256 of one frame file's bytes (hashlib releases the GIL: threads hash in parallel)."""
+    return hashlib.sha256(data).digest()
+
+
+def frames_digest(paths: _Seq[Path], file_digests: _Seq[bytes]) -> str:
+    """One hex digest of a sequence's content: every frame's name and bytes, in order.
+
+    Names count (a renamed frame reorders the sequence); folders do not (a copied dataset
+    has the same content)."""
+    h = hashlib.sha256(b"placematch-frames-1\0")
+    for p, d in zip(paths, file_digests, strict=True):
+        h.update(Path(p).name.encode("utf-8", "surrogateescape") + b"\0" + d)
+    return h.hexdigest()
+
+
+def hash_images(folder: Path, threads: int | None = None) -> tuple[list[Path], str]:
+    """:func:`check_images` and :func:`frames_digest` of the bytes it read (one read per file)."""
+    paths = list_images(folder)
+    digests = list(map_in_threads(lambda p: file_digest(_whole_bytes(p)), paths, frame_threads(threads)))
+    return paths, frames_digest(paths, digests)
 
 
 def warn_same_folders(test: Path, refs: _Seq[Path]) -> None:
@@ -322,6 +350,7 @@ def read_frames(
     rgb: bool = False,
     threads: int | None = None,
     desc: str | None = None,
+    on_bytes: Callable[[int, bytes], None] | None = None,
 ) -> tuple[np.ndarray, list[tuple[int, int]]]:
     """Decode image files into one stack, every frame resized to ``size``, in parallel threads.
 
@@ -336,6 +365,8 @@ def read_frames(
         rgb: ``(n, H, W, 3)`` RGB instead of ``(n, H, W)`` grey.
         threads: decoding threads (default :func:`frame_threads`; 1 decodes serially).
         desc: a tqdm bar with this label (shown on a terminal only); ``None``: no bar.
+        on_bytes: called (on the decoding thread) with every file's index and the very
+            bytes decoded, e.g. to hash the content the stack was made of.
 
     Returns:
         ``(stack, native)``: the uint8 stack and every file's own ``(width, height)``.
@@ -348,13 +379,20 @@ def read_frames(
     paths = list(paths)
     if not paths:
         raise SequenceError("no image files to read")
-    first = read_image(paths[0], colour=rgb)
+
+    def read(i: int) -> np.ndarray:
+        data = _whole_bytes(Path(paths[i]))
+        if on_bytes is not None:
+            on_bytes(i, data)
+        return _decode(Path(paths[i]), data, rgb)
+
+    first = read(0)
     target = tuple(size) if size is not None else (first.shape[1], first.shape[0])
     out = np.empty((len(paths), target[1], target[0], *((3,) if rgb else ())), dtype=np.uint8)
     native: list[tuple[int, int]] = [(0, 0)] * len(paths)
 
     def work(i: int) -> None:
-        im = first if i == 0 else read_image(paths[i], colour=rgb)
+        im = first if i == 0 else read(i)
         native[i] = (int(im.shape[1]), int(im.shape[0]))
         im = resize(im, target)
         out[i] = cv2.cvtColor(im, cv2.COLOR_BGR2RGB) if rgb else im
@@ -371,6 +409,7 @@ def load_sequence(
     size: tuple[int, int] | None = None,
     progress: bool = False,
     threads: int | None = None,
+    on_bytes: Callable[[int, bytes], None] | None = None,
 ) -> ImageSequence:
     """Load a sequence from a folder of images or an array stack.
 
@@ -382,6 +421,7 @@ def load_sequence(
         progress: a tqdm bar while reading a folder (shown on a terminal only).
         threads: threads decoding a folder's frames (default: one per core, at most
             :data:`MAX_FRAME_THREADS`; 1: serial); the stack is the same for any count.
+        on_bytes: a folder's every file index and bytes, as decoded (see :func:`read_frames`).
 
     Raises:
         SequenceError: empty folder or array, a file that is not a readable image (named).
@@ -395,7 +435,8 @@ def load_sequence(
     if isinstance(source, (str, Path)):
         folder = Path(source)
         paths = list_images(folder)
-        images, native = read_frames(paths, size, threads=threads, desc=f"loading {folder.name}" if progress else None)
+        images, native = read_frames(paths, size, threads=threads, desc=f"loading {folder.name}" if progress else None,
+                                     on_bytes=on_bytes)
         sizes = MixedSizes(folder)
         for p, wh in zip(paths, native):
             sizes.add(p, wh)

@@ -11,6 +11,7 @@ they share, so there is one writer and not one per package:
   renamed into place at the end (a failed command leaves the previous set untouched;
   temporaries of killed runs are removed by the next run);
 - :func:`check_output_folder`: is an output folder usable, without creating anything;
+- :func:`cache_root`: the one cache folder (generated scenarios, described frames);
 - a full disk is reported as :class:`NoSpaceError` ("no space left on the device of X").
 
 Temporary files come from :func:`tempfile.mkstemp` / :func:`~tempfile.mkdtemp`, which
@@ -31,7 +32,7 @@ from typing import Any, Iterable, Iterator
 
 __all__ = [
     "NoSpaceError", "current_umask", "atomic_path", "write_bytes_atomic", "write_text_atomic",
-    "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "no_space",
+    "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "no_space", "cache_root",
     "Terminated", "request_termination", "check_terminated", "termination_requested", "clear_termination",
 ]
 
@@ -156,6 +157,19 @@ def make_temp_dir(parent: str | Path, prefix: str) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
     os.chmod(tmp, 0o777 & ~current_umask())
     return tmp
+
+
+def cache_root() -> Path:
+    """The cache folder: ``$PLACEMATCH_CACHE`` if set, else ``$XDG_CACHE_HOME/placematch``,
+    else ``~/.cache/placematch`` (the XDG base directory rule: a relative
+    ``XDG_CACHE_HOME`` is invalid and ignored)."""
+    env = os.environ.get("PLACEMATCH_CACHE")
+    if env:
+        return Path(env).expanduser()
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    if xdg and Path(xdg).is_absolute():
+        return Path(xdg) / "placematch"
+    return Path.home() / ".cache" / "placematch"
 
 
 def _pid_alive(pid: int) -> bool:

@@ -17,7 +17,10 @@
   ``<run>.npy``), your own ``(frames, D)`` descriptors instead of ``--descriptor``
   (see :mod:`aligner.features`);
 
-and prints a short summary. Every bad argument is reported (exit code 2) before any
+and prints a short summary. The descriptors of every folder are cached (keyed by the
+frames' bytes and the extractor's name, conf and code; see :class:`aligner.features.FeatureCache`),
+so aligning the same runs again decodes no frame: ``--no-cache`` or
+``PLACEMATCH_FEATURE_CACHE=off`` turns that off, ``PLACEMATCH_FEATURE_CACHE=DIR`` moves it. Every bad argument is reported (exit code 2) before any
 image is read.
 
 This module stays whole although it is just over ~400 lines: it is one command (its
@@ -44,14 +47,15 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
-from aligner.align import ALIGN_FORMULATIONS, DEFAULT_WIDTH, Alignment, AlignError, align, confs
+from aligner.align import ALIGN_FORMULATIONS, DEFAULT_WIDTH, PROGRESS_MIN_FRAMES, Alignment, AlignError, align, confs
 from aligner.costs import check_k_max
 from aligner.atomic import OutputSet, check_output_folder, write_text_atomic
 from aligner import resources
 from aligner.descriptors import available, get_extractor
-from aligner.features import resolve_features
+from aligner.features import FeatureCache, cache_folder, cached_descriptors, resolve_features
 from aligner.network import check_eta
-from aligner.sequences import check_images, image_size, list_images, parse_size, warn_same_folders
+from aligner.sequences import (SequenceError, check_images, hash_images, image_size, list_images, load_sequence,
+                               parse_size, warn_same_folders, working_size)
 from aligner.solvers import SOLVERS, resolve_solver
 
 OUTPUTS = ("matches.csv", "surface.png", "alignment.json")
@@ -100,6 +104,10 @@ def add_alignment_arguments(parser: argparse.ArgumentParser) -> None:
                         help="no occlusion edges between references: align each reference on its own "
                              "(beyond the paper; better when the references are not synchronised)")
     parser.add_argument("--no-plot", action="store_true", help="write no PNG (surface.png, pr.png): faster")
+    parser.add_argument("--no-cache", action="store_true",
+                        help="describe every frame, neither reading nor writing the descriptor cache "
+                             "(default: $PLACEMATCH_FEATURE_CACHE, else ~/.cache/placematch/features; "
+                             "PLACEMATCH_FEATURE_CACHE=off disables it too)")
 
 
 def display_name(folder: Path) -> str:
@@ -164,6 +172,7 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     check_out_dir(out)
     features = conf.get("features")
     plot = conf.get("plot", True)
+    cached = not features and conf.get("cache") is not None
     # What only the end needs and costs ~0.3 s on one core (matplotlib's import; the
     # velocity DP's compiled kernel) is loaded on a thread while the frames are decoded by
     # threads that release the GIL, instead of after them.
@@ -171,9 +180,11 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         *([lambda: importlib.import_module("aligner.plots.surface")] if plot else []),
         *([lambda: importlib.import_module("aligner.velocity").load_kernel()] if conf["formulation"] == "velocity" else []),
     ):
+        described = _cached_descriptors(conf, test, refs) if cached else None
+        inputs = features or (described[0] if described else None)
         result = align(
-            features[0] if features else test,
-            list(features[1:]) if features else list(refs),
+            inputs[0] if inputs else test,
+            list(inputs[1:]) if inputs else list(refs),
             k_max=conf["k_max"],
             eta=conf["eta"],
             formulation=conf["formulation"],
@@ -184,8 +195,13 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
             **({"velocity": conf.get("velocity"), "direction": conf.get("direction", "forward")}
                if conf["formulation"] == "velocity" else {}),
         )
+    if described:  # align() was given descriptors: say what they are, and what making them took
+        _, seconds, info = described
+        result.info.update(info)
+        rest = result.info["seconds"]
+        result.info["seconds"] = {**seconds, **rest, "total": rest["total"] + sum(seconds.values())}
     t_out = time.perf_counter()
-    if features:  # frame names from the folders, not frame_000000
+    if inputs:  # frame names from the folders, not frame_000000
         result.test_names = tuple(p.name for p in list_images(test))
         result.ref_names = tuple(tuple(p.name for p in list_images(r)) for r in refs)
         result.sources = tuple(str(x) for x in (test, *refs))
@@ -200,6 +216,44 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         _write_outputs(tmp, conf, result, test, refs, names, outputs, t_out)
     result.info["seconds"]["outputs"] = time.perf_counter() - t_out
     return result
+
+
+def _cached_descriptors(conf: dict[str, Any], test: Path, refs: Sequence[Path]
+                        ) -> tuple[list[np.ndarray], dict[str, float], dict[str, Any]]:
+    """Every run's descriptors, from the cache or described (and stored), exactly as
+    :func:`align` would describe the folders; with the seconds of loading and describing
+    and the ``info`` :func:`align` records for frames it describes itself."""
+    from aligner.align import _describe  # align()'s own describing: the same chunks, hence the same bytes
+
+    extractor = get_extractor(conf["descriptor"])
+    size = conf.get("size") or working_size(*image_size(test), max_width=DEFAULT_WIDTH)
+    cache = FeatureCache(conf["cache"])
+    seconds = {"load": 0.0, "descriptors": 0.0}
+    digests = conf.get("frame_digests") or {}
+
+    def describe(flag: str) -> Callable[[Path, Callable[[int, bytes], None]], np.ndarray]:
+        def run(folder: Path, on_bytes: Callable[[int, bytes], None]) -> np.ndarray:
+            t = time.perf_counter()
+            try:
+                seq = load_sequence(folder, size=size, progress=len(list_images(folder)) >= PROGRESS_MIN_FRAMES,
+                                    on_bytes=on_bytes)
+            except SequenceError as e:
+                raise AlignError(f"{flag}: {e}") from None
+            seconds["load"] += time.perf_counter() - t
+            return _describe(seq, extractor, display_name(folder))
+        return run
+
+    descs, hits = [], []
+    for flag, folder in [("test", test)] + [(f"reference {i}", r) for i, r in enumerate(refs)]:
+        t = time.perf_counter()
+        load_before = seconds["load"]
+        desc, hit = cached_descriptors(cache, Path(folder), digests.get(str(Path(folder).absolute())), extractor, size, describe(flag))
+        seconds["descriptors"] += time.perf_counter() - t - (seconds["load"] - load_before)
+        descs.append(desc)
+        hits.append(hit)
+    info = {"descriptor": conf["descriptor"], "descriptor_conf": dict(extractor.conf), "size": list(size),
+            "descriptor_cache": {"folder": str(cache.folder), "hits": hits}}
+    return descs, seconds, info
 
 
 @contextlib.contextmanager
@@ -280,6 +334,7 @@ def _write_outputs(out: Path, conf: dict[str, Any], result: Alignment, test: Pat
         "flow_value": result.flow_value,
         "double_cut_columns": result.double_cut_columns,
         "seconds": result.info["seconds"],
+        "descriptor_cache": result.info.get("descriptor_cache"),
         **({"scores": result.info["scores"]} if gt is not None else {}),
         "outputs": outputs,
         "versions": _versions(),
@@ -424,12 +479,24 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
             raise AlignError(f"--solver {args.solver} does not solve the velocity formulation; use auto, dp, maxflow or networkx")
     else:
         resolve_solver(args.solver, 1 if args.uncoupled and args.solver in ("auto", "dp") else len(args.ref))
-    frames = {}
+    no_cache = getattr(args, "no_cache", False)
+    if args.features and no_cache:
+        raise AlignError("--no-cache: with --features no frame is described, so nothing is cached")
+    # the cache's folder is settled here (a bad PLACEMATCH_FEATURE_CACHE is an argument error)
+    # and goes with the conf, so localise's workers use the folder this command chose
+    folder = None if args.features else cache_folder(not no_cache)
+    conf["cache"] = str(folder) if folder is not None else None
+    frames, digests = {}, {}
     for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
         try:
-            frames[folder] = check_images(folder)
+            # the bytes read to check every frame are hashed too when a cache will be asked
+            if conf["cache"] is not None:
+                frames[folder], digests[str(Path(folder).absolute())] = hash_images(folder)
+            else:
+                frames[folder] = check_images(folder)
         except ValueError as e:
             raise AlignError(f"{flag}: {e}") from None
+    conf["frame_digests"] = digests
     warn_same_folders(args.test, args.ref)
     names = [display_name(r) for r in args.ref]
     if args.graph and len(set(names)) < len(names):
@@ -454,8 +521,6 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
     # memory from the arguments alone (frame counts, size, k_max), before any image is decoded
     size = conf["size"]
     if size is None:
-        from aligner.sequences import working_size
-
         size = working_size(*image_size(args.test), max_width=DEFAULT_WIDTH)
     if velocity_path and conf["k_max"] == "auto":
         # the velocity path's network is its band, not the whole reference: estimate that
