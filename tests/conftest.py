@@ -20,3 +20,12 @@ def gardens_point() -> Path:
     if not (GARDENS_POINT / "day_left").is_dir():
         pytest.fail(f"real data missing: {GARDENS_POINT} (see ../shared/data/README.md)")
     return GARDENS_POINT
+
+
+@pytest.fixture(autouse=True)
+def _own_descriptor_cache(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """Every test its own empty descriptor cache: a command's result never depends on what
+    an earlier test (or the user's ~/.cache) stored, and nothing is written outside tmp."""
+    folder = tmp_path_factory.mktemp("feature-cache")
+    monkeypatch.setenv("PLACEMATCH_FEATURE_CACHE", str(folder))
+    return folder
