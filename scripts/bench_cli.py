@@ -7,6 +7,12 @@ imports, image loading, descriptors and pictures. This times what a user waits f
 day_right + night_right) and splits it with the timings the command records in
 ``alignment.json``. Targets (issue 16): ``--help`` < 0.15 s; align < 0.6 s.
 
+``align`` keeps every folder's descriptors in a cache (:class:`aligner.features.FeatureCache`);
+each align command is timed three ways: *cold* (the cache emptied before every run: checks,
+decoding, describing and storing), *warm* (the entries of the warm-up run read back: no
+frame decoded) and ``--no-cache``. The cache lives in a temporary folder
+(``PLACEMATCH_FEATURE_CACHE``), never the user's.
+
     python scripts/bench_cli.py                  # this tree
     python scripts/bench_cli.py --before e9abff4  # and the same commands on another revision, side by side
 """
@@ -16,6 +22,7 @@ import argparse
 import json
 import os
 import resource
+import shutil
 import statistics
 import subprocess
 import sys
@@ -35,24 +42,38 @@ STAGES = ("load", "descriptors", "outputs")
 TARGETS = {"--help": 0.15, "align": 0.6}
 
 
-def commands(out: Path) -> dict[str, list[str]]:
+#: how an align command meets the descriptor cache: emptied before every run, filled by the
+#: warm-up run, or turned off by ``--no-cache``
+CACHE_MODES = ("cold", "warm", "off")
+
+
+def commands(out: Path) -> dict[str, tuple[list[str], str | None]]:
+    """Every timed command: its arguments and its cache mode (None: not an align)."""
     gp = [f"--test={GARDENS_POINT / 'day_left'}", f"--ref={GARDENS_POINT / 'day_right'}", f"--ref={GARDENS_POINT / 'night_right'}"]
-    return {
-        "placematch --help": ["--help"],
-        "import aligner.commands.align": [],
+    aligns = {
         "align (default: velocity)": ["align", *gp, f"--out={out}"],
         "align --no-plot (default: velocity)": ["align", *gp, "--no-plot", f"--out={out}"],
         "align --formulation paper --k-max 5": ["align", *gp, "--formulation=paper", "--k-max=5", f"--out={out}"],
         "align --formulation paper --k-max 5 --no-plot": ["align", *gp, "--formulation=paper", "--k-max=5", "--no-plot", f"--out={out}"],
     }
+    out_cmds: dict[str, tuple[list[str], str | None]] = {"placematch --help": (["--help"], None),
+                                                         "import aligner.commands.align": ([], None)}
+    for name, argv in aligns.items():
+        for mode in CACHE_MODES:
+            label = f"{name}, {mode} cache" if mode != "off" else f"{name} --no-cache"
+            out_cmds[label] = (argv + (["--no-cache"] if mode == "off" else []), mode)
+    return out_cmds
 
 
-def run_once(tree: Path, argv: list[str], out: Path) -> tuple[float, float, dict | None]:
+def run_once(tree: Path, argv: list[str], out: Path, cache: Path, mode: str | None = None) -> tuple[float, float, dict | None]:
     """Wall and CPU seconds (user + system, every thread) of one command, and its own timings."""
     # bytecode is written (the first run of a tree is a warm-up): an installed package has
     # its .pyc files, and a tree without them would be timed compiling itself
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     env["PYTHONPATH"] = str(tree)
+    env["PLACEMATCH_FEATURE_CACHE"] = str(cache)
+    if mode == "cold":
+        shutil.rmtree(cache, ignore_errors=True)
     cmd = [sys.executable, "-c", "import aligner.commands.align"] if not argv else [sys.executable, "-m", "placeenv.cli", *argv]
     record = out / "alignment.json"
     record.unlink(missing_ok=True)
@@ -64,12 +85,18 @@ def run_once(tree: Path, argv: list[str], out: Path) -> tuple[float, float, dict
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if done.returncode != 0:
         raise RuntimeError(f"{' '.join(argv)} in {tree}: exit {done.returncode}: {done.stderr.strip()[-300:]}")
-    seconds = json.loads(record.read_text())["seconds"] if argv[:1] == ["align"] else None
-    return wall, cpu, seconds
+    if argv[:1] != ["align"]:
+        return wall, cpu, None
+    written = json.loads(record.read_text())
+    hits = (written.get("descriptor_cache") or {}).get("hits")
+    if hits is not None and all(hits) != (mode == "warm"):  # a row must time what its name says
+        raise RuntimeError(f"{' '.join(argv)} in {tree} ({mode} cache): descriptor cache hits {hits}")
+    return wall, cpu, written["seconds"]
 
 
 def supported(tree: Path, argv: list[str]) -> bool:
-    return "--no-plot" not in argv or "--no-plot" in (tree / "aligner" / "commands" / "align.py").read_text()
+    source = (tree / "aligner" / "commands" / "align.py").read_text()
+    return all(flag not in argv or flag in source for flag in ("--no-plot", "--no-cache"))
 
 
 def summarise(walls: list[float], cpus: list[float], parts: list[dict]) -> dict[str, float]:
@@ -112,16 +139,17 @@ def main() -> int:
         header = ["command", "tree", "wall (s)", "cpu (s)", "start (s)", *(f"{p} (s)" for p in STAGES), "algorithm (s)",
                   "before / now", "target", "met"]
         rows = []
-        for name, argv in commands(tmp / "out").items():
+        cache = tmp / "cache"
+        for name, (argv, mode) in commands(tmp / "out").items():
             runnable = {label: tree for label, tree in trees.items() if supported(tree, argv)}
             walls: dict[str, list[float]] = {label: [] for label in runnable}
             cpus: dict[str, list[float]] = {label: [] for label in runnable}
             parts: dict[str, list[dict]] = {label: [] for label in runnable}
             for label, tree in runnable.items():
-                run_once(tree, argv, tmp / "out")  # warm-up: bytecode, numba's cache, the page cache
+                run_once(tree, argv, tmp / "out", cache, mode)  # warm-up: bytecode, numba's cache, the page cache, the descriptor cache
             for _ in range(REPEATS):  # side by side: the machine's load changes both alike
                 for label, tree in runnable.items():
-                    wall, cpu, seconds = run_once(tree, argv, tmp / "out")
+                    wall, cpu, seconds = run_once(tree, argv, tmp / "out", cache, mode)
                     walls[label].append(wall)
                     cpus[label].append(cpu)
                     if seconds is not None:
@@ -149,7 +177,9 @@ def main() -> int:
               "frame's bytes are checked before any work), listing the folders. `outputs` = writing the CSV, the "
               "PNGs and the JSON (a revision that did not record it counts it in `start`). `algorithm` = cost "
               "volume, network, solve and surface, or the velocity formulation's passes. `before / now` = the "
-              "other revision's wall over this tree's, measured in the same run.")
+              "other revision's wall over this tree's, measured in the same run. cold / warm / --no-cache: the descriptor "
+              "cache emptied before every run / filled by the warm-up run / not used (a revision without the cache "
+              "runs the same command in all three).")
     return 0
 
 

@@ -14,7 +14,8 @@ calculated from each of the cells are concatenated in 1D feature vector". Three 
   interpolation: the paper's cells are independent histograms, there are no blocks). No
   per-cell normalisation by default (``cell_norm=None``): the cosine cost (eq. 1) already
   removes the global scale, and the paper names none; ``cell_norm="l2"`` is offered as an
-  ablation. Numpy, vectorised over the whole stack (two ``bincount`` calls per chunk).
+  ablation. Numpy: every possible gradient's votes tabulated once, then two ``bincount``
+  calls per chunk of frames.
 - ``"hog-blocks"`` (:class:`BlockHOG`; alias ``"hog"``, the project's historical name and
   the default of ``align``, kept so existing configurations and caches keep working):
   OpenCV's ``HOGDescriptor`` with 9 unsigned bins, 2x2-cell blocks stepped by a whole
@@ -42,6 +43,8 @@ Deviations from the source, per extractor (each class's ``source`` / ``deviation
   the values differ slightly from OpenCV's.
 """
 from __future__ import annotations
+
+import functools
 
 import cv2
 import numpy as np
@@ -72,35 +75,62 @@ def _cropped(images: np.ndarray, multiple: int) -> np.ndarray:
     return images[:, y0 : y0 + H, x0 : x0 + W]
 
 
-def cell_histograms(images: np.ndarray, cell: int, nbins: int = 50, signed: bool = False) -> np.ndarray:
-    """``(n, H, W)`` grey, ``H, W`` multiples of ``cell`` -> ``(n, H/cell, W/cell, nbins)`` float64.
+#: a pixel's centred differences of uint8 grey values: integers in [-255, 255]
+_G = 255
 
-    Magnitude-weighted orientation histograms of centred-difference gradients, each vote
-    split linearly between the two nearest bin centres (circularly).
+
+@functools.lru_cache(maxsize=4)
+def _votes(nbins: int, signed: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The two orientation votes of every possible gradient, as flat tables indexed by
+    ``(gy + 255) * 511 + (gx + 255)``: the low and high bin (int64) and their weights
+    (float32, magnitude included).
+
+    Of uint8 frames the gradients take only 511**2 values, so ``arctan2`` and the rest are
+    computed once per value here rather than once per pixel (half of hog-paper's time
+    was ``arctan2``); every entry is the float32 arithmetic the per-pixel code did, so the
+    histograms are bit for bit the same.
     """
+    g = np.arange(-_G, _G + 1, dtype=np.float32)
+    gy, gx = (np.ascontiguousarray(a) for a in np.meshgrid(g, g, indexing="ij"))
+    span = 360.0 if signed else 180.0
+    mag = np.hypot(gx, gy)
+    ang = np.degrees(np.arctan2(gy, gx)) % span
+    pos = ang * (nbins / span) - 0.5  # bin centres at (b + 0.5) * span / nbins
+    lo = np.floor(pos)
+    w_hi = pos - lo
+    lo = lo.astype(np.int64) % nbins
+    hi = (lo + 1) % nbins
+    tables = (lo.ravel(), hi.ravel(), (mag * (1.0 - w_hi)).ravel(), (mag * w_hi).ravel())
+    for t in tables:
+        t.flags.writeable = False  # shared by every call (lru_cache)
+    return tables
+
+
+def cell_histograms(images: np.ndarray, cell: int, nbins: int = 50, signed: bool = False) -> np.ndarray:
+    """``(n, H, W)`` uint8 grey, ``H, W`` multiples of ``cell`` -> ``(n, H/cell, W/cell, nbins)`` float64.
+
+    Magnitude-weighted orientation histograms of centred-difference gradients (borders
+    replicated), each vote split linearly between the two nearest bin centres (circularly).
+    """
+    if images.dtype != np.uint8 or images.ndim != 3:
+        raise ValueError(f"cell_histograms needs (n, H, W) uint8 frames, got {images.shape} {images.dtype}")
     n, h, w = images.shape
     cy, cx = h // cell, w // cell
     out = np.empty((n, cy * cx * nbins), dtype=np.float64)
-    span = 360.0 if signed else 180.0
-    # the cell of every pixel, once for all frames
-    cell_of = ((np.arange(h) // cell)[:, None] * cx + (np.arange(w) // cell)[None, :]).ravel()
+    lo_of, hi_of, w_lo_of, w_hi_of = _votes(int(nbins), bool(signed))
+    # the first bin of every pixel's cell, once for all frames
+    cell_of = ((np.arange(h) // cell)[:, None] * cx + (np.arange(w) // cell)[None, :]).ravel() * nbins
     for s in range(0, n, _CHUNK):
-        im = images[s : s + _CHUNK].astype(np.float32)
-        k = len(im)
-        p = np.pad(im, ((0, 0), (1, 1), (1, 1)), mode="edge")
+        p = np.pad(images[s : s + _CHUNK].astype(np.int32), ((0, 0), (1, 1), (1, 1)), mode="edge")
+        k = len(p)
         gx = p[:, 1:-1, 2:] - p[:, 1:-1, :-2]
         gy = p[:, 2:, 1:-1] - p[:, :-2, 1:-1]
-        mag = np.hypot(gx, gy).reshape(k, -1)
-        ang = np.degrees(np.arctan2(gy, gx)).reshape(k, -1) % span
-        pos = ang * (nbins / span) - 0.5  # bin centres at (b + 0.5) * span / nbins
-        lo = np.floor(pos)
-        w_hi = pos - lo
-        lo = lo.astype(np.int64) % nbins
-        hi = (lo + 1) % nbins
-        base = (np.arange(k)[:, None] * (cy * cx) + cell_of[None, :]) * nbins
+        g = ((gy + _G) * (2 * _G + 1) + (gx + _G)).reshape(k, -1)
+        base = np.arange(k)[:, None] * (cy * cx * nbins) + cell_of[None, :]
         size = k * cy * cx * nbins
-        hist = np.bincount((base + lo).ravel(), (mag * (1.0 - w_hi)).ravel(), size)
-        hist += np.bincount((base + hi).ravel(), (mag * w_hi).ravel(), size)
+        # two bincounts, summed: the order the votes are added in, hence the float64 bits
+        hist = np.bincount((base + lo_of[g]).ravel(), w_lo_of[g].ravel(), size)
+        hist += np.bincount((base + hi_of[g]).ravel(), w_hi_of[g].ravel(), size)
         out[s : s + k] = hist.reshape(k, -1)
     return out.reshape(n, cy, cx, nbins)
 

@@ -117,3 +117,51 @@ def test_describing_in_threads_gives_the_rows_of_one_call(name, monkeypatch):
     got = align_mod._describe(seq, ex, "test")
     assert got.tobytes() == ex(seq.images).tobytes() and got.shape[0] == 37
     assert get_extractor(name).per_frame == (name != "seqslam")  # seqslam: one call, on this thread
+
+
+def _cell_histograms_per_pixel(images, cell, nbins=50, signed=False, chunk=4):
+    """hog-paper's histograms as first written: arctan2 and the rest per pixel (the reference
+    the tabulated :func:`~aligner.descriptors.hog.cell_histograms` must equal bit for bit)."""
+    n, h, w = images.shape
+    cy, cx = h // cell, w // cell
+    out = np.empty((n, cy * cx * nbins), dtype=np.float64)
+    span = 360.0 if signed else 180.0
+    cell_of = ((np.arange(h) // cell)[:, None] * cx + (np.arange(w) // cell)[None, :]).ravel()
+    for s in range(0, n, chunk):
+        im = images[s : s + chunk].astype(np.float32)
+        k = len(im)
+        p = np.pad(im, ((0, 0), (1, 1), (1, 1)), mode="edge")
+        gx = p[:, 1:-1, 2:] - p[:, 1:-1, :-2]
+        gy = p[:, 2:, 1:-1] - p[:, :-2, 1:-1]
+        mag = np.hypot(gx, gy).reshape(k, -1)
+        ang = np.degrees(np.arctan2(gy, gx)).reshape(k, -1) % span
+        pos = ang * (nbins / span) - 0.5
+        lo = np.floor(pos)
+        w_hi = pos - lo
+        lo = lo.astype(np.int64) % nbins
+        hi = (lo + 1) % nbins
+        base = (np.arange(k)[:, None] * (cy * cx) + cell_of[None, :]) * nbins
+        size = k * cy * cx * nbins
+        hist = np.bincount((base + lo).ravel(), (mag * (1.0 - w_hi)).ravel(), size)
+        hist += np.bincount((base + hi).ravel(), (mag * w_hi).ravel(), size)
+        out[s : s + k] = hist.reshape(k, -1)
+    return out.reshape(n, cy, cx, nbins)
+
+
+@pytest.mark.parametrize("nbins, signed", [(50, False), (9, True), (7, False)])
+def test_hog_paper_tabulated_votes_are_the_per_pixel_votes_bit_for_bit(nbins, signed, gardens_point):
+    from aligner.descriptors.hog import cell_histograms
+    from aligner.sequences import load_sequence
+
+    rng = np.random.default_rng(3)
+    noise = rng.integers(0, 256, (5, 40, 60), dtype=np.uint8)  # every gradient, the extremes included
+    noise[0, :, ::2], noise[0, :, 1::2] = 0, 255
+    noise[1, ::2], noise[1, 1::2] = 255, 0
+    real = load_sequence(gardens_point / "night_right", size=(320, 180)).images[:9, :180, :320]
+    for images, cell in ((noise, 10), (noise[:, :36, :56], 4), (real, 10)):
+        got = cell_histograms(images, cell, nbins, signed)
+        want = _cell_histograms_per_pixel(images, cell, nbins, signed)
+        assert got.dtype == want.dtype and got.shape == want.shape
+        assert got.tobytes() == want.tobytes()
+    with pytest.raises(ValueError, match="uint8"):
+        cell_histograms(noise.astype(np.float32), 10)
