@@ -65,8 +65,10 @@ def commands(out: Path) -> dict[str, tuple[list[str], str | None]]:
     return out_cmds
 
 
-def run_once(tree: Path, argv: list[str], out: Path, cache: Path, mode: str | None = None) -> tuple[float, float, dict | None]:
-    """Wall and CPU seconds (user + system, every thread) of one command, and its own timings."""
+def run_once(tree: Path, argv: list[str], out: Path, cache: Path, mode: str | None = None,
+             timed: bool = True) -> tuple[float, float, dict | None]:
+    """Wall and CPU seconds (user + system, every thread) of one command, and its own timings
+    (a timed run must have met the cache as its ``mode`` says)."""
     # bytecode is written (the first run of a tree is a warm-up): an installed package has
     # its .pyc files, and a tree without them would be timed compiling itself
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
@@ -89,7 +91,7 @@ def run_once(tree: Path, argv: list[str], out: Path, cache: Path, mode: str | No
         return wall, cpu, None
     written = json.loads(record.read_text())
     hits = (written.get("descriptor_cache") or {}).get("hits")
-    if hits is not None and all(hits) != (mode == "warm"):  # a row must time what its name says
+    if timed and hits is not None and all(hits) != (mode == "warm"):  # a row must time what its name says
         raise RuntimeError(f"{' '.join(argv)} in {tree} ({mode} cache): descriptor cache hits {hits}")
     return wall, cpu, written["seconds"]
 
@@ -146,7 +148,7 @@ def main() -> int:
             cpus: dict[str, list[float]] = {label: [] for label in runnable}
             parts: dict[str, list[dict]] = {label: [] for label in runnable}
             for label, tree in runnable.items():
-                run_once(tree, argv, tmp / "out", cache, mode)  # warm-up: bytecode, numba's cache, the page cache, the descriptor cache
+                run_once(tree, argv, tmp / "out", cache, mode, timed=False)  # warm-up: bytecode, numba's cache, the page cache, the descriptor cache
             for _ in range(REPEATS):  # side by side: the machine's load changes both alike
                 for label, tree in runnable.items():
                     wall, cpu, seconds = run_once(tree, argv, tmp / "out", cache, mode)
