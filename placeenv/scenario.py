@@ -26,6 +26,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from placematch_io import cache_root
 from scenes.dataset import DATASET_FILE, POSES_FILE, Dataset, DatasetError, Run, load_dataset
 
 #: the scenario ``gym.make("PlaceMatch-v0")`` uses when given neither dataset nor scenario
@@ -36,19 +37,6 @@ DESCRIPTOR_CACHE_VERSION = 2
 
 class ScenarioError(ValueError):
     """A scenario or dataset argument that cannot be resolved; the message names it."""
-
-
-def cache_root() -> Path:
-    """The cache folder: ``$PLACEMATCH_CACHE`` if set, else ``$XDG_CACHE_HOME/placematch``,
-    else ``~/.cache/placematch`` (the XDG base directory rule: a relative
-    ``XDG_CACHE_HOME`` is invalid and ignored)."""
-    env = os.environ.get("PLACEMATCH_CACHE")
-    if env:
-        return Path(env).expanduser()
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    if xdg and Path(xdg).is_absolute():
-        return Path(xdg) / "placematch"
-    return Path.home() / ".cache" / "placematch"
 
 
 def _digest(data: Any, n: int = 12) -> str:
