@@ -203,4 +203,261 @@ def robust_stats(sample: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.nda
     return med, np.maximum(mad, 1e-9 + 1e-6 * np.abs(med))
 
 
-__all__ = ["ForwardChain", "OnlineError", "filter_chain", "forward_step", "robust_stats"]
+# -- the tracker's step compiled: every reference in one call, the same bits as the loop above
+#
+# The helpers below repeat numpy's and Python's own arithmetic exactly (median of an even
+# count = the mean of the two middle values, numpy's pairwise sum for means, Python's
+# left-to-right float sum), so a compiled step answers as the numpy / Python loop of
+# :class:`placeenv.agents.tracker.LoopTracker` does, bit for bit (tests hold them to it).
+
+MODES = ("global", "track", "checked", "relocalised")  # mode codes of the compiled tracker
+
+
+@njit(cache=True, nogil=True)
+def _median(x, scratch):  # pragma: no cover - compiled
+    """np.median of ``x`` (1-D, no NaN); ``scratch`` at least as long."""
+    n = x.shape[0]
+    s = scratch[:n]
+    s[:] = x
+    s.sort()
+    h = n // 2
+    if n % 2:
+        return s[h]
+    return (s[h - 1] + s[h]) / 2.0
+
+
+@njit(cache=True, nogil=True)
+def _robust(x, scratch):  # pragma: no cover - compiled
+    """:func:`robust_stats` of one row: (median, spread)."""
+    med = _median(x, scratch)
+    n = x.shape[0]
+    dev = scratch[n : 2 * n]
+    for a in range(n):
+        dev[a] = abs(x[a] - med)
+    mad = _median(dev, scratch) * 1.4826
+    return med, max(mad, 1e-9 + 1e-6 * abs(med))
+
+
+@njit(cache=True, nogil=True)
+def _pairwise_sum(a, n):  # pragma: no cover - compiled
+    """numpy's pairwise summation of ``a[:n]`` (what ``a.mean()`` sums with)."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    if n <= 128:
+        r0, r1, r2, r3, r4, r5, r6, r7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+        i = 8
+        while i < n - (n % 8):
+            r0 += a[i]
+            r1 += a[i + 1]
+            r2 += a[i + 2]
+            r3 += a[i + 3]
+            r4 += a[i + 4]
+            r5 += a[i + 5]
+            r6 += a[i + 6]
+            r7 += a[i + 7]
+            i += 8
+        res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+        while i < n:
+            res += a[i]
+            i += 1
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _pairwise_sum(a, n2) + _pairwise_sum(a[n2:], n - n2)
+
+
+@njit(cache=True, nogil=True)
+def _np_mean(a):  # pragma: no cover - compiled
+    return _pairwise_sum(a, a.shape[0]) / a.shape[0]
+
+
+@njit(cache=True, nogil=True)
+def _velocity(path, k, v_start, v_min, v_max, scratch):  # pragma: no cover - compiled
+    """The tracker's velocity estimate (``LoopTracker._velocity``) of ``path[:k]``."""
+    if k < 3:
+        return v_start
+    h = k // 2
+    m = k - h
+    s = scratch[:m]
+    for j in range(m):
+        s[j] = (path[j + h] - path[j]) / h
+    s.sort()
+    mid = m // 2
+    med = s[mid] if m % 2 else 0.5 * (s[mid - 1] + s[mid])
+    return min(max(med, v_min), v_max)
+
+
+@njit(cache=True, nogil=True)
+def _push(i, lo, wid, back, u, t_lo, t_wid, t_back, t_u, t_head, t_count):  # pragma: no cover - compiled
+    """Append one step's (beam start, back-pointers, unary) to reference ``i``'s ring."""
+    H = t_lo.shape[1]
+    h = (t_head[i] + 1) % H
+    t_head[i] = h
+    t_count[i] = min(t_count[i] + 1, H)
+    t_lo[i, h] = lo
+    t_wid[i, h] = wid
+    t_back[i, h, :wid] = back[:wid]
+    t_u[i, h, :wid] = u[:wid]
+
+
+@njit(cache=True, nogil=True)
+def _read_path(i, frame, k, t_lo, t_back, t_u, t_head, frames, costs):  # pragma: no cover - compiled
+    """:meth:`ForwardChain.path` of reference ``i``: its last ``k`` steps, oldest first."""
+    H = t_lo.shape[1]
+    r = frame
+    for s in range(k):
+        h = (t_head[i] - s) % H
+        a = r - t_lo[i, h]
+        frames[k - 1 - s] = r
+        costs[k - 1 - s] = t_u[i, h, a]
+        r -= t_back[i, h, a]
+
+
+@njit(cache=True, nogil=True)
+def _chain_step(i, u, lo, wid, v, eta, d_min, d_max, D, c_lo, c_wid, c_off, c_steps, back):  # pragma: no cover - compiled
+    """:meth:`ForwardChain.step` of reference ``i``'s chain in place; ``back`` receives the
+    advances. Returns the beam index of the answer (the first minimum)."""
+    if c_steps[i] == 0:
+        for a in range(wid):
+            back[a] = 0
+        D[i, :wid] = u[:wid]
+    else:
+        new, bk = _forward_step_jit(D[i, : c_wid[i]], c_lo[i], u[:wid], lo, v, eta, d_min, d_max)
+        D[i, :wid] = new
+        back[:wid] = bk
+    best = np.inf
+    arg = 0
+    for a in range(wid):
+        if D[i, a] < best:
+            best = D[i, a]
+            arg = a
+    if np.isfinite(best):  # keep the numbers small (ForwardChain.step)
+        for a in range(wid):
+            D[i, a] -= best
+        c_off[i] += best
+    c_lo[i] = lo
+    c_wid[i] = wid
+    c_steps[i] += 1
+    return arg
+
+
+@njit(cache=True, nogil=True)
+def tracker_step(sims_s, S, bands, lo, wid, mode, col_med, col_mad, offsets, columns, eta, d_min, d_max,
+                 lost_cost, periodic, v_start, v_min, v, D, c_lo, c_wid, c_off, c_steps, t_lo, t_wid, t_back, t_u, t_head, t_count,
+                 frame, score, paths, path_costs, path_len, check, scratch, u_buf, back_buf):  # pragma: no cover - compiled
+    """One tracker step for every reference (``LoopTracker.step`` up to the checks).
+
+    ``sims_s`` ``(N*S,)`` float32 similarities to the row-statistics sample, ``bands``
+    ``(N, n_max)`` float32 to each reference's beam ``lo .. lo + wid``; ``mode`` 0 global,
+    1 track. Fills the answer, its window score and path; ``check[i]`` marks the tracked
+    references a whole-reference check must look at (their velocity is left to it).
+    Returns -1, or the first reference whose unary has NaN entries.
+    """
+    N = lo.shape[0]
+    H = t_lo.shape[1]
+    for i in range(N):
+        med, mad = _robust(1.0 - sims_s[i * S : (i + 1) * S].astype(np.float64), scratch)
+        w = wid[i]
+        row0 = offsets[i] + lo[i]
+        for a in range(w):
+            cost = 1.0 - np.float64(bands[i, a])
+            z = (cost - med) / mad
+            if columns:
+                z = z + (cost - col_med[row0 + a]) / col_mad[row0 + a]
+            if np.isnan(z):
+                return i
+            u_buf[a] = z
+        arg = _chain_step(i, u_buf, lo[i], w, v[i], eta, d_min, d_max, D, c_lo, c_wid, c_off, c_steps, back_buf)
+        _push(i, lo[i], w, back_buf, u_buf, t_lo, t_wid, t_back, t_u, t_head, t_count)
+        n = offsets[i + 1] - offsets[i]
+        f = lo[i] + arg
+        value = D[i, arg] + c_off[i]
+        lost = not np.isfinite(value) or (arg == 0 and lo[i] > 0) or (arg == w - 1 and lo[i] + w < n)
+        k = min(t_count[i], H)
+        _read_path(i, f, k, t_lo, t_back, t_u, t_head, paths[i], path_costs[i])
+        total = 0.0
+        for s in range(k):  # Python's sum: left to right
+            total += path_costs[i, s]
+        if not np.isnan(lost_cost) and path_costs[i, k - 1] > lost_cost:
+            lost = True
+        frame[i] = f
+        score[i] = total / k
+        path_len[i] = k
+        check[i] = mode[i] == 1 and (periodic or lost)
+        if not check[i]:
+            v[i] = _velocity(paths[i], k, v_start, v_min, d_max - 1.0, scratch)
+    return -1
+
+
+@njit(cache=True, nogil=True)
+def tracker_relocalise(i, cost, sample, col_med, col_mad, offsets, columns, eta, d_min, d_max, v_start, v_min, v, D, c_lo, c_wid,
+                       c_off, c_steps, t_lo, t_wid, t_back, t_u, t_head, t_count, frame, score, paths, path_costs,
+                       path_len, scratch, cand_D, cand_back, cand_u, cand_frames, cand_costs):  # pragma: no cover - compiled
+    """``LoopTracker._relocalise`` for reference ``i``, then its velocity: ``cost`` ``(k, n)``
+    the buffered frames' costs over the whole reference, ``sample`` ``(k, S)`` to its
+    sample. Returns 1 if the check's chain replaced the track, 0 if not, -1 on NaN."""
+    k, n = cost.shape
+    o = offsets[i]
+    # the candidate: a chain over the whole reference from the oldest buffered frame
+    prev_lo = 0
+    off = 0.0
+    for j in range(k):
+        med, mad = _robust(sample[j], scratch)
+        for a in range(n):
+            z = (cost[j, a] - med) / mad
+            if columns:
+                z = z + (cost[j, a] - col_med[o + a]) / col_mad[o + a]
+            if np.isnan(z):
+                return -1
+            cand_u[j, a] = z
+        if j == 0:
+            cand_D[:n] = cand_u[0]
+            cand_back[0, :n] = 0
+        else:
+            new, bk = _forward_step_jit(cand_D[:n], prev_lo, cand_u[j], 0, v[i], eta, d_min, d_max)
+            cand_D[:n] = new
+            cand_back[j, :n] = bk
+        best = np.inf
+        for a in range(n):
+            if cand_D[a] < best:
+                best = cand_D[a]
+        if np.isfinite(best):
+            for a in range(n):
+                cand_D[a] -= best
+            off += best
+    arg = 0
+    for a in range(n):
+        if cand_D[a] < cand_D[arg]:
+            arg = a
+    r = arg
+    for j in range(k - 1, -1, -1):
+        cand_frames[j] = r
+        cand_costs[j] = cand_u[j, r]
+        r -= cand_back[j, r]
+    m = path_len[i]
+    adopt = not (m >= k and _np_mean(cand_costs[:k]) >= _np_mean(path_costs[i, m - k : m]))
+    if adopt:
+        H = t_lo.shape[1]
+        D[i, :n] = cand_D[:n]
+        c_lo[i], c_wid[i], c_off[i], c_steps[i] = 0, n, off, k
+        t_count[i] = 0
+        t_head[i] = H - 1
+        for j in range(k):
+            _push(i, 0, n, cand_back[j], cand_u[j], t_lo, t_wid, t_back, t_u, t_head, t_count)
+        total = 0.0
+        for j in range(k):
+            paths[i, j] = cand_frames[j]
+            path_costs[i, j] = cand_costs[j]
+            total += cand_costs[j]
+        frame[i] = arg
+        score[i] = total / k
+        path_len[i] = k
+    v[i] = _velocity(paths[i], path_len[i], v_start, v_min, d_max - 1.0, scratch)
+    return 1 if adopt else 0
+
+
+__all__ = ["ForwardChain", "OnlineError", "filter_chain", "forward_step", "robust_stats", "tracker_relocalise",
+           "tracker_step"]

@@ -12,6 +12,10 @@ from .tracker import BAND_HALF_WIDTH, RELOCALISE_EVERY
 
 #: the velocity formulation's eta online (normalised units; see the class docstring)
 VELOCITY_ETA = 1.0
+#: the online tracker's implementations: one compiled call per step (default), or the
+#: Python loop over references it replaced (the same answers bit for bit; kept to test
+#: and time the compiled one against)
+TRACKERS = ("compiled", "loop")
 #: where the graph search's similarities come from: "block" computes only the frames a
 #: tracked window can reach (the whole map only for a global search), "map" multiplies
 #: the whole map every step (the reference the block search is tested against)
@@ -281,6 +285,7 @@ class MaxFlowAgent(Agent):
             "max_cost": None,
             "similarities": "block",
             "online": True,
+            "tracker": "compiled",
         }
 
     def __init__(self, config: dict[str, Any] | None = None) -> None:
@@ -302,6 +307,8 @@ class MaxFlowAgent(Agent):
             c["relocalise_every"] = RELOCALISE_EVERY if c["formulation"] == "velocity" and c["online"] else 10
         if isinstance(c["relocalise_every"], bool) or not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
             raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer or None, got {c['relocalise_every']!r}")
+        if c["tracker"] not in TRACKERS:
+            raise ValueError(f"agent 'maxflow': tracker must be one of {', '.join(TRACKERS)}, got {c['tracker']!r}")
         if not isinstance(c["online"], bool):
             raise ValueError(f"agent 'maxflow': online must be True or False, got {c['online']!r}")
         if c["online"] and c["eta"] == "auto":
@@ -338,9 +345,10 @@ class MaxFlowAgent(Agent):
         self._pred: np.ndarray | None = None  # per reference: predicted frame of the next test frame
         self._descs: deque[np.ndarray] = deque(maxlen=self.config["window"])
         if c["formulation"] == "velocity" and c["online"]:
-            from .tracker import OnlineTracker
+            from .tracker import LoopTracker, OnlineTracker
 
-            self._tracker = OnlineTracker(map_info, float(c["eta"]), c["window"], self.track_k_max,
+            tracker = OnlineTracker if c["tracker"] == "compiled" else LoopTracker
+            self._tracker = tracker(map_info, float(c["eta"]), c["window"], self.track_k_max,
                                           c["relocalise_every"], c["lost_cost"])
         elif c["formulation"] == "velocity":
             from aligner.windows import unit_rows

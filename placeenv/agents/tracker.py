@@ -1,4 +1,12 @@
-"""The velocity agent's online tracker: one forward DP per reference, a band while tracking."""
+"""The velocity agent's online tracker: one forward DP per reference, a band while tracking.
+
+:class:`OnlineTracker` runs a step for every reference in one compiled call
+(:func:`aligner.online.tracker_step`) on state arrays allocated once per episode;
+:class:`LoopTracker` is the same algorithm as a Python loop over
+:class:`aligner.online.ForwardChain` objects (the implementation before issue 16's
+item 5), kept as the reference the compiled one is tested against bit for bit, and
+for ``scripts/bench_env.py``'s before / after rows.
+"""
 from __future__ import annotations
 
 from collections import deque
@@ -46,11 +54,12 @@ def _map_arrays(stacked: np.ndarray, offsets: np.ndarray, samples: int) -> tuple
     return _cache[key]
 
 
-class OnlineTracker:
+class LoopTracker:
     """Per-reference forward DPs over a moving band, relocalised over the whole reference.
 
     See :class:`placeenv.agents.maxflow.MaxFlowAgent` (``online=True``) for the design; this
-    class holds the state of one episode.
+    class holds the state of one episode. A Python loop over the references (the tracker
+    before the compiled step, ``tracker="loop"``); :class:`OnlineTracker` answers the same.
 
     Args:
         map_info: the env's map.
@@ -176,3 +185,112 @@ class OnlineTracker:
             return False
         self.chains[i] = cand
         return True
+
+
+class OnlineTracker(LoopTracker):
+    """:class:`LoopTracker`'s algorithm, one compiled call per step for all references.
+
+    The same answers, scores, modes and paths bit for bit: the similarities come from the
+    same BLAS calls on the same slices (the sample, each reference's band, a check's
+    window), and everything after them (row statistics, z-scores, forward step, path,
+    velocity, lost rules, a check's candidate chain) runs in
+    :func:`aligner.online.tracker_step` / :func:`~aligner.online.tracker_relocalise`,
+    which repeat numpy's and Python's arithmetic exactly. State lives in arrays made
+    once per episode: per reference the forward values over its beam and a ring of the
+    last ``window`` steps' (beam start, back-pointers, unary).
+    """
+
+    def __init__(self, map_info: ReferenceMap, eta: float, window: int, half_width: int = BAND_HALF_WIDTH,
+                 relocalise_every: int = RELOCALISE_EVERY, lost_cost: float | None = None,
+                 d_max: int = D_MAX, columns: bool = True) -> None:
+        from aligner.online import D_MIN
+
+        super().__init__(map_info, eta, window, half_width, relocalise_every, lost_cost, d_max, columns)
+        self.eta, self.d_min = float(eta), int(D_MIN)
+        N, H = len(self.lengths), window
+        n_max = int(self.lengths.max())
+        self.S = self.sample_idx.shape[1]
+        self._sample_blocks = [self.sample_rows[i * self.S : (i + 1) * self.S] for i in range(N)]
+        self._refs = [self.unit[self.offsets[i] : self.offsets[i + 1]] for i in range(N)]
+        # chain state (see ForwardChain): forward values minus c_off over the beam c_lo ..
+        self.D = np.zeros((N, n_max))
+        self.c_lo = np.zeros(N, dtype=np.int64)
+        self.c_wid = np.zeros(N, dtype=np.int64)
+        self.c_off = np.zeros(N)
+        self.c_steps = np.zeros(N, dtype=np.int64)
+        # the ring of the last H steps per reference
+        self.t_lo = np.zeros((N, H), dtype=np.int64)
+        self.t_wid = np.zeros((N, H), dtype=np.int64)
+        self.t_back = np.zeros((N, H, n_max), dtype=np.int16)
+        self.t_u = np.zeros((N, H, n_max))
+        self.t_head = np.full(N, H - 1, dtype=np.int64)
+        self.t_count = np.zeros(N, dtype=np.int64)
+        # this step's answers and the buffers the kernels write into
+        self.frame = np.zeros(N, dtype=np.int64)
+        self.score = np.zeros(N)
+        self.paths = np.zeros((N, H), dtype=np.int64)
+        self.path_costs = np.zeros((N, H))
+        self.path_len = np.zeros(N, dtype=np.int64)
+        self.check = np.zeros(N, dtype=np.bool_)
+        self._lo = np.zeros(N, dtype=np.int64)
+        self._wid = np.zeros(N, dtype=np.int64)
+        self._mode = np.zeros(N, dtype=np.int64)
+        self._bands = np.zeros((N, n_max), dtype=np.float32)
+        self._scratch = np.zeros(2 * max(self.S, H, 2))
+        self._u = np.zeros(n_max)
+        self._back = np.zeros(n_max, dtype=np.int16)
+        self._cand = (np.zeros(n_max), np.zeros((H, n_max), dtype=np.int16), np.zeros((H, n_max)),
+                      np.zeros(H, dtype=np.int64), np.zeros(H))
+        self._lost = np.nan if lost_cost is None else float(lost_cost)
+        self._width = [min(int(n), 2 * half_width + 1) for n in self.lengths]
+        self._n = [int(n) for n in self.lengths]
+
+    def step(self, desc: np.ndarray) -> dict[str, Any]:
+        """Take the next test descriptor; per reference the answer, its score and the mode."""
+        from aligner.online import MODES, OnlineError, tracker_relocalise, tracker_step
+
+        q = np.asarray(desc, dtype=np.float32)
+        q = q / max(float(np.sqrt(q @ q)), 1e-30)
+        self._descs.append(q)
+        self.steps += 1
+        sims_s = self.sample_rows @ q
+        self.products += len(self.sample_rows)
+        frame, v, steps, window, hw = self.frame.tolist(), self.v.tolist(), self.c_steps.tolist(), self.window, self.half_width
+        for i, ref in enumerate(self._refs):
+            n = self._n[i]
+            if steps[i] < window:  # localising: the whole reference (ForwardChain.steps 0 = not started)
+                lo, width, mode = 0, n, 0
+            else:
+                width = self._width[i]
+                lo, mode = min(max(frame[i] + int(round(v[i])) - hw, 0), n - width), 1
+            self._lo[i], self._wid[i], self._mode[i] = lo, width, mode
+            np.matmul(ref[lo : lo + width], q, out=self._bands[i, :width])
+            self.products += width
+        periodic = self.steps % self.relocalise_every == 0
+        bad = tracker_step(sims_s, self.S, self._bands, self._lo, self._wid, self._mode, self.col_med, self.col_mad,
+                           self.offsets, self.columns, self.eta, self.d_min, self.d_max, self._lost, periodic,
+                           float(V_START), float(V_MIN), self.v, self.D, self.c_lo, self.c_wid, self.c_off,
+                           self.c_steps, self.t_lo, self.t_wid, self.t_back, self.t_u, self.t_head, self.t_count,
+                           self.frame, self.score, self.paths, self.path_costs, self.path_len, self.check,
+                           self._scratch, self._u, self._back)
+        if bad >= 0:
+            raise OnlineError(f"unary of reference {bad} has NaN entries")
+        modes = [MODES[m] for m in self._mode.tolist()]
+        for i in np.flatnonzero(self.check).tolist():
+            # a whole-reference check: the buffered window frames over reference i
+            self.relocalisations += 1
+            W = np.stack(self._descs)  # (k, D) oldest first
+            cost = 1.0 - (W @ self._refs[i].T).astype(np.float64)  # (k, n)
+            sample = 1.0 - (W @ self._sample_blocks[i].T).astype(np.float64)  # (k, S)
+            self.products += len(W) * (self._n[i] + self.S)
+            got = tracker_relocalise(i, cost, sample, self.col_med, self.col_mad, self.offsets, self.columns,
+                                     self.eta, self.d_min, self.d_max, float(V_START), float(V_MIN), self.v, self.D,
+                                     self.c_lo, self.c_wid, self.c_off, self.c_steps, self.t_lo, self.t_wid,
+                                     self.t_back, self.t_u, self.t_head, self.t_count, self.frame, self.score,
+                                     self.paths, self.path_costs, self.path_len, self._scratch, *self._cand)
+            if got < 0:
+                raise OnlineError(f"unary of reference {i} has NaN entries")
+            modes[i] = MODES[3 if got else 2]
+        lens = self.path_len.tolist()
+        return {"frame": self.frame.copy(), "cost": self.score.copy(), "modes": modes,
+                "paths": [self.paths[i, :k].copy() for i, k in enumerate(lens)]}
