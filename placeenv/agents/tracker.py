@@ -54,12 +54,8 @@ def _map_arrays(stacked: np.ndarray, offsets: np.ndarray, samples: int) -> tuple
     return _cache[key]
 
 
-class LoopTracker:
-    """Per-reference forward DPs over a moving band, relocalised over the whole reference.
-
-    See :class:`placeenv.agents.maxflow.MaxFlowAgent` (``online=True``) for the design; this
-    class holds the state of one episode. A Python loop over the references (the tracker
-    before the compiled step, ``tracker="loop"``); :class:`OnlineTracker` answers the same.
+class _Tracker:
+    """What both trackers hold: the map's arrays, the settings and the buffered window.
 
     Args:
         map_info: the env's map.
@@ -70,6 +66,8 @@ class LoopTracker:
         relocalise_every: steps between whole-reference checks.
         lost_cost: a reference whose newest frame's normalised cost exceeds this is checked
             at once (None: only by the periodic checks and the beam-edge rule).
+        d_max: largest advance per test frame.
+        columns: add the per-reference-frame statistics to the z-score (see the agent).
     """
 
     def __init__(self, map_info: ReferenceMap, eta: float, window: int, half_width: int = BAND_HALF_WIDTH,
@@ -82,13 +80,40 @@ class LoopTracker:
         self.unit, self.sample_rows, self.sample_idx, self.col_med, self.col_mad = _map_arrays(stacked, self.offsets, SAMPLE_FRAMES)
         self.window, self.half_width = window, half_width
         self.relocalise_every, self.lost_cost = relocalise_every, lost_cost
-        self.chains = [ForwardChain(int(n), eta, d_max, history=window) for n in self.lengths]
+        self.eta = float(eta)
         self.v = np.full(len(self.lengths), V_START)
         self.d_max = d_max
         self._descs: deque[np.ndarray] = deque(maxlen=window)
         self.steps = 0
         self.products = 0  # map rows multiplied (the sample included)
         self.relocalisations = 0  # whole-reference checks run (per reference)
+
+    @staticmethod
+    def _unit_query(desc: np.ndarray) -> np.ndarray:
+        q = np.asarray(desc, dtype=np.float32)
+        return q / max(float(np.sqrt(q @ q)), 1e-30)
+
+    def step(self, desc: np.ndarray) -> dict[str, Any]:  # pragma: no cover - abstract
+        """Take the next test descriptor; per reference the answer (``frame``), its window
+        score (``cost``), the mode (``modes``: global, track, checked, relocalised) and the
+        recent Viterbi path (``paths``)."""
+        raise NotImplementedError
+
+
+class LoopTracker(_Tracker):
+    """Per-reference forward DPs over a moving band, relocalised over the whole reference.
+
+    See :class:`placeenv.agents.maxflow.MaxFlowAgent` (``online=True``) for the design; this
+    class holds the state of one episode. A Python loop over the references and their
+    :class:`aligner.online.ForwardChain` objects (the tracker before the compiled step,
+    ``tracker="loop"``); :class:`OnlineTracker` answers the same. Arguments: :class:`_Tracker`.
+    """
+
+    def __init__(self, map_info: ReferenceMap, eta: float, window: int, half_width: int = BAND_HALF_WIDTH,
+                 relocalise_every: int = RELOCALISE_EVERY, lost_cost: float | None = None,
+                 d_max: int = D_MAX, columns: bool = True) -> None:
+        super().__init__(map_info, eta, window, half_width, relocalise_every, lost_cost, d_max, columns)
+        self.chains = [ForwardChain(int(n), eta, d_max, history=window) for n in self.lengths]
 
     def _ref_rows(self, i: int, lo: int, hi: int) -> np.ndarray:
         o = int(self.offsets[i])
@@ -102,9 +127,7 @@ class LoopTracker:
         return z
 
     def step(self, desc: np.ndarray) -> dict[str, Any]:
-        """Take the next test descriptor; per reference the answer, its score and the mode."""
-        q = np.asarray(desc, dtype=np.float32)
-        q = q / max(float(np.sqrt(q @ q)), 1e-30)
+        q = self._unit_query(desc)
         self._descs.append(q)
         self.steps += 1
         N = len(self.lengths)
@@ -187,7 +210,7 @@ class LoopTracker:
         return True
 
 
-class OnlineTracker(LoopTracker):
+class OnlineTracker(_Tracker):
     """:class:`LoopTracker`'s algorithm, one compiled call per step for all references.
 
     The same answers, scores, modes and paths bit for bit: the similarities come from the
@@ -203,10 +226,10 @@ class OnlineTracker(LoopTracker):
     def __init__(self, map_info: ReferenceMap, eta: float, window: int, half_width: int = BAND_HALF_WIDTH,
                  relocalise_every: int = RELOCALISE_EVERY, lost_cost: float | None = None,
                  d_max: int = D_MAX, columns: bool = True) -> None:
-        from aligner.online import D_MIN
+        from aligner.velocity import D_MIN
 
         super().__init__(map_info, eta, window, half_width, relocalise_every, lost_cost, d_max, columns)
-        self.eta, self.d_min = float(eta), int(D_MIN)
+        self.d_min = int(D_MIN)
         N, H = len(self.lengths), window
         n_max = int(self.lengths.max())
         self.S = self.sample_idx.shape[1]
@@ -246,11 +269,9 @@ class OnlineTracker(LoopTracker):
         self._n = [int(n) for n in self.lengths]
 
     def step(self, desc: np.ndarray) -> dict[str, Any]:
-        """Take the next test descriptor; per reference the answer, its score and the mode."""
         from aligner.online import MODES, OnlineError, tracker_relocalise, tracker_step
 
-        q = np.asarray(desc, dtype=np.float32)
-        q = q / max(float(np.sqrt(q @ q)), 1e-30)
+        q = self._unit_query(desc)
         self._descs.append(q)
         self.steps += 1
         sims_s = self.sample_rows @ q
@@ -276,7 +297,7 @@ class OnlineTracker(LoopTracker):
         if bad >= 0:
             raise OnlineError(f"unary of reference {bad} has NaN entries")
         modes = [MODES[m] for m in self._mode.tolist()]
-        for i in np.flatnonzero(self.check).tolist():
+        for i in np.flatnonzero(self.check).tolist() if self.check.any() else ():
             # a whole-reference check: the buffered window frames over reference i
             self.relocalisations += 1
             W = np.stack(self._descs)  # (k, D) oldest first
