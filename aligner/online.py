@@ -414,10 +414,10 @@ def tracker_relocalise(i, cost, sample, col_med, col_mad, offsets, columns, eta,
                 return -1
             cand_u[j, a] = z
         if j == 0:
-            cand_D[:n] = cand_u[0]
+            cand_D[:n] = cand_u[0, :n]
             cand_back[0, :n] = 0
         else:
-            new, bk = _forward_step_jit(cand_D[:n], prev_lo, cand_u[j], 0, v[i], eta, d_min, d_max)
+            new, bk = _forward_step_jit(cand_D[:n], prev_lo, cand_u[j, :n], 0, v[i], eta, d_min, d_max)
             cand_D[:n] = new
             cand_back[j, :n] = bk
         best = np.inf

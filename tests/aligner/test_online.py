@@ -76,17 +76,25 @@ def _noisy(ref: np.ndarray, frames: np.ndarray, seed: int) -> np.ndarray:
     return ref[frames] + 0.08 * rng.standard_normal((len(frames), ref.shape[1])).astype(np.float32)
 
 
+TRACKERS = ("OnlineTracker", "LoopTracker")
+
+
+def _tracker(name: str):
+    import placeenv.agents.tracker as tracker
+
+    return getattr(tracker, name)
+
+
+@pytest.mark.parametrize("impl", TRACKERS)
 @pytest.mark.parametrize("lost_cost, within", [(None, 15 + 5), (-6.0, 10)])
-def test_tracker_relocalises_after_a_teleport(lost_cost: float | None, within: int) -> None:
+def test_tracker_relocalises_after_a_teleport(lost_cost: float | None, within: int, impl: str) -> None:
     """Lost without a rule: the first periodic check (every 15 steps) finds the new place,
     a few frames later its chain holds only frames after the jump; with a lost rule
     (the newest frame's cost above -6; true matches here cost below -9, the best of a band of wrong frames -1 to -5) checks run from the jump on and the first with most
     of the window after the jump wins: back within one window."""
-    from placeenv.agents.tracker import OnlineTracker
-
     route, ref = _route()
     truth = np.concatenate([np.arange(20, 80), np.arange(150, 199)])  # a jump of 70 frames at step 60
-    tracker = OnlineTracker(route, eta=1.0, window=10, relocalise_every=15, lost_cost=lost_cost)
+    tracker = _tracker(impl)(route, eta=1.0, window=10, relocalise_every=15, lost_cost=lost_cost)
     got, modes, rows = [], [], []
     for j, q in enumerate(_noisy(ref, truth, 1)):
         before = tracker.products
@@ -105,13 +113,102 @@ def test_tracker_relocalises_after_a_teleport(lost_cost: float | None, within: i
     assert tracked and max(tracked) == tracker.sample_idx.size + 2 * tracker.half_width + 1 < len(ref)
 
 
-def test_tracker_is_deterministic() -> None:
-    from placeenv.agents.tracker import OnlineTracker
-
+@pytest.mark.parametrize("impl", TRACKERS)
+def test_tracker_is_deterministic(impl: str) -> None:
     route, ref = _route(3)
     test = _noisy(ref, np.arange(0, 190, 1), 4)
     outs = []
     for _ in range(2):
-        t = OnlineTracker(route, eta=1.0, window=10, relocalise_every=20)
+        t = _tracker(impl)(route, eta=1.0, window=10, relocalise_every=20)
         outs.append([(int(r["frame"][0]), float(r["cost"][0]).hex(), r["modes"][0]) for r in map(t.step, test)])
     assert outs[0] == outs[1]
+
+
+def _routes(lengths: tuple[int, ...], seed: int, dim: int = 48) -> tuple[SimpleNamespace, list[np.ndarray]]:
+    """References of different lengths along one route (reference i sampled at its own speed)."""
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((max(lengths) * 2 + 8, dim))
+    route = np.stack([x[i : i + 8].mean(axis=0) for i in range(len(x) - 8)])
+    refs = [route[np.linspace(0, len(route) - 1, n).round().astype(int)] for n in lengths]
+    stacked = np.concatenate(refs).astype(np.float32)
+    stacked /= np.linalg.norm(stacked, axis=1, keepdims=True)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    return SimpleNamespace(stacked_descriptors=lambda: stacked, offsets=offsets), [stacked[o:e] for o, e in zip(offsets[:-1], offsets[1:])]
+
+
+def _run(tracker, test: np.ndarray) -> list[tuple]:
+    out = []
+    for q in test:
+        r = tracker.step(q)
+        out.append((r["frame"].tolist(), [float(c).hex() for c in r["cost"]], list(r["modes"]),
+                    [p.tolist() for p in r["paths"]], [float(v).hex() for v in tracker.v]))
+    return out
+
+
+# (lengths, window, half_width, relocalise_every, lost_cost): a reference shorter than the
+# band and than the sample, odd sample counts, a window past numpy's 8-way unrolled sum,
+# checks every few steps and at every step
+CASES = [((120, 90, 150), 10, 10, 7, None), ((60, 15, 80), 4, 3, 5, -3.0), ((200,), 12, 6, 50, -8.0),
+         ((31, 45), 9, 10, 1, 0.0), ((100, 100), 1, 10, 3, None)]
+
+
+@pytest.mark.parametrize("lengths, window, half_width, every, lost_cost", CASES)
+def test_compiled_tracker_answers_as_the_loop_bit_for_bit(lengths, window, half_width, every, lost_cost) -> None:
+    """Per step every reference's answer, window score (exact bits), mode, path and
+    velocity of the compiled tracker equal the Python loop's (the tracker before it), on
+    a test run that stops, speeds up and teleports so checks both keep and replace tracks."""
+    from placeenv.agents.tracker import LoopTracker, OnlineTracker
+
+    route, refs = _routes(lengths, sum(lengths) + window)
+    n = min(lengths)
+    rng = np.random.default_rng(window)
+    frac = np.concatenate([np.linspace(0.05, 0.4, 40), np.full(8, 0.4), np.linspace(0.4, 0.6, 10), np.linspace(0.85, 0.95, 20)])
+    test = np.stack([refs[int(rng.integers(len(refs)))][int(f * (n - 1))] for f in frac])
+    test = test + 0.1 * rng.standard_normal(test.shape).astype(np.float32)
+    kw = dict(eta=1.0, window=window, half_width=half_width, relocalise_every=every, lost_cost=lost_cost)
+    loop, compiled = LoopTracker(route, **kw), OnlineTracker(route, **kw)
+    want, got = _run(loop, test), _run(compiled, test)
+    assert got == want
+    modes = {m for step in want for m in step[2]}
+    assert "global" in modes and {"checked", "relocalised"} & modes and ("track" in modes or every == 1), modes
+    assert compiled.products == loop.products and compiled.relocalisations == loop.relocalisations > 0
+
+
+def test_compiled_tracker_relocalises_where_the_loop_does() -> None:
+    """The teleport run of the test above: both adopt the check's chain at the same steps."""
+    from placeenv.agents.tracker import LoopTracker, OnlineTracker
+
+    route, ref = _route(5)
+    test = _noisy(ref, np.concatenate([np.arange(10, 70), np.arange(140, 190)]), 6)
+    kw = dict(eta=1.0, window=10, relocalise_every=15, lost_cost=-6.0)
+    want, got = _run(LoopTracker(route, **kw), test), _run(OnlineTracker(route, **kw), test)
+    assert got == want and sum(step[2] == ["relocalised"] for step in got) >= 1
+
+
+def test_compiled_helpers_repeat_numpy_and_python_arithmetic() -> None:
+    """The kernels' median / spread, mean and velocity give numpy's and Python's bits."""
+    from aligner.online import _np_mean, _robust, _velocity
+    from placeenv.agents.tracker import D_MAX, LoopTracker
+
+    rng = np.random.default_rng(0)
+    scratch = np.zeros(700)
+    for n in list(range(1, 40)) + [127, 128, 129, 200, 300]:
+        x = rng.standard_normal(n) * 10 ** rng.uniform(-3, 3)
+        assert _np_mean(x) == x.mean()  # numpy's pairwise sum, exactly
+        med, spread = robust_stats(x[None])
+        assert _robust(x, scratch) == (med[0], spread[0])
+    route, _ = _route()
+    loop = LoopTracker(route, eta=1.0, window=10)
+    for k in range(1, 30):
+        path = np.cumsum(rng.integers(0, 4, k))
+        assert _velocity(path, k, 1.0, 0.5, D_MAX - 1.0, scratch) == loop._velocity(path)
+
+
+def test_compiled_tracker_names_nan_input() -> None:
+    from placeenv.agents.tracker import OnlineTracker
+
+    route, ref = _route()
+    t = OnlineTracker(route, eta=1.0, window=5)
+    t.step(ref[3])
+    with pytest.raises(OnlineError, match="NaN"):
+        t.step(np.full(ref.shape[1], np.nan, dtype=np.float32))
