@@ -202,7 +202,7 @@ def test_maxflow_online_tracker_config_and_determinism(synthetic_moderate: Path)
     from agent_runs import episode_actions
 
     for bad, msg in (({"online": 1}, "online must be True or False"), ({"eta": "auto"}, "eta='auto' needs the window path"),
-                     ({"relocalise_every": 0}, "relocalise_every")):
+                     ({"relocalise_every": 0}, "relocalise_every"), ({"tracker": "numba"}, "tracker must be one of compiled, loop")):
         with pytest.raises(ValueError, match=msg):
             make_agent("maxflow", bad)
     assert make_agent("maxflow", {"online": False, "eta": "auto"}).config["relocalise_every"] == 10
@@ -210,6 +210,9 @@ def test_maxflow_online_tracker_config_and_determinism(synthetic_moderate: Path)
     env = gym.make("PlaceMatch-v0", dataset=synthetic_moderate, obs_type="descriptor", start="first")
     first, agent = episode_actions(env, make_agent("maxflow")), make_agent("maxflow")
     assert episode_actions(env, agent) == first  # same episode, same answers and confidences, bit for bit
+    # the Python loop the compiled tracker replaced: the same answers and confidences, bit for bit
+    assert make_agent("maxflow").config["tracker"] == "compiled"
+    assert episode_actions(env, make_agent("maxflow", {"tracker": "loop"})) == first
     modes = [step[-1] for step in first]
     assert modes[:10] == ["global"] * 10 and modes.count("track") > len(modes) // 2
     # the window path on the same episode: a different algorithm, the same kind of answers

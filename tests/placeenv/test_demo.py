@@ -102,3 +102,36 @@ def test_maxflow_block_search_answers_as_the_whole_map_on_demo(demo_root: Path, 
     assert not block._sims.whole_map
     assert block._sims.products < max_share * whole._sims.products  # map rows multiplied
     env.close()
+
+
+@pytest.mark.parametrize("config", [{}, {"lost_cost": -1.0, "relocalise_every": 20}])
+def test_velocity_tracker_compiled_answers_as_the_loop_on_demo(demo_root: Path, config: dict) -> None:
+    """The default agent on a whole demo episode (3 references): the compiled tracker's
+    per-step answers, confidences, every reference's frame, score and mode equal the
+    Python loop's bit for bit; a tracked step multiplies the sample and the bands only."""
+    env = gym.make("PlaceMatch-v0", dataset=demo_root, obs_type="descriptor", start="first")
+    runs = {}
+    for impl in ("loop", "compiled"):
+        agent = make_agent("maxflow", {**config, "tracker": impl})
+        obs, info = env.reset(seed=0)
+        agent.reset(info["map"], info)
+        steps, rows = [], []
+        while True:
+            before = agent._tracker.products
+            a = agent.act(obs, info)
+            rows.append((agent.last["modes"], agent._tracker.products - before))
+            steps.append((int(a["reference"]), int(a["frame"]), float(a["confidence"]).hex(), agent.last["frame"].tolist(),
+                          [float(c).hex() for c in agent.last["cost"]], agent.last["modes"]))
+            obs, _, terminated, truncated, info = env.step(a)
+            if terminated or truncated:
+                break
+        runs[impl] = steps, rows, agent._tracker
+    assert runs["compiled"][0] == runs["loop"][0] and len(runs["loop"][0]) == 189
+    _, rows, tracker = runs["compiled"]
+    modes = {m for step_modes, _ in rows for m in step_modes}
+    assert {"global", "track", "relocalised"} <= modes
+    tracked = {n for step_modes, n in rows if set(step_modes) == {"track"}}
+    map_rows = int(tracker.offsets[-1])
+    # never the whole map while tracking: the 3 x 32 sample rows and 3 bands of 21
+    assert tracked == {tracker.sample_idx.size + 3 * (2 * tracker.half_width + 1)} and max(tracked) < map_rows / 3
+    env.close()
