@@ -5,7 +5,8 @@ observations, bare (through ``gym.make``'s wrappers) and under ``LocalisationSco
 then the agents (nearest neighbour, max-flow, SeqSLAM); the max-flow graph search with the
 whole-map product every step (before issue 16) and with the block search, side by side
 (target >= 2,000 steps/s at window 10); the default velocity agent's window path
-(every step) vs its online tracker, steps/s and map rows multiplied per step; the step that ends an episode under
+(every step), its online tracker as the Python loop over references (before) and as one
+compiled call per step (the default), steps/s and map rows multiplied per step; the step that ends an episode under
 ``LocalisationScore(log_path=...)`` at episodes 1 and 30, the log rewritten (before) and
 appended; then the discrete wrappers for
 Stable-Baselines3 with random actions (``PlaceMatchDiscrete-v0``; ``PlaceMatchWindowed-v0``,
@@ -16,6 +17,7 @@ The scenario is generated once into the cache if missing (that time is not measu
 descriptors are cached too.
 
     .venv/bin/python scripts/bench_env.py [--scenario demo [--size 320x240] | --dataset DIR] [--steps 5000]
+    .venv/bin/python scripts/bench_env.py --velocity-only --agent-steps 2000   # the velocity agent's table alone
     /work/venv-rl/bin/python scripts/bench_env.py --ppo-steps 2048   # with the PPO rows
 """
 from __future__ import annotations
@@ -46,6 +48,13 @@ MAXFLOW_GRAPH = (
     ("exact, default checks (every 10 steps)", {"formulation": "exact"}),
     ("exact, relocalise_every=50", {"formulation": "exact", "relocalise_every": 50}),
     ("paper eta 0.01, relocalise_every=50", {"formulation": "paper", "eta": 0.01, "relocalise_every": 50}),
+)
+
+#: the default velocity agent's paths timed side by side (key, label, config)
+VELOCITY_PATHS = (
+    ("window", "window path (online=False)", {"online": False}),
+    ("loop", "online tracker, Python loop (before)", {"tracker": "loop"}),
+    ("compiled", "online tracker, compiled step (default)", {}),
 )
 
 
@@ -87,6 +96,38 @@ def episode_end_ms(env: gym.Env, episodes: int) -> list[float]:
     return out
 
 
+def velocity_table(source: dict[str, Any], agent_steps: int) -> None:
+    """Time and print the default velocity agent's paths side by side (:data:`VELOCITY_PATHS`)."""
+    # the default velocity agent: the window path every step, the online tracker as a Python
+    # loop over references (before issue 16's item 5) and compiled (the default)
+    velocity_rows: dict[str, float] = {}
+    velocity_products: dict[str, float] = {}
+    for order in (VELOCITY_PATHS, VELOCITY_PATHS[::-1]):  # each first once, best of two: the machine is shared
+        for key, _, config in order:
+            agent = make_agent("maxflow", config)
+            done: list[int] = []
+
+            def on_reset(i: dict, a: Any = agent, done: list[int] = done) -> None:
+                done.append(a._tracker.products if hasattr(a, "_tracker") else 0)
+                a.reset(i["map"], i)
+
+            env = LocalisationScore(gym.make("PlaceMatch-v0", obs_type="descriptor", **source))
+            v = steps_per_second(env, agent.act, agent_steps, on_reset)
+            velocity_rows[key] = max(velocity_rows.get(key, 0.0), v)
+            if hasattr(agent, "_tracker"):
+                velocity_products[key] = (sum(done) + agent._tracker.products) / agent_steps
+            env.close()
+    probe = gym.make("PlaceMatch-v0", obs_type="descriptor", **source)
+    map_rows = len(probe.unwrapped.map.stacked_descriptors())
+    probe.close()
+    print(f"\nvelocity agent (the default), window 10, {agent_steps} steps (best of 2), target {MAXFLOW_TARGET:.0f} steps/s")
+    print(f"{'path':<44} {'steps/s':>10} {'x window':>9} {'x loop':>7} {'x target':>9} {'map rows/step':>14}")
+    for key, label, _ in VELOCITY_PATHS:
+        rows_per = velocity_products.get(key, 10.0 * map_rows)  # the window path: every frame against the whole map
+        print(f"{label:<44} {velocity_rows[key]:>10.0f} {velocity_rows[key] / velocity_rows['window']:>8.1f}x "
+              f"{velocity_rows[key] / velocity_rows['loop']:>6.2f}x {velocity_rows[key] / MAXFLOW_TARGET:>8.2f}x {rows_per:>14.0f}")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     src = p.add_mutually_exclusive_group()
@@ -96,9 +137,13 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=5000, help="steps per random-agent row (default 5000)")
     p.add_argument("--agent-steps", type=int, default=300, help="steps per agent row (default 300)")
     p.add_argument("--log-episodes", type=int, default=30, help="episodes of the log rows (default 30)")
+    p.add_argument("--velocity-only", action="store_true", help="only the velocity agent's table (the default agent's paths)")
     p.add_argument("--ppo-steps", type=int, default=1024, help="PPO training steps per row, needs the [rl] extra (default 1024)")
     args = p.parse_args()
     source: dict[str, Any] = {"dataset": args.dataset} if args.dataset else {"scenario": args.scenario, "size": args.size}
+    if args.velocity_only:
+        gym.make("PlaceMatch-v0", obs_type="descriptor", **source).close()  # generate / describe outside the clock
+        return velocity_table(source, args.agent_steps)
 
     # make once outside the clock: generates the scenario and fills the descriptor cache
     t0 = time.perf_counter()
@@ -155,26 +200,6 @@ def main() -> None:
                 env.close()
         graph_rows.append((label, sps["map"], sps["block"], products["map"], products["block"]))
 
-    # the default velocity agent: the window path every step (before) vs the online tracker
-    velocity_rows: dict[str, float] = {}
-    velocity_products: dict[str, float] = {}
-    for order in ((False, True), (True, False)):  # each first once, best of two: the machine is shared
-        for online in order:
-            agent = make_agent("maxflow", {"online": online})
-            done: list[int] = []
-
-            def on_reset(i: dict, a: Any = agent, done: list[int] = done) -> None:
-                done.append(a._tracker.products if hasattr(a, "_tracker") else 0)
-                a.reset(i["map"], i)
-
-            env = LocalisationScore(gym.make("PlaceMatch-v0", obs_type="descriptor", **source))
-            key = "online" if online else "window"
-            v = steps_per_second(env, agent.act, args.agent_steps, on_reset)
-            velocity_rows[key] = max(velocity_rows.get(key, 0.0), v)
-            if online:
-                velocity_products[key] = (sum(done) + agent._tracker.products) / args.agent_steps
-            env.close()
-    map_rows = len(desc.stacked_descriptors())
 
     log_rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -221,12 +246,7 @@ def main() -> None:
     for label, before, after, rows_before, rows_after in graph_rows:
         print(f"{label:<40} {before:>10.0f} {after:>10.0f} {after / before:>12.2f}x {after / MAXFLOW_TARGET:>8.2f}x "
               f"{rows_before:>21.0f} {rows_after:>6.0f}")
-    print(f"\nvelocity agent (the default), window 10, {args.agent_steps} steps (best of 2), target {MAXFLOW_TARGET:.0f} steps/s")
-    print(f"{'path':<40} {'steps/s':>10} {'x window':>9} {'x target':>9} {'map rows/step':>14}")
-    for key, label in (("window", "window path (online=False, before)"), ("online", "online tracker (default)")):
-        rows_per = velocity_products.get(key, 10.0 * map_rows)  # the window path: every frame against the whole map
-        print(f"{label:<40} {velocity_rows[key]:>10.0f} {velocity_rows[key] / velocity_rows['window']:>8.1f}x "
-              f"{velocity_rows[key] / MAXFLOW_TARGET:>8.2f}x {rows_per:>14.0f}")
+    velocity_table(source, args.agent_steps)
     print(f"\nLocalisationScore(log_path=...), random agent: the step that ends an episode (ms)")
     print(f"{'log':<20} {'episode 1':>10} {f'episode {args.log_episodes}':>11} {'rows logged':>12}")
     for name, first, last, n in log_rows:

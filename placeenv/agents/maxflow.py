@@ -261,6 +261,12 @@ class MaxFlowAgent(Agent):
     - **Answer**: the reference whose Viterbi path over the last ``window`` frames has
       the lowest mean normalised cost ``z`` (a sequence score, as the offline pick's),
       confidence ``1 / (1 + e^z)``; ``max_cost`` thresholds ``z``.
+    - **Step** (``tracker="compiled"``, default): per test frame three kinds of BLAS
+      product (the sample, each reference's band, a check's window over a reference) and
+      one compiled call for everything else, all references at once
+      (:func:`aligner.online.tracker_step`); ``tracker="loop"`` is the Python loop over
+      references it replaced (:class:`placeenv.agents.tracker.LoopTracker`), kept as the
+      reference: the same answers and confidences bit for bit, about 2.5x slower per step.
 
     ``online=False`` keeps the window path (before issue 16's item 5): every step the
     window is aligned to each whole reference by :func:`aligner.velocity_align.match_reference`
