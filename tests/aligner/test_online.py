@@ -212,3 +212,44 @@ def test_compiled_tracker_names_nan_input() -> None:
     t.step(ref[3])
     with pytest.raises(OnlineError, match="NaN"):
         t.step(np.full(ref.shape[1], np.nan, dtype=np.float32))
+
+
+_TWIN_RUN = """
+import json, numpy as np
+from types import SimpleNamespace
+from aligner.kernels import HAVE_NUMBA
+from placeenv.agents.tracker import OnlineTracker
+rng = np.random.default_rng(11)
+x = rng.standard_normal((260, 32))
+route = np.stack([x[i : i + 8].mean(axis=0) for i in range(250)])
+stacked = np.concatenate([route[::2][:110], route[5:95]]).astype(np.float32)
+m = SimpleNamespace(stacked_descriptors=lambda: stacked, offsets=np.array([0, 110, 200]))
+test = stacked[np.r_[10:60, 150:190]] + 0.1 * rng.standard_normal((90, 32)).astype(np.float32)
+t = OnlineTracker(m, eta=1.0, window=8, relocalise_every=9, lost_cost=-4.0)
+out = [(r["frame"].tolist(), [c.hex() for c in r["cost"].tolist()], r["modes"], [p.tolist() for p in r["paths"]])
+       for r in map(t.step, test)]
+print(json.dumps({"jit": HAVE_NUMBA, "out": out}))
+"""
+
+
+def test_compiled_tracker_equals_its_interpreted_twin() -> None:
+    """The kernels run as plain Python (PLACEMATCH_NO_JIT=1, numba absent) give the
+    compiled step's bits."""
+    import contextlib
+    import io
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "PLACEMATCH_NO_JIT": "1"}
+    out = subprocess.run([sys.executable, "-c", _TWIN_RUN], capture_output=True, text=True, timeout=300, env=env)
+    assert out.returncode == 0, out.stderr
+    here = io.StringIO()
+    with contextlib.redirect_stdout(here):
+        exec(_TWIN_RUN, {})
+    got, want = json.loads(out.stdout), json.loads(here.getvalue())
+    assert not got["jit"]  # the subprocess ran the kernels interpreted
+    got, want = got["out"], want["out"]
+    assert got == want and len(want) == 90
+    assert {"track", "checked"} <= {m for step in want for m in step[2]}
