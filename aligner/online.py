@@ -21,6 +21,10 @@ so the recent Viterbi path — the path that ends at the filtering answer — ca
 back (:meth:`ForwardChain.path`) for a velocity estimate and a sequence score.
 ``D`` is stored minus its minimum (an offset kept aside), so long runs never overflow
 and :attr:`ForwardChain.value` is still the chain's optimal energy.
+
+:func:`tracker_step` and :func:`tracker_relocalise` are the velocity agent's online
+tracker compiled: the same chain for every reference of a map in one call, on state
+arrays instead of :class:`ForwardChain` objects, with the same bits.
 """
 from __future__ import annotations
 
@@ -345,15 +349,24 @@ def _chain_step(i, u, lo, wid, v, eta, d_min, d_max, D, c_lo, c_wid, c_off, c_st
 
 
 @njit(cache=True, nogil=True)
-def tracker_step(sims_s, S, bands, lo, wid, mode, col_med, col_mad, offsets, columns, eta, d_min, d_max,
-                 lost_cost, periodic, v_start, v_min, v, D, c_lo, c_wid, c_off, c_steps, t_lo, t_wid, t_back, t_u, t_head, t_count,
-                 frame, score, paths, path_costs, path_len, check, scratch, u_buf, back_buf):  # pragma: no cover - compiled
+def tracker_step(sims_s: np.ndarray, S: int, bands: np.ndarray, lo: np.ndarray, wid: np.ndarray, mode: np.ndarray,
+                 col_med: np.ndarray, col_mad: np.ndarray, offsets: np.ndarray, columns: bool, eta: float, d_min: int,
+                 d_max: int, lost_cost: float, periodic: bool, v_start: float, v_min: float, v: np.ndarray,
+                 D: np.ndarray, c_lo: np.ndarray, c_wid: np.ndarray, c_off: np.ndarray, c_steps: np.ndarray,
+                 t_lo: np.ndarray, t_wid: np.ndarray, t_back: np.ndarray, t_u: np.ndarray, t_head: np.ndarray,
+                 t_count: np.ndarray, frame: np.ndarray, score: np.ndarray, paths: np.ndarray, path_costs: np.ndarray,
+                 path_len: np.ndarray, check: np.ndarray, scratch: np.ndarray, u_buf: np.ndarray,
+                 back_buf: np.ndarray) -> int:  # pragma: no cover - compiled
     """One tracker step for every reference (``LoopTracker.step`` up to the checks).
 
     ``sims_s`` ``(N*S,)`` float32 similarities to the row-statistics sample, ``bands``
     ``(N, n_max)`` float32 to each reference's beam ``lo .. lo + wid``; ``mode`` 0 global,
     1 track. Fills the answer, its window score and path; ``check[i]`` marks the tracked
     references a whole-reference check must look at (their velocity is left to it).
+    State, per reference ``i`` (:class:`placeenv.agents.tracker.OnlineTracker` makes it):
+    the chain (:class:`ForwardChain`'s ``D`` over its beam ``c_lo, c_wid``, offset
+    ``c_off``, ``c_steps``), the ring of its last ``H`` steps (``t_lo``, ``t_wid``,
+    ``t_back``, ``t_u``; newest at ``t_head``, ``t_count`` held) and its velocity ``v``.
     Returns -1, or the first reference whose unary has NaN entries.
     """
     N = lo.shape[0]
@@ -393,9 +406,14 @@ def tracker_step(sims_s, S, bands, lo, wid, mode, col_med, col_mad, offsets, col
 
 
 @njit(cache=True, nogil=True)
-def tracker_relocalise(i, cost, sample, col_med, col_mad, offsets, columns, eta, d_min, d_max, v_start, v_min, v, D, c_lo, c_wid,
-                       c_off, c_steps, t_lo, t_wid, t_back, t_u, t_head, t_count, frame, score, paths, path_costs,
-                       path_len, scratch, cand_D, cand_back, cand_u, cand_frames, cand_costs):  # pragma: no cover - compiled
+def tracker_relocalise(i: int, cost: np.ndarray, sample: np.ndarray, col_med: np.ndarray, col_mad: np.ndarray,
+                       offsets: np.ndarray, columns: bool, eta: float, d_min: int, d_max: int, v_start: float,
+                       v_min: float, v: np.ndarray, D: np.ndarray, c_lo: np.ndarray, c_wid: np.ndarray,
+                       c_off: np.ndarray, c_steps: np.ndarray, t_lo: np.ndarray, t_wid: np.ndarray, t_back: np.ndarray,
+                       t_u: np.ndarray, t_head: np.ndarray, t_count: np.ndarray, frame: np.ndarray, score: np.ndarray,
+                       paths: np.ndarray, path_costs: np.ndarray, path_len: np.ndarray, scratch: np.ndarray,
+                       cand_D: np.ndarray, cand_back: np.ndarray, cand_u: np.ndarray, cand_frames: np.ndarray,
+                       cand_costs: np.ndarray) -> int:  # pragma: no cover - compiled
     """``LoopTracker._relocalise`` for reference ``i``, then its velocity: ``cost`` ``(k, n)``
     the buffered frames' costs over the whole reference, ``sample`` ``(k, S)`` to its
     sample. Returns 1 if the check's chain replaced the track, 0 if not, -1 on NaN."""
