@@ -1,6 +1,7 @@
 """The paper's max-flow alignment run online: a sliding window of the last w test frames."""
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Any
 
@@ -433,12 +434,13 @@ class MaxFlowAgent(Agent):
         return self._velocity_action(ref, int(res["frame"][ref]), float(score[ref]))
 
     def _velocity_action(self, ref: int, frame: int, z: float) -> dict[str, Any]:
-        if not np.isfinite(z):
+        if not math.isfinite(z):
             return {"abstain": 1}
         max_cost = self.config["max_cost"]
         # a logistic of -z: in [0, 1] as the action space wants, and monotone, so the PR
-        # curve ranks answers exactly as the normalised costs do
-        confidence = float(1.0 / (1.0 + np.exp(np.clip(z, -50, 50))))
+        # curve ranks answers exactly as the normalised costs do (clipped in Python: np.clip
+        # on one number cost a twentieth of a tracked step)
+        confidence = float(1.0 / (1.0 + np.exp(min(max(z, -50.0), 50.0))))
         return match_action(ref, frame, confidence, abstain=max_cost is not None and z > max_cost)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
