@@ -1,6 +1,7 @@
 """The paper's max-flow alignment run online: a sliding window of the last w test frames."""
 from __future__ import annotations
 
+import math
 from collections import deque
 from typing import Any
 
@@ -12,6 +13,10 @@ from .tracker import BAND_HALF_WIDTH, RELOCALISE_EVERY
 
 #: the velocity formulation's eta online (normalised units; see the class docstring)
 VELOCITY_ETA = 1.0
+#: the online tracker's implementations: one compiled call per step (default), or the
+#: Python loop over references it replaced (the same answers bit for bit; kept to test
+#: and time the compiled one against)
+TRACKERS = ("compiled", "loop")
 #: where the graph search's similarities come from: "block" computes only the frames a
 #: tracked window can reach (the whole map only for a global search), "map" multiplies
 #: the whole map every step (the reference the block search is tested against)
@@ -257,6 +262,12 @@ class MaxFlowAgent(Agent):
     - **Answer**: the reference whose Viterbi path over the last ``window`` frames has
       the lowest mean normalised cost ``z`` (a sequence score, as the offline pick's),
       confidence ``1 / (1 + e^z)``; ``max_cost`` thresholds ``z``.
+    - **Step** (``tracker="compiled"``, default): per test frame three kinds of BLAS
+      product (the sample, each reference's band, a check's window over a reference) and
+      one compiled call for everything else, all references at once
+      (:func:`aligner.online.tracker_step`); ``tracker="loop"`` is the Python loop over
+      references it replaced (:class:`placeenv.agents.tracker.LoopTracker`), kept as the
+      reference: the same answers and confidences bit for bit, about 2.5x slower per step.
 
     ``online=False`` keeps the window path (before issue 16's item 5): every step the
     window is aligned to each whole reference by :func:`aligner.velocity_align.match_reference`
@@ -281,6 +292,7 @@ class MaxFlowAgent(Agent):
             "max_cost": None,
             "similarities": "block",
             "online": True,
+            "tracker": "compiled",
         }
 
     def __init__(self, config: dict[str, Any] | None = None) -> None:
@@ -302,6 +314,8 @@ class MaxFlowAgent(Agent):
             c["relocalise_every"] = RELOCALISE_EVERY if c["formulation"] == "velocity" and c["online"] else 10
         if isinstance(c["relocalise_every"], bool) or not isinstance(c["relocalise_every"], int) or c["relocalise_every"] < 1:
             raise ValueError(f"agent 'maxflow': relocalise_every must be a positive integer or None, got {c['relocalise_every']!r}")
+        if c["tracker"] not in TRACKERS:
+            raise ValueError(f"agent 'maxflow': tracker must be one of {', '.join(TRACKERS)}, got {c['tracker']!r}")
         if not isinstance(c["online"], bool):
             raise ValueError(f"agent 'maxflow': online must be True or False, got {c['online']!r}")
         if c["online"] and c["eta"] == "auto":
@@ -338,9 +352,10 @@ class MaxFlowAgent(Agent):
         self._pred: np.ndarray | None = None  # per reference: predicted frame of the next test frame
         self._descs: deque[np.ndarray] = deque(maxlen=self.config["window"])
         if c["formulation"] == "velocity" and c["online"]:
-            from .tracker import OnlineTracker
+            from .tracker import LoopTracker, OnlineTracker
 
-            self._tracker = OnlineTracker(map_info, float(c["eta"]), c["window"], self.track_k_max,
+            tracker = OnlineTracker if c["tracker"] == "compiled" else LoopTracker
+            self._tracker = tracker(map_info, float(c["eta"]), c["window"], self.track_k_max,
                                           c["relocalise_every"], c["lost_cost"])
         elif c["formulation"] == "velocity":
             from aligner.windows import unit_rows
@@ -419,12 +434,13 @@ class MaxFlowAgent(Agent):
         return self._velocity_action(ref, int(res["frame"][ref]), float(score[ref]))
 
     def _velocity_action(self, ref: int, frame: int, z: float) -> dict[str, Any]:
-        if not np.isfinite(z):
+        if not math.isfinite(z):
             return {"abstain": 1}
         max_cost = self.config["max_cost"]
         # a logistic of -z: in [0, 1] as the action space wants, and monotone, so the PR
-        # curve ranks answers exactly as the normalised costs do
-        confidence = float(1.0 / (1.0 + np.exp(np.clip(z, -50, 50))))
+        # curve ranks answers exactly as the normalised costs do (clipped in Python: np.clip
+        # on one number cost a twentieth of a tracked step)
+        confidence = float(1.0 / (1.0 + np.exp(min(max(z, -50.0), 50.0))))
         return match_action(ref, frame, confidence, abstain=max_cost is not None and z > max_cost)
 
     def act(self, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
