@@ -54,6 +54,15 @@ def _map_arrays(stacked: np.ndarray, offsets: np.ndarray, samples: int) -> tuple
     return _cache[key]
 
 
+def _sum_in_order(values: list[float]) -> float:
+    """The floats added left to right, as the compiled step adds them (Python 3.12's ``sum``
+    of floats is compensated, so it would differ from the compiled step in the last bits)."""
+    total = 0.0
+    for x in values:
+        total += x
+    return total
+
+
 class _Tracker:
     """What both trackers hold: the map's arrays, the settings and the buffered window.
 
@@ -156,7 +165,7 @@ class LoopTracker(_Tracker):
             chain.step(u, lo, self.v[i])
             lost = not np.isfinite(chain.value) or chain.at_edge
             path, costs = chain.path()
-            s = float(sum(costs.tolist())) / len(costs)
+            s = _sum_in_order(costs.tolist()) / len(costs)
             # lost by the newest frame's own cost: the window's mean lags a jump by half a window
             if self.lost_cost is not None and costs[-1] > self.lost_cost:
                 lost = True
@@ -166,7 +175,7 @@ class LoopTracker(_Tracker):
                 if self._relocalise(i, path, costs):
                     chain, mode = self.chains[i], "relocalised"
                     path, costs = chain.path()
-                    s = float(sum(costs.tolist())) / len(costs)
+                    s = _sum_in_order(costs.tolist()) / len(costs)
             self.v[i] = self._velocity(path)
             frame[i], score[i] = chain.frame, s
             modes.append(mode)
