@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from aligner.align import _describe
+from aligner import descriptors
 from aligner.descriptors import get_extractor, register
 from aligner.features import CACHE_ENV, FeatureCache, FeatureCacheWarning, cache_folder, cached_descriptors
 from aligner.sequences import file_digest, frames_digest, hash_images, list_images, load_sequence
@@ -205,21 +206,30 @@ def test_concurrent_writers_and_readers_see_whole_entries_only(runs, _own_descri
     _, digest = hash_images(folder)
     key = cache.describe_key(digest, 24, get_extractor("hog"), SIZE)
     good = fresh(folder)
-    errors, seen = [], []
+    errors = []
     start = threading.Barrier(8)
+
+    lock, done = threading.Lock(), []
 
     def writer():
         start.wait()
-        for _ in range(15):
-            assert cache.store(key, good) == cache.path(key)
+        try:
+            for _ in range(15):
+                assert cache.store(key, good) == cache.path(key)
+        finally:  # a failed writer must not keep the readers reading
+            with lock:
+                done.append(1)
 
     def reader():
         start.wait()
-        for _ in range(60):
+        # read while the writers write (how many reads land before the first store is the
+        # scheduler's business), and at least 60 times
+        reads = 0
+        while reads < 60 or len(done) < 4:
             got = cache.load(key)
-            seen.append(got is not None)
             if got is not None and got.tobytes() != good.tobytes():
                 errors.append("wrong bytes")
+            reads += 1
 
     def guarded(fn):
         def run():
@@ -237,11 +247,15 @@ def test_concurrent_writers_and_readers_see_whole_entries_only(runs, _own_descri
     for t in threads:
         t.join()
     assert errors == []
-    assert any(seen)
+    got = cache.load(key)  # and once every writer is done, the entry is there, whole
+    assert got is not None and got.tobytes() == good.tobytes()
     assert [p.name for p in _own_descriptor_cache.iterdir()] == [cache.path(key).name]  # no temporaries left
 
 
-def test_extractors_whose_code_is_not_ours_are_not_cached(runs, _own_descriptor_cache):
+def test_extractors_whose_code_is_not_ours_are_not_cached(runs, _own_descriptor_cache, monkeypatch):
+    # registered on a copy of the registry: left in it, the toy extractor (no source, no
+    # deviation) failed the registry's own checks in a later test of the same worker
+    monkeypatch.setattr(descriptors, "_REGISTRY", dict(descriptors._REGISTRY))
     register("test-cache-mean", lambda images: images.reshape(len(images), -1).mean(axis=1, keepdims=True))
     cache = FeatureCache(_own_descriptor_cache)
     assert cache.describe_key("0" * 64, 24, get_extractor("test-cache-mean"), SIZE) is None
