@@ -13,12 +13,24 @@ Conventions (every matcher that reads this volume relies on them):
   its cosine with anything, itself included, is taken as 0, i.e. cost 1.0 — "no
   evidence either way", the cost of two orthogonal descriptors.
 
-Only the band ``|f - j| <= k_max`` of the similarity matrix is ever used, and only it
-is computed: a compiled kernel (numba; a numpy twin gives the same bits without it)
-sums each node's dot product in one fixed order (:data:`LANES`), so a node's cost is the
-same to the last bit whatever k_max, band, block or other nodes it is computed with,
-and normalises it on the spot. Products and sums run in float32 when the descriptors
-are float32 (HOG is), which changes costs by ~1e-7; the volume is returned as float64.
+Only the band ``|f - j| <= k_max`` of the similarity matrix is ever used, and a node's
+cost is the same to the last bit whatever k_max, band, block or other nodes it is
+computed with. Two computations, each with that property:
+
+- :func:`cost_volume` (the paper's and the exact graph's volume around the diagonal)
+  multiplies in BLAS tiles of fixed shapes along the diagonal (:func:`_band`);
+- :func:`band_cost` (a band of any centres: the default velocity path) runs a compiled
+  kernel (numba; a numpy twin gives the same bits without it) that sums each node's dot
+  product in one fixed order (:data:`LANES`) and only for the band's nodes.
+
+Why not the kernel for both: it multiplies 1.2-3.4x faster than the tiles (it computes no
+product the band does not need), but loading numba costs ~1 s once per process, and the
+paper's volume is otherwise computed without numba: on Gardens Point that start-up made
+``placematch align --formulation paper --k-max 5`` 3x slower end to end (0.67 -> 2.0 s
+with its descriptors cached), for a volume that takes 0.045 s. The velocity path loads
+numba for its DP anyway. The two give the same costs within ~1e-6, not the same bits.
+Products and sums run in float32 when the descriptors are float32 (HOG is), which changes
+costs by ~1e-7; the volume is returned as float64.
 """
 from __future__ import annotations
 
@@ -101,8 +113,6 @@ LANES = 16
 #: 4x4 over k_max 1..50 at D = 4000 (within 10 % of 4x4 at k_max 50, faster below);
 #: it changes no value.
 MICRO_ROWS, MICRO_REFS = 2, 4
-#: test rows per pass over the references (1 MB of 4,000-long float32 rows: stays in cache)
-TEST_CHUNK = 64
 
 
 def _dots_2x4(x0, x1, y0, y1, y2, y3, out):  # pragma: no cover - compiled (see _compiled)
@@ -212,6 +222,15 @@ def _compiled() -> dict | None:
     return _COMPILED
 
 
+def load_kernel(dtype: type = np.float32) -> None:
+    """Load :func:`band_cost`'s compiled kernel for ``dtype`` descriptors now: numba's
+    import, its typing context and the cached machine code take ~0.5-1 s once per process,
+    which the first band would otherwise pay (``placematch align`` does it on a thread while
+    the frames are decoded). Same argument types as every call."""
+    x = np.ones((2, 3), dtype=dtype)
+    _band_costs(x, x, np.ones(2), np.ones(2), np.arange(2, dtype=np.int64), 1, np.empty((2, 3)), 2)
+
+
 def _lane_dots(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """``<x_p, y_p>`` for each row pair ``p``, in the order of :data:`LANES` (the compiled
     kernels' numpy twin, bit for bit: float32 stays float32, no pairwise summation)."""
@@ -273,6 +292,88 @@ def _band_costs(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarray, ce
         out[j0 + jj, aa] = np.where(denom > 0, 1.0 - cos, ZERO_NORM_COST)
 
 
+#: The band's products are computed in tiles of fixed shapes, so that the value of a node
+#: never depends on k_max, on the block size or on which other nodes are computed (BLAS
+#: results for one element can change in the last bit with the shape of the product it
+#: is part of). Test rows go in tiles of TILE_ROWS; each tile row ``i`` (test frames
+#: ``[iT, iT + T)``) meets the reference in fixed segments of reference frames: a
+#: centre ``[iT - TILE_REACH, iT + T + TILE_REACH)`` (all of the band for k_max <=
+#: TILE_REACH) and, further out, side segments of TILE_SIDES frames on both sides, as many
+#: as k_max needs. Shapes picked by scripts/bench_aligner.py's cost-volume table: small
+#: tiles waste fewer products on a narrow band, large ones run BLAS faster.
+TILE_ROWS = 32
+TILE_REACH = 8
+#: widths of the side segments, outwards (the last one repeats)
+TILE_SIDES = (16, 32, 48)
+
+
+def _segments(k_max: int) -> tuple[int, list[tuple[int, int]]]:
+    """Reach ``L`` left of a tile row's first frame, and the segments as column ranges of ``[0, T + 2L)``."""
+    T, L = TILE_ROWS, TILE_REACH
+    sides = []
+    while L < k_max:
+        sides.append(TILE_SIDES[min(len(sides), len(TILE_SIDES) - 1)])
+        L += sides[-1]
+    left, c = [], L - TILE_REACH  # the left sides, from the outermost in
+    for w in reversed(sides):
+        left.append((L - TILE_REACH - c, L - TILE_REACH - c + w))
+        c -= w
+    centre = (L - TILE_REACH, L + T + TILE_REACH)
+    right, c = [], centre[1]
+    for w in sides:
+        right.append((c, c + w))
+        c += w
+    return L, [*left, centre, *right]
+
+
+def _band(test: np.ndarray, ref: np.ndarray, k_max: int, block: int) -> np.ndarray:
+    """Raw dot products P[j, a] = <test_j, ref_{j + a - k_max}>, NaN outside the reference.
+
+    Fixed-shape tiles (see :data:`TILE_ROWS`): ``P[j, a]`` comes from the same product
+    shape whatever ``k_max`` and ``block``, so it is the same to the last bit. Tile rows
+    whose segments all lie inside the reference go in one batched product per segment
+    (strided views of the reference, no copies); the few at the ends take each segment's
+    part inside the reference (a fixed shape too). ``block``: test rows per pass, rounded
+    to whole tile rows (memory of the temporaries only).
+    """
+    m, n, D = len(test), len(ref), test.shape[1]
+    T = TILE_ROWS
+    K = 2 * k_max + 1
+    L, segs = _segments(k_max)
+    width = T + 2 * L
+    tiles = -(-m // T)
+    # tile rows that are full and whose window [iT - L, iT + T + L) lies inside the reference
+    i_lo, i_hi = -(-L // T), min(m // T, (n - T - L) // T + 1)
+    out = np.empty((m, K))
+    step = max(1, block // T)
+    offs = np.arange(K) - k_max
+    for t0 in range(0, tiles, step):
+        t1 = min(tiles, t0 + step)
+        G = np.empty((t1 - t0, T, width), dtype=test.dtype)  # G[i, r, c] = <test_{iT + r}, ref_{iT - L + c}>
+        b0, b1 = max(t0, i_lo), min(t1, i_hi)
+        if b0 < b1:
+            A = test[b0 * T : b1 * T].reshape(b1 - b0, T, D)
+            for c0, c1 in segs:
+                start = b0 * T - L + c0
+                R = np.lib.stride_tricks.as_strided(ref[start:], shape=(b1 - b0, c1 - c0, D),
+                                                    strides=(T * ref.strides[0], *ref.strides), writeable=False)
+                G[b0 - t0 : b1 - t0, :, c0:c1] = np.matmul(A, R.transpose(0, 2, 1))
+        for i in [*range(t0, min(t1, b0)), *range(max(t0, b1), t1)]:
+            rows = test[i * T : (i + 1) * T]
+            f0 = i * T - L
+            for c0, c1 in segs:  # a segment cut by an end of the reference: its part inside
+                lo, hi = max(0, f0 + c0), min(n, f0 + c1)
+                if lo < hi:
+                    G[i - t0, : len(rows), lo - f0 : hi - f0] = rows @ ref[lo:hi].T
+        j = np.arange(t0 * T, min(m, t1 * T))[:, None]
+        frames = j + offs[None, :]
+        inside = (frames >= 0) & (frames < n)
+        cols = np.clip(frames, 0, n - 1) - (j // T) * T + L
+        vals = G[j // T - t0, j % T, np.clip(cols, 0, width - 1)]
+        out[j[:, 0]] = np.where(inside, vals, np.nan)
+    return out
+
+
 def cost_volume(
     test_desc: np.ndarray,
     ref_descs: Sequence[np.ndarray],
@@ -286,9 +387,8 @@ def cost_volume(
         test_desc: ``(m, D)`` test descriptors.
         ref_descs: one ``(m_i, D)`` array per reference.
         k_max: largest shift, >= 0.
-        block: test rows per pass of the numpy twin, used without numba (default 4096;
-            memory of the temporaries only: the costs are the same for any block, k_max
-            and band, see :data:`LANES`).
+        block: test rows per pass (default 4096; memory of the temporaries only: the
+            costs are the same for any block, k_max and band, see :func:`_band`).
 
     Returns:
         ``(N, m, 2 k_max + 1)`` float64; ``C[i, j, k + k_max] = 1 - cos(test_j, ref_i[j + k])``,
@@ -304,19 +404,23 @@ def cost_volume(
     if isinstance(block, bool) or not isinstance(block, (int, np.integer)) or block < 1:
         raise CostError(f"block must be a positive integer, got {block!r}")
     dtype = np.float32 if all(a.dtype == np.float32 for a in [test, *refs]) else np.float64
-    t = np.ascontiguousarray(test, dtype=dtype)
-    refs = [np.ascontiguousarray(r, dtype=dtype) for r in refs]
+    t = test.astype(dtype, copy=False)
+    refs = [r.astype(dtype, copy=False) for r in refs]
     # every norm (and so every finite check) before the first product
     t_norm = _row_norms(t, "test")
     r_norms = [_row_norms(r, f"reference {i}") for i, r in enumerate(refs)]
-    centre = np.arange(len(t))
-    out = np.full((len(refs), len(t), 2 * k_max + 1), OUTSIDE_COST)
-    # test rows a chunk at a time against every reference: the chunk is read from memory
-    # once, not once per reference (the values do not depend on it)
-    for j0 in range(0, len(t), TEST_CHUNK):
-        j1 = min(len(t), j0 + TEST_CHUNK)
-        for i, r in enumerate(refs):
-            _band_costs(t[j0:j1], r, t_norm[j0:j1], r_norms[i], centre[j0:j1], k_max, out[i, j0:j1], int(block))
+    K = 2 * k_max + 1
+    frames = np.arange(len(t))[:, None] + (np.arange(K) - k_max)[None, :]
+    out = np.empty((len(refs), len(t), K), dtype=np.float64)
+    for i, r in enumerate(refs):
+        dots = _band(t, r, k_max, int(block))
+        # Normalise after the product, on the band only: cheaper than normalising rows.
+        denom = t_norm[:, None] * r_norms[i][np.clip(frames, 0, len(r) - 1)]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            cos = np.where(denom > 0, dots / np.where(denom > 0, denom, 1.0), 0.0)
+        # float32 rounding can push |cos| a hair past 1; keep costs inside [0, 2].
+        cost = 1.0 - np.clip(cos, -1.0, 1.0)
+        out[i] = np.where(np.isnan(dots), OUTSIDE_COST, cost)
     return out
 
 

@@ -555,12 +555,18 @@ def bench_graph_memory(before: Path | None, stream: float) -> None:
 def _products_per_node(mod, k: int) -> float:
     """Dot products ``mod``'s cost volume computes per node of the band (away from the ends)."""
     K = 2 * k + 1
-    if hasattr(mod, "MICRO_REFS"):  # micro-kernels: R test rows x every reference row their bands reach, S at a time
-        R, S = mod.MICRO_ROWS, mod.MICRO_REFS
-        return -(-(K + R - 1) // S) * S / K
     if hasattr(mod, "_segments"):  # fixed tiles along the diagonal
         return (mod.TILE_ROWS + 2 * mod._segments(k)[0]) / K
+    if hasattr(mod, "MICRO_REFS"):  # micro-kernels: R test rows x every reference row their bands reach, S at a time
+        return _kernel_products_per_node(mod, k)
     return (max(128, 2 * k) + 2 * k) / K  # band-sized blocks
+
+
+def _kernel_products_per_node(mod, k: int) -> float:
+    """Dot products the compiled band kernel (``band_cost``) computes per node of the band."""
+    K = 2 * k + 1
+    R, S = mod.MICRO_ROWS, mod.MICRO_REFS
+    return -(-(K + R - 1) // S) * S / K
 
 
 def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -> None:
@@ -570,12 +576,14 @@ def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -
     print("## Cost volume against the sgemm bound\n")
     print(f"bound = max(2 N m (2k+1) D / {flops / 1e9:.0f} GFLOP/s, descriptor bytes / {stream / 1e9:.1f} GB/s); "
           f"best of 5 run in turns ({'CPU time of the thread' if ONE_THREAD else 'wall clock'}), 5 references of 900 float32 descriptors. Products per node: what the "
-          "band's blocks multiply over what the band needs. Peak: RSS growth of one call.\n")
+          "band's blocks multiply over what the band needs. `cost_volume`: BLAS tiles of fixed shapes (the paper's and exact graph's volume: no numba start-up); `band_cost kernel`: the same band through the compiled kernel the velocity path uses (same costs within ~1e-6, not the same bits). Peak: RSS growth of one cost_volume call.\n")
     rng = np.random.default_rng(2)
     rows = []
     D = 4000
     test = rng.random((900, D), dtype=np.float32)
     refs = [rng.random((900, D), dtype=np.float32) for _ in range(5)]
+    unit_test = test / np.linalg.norm(test, axis=1, keepdims=True)
+    unit_refs = [r / np.linalg.norm(r, axis=1, keepdims=True) for r in refs]
     for k in [50, 20, 5, 1]:
         K = 2 * k + 1
         nodes = 5 * 900 * K
@@ -589,12 +597,18 @@ def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -
             diff = np.abs(outs[0] - outs[1])
             extra = [f"{t[1] * 1e3:.1f}", _ratio(t[1], bound), f"{t[1] / t[0]:.1f}x", f"{_products_per_node(ref['costs'], k):.1f}x",
                      f"{diff.max():.1e}", f"{(diff / outs[1]).max():.1e}", f"{(diff > 0).mean():.0%}"]
+        # the same band through band_cost's compiled kernel (the velocity path's costs)
+        centre = np.arange(900)
+        band = [lambda: [costs.band_cost(unit_test, r, centre, k) for r in unit_refs]]
+        band[0]()  # loads the kernel before the clock runs
+        tb = side_by_side(band, 5, _blas_clock())[0]
         rows.append([f"(5, 900, {k}), D = {D}", f"{bound * 1e3:.1f}", f"{t[0] * 1e3:.1f}", _ratio(t[0], bound),
-                     f"{_products_per_node(costs, k):.1f}x", *extra, f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}"])
+                     f"{_products_per_node(costs, k):.1f}x", *extra, f"{tb * 1e3:.1f}", _ratio(tb, bound),
+                     f"{_kernel_products_per_node(costs, k):.1f}x", f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}"])
     ref_head = [f"{rev} (ms)", f"{rev} / bound", f"{rev} / now", f"{rev} products per node", f"max |now - {rev}|",
                 "max relative", "nodes whose bits changed"] if ref else []
-    print(table(["volume", "bound (ms)", "measured (ms)", "measured / bound", "products per node", *ref_head,
-                 "peak (MB)", "peak B/node"], rows))
+    print(table(["volume", "bound (ms)", "cost_volume (ms)", "cost_volume / bound", "products per node", *ref_head,
+                 "band_cost kernel (ms)", "kernel / bound", "kernel products per node", "peak (MB)", "peak B/node"], rows))
     print()
 
 
