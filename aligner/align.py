@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Any, Sequence, Union
 
 import numpy as np
-from tqdm import tqdm
 
+from . import lazy
 from .costs import CostError, check_k_max, cost_volume
 from .descriptors import get_extractor
 from .inputs import AlignError, Input
@@ -249,7 +249,7 @@ def _describe(seq: ImageSequence, extractor: Any, label: str, chunk: int = 256) 
     if threads > 1:  # a few chunks per thread, so that the threads finish together
         chunk = min(chunk, max(8, -(-n // (4 * threads))))
     starts = range(0, n, chunk)
-    bar = tqdm(total=len(starts), desc=f"descriptors {label}", unit="chunk", leave=False,
+    bar = lazy.module("tqdm").tqdm(total=len(starts), desc=f"descriptors {label}", unit="chunk", leave=False,
                disable=None if n >= PROGRESS_MIN_FRAMES else True)
     parts = []
     with bar:

@@ -20,7 +20,8 @@ computed with. Two computations, each with that property:
 - :func:`cost_volume` (the paper's and the exact graph's volume around the diagonal)
   multiplies in BLAS tiles of fixed shapes along the diagonal (:func:`_band`);
 - :func:`band_cost` (a band of any centres: the default velocity path) runs a compiled
-  kernel (numba; a numpy twin gives the same bits without it) that sums each node's dot
+  kernel (numba) or its numpy twin, the same bits either way (:mod:`aligner.jit` chooses:
+  the twin for a small job, which then never loads numba), that sums each node's dot
   product in one fixed order (:data:`LANES`) and only for the band's nodes.
 
 Why not the kernel for both: it multiplies 1.2-3.4x faster than the tiles (it computes no
@@ -209,17 +210,21 @@ def _compiled() -> dict | None:
     """The kernels compiled with numba on first use (importing numba costs ~0.2 s, so a
     command that never builds a volume never pays it); None without numba."""
     if not _COMPILED:
-        from .kernels import HAVE_NUMBA, njit
+        from . import jit
 
-        if not HAVE_NUMBA:
+        if not jit.available():
             return None
         g = globals()
         # the kernels call each other by their global names: compile the callees first
         for name in ("_dots_2x4", "_band_costs_rows", "_band_costs_kernel"):
             if not hasattr(g[name], "py_func"):
-                g[name] = njit(cache=True, nogil=True)(g[name])
+                g[name] = jit.njit(cache=True, nogil=True)(g[name])
         _COMPILED.update(band=g["_band_costs_kernel"])
     return _COMPILED
+
+
+#: seconds per product of the numpy twin of the band kernel (measured 1.5-2.5 ns here)
+TWIN_SECONDS_PER_PRODUCT = 2.5e-9
 
 
 def load_kernel(dtype: type = np.float32) -> None:
@@ -227,8 +232,11 @@ def load_kernel(dtype: type = np.float32) -> None:
     import, its typing context and the cached machine code take ~0.5-1 s once per process,
     which the first band would otherwise pay (``placematch align`` does it on a thread while
     the frames are decoded). Same argument types as every call."""
+    from . import jit
+
     x = np.ones((2, 3), dtype=dtype)
-    _band_costs(x, x, np.ones(2), np.ones(2), np.arange(2, dtype=np.int64), 1, np.empty((2, 3)), 2)
+    with jit.compiling():
+        _band_costs(x, x, np.ones(2), np.ones(2), np.arange(2, dtype=np.int64), 1, np.empty((2, 3)), 2)
 
 
 def _lane_dots(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -242,9 +250,10 @@ def _lane_dots(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     for p0 in range(0, P, step):
         u, v = x[p0 : p0 + step], y[p0 : p0 + step]
         prods = (u[:, :b] * v[:, :b]).reshape(len(u), q, 2, LANES)
-        acc = np.zeros((len(u), LANES), dtype=x.dtype)
-        for i in range(q):
-            acc += prods[:, i, 0] + prods[:, i, 1]
+        # each step's two products per lane, then the steps added in order: a reduction over
+        # an axis that is not the innermost is numpy's plain loop (no pairwise summation),
+        # the first step taken as it is, which is what 0 + it gives
+        acc = np.add(prods[:, :, 0], prods[:, :, 1]).sum(axis=1) if q else np.zeros((len(u), LANES), dtype=x.dtype)
         for i in range(D - b):
             acc[:, i % LANES] += u[:, b + i] * v[:, b + i]
         t = acc[:, 0].copy()
@@ -252,6 +261,10 @@ def _lane_dots(x: np.ndarray, y: np.ndarray) -> np.ndarray:
             t += acc[:, lane]
         out[p0 : p0 + step] = t
     return out
+
+
+#: bytes of products per pass of the numpy twin of the band kernel (see _band_costs)
+TWIN_BYTES = 3 << 19
 
 
 def _row_norms(x: np.ndarray, name: str) -> np.ndarray:
@@ -273,12 +286,24 @@ def _band_costs(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarray, ce
     when numba is there; else the same sums in numpy, ``block`` test rows at a time
     (memory of the temporaries only). Bit for bit the same either way.
     """
-    kern = _compiled()
+    from . import jit
+
+    m, n, K = len(x), len(y), 2 * h + 1
+    kern = _compiled() if jit.wanted(m * K * x.shape[1] * TWIN_SECONDS_PER_PRODUCT) else None
     if kern is not None:
         kern["band"](x, y, xn, yn, centre, int(h), out)
         return
+    with jit.renting():
+        _band_costs_twin(x, y, xn, yn, centre, h, out, block)
+
+
+def _band_costs_twin(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarray, centre: np.ndarray, h: int,
+                     out: np.ndarray, block: int) -> None:
     m, n, K = len(x), len(y), 2 * h + 1
     offs = np.arange(K) - h
+    # the twin's temporaries (gathered rows, products) kept to ~1.5 MB: in cache, numpy's
+    # passes over them run ~2x faster than over the 20 MB of 64 rows at D = 5000
+    block = max(1, min(block, TWIN_BYTES // (K * x.shape[1] * x.itemsize)))
     for j0 in range(0, m, block):
         frames = centre[j0 : j0 + block, None] + offs[None, :]
         jj, aa = np.nonzero((frames >= 0) & (frames < n))

@@ -147,7 +147,6 @@ def cache_folder(enabled: bool = True) -> Path | None:
 def _code_version(extractor: Any) -> str | None:
     """SHA-256 of what makes ``extractor``'s descriptors of a folder, or None when unknown
     (a registered function or a class from outside this package: its code is not ours to hash)."""
-    import cv2
     import inspect
 
     from . import sequences
@@ -159,8 +158,23 @@ def _code_version(extractor: Any) -> str | None:
     h = hashlib.sha256()
     for mod in (inspect.getfile(cls), base.__file__, sequences.__file__):
         h.update(Path(mod).read_bytes())
-    h.update(f"numpy {np.__version__} opencv {cv2.__version__}".encode())
+    h.update(f"numpy {np.__version__} opencv {_opencv_version()}".encode())
     return h.hexdigest()
+
+
+def _opencv_version() -> str:
+    """OpenCV's distribution and version from the installed metadata: importing cv2 for its
+    ``__version__`` costs ~40 ms that a command reading every descriptor from here never needs."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    for dist in ("opencv-python-headless", "opencv-python", "opencv-contrib-python-headless", "opencv-contrib-python"):
+        try:
+            return f"{dist} {version(dist)}"
+        except PackageNotFoundError:
+            continue
+    import cv2  # built from source, or another packaging
+
+    return f"cv2 {cv2.__version__}"
 
 
 class FeatureCache:

@@ -3,9 +3,11 @@
 The DPs loop over test frames in Python; each step is a handful of numpy operations on
 ``(B, K)`` arrays, so for small ``K`` the interpreter, not the memory, is the bound.
 The same loop compiled with numba runs near memory speed. Every kernel here has a numpy
-twin that computes the same thing bit for bit (tests hold them to it), used when numba
-is not installed or ``PLACEMATCH_NO_JIT=1`` is set. No fastmath: results must not
-depend on it. ``scripts/bench_aligner.py --limits`` measures each against its bound.
+twin that computes the same thing bit for bit (tests hold them to it); which one a call
+runs is :mod:`aligner.jit`'s choice (a small job runs the twins and never pays numba's
+~1 s start-up; a big one, or any job once that is paid, the kernels). The kernels compile
+on the first call that wants them, so importing this module does not import numba.
+No fastmath: results must not depend on it. ``scripts/bench_aligner.py --limits`` measures each against its bound.
 
 - the velocity chain (:func:`velocity_chain`, the default formulation's DP): forward
   pass and backtrack in one compiled call, branch-free vector passes, one byte of
@@ -14,24 +16,30 @@ depend on it. ``scripts/bench_aligner.py --limits`` measures each against its bo
 """
 from __future__ import annotations
 
-import os
-
 import numpy as np
 
-try:  # numba is a dependency; the fallback keeps a broken install usable and testable
-    if os.environ.get("PLACEMATCH_NO_JIT"):
-        raise ImportError("disabled by PLACEMATCH_NO_JIT")
-    from numba import njit
+from . import jit
 
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised with PLACEMATCH_NO_JIT=1
-    HAVE_NUMBA = False
+#: compiled kernels possible here (numba installed, not disabled); whether a call runs one
+#: or its twin is :func:`aligner.jit.wanted`'s choice (the results are the same)
+HAVE_NUMBA = jit.available()
+#: kernels compile on the first call that wants them (:func:`_compiled`), not at import
+njit = jit.kernel
 
-    def njit(*args, **kwargs):  # type: ignore[no-redef]
-        def wrap(f):
-            return f
 
-        return wrap if not args or not callable(args[0]) else args[0]
+def _compiled() -> None:
+    jit.compile_module(__name__)
+
+
+def velocity_twin_seconds(B: int, m: int, K: int, nd: int) -> float:
+    """What :func:`velocity_chain_numpy` takes on ``(B, m, K)`` unaries and ``nd`` advances
+    (measured here: ~15 µs of numpy calls per column, plus ~12 ns per candidate)."""
+    return m * (15e-6 + 12e-9 * B * K * nd)
+
+
+def chain_twin_seconds(m: int, n: int) -> float:
+    """What :func:`chain_dp_numpy` takes on an ``(m, n)`` chain (measured: ~17 µs per column)."""
+    return m * (16e-6 + 10e-9 * n)
 
 
 def velocity_forward_numpy(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -45,27 +53,34 @@ def velocity_forward_numpy(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen
         ``(D, back)``: final ``(B, K)`` costs and ``(B, m, K)`` int16 chosen advances
         (ties: the first, i.e. smallest, advance).
     """
+    # Per column, every advance's candidates in one gather from the previous column padded
+    # with K infinite levels each side, then the first minimum over the advances: the same
+    # single addition per candidate and the same choice as comparing advance by advance
+    # with a strict < (argmin keeps the first of equal minima), so the same bits.
     B, m, K = u.shape
+    ds = np.asarray(ds)
     D = u[:, 0].copy()
-    back = np.zeros((B, m, K), dtype=np.int16)
-    best = np.empty((B, K))
-    cand = np.empty((B, K))
-    mask = np.empty((B, K), dtype=bool)
+    choice = np.zeros((B, m, K), dtype=np.intp)  # index into ds of the first best advance
+    chosen = np.zeros((B, m, K), dtype=bool)  # a finite candidate existed
+    padded = np.full((B, 3 * K), np.inf)
+    levels = np.arange(K)
+    first = np.arange(B * K) * len(ds)  # flat index of each level's first candidate
+    gathers: dict[int, np.ndarray] = {}  # by centre step: a band mostly steps by 0, 1 or 2
     for j in range(m - 1):
-        best.fill(np.inf)
-        arg = back[:, j + 1]
-        for n in range(len(ds)):
-            s = int(delta[j]) - int(ds[n])  # predecessor level = level + s
-            cand.fill(np.inf)
-            if 0 <= s < K:
-                cand[:, : K - s] = D[:, s:]
-            elif -K < s < 0:
-                cand[:, -s:] = D[:, : K + s]
-            cand += pen[:, j, n, None]
-            np.less(cand, best, out=mask)
-            np.copyto(best, cand, where=mask)
-            arg[mask] = ds[n]
+        dj = int(delta[j])
+        idx = gathers.get(dj)
+        if idx is None:  # (K, nd): predecessor level a + dj - ds[n]; out of range -> the infinite padding
+            idx = gathers[dj] = np.clip(K + dj + levels[:, None] - ds[None, :].astype(np.int64), 0, 3 * K - 1)
+        padded[:, K : 2 * K] = D
+        cand = np.take(padded, idx, axis=1)  # (B, K, nd): a level's advances side by side
+        cand += pen[:, j, None, :]
+        n = cand.argmin(axis=2)
+        choice[:, j + 1] = n
+        best = cand.reshape(-1)[first + n.reshape(-1)].reshape(B, K)
+        np.less(best, np.inf, out=chosen[:, j + 1])
         D = best + u[:, j + 1]
+    # no finite candidate: no advance chosen (0), as the advance-by-advance loop leaves it
+    back = np.where(chosen, ds[choice], 0).astype(np.int16)
     return D, back
 
 
@@ -226,9 +241,11 @@ def _velocity_chain_jit(u, delta, ds, pen, choice):  # pragma: no cover - compil
 
 
 def velocity_forward(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`velocity_forward_numpy`, compiled when numba is there (same results)."""
-    if not HAVE_NUMBA:
-        return velocity_forward_numpy(u, delta, ds, pen)
+    """:func:`velocity_forward_numpy`, compiled when :mod:`aligner.jit` wants it (same results)."""
+    if not (HAVE_NUMBA and jit.wanted(velocity_twin_seconds(*np.shape(u), len(ds)))):
+        with jit.renting():
+            return velocity_forward_numpy(u, delta, ds, pen)
+    _compiled()
     return _velocity_forward_jit(*_velocity_args(u, delta, ds, pen))
 
 
@@ -247,20 +264,26 @@ def velocity_chain_numpy(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: 
     D, back = velocity_forward_numpy(u, delta, ds, pen)
     B, m, _ = back.shape
     labels = np.zeros((B, m), dtype=np.int64)
-    labels[:, -1] = np.argmin(D, axis=1)
-    value = D[np.arange(B), labels[:, -1]]
-    ok = np.isfinite(value)
-    for j in range(m - 1, 0, -1):
-        d = back[np.arange(B), j, labels[:, j]]
-        labels[:, j - 1] = np.where(ok, labels[:, j] + delta[j - 1] - d, 0)
-    labels[~ok] = 0
+    last = np.argmin(D, axis=1)
+    value = D[np.arange(B), last]
+    steps = np.asarray(delta).tolist()
+    for b in np.flatnonzero(np.isfinite(value)):  # else no labelling fits: labels stay 0
+        # Python ints: a column's step is three scalar operations, a tenth of numpy's per-call cost
+        rows, lab, out = back[b].tolist(), int(last[b]), [0] * m
+        for j in range(m - 1, 0, -1):
+            out[j] = lab
+            lab = lab + steps[j - 1] - rows[j][lab]
+        out[0] = lab
+        labels[b] = out
     return labels, value
 
 
 def velocity_chain(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`velocity_chain_numpy`, compiled when numba is there (same results, bit for bit)."""
-    if not HAVE_NUMBA:
-        return velocity_chain_numpy(u, delta, ds, pen)
+    """:func:`velocity_chain_numpy`, compiled when :mod:`aligner.jit` wants it (same results, bit for bit)."""
+    if not (HAVE_NUMBA and jit.wanted(velocity_twin_seconds(*np.shape(u), len(ds)))):
+        with jit.renting():
+            return velocity_chain_numpy(u, delta, ds, pen)
+    _compiled()
     args = _velocity_args(u, delta, ds, pen)
     K, nd = args[0].shape[2], args[2].shape[0]
     # the choice is stored as an advance index: one byte per node for up to 127 advances;
@@ -526,9 +549,11 @@ def _chain_sweeps_jit(gaps, shift, occ, infinite, target, max_sweeps):  # pragma
 
 
 def chain_dp(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray, np.ndarray, float, bool]:
-    """:func:`chain_dp_numpy`, compiled when numba is there (same results, bit for bit)."""
-    if not HAVE_NUMBA:
-        return chain_dp_numpy(shift, occ, infinite, exact)
+    """:func:`chain_dp_numpy`, compiled when :mod:`aligner.jit` wants it (same results, bit for bit)."""
+    if not (HAVE_NUMBA and jit.wanted(chain_twin_seconds(*np.shape(shift)))):
+        with jit.renting():
+            return chain_dp_numpy(shift, occ, infinite, exact)
+    _compiled()
     gaps, labels, value, certified = _chain_dp_jit(
         np.ascontiguousarray(shift, dtype=np.float64), np.ascontiguousarray(occ, dtype=np.float64).reshape(-1, shift.shape[1] + 1),
         bool(infinite), bool(exact),
@@ -538,9 +563,11 @@ def chain_dp(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) ->
 
 def chain_sweeps(gaps: np.ndarray, shift: np.ndarray, occ: np.ndarray, infinite: bool, target: float,
                  max_sweeps: int) -> tuple[float, bool]:
-    """:func:`chain_sweeps_numpy`, compiled when numba is there (same results, bit for bit)."""
-    if not HAVE_NUMBA:
-        return chain_sweeps_numpy(gaps, shift, occ, infinite, target, max_sweeps)
+    """:func:`chain_sweeps_numpy`, compiled when :mod:`aligner.jit` wants it (same results, bit for bit)."""
+    if not (HAVE_NUMBA and jit.wanted(2 * min(max_sweeps, 4) * chain_twin_seconds(*np.shape(shift)))):
+        with jit.renting():
+            return chain_sweeps_numpy(gaps, shift, occ, infinite, target, max_sweeps)
+    _compiled()
     t, ok = _chain_sweeps_jit(
         gaps, np.ascontiguousarray(shift, dtype=np.float64),
         np.ascontiguousarray(occ, dtype=np.float64).reshape(-1, shift.shape[1] + 1),

@@ -32,7 +32,7 @@ from collections import deque
 
 import numpy as np
 
-from .kernels import njit
+from .jit import njit
 from .velocity import D_MIN
 
 

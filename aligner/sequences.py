@@ -16,9 +16,12 @@ from pathlib import Path
 from typing import Callable, Iterator, TypeVar
 from typing import Sequence as _Seq
 
-import cv2
 import numpy as np
-from tqdm import tqdm
+
+from . import lazy
+
+cv2 = lazy.module("cv2")  # OpenCV's ~40 ms import only when a frame is decoded or described
+tqdm = lazy.module("tqdm")  # ~50 ms, only when a folder is read
 
 _T, _R = TypeVar("_T"), TypeVar("_R")
 
@@ -101,12 +104,17 @@ def _decode(path: Path, data: bytes, colour: bool = False) -> np.ndarray:
     return im
 
 
+#: files per thread task when reading and hashing: a file is ~0.1 ms of work, and a task
+#: per file made two threads slower than one (Gardens Point: 40 vs 22 ms a folder)
+HASH_CHUNK = 32
+
+
 def check_images(folder: Path, threads: int | None = None) -> list[Path]:
     """:func:`list_images`, and every file readable and whole (bytes checked, nothing
     decoded), so a bad frame is named before any work rather than after minutes of it.
     Files are read on ``threads`` threads (default :func:`frame_threads`): reading releases the GIL."""
     paths = list_images(folder)
-    for _ in map_in_threads(_whole_bytes, paths, frame_threads(threads)):
+    for _ in map_in_threads(_whole_bytes, paths, frame_threads(threads), HASH_CHUNK):
         pass
     return paths
 
@@ -130,7 +138,7 @@ def frames_digest(paths: _Seq[Path], file_digests: _Seq[bytes]) -> str:
 def hash_images(folder: Path, threads: int | None = None) -> tuple[list[Path], str]:
     """:func:`check_images` and :func:`frames_digest` of the bytes it read (one read per file)."""
     paths = list_images(folder)
-    digests = list(map_in_threads(lambda p: file_digest(_whole_bytes(p)), paths, frame_threads(threads)))
+    digests = list(map_in_threads(lambda p: file_digest(_whole_bytes(p)), paths, frame_threads(threads), HASH_CHUNK))
     return paths, frames_digest(paths, digests)
 
 
@@ -268,14 +276,57 @@ def list_images(folder: Path) -> list[Path]:
     return [folder / n for n in images]
 
 
+#: JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic): they hold the size
+_JPEG_SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
+
+
+def header_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) of a JPEG or PNG from its header, without decoding (nor importing
+    OpenCV); None when the header does not settle it: another format, or EXIF data (an
+    orientation tag would make the decoded frame's size the header's turned by 90°)."""
+    if data.startswith(_PNG):
+        idat = data.find(b"IDAT")
+        if len(data) < 24 or data[12:16] != b"IHDR" or b"eXIf" in data[: idat if idat >= 0 else len(data)]:
+            return None
+        return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
+    if not data.startswith(_JPEG):
+        return None
+    i = 2
+    while i + 4 <= len(data):
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte before a marker
+            i += 1
+            continue
+        if marker == 0x01 or 0xD0 <= marker <= 0xD8:  # markers without a length
+            i += 2
+            continue
+        length = int.from_bytes(data[i + 2 : i + 4], "big")
+        if marker == 0xE1 and data[i + 4 : i + 8] == b"Exif":
+            return None
+        if marker in _JPEG_SOF:
+            if i + 9 > len(data):
+                return None
+            return int.from_bytes(data[i + 7 : i + 9], "big"), int.from_bytes(data[i + 5 : i + 7], "big")
+        if marker in (0xD9, 0xDA) or length < 2:  # image data before any frame header: not ours to read
+            return None
+        i += 2 + length
+    return None
+
+
 def image_size(source: str | Path | np.ndarray | ImageSequence) -> tuple[int, int]:
     """(width, height) of a sequence's first frame, reading one file at most."""
     if isinstance(source, ImageSequence):
         return source.size
     if isinstance(source, (str, Path)):
         first = list_images(Path(source))[0]
-        im = read_image(first)
-        return int(im.shape[1]), int(im.shape[0])
+        data = _whole_bytes(first)
+        size = header_size(data)
+        if size is None:
+            im = _decode(first, data)
+            size = int(im.shape[1]), int(im.shape[0])
+        return size
     arr = np.asarray(source[0])
     if arr.ndim not in (2, 3) or arr.size == 0:
         raise SequenceError(f"sequence <array>: frame 0 has shape {arr.shape}, not an image")
@@ -326,20 +377,25 @@ def frame_threads(threads: int | None = None) -> int:
     return max(1, min(cores, MAX_FRAME_THREADS))
 
 
-def map_in_threads(fn: Callable[[_T], _R], items: _Seq[_T], threads: int) -> Iterator[_R]:
+def map_in_threads(fn: Callable[[_T], _R], items: _Seq[_T], threads: int, chunk: int = 1) -> Iterator[_R]:
     """``fn`` over ``items`` on ``threads`` threads; the results in order, each once it is ready.
 
     For work that releases the GIL (OpenCV, most of numpy) on independent items, so the
     results do not depend on the thread count. The first failing item in order raises (the
     error a serial loop would give); items not yet started are cancelled rather than
-    worked on for nothing.
+    worked on for nothing. ``chunk``: items per task, for items of a few tens of µs
+    (hashing a file), where a task each would cost more in hand-offs than the work.
     """
-    if threads <= 1 or len(items) <= 1:
+    if threads <= 1 or len(items) <= chunk:
         yield from map(fn, items)
         return
-    pool = ThreadPoolExecutor(min(threads, len(items)), thread_name_prefix="placematch")
+    pool = ThreadPoolExecutor(min(threads, -(-len(items) // chunk)), thread_name_prefix="placematch")
     try:
-        yield from pool.map(fn, items)
+        if chunk <= 1:
+            yield from pool.map(fn, items)
+        else:
+            for part in pool.map(lambda s: [fn(x) for x in items[s : s + chunk]], range(0, len(items), chunk)):
+                yield from part
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
 
@@ -397,7 +453,7 @@ def read_frames(
         im = resize(im, target)
         out[i] = cv2.cvtColor(im, cv2.COLOR_BGR2RGB) if rgb else im
 
-    bar = tqdm(total=len(paths), desc=desc, unit="frame", leave=False, disable=None if desc else True)
+    bar = tqdm.tqdm(total=len(paths), desc=desc, unit="frame", leave=False, disable=None if desc else True)
     with bar:
         for _ in map_in_threads(work, range(len(paths)), threads):
             bar.update()

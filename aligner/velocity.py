@@ -54,6 +54,18 @@ class ChainResult:
     value: np.ndarray
 
 
+def median(c: np.ndarray, axis: int = 0) -> np.ndarray:
+    """``np.median(c, axis)`` for arrays without NaN, to the bit: the middle order statistic,
+    or the two middle ones' ``(lo + hi) / 2`` (np.median's mean of two). np.median's NaN
+    check imports numpy.ma (~20 ms of a command's start)."""
+    n = c.shape[axis]
+    if n == 0:
+        return np.median(c, axis=axis)  # NaN, and numpy's warning
+    part = np.partition(c, sorted({(n - 1) // 2, n // 2}), axis=axis)
+    lo = np.take(part, (n - 1) // 2, axis=axis)
+    return lo if n % 2 else (lo + np.take(part, n // 2, axis=axis)) / 2
+
+
 def normalise(cost: np.ndarray, inside: np.ndarray) -> np.ndarray:
     """Robust z-scores of one reference's band costs: ``(c - median) / (1.4826 MAD)``.
 
@@ -65,8 +77,8 @@ def normalise(cost: np.ndarray, inside: np.ndarray) -> np.ndarray:
     vals = c[inside]
     if vals.size == 0:
         return np.full(c.shape, OUTSIDE_Z)
-    med = float(np.median(vals))
-    mad = float(np.median(np.abs(vals - med))) * 1.4826
+    med = float(median(vals, 0))
+    mad = float(median(np.abs(vals - med), 0)) * 1.4826
     spread = max(mad, 1e-9 + 1e-6 * abs(med))
     z = (c - med) / spread
     return np.where(inside, np.minimum(z, OUTSIDE_Z), OUTSIDE_Z)
@@ -109,7 +121,10 @@ def load_kernel() -> None:
     """Load the compiled kernel of :func:`chain_dp` now: numba's import and its cached
     machine code take ~0.3 s that the first call would otherwise pay (``placematch align``
     does it on a thread while the frames are decoded). Same argument types as every call."""
-    chain_dp(np.zeros((1, 2, 1)), np.zeros(2, dtype=np.int64), np.zeros(1), 0.0, d_max=0)
+    from . import jit
+
+    with jit.compiling():
+        chain_dp(np.zeros((1, 2, 1)), np.zeros(2, dtype=np.int64), np.zeros(1), 0.0, d_max=0)
 
 
 def _check_finite(value: np.ndarray, d_min: int, d_max: int) -> None:
@@ -144,9 +159,8 @@ def chain_dp(
     # penalties of every advance at every step: (B, m-1, nd)
     pen = e[:, None, None] * np.abs(ds[None, None, :] - vv[:, :, None])
     if bool((c == c[:1]).all()):
-        # One centre for the whole batch (the common case): forward and backtrack compiled.
-        # Imported here: numba takes ~0.2 s to import, and aligner.align (hence every
-        # formulation, and every command that aligns) imports this module for VelocityError.
+        # One centre for the whole batch (the common case): forward and backtrack in one
+        # call, compiled or its numpy twin (aligner.jit chooses; the same bits either way).
         from .kernels import velocity_chain
 
         labels, value = velocity_chain(u, np.diff(c[0]), ds, pen)

@@ -31,9 +31,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .costs import band_cost
-from .smoothness import evidence_eta, select_eta
-from .velocity import VelocityError, chain_dp, expected_velocity
+from .costs import TWIN_SECONDS_PER_PRODUCT, band_cost
+from .kernels import velocity_twin_seconds
+from .smoothness import ETA_GRID, MU_ROUNDS, evidence_eta, select_eta
+from .velocity import VelocityError, chain_dp, expected_velocity, median
 from .windows import COARSE_STEP, MIN_HALF_WIDTH, Band, band_from_path, choose_stride, coarse_costs, diagonal_band, unit_rows
 
 #: the velocity the probe chain expects (reference frames per test frame): the fastest
@@ -119,7 +120,7 @@ def realised_velocity(labels: np.ndarray) -> float:
     if m < 2:
         return 1.0
     w = max(1, m // 10)
-    return float(np.median((labels[w:] - labels[:-w]) / w))
+    return float(median((labels[w:] - labels[:-w]) / w))
 
 
 def sequence_score(z: np.ndarray, window: int = PICK_WINDOW) -> np.ndarray:
@@ -149,6 +150,23 @@ def sequence_score(z: np.ndarray, window: int = PICK_WINDOW) -> np.ndarray:
 def common_half_width(m: int, ref_lengths: Sequence[int]) -> int:
     """One band half-width for every reference (so their volumes stack): 3 coarse blocks."""
     return max(MIN_HALF_WIDTH, 3 * max(choose_stride(m, n) for n in ref_lengths))
+
+
+def twin_seconds(m: int, ref_lengths: Sequence[int], dim: int = 5000) -> float:
+    """Roughly what the numpy twins of the compiled kernels take to align ``m`` test frames
+    to references of ``ref_lengths`` frames (descriptors of ``dim`` values): the coarse
+    pass's chains (probe, ``MU_ROUNDS`` rounds of the eta grid, the path), the fine pass's
+    (the eta grid's folds, the final chain) and the band's products. For
+    :func:`aligner.jit.wanted`: whether to load numba at all."""
+    half = common_half_width(m, ref_lengths)
+    total = 0.0
+    for n in ref_lengths:
+        stride = choose_stride(m, n)
+        M, Nc = -(-m // stride), -(-n // stride)
+        total += (2 + MU_ROUNDS) * velocity_twin_seconds(len(ETA_GRID), M, Nc, COARSE_STEP + 1)
+        total += (len(ETA_GRID) + 1) * velocity_twin_seconds(1, m, 2 * half + 1, 8)
+        total += m * (2 * half + 1) * dim * TWIN_SECONDS_PER_PRODUCT
+    return total
 
 
 def match_reference(
@@ -304,7 +322,7 @@ def align_velocity(
         cuts_per_column=np.ones(frame.shape, dtype=np.int64),
         flow_value=float("nan"),
         k_max=int(half),
-        eta=float(np.median([x.eta for x in ms])),
+        eta=float(median(np.array([x.eta for x in ms]))),
         formulation="velocity",
         solver=info["solver"],
         ref_lengths=tuple(len(r) for r in refs),

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .velocity import OUTSIDE_Z
+from .velocity import OUTSIDE_Z, median
 
 #: the coarse problem is about this many frames on its longer side
 COARSE_FRAMES = 400
@@ -85,8 +85,8 @@ def choose_stride(m: int, n: int, coarse_frames: int = COARSE_FRAMES) -> int:
 
 
 def _stats(c: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
-    med = np.median(c, axis=axis)
-    mad = np.median(np.abs(c - np.expand_dims(med, axis)), axis=axis) * 1.4826
+    med = median(c, axis)
+    mad = median(np.abs(c - np.expand_dims(med, axis)), axis) * 1.4826
     return med, np.maximum(mad, 1e-6 + 1e-3 * np.abs(med))
 
 

@@ -9,6 +9,10 @@ import pytest
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("MPLBACKEND", "Agg")
+# Every test of a compiled kernel runs the kernel: the default (auto) would run the numpy
+# twins on a test's small inputs (same results, but then the kernels would go untested).
+# tests/aligner/test_jit.py tests auto itself.
+os.environ.setdefault("PLACEMATCH_JIT", "always")
 
 ROOT = Path(__file__).resolve().parents[1]
 GARDENS_POINT = ROOT.parent / "shared" / "data" / "gardens_point_walking"

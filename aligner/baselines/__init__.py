@@ -29,12 +29,14 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any, Sequence, Union
 
-import cv2
 import numpy as np
 
 from ..descriptors import Extractor, get_extractor
 from ..matches import Matches
 from ..sequences import ImageSequence, list_images, load_sequence, read_frames, resize
+from .. import lazy
+
+cv2 = lazy.module("cv2")  # OpenCV's ~40 ms import only when a frame is decoded or described
 
 #: baseline name -> module (imported when first used)
 BASELINES: dict[str, str] = {

@@ -51,7 +51,7 @@ from aligner.align import ALIGN_FORMULATIONS, DEFAULT_WIDTH, PROGRESS_MIN_FRAMES
 from aligner.costs import check_k_max
 from aligner.atomic import OutputSet, check_output_folder, write_text_atomic
 from aligner import resources
-from aligner.descriptors import available, get_extractor
+from aligner.descriptors import available, get_extractor, known
 from aligner.features import FeatureCache, cache_folder, cached_descriptors, resolve_features
 from aligner.network import check_eta
 from aligner.sequences import (SequenceError, check_images, hash_images, image_size, list_images, load_sequence,
@@ -179,7 +179,7 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     with _alongside(
         *([lambda: importlib.import_module("aligner.plots.surface")] if plot else []),
         *([lambda: importlib.import_module("aligner.velocity").load_kernel(),
-           lambda: importlib.import_module("aligner.costs").load_kernel()] if conf["formulation"] == "velocity" else []),
+           lambda: importlib.import_module("aligner.costs").load_kernel()] if _compile_ahead(conf, test, refs) else []),
     ):
         described = _cached_descriptors(conf, test, refs) if cached else None
         inputs = features or (described[0] if described else None)
@@ -217,6 +217,19 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
         _write_outputs(tmp, conf, result, test, refs, names, outputs, t_out)
     result.info["seconds"]["outputs"] = time.perf_counter() - t_out
     return result
+
+
+def _compile_ahead(conf: dict[str, Any], test: Path, refs: Sequence[Path]) -> bool:
+    """Load numba's kernels ahead, on a thread? Only for the velocity path, and only for a
+    job whose numpy twins would take longer than numba's start-up (:mod:`aligner.jit`):
+    a small one runs the twins, and never pays that start-up."""
+    if conf["formulation"] != "velocity":
+        return False
+    from aligner import jit
+    from aligner.velocity_align import twin_seconds
+
+    lengths = [len(list_images(f)) for f in (test, *refs)]
+    return jit.wanted(twin_seconds(lengths[0], lengths[1:]))
 
 
 def _cached_descriptors(conf: dict[str, Any], test: Path, refs: Sequence[Path]
@@ -355,6 +368,20 @@ def _versions() -> dict[str, str]:
     return out
 
 
+def _percentiles(x: np.ndarray, qs: Sequence[float]) -> list[float]:
+    """np.percentile's default (linear) for a few ``qs`` of a 1-D array, to the bit; np.percentile
+    itself imports numpy.ma (~20 ms of the command, for three numbers on the terminal)."""
+    a = np.sort(np.asarray(x, dtype=np.float64))
+    out = []
+    for q in qs:
+        pos = q / 100 * (len(a) - 1)
+        i = min(int(pos), len(a) - 1)
+        lo, hi, t = float(a[i]), float(a[min(i + 1, len(a) - 1)]), pos - i
+        d = hi - lo
+        out.append(hi - d * (1 - t) if t >= 0.5 else lo + d * t)  # numpy's _lerp, both halves
+    return out
+
+
 def format_score(x: float) -> str:
     """A cost on a readable scale whatever the descriptor: 4 significant digits (SeqSLAM's
     patch-normalised costs are ~5e-5, HOG's ~0.3), never rounded to 0.0000."""
@@ -382,7 +409,7 @@ def summary(result: Alignment, names: Sequence[str], out: Path, wall: dict[str, 
     counts = np.bincount(result.best_ref[result.best_ref >= 0], minlength=N)
     finite = np.isfinite(result.score)
     if finite.any():
-        lo, med, hi = np.percentile(result.score[finite], [5, 50, 95])
+        lo, med, hi = _percentiles(result.score[finite], (5, 50, 95))
         kind = "normalised cost z" if result.formulation == "velocity" else "1 - cos"
         score = f"; score ({kind}) median {format_score(med)}, 5-95% {format_score(lo)}..{format_score(hi)}"
     else:
@@ -467,7 +494,7 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
         raise AlignError(f"--velocity must be in (0, 100) reference frames per test frame, got {args.velocity}")
     conf["velocity"] = args.velocity
     conf["direction"] = args.direction
-    if args.descriptor not in available():
+    if not known(args.descriptor):
         raise AlignError(f"--descriptor {args.descriptor!r} is unknown; available: {', '.join(available())}")
     if getattr(get_extractor(args.descriptor), "binary", False):
         raise AlignError(f"--descriptor {args.descriptor!r} is binary (Hamming); the max-flow cost is cosine")

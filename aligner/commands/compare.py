@@ -96,9 +96,9 @@ def _method_overrides(args: argparse.Namespace) -> dict[str, object]:
     if args.uncoupled:
         out["couple_references"] = False
     if args.descriptor is not None:
-        from ..descriptors import available, get_extractor
+        from ..descriptors import available, get_extractor, known
 
-        if args.descriptor not in available():
+        if not known(args.descriptor):
             raise CompareError(f"--descriptor {args.descriptor!r} is unknown; available: {', '.join(available())}")
         if get_extractor(args.descriptor).binary:
             raise CompareError(f"--descriptor {args.descriptor!r} is binary (Hamming); max-flow's cost is cosine")

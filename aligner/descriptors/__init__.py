@@ -109,6 +109,15 @@ def canonical(name: str) -> str:
     return _ALIASES.get(name, name)
 
 
+def known(name: str) -> bool:
+    """``name`` is a registered extractor or alias; the installed packages' entry points are
+    read (~25 ms: importlib.metadata) only for a name not built in."""
+    if name in _REGISTRY or name in _ALIASES:
+        return True
+    _load_entry_points()
+    return name in _REGISTRY or name in _ALIASES
+
+
 def available() -> list[str]:
     """Names of the registered extractors (built-in, registered, from entry points) and their aliases."""
     _load_entry_points()

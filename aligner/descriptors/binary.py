@@ -42,11 +42,13 @@ from __future__ import annotations
 
 from itertools import combinations
 
-import cv2
 import numpy as np
 
 from . import register
 from .base import Extractor
+from .. import lazy
+
+cv2 = lazy.module("cv2")  # OpenCV's ~40 ms import only when a frame is decoded or described
 
 LDB_GRIDS = (2, 3, 4, 5)
 #: LDB's window in OpenABLE (``LDB(_bytes=32, _nlevels=3, _patchSize=60)``)

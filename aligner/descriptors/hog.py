@@ -46,11 +46,13 @@ from __future__ import annotations
 
 import functools
 
-import cv2
 import numpy as np
 
 from . import register, register_alias
 from .base import Extractor
+from .. import lazy
+
+cv2 = lazy.module("cv2")  # OpenCV's ~40 ms import only when a frame is decoded or described
 
 #: frames per bincount in hog-paper: a few frames' histograms stay in cache (measured 1.7x faster than 32)
 _CHUNK = 4

@@ -9,11 +9,13 @@ descriptor is the flattened thumbnail itself (2048 values).
 """
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from . import register
 from .base import Extractor
+from .. import lazy
+
+cv2 = lazy.module("cv2")  # OpenCV's ~40 ms import only when a frame is decoded or described
 
 
 def patch_normalise(images: np.ndarray, patch: int, quantise: bool = True) -> np.ndarray:

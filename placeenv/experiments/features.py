@@ -32,7 +32,7 @@ def feature_spec(feature: str | Mapping[str, Any]) -> dict[str, Any]:
     A string names a registered extractor; ``"<extractor>+bits"`` / ``"<extractor>+centre"``
     add a transform. The spec's ``name`` is its label in tables.
     """
-    from aligner.descriptors import available, get_extractor
+    from aligner.descriptors import available, get_extractor, known
 
     if isinstance(feature, str):
         name, _, transform = feature.partition("+")
@@ -45,7 +45,7 @@ def feature_spec(feature: str | Mapping[str, Any]) -> dict[str, Any]:
         spec.setdefault("name", spec["extractor"] + (f"+{spec['transform']}" if spec["transform"] else ""))
     else:
         raise ExperimentError(f"feature must be a name or a dict, got {feature!r}")
-    if spec["extractor"] not in available():
+    if not known(spec["extractor"]):
         raise ExperimentError(f"feature {spec['name']!r}: unknown extractor {spec['extractor']!r}; available: {available()}")
     if spec["transform"] not in TRANSFORMS:
         raise ExperimentError(f"feature {spec['name']!r}: unknown transform {spec['transform']!r}; choose from {TRANSFORMS}")

@@ -398,3 +398,17 @@ def test_cli_paper_formulation_uses_the_papers_descriptor_unless_one_is_named(sm
         assert cli_main([*base, *extra, "--out", str(out)]) == 0
         used[name] = json.loads((out / "alignment.json").read_text())["params"]["descriptor"]
     assert used == {"paper": "hog-paper", "paper+hog": "hog", "exact": "hog"}
+
+
+def test_summary_percentiles_are_numpys_to_the_bit():
+    """The terminal's 5/50/95 % of the scores (computed without np.percentile, which imports
+    numpy.ma) equal np.percentile's linear method exactly, for odd and even counts and ties."""
+    from aligner.commands.align import _percentiles
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3, 8, 199, 200):
+        for scale in (1.0, 1e-5, 1e5):
+            x = rng.standard_normal(n) * scale
+            if n > 3:
+                x[: n // 3] = x[0]  # ties
+            assert np.array_equal(np.array(_percentiles(x, (5, 50, 95))), np.percentile(x, [5, 50, 95]))

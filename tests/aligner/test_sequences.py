@@ -143,3 +143,48 @@ def test_a_jpeg_is_whole_only_with_an_end_marker_after_its_last_scan(tmp_path):
         assert "truncated" in _incomplete(data[: len(data) // 2])
         assert "truncated" in _incomplete(data[:-2])  # the end marker itself cut off
         assert "truncated" in _incomplete(data + b"\xff\xda\x00\x0c" + b"\x01" * 20)  # a scan begun after it
+
+
+@pytest.mark.parametrize("ext,flags", [(".jpg", []), (".jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1]), (".png", [])])
+@pytest.mark.parametrize("shape", [(37, 53), (1, 1), (480, 640), (3, 1000)])
+def test_header_size_is_the_decoded_size(ext, flags, shape):
+    """The size read from a JPEG/PNG header (no decoding, no OpenCV import) is the decoder's."""
+    from aligner.sequences import header_size
+
+    img = (np.arange(shape[0] * shape[1]) % 251).astype(np.uint8).reshape(shape)
+    ok, buf = cv2.imencode(ext, img, flags)
+    assert ok
+    data = buf.tobytes()
+    im = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_GRAYSCALE)
+    assert header_size(data) == (im.shape[1], im.shape[0]) == (shape[1], shape[0])
+
+
+def test_header_size_leaves_exif_and_other_formats_to_the_decoder(tmp_path):
+    """A JPEG with EXIF (it may carry an orientation that turns the frame) and a format the
+    header reader does not know give None; image_size then decodes, and names a bad file."""
+    from aligner.sequences import header_size, image_size
+
+    img = np.zeros((20, 30), np.uint8)
+    jpg = cv2.imencode(".jpg", img)[1].tobytes()
+    exif = b"Exif\x00\x00" + b"MM\x00\x2a\x00\x00\x00\x08" + b"\x00" * 6
+    with_exif = jpg[:2] + b"\xff\xe1" + (len(exif) + 2).to_bytes(2, "big") + exif + jpg[2:]
+    assert header_size(with_exif) is None
+    assert cv2.imdecode(np.frombuffer(with_exif, np.uint8), cv2.IMREAD_GRAYSCALE).shape == (20, 30)
+    assert header_size(cv2.imencode(".bmp", img)[1].tobytes()) is None
+    assert header_size(b"\xff\xd8\xff") is None and header_size(b"") is None
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "a.jpg").write_bytes(with_exif)
+    assert image_size(folder) == (30, 20)
+    (folder / "a.jpg").write_bytes(b"\xff\xd8 not a jpeg")
+    with pytest.raises(SequenceError, match="a.jpg"):
+        image_size(folder)
+
+
+def test_header_size_on_the_real_frames(gardens_point):
+    from aligner.sequences import header_size, list_images, read_image
+
+    for run in ("day_left", "night_right"):
+        for p in list_images(gardens_point / run)[:3]:
+            im = read_image(p)
+            assert header_size(p.read_bytes()) == (im.shape[1], im.shape[0])

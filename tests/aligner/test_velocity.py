@@ -368,3 +368,23 @@ def test_load_kernels_load_the_machine_code_every_call_uses():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["1", "1", "1", "1", "True"]
+
+
+def test_median_is_numpys_to_the_bit():
+    """The median the velocity path uses (no numpy.ma import) equals np.median exactly:
+    odd and even lengths, either axis, ties, infinities."""
+    from aligner.velocity import median
+
+    rng = np.random.default_rng(3)
+    for shape in [(1,), (2,), (7,), (8,), (5, 6), (6, 5), (1, 9), (40, 41)]:
+        for kind in ("normal", "ties", "inf"):
+            a = rng.standard_normal(shape)
+            if kind == "ties":
+                a = np.round(a * 2) / 2
+            elif kind == "inf":
+                a.flat[:: 3] = np.inf
+            for axis in range(a.ndim):
+                want = np.median(a, axis=axis)
+                got = median(a, axis)
+                assert got.shape == want.shape
+                assert np.array_equal(got, want), (shape, kind, axis)
