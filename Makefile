@@ -1,5 +1,7 @@
 # Two entry points, both safe on a fresh machine: `make demo` and `make test`.
 # `setup` creates .venv and installs the project; it re-runs only when pyproject.toml changes.
+# The editable install is setuptools' compat mode (a path in a .pth file): its default
+# mode imports a finder in every Python process, 20-50 ms of each command's start.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -20,11 +22,11 @@ TORCH ?= torch>=2.2,<3
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml scripts/setup_system.sh
+$(STAMP): pyproject.toml scripts/setup_system.sh Makefile
 	bash scripts/setup_system.sh
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -m pip install --quiet -e '.[test]' --config-settings editable_mode=compat
 	touch $(STAMP)
 
 demo: setup
@@ -35,11 +37,11 @@ test: setup
 
 setup-rl: $(RL_STAMP)
 
-$(RL_STAMP): pyproject.toml
+$(RL_STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(RL_VENV)
 	$(RL_BIN)/python -m pip install --quiet --upgrade pip
 	$(RL_BIN)/python -m pip install --quiet $(TORCH_INDEX) '$(TORCH)'
-	$(RL_BIN)/python -m pip install --quiet -e '.[test,rl]'
+	$(RL_BIN)/python -m pip install --quiet -e '.[test,rl]' --config-settings editable_mode=compat
 	touch $(RL_STAMP)
 
 test-rl: setup-rl

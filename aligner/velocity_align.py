@@ -35,6 +35,7 @@ from .costs import TWIN_SECONDS_PER_PRODUCT, band_cost
 from .kernels import velocity_twin_seconds
 from .smoothness import ETA_GRID, MU_ROUNDS, evidence_eta, select_eta
 from .velocity import VelocityError, chain_dp, expected_velocity, median
+from .sequences import frame_threads, map_in_threads
 from .windows import COARSE_STEP, MIN_HALF_WIDTH, Band, band_from_path, choose_stride, coarse_costs, diagonal_band, unit_rows
 
 #: the velocity the probe chain expects (reference frames per test frame): the fastest
@@ -265,8 +266,12 @@ def align_velocity(
     velocity: float | None = None,
     direction: str = "forward",
     progress: bool = False,
+    threads: int | None = None,
 ) -> Any:
-    """The velocity formulation for ready descriptors -> :class:`aligner.align.Alignment`."""
+    """The velocity formulation for ready descriptors -> :class:`aligner.align.Alignment`.
+
+    ``threads``: references matched at once (default: one per core, see
+    :func:`aligner.sequences.frame_threads`); the results do not depend on it."""
     from .align import Alignment
 
     t0 = time.perf_counter()
@@ -276,11 +281,13 @@ def align_velocity(
     half = common_half_width(m, [len(r) for r in refs])
     if k_max != "auto":
         half = int(k_max)
-    ms = [
-        match_reference(test, r, eta=eta, k_max=k_max, half_width=half if k_max == "auto" else None,
-                        velocity=velocity, direction=direction, solver=solver)
-        for r in refs
-    ]
+    # References on threads: they are independent, and numpy (and the compiled kernels,
+    # nogil) release the GIL for most of the work; results in reference order, each as one
+    # thread alone computes it (so the same bits whatever the thread count)
+    ms = list(map_in_threads(
+        lambda r: match_reference(test, r, eta=eta, k_max=k_max, half_width=half if k_max == "auto" else None,
+                                  velocity=velocity, direction=direction, solver=solver),
+        refs, frame_threads(threads)))
     frame = np.stack([x.frame for x in ms])
     z = sequence_score(np.stack([x.z for x in ms]))
     order = np.argsort(z.T, axis=1, kind="stable")  # (m, N) best first: lowest sequence score

@@ -280,6 +280,23 @@ def test_every_order_of_the_references_gives_the_same_matches():
         np.testing.assert_array_equal(a.local_frame, base.local_frame[list(order)])
 
 
+def test_references_matched_on_threads_give_the_serial_bits():
+    """align_velocity matches the references on threads; any thread count gives the same
+    arrays and the same per-reference choices as one thread."""
+    from aligner.velocity_align import align_velocity
+
+    rng = np.random.default_rng(8)
+    place = _route(rng, 160)
+    refs = [place + s * rng.normal(size=place.shape) for s in (1.0, 2.0, 2.5)]
+    test = place[retime(160, "stop_and_go")] + rng.normal(size=(len(retime(160, "stop_and_go")), 64))
+    one = align_velocity(test, refs, threads=1)
+    for threads in (2, 3):
+        many = align_velocity(test, refs, threads=threads)
+        for name in ("best_ref", "best_frame", "score", "local_frame", "local_cost"):
+            np.testing.assert_array_equal(getattr(many, name), getattr(one, name))
+        assert many.info["eta_per_reference"] == one.info["eta_per_reference"]
+
+
 def test_backward_reference_and_fixed_velocity():
     rng = np.random.default_rng(6)
     place = _route(rng, 150)
