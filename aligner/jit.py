@@ -35,7 +35,8 @@ from contextlib import contextmanager
 from typing import Any, Callable, Iterator
 
 MODES = ("auto", "always", "never")
-#: what numba's start-up costs a process (measured 0.8-1.1 s here: import, registries, cached code)
+#: what numba's start-up costs a process, in CPU seconds (measured 0.8-1.1 s here: import,
+#: registries, cached code)
 START_UP_SECONDS = 1.0
 
 
@@ -54,7 +55,7 @@ def _env_mode() -> str:
 
 class _State:
     mode: str = _env_mode()
-    #: seconds the twins have run in this process (the rent paid)
+    #: CPU seconds the twins have run in this process (the rent paid)
     rented: float = 0.0
     #: numba loaded and a kernel module compiled: start-up paid, compile from now on
     started: bool = False
@@ -99,7 +100,7 @@ def available() -> bool:
 
 
 def wanted(estimate: float) -> bool:
-    """Run the call at hand compiled? ``estimate``: the seconds its twin would take."""
+    """Run the call at hand compiled? ``estimate``: the CPU seconds its twin would take."""
     if not available():
         return False
     if _State.mode == "always" or _State.started or getattr(_forced, "on", False):
@@ -126,12 +127,14 @@ def rent(seconds: float) -> None:
 
 @contextmanager
 def renting() -> Iterator[None]:
-    """Time the ``with`` block as twin work (:func:`rent`)."""
-    t = time.perf_counter()
+    """Count the ``with`` block as twin work (:func:`rent`): the CPU time of this thread,
+    not the wall, so that references matched on threads are not counted once per thread
+    waiting, nor a loaded machine's waits as work (numba's start-up is CPU work too)."""
+    t = time.thread_time()
     try:
         yield
     finally:
-        rent(time.perf_counter() - t)
+        rent(time.thread_time() - t)
 
 
 def kernel(*args: Any, **options: Any) -> Callable:
