@@ -19,7 +19,9 @@ instead of decoding and describing every frame again. An entry is keyed by
 
 - the frames' content: the SHA-256 of every frame's name and bytes, hashed from the bytes
   the command reads anyway to check every frame before any work (so a frame rewritten
-  with its old size and mtime still misses);
+  with its old size and mtime still misses); each file's digest is remembered with its
+  size, mtime, ctime and inode (:class:`FrameDigests`, as git's index), so an unchanged
+  folder is not read again;
 - the extractor's name and its whole conf, the working size, and the code version: the
   SHA-256 of the source files that make the descriptors (the extractor's module, the
   extractor base, the frame decoding) and the numpy and OpenCV versions.
@@ -232,6 +234,80 @@ class FeatureCache:
                           stacklevel=2)
             return None
         return path
+
+
+class FrameDigests:
+    """Each frame file's SHA-256, remembered beside the descriptor cache so that a folder
+    whose files have not changed is not read and hashed again (~20 ms per 200 frames).
+
+    As git's index does: a digest is reused only while the file's size, mtime, ctime and
+    inode are all the ones recorded with it. Rewriting a file changes its ctime even when
+    its mtime is set back, so a frame rewritten with its old size and mtime still misses.
+    A file changed within :data:`RACY_SECONDS` of being recorded could share its recorded
+    times (a clock tick), so such files are not recorded: they are read every time until
+    they are older. A file system that reports no inode or zero times is never trusted. An
+    index that cannot be read is rebuilt; one that cannot be written is skipped (it only
+    saves time). The bytes of every file read are checked as :func:`~aligner.sequences.check_images`
+    checks them, and a file is recorded only after it passed.
+    """
+
+    VERSION = 1
+    #: files changed this recently are not recorded (their times may not tell the next change)
+    RACY_SECONDS = 2.0
+
+    def __init__(self, cache: str | Path) -> None:
+        self.folder = Path(cache) / "frames"
+
+    def _index(self, folder: Path) -> Path:
+        where = str(Path(folder).absolute()).encode("utf-8", "surrogateescape")
+        return self.folder / f"{hashlib.sha256(where).hexdigest()[:32]}.json"
+
+    @staticmethod
+    def _stamp(st: os.stat_result) -> list[int]:
+        return [int(st.st_size), int(st.st_mtime_ns), int(st.st_ctime_ns), int(st.st_ino)]
+
+    def _read(self, folder: Path) -> dict[str, list]:
+        try:
+            data = json.loads(self._index(folder).read_text())
+            if data.get("version") == self.VERSION and data.get("folder") == str(Path(folder).absolute()):
+                return dict(data["files"])
+        except (OSError, ValueError, KeyError, TypeError, AttributeError):
+            pass
+        return {}
+
+    def hash_images(self, folder: Path, threads: int | None = None) -> tuple[list[Path], str]:
+        """:func:`aligner.sequences.hash_images`, reading only the files not known unchanged."""
+        import time
+
+        from placematch_io import write_text_atomic
+
+        from .sequences import HASH_CHUNK, _whole_bytes, file_digest, frame_threads, frames_digest, list_images, map_in_threads
+
+        paths = list_images(folder)
+        known = self._read(folder)
+        stamps = [self._stamp(p.stat()) for p in paths]
+        digests: list[bytes | None] = [None] * len(paths)
+        for i, (p, st) in enumerate(zip(paths, stamps)):
+            entry = known.get(p.name)
+            if entry and len(entry) == 5 and entry[:4] == st and st[3] and st[1] and st[2]:
+                digests[i] = bytes.fromhex(entry[4])
+        todo = [i for i, d in enumerate(digests) if d is None]
+        for i, d in zip(todo, map_in_threads(lambda i: file_digest(_whole_bytes(paths[i])), todo,
+                                             frame_threads(threads), HASH_CHUNK)):
+            digests[i] = d
+        if todo:
+            # times from before the reads: a file changed since then is recorded with its old
+            # times and a new digest, and misses next time (its times differ)
+            recent = (time.time() - self.RACY_SECONDS) * 1e9
+            files = {p.name: [*st, d.hex()] for p, st, d in zip(paths, stamps, digests)
+                     if st[1] < recent and st[2] < recent}
+            try:
+                self.folder.mkdir(parents=True, exist_ok=True)
+                write_text_atomic(self._index(folder), json.dumps(
+                    {"version": self.VERSION, "folder": str(Path(folder).absolute()), "files": files}))
+            except OSError:
+                pass
+        return paths, frames_digest(paths, digests)
 
 
 def cached_descriptors(

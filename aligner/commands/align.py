@@ -52,9 +52,9 @@ from aligner.costs import check_k_max
 from aligner.atomic import OutputSet, check_output_folder, write_text_atomic
 from aligner import resources
 from aligner.descriptors import available, get_extractor, known
-from aligner.features import FeatureCache, cache_folder, cached_descriptors, resolve_features
+from aligner.features import FeatureCache, FrameDigests, cache_folder, cached_descriptors, resolve_features
 from aligner.network import check_eta
-from aligner.sequences import (SequenceError, check_images, hash_images, image_size, list_images, load_sequence,
+from aligner.sequences import (SequenceError, check_images, image_size, list_images, load_sequence,
                                parse_size, warn_same_folders, working_size)
 from aligner.solvers import SOLVERS, resolve_solver
 
@@ -519,7 +519,7 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
         try:
             # the bytes read to check every frame are hashed too when a cache will be asked
             if conf["cache"] is not None:
-                frames[folder], digests[str(Path(folder).absolute())] = hash_images(folder)
+                frames[folder], digests[str(Path(folder).absolute())] = FrameDigests(conf["cache"]).hash_images(folder)
             else:
                 frames[folder] = check_images(folder)
         except ValueError as e:

@@ -289,3 +289,105 @@ def test_cli_cache_errors_exit_2_before_work(runs, tmp_path, monkeypatch, capsys
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not out.exists()
+
+
+def _old(folder: Path, seconds: float = 60.0) -> None:
+    """Set every frame's mtime in the past (its ctime stays now: utime changes it)."""
+    t = os.stat(folder).st_mtime - seconds
+    for p in folder.iterdir():
+        os.utime(p, (t, t))
+
+
+@pytest.fixture
+def counted_reads(monkeypatch):
+    from aligner import sequences
+
+    reads = []
+    real = sequences._whole_bytes
+    monkeypatch.setattr(sequences, "_whole_bytes", lambda p: reads.append(p.name) or real(p))
+    return reads
+
+
+def test_frame_digests_skip_unchanged_files_and_equal_a_full_hash(runs, tmp_path, counted_reads, monkeypatch):
+    """Once recorded (files older than RACY_SECONDS), a folder's digest comes from the index
+    with no file read, and it is the digest of reading every byte."""
+    from aligner.features import FrameDigests
+
+    folder = runs[0]
+    index = FrameDigests(tmp_path / "cache")
+    monkeypatch.setattr(FrameDigests, "RACY_SECONDS", 0.0)  # the test's files were written just now
+    full = hash_images(folder)[1]
+    counted_reads.clear()
+    assert index.hash_images(folder)[1] == full
+    assert len(counted_reads) == 24  # first time: every file read
+    counted_reads.clear()
+    assert index.hash_images(folder, threads=1)[1] == full
+    assert counted_reads == []
+
+
+def test_frame_digests_see_a_rewrite_even_with_the_old_size_and_mtime(runs, tmp_path, counted_reads, monkeypatch):
+    from aligner.features import FrameDigests
+
+    folder = runs[0]
+    monkeypatch.setattr(FrameDigests, "RACY_SECONDS", 0.0)
+    index = FrameDigests(tmp_path / "cache")
+    before = index.hash_images(folder)[1]
+    p = folder / "frame3.bmp"
+    st = p.stat()
+    data = bytearray(p.read_bytes())
+    data[-1] ^= 0xFF  # one pixel: same size
+    p.write_bytes(bytes(data))
+    os.utime(p, ns=(st.st_atime_ns, st.st_mtime_ns))  # mtime set back; ctime cannot be
+    counted_reads.clear()
+    after = index.hash_images(folder)[1]
+    assert counted_reads == ["frame3.bmp"]
+    assert after == hash_images(folder)[1] != before
+
+
+def test_frame_digests_do_not_record_files_changed_just_now(runs, tmp_path, counted_reads):
+    """A file whose times are within RACY_SECONDS is read every time (a change within the
+    same clock tick could keep its times)."""
+    from aligner.features import FrameDigests
+
+    folder = runs[0]
+    index = FrameDigests(tmp_path / "cache")
+    index.hash_images(folder)  # the files were written just now: nothing trusted
+    counted_reads.clear()
+    index.hash_images(folder)
+    assert len(counted_reads) == 24
+
+
+def test_a_corrupt_or_foreign_index_is_rebuilt_and_a_bad_frame_is_still_named(runs, tmp_path, monkeypatch):
+    from aligner.features import FrameDigests
+    from aligner.sequences import SequenceError
+
+    folder = runs[0]
+    monkeypatch.setattr(FrameDigests, "RACY_SECONDS", 0.0)
+    index = FrameDigests(tmp_path / "cache")
+    full = index.hash_images(folder)[1]
+    (path,) = list(index.folder.glob("*.json"))
+    path.write_text("{not json")
+    assert index.hash_images(folder)[1] == full
+    record = json.loads(path.read_text())
+    record["folder"] = "/elsewhere"  # an index of another folder (a hash clash) is not used
+    record["files"] = {k: [*v[:4], "00" * 32] for k, v in record["files"].items()}
+    path.write_text(json.dumps(record))
+    assert index.hash_images(folder)[1] == full
+    (folder / "frame5.bmp").write_bytes(b"")  # empty: read (its times changed) and named
+    with pytest.raises(SequenceError, match="frame5.bmp"):
+        index.hash_images(folder)
+
+
+def test_align_records_the_digests_in_its_cache(runs, tmp_path, _own_descriptor_cache, monkeypatch, counted_reads):
+    """The command hashes through the index: a second align reads one frame file only, the
+    test's first, whose native size alignment.json records."""
+    from aligner.features import FrameDigests
+
+    monkeypatch.setattr(FrameDigests, "RACY_SECONDS", 0.0)
+    first = run_align(runs, tmp_path / "a")
+    counted_reads.clear()
+    second = run_align(runs, tmp_path / "b")
+    assert counted_reads == ["frame0.bmp"]
+    assert second["descriptor_cache"]["hits"] == [True, True, True]
+    assert (tmp_path / "a" / "matches.csv").read_bytes() == (tmp_path / "b" / "matches.csv").read_bytes()
+    assert first["descriptor_cache"]["hits"] == [False, False, False]
