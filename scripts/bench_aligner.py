@@ -38,6 +38,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+# The kernels are what this bench times: compiled on every call (the default, auto, runs
+# the numpy twins on a small job; scripts/bench_cli.py times commands as users run them)
+os.environ.setdefault("PLACEMATCH_JIT", "always")
 
 from aligner.align import align, align_costs  # noqa: E402
 from aligner.costs import cost_volume  # noqa: E402
