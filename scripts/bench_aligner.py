@@ -379,6 +379,47 @@ def _ref_cols(t_now: float, t_ref: float | None, bound: float) -> list[str]:
     return [f"{t_ref * 1e3:.3f}", _ratio(t_ref, bound), f"{t_ref / t_now:.1f}x"]
 
 
+def _dp_floors():
+    """Two floors of the chain DP that no kernel of its present API can go under, timed beside it.
+
+    - traffic: one numpy pass that reads ``shift`` and ``occ`` and writes a gaps-sized array.
+      The DP must read both inputs (~8 B per node each) and write its ``(m, K-1)`` float64
+      gaps, three arrays where the bound counts one read of the volume;
+    - scans: the forward pass's two running minima per column (down, then up, each element
+      waiting on the previous element's min) compiled with nothing else: no coordinates, no
+      certificate, no backtrack. Column ``j+1``'s down scan needs column ``j``'s up scan
+      finished and vice versa, so these ~2 (K-1) dependent steps per column are serial.
+
+    ``None`` without numba."""
+    try:
+        from numba import njit
+    except ImportError:  # pragma: no cover
+        return None
+
+    @njit(cache=True, nogil=True)
+    def two_scans(sh, out):  # pragma: no cover - compiled
+        m, n = sh.shape
+        nu, one = np.uint64(n), np.uint64(1)  # unsigned: no negative-index wraparound per access
+        d = np.empty(n)
+        for j in range(np.uint64(m - 1)):
+            rd = np.inf
+            for i in range(nu):
+                a = nu - one - i
+                rd = min(rd, out[j, a] + sh[j, a])
+                d[a] = rd
+            ru = np.inf
+            for a in range(nu):
+                ru = min(ru, out[j, a] + sh[j, a])
+                out[j + one, a] = min(ru, d[a])
+        return out
+
+    def traffic(sh, oc, out):
+        n = sh.shape[1]
+        return np.add(sh[1:], oc[:, 1 : n + 1], out=out[1:])
+
+    return traffic, two_scans
+
+
 def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
     from aligner import kernels
     from aligner.dp import _check
@@ -388,7 +429,11 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
     print(f"bound = N m (2k+1) 8 B / {stream / 1e9:.1f} GB/s (one read of a float64 volume). Kernel times: "
           "best of 5 by the thread's CPU time, run in turns; the compiled kernel's first call (loading its cache) is warmed up. `uniform "
           "noise`: the paper certificate fails and the relaxation sweeps run. Peak: RSS growth of one "
-          f"compiled call (freed heap memory handed back first, so its arrays are mapped anew).{' `' + rev + '`: the same kernel at that revision, same inputs, same run.' if ref else ''}\n")
+          f"compiled call (freed heap memory handed back first, so its arrays are mapped anew).{' `' + rev + '`: the same kernel at that revision, same inputs, same run.' if ref else ''} "
+          "`traffic floor`: a numpy pass reading shift and occ and writing a gaps-sized array (the DP's inputs and "
+          "output: three arrays where the bound counts one); `scan floor`: the forward pass's two dependent running "
+          "minima per column compiled alone (see `_dp_floors`); both timed in turns with the kernel.\n")
+    floors = _dp_floors()
     rows = []
     cases = [("route", (1, 400, 5)), ("route", (1, 1000, 5)), ("route", (1, 10000, 5)), ("route", (1, 1000, 50)),
              ("route", (1, 3600, 60)), ("uniform noise", (1, 2000, 5))]
@@ -410,7 +455,15 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
                 old = fns[1]()
                 assert all(np.array_equal(x, y) for x, y in zip(sol, old)), "the compiled DP changed its results"
             t_np, _ = best_of(lambda: kernels.chain_dp_numpy(sh, oc, inf, ex), 3 if m > 5000 else 5)
-            times = side_by_side(fns, 5, time.thread_time)
+            floor_cols = ["", ""]
+            if floors:
+                out = np.zeros_like(sh)
+                floor_fns = [lambda: floors[0](sh, oc, out), lambda: floors[1](sh, out)]
+                floor_fns[1]()  # compiles (or loads its cache) before the clock runs
+                times = side_by_side(fns + floor_fns, 5, time.thread_time)
+                floor_cols = [f"{t / bound:.1f}x" for t in times[-2:]]
+            else:
+                times = side_by_side(fns, 5, time.thread_time)
             t_call, _ = best_of(lambda: chain_dp(net.shift[0], net.occ_j[0], formulation), 5)
             peak = peak_bytes(now)
             t_sw = ""
@@ -422,14 +475,24 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
             t_mf, _ = best_of(lambda: solve(net, "maxflow"), 3)
             rows.append([kind, f"({N}, {m}, {k})", formulation, f"{bound * 1e3:.4f}", f"{t_np * 1e3:.3f}", _ratio(t_np, bound),
                          f"{times[0] * 1e3:.3f}", _ratio(times[0], bound),
-                         *_ref_cols(times[0], times[1] if ref else None, bound),
+                         *_ref_cols(times[0], times[1] if ref else None, bound), *floor_cols,
                          f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}", f"{t_call * 1e3:.3f}",
                          f"{t_mf * 1e3:.3f}", f"{t_mf / t_call:.1f}x", "yes" if sol[3] else "no", t_sw])
     ref_head = [f"{rev} (ms)", f"{rev} / bound", f"{rev} / now"] if ref else []
     print(table(["volume", "(N, m, k_max)", "formulation", "bound (ms)", "numpy DP (ms)", "numpy / bound",
-                 "compiled DP (ms)", "compiled / bound", *ref_head, "peak (MB)", "peak B/node",
+                 "compiled DP (ms)", "compiled / bound", *ref_head, "traffic floor / bound", "scan floor / bound",
+                 "peak (MB)", "peak B/node",
                  "chain_dp() with checks (ms)", "PyMaxflow (ms)", "PyMaxflow / chain_dp()", "certified",
                  "sweeps numpy / compiled (s)"], rows))
+    print("\nWhy the compiled DP stays above 3x the bound (issue 16 item 1; measured on 2-core AMD EPYC, Zen 2): "
+          "the traffic floor alone is what reading the DP's two inputs and writing its gaps costs; the scan floor "
+          "is the forward pass's serial running minima alone, ~0.7 ns (~2 cycles) per element and scan, two scans "
+          "per level. On top of them the exact kernel needs the occlusion coordinates (a cumsum: 3-cycle additions "
+          "in the twin's order), the certificate, and the backtrack, whose argmin per column waits on the previous "
+          "column's label (measured alone: 1.1-1.8 ns per level, bound by its compare-and-select chain and the "
+          "re-read of gaps, shift and coordinates; four interleaved argmins, coordinates blocked ahead, the label "
+          "kept in a register and integer-bit reductions were each tried and none was faster side by side). "
+          "Numba exposes no in-register (shuffle) scan, so the scans stay scalar.\n")
     print()
 
 
