@@ -171,7 +171,18 @@ def solve_networkx(net: FlowNetwork, flow_func: Callable | None = None) -> Cut:
     G.add_edges_from((s, int(v)) for v in net.source_nodes)
     G.add_edges_from((int(u), t) for u in net.sink_nodes)
     t1 = time.perf_counter()
-    value, (reach, _) = nx.minimum_cut(G, s, t, flow_func=flow_func or boykov_kolmogorov)
+    R = (flow_func or boykov_kolmogorov)(G, s, t)
+    value = R.graph["flow_value"]
+    # The source side from the residual network itself: nx.minimum_cut takes it from
+    # boykov_kolmogorov's search trees, which can end with the source's tree holding the
+    # source alone (a partition across infinite arcs, found by the property test).
+    reach, todo = {s}, [s]
+    while todo:
+        u = todo.pop()
+        for v, attr in R[u].items():
+            if v not in reach and attr["flow"] < attr["capacity"]:
+                reach.add(v)
+                todo.append(v)
     t2 = time.perf_counter()
     side = np.zeros(net.num_nodes + 2, dtype=bool)
     side[list(reach)] = True

@@ -186,3 +186,15 @@ def test_same_input_same_output():
     np.testing.assert_array_equal(a.source_side, b.source_side)
     np.testing.assert_array_equal(a.best_frame, b.best_frame)
     assert a.flow_value == b.flow_value
+
+
+def test_networkx_reference_side_is_a_min_cut_where_bks_trees_are_not():
+    """A volume (found by the property test above) where nx.minimum_cut's partition from
+    boykov_kolmogorov's trees is the source alone, across infinite arcs: the reference's
+    source side is taken from the residual network, so its cut is the flow."""
+    cost = np.array([[[2.0, 0.0, 1.492958831657383], [0.0, 1.0, 0.5], [0.0, 0.0, 0.0]],
+                     [[0.17109121048744494, 0.3458093790647752, 1.2708473330213732], [1.0, 1.0, 0.0], [1.0, 0.0, 0.0]]])
+    net = build_network(cost, 1.0, "exact")
+    ref = solve(net, "networkx")
+    assert net.cut_capacity(ref.source_side) == pytest.approx(ref.flow_value, rel=1e-12)
+    assert ref.flow_value == pytest.approx(solve(net, "maxflow").flow_value, rel=1e-9)
