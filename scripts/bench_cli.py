@@ -47,8 +47,13 @@ TARGETS = {"--help": 0.15, "align": 0.6}
 CACHE_MODES = ("cold", "warm", "off")
 
 
+#: a label suffix -> environment of the command (the default: as a user runs it)
+JIT_ALWAYS = ", PLACEMATCH_JIT=always"
+
+
 def commands(out: Path) -> dict[str, tuple[list[str], str | None]]:
-    """Every timed command: its arguments and its cache mode (None: not an align)."""
+    """Every timed command: its arguments and its cache mode (None: not an align). A label
+    ending in :data:`JIT_ALWAYS` runs with numba's kernels forced (what the default saves)."""
     gp = [f"--test={GARDENS_POINT / 'day_left'}", f"--ref={GARDENS_POINT / 'day_right'}", f"--ref={GARDENS_POINT / 'night_right'}"]
     aligns = {
         "align (default: velocity)": ["align", *gp, f"--out={out}"],
@@ -62,11 +67,12 @@ def commands(out: Path) -> dict[str, tuple[list[str], str | None]]:
         for mode in CACHE_MODES:
             label = f"{name}, {mode} cache" if mode != "off" else f"{name} --no-cache"
             out_cmds[label] = (argv + (["--no-cache"] if mode == "off" else []), mode)
+    out_cmds["align --no-plot (default: velocity), warm cache" + JIT_ALWAYS] = (aligns["align --no-plot (default: velocity)"], "warm")
     return out_cmds
 
 
 def run_once(tree: Path, argv: list[str], out: Path, cache: Path, mode: str | None = None,
-             timed: bool = True) -> tuple[float, float, dict | None]:
+             timed: bool = True, jit: str | None = None) -> tuple[float, float, dict | None]:
     """Wall and CPU seconds (user + system, every thread) of one command, and its own timings
     (a timed run must have met the cache as its ``mode`` says)."""
     # bytecode is written (the first run of a tree is a warm-up): an installed package has
@@ -74,6 +80,10 @@ def run_once(tree: Path, argv: list[str], out: Path, cache: Path, mode: str | No
     env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
     env["PYTHONPATH"] = str(tree)
     env["PLACEMATCH_FEATURE_CACHE"] = str(cache)
+    env.pop("PLACEMATCH_JIT", None)
+    env.pop("PLACEMATCH_NO_JIT", None)
+    if jit:
+        env["PLACEMATCH_JIT"] = jit
     if mode == "cold":
         shutil.rmtree(cache, ignore_errors=True)
     cmd = [sys.executable, "-c", "import aligner.commands.align"] if not argv else [sys.executable, "-m", "placeenv.cli", *argv]
@@ -143,15 +153,16 @@ def main() -> int:
         rows = []
         cache = tmp / "cache"
         for name, (argv, mode) in commands(tmp / "out").items():
+            jit = "always" if name.endswith(JIT_ALWAYS) else None
             runnable = {label: tree for label, tree in trees.items() if supported(tree, argv)}
             walls: dict[str, list[float]] = {label: [] for label in runnable}
             cpus: dict[str, list[float]] = {label: [] for label in runnable}
             parts: dict[str, list[dict]] = {label: [] for label in runnable}
             for label, tree in runnable.items():
-                run_once(tree, argv, tmp / "out", cache, mode, timed=False)  # warm-up: bytecode, numba's cache, the page cache, the descriptor cache
+                run_once(tree, argv, tmp / "out", cache, mode, timed=False, jit=jit)  # warm-up: bytecode, numba's cache, the page cache, the descriptor cache
             for _ in range(REPEATS):  # side by side: the machine's load changes both alike
                 for label, tree in runnable.items():
-                    wall, cpu, seconds = run_once(tree, argv, tmp / "out", cache, mode)
+                    wall, cpu, seconds = run_once(tree, argv, tmp / "out", cache, mode, jit=jit)
                     walls[label].append(wall)
                     cpus[label].append(cpu)
                     if seconds is not None:
