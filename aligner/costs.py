@@ -18,7 +18,7 @@ cost is the same to the last bit whatever k_max, band, block or other nodes it i
 computed with. Two computations, each with that property:
 
 - :func:`cost_volume` (the paper's and the exact graph's volume around the diagonal)
-  multiplies in BLAS tiles of fixed shapes along the diagonal (:func:`_band`);
+  multiplies in BLAS tiles of fixed shapes along the diagonal (:func:`_band_dots`);
 - :func:`band_cost` (a band of any centres: the default velocity path) runs a compiled
   kernel (numba; a numpy twin gives the same bits without it) that sums each node's dot
   product in one fixed order (:data:`LANES`) and only for the band's nodes.
@@ -300,11 +300,19 @@ def _band_costs(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarray, ce
 #: centre ``[iT - TILE_REACH, iT + T + TILE_REACH)`` (all of the band for k_max <=
 #: TILE_REACH) and, further out, side segments of TILE_SIDES frames on both sides, as many
 #: as k_max needs. Shapes picked by scripts/bench_aligner.py's cost-volume table: small
-#: tiles waste fewer products on a narrow band, large ones run BLAS faster.
-TILE_ROWS = 32
-TILE_REACH = 8
+#: tiles waste fewer products on a narrow band, large ones run BLAS faster. 24 x (24 + 2 * 5)
+#: for k_max <= 5 (the paper's setting: 3.1x the band's products, against 4.4x with the
+#: former 32 x 48 tiles) ran 15-20 % faster at k_max 5 than 32 x 48 and 16 x 26, and no
+#: slower at k_max 20 and 50; more, narrower side segments (8 or 16 frames) cost more in
+#: BLAS calls than they save in products.
+TILE_ROWS = 24
+TILE_REACH = 5
 #: widths of the side segments, outwards (the last one repeats)
 TILE_SIDES = (16, 32, 48)
+#: test rows multiplied against every reference in turn while they are in cache (speed
+#: only: with the references in the outer loop every reference re-read the whole test
+#: sequence from memory)
+CACHE_ROWS = 96
 
 
 def _segments(k_max: int) -> tuple[int, list[tuple[int, int]]]:
@@ -326,52 +334,67 @@ def _segments(k_max: int) -> tuple[int, list[tuple[int, int]]]:
     return L, [*left, centre, *right]
 
 
-def _band(test: np.ndarray, ref: np.ndarray, k_max: int, block: int) -> np.ndarray:
-    """Raw dot products P[j, a] = <test_j, ref_{j + a - k_max}>, NaN outside the reference.
+def _tile_products(test: np.ndarray, ref: np.ndarray, t0: int, t1: int, L: int, segs: list[tuple[int, int]],
+                   G: np.ndarray) -> None:
+    """``G[i - t0, r, c] = <test_{iT + r}, ref_{iT - L + c}>`` for tile rows ``t0 <= i < t1``
+    and the columns of ``segs``, where that test row and reference frame exist (the rest of
+    ``G`` is left as it is).
 
-    Fixed-shape tiles (see :data:`TILE_ROWS`): ``P[j, a]`` comes from the same product
-    shape whatever ``k_max`` and ``block``, so it is the same to the last bit. Tile rows
-    whose segments all lie inside the reference go in one batched product per segment
-    (strided views of the reference, no copies); the few at the ends take each segment's
-    part inside the reference (a fixed shape too). ``block``: test rows per pass, rounded
-    to whole tile rows (memory of the temporaries only).
+    Tile rows that are full and whose segments all lie inside the reference go in one
+    batched product per segment (strided views of the reference, no copies, written in
+    place); the few at the ends take each segment's part inside the reference (a fixed
+    shape too).
     """
     m, n, D = len(test), len(ref), test.shape[1]
     T = TILE_ROWS
-    K = 2 * k_max + 1
-    L, segs = _segments(k_max)
-    width = T + 2 * L
-    tiles = -(-m // T)
     # tile rows that are full and whose window [iT - L, iT + T + L) lies inside the reference
     i_lo, i_hi = -(-L // T), min(m // T, (n - T - L) // T + 1)
-    out = np.empty((m, K))
-    step = max(1, block // T)
-    offs = np.arange(K) - k_max
+    b0, b1 = max(t0, i_lo), min(t1, i_hi)
+    if b0 < b1:
+        A = test[b0 * T : b1 * T].reshape(b1 - b0, T, D)
+        for c0, c1 in segs:
+            R = np.lib.stride_tricks.as_strided(ref[b0 * T - L + c0 :], shape=(b1 - b0, c1 - c0, D),
+                                                strides=(T * ref.strides[0], *ref.strides), writeable=False)
+            np.matmul(A, R.transpose(0, 2, 1), out=G[b0 - t0 : b1 - t0, :, c0:c1])
+    for i in [*range(t0, min(t1, b0)), *range(max(t0, b1), t1)]:
+        rows = test[i * T : (i + 1) * T]
+        f0 = i * T - L
+        for c0, c1 in segs:  # a segment cut by an end of the reference: its part inside
+            lo, hi = max(0, f0 + c0), min(n, f0 + c1)
+            if lo < hi:
+                G[i - t0, : len(rows), lo - f0 : hi - f0] = rows @ ref[lo:hi].T
+
+
+def _band_dots(test: np.ndarray, refs: list[np.ndarray], k_max: int, block: int, out: np.ndarray) -> None:
+    """``out[i, j, a] = <test_j, refs[i]_{j + a - k_max}>`` where that frame exists (the
+    other entries are left unspecified).
+
+    Fixed-shape tiles (see :data:`TILE_ROWS`): ``out[i, j, a]`` comes from the same product
+    shape whatever ``k_max`` and ``block``, so it is the same to the last bit. Up to
+    :data:`CACHE_ROWS` test rows (``block``, rounded to whole tile rows, if fewer) go against
+    every reference in turn; row ``r`` of a tile reads its band off the tile's products as
+    a strided view (columns ``r + L - k_max .. r + L + k_max``), no index arrays.
+    """
+    m = len(test)
+    T = TILE_ROWS
+    K = 2 * k_max + 1
+    L, segs = _segments(k_max)
+    tiles = -(-m // T)
+    step = max(1, min(block, CACHE_ROWS) // T)
+    G = np.zeros((min(step, tiles), T, T + 2 * L), dtype=test.dtype)  # G[i, r, c] = <test_{iT + r}, ref_{iT - L + c}>
+    band = np.lib.stride_tricks.as_strided(G[:, :, L - k_max :], shape=(len(G), T, K),
+                                           strides=(G.strides[0], G.strides[1] + G.strides[2], G.strides[2]),
+                                           writeable=False)
     for t0 in range(0, tiles, step):
         t1 = min(tiles, t0 + step)
-        G = np.empty((t1 - t0, T, width), dtype=test.dtype)  # G[i, r, c] = <test_{iT + r}, ref_{iT - L + c}>
-        b0, b1 = max(t0, i_lo), min(t1, i_hi)
-        if b0 < b1:
-            A = test[b0 * T : b1 * T].reshape(b1 - b0, T, D)
-            for c0, c1 in segs:
-                start = b0 * T - L + c0
-                R = np.lib.stride_tricks.as_strided(ref[start:], shape=(b1 - b0, c1 - c0, D),
-                                                    strides=(T * ref.strides[0], *ref.strides), writeable=False)
-                G[b0 - t0 : b1 - t0, :, c0:c1] = np.matmul(A, R.transpose(0, 2, 1))
-        for i in [*range(t0, min(t1, b0)), *range(max(t0, b1), t1)]:
-            rows = test[i * T : (i + 1) * T]
-            f0 = i * T - L
-            for c0, c1 in segs:  # a segment cut by an end of the reference: its part inside
-                lo, hi = max(0, f0 + c0), min(n, f0 + c1)
-                if lo < hi:
-                    G[i - t0, : len(rows), lo - f0 : hi - f0] = rows @ ref[lo:hi].T
-        j = np.arange(t0 * T, min(m, t1 * T))[:, None]
-        frames = j + offs[None, :]
-        inside = (frames >= 0) & (frames < n)
-        cols = np.clip(frames, 0, n - 1) - (j // T) * T + L
-        vals = G[j // T - t0, j % T, np.clip(cols, 0, width - 1)]
-        out[j[:, 0]] = np.where(inside, vals, np.nan)
-    return out
+        j0, j1 = t0 * T, min(m, t1 * T)
+        full = (j1 - j0) // T
+        for i, ref in enumerate(refs):
+            _tile_products(test, ref, t0, t1, L, segs, G)
+            dst = out[i, j0:j1]
+            dst[: full * T].reshape(full, T, K)[...] = band[:full]
+            if full * T < j1 - j0:  # the last, partial tile
+                dst[full * T :] = band[full, : j1 - j0 - full * T]
 
 
 def cost_volume(
@@ -388,7 +411,7 @@ def cost_volume(
         ref_descs: one ``(m_i, D)`` array per reference.
         k_max: largest shift, >= 0.
         block: test rows per pass (default 4096; memory of the temporaries only: the
-            costs are the same for any block, k_max and band, see :func:`_band`).
+            costs are the same for any block, k_max and band, see :func:`_band_dots`).
 
     Returns:
         ``(N, m, 2 k_max + 1)`` float64; ``C[i, j, k + k_max] = 1 - cos(test_j, ref_i[j + k])``,
@@ -412,15 +435,21 @@ def cost_volume(
     K = 2 * k_max + 1
     frames = np.arange(len(t))[:, None] + (np.arange(K) - k_max)[None, :]
     out = np.empty((len(refs), len(t), K), dtype=np.float64)
-    for i, r in enumerate(refs):
-        dots = _band(t, r, k_max, int(block))
-        # Normalise after the product, on the band only: cheaper than normalising rows.
-        denom = t_norm[:, None] * r_norms[i][np.clip(frames, 0, len(r) - 1)]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cos = np.where(denom > 0, dots / np.where(denom > 0, denom, 1.0), 0.0)
-        # float32 rounding can push |cos| a hair past 1; keep costs inside [0, 2].
-        cost = 1.0 - np.clip(cos, -1.0, 1.0)
-        out[i] = np.where(np.isnan(dots), OUTSIDE_COST, cost)
+    _band_dots(t, refs, k_max, int(block), out)
+    # Normalise after the product, on the band only (cheaper than normalising rows), in
+    # place; the entries outside a reference hold no product and are overwritten last.
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for i, r in enumerate(refs):
+            o = out[i]
+            denom = t_norm[:, None] * r_norms[i][np.clip(frames, 0, len(r) - 1)]
+            zero = denom == 0  # norms are >= 0: no direction, cosine taken as 0
+            denom[zero] = 1.0
+            np.divide(o, denom, out=o)
+            # float32 rounding can push |cos| a hair past 1; keep costs inside [0, 2].
+            np.clip(o, -1.0, 1.0, out=o)
+            np.subtract(1.0, o, out=o)
+            o[zero] = ZERO_NORM_COST
+            o[(frames < 0) | (frames >= len(r))] = OUTSIDE_COST
     return out
 
 
