@@ -300,18 +300,21 @@ def _band_costs(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarray, ce
 #: centre ``[iT - TILE_REACH, iT + T + TILE_REACH)`` (all of the band for k_max <=
 #: TILE_REACH) and, further out, side segments of TILE_SIDES frames on both sides, as many
 #: as k_max needs. Shapes picked by scripts/bench_aligner.py's cost-volume table: small
-#: tiles waste fewer products on a narrow band, large ones run BLAS faster. 24 x (24 + 2 * 5)
-#: for k_max <= 5 (the paper's setting: 3.1x the band's products, against 4.4x with the
-#: former 32 x 48 tiles) ran 15-20 % faster at k_max 5 than 32 x 48 and 16 x 26, and no
-#: slower at k_max 20 and 50; more, narrower side segments (8 or 16 frames) cost more in
-#: BLAS calls than they save in products.
+#: tiles waste fewer products on a narrow band, large ones run BLAS faster. 24 x (24 + 2 * 8)
+#: (k_max <= 8; 3.6x the band's products at k_max 5, against 4.4x with the former 32 x 48)
+#: ran 11 % faster than 32 x 48 at k_max 5 and as fast at 20 and 50 (both in the cache loop
+#: of :data:`CACHE_ROWS`); 16 x 32 as fast at k_max 5, 9 % slower at 50; 24 x 34 (a reach of
+#: 5: all of the paper's k_max 5) 4 % faster at k_max 5, as OpenBLAS multiplies in column
+#: steps of 8 (34 columns cost about what 40 do), but 1.8x slower at k_max 6-8 (a side
+#: segment needed). More, narrower side segments (3 or 11 frames) cost more in BLAS calls
+#: than they save in products.
 TILE_ROWS = 24
-TILE_REACH = 5
+TILE_REACH = 8
 #: widths of the side segments, outwards (the last one repeats)
 TILE_SIDES = (16, 32, 48)
 #: test rows multiplied against every reference in turn while they are in cache (speed
 #: only: with the references in the outer loop every reference re-read the whole test
-#: sequence from memory)
+#: sequence from memory; 7 % faster at k_max 5, 20 % at 20 and 50)
 CACHE_ROWS = 96
 
 
