@@ -217,3 +217,36 @@ def test_band_cost_bad_half_width_is_named():
 
     with pytest.raises(CostError, match="half_width must be >= 0"):
         band_cost(np.ones((3, 2)), np.ones((3, 2)), np.arange(3), -1)
+
+
+@pytest.mark.parametrize("m, n", [(1, 1), (23, 5), (24, 24), (25, 41), (49, 100), (100, 49), (130, 130)])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_tile_boundaries_match_eq1(m, n, dtype):
+    """Test and reference lengths on and off whole tiles (a partial last tile, a reference
+    shorter than the band or than one tile, tiles split by its ends), k_max inside the
+    centre segment and past it: every node is eq. (1), and the tiles give each node the
+    same bits whatever k_max and block."""
+    from aligner import costs
+
+    rng = np.random.default_rng(m * 1000 + n)
+    test, ref = rng.standard_normal((m, 40)).astype(dtype), rng.standard_normal((n, 40)).astype(dtype)
+    widest = costs.TILE_REACH + sum(costs.TILE_SIDES) + 1  # past every side width
+    wide = cost_volume(test, [ref], widest)
+    exact = loop_volume(test.astype(np.float64), [ref.astype(np.float64)], widest)
+    np.testing.assert_allclose(wide, exact, atol=1e-12 if dtype == np.float64 else 2e-6)
+    np.testing.assert_array_equal(wide == OUTSIDE_COST, ~inside_mask(m, [n], widest))
+    for k_max in [0, 1, costs.TILE_REACH, costs.TILE_REACH + 1, costs.TILE_REACH + costs.TILE_SIDES[0] + 1]:
+        for block in [None, 1, costs.TILE_ROWS + 1]:
+            np.testing.assert_array_equal(cost_volume(test, [ref], k_max, block=block),
+                                          wide[..., widest - k_max : widest + 1 + k_max], err_msg=f"k_max={k_max} block={block}")
+
+
+def test_references_of_different_lengths_in_one_volume():
+    """Each block of test rows meets every reference in turn: references shorter and longer
+    than the test, and one of a single frame, each get the volume they get alone."""
+    rng = np.random.default_rng(15)
+    test = rng.random((150, 30), dtype=np.float32)
+    refs = [rng.random((n, 30), dtype=np.float32) for n in (150, 7, 1, 260)]
+    C = cost_volume(test, refs, 12)
+    for i, r in enumerate(refs):
+        np.testing.assert_array_equal(C[i], cost_volume(test, [r], 12)[0], err_msg=f"reference {i}")
