@@ -573,42 +573,68 @@ def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -
     from aligner import costs
 
     ref = ref if ref and "costs" in ref else None
+    N, m, D = 5, 900, 4000
     print("## Cost volume against the sgemm bound\n")
     print(f"bound = max(2 N m (2k+1) D / {flops / 1e9:.0f} GFLOP/s, descriptor bytes / {stream / 1e9:.1f} GB/s); "
-          f"best of 5 run in turns ({'CPU time of the thread' if ONE_THREAD else 'wall clock'}), 5 references of 900 float32 descriptors. Products per node: what the "
-          "band's blocks multiply over what the band needs. `cost_volume`: BLAS tiles of fixed shapes (the paper's and exact graph's volume: no numba start-up); `band_cost kernel`: the same band through the compiled kernel the velocity path uses (same costs within ~1e-6, not the same bits). Peak: RSS growth of one cost_volume call.\n")
+          f"best of 5 run in turns ({'CPU time of the thread' if ONE_THREAD else 'wall clock'}), {N} references of {m} float32 descriptors. Products per node: what the "
+          "band's blocks multiply over what the band needs. `cost_volume`: BLAS tiles of fixed shapes (the paper's and exact graph's volume: no numba start-up), "
+          "split into its two passes: the norms (which are also the finite check, over every descriptor before the first product, so that bad input is refused "
+          "before any work) and the tile products (their BLAS rate: the products the tiles multiply, per second). `band_cost kernel`: the same band through the "
+          "compiled kernel the velocity path uses (same costs within ~1e-6, not the same bits); it is called once per reference, as the velocity path does, so it "
+          "reads the test descriptors once per reference: `per-reference reads / bound` is that traffic at the measured bandwidth, a floor under the kernel's "
+          "ratio when the bound is the bandwidth. Peak: RSS growth of one cost_volume call.\n")
     rng = np.random.default_rng(2)
     rows = []
-    D = 4000
-    test = rng.random((900, D), dtype=np.float32)
-    refs = [rng.random((900, D), dtype=np.float32) for _ in range(5)]
+    test = rng.random((m, D), dtype=np.float32)
+    refs = [rng.random((m, D), dtype=np.float32) for _ in range(N)]
     unit_test = test / np.linalg.norm(test, axis=1, keepdims=True)
     unit_refs = [r / np.linalg.norm(r, axis=1, keepdims=True) for r in refs]
-    for k in [50, 20, 5, 1]:
+    summary = {}
+    for k in [50, 20, 8, 5, 1]:
         K = 2 * k + 1
-        nodes = 5 * 900 * K
-        bound = max(2 * nodes * D / flops, 6 * 900 * D * 4 / stream)
+        nodes = N * m * K
+        bound = max(2 * nodes * D / flops, (N + 1) * m * D * 4 / stream)
         fns = [lambda: costs.cost_volume(test, refs, k)] + ([lambda: ref["costs"].cost_volume(test, refs, k)] if ref else [])
         outs = [fn() for fn in fns]  # also compiles the kernels before the clock runs
         t = side_by_side(fns, 5, _blas_clock())
         peak = peak_bytes(fns[0])
+        # cost_volume's two passes, timed alone
+        scratch = np.empty((N, m, K))
+        t_norm, t_prod = side_by_side([lambda: [costs._row_norms(a, "x") for a in [test, *refs]],
+                                       lambda: costs._band_dots(test, refs, k, 4096, scratch)], 5, _blas_clock())
+        rate = _products_per_node(costs, k) * 2 * nodes * D / t_prod
         extra = []
         if ref:
             diff = np.abs(outs[0] - outs[1])
             extra = [f"{t[1] * 1e3:.1f}", _ratio(t[1], bound), f"{t[1] / t[0]:.1f}x", f"{_products_per_node(ref['costs'], k):.1f}x",
                      f"{diff.max():.1e}", f"{(diff / outs[1]).max():.1e}", f"{(diff > 0).mean():.0%}"]
         # the same band through band_cost's compiled kernel (the velocity path's costs)
-        centre = np.arange(900)
+        centre = np.arange(m)
         band = [lambda: [costs.band_cost(unit_test, r, centre, k) for r in unit_refs]]
         band[0]()  # loads the kernel before the clock runs
         tb = side_by_side(band, 5, _blas_clock())[0]
-        rows.append([f"(5, 900, {k}), D = {D}", f"{bound * 1e3:.1f}", f"{t[0] * 1e3:.1f}", _ratio(t[0], bound),
-                     f"{_products_per_node(costs, k):.1f}x", *extra, f"{tb * 1e3:.1f}", _ratio(tb, bound),
-                     f"{_kernel_products_per_node(costs, k):.1f}x", f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}"])
+        per_ref_reads = 2 * N * m * D * 4 / stream
+        rows.append([f"({N}, {m}, {k}), D = {D}", f"{bound * 1e3:.1f}", f"{t[0] * 1e3:.1f}", _ratio(t[0], bound),
+                     f"{_products_per_node(costs, k):.1f}x", f"{t_norm * 1e3:.1f} ({_ratio(t_norm, bound)})",
+                     f"{t_prod * 1e3:.1f} ({_ratio(t_prod, bound)})", f"{rate / 1e9:.0f}", *extra, f"{tb * 1e3:.1f}", _ratio(tb, bound),
+                     f"{_kernel_products_per_node(costs, k):.1f}x", _ratio(per_ref_reads, bound), f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}"])
+        summary[k] = (t[0] / bound, t_norm / bound, t_prod / bound, rate, tb / bound, per_ref_reads / bound)
     ref_head = [f"{rev} (ms)", f"{rev} / bound", f"{rev} / now", f"{rev} products per node", f"max |now - {rev}|",
                 "max relative", "nodes whose bits changed"] if ref else []
-    print(table(["volume", "bound (ms)", "cost_volume (ms)", "cost_volume / bound", "products per node", *ref_head,
-                 "band_cost kernel (ms)", "kernel / bound", "kernel products per node", "peak (MB)", "peak B/node"], rows))
+    print(table(["volume", "bound (ms)", "cost_volume (ms)", "cost_volume / bound", "products per node", "norms pass (ms, / bound)",
+                 "tile products (ms, / bound)", "tile GFLOP/s", *ref_head,
+                 "band_cost kernel (ms)", "kernel / bound", "kernel products per node", "per-reference reads / bound",
+                 "peak (MB)", "peak B/node"], rows))
+    for k in (5, 20):
+        cv, nrm, prod, rate, kern, reads = summary[k]
+        nodes = N * m * (2 * k + 1)
+        bound = max(2 * nodes * D / flops, (N + 1) * m * D * 4 / stream)
+        at_peak = _products_per_node(costs, k) * 2 * nodes * D / flops / bound  # the tiles' products at the 2000^3 sgemm rate
+        print(f"\nk = {k}: `cost_volume` {cv:.1f}x the bound = norms pass {nrm:.1f}x + tile products {prod:.1f}x "
+              f"({_products_per_node(costs, k):.1f}x the band's products at {rate / 1e9:.0f} GFLOP/s, {rate / flops:.0%} of the sgemm rate). "
+              f"Even at the full sgemm rate the tiles' products would take {at_peak:.1f}x, so with the norms pass "
+              f"{'3x is out of reach for BLAS tiles (the compiled kernel multiplies only the band, but loading numba costs ~1 s per process)' if at_peak + nrm > 3 else 'BLAS tiles could reach 3x'}. "
+              f"The band_cost kernel: {kern:.1f}x, of which its per-reference reads are {reads:.1f}x.")
     print()
 
 

@@ -250,3 +250,22 @@ def test_references_of_different_lengths_in_one_volume():
     C = cost_volume(test, refs, 12)
     for i, r in enumerate(refs):
         np.testing.assert_array_equal(C[i], cost_volume(test, [r], 12)[0], err_msg=f"reference {i}")
+
+
+def test_cost_volume_refuses_a_bad_reference_before_any_tile(monkeypatch):
+    """cost_volume's finite check (its norms pass) covers every reference before the first
+    tile product, so a bad last reference costs no products."""
+    from aligner import costs
+
+    rng = np.random.default_rng(16)
+    refs = [rng.random((60, 8)) for _ in range(3)]
+    refs[2][41, 5] = np.nan
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("a tile was multiplied before the bad reference was refused")
+
+    monkeypatch.setattr(costs, "_tile_products", no_work)
+    with pytest.raises(CostError, match=r"reference 2: descriptor of frame 41 has a non-finite value \(nan\) at 5"):
+        cost_volume(rng.random((60, 8)), refs, 3)
+    with pytest.raises(AssertionError, match="a tile was multiplied"):  # the patch is on the path it guards
+        cost_volume(rng.random((60, 8)), refs[:2], 3)
