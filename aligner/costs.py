@@ -23,8 +23,8 @@ computed with. Two computations, each with that property:
   kernel (numba; a numpy twin gives the same bits without it) that sums each node's dot
   product in one fixed order (:data:`LANES`) and only for the band's nodes.
 
-Why not the kernel for both: it multiplies 1.2-3.4x faster than the tiles (it computes no
-product the band does not need), but loading numba costs ~1 s once per process, and the
+Why not the kernel for both: it runs up to 2.2x faster than the tiles at k_max 5 (it
+computes no product the band does not need; as fast at k_max 50), but loading numba costs ~1 s once per process, and the
 paper's volume is otherwise computed without numba: on Gardens Point that start-up made
 ``placematch align --formulation paper --k-max 5`` 3x slower end to end (0.67 -> 2.0 s
 with its descriptors cached), for a volume that takes 0.045 s. The velocity path loads

@@ -630,11 +630,13 @@ def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -
         nodes = N * m * (2 * k + 1)
         bound = max(2 * nodes * D / flops, (N + 1) * m * D * 4 / stream)
         at_peak = _products_per_node(costs, k) * 2 * nodes * D / flops / bound  # the tiles' products at the 2000^3 sgemm rate
-        print(f"\nk = {k}: `cost_volume` {cv:.1f}x the bound = norms pass {nrm:.1f}x + tile products {prod:.1f}x "
+        need = at_peak / max(1e-9, 3 - nrm)  # the share of the sgemm rate the tiles would need for 3x
+        print(f"\nk = {k}: `cost_volume` {cv:.1f}x the bound; timed alone, its norms pass takes {nrm:.1f}x and its tile products {prod:.1f}x "
               f"({_products_per_node(costs, k):.1f}x the band's products at {rate / 1e9:.0f} GFLOP/s, {rate / flops:.0%} of the sgemm rate). "
-              f"Even at the full sgemm rate the tiles' products would take {at_peak:.1f}x, so with the norms pass "
-              f"{'3x is out of reach for BLAS tiles (the compiled kernel multiplies only the band, but loading numba costs ~1 s per process)' if at_peak + nrm > 3 else 'BLAS tiles could reach 3x'}. "
-              f"The band_cost kernel: {kern:.1f}x, of which its per-reference reads are {reads:.1f}x.")
+              f"At the full sgemm rate the tiles' products would take {at_peak:.1f}x, so 3x needs them at {need:.0%} of it"
+              + (" (out of reach for BLAS tiles: the compiled kernel multiplies only the band, but loading numba costs ~1 s per process)" if need > 1 else "")
+              + f". The band_cost kernel: {kern:.1f}x; it multiplies {_kernel_products_per_node(costs, k):.1f}x the band's products at "
+              f"{_kernel_products_per_node(costs, k) * 2 * nodes * D / (kern * bound) / 1e9:.0f} GFLOP/s, and its per-reference reads alone take {reads:.1f}x.")
     print()
 
 
