@@ -18,14 +18,14 @@ cost is the same to the last bit whatever k_max, band, block or other nodes it i
 computed with. Two computations, each with that property:
 
 - :func:`cost_volume` (the paper's and the exact graph's volume around the diagonal)
-  multiplies in BLAS tiles of fixed shapes along the diagonal (:func:`_band`);
+  multiplies in BLAS tiles of fixed shapes along the diagonal (:func:`_band_dots`);
 - :func:`band_cost` (a band of any centres: the default velocity path) runs a compiled
   kernel (numba) or its numpy twin, the same bits either way (:mod:`aligner.jit` chooses:
   the twin for a small job, which then never loads numba), that sums each node's dot
   product in one fixed order (:data:`LANES`) and only for the band's nodes.
 
-Why not the kernel for both: it multiplies 1.2-3.4x faster than the tiles (it computes no
-product the band does not need), but loading numba costs ~1 s once per process, and the
+Why not the kernel for both: it runs up to 2.2x faster than the tiles at k_max 5 (it
+computes no product the band does not need; as fast at k_max 50), but loading numba costs ~1 s once per process, and the
 paper's volume is otherwise computed without numba: on Gardens Point that start-up made
 ``placematch align --formulation paper --k-max 5`` 3x slower end to end (0.67 -> 2.0 s
 with its descriptors cached), for a volume that takes 0.045 s. The velocity path loads
@@ -325,11 +325,22 @@ def _band_costs_twin(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarra
 #: centre ``[iT - TILE_REACH, iT + T + TILE_REACH)`` (all of the band for k_max <=
 #: TILE_REACH) and, further out, side segments of TILE_SIDES frames on both sides, as many
 #: as k_max needs. Shapes picked by scripts/bench_aligner.py's cost-volume table: small
-#: tiles waste fewer products on a narrow band, large ones run BLAS faster.
-TILE_ROWS = 32
+#: tiles waste fewer products on a narrow band, large ones run BLAS faster. 24 x (24 + 2 * 8)
+#: (k_max <= 8; 3.6x the band's products at k_max 5, against 4.4x with the former 32 x 48)
+#: ran 11 % faster than 32 x 48 at k_max 5 and as fast at 20 and 50 (both in the cache loop
+#: of :data:`CACHE_ROWS`); 16 x 32 as fast at k_max 5, 9 % slower at 50; 24 x 34 (a reach of
+#: 5: all of the paper's k_max 5) 4 % faster at k_max 5, as OpenBLAS multiplies in column
+#: steps of 8 (34 columns cost about what 40 do), but 1.8x slower at k_max 6-8 (a side
+#: segment needed). More, narrower side segments (3 or 11 frames) cost more in BLAS calls
+#: than they save in products.
+TILE_ROWS = 24
 TILE_REACH = 8
 #: widths of the side segments, outwards (the last one repeats)
 TILE_SIDES = (16, 32, 48)
+#: test rows multiplied against every reference in turn while they are in cache (speed
+#: only: with the references in the outer loop every reference re-read the whole test
+#: sequence from memory; 7 % faster at k_max 5, 20 % at 20 and 50)
+CACHE_ROWS = 96
 
 
 def _segments(k_max: int) -> tuple[int, list[tuple[int, int]]]:
@@ -351,52 +362,67 @@ def _segments(k_max: int) -> tuple[int, list[tuple[int, int]]]:
     return L, [*left, centre, *right]
 
 
-def _band(test: np.ndarray, ref: np.ndarray, k_max: int, block: int) -> np.ndarray:
-    """Raw dot products P[j, a] = <test_j, ref_{j + a - k_max}>, NaN outside the reference.
+def _tile_products(test: np.ndarray, ref: np.ndarray, t0: int, t1: int, L: int, segs: list[tuple[int, int]],
+                   G: np.ndarray) -> None:
+    """``G[i - t0, r, c] = <test_{iT + r}, ref_{iT - L + c}>`` for tile rows ``t0 <= i < t1``
+    and the columns of ``segs``, where that test row and reference frame exist (the rest of
+    ``G`` is left as it is).
 
-    Fixed-shape tiles (see :data:`TILE_ROWS`): ``P[j, a]`` comes from the same product
-    shape whatever ``k_max`` and ``block``, so it is the same to the last bit. Tile rows
-    whose segments all lie inside the reference go in one batched product per segment
-    (strided views of the reference, no copies); the few at the ends take each segment's
-    part inside the reference (a fixed shape too). ``block``: test rows per pass, rounded
-    to whole tile rows (memory of the temporaries only).
+    Tile rows that are full and whose segments all lie inside the reference go in one
+    batched product per segment (strided views of the reference, no copies, written in
+    place); the few at the ends take each segment's part inside the reference (a fixed
+    shape too).
     """
     m, n, D = len(test), len(ref), test.shape[1]
     T = TILE_ROWS
-    K = 2 * k_max + 1
-    L, segs = _segments(k_max)
-    width = T + 2 * L
-    tiles = -(-m // T)
     # tile rows that are full and whose window [iT - L, iT + T + L) lies inside the reference
     i_lo, i_hi = -(-L // T), min(m // T, (n - T - L) // T + 1)
-    out = np.empty((m, K))
-    step = max(1, block // T)
-    offs = np.arange(K) - k_max
+    b0, b1 = max(t0, i_lo), min(t1, i_hi)
+    if b0 < b1:
+        A = test[b0 * T : b1 * T].reshape(b1 - b0, T, D)
+        for c0, c1 in segs:
+            R = np.lib.stride_tricks.as_strided(ref[b0 * T - L + c0 :], shape=(b1 - b0, c1 - c0, D),
+                                                strides=(T * ref.strides[0], *ref.strides), writeable=False)
+            np.matmul(A, R.transpose(0, 2, 1), out=G[b0 - t0 : b1 - t0, :, c0:c1])
+    for i in [*range(t0, min(t1, b0)), *range(max(t0, b1), t1)]:
+        rows = test[i * T : (i + 1) * T]
+        f0 = i * T - L
+        for c0, c1 in segs:  # a segment cut by an end of the reference: its part inside
+            lo, hi = max(0, f0 + c0), min(n, f0 + c1)
+            if lo < hi:
+                G[i - t0, : len(rows), lo - f0 : hi - f0] = rows @ ref[lo:hi].T
+
+
+def _band_dots(test: np.ndarray, refs: list[np.ndarray], k_max: int, block: int, out: np.ndarray) -> None:
+    """``out[i, j, a] = <test_j, refs[i]_{j + a - k_max}>`` where that frame exists (the
+    other entries are left unspecified).
+
+    Fixed-shape tiles (see :data:`TILE_ROWS`): ``out[i, j, a]`` comes from the same product
+    shape whatever ``k_max`` and ``block``, so it is the same to the last bit. Up to
+    :data:`CACHE_ROWS` test rows (``block``, rounded to whole tile rows, if fewer) go against
+    every reference in turn; row ``r`` of a tile reads its band off the tile's products as
+    a strided view (columns ``r + L - k_max .. r + L + k_max``), no index arrays.
+    """
+    m = len(test)
+    T = TILE_ROWS
+    K = 2 * k_max + 1
+    L, segs = _segments(k_max)
+    tiles = -(-m // T)
+    step = max(1, min(block, CACHE_ROWS) // T)
+    G = np.zeros((min(step, tiles), T, T + 2 * L), dtype=test.dtype)  # G[i, r, c] = <test_{iT + r}, ref_{iT - L + c}>
+    band = np.lib.stride_tricks.as_strided(G[:, :, L - k_max :], shape=(len(G), T, K),
+                                           strides=(G.strides[0], G.strides[1] + G.strides[2], G.strides[2]),
+                                           writeable=False)
     for t0 in range(0, tiles, step):
         t1 = min(tiles, t0 + step)
-        G = np.empty((t1 - t0, T, width), dtype=test.dtype)  # G[i, r, c] = <test_{iT + r}, ref_{iT - L + c}>
-        b0, b1 = max(t0, i_lo), min(t1, i_hi)
-        if b0 < b1:
-            A = test[b0 * T : b1 * T].reshape(b1 - b0, T, D)
-            for c0, c1 in segs:
-                start = b0 * T - L + c0
-                R = np.lib.stride_tricks.as_strided(ref[start:], shape=(b1 - b0, c1 - c0, D),
-                                                    strides=(T * ref.strides[0], *ref.strides), writeable=False)
-                G[b0 - t0 : b1 - t0, :, c0:c1] = np.matmul(A, R.transpose(0, 2, 1))
-        for i in [*range(t0, min(t1, b0)), *range(max(t0, b1), t1)]:
-            rows = test[i * T : (i + 1) * T]
-            f0 = i * T - L
-            for c0, c1 in segs:  # a segment cut by an end of the reference: its part inside
-                lo, hi = max(0, f0 + c0), min(n, f0 + c1)
-                if lo < hi:
-                    G[i - t0, : len(rows), lo - f0 : hi - f0] = rows @ ref[lo:hi].T
-        j = np.arange(t0 * T, min(m, t1 * T))[:, None]
-        frames = j + offs[None, :]
-        inside = (frames >= 0) & (frames < n)
-        cols = np.clip(frames, 0, n - 1) - (j // T) * T + L
-        vals = G[j // T - t0, j % T, np.clip(cols, 0, width - 1)]
-        out[j[:, 0]] = np.where(inside, vals, np.nan)
-    return out
+        j0, j1 = t0 * T, min(m, t1 * T)
+        full = (j1 - j0) // T
+        for i, ref in enumerate(refs):
+            _tile_products(test, ref, t0, t1, L, segs, G)
+            dst = out[i, j0:j1]
+            dst[: full * T].reshape(full, T, K)[...] = band[:full]
+            if full * T < j1 - j0:  # the last, partial tile
+                dst[full * T :] = band[full, : j1 - j0 - full * T]
 
 
 def cost_volume(
@@ -413,7 +439,7 @@ def cost_volume(
         ref_descs: one ``(m_i, D)`` array per reference.
         k_max: largest shift, >= 0.
         block: test rows per pass (default 4096; memory of the temporaries only: the
-            costs are the same for any block, k_max and band, see :func:`_band`).
+            costs are the same for any block, k_max and band, see :func:`_band_dots`).
 
     Returns:
         ``(N, m, 2 k_max + 1)`` float64; ``C[i, j, k + k_max] = 1 - cos(test_j, ref_i[j + k])``,
@@ -437,15 +463,21 @@ def cost_volume(
     K = 2 * k_max + 1
     frames = np.arange(len(t))[:, None] + (np.arange(K) - k_max)[None, :]
     out = np.empty((len(refs), len(t), K), dtype=np.float64)
-    for i, r in enumerate(refs):
-        dots = _band(t, r, k_max, int(block))
-        # Normalise after the product, on the band only: cheaper than normalising rows.
-        denom = t_norm[:, None] * r_norms[i][np.clip(frames, 0, len(r) - 1)]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cos = np.where(denom > 0, dots / np.where(denom > 0, denom, 1.0), 0.0)
-        # float32 rounding can push |cos| a hair past 1; keep costs inside [0, 2].
-        cost = 1.0 - np.clip(cos, -1.0, 1.0)
-        out[i] = np.where(np.isnan(dots), OUTSIDE_COST, cost)
+    _band_dots(t, refs, k_max, int(block), out)
+    # Normalise after the product, on the band only (cheaper than normalising rows), in
+    # place; the entries outside a reference hold no product and are overwritten last.
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        for i, r in enumerate(refs):
+            o = out[i]
+            denom = t_norm[:, None] * r_norms[i][np.clip(frames, 0, len(r) - 1)]
+            zero = denom == 0  # norms are >= 0: no direction, cosine taken as 0
+            denom[zero] = 1.0
+            np.divide(o, denom, out=o)
+            # float32 rounding can push |cos| a hair past 1; keep costs inside [0, 2].
+            np.clip(o, -1.0, 1.0, out=o)
+            np.subtract(1.0, o, out=o)
+            o[zero] = ZERO_NORM_COST
+            o[(frames < 0) | (frames >= len(r))] = OUTSIDE_COST
     return out
 
 
