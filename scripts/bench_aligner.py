@@ -362,17 +362,24 @@ def side_by_side(fns: list, repeats: int, clock=time.perf_counter) -> list[float
 
 def load_revision(rev: str, tmp: Path) -> tuple[Path, dict]:
     """``rev``'s tree in ``tmp`` and its kernel and cost modules, importable side by side with today's."""
-    import importlib.util
+    import importlib
 
     tar = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True).stdout
     subprocess.run(["tar", "-x", "-C", str(tmp)], input=tar, check=True)
+    import types
+
+    # the revision's aligner as a package of its own name (its __init__ not run), so that its
+    # modules' relative imports (kernels -> jit) find the revision's files, not today's
+    for loaded in [k for k in sys.modules if k == "ref_aligner" or k.startswith("ref_aligner.")]:
+        del sys.modules[loaded]  # another revision loaded before
+    pkg = types.ModuleType("ref_aligner")
+    pkg.__path__ = [str(tmp / "aligner")]
+    sys.modules["ref_aligner"] = pkg
     mods = {}
     for name in ("kernels", "costs"):
         if not (tmp / "aligner" / f"{name}.py").is_file():
             continue  # older than that module: its tables show today's code only
-        spec = importlib.util.spec_from_file_location(f"ref_{name}", tmp / "aligner" / f"{name}.py")
-        mods[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(mods[name])
+        mods[name] = importlib.import_module(f"ref_aligner.{name}")
     return tmp, mods
 
 
