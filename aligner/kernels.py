@@ -42,6 +42,10 @@ def chain_twin_seconds(m: int, n: int) -> float:
     return m * (16e-6 + 10e-9 * n)
 
 
+#: candidates per column (B nd K) from which the twin's wide layout is the faster (see below)
+TWIN_WIDE_COLUMN = 4096
+
+
 def velocity_forward_numpy(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Forward pass of the velocity chain DP with one band centre for the whole batch.
 
@@ -53,30 +57,67 @@ def velocity_forward_numpy(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen
         ``(D, back)``: final ``(B, K)`` costs and ``(B, m, K)`` int16 chosen advances
         (ties: the first, i.e. smallest, advance).
     """
-    # Per column, every advance's candidates in one gather from the previous column padded
-    # with K infinite levels each side, then the first minimum over the advances: the same
-    # single addition per candidate and the same choice as comparing advance by advance
-    # with a strict < (argmin keeps the first of equal minima), so the same bits.
+    # Per column, every advance's candidates side by side, then the first minimum over the
+    # advances: the same single addition per candidate and the same choice as comparing
+    # advance by advance with a strict < (the first of equal minima), so the same bits.
+    # The previous column sits in an infinite padding wide enough for every step, so a
+    # predecessor out of the band reads inf. Consecutive advances (how the velocity prior
+    # makes them) read it through one sliding-window view made once (no copy per column);
+    # others gather. Two layouts, by size (numpy's per-call cost against its per-element):
+    # - small columns, (B, K, nd): argmin over the last axis, then the minima picked out;
+    # - large ones (the coarse pass: K = the whole reference), (B, nd, K): the minimum is a
+    #   reduction over the middle axis (an elementwise loop, fast) and its first index the
+    #   highest weight nd - n where a candidate equals it (argmin over that axis is 3-5x
+    #   slower): 1.4x faster there, 1.5x slower on small columns.
     B, m, K = u.shape
-    ds = np.asarray(ds)
+    ds = np.asarray(ds).astype(np.int64)
+    nd = len(ds)
+    delta = np.asarray(delta).astype(np.int64)
     D = u[:, 0].copy()
     choice = np.zeros((B, m, K), dtype=np.intp)  # index into ds of the first best advance
     chosen = np.zeros((B, m, K), dtype=bool)  # a finite candidate existed
-    padded = np.full((B, 3 * K), np.inf)
-    levels = np.arange(K)
-    first = np.arange(B * K) * len(ds)  # flat index of each level's first candidate
-    gathers: dict[int, np.ndarray] = {}  # by centre step: a band mostly steps by 0, 1 or 2
+    pad = max(K, int(ds.max(initial=0) - delta.min(initial=0)), int(delta.max(initial=0) - ds.min(initial=0)))
+    padded = np.full((B, K + 2 * pad), np.inf)
+    wide = B * nd * K >= TWIN_WIDE_COLUMN
+    if nd and bool((np.diff(ds) == 1).all()):
+        # windows[b, i, n] = padded[b, i + nd - 1 - n]: candidate (a, n) of step dj, previous
+        # level a + dj - ds[0] - n, is windows[b, pad + dj - ds[-1] + a, n]
+        windows = np.lib.stride_tricks.sliding_window_view(padded, nd, axis=1)[:, :, ::-1]
+        if wide:
+            windows = windows.transpose(0, 2, 1)
+        gather = None
+    else:
+        gather = pad + np.arange(K)[:, None] - ds[None, :]  # plus dj: the previous level's index
+        if wide:
+            gather = gather.T
+    if wide:
+        cand = np.empty((B, nd, K))
+        equal = np.empty((B, nd, K), dtype=bool)
+        wtype = np.uint8 if nd < 256 else np.uint32
+        weights = (nd - np.arange(nd)).astype(wtype)[:, None]  # the first of equal minima weighs most
+        score = np.empty((B, nd, K), dtype=wtype)
+        step_pen = pen.transpose(0, 2, 1)[:, :, :, None]  # (B, nd, m-1, 1)
+    else:
+        cand = np.empty((B, K, nd))
+        first = np.arange(B * K) * nd  # flat index of each level's first candidate
+        step_pen = pen[:, None]  # (B, 1, m-1, nd)
     for j in range(m - 1):
         dj = int(delta[j])
-        idx = gathers.get(dj)
-        if idx is None:  # (K, nd): predecessor level a + dj - ds[n]; out of range -> the infinite padding
-            idx = gathers[dj] = np.clip(K + dj + levels[:, None] - ds[None, :].astype(np.int64), 0, 3 * K - 1)
-        padded[:, K : 2 * K] = D
-        cand = np.take(padded, idx, axis=1)  # (B, K, nd): a level's advances side by side
-        cand += pen[:, j, None, :]
-        n = cand.argmin(axis=2)
-        choice[:, j + 1] = n
-        best = cand.reshape(-1)[first + n.reshape(-1)].reshape(B, K)
+        padded[:, pad : pad + K] = D
+        if gather is None:
+            s = pad + dj - int(ds[-1])
+            np.add(windows[:, :, s : s + K] if wide else windows[:, s : s + K], step_pen[:, :, j], out=cand)
+        else:
+            np.add(np.take(padded, gather + dj, axis=1), step_pen[:, :, j], out=cand)
+        if wide:
+            best = cand.min(axis=1)
+            np.equal(cand, best[:, None, :], out=equal)
+            np.multiply(equal.view(np.uint8), weights, out=score)
+            choice[:, j + 1] = nd - score.max(axis=1)
+        else:
+            n = cand.argmin(axis=2)
+            choice[:, j + 1] = n
+            best = cand.reshape(-1)[first + n.reshape(-1)].reshape(B, K)
         np.less(best, np.inf, out=chosen[:, j + 1])
         D = best + u[:, j + 1]
     # no finite candidate: no advance chosen (0), as the advance-by-advance loop leaves it

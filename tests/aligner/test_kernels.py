@@ -213,3 +213,46 @@ def test_velocity_kernel_padding_and_passes_equal_the_twin():
     assert np.isfinite(v1).all()
     np.testing.assert_array_equal(l1, l2)
     np.testing.assert_array_equal(v1, v2)
+
+
+@pytest.mark.parametrize("wide", [False, True])
+def test_velocity_twin_layouts_equal_the_kernel(monkeypatch, wide):
+    """The twin's two layouts (narrow columns: argmin over the advances; wide: the minimum
+    over the middle axis and its first index by weights) and its two ways of reading the
+    previous column (a sliding window for consecutive advances, a gather for others) give
+    the kernel's values and choices bit for bit: ties, infinite unaries, steps past the band."""
+    monkeypatch.setattr(kernels, "TWIN_WIDE_COLUMN", 0 if wide else 10**12)
+    rng = np.random.default_rng(31 + wide)
+    for trial in range(40):
+        B, m, K = int(rng.integers(1, 4)), int(rng.integers(2, 25)), int(rng.integers(1, 30))
+        u = np.round(rng.random((B, m, K)) * 3)
+        u[rng.random(u.shape) < 0.05] = np.inf
+        if trial % 2:
+            ds = np.arange(-1, int(rng.integers(0, 8)))
+        else:  # not consecutive: the gather
+            ds = np.sort(rng.choice(np.arange(-2, 12), size=int(rng.integers(1, 6)), replace=False))
+        delta = rng.integers(-K - 2, K + 4, m - 1)
+        pen = np.round(rng.random((B, m - 1, len(ds))) * 2)
+        kernels._compiled()  # the compiled kernel itself, not its Python source
+        assert hasattr(kernels._velocity_forward_jit, "py_func")
+        D1, b1 = kernels._velocity_forward_jit(*kernels._velocity_args(u, delta, ds, pen))
+        D2, b2 = kernels.velocity_forward_numpy(u, delta, ds, pen)
+        np.testing.assert_array_equal(D1, D2)
+        np.testing.assert_array_equal(b1, b2)
+        # and the advance-by-advance definition, written out
+        D = u[:, 0].copy()
+        for j in range(m - 1):
+            best = np.full((B, K), np.inf)
+            arg = np.zeros((B, K), dtype=np.int16)
+            for n, d in enumerate(ds):
+                prev = np.arange(K) + int(delta[j]) - int(d)
+                ok = (prev >= 0) & (prev < K)
+                c = np.full((B, K), np.inf)
+                c[:, ok] = D[:, prev[ok]]
+                c = c + pen[:, j, n, None]
+                better = c < best
+                best = np.where(better, c, best)
+                arg = np.where(better, d, arg)
+            np.testing.assert_array_equal(b2[:, j + 1], arg)
+            D = best + u[:, j + 1]
+        np.testing.assert_array_equal(D2, D)
