@@ -240,27 +240,27 @@ def load_kernel(dtype: type = np.float32) -> None:
 
 
 def _lane_dots(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``<x_p, y_p>`` for each row pair ``p``, in the order of :data:`LANES` (the compiled
-    kernels' numpy twin, bit for bit: float32 stays float32, no pairwise summation)."""
-    P, D = x.shape
-    out = np.empty(P, dtype=x.dtype)
+    """``<x, y>`` over the last axis, ``x`` and ``y`` broadcast against each other, in the
+    order of :data:`LANES` (the compiled kernels' numpy twin, bit for bit: float32 stays
+    float32, no pairwise summation). Temporaries: the products, once."""
+    D = x.shape[-1]
+    prods = np.multiply(x, y)
+    shape = prods.shape[:-1]
+    prods = prods.reshape(-1, D)
+    P = len(prods)
     q = D // (2 * LANES)
     b = q * 2 * LANES
-    step = max(1, 2**22 // D)  # pairs per pass: ~16 MB of float32 products
-    for p0 in range(0, P, step):
-        u, v = x[p0 : p0 + step], y[p0 : p0 + step]
-        prods = (u[:, :b] * v[:, :b]).reshape(len(u), q, 2, LANES)
-        # each step's two products per lane, then the steps added in order: a reduction over
-        # an axis that is not the innermost is numpy's plain loop (no pairwise summation),
-        # the first step taken as it is, which is what 0 + it gives
-        acc = np.add(prods[:, :, 0], prods[:, :, 1]).sum(axis=1) if q else np.zeros((len(u), LANES), dtype=x.dtype)
-        for i in range(D - b):
-            acc[:, i % LANES] += u[:, b + i] * v[:, b + i]
-        t = acc[:, 0].copy()
-        for lane in range(1, LANES):
-            t += acc[:, lane]
-        out[p0 : p0 + step] = t
-    return out
+    # each step's two products per lane, then the steps added in order: a reduction over an
+    # axis that is not the innermost is numpy's plain loop (no pairwise summation), the
+    # first step taken as it is, which is what 0 + it gives
+    head = prods[:, :b].reshape(P, q, 2, LANES)
+    acc = np.add(head[:, :, 0], head[:, :, 1]).sum(axis=1) if q else np.zeros((P, LANES), dtype=prods.dtype)
+    for i in range(D - b):  # the tail, one product at a time, round the lanes
+        acc[:, i % LANES] += prods[:, b + i]
+    t = acc[:, 0].copy()
+    for lane in range(1, LANES):
+        t += acc[:, lane]
+    return t.reshape(shape)
 
 
 #: bytes of products per pass of the numpy twin of the band kernel (see _band_costs)
@@ -306,15 +306,17 @@ def _band_costs_twin(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarra
     block = max(1, min(block, TWIN_BYTES // (K * x.shape[1] * x.itemsize)))
     for j0 in range(0, m, block):
         frames = centre[j0 : j0 + block, None] + offs[None, :]
-        jj, aa = np.nonzero((frames >= 0) & (frames < n))
-        if len(jj) == 0:
+        inside = (frames >= 0) & (frames < n)
+        if not inside.any():
             continue
-        ff = frames[jj, aa]
-        dots = _lane_dots(x[j0 + jj], y[ff]).astype(np.float64)
-        denom = xn[j0 + jj] * yn[ff]
+        ff = np.clip(frames, 0, n - 1)  # the rows' whole bands (outside frames dropped below)
+        # the test rows broadcast against their bands: one gathered copy (the band), not two
+        dots = _lane_dots(x[j0 : j0 + block, None, :], y[ff]).astype(np.float64)
+        denom = xn[j0 : j0 + block, None] * yn[ff]
         with np.errstate(invalid="ignore", divide="ignore"):
             cos = np.minimum(1.0, np.maximum(-1.0, dots / np.where(denom > 0, denom, 1.0)))
-        out[j0 + jj, aa] = np.where(denom > 0, 1.0 - cos, ZERO_NORM_COST)
+        block_out = out[j0 : j0 + block]
+        block_out[inside] = np.where(denom > 0, 1.0 - cos, ZERO_NORM_COST)[inside]
 
 
 #: The band's products are computed in tiles of fixed shapes, so that the value of a node

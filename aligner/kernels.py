@@ -309,11 +309,12 @@ def velocity_chain_numpy(u: np.ndarray, delta: np.ndarray, ds: np.ndarray, pen: 
     value = D[np.arange(B), last]
     steps = np.asarray(delta).tolist()
     for b in np.flatnonzero(np.isfinite(value)):  # else no labelling fits: labels stay 0
-        # Python ints: a column's step is three scalar operations, a tenth of numpy's per-call cost
-        rows, lab, out = back[b].tolist(), int(last[b]), [0] * m
+        # Python ints: a column's step is three scalar operations, a tenth of numpy's per-call
+        # cost (one item read per column: the whole choice array as lists costs 10x more)
+        item, lab, out = back[b].item, int(last[b]), [0] * m
         for j in range(m - 1, 0, -1):
             out[j] = lab
-            lab = lab + steps[j - 1] - rows[j][lab]
+            lab = lab + steps[j - 1] - item(j, lab)
         out[0] = lab
         labels[b] = out
     return labels, value
