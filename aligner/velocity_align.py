@@ -310,8 +310,10 @@ def align_velocity(
         "direction": direction,
         "couple_references": False,
         "solver": "dp" if solver in ("auto", "dp") else solver,
-        "seconds": {"coarse": sum(x.seconds["coarse"] for x in ms), "fine": sum(x.seconds["fine"] for x in ms),
-                    "align": time.perf_counter() - t0},
+        # the passes' times summed over the references, which run on threads: their sum can
+        # exceed the wall time of "align"
+        "seconds": {"coarse_summed": sum(x.seconds["coarse"] for x in ms),
+                    "fine_summed": sum(x.seconds["fine"] for x in ms), "align": time.perf_counter() - t0},
     }
     return Alignment(
         method="maxflow",
