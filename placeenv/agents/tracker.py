@@ -29,7 +29,9 @@ V_START, V_MIN = 1.0, 0.5
 #: a periodic whole-reference check every this many steps (when the agent's option is None)
 RELOCALISE_EVERY = 50
 
-_cache: dict[int, tuple[np.ndarray, ...]] = {}  # id(stacked) -> per-map arrays
+#: the last map's arrays, with the map itself and what they were made with: keyed by the
+#: object (held here, so no later array can take its id) and by offsets and sample count
+_cache: dict[str, Any] = {}
 
 
 def _map_arrays(stacked: np.ndarray, offsets: np.ndarray, samples: int) -> tuple[np.ndarray, ...]:
@@ -40,9 +42,12 @@ def _map_arrays(stacked: np.ndarray, offsets: np.ndarray, samples: int) -> tuple
     """
     from aligner.windows import unit_rows
 
-    key = id(stacked)
-    if key not in _cache:
-        _cache.clear()  # an earlier map's arrays would go stale with its id
+    # Keyed by id() alone, a map freed and another allocated at its address got the old
+    # map's arrays (a test run flaked on it: wrong values, or a descriptor length mismatch).
+    offsets = np.asarray(offsets)
+    if not (_cache.get("stacked") is stacked and np.array_equal(_cache["offsets"], offsets)
+            and _cache["samples"] == samples):
+        _cache.clear()
         unit = unit_rows(stacked)
         lengths = np.diff(offsets)
         s = int(min(samples, lengths.min()))
@@ -50,8 +55,9 @@ def _map_arrays(stacked: np.ndarray, offsets: np.ndarray, samples: int) -> tuple
         rows = np.ascontiguousarray(unit[idx.ravel()])
         # every map frame against the sample: how alike a frame is to frames elsewhere
         col_med, col_mad = robust_stats(1.0 - (unit @ rows.T).astype(np.float64), axis=1)
-        _cache[key] = (unit, rows, idx, col_med, col_mad)
-    return _cache[key]
+        _cache.update(stacked=stacked, offsets=offsets.copy(), samples=samples,
+                      arrays=(unit, rows, idx, col_med, col_mad))
+    return _cache["arrays"]
 
 
 def _sum_in_order(values: list[float]) -> float:

@@ -253,3 +253,23 @@ def test_compiled_tracker_equals_its_interpreted_twin() -> None:
     got, want = got["out"], want["out"]
     assert got == want and len(want) == 90
     assert {"track", "checked"} <= {m for step in want for m in step[2]}
+
+
+def test_map_arrays_are_never_another_maps() -> None:
+    """The tracker's per-map arrays are cached for the env's one map. Keyed by id() alone,
+    a map freed and another allocated at its address (CPython reuses it at once) got the old
+    map's arrays: about half of these maps did, which made the tracker tests flaky. A new
+    sample count or new offsets on the same map are a new entry too."""
+    from placeenv.agents.tracker import _map_arrays
+
+    for i in range(60):
+        dim = 48 if i % 2 else 64
+        stacked = np.random.default_rng(i).standard_normal((50, dim)).astype(np.float32)
+        unit, rows, idx, *_ = _map_arrays(stacked, np.array([0, 50]), 10)
+        assert rows.shape == (10, dim)
+        np.testing.assert_allclose(unit[0], stacked[0] / np.linalg.norm(stacked[0]), rtol=1e-5)  # this map, not a freed one
+        del stacked, unit, rows, idx
+    stacked = np.random.default_rng(0).standard_normal((50, 8)).astype(np.float32)
+    assert _map_arrays(stacked, np.array([0, 50]), 10)[1].shape == (10, 8)
+    assert _map_arrays(stacked, np.array([0, 50]), 5)[1].shape == (5, 8)
+    assert _map_arrays(stacked, np.array([0, 20, 50]), 5)[2].shape == (2, 5)
