@@ -69,17 +69,19 @@ class WindowSimilarities:
     it arrives, as before the block search).
     """
 
-    _edges: dict[int, np.ndarray | None] = {}  # id of a map's stacked array -> its blocks (found once per map)
+    #: the last map's blocks (found once per map), with the map itself: keyed by the object
+    #: (held, so no later array can take its id; keyed by id() alone, a map allocated where
+    #: a freed one was got the freed map's blocks)
+    _edges: dict[str, Any] = {}
 
     def __init__(self, stacked: np.ndarray, offsets: np.ndarray, window: int, whole_map: bool = False) -> None:
         self.stacked = stacked
         self.offsets = np.asarray(offsets, dtype=np.int64)
         self.lengths = np.diff(self.offsets)
-        key = id(stacked)
-        if not whole_map and key not in self._edges:
-            self._edges.clear()  # an earlier map's blocks would go stale with its id
-            self._edges[key] = block_edges(stacked)
-        self.edges = None if whole_map else self._edges[key]
+        if not whole_map and self._edges.get("stacked") is not stacked:
+            self._edges.clear()
+            self._edges.update(stacked=stacked, edges=block_edges(stacked))
+        self.edges = None if whole_map else self._edges["edges"]
         self.whole_map = self.edges is None
         total = int(self.offsets[-1])
         self._sims = np.full((window, total), np.nan, dtype=np.float32)

@@ -255,11 +255,12 @@ def test_compiled_tracker_equals_its_interpreted_twin() -> None:
     assert {"track", "checked"} <= {m for step in want for m in step[2]}
 
 
-def test_map_arrays_are_never_another_maps() -> None:
+def test_map_arrays_are_never_another_maps(monkeypatch: pytest.MonkeyPatch) -> None:
     """The tracker's per-map arrays are cached for the env's one map. Keyed by id() alone,
     a map freed and another allocated at its address (CPython reuses it at once) got the old
     map's arrays: about half of these maps did, which made the tracker tests flaky. A new
     sample count or new offsets on the same map are a new entry too."""
+    from placeenv.agents import tracker
     from placeenv.agents.tracker import _map_arrays
 
     for i in range(60):
@@ -269,6 +270,10 @@ def test_map_arrays_are_never_another_maps() -> None:
         assert rows.shape == (10, dim)
         np.testing.assert_allclose(unit[0], stacked[0] / np.linalg.norm(stacked[0]), rtol=1e-5)  # this map, not a freed one
         del stacked, unit, rows, idx
+    # and when every map has the same id() (the allocator's choice, made certain here)
+    monkeypatch.setattr(tracker, "id", lambda obj: 1, raising=False)
+    for dim in (5, 6):
+        assert _map_arrays(np.ones((50, dim), np.float32), np.array([0, 50]), 10)[1].shape == (10, dim)
     stacked = np.random.default_rng(0).standard_normal((50, 8)).astype(np.float32)
     assert _map_arrays(stacked, np.array([0, 50]), 10)[1].shape == (10, 8)
     assert _map_arrays(stacked, np.array([0, 50]), 5)[1].shape == (5, 8)

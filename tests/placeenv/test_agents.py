@@ -344,3 +344,19 @@ def test_log_appends_each_episode_in_one_write(synthetic_dataset: Path, tmp_path
     assert log.read_bytes() == scoring.log_csv_text(env.rows).encode() and len(env.rows) == 6
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rewritten.csv", "steps.csv"]
     env.close()
+
+
+def test_window_blocks_are_never_another_maps(monkeypatch: pytest.MonkeyPatch):
+    """The block search's edges are found once per map. Keyed by id() alone, a map freed
+    and another allocated at its address got the freed map's edges (possibly past its end).
+    Here every map has the same id(), as such maps do: each must still get its own edges."""
+    from placeenv.agents import maxflow
+
+    monkeypatch.setattr(maxflow, "id", lambda obj: 1, raising=False)  # what the old key read
+    monkeypatch.setattr(maxflow.WindowSimilarities, "_edges", {})
+    for i in range(6):
+        n = 300 if i % 2 else 170
+        stacked = np.random.default_rng(i).standard_normal((n, 32)).astype(np.float32)
+        w = maxflow.WindowSimilarities(stacked, np.array([0, n]), window=4)
+        want = maxflow.block_edges(stacked)
+        assert want is not None and np.array_equal(w.edges, want)
