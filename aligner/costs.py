@@ -39,6 +39,8 @@ from typing import Sequence
 
 import numpy as np
 
+from . import jit
+
 #: cost of a node whose reference frame ``j + k`` does not exist (worst cosine distance)
 OUTSIDE_COST = 2.0
 #: cost of a pair where one descriptor has zero norm (cosine taken as 0)
@@ -116,6 +118,7 @@ LANES = 16
 MICRO_ROWS, MICRO_REFS = 2, 4
 
 
+@jit.kernel(cache=True, nogil=True)
 def _dots_2x4(x0, x1, y0, y1, y2, y3, out):  # pragma: no cover - compiled (see _compiled)
     """``out[s * 2 + r] = <x_r, y_s>`` in the order of :data:`LANES`.
 
@@ -163,6 +166,7 @@ def _dots_2x4(x0, x1, y0, y1, y2, y3, out):  # pragma: no cover - compiled (see 
         out[g] = t
 
 
+@jit.kernel(cache=True, nogil=True)
 def _band_costs_rows(x, y, xn, yn, centre, h, ja, jb, dots, out):  # pragma: no cover - compiled
     """Nodes of test rows ``ja, jb`` (``jb == ja``: one row): every reference row their
     bands reach, four at a time (the last group repeats its last row)."""
@@ -188,6 +192,7 @@ def _band_costs_rows(x, y, xn, yn, centre, h, ja, jb, dots, out):  # pragma: no 
                         out[j, a] = ZERO_NORM_COST
 
 
+@jit.kernel(cache=True, nogil=True)
 def _band_costs_kernel(x, y, xn, yn, centre, h, out):  # pragma: no cover - compiled
     """``out[j, a] = 1 - cos(x_j, y_{centre_j + a - h})`` where that frame exists (the rest
     of ``out`` is left as it is); test rows two at a time when their bands overlap."""
@@ -207,19 +212,12 @@ _COMPILED: dict = {}
 
 
 def _compiled() -> dict | None:
-    """The kernels compiled with numba on first use (importing numba costs ~0.2 s, so a
-    command that never builds a volume never pays it); None without numba."""
+    """The kernels compiled with numba on first use (:func:`aligner.jit.compile_module`: a
+    command that never builds a band never imports numba); None without numba."""
     if not _COMPILED:
-        from . import jit
-
-        if not jit.available():
+        if not jit.compile_module(__name__):
             return None
-        g = globals()
-        # the kernels call each other by their global names: compile the callees first
-        for name in ("_dots_2x4", "_band_costs_rows", "_band_costs_kernel"):
-            if not hasattr(g[name], "py_func"):
-                g[name] = jit.njit(cache=True, nogil=True)(g[name])
-        _COMPILED.update(band=g["_band_costs_kernel"])
+        _COMPILED.update(band=_band_costs_kernel)
     return _COMPILED
 
 
@@ -232,8 +230,6 @@ def load_kernel(dtype: type = np.float32) -> None:
     import, its typing context and the cached machine code take ~0.5-1 s once per process,
     which the first band would otherwise pay (``placematch align`` does it on a thread while
     the frames are decoded). Same argument types as every call."""
-    from . import jit
-
     x = np.ones((2, 3), dtype=dtype)
     with jit.compiling():
         _band_costs(x, x, np.ones(2), np.ones(2), np.arange(2, dtype=np.int64), 1, np.empty((2, 3)), 2)
@@ -286,8 +282,6 @@ def _band_costs(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarray, ce
     when numba is there; else the same sums in numpy, ``block`` test rows at a time
     (memory of the temporaries only). Bit for bit the same either way.
     """
-    from . import jit
-
     m, n, K = len(x), len(y), 2 * h + 1
     kern = _compiled() if jit.wanted(m * K * x.shape[1] * TWIN_SECONDS_PER_PRODUCT) else None
     if kern is not None:

@@ -43,6 +43,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 import warnings
 import zipfile
 from pathlib import Path
@@ -50,7 +51,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from placematch_io import atomic_path, cache_root, check_output_folder
+from placematch_io import atomic_path, cache_root, check_output_folder, write_text_atomic
 
 
 class FeaturesError(ValueError):
@@ -277,11 +278,7 @@ class FrameDigests:
 
     def hash_images(self, folder: Path, threads: int | None = None) -> tuple[list[Path], str]:
         """:func:`aligner.sequences.hash_images`, reading only the files not known unchanged."""
-        import time
-
-        from placematch_io import write_text_atomic
-
-        from .sequences import HASH_CHUNK, _whole_bytes, file_digest, frame_threads, frames_digest, list_images, map_in_threads
+        from .sequences import file_digests, frames_digest, list_images
 
         paths = list_images(folder)
         known = self._read(folder)
@@ -292,8 +289,7 @@ class FrameDigests:
             if entry and len(entry) == 5 and entry[:4] == st and st[3] and st[1] and st[2]:
                 digests[i] = bytes.fromhex(entry[4])
         todo = [i for i, d in enumerate(digests) if d is None]
-        for i, d in zip(todo, map_in_threads(lambda i: file_digest(_whole_bytes(paths[i])), todo,
-                                             frame_threads(threads), HASH_CHUNK)):
+        for i, d in zip(todo, file_digests([paths[i] for i in todo], threads)):
             digests[i] = d
         if todo:
             # times from before the reads: a file changed since then is recorded with its old

@@ -26,6 +26,7 @@ now: code that always runs compiled, such as the online tracker's step).
 """
 from __future__ import annotations
 
+import functools
 import importlib.util
 import os
 import sys
@@ -89,8 +90,10 @@ def using(value: str) -> Iterator[None]:
         set_mode(previous)
 
 
+@functools.cache
 def installed() -> bool:
-    """numba can be imported (looked up, not imported: the lookup costs microseconds)."""
+    """numba can be imported (looked up once, not imported: the lookup alone is ~0.1 ms,
+    and every kernel call asks)."""
     return importlib.util.find_spec("numba") is not None
 
 

@@ -135,11 +135,16 @@ def frames_digest(paths: _Seq[Path], file_digests: _Seq[bytes]) -> str:
     return h.hexdigest()
 
 
+def file_digests(paths: _Seq[Path], threads: int | None = None) -> list[bytes]:
+    """Every file checked as :func:`check_images` checks it and its :func:`file_digest`, from
+    one read per file, on ``threads`` threads."""
+    return list(map_in_threads(lambda p: file_digest(_whole_bytes(p)), paths, frame_threads(threads), HASH_CHUNK))
+
+
 def hash_images(folder: Path, threads: int | None = None) -> tuple[list[Path], str]:
     """:func:`check_images` and :func:`frames_digest` of the bytes it read (one read per file)."""
     paths = list_images(folder)
-    digests = list(map_in_threads(lambda p: file_digest(_whole_bytes(p)), paths, frame_threads(threads), HASH_CHUNK))
-    return paths, frames_digest(paths, digests)
+    return paths, frames_digest(paths, file_digests(paths, threads))
 
 
 def warn_same_folders(test: Path, refs: _Seq[Path]) -> None:

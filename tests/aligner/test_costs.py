@@ -196,22 +196,6 @@ def test_band_cost_twin_agrees_to_the_bit(monkeypatch):
         np.testing.assert_array_equal(band_cost(test, ref, centre, 4, block=7), C)
 
 
-def test_a_bad_reference_is_refused_before_any_product(monkeypatch):
-    """The finite check rides on the norms, all taken before the first band is computed."""
-    from aligner import costs
-
-    rng = np.random.default_rng(14)
-    refs = [rng.random((20, 8)) for _ in range(3)]
-    refs[2][13, 4] = np.inf
-
-    def no_work(*args, **kwargs):
-        raise AssertionError("a band was computed before the bad reference was refused")
-
-    monkeypatch.setattr(costs, "_band_costs", no_work)
-    with pytest.raises(CostError, match=r"reference 2: descriptor of frame 13 has a non-finite value \(inf\) at 4"):
-        cost_volume(rng.random((20, 8)), refs, 3)
-
-
 def test_band_cost_bad_half_width_is_named():
     from aligner.costs import band_cost
 
@@ -252,20 +236,21 @@ def test_references_of_different_lengths_in_one_volume():
         np.testing.assert_array_equal(C[i], cost_volume(test, [r], 12)[0], err_msg=f"reference {i}")
 
 
-def test_cost_volume_refuses_a_bad_reference_before_any_tile(monkeypatch):
+@pytest.mark.parametrize("frames, frame, dim, bad, shown", [(20, 13, 4, np.inf, "inf"), (60, 41, 5, np.nan, "nan")])
+def test_cost_volume_refuses_a_bad_reference_before_any_tile(monkeypatch, frames, frame, dim, bad, shown):
     """cost_volume's finite check (its norms pass) covers every reference before the first
     tile product, so a bad last reference costs no products."""
     from aligner import costs
 
     rng = np.random.default_rng(16)
-    refs = [rng.random((60, 8)) for _ in range(3)]
-    refs[2][41, 5] = np.nan
+    refs = [rng.random((frames, 8)) for _ in range(3)]
+    refs[2][frame, dim] = bad
 
     def no_work(*args, **kwargs):
         raise AssertionError("a tile was multiplied before the bad reference was refused")
 
     monkeypatch.setattr(costs, "_tile_products", no_work)
-    with pytest.raises(CostError, match=r"reference 2: descriptor of frame 41 has a non-finite value \(nan\) at 5"):
-        cost_volume(rng.random((60, 8)), refs, 3)
+    with pytest.raises(CostError, match=rf"reference 2: descriptor of frame {frame} has a non-finite value \({shown}\) at {dim}"):
+        cost_volume(rng.random((frames, 8)), refs, 3)
     with pytest.raises(AssertionError, match="a tile was multiplied"):  # the patch is on the path it guards
-        cost_volume(rng.random((60, 8)), refs[:2], 3)
+        cost_volume(rng.random((frames, 8)), refs[:2], 3)
