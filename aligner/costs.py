@@ -18,20 +18,18 @@ cost is the same to the last bit whatever k_max, band, block or other nodes it i
 computed with. Two computations, each with that property:
 
 - :func:`cost_volume` (the paper's and the exact graph's volume around the diagonal)
-  multiplies in BLAS tiles of fixed shapes along the diagonal (:func:`_band_dots`);
-- :func:`band_cost` (a band of any centres: the default velocity path) runs a compiled
-  kernel (numba) or its numpy twin, the same bits either way (:mod:`aligner.jit` chooses:
-  the twin for a small job, which then never loads numba), that sums each node's dot
-  product in one fixed order (:data:`LANES`) and only for the band's nodes.
+  multiplies in float32 BLAS tiles of fixed shapes along the diagonal (:func:`_band_dots`);
+  its last bits can still differ between machines and BLAS thread counts;
+- :func:`band_cost` (a band of any centres: the default velocity path) takes
+  :mod:`aligner.products`' exact cosines (BLAS on rounded rows, where no order of the
+  sums can change a bit): the same on every machine, and the same as the whole matrix
+  of the velocity path's coarse pass.
 
-Why not the kernel for both: it runs up to 2.2x faster than the tiles at k_max 5 (it
-computes no product the band does not need; as fast at k_max 50), but loading numba costs ~1 s once per process, and the
-paper's volume is otherwise computed without numba: on Gardens Point that start-up made
-``placematch align --formulation paper --k-max 5`` 3x slower end to end (0.67 -> 2.0 s
-with its descriptors cached), for a volume that takes 0.045 s. The velocity path loads
-numba for its DP anyway. The two give the same costs within ~1e-6, not the same bits.
-Products and sums run in float32 when the descriptors are float32 (HOG is), which changes
-costs by ~1e-7; the volume is returned as float64.
+The two give the same costs within ~1e-6, not the same bits. Why the paper's volume is not
+exact as well: its float64 products would cost about twice the float32 tiles' time
+(``scripts/bench_aligner.py`` holds the tiles to the float32 sgemm bound). Products and sums run in float32 when
+the descriptors are float32 (HOG is), which changes costs by ~1e-7; the volume is returned
+as float64.
 """
 from __future__ import annotations
 
@@ -39,7 +37,7 @@ from typing import Sequence
 
 import numpy as np
 
-from . import jit
+from .products import cosines, quantise
 
 #: cost of a node whose reference frame ``j + k`` does not exist (worst cosine distance)
 OUTSIDE_COST = 2.0
@@ -102,167 +100,6 @@ def check_inputs(test_desc: object, ref_descs: Sequence[object], k_max: object, 
 
 
 #: Every dot product <x, y> is summed in one fixed order, whatever k_max, band, block or
-#: machine: in steps of 2 LANES elements, lane ``l`` adds ``x[b+l] y[b+l] + x[b+L+l]
-#: y[b+L+l]`` (``L`` = LANES) to its sum, the last ``D % 2L`` products go round the
-#: lanes one at a time, all in the descriptors' dtype; then the lanes are added in
-#: order 0, 1, .. So a node's cost is a function of its two descriptors only, never of
-#: which other nodes are computed with it (BLAS results change in the last bit with the
-#: product's shape, which is why this is not a matrix product).
-#: 16 lanes: the compiled loop runs as two 8-wide vector registers per pair (numba does
-#: not vectorise 8), and the partial sums make it more accurate than one running sum.
-LANES = 16
-#: test rows x reference rows per compiled micro-kernel: the test rows' loads are shared
-#: by the reference rows and back. 2 x 4 was the fastest of 1x4, 2x2, 2x3, 3x3, 4x2 and
-#: 4x4 over k_max 1..50 at D = 4000 (within 10 % of 4x4 at k_max 50, faster below);
-#: it changes no value.
-MICRO_ROWS, MICRO_REFS = 2, 4
-
-
-@jit.kernel(cache=True, nogil=True)
-def _dots_2x4(x0, x1, y0, y1, y2, y3, out):  # pragma: no cover - compiled (see _compiled)
-    """``out[s * 2 + r] = <x_r, y_s>`` in the order of :data:`LANES`.
-
-    Compiled, the lane loop becomes vector multiplies and adds (no fastmath: every lane
-    is still the same multiplies and adds in the same order); ``acc`` must be allocated
-    here, where LLVM can see that it aliases nothing, or the loop stays scalar. ``acc``
-    stays in memory all the same (numba vectorises no scalar accumulators), so each
-    step adds two products before it touches ``acc``: half the loads and stores.
-    """
-    D = x0.shape[0]
-    acc = np.zeros((8, LANES), dtype=x0.dtype)
-    for q in range(D // (2 * LANES)):
-        b = q * 2 * LANES
-        for lane in range(LANES):
-            p0, q0 = x0[b + lane], x0[b + LANES + lane]
-            p1, q1 = x1[b + lane], x1[b + LANES + lane]
-            c, e = y0[b + lane], y0[b + LANES + lane]
-            acc[0, lane] += p0 * c + q0 * e
-            acc[1, lane] += p1 * c + q1 * e
-            c, e = y1[b + lane], y1[b + LANES + lane]
-            acc[2, lane] += p0 * c + q0 * e
-            acc[3, lane] += p1 * c + q1 * e
-            c, e = y2[b + lane], y2[b + LANES + lane]
-            acc[4, lane] += p0 * c + q0 * e
-            acc[5, lane] += p1 * c + q1 * e
-            c, e = y3[b + lane], y3[b + LANES + lane]
-            acc[6, lane] += p0 * c + q0 * e
-            acc[7, lane] += p1 * c + q1 * e
-    b = D // (2 * LANES) * 2 * LANES
-    for i in range(D - b):  # the tail, one product at a time, round the lanes
-        lane = i % LANES
-        p0, p1 = x0[b + i], x1[b + i]
-        acc[0, lane] += p0 * y0[b + i]
-        acc[1, lane] += p1 * y0[b + i]
-        acc[2, lane] += p0 * y1[b + i]
-        acc[3, lane] += p1 * y1[b + i]
-        acc[4, lane] += p0 * y2[b + i]
-        acc[5, lane] += p1 * y2[b + i]
-        acc[6, lane] += p0 * y3[b + i]
-        acc[7, lane] += p1 * y3[b + i]
-    for g in range(8):
-        t = acc[g, 0]
-        for lane in range(1, LANES):
-            t += acc[g, lane]
-        out[g] = t
-
-
-@jit.kernel(cache=True, nogil=True)
-def _band_costs_rows(x, y, xn, yn, centre, h, ja, jb, dots, out):  # pragma: no cover - compiled
-    """Nodes of test rows ``ja, jb`` (``jb == ja``: one row): every reference row their
-    bands reach, four at a time (the last group repeats its last row)."""
-    n = y.shape[0]
-    K = 2 * h + 1
-    lo = max(0, min(centre[ja], centre[jb]) - h)
-    hi = min(n, max(centre[ja], centre[jb]) + h + 1)
-    for f0 in range(lo, hi, 4):
-        f1, f2, f3 = min(f0 + 1, hi - 1), min(f0 + 2, hi - 1), min(f0 + 3, hi - 1)
-        _dots_2x4(x[ja], x[jb], y[f0], y[f1], y[f2], y[f3], dots)
-        for s in range(4):
-            f = min(f0 + s, hi - 1)
-            for r in range(2):
-                j = ja if r == 0 else jb
-                a = f - centre[j] + h
-                if 0 <= a < K:
-                    denom = xn[j] * yn[f]
-                    if denom > 0:
-                        # float32 rounding can push |cos| a hair past 1; keep costs in [0, 2]
-                        cos = min(1.0, max(-1.0, np.float64(dots[s * 2 + r]) / denom))
-                        out[j, a] = 1.0 - cos
-                    else:
-                        out[j, a] = ZERO_NORM_COST
-
-
-@jit.kernel(cache=True, nogil=True)
-def _band_costs_kernel(x, y, xn, yn, centre, h, out):  # pragma: no cover - compiled
-    """``out[j, a] = 1 - cos(x_j, y_{centre_j + a - h})`` where that frame exists (the rest
-    of ``out`` is left as it is); test rows two at a time when their bands overlap."""
-    m = x.shape[0]
-    dots = np.empty(8, dtype=x.dtype)
-    j = 0
-    while j < m:
-        if j + 1 < m and abs(centre[j + 1] - centre[j]) <= 2 * h + 1:
-            _band_costs_rows(x, y, xn, yn, centre, h, j, j + 1, dots, out)
-            j += 2
-        else:
-            _band_costs_rows(x, y, xn, yn, centre, h, j, j, dots, out)
-            j += 1
-
-
-_COMPILED: dict = {}
-
-
-def _compiled() -> dict | None:
-    """The kernels compiled with numba on first use (:func:`aligner.jit.compile_module`: a
-    command that never builds a band never imports numba); None without numba."""
-    if not _COMPILED:
-        if not jit.compile_module(__name__):
-            return None
-        _COMPILED.update(band=_band_costs_kernel)
-    return _COMPILED
-
-
-#: seconds per product of the numpy twin of the band kernel (measured 1.5-2.5 ns here)
-TWIN_SECONDS_PER_PRODUCT = 2.5e-9
-
-
-def load_kernel(dtype: type = np.float32) -> None:
-    """Load :func:`band_cost`'s compiled kernel for ``dtype`` descriptors now: numba's
-    import, its typing context and the cached machine code take ~0.5-1 s once per process,
-    which the first band would otherwise pay (``placematch align`` does it on a thread while
-    the frames are decoded). Same argument types as every call."""
-    x = np.ones((2, 3), dtype=dtype)
-    with jit.compiling():
-        _band_costs(x, x, np.ones(2), np.ones(2), np.arange(2, dtype=np.int64), 1, np.empty((2, 3)), 2)
-
-
-def _lane_dots(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """``<x, y>`` over the last axis, ``x`` and ``y`` broadcast against each other, in the
-    order of :data:`LANES` (the compiled kernels' numpy twin, bit for bit: float32 stays
-    float32, no pairwise summation). Temporaries: the products, once."""
-    D = x.shape[-1]
-    prods = np.multiply(x, y)
-    shape = prods.shape[:-1]
-    prods = prods.reshape(-1, D)
-    P = len(prods)
-    q = D // (2 * LANES)
-    b = q * 2 * LANES
-    # each step's two products per lane, then the steps added in order: a reduction over an
-    # axis that is not the innermost is numpy's plain loop (no pairwise summation), the
-    # first step taken as it is, which is what 0 + it gives
-    head = prods[:, :b].reshape(P, q, 2, LANES)
-    acc = np.add(head[:, :, 0], head[:, :, 1]).sum(axis=1) if q else np.zeros((P, LANES), dtype=prods.dtype)
-    for i in range(D - b):  # the tail, one product at a time, round the lanes
-        acc[:, i % LANES] += prods[:, b + i]
-    t = acc[:, 0].copy()
-    for lane in range(1, LANES):
-        t += acc[:, lane]
-    return t.reshape(shape)
-
-
-#: bytes of products per pass of the numpy twin of the band kernel (see _band_costs)
-TWIN_BYTES = 3 << 19
-
-
 def _row_norms(x: np.ndarray, name: str) -> np.ndarray:
     """Row norms (float64), and the finite check of :func:`check_descriptors` on the way:
     a NaN or inf reaches its row's sum, so only a non-finite norm costs the exact check
@@ -272,45 +109,6 @@ def _row_norms(x: np.ndarray, name: str) -> np.ndarray:
         check_descriptors(x, name)  # names the bad value; passes if the squares overflowed
         sq = np.einsum("ij,ij->i", x, x, dtype=np.float64)
     return np.sqrt(sq.astype(np.float64))
-
-
-def _band_costs(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarray, centre: np.ndarray, h: int,
-                out: np.ndarray, block: int) -> None:
-    """Fill ``out[j, a]`` with ``1 - cos(x_j, y_{centre_j + a - h})`` where that frame exists.
-
-    ``xn``, ``yn``: the rows' norms (float64; 0 gives :data:`ZERO_NORM_COST`). Compiled
-    when numba is there; else the same sums in numpy, ``block`` test rows at a time
-    (memory of the temporaries only). Bit for bit the same either way.
-    """
-    m, n, K = len(x), len(y), 2 * h + 1
-    kern = _compiled() if jit.wanted(m * K * x.shape[1] * TWIN_SECONDS_PER_PRODUCT) else None
-    if kern is not None:
-        kern["band"](x, y, xn, yn, centre, int(h), out)
-        return
-    with jit.renting():
-        _band_costs_twin(x, y, xn, yn, centre, h, out, block)
-
-
-def _band_costs_twin(x: np.ndarray, y: np.ndarray, xn: np.ndarray, yn: np.ndarray, centre: np.ndarray, h: int,
-                     out: np.ndarray, block: int) -> None:
-    m, n, K = len(x), len(y), 2 * h + 1
-    offs = np.arange(K) - h
-    # the twin's temporaries (gathered rows, products) kept to ~1.5 MB: in cache, numpy's
-    # passes over them run ~2x faster than over the 20 MB of 64 rows at D = 5000
-    block = max(1, min(block, TWIN_BYTES // (K * x.shape[1] * x.itemsize)))
-    for j0 in range(0, m, block):
-        frames = centre[j0 : j0 + block, None] + offs[None, :]
-        inside = (frames >= 0) & (frames < n)
-        if not inside.any():
-            continue
-        ff = np.clip(frames, 0, n - 1)  # the rows' whole bands (outside frames dropped below)
-        # the test rows broadcast against their bands: one gathered copy (the band), not two
-        dots = _lane_dots(x[j0 : j0 + block, None, :], y[ff]).astype(np.float64)
-        denom = xn[j0 : j0 + block, None] * yn[ff]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            cos = np.minimum(1.0, np.maximum(-1.0, dots / np.where(denom > 0, denom, 1.0)))
-        block_out = out[j0 : j0 + block]
-        block_out[inside] = np.where(denom > 0, 1.0 - cos, ZERO_NORM_COST)[inside]
 
 
 #: The band's products are computed in tiles of fixed shapes, so that the value of a node
@@ -484,24 +282,41 @@ def inside_mask(m: int, ref_lengths: Sequence[int], k_max: int) -> np.ndarray:
     return (frames[None] >= 0) & (frames[None] < lengths)
 
 
-def band_cost(test_unit: np.ndarray, ref_unit: np.ndarray, centre: np.ndarray, half_width: int, block: int = 64) -> np.ndarray:
+def band_from_cosines(cos: np.ndarray, first: int, centre: np.ndarray, half_width: int, n: int, out: np.ndarray) -> None:
+    """Fill ``out[j, a]`` with ``1 - cos[j, f - first]``, ``f = centre[j] + a - half_width``,
+    where frame ``f`` is one of the reference's ``n`` (the rest of ``out`` is left as it is).
+
+    ``cos``: cosines of the test rows against reference frames ``first, first + 1, ..``
+    (every frame the rows' bands reach inside the reference)."""
+    frames = centre[:, None] + (np.arange(2 * half_width + 1) - half_width)[None, :]
+    rows, cols = np.nonzero((frames >= 0) & (frames < n))
+    # rounding can push |cos| a hair past 1; keep costs inside [0, 2]
+    out[rows, cols] = 1.0 - np.clip(cos[rows, frames[rows, cols] - first], -1.0, 1.0)
+
+
+def band_cost(test_unit: np.ndarray, ref_unit: np.ndarray, centre: np.ndarray, half_width: int, block: int = 32) -> np.ndarray:
     """``C[j, a] = 1 - cos(test_j, ref_{centre_j + a - half_width})`` on a band of any centres.
 
     The generalisation of the paper's window around the diagonal (``centre = j``) to a
     band around any path (see :mod:`aligner.windows`). Rows must already be unit length
     (zero rows allowed: their cosine is 0). :data:`OUTSIDE_COST` where the frame does not
-    exist. The same kernel as :func:`cost_volume` (norms taken as 1), so a node's value
-    depends on its two rows only, not on the band, its centres or ``block`` (test rows
-    per pass without numba: memory of the temporaries only).
+    exist. The cosines are :mod:`aligner.products`' exact ones, so a node's value is a
+    function of its two rows only, the same bits whatever the band, its centres, ``block``
+    (test rows per matrix product), BLAS or machine, and the same as the whole matrix's
+    (:class:`aligner.windows.CoarseCosts` at stride 1).
     """
     m, n = len(test_unit), len(ref_unit)
     centre = np.asarray(centre, dtype=np.int64)
     if centre.shape != (m,):
         raise CostError(f"band centre must have one entry per test frame ({m}), got shape {centre.shape}")
     h = check_k_max(half_width, "half_width")
-    dtype = np.float32 if test_unit.dtype == np.float32 and ref_unit.dtype == np.float32 else np.float64
+    block = max(1, int(block))
     out = np.full((m, 2 * h + 1), OUTSIDE_COST, dtype=np.float64)
-    ones = np.ones(max(m, n))
-    _band_costs(np.ascontiguousarray(test_unit, dtype=dtype), np.ascontiguousarray(ref_unit, dtype=dtype),
-                ones[:m], ones[:n], centre, h, out, max(1, int(block)))
+    tq, rq = quantise(test_unit, "test rows"), quantise(ref_unit, "reference rows")
+    for j0 in range(0, m, block):
+        c = centre[j0 : j0 + block]
+        # the reference frames these rows' bands reach: one product of test rows x frames
+        lo, hi = max(0, int(c.min()) - h), min(n, int(c.max()) + h + 1)
+        if lo < hi:
+            band_from_cosines(cosines(tq[j0 : j0 + block], rq[lo:hi]), lo, c, h, n, out[j0 : j0 + block])
     return out

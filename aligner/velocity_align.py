@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .costs import TWIN_SECONDS_PER_PRODUCT, band_cost
+from .costs import OUTSIDE_COST, band_cost, band_from_cosines
 from .kernels import velocity_twin_seconds
 from .smoothness import ETA_GRID, MU_ROUNDS, evidence_eta, select_eta
 from .velocity import VelocityError, chain_dp, expected_velocity, median
@@ -153,11 +153,11 @@ def common_half_width(m: int, ref_lengths: Sequence[int]) -> int:
     return max(MIN_HALF_WIDTH, 3 * max(choose_stride(m, n) for n in ref_lengths))
 
 
-def twin_seconds(m: int, ref_lengths: Sequence[int], dim: int = 5000) -> float:
+def twin_seconds(m: int, ref_lengths: Sequence[int]) -> float:
     """Roughly what the numpy twins of the compiled kernels take to align ``m`` test frames
-    to references of ``ref_lengths`` frames (descriptors of ``dim`` values): the coarse
-    pass's chains (probe, ``MU_ROUNDS`` rounds of the eta grid, the path), the fine pass's
-    (the eta grid's folds, the final chain) and the band's products. For
+    to references of ``ref_lengths`` frames: the coarse pass's chains (probe,
+    ``MU_ROUNDS`` rounds of the eta grid, the path) and the fine pass's (the eta grid's
+    folds, the final chain); the products are BLAS either way. For
     :func:`aligner.jit.wanted`: whether to load numba at all."""
     half = common_half_width(m, ref_lengths)
     total = 0.0
@@ -166,7 +166,6 @@ def twin_seconds(m: int, ref_lengths: Sequence[int], dim: int = 5000) -> float:
         M, Nc = -(-m // stride), -(-n // stride)
         total += (2 + MU_ROUNDS) * velocity_twin_seconds(len(ETA_GRID), M, Nc, COARSE_STEP + 1)
         total += (len(ETA_GRID) + 1) * velocity_twin_seconds(1, m, 2 * half + 1, 8)
-        total += m * (2 * half + 1) * dim * TWIN_SECONDS_PER_PRODUCT
     return total
 
 
@@ -211,7 +210,11 @@ def match_reference(
     band = coarse_band if k_max == "auto" else diagonal_band(m, int(k_max))
     frames = band.frames()
     inside = (frames >= 0) & (frames < n)
-    bc = band_cost(test_unit, ref, band.centre, band.half_width)
+    if cc.cosine is not None:  # the whole matrix is there: the band is read from it (same bits)
+        bc = np.full((m, band.levels), OUTSIDE_COST)
+        band_from_cosines(cc.cosine, 0, band.centre, band.half_width, n, bc)
+    else:
+        bc = band_cost(test_unit, ref, band.centre, band.half_width)
     z = cc.normalise(bc, frames, inside)
     expected = expected_velocity(coarse_band.centre, max(SLOPE_WINDOW, 2 * cc.stride))
     steps = np.diff(band.centre)

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .products import cosines, quantise
 from .velocity import OUTSIDE_Z, median
 
 #: the coarse problem is about this many frames on its longer side
@@ -103,6 +104,9 @@ class CoarseCosts:
             nothing). Measured on Gardens Point: row-only z lets a monotone path park on
             hub frames (whole-reference path 0.28 within +-2); row + column: 0.84-0.91.
         row_med, row_mad, col_med, col_mad: the statistics, reused for the fine band.
+        cosine: ``(m, n)`` the pair's every cosine when ``stride`` is 1 (the fine band is
+            then read from it: :mod:`aligner.products`' exact cosines, the same bits
+            :func:`aligner.costs.band_cost` computes), else None.
     """
 
     stride: int
@@ -111,6 +115,7 @@ class CoarseCosts:
     row_mad: np.ndarray
     col_med: np.ndarray
     col_mad: np.ndarray
+    cosine: np.ndarray | None = None
 
     def normalise(self, cost: np.ndarray, frames: np.ndarray, inside: np.ndarray) -> np.ndarray:
         """Fine band costs ``(m, K)`` on the coarse statistics of their row and column blocks."""
@@ -129,7 +134,10 @@ def coarse_costs(test_unit: np.ndarray, ref_unit: np.ndarray, coarse_frames: int
     s = choose_stride(m, n, coarse_frames)
     ti = np.minimum(np.arange(0, m, s) + s // 2, m - 1)
     ri = np.minimum(np.arange(0, n, s) + s // 2, n - 1)
-    c = 1.0 - (test_unit[ti] @ ref_unit[ri].T).astype(np.float64)
+    # exact cosines: the same bits whatever BLAS and its thread count (aligner.products)
+    cos = cosines(quantise(test_unit[ti], "test rows"), quantise(ref_unit[ri], "reference rows"))
+    c = 1.0 - np.clip(cos, -1.0, 1.0)
+    full = cos if s == 1 else None
     rm, rs = _stats(c, 1)
     if len(c) >= MIN_COLUMN_ROWS:
         cm, cs = _stats(c, 0)
@@ -138,9 +146,9 @@ def coarse_costs(test_unit: np.ndarray, ref_unit: np.ndarray, coarse_frames: int
         # of 0): the row's z-score then counts twice, keeping the scale of the sum.
         cm, cs = rm.mean() * np.ones(c.shape[1]), np.full(c.shape[1], np.inf)
         c_row = (c - rm[:, None]) / rs[:, None]
-        return CoarseCosts(s, 2.0 * c_row, rm, rs / 2.0, cm, cs)
+        return CoarseCosts(s, 2.0 * c_row, rm, rs / 2.0, cm, cs, full)
     z = (c - rm[:, None]) / rs[:, None] + (c - cm[None, :]) / cs[None, :]
-    return CoarseCosts(s, z, rm, rs, cm, cs)
+    return CoarseCosts(s, z, rm, rs, cm, cs, full)
 
 
 def band_from_path(path: np.ndarray, stride: int, m: int, n: int, half_width: int | None = None) -> Band:

@@ -174,12 +174,11 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     plot = conf.get("plot", True)
     cached = not features and conf.get("cache") is not None
     # What only the end needs and costs ~0.3-1 s on one core (matplotlib's import; numba
-    # and the compiled kernels of the velocity DP and the band costs) is loaded on a thread
+    # and the compiled kernels of the velocity DP) is loaded on a thread
     # while the frames are decoded by threads that release the GIL, instead of after them.
     with _alongside(
         *([lambda: importlib.import_module("aligner.plots.surface")] if plot else []),
-        *([lambda: importlib.import_module("aligner.velocity").load_kernel(),
-           lambda: importlib.import_module("aligner.costs").load_kernel()] if _compile_ahead(conf, test, refs) else []),
+        *([lambda: importlib.import_module("aligner.velocity").load_kernel()] if _compile_ahead(conf, test, refs) else []),
     ):
         described = _cached_descriptors(conf, test, refs) if cached else None
         inputs = features or (described[0] if described else None)

@@ -1,6 +1,8 @@
 """The cost volume of eq. (1)."""
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -127,37 +129,6 @@ def test_a_node_costs_the_same_to_the_bit_whatever_k_max_and_block():
         np.testing.assert_allclose(wide[i], expected, atol=2e-6)
 
 
-def _without_numba(monkeypatch):
-    from aligner import costs
-
-    monkeypatch.setattr(costs, "_compiled", lambda: None)
-
-
-@pytest.mark.parametrize("dtype, D", [(np.float32, 300), (np.float32, 37), (np.float64, 53), (np.float32, 5)])
-def test_compiled_kernel_and_numpy_twin_agree_to_the_bit(monkeypatch, dtype, D):
-    """Same lane order in both: the volume without numba is the volume with it, bit for bit
-    (D not a multiple of the 16 lanes exercises the tail; zero rows the ZERO_NORM_COST path)."""
-    from aligner import costs
-
-    if costs._compiled() is None:
-        pytest.skip("needs numba (the compiled side)")
-    rng = np.random.default_rng(11)
-    test = rng.standard_normal((41, D)).astype(dtype)
-    refs = [rng.standard_normal((37, D)).astype(dtype), rng.standard_normal((9, D)).astype(dtype)]
-    test[5] = 0
-    refs[0][7] = 0
-    jit = cost_volume(test, refs, 6)
-    assert np.array_equal(jit, cost_volume(test, refs, 6))  # deterministic
-    with monkeypatch.context() as mp:
-        _without_numba(mp)
-        twin = cost_volume(test, refs, 6, block=5)
-    np.testing.assert_array_equal(jit, twin)
-    with np.errstate(invalid="ignore"):
-        expected = loop_volume(test.astype(np.float64), [r.astype(np.float64) for r in refs], 6)
-    expected[np.isnan(expected)] = ZERO_NORM_COST  # a zero row's 0/0
-    np.testing.assert_allclose(jit, expected, atol=2e-6 if dtype == np.float32 else 1e-12)
-
-
 def test_band_cost_does_not_depend_on_the_band():
     """A node of band_cost is a function of its two rows only: any centres, any half width,
     the same bits, and the same as cost_volume's node for the same frames."""
@@ -184,16 +155,93 @@ def test_band_cost_does_not_depend_on_the_band():
     np.testing.assert_array_equal(band_cost(test, ref, j, 3), wide[:, 37:44])
 
 
-def test_band_cost_twin_agrees_to_the_bit(monkeypatch):
+def _exact_cost(x: np.ndarray, y: np.ndarray) -> float:
+    """1 - cos of two unit rows from their rounded components in Python integers (no
+    floating-point sum at all): what aligner.products promises every order gives."""
+    from aligner.products import SCALE, UNSCALE
+
+    qx = [int(v) for v in np.rint(x.astype(np.float64) * SCALE)]
+    qy = [int(v) for v in np.rint(y.astype(np.float64) * SCALE)]
+    dot = sum(a * b for a, b in zip(qx, qy))
+    assert abs(dot) < 2**53  # so its float64 is exact
+    return 1.0 - min(1.0, max(-1.0, float(dot) * UNSCALE))
+
+
+def test_band_cost_is_the_exact_sum_of_rounded_products():
+    """Every node equals the integer sum of its rows' rounded products, computed without
+    floating point: nothing about BLAS's order can reach it (zero rows: cost 1)."""
     from aligner.costs import band_cost
+    from aligner.windows import unit_rows
 
     rng = np.random.default_rng(13)
-    test, ref = rng.standard_normal((30, 70)), rng.standard_normal((25, 70))
+    test, ref = unit_rows(rng.standard_normal((30, 700))), unit_rows(rng.standard_normal((25, 700)))
+    test[4] = 0
     centre = np.clip(np.arange(30) // 2 + 3, 0, 24)
     C = band_cost(test, ref, centre, 4)
-    with monkeypatch.context() as mp:
-        _without_numba(mp)
-        np.testing.assert_array_equal(band_cost(test, ref, centre, 4, block=7), C)
+    for j in range(30):
+        for a in range(9):
+            f = centre[j] + a - 4
+            if 0 <= f < 25:
+                assert C[j, a] == _exact_cost(test[j], ref[f]), (j, a)
+            else:
+                assert C[j, a] == OUTSIDE_COST
+    assert (C[4][C[4] != OUTSIDE_COST] == ZERO_NORM_COST).all()
+    for block in (1, 7, 1000):
+        np.testing.assert_array_equal(band_cost(test, ref, centre, 4, block=block), C)
+
+
+def test_velocity_costs_do_not_depend_on_the_blas_thread_count(tmp_path):
+    """The coarse pass's whole matrix and the fine band are the same bits with one BLAS
+    thread and with two (float32 BLAS products were not: their sums' order follows the
+    threads; measured on Gardens Point, the default command's scores moved in the 8th digit)."""
+    import hashlib
+    import subprocess
+    import sys
+
+    code = (
+        "import numpy as np, hashlib; from aligner.windows import coarse_costs, unit_rows; "
+        "from aligner.costs import band_cost; rng = np.random.default_rng(5); "
+        "t = unit_rows(rng.random((300, 3000))); r = unit_rows(rng.random((320, 3000))); "
+        "cc = coarse_costs(t, r); b = band_cost(t, r, np.arange(300), 10); "
+        "print(hashlib.sha256(cc.z.tobytes() + cc.cosine.tobytes() + b.tobytes()).hexdigest())"
+    )
+    digests = set()
+    for threads in ("1", "2"):
+        env = {**os.environ, "OPENBLAS_NUM_THREADS": threads, "OMP_NUM_THREADS": threads, "MKL_NUM_THREADS": threads}
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, env=env)
+        assert out.returncode == 0, out.stderr
+        digests.add(out.stdout.strip())
+    assert len(digests) == 1, digests
+    assert hashlib.sha256(b"").hexdigest() not in digests
+
+
+def test_coarse_matrix_at_stride_one_is_the_band_costs_bits():
+    """At stride 1 the velocity path reads its fine band from the coarse pass's matrix:
+    the same bits band_cost computes on its own; at a larger stride there is no matrix."""
+    from aligner.costs import band_cost, band_from_cosines
+    from aligner.windows import coarse_costs, unit_rows
+
+    rng = np.random.default_rng(8)
+    t, r = unit_rows(rng.standard_normal((60, 90))), unit_rows(rng.standard_normal((70, 90)))
+    cc = coarse_costs(t, r)
+    assert cc.stride == 1
+    centre = np.minimum(np.arange(60) + 3, 69)
+    out = np.full((60, 13), OUTSIDE_COST)
+    band_from_cosines(cc.cosine, 0, centre, 6, 70, out)
+    np.testing.assert_array_equal(out, band_cost(t, r, centre, 6))
+    assert coarse_costs(unit_rows(rng.standard_normal((1200, 8))), unit_rows(rng.standard_normal((900, 8)))).cosine is None
+
+
+def test_exact_products_refuse_rows_that_are_not_unit():
+    from aligner.products import ProductError, quantise
+
+    with pytest.raises(ProductError, match="reference rows row 1 has length 2"):
+        quantise(np.array([[1.0, 0.0], [2.0, 0.0]]), "reference rows")
+    with pytest.raises(ProductError, match="test rows row 0 has length nan"):
+        quantise(np.array([[np.nan, 0.0]]), "test rows")
+    with pytest.raises(ProductError, match="2-D"):
+        quantise(np.ones(3))
+    assert quantise(np.zeros((0, 4))).shape == (0, 4)
 
 
 def test_band_cost_bad_half_width_is_named():

@@ -366,25 +366,23 @@ def test_compiled_kernel_equals_its_numpy_twin_bit_for_bit():
 
 @pytest.mark.skipif(bool(os.environ.get("PLACEMATCH_NO_JIT")), reason="numba disabled: nothing to load")
 def test_load_kernels_load_the_machine_code_every_call_uses():
-    # align loads the DP's and the band costs' kernels on a thread while frames are decoded:
-    # that only helps if they are the specialisations real calls use (one signature after
-    # both, not two)
+    # align loads the DP's kernel on a thread while frames are decoded: that only helps if
+    # it is the specialisation real calls use (one signature after both, not two)
     import subprocess
     import sys
 
     code = (
-        "import numpy as np, sys; import aligner.velocity as v; from aligner import costs; "
-        "from aligner.windows import unit_rows; assert 'numba' not in sys.modules; "
-        "v.load_kernel(); costs.load_kernel(); from aligner import kernels; "
-        "n = len(kernels._velocity_chain_jit.signatures); c = len(costs._COMPILED['band'].signatures); "
+        "import numpy as np, sys; import aligner.velocity as v; "
+        "assert 'numba' not in sys.modules; "
+        "v.load_kernel(); from aligner import kernels; "
+        "n = len(kernels._velocity_chain_jit.signatures); "
         "rng = np.random.default_rng(0); "
         "r = v.chain_dp(rng.random((3, 20, 7)), np.arange(20), np.full(19, 1.0), 0.5, d_max=3); "
-        "x = unit_rows(rng.random((20, 9))); costs.band_cost(x, x, np.arange(20), 3); "
-        "print(n, len(kernels._velocity_chain_jit.signatures), c, len(costs._COMPILED['band'].signatures), kernels.HAVE_NUMBA)"
+        "print(n, len(kernels._velocity_chain_jit.signatures), kernels.HAVE_NUMBA)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["1", "1", "1", "1", "True"]
+    assert out.stdout.split() == ["1", "1", "True"]
 
 
 def test_median_is_numpys_to_the_bit():

@@ -1,0 +1,64 @@
+"""Dot products of unit rows that come out the same, bit for bit, on every machine.
+
+A float32 matrix product's last bits depend on the order of its sums, and BLAS picks that
+order by CPU, shape and thread count: on Gardens Point the default command's scores moved
+in the 8th digit between ``OPENBLAS_NUM_THREADS=1`` and ``2`` (the same data, the same
+seed). Results must not depend on the machine that made them, so the velocity path's
+cosines are computed so that no order can change them:
+
+- each component of a unit row is rounded to a multiple of ``2**-24`` (float32's own
+  resolution just below 1) and kept as that integer, ``x * 2**24``, in float64;
+- the dot product of two such rows is an integer of magnitude at most about ``2**48``
+  (Cauchy-Schwarz: ``sum |x_i y_i| <= |x| |y| = 1``), and so is every partial sum of every
+  order, far inside float64's exact integers (``2**53``): each addition is exact, so BLAS
+  (any kernel, any thread count, FMA or not), a tile of any shape or a plain loop all give
+  the one exact sum;
+- scaled back by ``2**-48`` (exact: a power of two), it is the cosine to within ~1e-7,
+  closer than float32's own product.
+
+The price is a float64 product instead of a float32 one (measured: a 200 x 200 product
+at D = 5184 in 24 ms instead of 5-8 ms), and the float64 copy of the rows.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: components are rounded to multiples of 1 / SCALE
+SCALE = 2.0**24
+#: a dot product of rounded rows, times this, is their cosine
+UNSCALE = 2.0**-48
+#: rows longer than this (relative to 1) are refused: their products could leave the exact
+#: integers (a unit row's length is 1 within float32 rounding; the bound keeps 30x spare)
+MAX_LENGTH = 1.0 + 2.0**-10
+
+
+class ProductError(ValueError):
+    """Rows whose products could not be exact; the message names them."""
+
+
+def quantise(unit: np.ndarray, name: str = "rows") -> np.ndarray:
+    """``(n, D)`` unit (or zero) rows as float64 integers ``rint(x * 2**24)``.
+
+    Raises:
+        ProductError: a row longer than :data:`MAX_LENGTH` (not unit rows) or not finite.
+    """
+    q = np.asarray(unit).astype(np.float64)  # a copy: rounded in place below
+    if q.ndim != 2:
+        raise ProductError(f"{name} must be a 2-D array of rows, got shape {q.shape}")
+    q *= SCALE  # exact: a power of two
+    np.rint(q, out=q)
+    if q.size:
+        sq = np.einsum("ij,ij->i", q, q)
+        top = float(sq.max())
+        if not top <= (MAX_LENGTH * SCALE) ** 2:  # NaN fails too
+            bad = int(np.argmax(~(sq <= (MAX_LENGTH * SCALE) ** 2)))
+            raise ProductError(f"{name} row {bad} has length {np.sqrt(sq[bad]) / SCALE:.6g}: "
+                               "exact products need unit (or zero) rows")
+    return q
+
+
+def cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(m, n)`` cosines of :func:`quantise`'d rows ``a`` and ``b``, exact (see the module docstring)."""
+    out = a @ b.T
+    out *= UNSCALE
+    return out
