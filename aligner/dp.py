@@ -51,13 +51,14 @@ class ChainSolution:
         certified: the labelling is a min cut of the graph (always for "exact"; for
             "paper" when no leftward dual step can shorten the path).
         gaps: ``(m, K-1)`` dual distances: ``gaps[j, a]`` = cheapest prefix path to the
-            face left of column ``j`` at label ``a`` (``gaps[0] = 0``).
+            face left of column ``j`` at label ``a`` (``gaps[0] = 0``), where the
+            certificate fails (the relaxation sweeps start from them); None when certified.
     """
 
     value: float
     labels: np.ndarray
     certified: bool
-    gaps: np.ndarray
+    gaps: np.ndarray | None
 
 
 def _check(shift: np.ndarray, occ: np.ndarray, formulation: str) -> tuple[np.ndarray, np.ndarray, bool]:

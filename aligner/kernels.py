@@ -348,50 +348,73 @@ def chain_coords_numpy(occ: np.ndarray, n: int, infinite: bool) -> np.ndarray:
     return W
 
 
-def _relax_numpy(x: np.ndarray, W: np.ndarray | None, exact: bool) -> np.ndarray:
-    """min_a x[a] + P(a, b) for every b (the vertical moves inside one gap of the dual)."""
-    if W is None:  # eta = inf: no move across an occlusion edge is affordable
-        return x.copy() if exact else np.minimum.accumulate(x)
-    down = np.minimum.accumulate((x + W)[::-1])[::-1] - W  # from a >= b: pay W[a] - W[b]
-    if exact:
-        up = np.minimum.accumulate(x - W) + W  # from a <= b: pay W[b] - W[a]
-    else:
-        up = np.minimum.accumulate(x)  # the paper's graph: a rise is free
-    return np.minimum(up, down)
+def _relax_numpy(x: np.ndarray, W: np.ndarray | None, exact: bool) -> tuple[np.ndarray, np.ndarray]:
+    """``min_a x[a] + P(a, b)`` for every ``b`` (the vertical moves inside one gap of the
+    dual), and the ``a`` that gives it: the one the compiled scans keep (see
+    :func:`_chain_dp_jit`).
 
-
-def _pair_cost_numpy(W: np.ndarray | None, b: int, n: int, exact: bool) -> np.ndarray:
-    """P(a, b) for all a."""
-    a = np.arange(n)
-    if W is None:
-        ok = (a == b) if exact else (a <= b)
-        return np.where(ok, 0.0, np.inf)
-    d = W - W[b]
-    return np.abs(d) if exact else np.maximum(d, 0.0)
-
-
-def chain_dp_numpy(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray, np.ndarray, float, bool]:
-    """Forward distance transforms, backtrack and certificate of one chain.
-
-    Returns ``(gaps (m, n), labels (m,), value, certified)`` (see :class:`aligner.dp.ChainSolution`).
+    Each value is a running minimum (a distance transform): rises (``a <= b``) by a scan
+    upwards, drops (``a >= b``) by a scan downwards. The argument of an upward scan is its
+    first minimum (the last strict record at or below ``b``), of a downward one its lowest
+    (the nearest record, ``<=``, at or above ``b``); where both scans give the same value
+    the rise's. So the choice is a function of the values alone, whatever computes them.
     """
+    n = len(x)
+    idx = np.arange(n)
+
+    def up_scan(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        run = np.minimum.accumulate(v)
+        record = np.ones(n, dtype=bool)
+        record[1:] = v[1:] < run[:-1]
+        return run, np.maximum.accumulate(np.where(record, idx, 0))
+
+    if W is None:  # eta = inf: no move across an occlusion edge is affordable
+        return (x.copy(), idx) if exact else up_scan(x)
+    v = x + W
+    run = np.minimum.accumulate(v[::-1])[::-1]
+    down = run - W  # from a >= b: pay W[a] - W[b]
+    down_arg = np.minimum.accumulate(np.where(v == run, idx, n)[::-1])[::-1]
+    if exact:
+        run_up, up_arg = up_scan(x - W)
+        up = run_up + W  # from a <= b: pay W[b] - W[a]
+    else:
+        up, up_arg = up_scan(x)  # the paper's graph: a rise is free
+    rise = up <= down
+    return np.where(rise, up, down), np.where(rise, up_arg, down_arg)
+
+
+def chain_gaps_numpy(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The forward pass: ``gaps (m, n)`` (see :class:`aligner.dp.ChainSolution`) and
+    ``choice (m, n)``, the level of column ``j - 1`` that the best path to ``gaps[j, b]`` leaves from."""
     m, n = shift.shape
     W = chain_coords_numpy(occ, n, infinite)
     gaps = np.zeros((m, n))
+    choice = np.zeros((m, n), dtype=np.int64)
     for j in range(m - 1):
-        gaps[j + 1] = _relax_numpy(gaps[j] + shift[j], None if infinite else W[j], exact)
+        gaps[j + 1], choice[j + 1] = _relax_numpy(gaps[j] + shift[j], None if infinite else W[j], exact)
+    return gaps, choice
+
+
+def chain_dp_numpy(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray | None, np.ndarray, float, bool]:
+    """Forward distance transforms, backtrack and certificate of one chain.
+
+    Returns ``(gaps (m, n) or None, labels (m,), value, certified)`` (see
+    :class:`aligner.dp.ChainSolution`): the gaps only where the certificate fails (the
+    relaxation sweeps start from them; a certified chain needs none).
+    """
+    gaps, choice = chain_gaps_numpy(shift, occ, infinite, exact)
+    m = len(shift)
     last = gaps[-1] + shift[-1]
     labels = np.empty(m, dtype=np.int64)
     labels[-1] = int(np.argmin(last))
     value = float(last[labels[-1]])
-    for j in range(m - 2, -1, -1):
-        pair = _pair_cost_numpy(None if infinite else W[j], int(labels[j + 1]), n, exact)
-        labels[j] = int(np.argmin(gaps[j] + shift[j] + pair))
+    for j in range(m - 1, 0, -1):  # each column's level is where its successor's best path came from
+        labels[j - 1] = choice[j, labels[j]]
     # A leftward dual step is free in the paper graph; if none can lower any gap
     # distance, the forward distances are shortest-path distances (Bellman-Ford's
     # optimality condition) and the prefix labelling is a min cut.
     certified = exact or bool(np.all(gaps[1:-1] <= gaps[2:]))
-    return gaps, labels, value, certified
+    return (None if certified else gaps), labels, value, certified
 
 
 def chain_sweeps_numpy(gaps: np.ndarray, shift: np.ndarray, occ: np.ndarray, infinite: bool, target: float,
@@ -413,9 +436,9 @@ def chain_sweeps_numpy(gaps: np.ndarray, shift: np.ndarray, occ: np.ndarray, inf
     for _ in range(max_sweeps):
         changed = False
         for g in range(m - 2, 0, -1):  # leftward across column g: gap g+1 -> gap g, free
-            changed |= improve(g, _relax_numpy(gaps[g + 1], None if W is None else W[g - 1], False))
+            changed |= improve(g, _relax_numpy(gaps[g + 1], None if W is None else W[g - 1], False)[0])
         for g in range(1, m):  # rightward across column g-1, paying its shift edge
-            changed |= improve(g, _relax_numpy(gaps[g - 1] + shift[g - 1], None if W is None else W[g - 1], False))
+            changed |= improve(g, _relax_numpy(gaps[g - 1] + shift[g - 1], None if W is None else W[g - 1], False)[0])
         target = min(target, float(np.min(gaps[-1] + shift[-1])))
         if not changed:
             return target, True
@@ -466,85 +489,103 @@ def _relax_jit(x, W, j, infinite, exact, out, tmp):  # pragma: no cover - compil
 
 
 @njit(cache=True, nogil=True)
-def _chain_dp_jit(shift, occ, infinite, exact):  # pragma: no cover - compiled
-    # Two passes per column instead of numpy's five: up (with x and the coordinates
-    # W on the fly), then down (with the certificate); same operations, same order.
+def _chain_dp_jit(shift, occ, infinite, exact, keep, gaps, choice):  # pragma: no cover - compiled
+    """Forward pass, certificate and backtrack of :func:`chain_dp_numpy`, same bits.
+
+    Per column two passes over the levels: upwards (``x`` = previous gaps plus shift, the
+    coordinates ``w`` on the fly in the twin's cumsum order, the rise scan with its
+    argument), then downwards (the drop scan with its argument, the two combined, the
+    certificate). Only two rows of gaps are kept, in ``G`` (rows by parity: no array
+    views, whose reference counting would cost more than a short column), and one choice
+    per level is written, so the backtrack reads one choice per column instead of taking
+    an argmin over every level. ``keep``: ``gaps`` ``(m, n)`` is filled too (the sweeps'
+    start); without it the pass stops at the first column that fails the certificate
+    (the caller then runs it again, keeping the gaps). Returns ``(labels, value,
+    certified)``; labels are meaningless when it stopped.
+    """
     m, n = shift.shape
-    gaps = np.zeros((m, n))
-    x = np.empty(n)
-    w = np.zeros(n)
+    G = np.zeros((2, n))
+    W = np.zeros(n)
+    XW = np.empty(n)
+    UP = np.empty(n)
+    labels = np.zeros(m, dtype=np.int64)
+    paper = not exact
     certified = True
     for j in range(m - 1):
-        g0 = gaps[j]
-        row = gaps[j + 1]
-        s = 0.0
-        run = 0.0
-        for a in range(n):
-            xa = g0[a] + shift[j, a]
-            x[a] = xa
-            if not infinite and a >= 1:
-                s = s + occ[j, a] if a > 1 else occ[j, a]  # cumsum starts at the first term
-                w[a] = s
-            if infinite:
-                if exact:
-                    row[a] = xa
-                else:
-                    run = xa if a == 0 else min(run, xa)
-                    row[a] = run
-            elif exact:
-                v = xa - w[a]
-                run = v if a == 0 else min(run, v)
-                row[a] = run + w[a]
-            else:
-                run = xa if a == 0 else min(run, xa)
-                row[a] = run
-        if not infinite:
+        r = j & 1
+        t = 1 - r
+        if infinite:  # no occlusion move: exact keeps the level, paper may only rise
             run = 0.0
-            for a in range(n - 1, -1, -1):
-                v = x[a] + w[a]
-                run = v if a == n - 1 else min(run, v)
-                d = run - w[a]
-                up = row[a]
-                row[a] = up if up < d else d
-        if not exact and certified and j >= 1:
+            arg = 0
             for a in range(n):
-                certified &= g0[a] <= row[a]
-    labels = np.empty(m, dtype=np.int64)
-    best = gaps[m - 1, 0] + shift[m - 1, 0]
+                xa = G[r, a] + shift[j, a]
+                k = exact or a == 0 or xa < run
+                run = xa if k else run
+                arg = a if k else arg
+                G[t, a] = run
+                choice[j + 1, a] = arg
+        else:
+            # upwards
+            xa = G[r, 0] + shift[j, 0]
+            XW[0] = xa + W[0]
+            run = xa - W[0] if exact else xa
+            arg = 0
+            UP[0] = run + W[0] if exact else run
+            choice[j + 1, 0] = 0
+            s = 0.0
+            for a in range(1, n):
+                xa = G[r, a] + shift[j, a]
+                s = s + occ[j, a] if a > 1 else occ[j, a]  # cumsum starts at the first term
+                W[a] = s
+                XW[a] = xa + s
+                v = xa - s if exact else xa
+                k = v < run  # strict: the first minimum (selects, not branches: no mispredictions)
+                run = v if k else run
+                arg = a if k else arg
+                UP[a] = run + s if exact else run
+                choice[j + 1, a] = arg  # the rise's; the drop's replaces it below where it wins
+            # downwards (and the certificate: no gap may rise above the next column's)
+            run = XW[n - 1]
+            arg = n - 1
+            ok = True
+            for i in range(n):
+                a = n - 1 - i
+                v = XW[a]
+                k = v <= run  # <=: the lowest minimum
+                run = v if k else run
+                arg = a if k else arg
+                d = run - W[a]
+                u = UP[a]
+                rise = u <= d  # a tie goes to the rise
+                g = u if rise else d
+                G[t, a] = g
+                ok &= G[r, a] <= g
+                if not rise:
+                    choice[j + 1, a] = arg
+        if infinite and paper and j >= 1:
+            ok = True
+            for a in range(n):
+                ok &= G[r, a] <= G[t, a]
+        if paper and j >= 1:
+            if not ok:
+                certified = False
+                if not keep:
+                    return labels, np.nan, False
+        if keep:
+            for a in range(n):
+                gaps[j + 1, a] = G[t, a]
+    r = (m - 1) & 1
+    best = G[r, 0] + shift[m - 1, 0]
     arg = 0
     for a in range(1, n):
-        v = gaps[m - 1, a] + shift[m - 1, a]
+        v = G[r, a] + shift[m - 1, a]
         if v < best:
             best = v
             arg = a
     labels[m - 1] = arg
-    value = best
-    for j in range(m - 2, -1, -1):
-        b = labels[j + 1]
-        if not infinite:
-            s = 0.0
-            for a in range(1, n):
-                s = s + occ[j, a] if a > 1 else occ[j, a]
-                w[a] = s
-        arg = 0
-        best = np.inf
-        wb = w[b]
-        for a in range(n):
-            if infinite:
-                ok = (a == b) if exact else (a <= b)
-                p = 0.0 if ok else np.inf
-            else:
-                d = w[a] - wb
-                if exact:
-                    p = abs(d)
-                else:
-                    p = d if d > 0.0 else 0.0
-            v = gaps[j, a] + shift[j, a] + p
-            if a == 0 or v < best:
-                best = v
-                arg = a
-        labels[j] = arg
-    return gaps, labels, value, certified
+    for j in range(m - 1, 0, -1):
+        labels[j - 1] = choice[j, labels[j]]
+    return labels, best, certified
 
 
 @njit(cache=True, nogil=True)
@@ -590,16 +631,22 @@ def _chain_sweeps_jit(gaps, shift, occ, infinite, target, max_sweeps):  # pragma
     return target, False
 
 
-def chain_dp(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray, np.ndarray, float, bool]:
+def chain_dp(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray | None, np.ndarray, float, bool]:
     """:func:`chain_dp_numpy`, compiled when :mod:`aligner.jit` wants it (same results, bit for bit)."""
     if not (HAVE_NUMBA and jit.wanted(chain_twin_seconds(*np.shape(shift)))):
         with jit.renting():
             return chain_dp_numpy(shift, occ, infinite, exact)
     _compiled()
-    gaps, labels, value, certified = _chain_dp_jit(
-        np.ascontiguousarray(shift, dtype=np.float64), np.ascontiguousarray(occ, dtype=np.float64).reshape(-1, shift.shape[1] + 1),
-        bool(infinite), bool(exact),
-    )
+    m, n = np.shape(shift)
+    args = (np.ascontiguousarray(shift, dtype=np.float64), np.ascontiguousarray(occ, dtype=np.float64).reshape(-1, n + 1),
+            bool(infinite), bool(exact))
+    # a level index per node: two bytes while they fit (the choices are the pass's only writes)
+    choice = np.empty((m, n), dtype=np.int16 if n <= np.iinfo(np.int16).max else np.int64)
+    labels, value, certified = _chain_dp_jit(*args, False, np.empty((0, n)), choice)
+    gaps = None
+    if not certified:  # stopped where the certificate failed: again, keeping every gap (the sweeps' start)
+        gaps = np.zeros((m, n))
+        labels, value, certified = _chain_dp_jit(*args, True, gaps, choice)
     return gaps, labels, float(value), bool(certified)
 
 

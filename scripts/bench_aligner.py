@@ -463,7 +463,9 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
             sol = now()
             if ref:
                 old = fns[1]()
-                assert all(np.array_equal(x, y) for x, y in zip(sol, old)), "the compiled DP changed its results"
+                # the value and the certificate; labels can differ where two paths tie (the
+                # backtrack's tie rule is the forward scans' since the choices are kept)
+                assert (sol[2], sol[3]) == (old[2], old[3]), "the compiled DP changed its results"
             t_np, _ = best_of(lambda: kernels.chain_dp_numpy(sh, oc, inf, ex), 3 if m > 5000 else 5)
             floor_cols = ["", ""]
             if floors:
@@ -495,14 +497,15 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
                  "chain_dp() with checks (ms)", "PyMaxflow (ms)", "PyMaxflow / chain_dp()", "certified",
                  "sweeps numpy / compiled (s)"], rows))
     print("\nWhy the compiled DP stays above 3x the bound (issue 16 item 1; measured on 2-core AMD EPYC, Zen 2): "
-          "the traffic floor alone is what reading the DP's two inputs and writing its gaps costs; the scan floor "
-          "is the forward pass's serial running minima alone, ~0.7 ns (~2 cycles) per element and scan, two scans "
-          "per level. On top of them the exact kernel needs the occlusion coordinates (a cumsum: 3-cycle additions "
-          "in the twin's order), the certificate, and the backtrack, whose argmin per column waits on the previous "
-          "column's label (measured alone: 1.1-1.8 ns per level, bound by its compare-and-select chain and the "
-          "re-read of gaps, shift and coordinates; four interleaved argmins, coordinates blocked ahead, the label "
-          "kept in a register and integer-bit reductions were each tried and none was faster side by side). "
-          "Numba exposes no in-register (shuffle) scan, so the scans stay scalar.\n")
+          "the traffic floor alone is what reading the DP's two inputs costs (plus a gaps-sized write, which the kernel "
+          "now makes only where the paper's certificate fails); the scan floor is the forward pass's two running minima "
+          "alone, ~0.8 ns per element and scan. The kernel keeps one choice per level (two bytes) so that the backtrack "
+          "reads one choice per column instead of an argmin over every level (1.1-1.8 ns per level before), but then "
+          "both scans carry their arguments: a running minimum with its argument measured alone costs ~1.3 ns per "
+          "element (a compare and two selects; as branches, or interleaving the two scans, no faster), so two of them "
+          "are ~4x the bound by themselves. Numba exposes no in-register (shuffle) scan, so the scans stay scalar. "
+          "Against the former kernel (values only, backtrack by argmin): 2x faster at k_max 60, ~0.8x at k_max 5, where "
+          "a column is 10 levels and the per-column work weighs more.\n")
     print()
 
 
@@ -642,6 +645,15 @@ def _kernel_products_per_node(mod, k: int) -> float:
     return -(-(K + R - 1) // S) * S / K
 
 
+def _exact_products_per_node(mod, k: int) -> float:
+    """Dot products ``band_cost`` (exact cosines, float64 BLAS on blocks of test rows)
+    computes per node of a diagonal band: a block of B rows meets B + 2k reference frames."""
+    import inspect
+
+    B = inspect.signature(mod.band_cost).parameters["block"].default
+    return (B + 2 * k) / (2 * k + 1)
+
+
 def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -> None:
     from aligner import costs
 
@@ -652,10 +664,10 @@ def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -
           f"best of 5 run in turns ({'CPU time of the thread' if ONE_THREAD else 'wall clock'}), {N} references of {m} float32 descriptors. Products per node: what the "
           "band's blocks multiply over what the band needs. `cost_volume`: BLAS tiles of fixed shapes (the paper's and exact graph's volume: no numba start-up), "
           "split into its two passes: the norms (which are also the finite check, over every descriptor before the first product, so that bad input is refused "
-          "before any work) and the tile products (their BLAS rate: the products the tiles multiply, per second). `band_cost kernel`: the same band through the "
-          "compiled kernel the velocity path uses (same costs within ~1e-6, not the same bits); it is called once per reference, as the velocity path does, so it "
-          "reads the test descriptors once per reference: `per-reference reads / bound` is that traffic at the measured bandwidth, a floor under the kernel's "
-          "ratio when the bound is the bandwidth. Peak: RSS growth of one cost_volume call.\n")
+          "before any work) and the tile products (their BLAS rate: the products the tiles multiply, per second). `band_cost`: the same band as "
+          "the velocity path computes it (exact cosines: float64 BLAS on rows rounded to 2^-24, the same bits on any machine; same costs within ~1e-6, not the "
+          "same bits, as cost_volume); it is called once per reference, as the velocity path does, so it reads (and rounds) the test descriptors once per "
+          "reference: `per-reference reads / bound` is that traffic at the measured bandwidth. Peak: RSS growth of one cost_volume call.\n")
     rng = np.random.default_rng(2)
     rows = []
     test = rng.random((m, D), dtype=np.float32)
@@ -681,22 +693,21 @@ def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -
             diff = np.abs(outs[0] - outs[1])
             extra = [f"{t[1] * 1e3:.1f}", _ratio(t[1], bound), f"{t[1] / t[0]:.1f}x", f"{_products_per_node(ref['costs'], k):.1f}x",
                      f"{diff.max():.1e}", f"{(diff / outs[1]).max():.1e}", f"{(diff > 0).mean():.0%}"]
-        # the same band through band_cost's compiled kernel (the velocity path's costs)
+        # the same band as the velocity path computes it
         centre = np.arange(m)
         band = [lambda: [costs.band_cost(unit_test, r, centre, k) for r in unit_refs]]
-        band[0]()  # loads the kernel before the clock runs
         tb = side_by_side(band, 5, _blas_clock())[0]
         per_ref_reads = 2 * N * m * D * 4 / stream
         rows.append([f"({N}, {m}, {k}), D = {D}", f"{bound * 1e3:.1f}", f"{t[0] * 1e3:.1f}", _ratio(t[0], bound),
                      f"{_products_per_node(costs, k):.1f}x", f"{t_norm * 1e3:.1f} ({_ratio(t_norm, bound)})",
                      f"{t_prod * 1e3:.1f} ({_ratio(t_prod, bound)})", f"{rate / 1e9:.0f}", *extra, f"{tb * 1e3:.1f}", _ratio(tb, bound),
-                     f"{_kernel_products_per_node(costs, k):.1f}x", _ratio(per_ref_reads, bound), f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}"])
+                     f"{_exact_products_per_node(costs, k):.1f}x", _ratio(per_ref_reads, bound), f"{peak / 2**20:.1f}", f"{peak / nodes:.0f}"])
         summary[k] = (t[0] / bound, t_norm / bound, t_prod / bound, rate, tb / bound, per_ref_reads / bound)
     ref_head = [f"{rev} (ms)", f"{rev} / bound", f"{rev} / now", f"{rev} products per node", f"max |now - {rev}|",
                 "max relative", "nodes whose bits changed"] if ref else []
     print(table(["volume", "bound (ms)", "cost_volume (ms)", "cost_volume / bound", "products per node", "norms pass (ms, / bound)",
                  "tile products (ms, / bound)", "tile GFLOP/s", *ref_head,
-                 "band_cost kernel (ms)", "kernel / bound", "kernel products per node", "per-reference reads / bound",
+                 "band_cost (ms)", "band_cost / bound", "band_cost products per node", "per-reference reads / bound",
                  "peak (MB)", "peak B/node"], rows))
     for k in (5, 20):
         cv, nrm, prod, rate, kern, reads = summary[k]
@@ -707,9 +718,9 @@ def bench_cost_limits(flops: float, stream: float, ref: dict | None, rev: str) -
         print(f"\nk = {k}: `cost_volume` {cv:.1f}x the bound; timed alone, its norms pass takes {nrm:.1f}x and its tile products {prod:.1f}x "
               f"({_products_per_node(costs, k):.1f}x the band's products at {rate / 1e9:.0f} GFLOP/s, {rate / flops:.0%} of the sgemm rate). "
               f"At the full sgemm rate the tiles' products would take {at_peak:.1f}x, so 3x needs them at {need:.0%} of it"
-              + (" (out of reach for BLAS tiles: the compiled kernel multiplies only the band, but loading numba costs ~1 s per process)" if need > 1 else "")
-              + f". The band_cost kernel: {kern:.1f}x; it multiplies {_kernel_products_per_node(costs, k):.1f}x the band's products at "
-              f"{_kernel_products_per_node(costs, k) * 2 * nodes * D / (kern * bound) / 1e9:.0f} GFLOP/s, and its per-reference reads alone take {reads:.1f}x.")
+              + (" (out of reach for float32 BLAS tiles)" if need > 1 else "")
+              + f". band_cost (exact, float64): {kern:.1f}x; it multiplies {_exact_products_per_node(costs, k):.1f}x the band's products at "
+              f"{_exact_products_per_node(costs, k) * 2 * nodes * D / (kern * bound) / 1e9:.0f} GFLOP/s, and its per-reference reads alone take {reads:.1f}x.")
     print()
 
 

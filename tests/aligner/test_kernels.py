@@ -34,6 +34,9 @@ def _volumes():
     for _ in range(300):  # small uniform noise: the paper graph's certificate fails on some
         m, K = int(rng.integers(1, 8)), int(rng.choice([3, 5, 7]))
         yield "random", rng.random((1, m, K)), float(rng.choice([0.01, 0.3, 1.0, 5.0, 20.0, np.inf]))
+    for _ in range(150):  # costs on a coarse grid: paths tie, and the labels follow the tie rule of both
+        m, K = int(rng.integers(2, 12)), int(rng.choice([3, 5, 9]))
+        yield "ties", np.round(rng.random((1, m, K)) * 4) / 4, float(rng.choice([0.5, 1.0, 2.0, np.inf]))
     for m, k in [(60, 3), (150, 8), (300, 20)]:
         yield "route", _route_volume(rng, 1, m, k), 0.01
 
