@@ -174,27 +174,32 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     plot = conf.get("plot", True)
     cached = not features and conf.get("cache") is not None
     # What only the end needs and costs ~0.3-1 s on one core (matplotlib's import; numba
-    # and the compiled kernels of the velocity DP) is loaded on a thread
-    # while the frames are decoded by threads that release the GIL, instead of after them.
-    with _alongside(
-        *([lambda: importlib.import_module("aligner.plots.surface")] if plot else []),
-        *([lambda: importlib.import_module("aligner.velocity").load_kernel()] if _compile_ahead(conf, test, refs) else []),
-    ):
-        described = _cached_descriptors(conf, test, refs) if cached else None
+    # and the compiled kernels of the velocity DP) is loaded on a thread while the frames
+    # are decoded by threads that release the GIL, instead of after them. matplotlib's
+    # import only while frames are decoded: beside the alignment, whose numpy twins take
+    # the GIL for every short call, it made the alignment 4x slower (0.19 -> 0.87 s on
+    # Gardens Point with its descriptors cached) for an import of ~0.3 s.
+    plot_ahead = [lambda: importlib.import_module("aligner.plots.surface")] if plot else []
+    decoded_in_align = not features and not cached
+    with _alongside(*([lambda: importlib.import_module("aligner.velocity").load_kernel()]
+                      if _compile_ahead(conf, test, refs) else [])):
+        with _alongside(*(plot_ahead if cached else [])):
+            described = _cached_descriptors(conf, test, refs) if cached else None
         inputs = features or (described[0] if described else None)
-        result = align(
-            inputs[0] if inputs else test,
-            list(inputs[1:]) if inputs else list(refs),
-            k_max=conf["k_max"],
-            eta=conf["eta"],
-            formulation=conf["formulation"],
-            solver=conf["solver"],
-            descriptor=conf["descriptor"],
-            size=conf.get("size"),
-            couple_references=(None if conf["formulation"] == "velocity" else not conf.get("uncoupled", False)),
-            **({"velocity": conf.get("velocity"), "direction": conf.get("direction", "forward")}
-               if conf["formulation"] == "velocity" else {}),
-        )
+        with _alongside(*(plot_ahead if decoded_in_align else [])):
+            result = align(
+                inputs[0] if inputs else test,
+                list(inputs[1:]) if inputs else list(refs),
+                k_max=conf["k_max"],
+                eta=conf["eta"],
+                formulation=conf["formulation"],
+                solver=conf["solver"],
+                descriptor=conf["descriptor"],
+                size=conf.get("size"),
+                couple_references=(None if conf["formulation"] == "velocity" else not conf.get("uncoupled", False)),
+                **({"velocity": conf.get("velocity"), "direction": conf.get("direction", "forward")}
+                   if conf["formulation"] == "velocity" else {}),
+            )
     if described:  # align() was given descriptors: say what they are, and what making them took
         _, seconds, info = described
         result.info.update(info)

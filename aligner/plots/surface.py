@@ -18,6 +18,12 @@ from matplotlib.figure import Figure
 from ..atomic import atomic_path
 
 
+#: panel titles at a fixed height (axes fraction) instead of matplotlib's automatic one,
+#: which measures every axis's ticks to clear them: that was 45 % of the figure's drawing
+#: (~0.45 s of ~1 s here), and these panels have no ticks above them to clear
+TITLE_Y = 1.0
+
+
 def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = None, title: str | None = None) -> Path:
     """Draw ``alignment``'s matching surface to the PNG ``path`` (written atomically).
 
@@ -65,7 +71,7 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
         best = alignment.best_ref == i
         ax.plot(j[best], level[i][best], "o", ms=2.5, color="lime", label="global best from here")
         ax.set_ylabel(ylabel)
-        ax.set_title(f"{names[i]}: matching surface over the cost volume", fontsize=9, loc="left")
+        ax.set_title(f"{names[i]}: matching surface over the cost volume", fontsize=9, loc="left", y=TITLE_Y)
         fig.colorbar(im, cax=ax.inset_axes([1.01, 0.0, 0.012, 1.0]), label="cost (grey: outside)")
     axes[0].legend(loc="upper right", fontsize=7, framealpha=0.7)
     ax = axes[-1]
@@ -75,7 +81,7 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
         ax.plot(j[sel], score[sel], ".", ms=3, color=colours[i], label=names[i])
     ax.set_ylabel("best cost")
     ax.set_xlabel("test frame j")
-    ax.set_title("global best match per test frame (score of eq. 8), by reference", fontsize=9, loc="left")
+    ax.set_title("global best match per test frame (score of eq. 8), by reference", fontsize=9, loc="left", y=TITLE_Y)
     if N > 1:
         ax.legend(loc="upper right", fontsize=7, ncol=min(N, 4))
     fig.suptitle(
