@@ -42,18 +42,18 @@ def quantise(unit: np.ndarray, name: str = "rows") -> np.ndarray:
     Raises:
         ProductError: a row longer than :data:`MAX_LENGTH` (not unit rows) or not finite.
     """
-    q = np.asarray(unit).astype(np.float64)  # a copy: rounded in place below
-    if q.ndim != 2:
-        raise ProductError(f"{name} must be a 2-D array of rows, got shape {q.shape}")
-    q *= SCALE  # exact: a power of two
-    np.rint(q, out=q)
-    if q.size:
-        sq = np.einsum("ij,ij->i", q, q)
-        top = float(sq.max())
-        if not top <= (MAX_LENGTH * SCALE) ** 2:  # NaN fails too
-            bad = int(np.argmax(~(sq <= (MAX_LENGTH * SCALE) ** 2)))
-            raise ProductError(f"{name} row {bad} has length {np.sqrt(sq[bad]) / SCALE:.6g}: "
+    x = np.asarray(unit)
+    if x.ndim != 2:
+        raise ProductError(f"{name} must be a 2-D array of rows, got shape {x.shape}")
+    if x.size:
+        # the bound on the rows themselves (a NaN fails it too), before any work
+        sq = np.einsum("ij,ij->i", x, x)
+        if not float(sq.max()) <= MAX_LENGTH**2:
+            bad = int(np.argmax(~(sq <= MAX_LENGTH**2)))
+            raise ProductError(f"{name} row {bad} has length {np.sqrt(float(sq[bad])):.6g}: "
                                "exact products need unit (or zero) rows")
+    q = np.multiply(x, SCALE, dtype=np.float64)  # exact: a power of two; one pass into float64
+    np.rint(q, out=q)
     return q
 
 
