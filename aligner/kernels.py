@@ -348,51 +348,38 @@ def chain_coords_numpy(occ: np.ndarray, n: int, infinite: bool) -> np.ndarray:
     return W
 
 
-def _relax_numpy(x: np.ndarray, W: np.ndarray | None, exact: bool) -> tuple[np.ndarray, np.ndarray]:
-    """``min_a x[a] + P(a, b)`` for every ``b`` (the vertical moves inside one gap of the
-    dual), and the ``a`` that gives it: the one the compiled scans keep (see
-    :func:`_chain_dp_jit`).
-
-    Each value is a running minimum (a distance transform): rises (``a <= b``) by a scan
-    upwards, drops (``a >= b``) by a scan downwards. The argument of an upward scan is its
-    first minimum (the last strict record at or below ``b``), of a downward one its lowest
-    (the nearest record, ``<=``, at or above ``b``); where both scans give the same value
-    the rise's. So the choice is a function of the values alone, whatever computes them.
-    """
-    n = len(x)
-    idx = np.arange(n)
-
-    def up_scan(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        run = np.minimum.accumulate(v)
-        record = np.ones(n, dtype=bool)
-        record[1:] = v[1:] < run[:-1]
-        return run, np.maximum.accumulate(np.where(record, idx, 0))
-
+def _relax_numpy(x: np.ndarray, W: np.ndarray | None, exact: bool) -> np.ndarray:
+    """min_a x[a] + P(a, b) for every b (the vertical moves inside one gap of the dual)."""
     if W is None:  # eta = inf: no move across an occlusion edge is affordable
-        return (x.copy(), idx) if exact else up_scan(x)
-    v = x + W
-    run = np.minimum.accumulate(v[::-1])[::-1]
-    down = run - W  # from a >= b: pay W[a] - W[b]
-    down_arg = np.minimum.accumulate(np.where(v == run, idx, n)[::-1])[::-1]
+        return x.copy() if exact else np.minimum.accumulate(x)
+    down = np.minimum.accumulate((x + W)[::-1])[::-1] - W  # from a >= b: pay W[a] - W[b]
     if exact:
-        run_up, up_arg = up_scan(x - W)
-        up = run_up + W  # from a <= b: pay W[b] - W[a]
+        up = np.minimum.accumulate(x - W) + W  # from a <= b: pay W[b] - W[a]
     else:
-        up, up_arg = up_scan(x)  # the paper's graph: a rise is free
-    rise = up <= down
-    return np.where(rise, up, down), np.where(rise, up_arg, down_arg)
+        up = np.minimum.accumulate(x)  # the paper's graph: a rise is free
+    return np.minimum(up, down)
 
 
-def chain_gaps_numpy(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray, np.ndarray]:
-    """The forward pass: ``gaps (m, n)`` (see :class:`aligner.dp.ChainSolution`) and
-    ``choice (m, n)``, the level of column ``j - 1`` that the best path to ``gaps[j, b]`` leaves from."""
-    m, n = shift.shape
-    W = chain_coords_numpy(occ, n, infinite)
-    gaps = np.zeros((m, n))
-    choice = np.zeros((m, n), dtype=np.int64)
-    for j in range(m - 1):
-        gaps[j + 1], choice[j + 1] = _relax_numpy(gaps[j] + shift[j], None if infinite else W[j], exact)
-    return gaps, choice
+def _choice_numpy(x: np.ndarray, W: np.ndarray | None, b: int, exact: bool) -> int:
+    """The ``a`` that gives :func:`_relax_numpy`'s value at ``b``: the argument the compiled
+    scans keep (see :func:`_chain_dp_jit`), found for the one level a backtrack visits.
+
+    A rise (``a <= b``) is the first minimum of the upward scan, a drop (``a >= b``) the
+    lowest of the downward one, and where both give the same value the rise: a function of
+    the values alone (the same sums as the scans'), so the same labels whatever computes them.
+    """
+    if W is None:
+        return b if exact else int(np.argmin(x[: b + 1]))
+    if exact:
+        rise = x[: b + 1] - W[: b + 1]
+        a_up = int(np.argmin(rise))
+        up = rise[a_up] + W[b]
+    else:
+        a_up = int(np.argmin(x[: b + 1]))
+        up = x[a_up]
+    drop = x[b:] + W[b:]
+    a_down = int(np.argmin(drop))
+    return a_up if up <= drop[a_down] - W[b] else b + a_down
 
 
 def chain_dp_numpy(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bool) -> tuple[np.ndarray | None, np.ndarray, float, bool]:
@@ -402,14 +389,17 @@ def chain_dp_numpy(shift: np.ndarray, occ: np.ndarray, infinite: bool, exact: bo
     :class:`aligner.dp.ChainSolution`): the gaps only where the certificate fails (the
     relaxation sweeps start from them; a certified chain needs none).
     """
-    gaps, choice = chain_gaps_numpy(shift, occ, infinite, exact)
-    m = len(shift)
+    m, n = shift.shape
+    W = None if infinite else chain_coords_numpy(occ, n, infinite)
+    gaps = np.zeros((m, n))
+    for j in range(m - 1):
+        gaps[j + 1] = _relax_numpy(gaps[j] + shift[j], None if W is None else W[j], exact)
     last = gaps[-1] + shift[-1]
     labels = np.empty(m, dtype=np.int64)
     labels[-1] = int(np.argmin(last))
     value = float(last[labels[-1]])
-    for j in range(m - 1, 0, -1):  # each column's level is where its successor's best path came from
-        labels[j - 1] = choice[j, labels[j]]
+    for j in range(m - 1, 0, -1):  # where the best path to each column's level came from
+        labels[j - 1] = _choice_numpy(gaps[j - 1] + shift[j - 1], None if W is None else W[j - 1], int(labels[j]), exact)
     # A leftward dual step is free in the paper graph; if none can lower any gap
     # distance, the forward distances are shortest-path distances (Bellman-Ford's
     # optimality condition) and the prefix labelling is a min cut.
@@ -436,9 +426,9 @@ def chain_sweeps_numpy(gaps: np.ndarray, shift: np.ndarray, occ: np.ndarray, inf
     for _ in range(max_sweeps):
         changed = False
         for g in range(m - 2, 0, -1):  # leftward across column g: gap g+1 -> gap g, free
-            changed |= improve(g, _relax_numpy(gaps[g + 1], None if W is None else W[g - 1], False)[0])
+            changed |= improve(g, _relax_numpy(gaps[g + 1], None if W is None else W[g - 1], False))
         for g in range(1, m):  # rightward across column g-1, paying its shift edge
-            changed |= improve(g, _relax_numpy(gaps[g - 1] + shift[g - 1], None if W is None else W[g - 1], False)[0])
+            changed |= improve(g, _relax_numpy(gaps[g - 1] + shift[g - 1], None if W is None else W[g - 1], False))
         target = min(target, float(np.min(gaps[-1] + shift[-1])))
         if not changed:
             return target, True
