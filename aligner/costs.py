@@ -25,7 +25,7 @@ computed with. Two computations, each with that property:
   sums can change a bit): the same on every machine, and the same as the whole matrix
   of the velocity path's coarse pass.
 
-The two give the same costs within ~1e-6, not the same bits. Why the paper's volume is not
+The two give the same costs within ~1e-6 (4e-6 at worst), not the same bits. Why the paper's volume is not
 exact as well: its float64 products would cost about twice the float32 tiles' time
 (``scripts/bench_aligner.py`` holds the tiles to the float32 sgemm bound). Products and sums run in float32 when
 the descriptors are float32 (HOG is), which changes costs by ~1e-7; the volume is returned

@@ -13,8 +13,9 @@ cosines are computed so that no order can change them:
   order, far inside float64's exact integers (``2**53``): each addition is exact, so BLAS
   (any kernel, any thread count, FMA or not), a tile of any shape or a plain loop all give
   the one exact sum;
-- scaled back by ``2**-48`` (exact: a power of two), it is the cosine to within ~1e-7,
-  closer than float32's own product.
+- scaled back by ``2**-48`` (exact: a power of two), it is the cosine to within ~1e-7
+  typically, as close as float32's own product (the worst case, every rounding the same
+  way, is ``sqrt(D) 2**-24``: 4e-6 at D = 4000).
 
 The price is a float64 product instead of a float32 one (measured: a 200 x 200 product
 at D = 5184 in 24 ms instead of 5-8 ms), and the float64 copy of the rows.
@@ -45,6 +46,8 @@ def quantise(unit: np.ndarray, name: str = "rows") -> np.ndarray:
     x = np.asarray(unit)
     if x.ndim != 2:
         raise ProductError(f"{name} must be a 2-D array of rows, got shape {x.shape}")
+    if not np.issubdtype(x.dtype, np.floating):
+        raise ProductError(f"{name} must be floating-point rows, got {x.dtype}")
     if x.size:
         # the bound on the rows themselves (a NaN fails it too), before any work
         sq = np.einsum("ij,ij->i", x, x)

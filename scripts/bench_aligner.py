@@ -393,8 +393,9 @@ def _dp_floors():
     """Two floors of the chain DP that no kernel of its present API can go under, timed beside it.
 
     - traffic: one numpy pass that reads ``shift`` and ``occ`` and writes a gaps-sized array.
-      The DP must read both inputs (~8 B per node each) and write its ``(m, K-1)`` float64
-      gaps, three arrays where the bound counts one read of the volume;
+      The DP must read both inputs (~8 B per node each) and writes one choice per node (2 B;
+      the gaps, 8 B, only where the paper's certificate fails): two arrays and more where
+      the bound counts one read of the volume;
     - scans: the forward pass's two running minima per column (down, then up, each element
       waiting on the previous element's min) compiled with nothing else: no coordinates, no
       certificate, no backtrack. Column ``j+1``'s down scan needs column ``j``'s up scan
@@ -633,16 +634,7 @@ def _products_per_node(mod, k: int) -> float:
     K = 2 * k + 1
     if hasattr(mod, "_segments"):  # fixed tiles along the diagonal
         return (mod.TILE_ROWS + 2 * mod._segments(k)[0]) / K
-    if hasattr(mod, "MICRO_REFS"):  # micro-kernels: R test rows x every reference row their bands reach, S at a time
-        return _kernel_products_per_node(mod, k)
     return (max(128, 2 * k) + 2 * k) / K  # band-sized blocks
-
-
-def _kernel_products_per_node(mod, k: int) -> float:
-    """Dot products the compiled band kernel (``band_cost``) computes per node of the band."""
-    K = 2 * k + 1
-    R, S = mod.MICRO_ROWS, mod.MICRO_REFS
-    return -(-(K + R - 1) // S) * S / K
 
 
 def _exact_products_per_node(mod, k: int) -> float:

@@ -176,9 +176,10 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     # What only the end needs and costs ~0.3-1 s on one core (matplotlib's import; numba
     # and the compiled kernels of the velocity DP) is loaded on a thread while the frames
     # are decoded by threads that release the GIL, instead of after them. matplotlib's
-    # import only while frames are decoded: beside the alignment, whose numpy twins take
-    # the GIL for every short call, it made the alignment 4x slower (0.19 -> 0.87 s on
-    # Gardens Point with its descriptors cached) for an import of ~0.3 s.
+    # import beside the descriptors only, when they are cached (a warm cache has little to
+    # decode, and beside the alignment, whose numpy twins take the GIL for every short call,
+    # the import made it 4x slower: 0.19 -> 0.87 s on Gardens Point); beside align() when
+    # align() decodes the frames itself (no cache); at the end when features are given.
     plot_ahead = [lambda: importlib.import_module("aligner.plots.surface")] if plot else []
     decoded_in_align = not features and not cached
     with _alongside(*([lambda: importlib.import_module("aligner.velocity").load_kernel()]

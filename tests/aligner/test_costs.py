@@ -131,7 +131,7 @@ def test_a_node_costs_the_same_to_the_bit_whatever_k_max_and_block():
 
 def test_band_cost_does_not_depend_on_the_band():
     """A node of band_cost is a function of its two rows only: any centres, any half width,
-    the same bits, and the same as cost_volume's node for the same frames."""
+    the same bits, and cost_volume's node for the same frames to within its float32 rounding."""
     from aligner.costs import band_cost
 
     rng = np.random.default_rng(12)
@@ -147,7 +147,7 @@ def test_band_cost_does_not_depend_on_the_band():
         inside = (f >= 0) & (f < len(ref))
         np.testing.assert_array_equal(C[~inside], OUTSIDE_COST)
         jj = np.broadcast_to(j[:, None], f.shape)
-        # unit rows: norms 1 in band_cost, ~1 in cost_volume; the dot products are the same bits
+        # exact cosines of rounded rows against cost_volume's float32 products: not the same bits
         np.testing.assert_allclose(C[inside], full[jj[inside], (f - jj + 150)[inside]], rtol=0, atol=1e-6)
         for block in [1, 64]:
             np.testing.assert_array_equal(band_cost(test, ref, centre, h, block=block), C)
@@ -241,6 +241,9 @@ def test_exact_products_refuse_rows_that_are_not_unit():
         quantise(np.array([[np.nan, 0.0]]), "test rows")
     with pytest.raises(ProductError, match="2-D"):
         quantise(np.ones(3))
+    # integer rows: their squares could wrap around (16**2 is 0 in int8) and pass the check
+    with pytest.raises(ProductError, match="floating-point rows, got int8"):
+        quantise(np.array([[16, 0]], dtype=np.int8))
     assert quantise(np.zeros((0, 4))).shape == (0, 4)
 
 

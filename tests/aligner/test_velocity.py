@@ -403,3 +403,20 @@ def test_median_is_numpys_to_the_bit():
                 got = median(a, axis)
                 assert got.shape == want.shape
                 assert np.array_equal(got, want), (shape, kind, axis)
+
+
+def test_match_reference_reads_the_band_from_the_coarse_matrix_with_band_costs_bits():
+    """At stride 1 the fine band comes from the coarse pass's matrix, not from band_cost:
+    the same bits band_cost gives for the band the pass chose (forward and backward)."""
+    from aligner.costs import band_cost
+    from aligner.velocity_align import match_reference
+
+    rng = np.random.default_rng(21)
+    world = np.cumsum(rng.standard_normal((300, 24)), axis=0)
+    test = unit_rows(world[np.clip(np.cumsum(rng.uniform(0.5, 1.5, 90)).astype(int), 0, 299)] + rng.random((90, 24)))
+    ref = unit_rows(world[:120] + rng.random((120, 24)))
+    for direction in ("forward", "backward"):
+        res = match_reference(test, ref, direction=direction)
+        assert res.band.stride == 1
+        rows = ref[::-1] if direction == "backward" else ref
+        np.testing.assert_array_equal(res.band_cost, band_cost(test, rows, res.band.centre, res.band.half_width))
