@@ -37,7 +37,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .products import cosines, quantise
+from .products import check_unit, cosines, rounded
 
 #: cost of a node whose reference frame ``j + k`` does not exist (worst cosine distance)
 OUTSIDE_COST = 2.0
@@ -282,6 +282,10 @@ def inside_mask(m: int, ref_lengths: Sequence[int], k_max: int) -> np.ndarray:
     return (frames[None] >= 0) & (frames[None] < lengths)
 
 
+#: reference rows rounded at a time by band_cost (memory only: the sums are exact)
+ROUNDED_CHUNK = 256
+
+
 def band_from_cosines(cos: np.ndarray, first: int, centre: np.ndarray, half_width: int, n: int, out: np.ndarray) -> None:
     """Fill ``out[j, a]`` with ``1 - cos[j, f - first]``, ``f = centre[j] + a - half_width``,
     where frame ``f`` is one of the reference's ``n`` (the rest of ``out`` is left as it is).
@@ -312,11 +316,27 @@ def band_cost(test_unit: np.ndarray, ref_unit: np.ndarray, centre: np.ndarray, h
     h = check_k_max(half_width, "half_width")
     block = max(1, int(block))
     out = np.full((m, 2 * h + 1), OUTSIDE_COST, dtype=np.float64)
-    tq, rq = quantise(test_unit, "test rows"), quantise(ref_unit, "reference rows")
+    x, y = check_unit(test_unit, "test rows"), check_unit(ref_unit, "reference rows")
+    # Rows are rounded as the blocks reach them, the reference in chunks kept while the
+    # band may still need them (its centres mostly increase): memory of a band's worth of
+    # rounded rows, not a float64 copy of both sequences (2 x 150 MB at 3600 x 5184, per
+    # reference thread); any chunk or block gives the same exact sums.
+    chunks: dict[int, np.ndarray] = {}
     for j0 in range(0, m, block):
         c = centre[j0 : j0 + block]
         # the reference frames these rows' bands reach: one product of test rows x frames
         lo, hi = max(0, int(c.min()) - h), min(n, int(c.max()) + h + 1)
-        if lo < hi:
-            band_from_cosines(cosines(tq[j0 : j0 + block], rq[lo:hi]), lo, c, h, n, out[j0 : j0 + block])
+        if lo >= hi:
+            continue
+        first, last = lo // ROUNDED_CHUNK, (hi - 1) // ROUNDED_CHUNK
+        for done in [k for k in chunks if k < first]:
+            del chunks[done]
+        for k in range(first, last + 1):
+            if k not in chunks:
+                chunks[k] = rounded(y[k * ROUNDED_CHUNK : (k + 1) * ROUNDED_CHUNK])
+        tq = rounded(x[j0 : j0 + block])
+        # one product per chunk the span crosses (no copy of the rows to join them)
+        parts = [cosines(tq, chunks[k][max(lo - k * ROUNDED_CHUNK, 0) : hi - k * ROUNDED_CHUNK])
+                 for k in range(first, last + 1)]
+        band_from_cosines(parts[0] if len(parts) == 1 else np.hstack(parts), lo, c, h, n, out[j0 : j0 + block])
     return out

@@ -37,11 +37,12 @@ class ProductError(ValueError):
     """Rows whose products could not be exact; the message names them."""
 
 
-def quantise(unit: np.ndarray, name: str = "rows") -> np.ndarray:
-    """``(n, D)`` unit (or zero) rows as float64 integers ``rint(x * 2**24)``.
+def check_unit(unit: np.ndarray, name: str = "rows") -> np.ndarray:
+    """``unit`` as an array, checked as :func:`quantise` needs it: 2-D floating-point rows,
+    each of length at most :data:`MAX_LENGTH` (a NaN fails too). One pass, no copy.
 
     Raises:
-        ProductError: a row longer than :data:`MAX_LENGTH` (not unit rows) or not finite.
+        ProductError: naming ``name`` and what is wrong (the first bad row).
     """
     x = np.asarray(unit)
     if x.ndim != 2:
@@ -49,15 +50,29 @@ def quantise(unit: np.ndarray, name: str = "rows") -> np.ndarray:
     if not np.issubdtype(x.dtype, np.floating):
         raise ProductError(f"{name} must be floating-point rows, got {x.dtype}")
     if x.size:
-        # the bound on the rows themselves (a NaN fails it too), before any work
         sq = np.einsum("ij,ij->i", x, x)
         if not float(sq.max()) <= MAX_LENGTH**2:
             bad = int(np.argmax(~(sq <= MAX_LENGTH**2)))
             raise ProductError(f"{name} row {bad} has length {np.sqrt(float(sq[bad])):.6g}: "
                                "exact products need unit (or zero) rows")
+    return x
+
+
+def rounded(x: np.ndarray) -> np.ndarray:
+    """Rows :func:`check_unit` passed as float64 integers ``rint(x * 2**24)``."""
     q = np.multiply(x, SCALE, dtype=np.float64)  # exact: a power of two; one pass into float64
     np.rint(q, out=q)
     return q
+
+
+def quantise(unit: np.ndarray, name: str = "rows") -> np.ndarray:
+    """``(n, D)`` unit (or zero) rows as float64 integers ``rint(x * 2**24)``.
+
+    Raises:
+        ProductError: not 2-D floating-point rows, or a row longer than :data:`MAX_LENGTH`
+            (not unit rows) or not finite.
+    """
+    return rounded(check_unit(unit, name))
 
 
 def cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -190,6 +190,24 @@ def test_band_cost_is_the_exact_sum_of_rounded_products():
         np.testing.assert_array_equal(band_cost(test, ref, centre, 4, block=block), C)
 
 
+def test_band_cost_rounds_the_reference_in_chunks_without_changing_a_bit(monkeypatch):
+    """The reference is rounded a chunk at a time and chunks the band has passed are
+    dropped: spans across chunks, centres that go back (a dropped chunk rounded again) and
+    any chunk size give the bits of one chunk holding everything."""
+    from aligner import costs
+    from aligner.windows import unit_rows
+
+    rng = np.random.default_rng(17)
+    test, ref = unit_rows(rng.standard_normal((60, 50))), unit_rows(rng.standard_normal((80, 50)))
+    centres = [np.arange(60), np.minimum(np.arange(60) * 2, 79), (np.arange(60) * 37) % 80]
+    monkeypatch.setattr(costs, "ROUNDED_CHUNK", 10**6)
+    whole = [costs.band_cost(test, ref, c, 6, block=5) for c in centres]
+    for chunk in (1, 3, 7, 16):
+        monkeypatch.setattr(costs, "ROUNDED_CHUNK", chunk)
+        for c, want in zip(centres, whole):
+            np.testing.assert_array_equal(costs.band_cost(test, ref, c, 6, block=5), want)
+
+
 def test_velocity_costs_do_not_depend_on_the_blas_thread_count(tmp_path):
     """The coarse pass's whole matrix and the fine band are the same bits with one BLAS
     thread and with two (float32 BLAS products were not: their sums' order follows the
