@@ -17,6 +17,7 @@ import numpy as np  # noqa: E402
 
 from ..atomic import save_figure  # noqa: E402
 from ..matches import Matches  # noqa: E402
+from . import TITLE_Y  # noqa: E402
 
 
 def pick_rows(num_queries: int, rows: int) -> np.ndarray:
@@ -75,7 +76,7 @@ def plot_match_sheet(
             ax.imshow(img, cmap=cmap, vmin=0, vmax=255)
             ax.set_xticks([])
             ax.set_yticks([])
-            ax.set_title(label, fontsize=6.5, pad=2)
+            ax.set_title(label, fontsize=6.5, pad=2, y=TITLE_Y)
             for spine in ax.spines.values():
                 spine.set_visible(colour is not None)
                 if colour is not None:

@@ -17,6 +17,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from ..atomic import save_figure  # noqa: E402
 from ..metrics import PRCurve, auc  # noqa: E402
+from . import TITLE_Y  # noqa: E402
 
 # one fixed colour and line style per method family, so every figure reads the same way
 _STYLE = {
@@ -54,7 +55,7 @@ def draw_pr(ax, curves: Mapping[str, PRCurve], title: str | None = None) -> None
     # below the axes: a dozen curves would hide each other's ends under an inset legend
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.13), ncol=2, fontsize=7, frameon=False)
     if title:
-        ax.set_title(title, fontsize=9)
+        ax.set_title(title, fontsize=9, y=TITLE_Y)
 
 
 def plot_pr_curves(curves: Mapping[str, PRCurve], path: str | Path, title: str | None = None) -> Path:

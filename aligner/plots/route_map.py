@@ -10,6 +10,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..atomic import save_figure  # noqa: E402
+from . import TITLE_Y  # noqa: E402
 
 
 def outcome_masks(accepted: np.ndarray, correct: np.ndarray, has_true: np.ndarray) -> dict[str, np.ndarray]:
@@ -57,6 +58,6 @@ def plot_route_map(
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.legend(loc="best", fontsize=8)
-    ax.set_title(title or "localisation along the route", fontsize=9)
+    ax.set_title(title or "localisation along the route", fontsize=9, y=TITLE_Y)
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)

@@ -16,12 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from ..atomic import atomic_path
-
-
-#: panel titles at a fixed height (axes fraction) instead of matplotlib's automatic one,
-#: which measures every axis's ticks to clear them: that was 45 % of the figure's drawing
-#: (~0.45 s of ~1 s here), and these panels have no ticks above them to clear
-TITLE_Y = 1.0
+from . import TITLE_Y
 
 
 def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = None, title: str | None = None) -> Path:
