@@ -286,16 +286,21 @@ def inside_mask(m: int, ref_lengths: Sequence[int], k_max: int) -> np.ndarray:
 ROUNDED_CHUNK = 256
 
 
-def band_from_cosines(cos: np.ndarray, first: int, centre: np.ndarray, half_width: int, n: int, out: np.ndarray) -> None:
+def band_from_cosines(cos: np.ndarray, first: int, centre: np.ndarray, half_width: int, n: int,
+                      out: np.ndarray | None = None) -> np.ndarray:
     """Fill ``out[j, a]`` with ``1 - cos[j, f - first]``, ``f = centre[j] + a - half_width``,
-    where frame ``f`` is one of the reference's ``n`` (the rest of ``out`` is left as it is).
+    where frame ``f`` is one of the reference's ``n`` (the rest of ``out`` is left as it is;
+    a new ``out`` holds :data:`OUTSIDE_COST` there), and return ``out``.
 
     ``cos``: cosines of the test rows against reference frames ``first, first + 1, ..``
     (every frame the rows' bands reach inside the reference)."""
+    if out is None:
+        out = np.full((len(centre), 2 * half_width + 1), OUTSIDE_COST)
     frames = centre[:, None] + (np.arange(2 * half_width + 1) - half_width)[None, :]
     rows, cols = np.nonzero((frames >= 0) & (frames < n))
     # rounding can push |cos| a hair past 1; keep costs inside [0, 2]
     out[rows, cols] = 1.0 - np.clip(cos[rows, frames[rows, cols] - first], -1.0, 1.0)
+    return out
 
 
 def band_cost(test_unit: np.ndarray, ref_unit: np.ndarray, centre: np.ndarray, half_width: int, block: int = 32) -> np.ndarray:

@@ -504,6 +504,7 @@ def _chain_dp_jit(shift, occ, infinite, exact, keep, gaps, choice):  # pragma: n
     for j in range(m - 1):
         r = j & 1
         t = 1 - r
+        ok = True  # the certificate: no gap may rise above the next column's
         if infinite:  # no occlusion move: exact keeps the level, paper may only rise
             run = 0.0
             arg = 0
@@ -513,6 +514,7 @@ def _chain_dp_jit(shift, occ, infinite, exact, keep, gaps, choice):  # pragma: n
                 run = xa if k else run
                 arg = a if k else arg
                 G[t, a] = run
+                ok &= G[r, a] <= run
                 choice[j + 1, a] = arg
         else:
             # upwards
@@ -534,10 +536,9 @@ def _chain_dp_jit(shift, occ, infinite, exact, keep, gaps, choice):  # pragma: n
                 arg = a if k else arg
                 UP[a] = run + s if exact else run
                 choice[j + 1, a] = arg  # the rise's; the drop's replaces it below where it wins
-            # downwards (and the certificate: no gap may rise above the next column's)
+            # downwards (and the certificate)
             run = XW[n - 1]
             arg = n - 1
-            ok = True
             for i in range(n):
                 a = n - 1 - i
                 v = XW[a]
@@ -552,15 +553,10 @@ def _chain_dp_jit(shift, occ, infinite, exact, keep, gaps, choice):  # pragma: n
                 ok &= G[r, a] <= g
                 if not rise:
                     choice[j + 1, a] = arg
-        if infinite and paper and j >= 1:
-            ok = True
-            for a in range(n):
-                ok &= G[r, a] <= G[t, a]
-        if paper and j >= 1:
-            if not ok:
-                certified = False
-                if not keep:
-                    return labels, np.nan, False
+        if paper and j >= 1 and not ok:
+            certified = False
+            if not keep:
+                return labels, np.nan, False
         if keep:
             for a in range(n):
                 gaps[j + 1, a] = G[t, a]

@@ -18,7 +18,7 @@ cosines are computed so that no order can change them:
   way, is ``sqrt(D) 2**-24``: 4e-6 at D = 4000).
 
 The price is a float64 product instead of a float32 one (measured: a 200 x 200 product
-at D = 5184 in 24 ms instead of 5-8 ms), and the float64 copy of the rows.
+at D = 5184 in 24 ms instead of 5-8 ms), and a float64 copy of the rows each product reads.
 """
 from __future__ import annotations
 

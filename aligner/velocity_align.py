@@ -31,7 +31,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .costs import OUTSIDE_COST, band_cost, band_from_cosines
+from .costs import band_cost, band_from_cosines
 from .kernels import velocity_twin_seconds
 from .smoothness import ETA_GRID, MU_ROUNDS, evidence_eta, select_eta
 from .velocity import VelocityError, chain_dp, expected_velocity, median
@@ -211,8 +211,7 @@ def match_reference(
     frames = band.frames()
     inside = (frames >= 0) & (frames < n)
     if cc.cosine is not None:  # the whole matrix is there: the band is read from it (same bits)
-        bc = np.full((m, band.levels), OUTSIDE_COST)
-        band_from_cosines(cc.cosine, 0, band.centre, band.half_width, n, bc)
+        bc = band_from_cosines(cc.cosine, 0, band.centre, band.half_width, n)
     else:
         bc = band_cost(test_unit, ref, band.centre, band.half_width)
     z = cc.normalise(bc, frames, inside)

@@ -244,9 +244,7 @@ def test_coarse_matrix_at_stride_one_is_the_band_costs_bits():
     cc = coarse_costs(t, r)
     assert cc.stride == 1
     centre = np.minimum(np.arange(60) + 3, 69)
-    out = np.full((60, 13), OUTSIDE_COST)
-    band_from_cosines(cc.cosine, 0, centre, 6, 70, out)
-    np.testing.assert_array_equal(out, band_cost(t, r, centre, 6))
+    np.testing.assert_array_equal(band_from_cosines(cc.cosine, 0, centre, 6, 70), band_cost(t, r, centre, 6))
     assert coarse_costs(unit_rows(rng.standard_normal((1200, 8))), unit_rows(rng.standard_normal((900, 8)))).cosine is None
 
 
