@@ -399,7 +399,13 @@ def _dp_floors():
     - scans: the forward pass's two running minima per column (down, then up, each element
       waiting on the previous element's min) compiled with nothing else: no coordinates, no
       certificate, no backtrack. Column ``j+1``'s down scan needs column ``j``'s up scan
-      finished and vice versa, so these ~2 (K-1) dependent steps per column are serial.
+      finished and vice versa, so these ~2 (K-1) dependent steps per column are serial;
+    - values: the forward pass as numba compiles it at the least, values only: per column
+      the inputs of both scans (``x``, ``x + W`` and ``x - W``, with one fixed row of
+      coordinates), the two running minima as separate loops (independent of each other,
+      so the core may overlap them), and the combined gaps with the certificate. No
+      coordinates per column, no arguments or choices, no backtrack: what the DP does
+      besides comes on top of it.
 
     ``None`` without numba."""
     try:
@@ -424,11 +430,39 @@ def _dp_floors():
                 out[j + one, a] = min(ru, d[a])
         return out
 
+    @njit(cache=True, nogil=True)
+    def values(sh, w, out):  # pragma: no cover - compiled
+        m, n = sh.shape
+        g0, g1 = np.zeros(n), np.zeros(n)
+        xw, v, up, down = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+        ok = True
+        for j in range(m - 1):
+            for a in range(n):
+                x = g0[a] + sh[j, a]
+                xw[a] = x + w[a]
+                v[a] = x - w[a]
+            run = v[0]
+            for a in range(n):
+                run = v[a] if v[a] < run else run
+                up[a] = run
+            run = xw[n - 1]
+            for i in range(n):
+                a = n - 1 - i
+                run = xw[a] if xw[a] <= run else run
+                down[a] = run
+            for a in range(n):
+                g = min(up[a] + w[a], down[a] - w[a])
+                g1[a] = g
+                ok &= g0[a] <= g
+            g0, g1 = g1, g0
+        out[0, 0] = ok
+        return out
+
     def traffic(sh, oc, out):
         n = sh.shape[1]
         return np.add(sh[1:], oc[:, 1 : n + 1], out=out[1:])
 
-    return traffic, two_scans
+    return traffic, two_scans, values
 
 
 def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
@@ -443,7 +477,8 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
           f"compiled call (freed heap memory handed back first, so its arrays are mapped anew).{' `' + rev + '`: the same kernel at that revision, same inputs, same run.' if ref else ''} "
           "`traffic floor`: a numpy pass reading shift and occ and writing a gaps-sized array (the DP's inputs and "
           "output: three arrays where the bound counts one); `scan floor`: the forward pass's two dependent running "
-          "minima per column compiled alone (see `_dp_floors`); both timed in turns with the kernel.\n")
+          "minima per column compiled alone; `values floor`: the whole forward pass as numba compiles it, values only (no "
+          "coordinates per column, no arguments, no backtrack; see `_dp_floors`); all three timed in turns with the kernel.\n")
     floors = _dp_floors()
     rows = []
     cases = [("route", (1, 400, 5)), ("route", (1, 1000, 5)), ("route", (1, 10000, 5)), ("route", (1, 1000, 50)),
@@ -468,13 +503,15 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
                 # backtrack's tie rule is the forward scans' since the choices are kept)
                 assert (sol[2], sol[3]) == (old[2], old[3]), "the compiled DP changed its results"
             t_np, _ = best_of(lambda: kernels.chain_dp_numpy(sh, oc, inf, ex), 3 if m > 5000 else 5)
-            floor_cols = ["", ""]
+            floor_cols = ["", "", ""]
             if floors:
                 out = np.zeros_like(sh)
-                floor_fns = [lambda: floors[0](sh, oc, out), lambda: floors[1](sh, out)]
-                floor_fns[1]()  # compiles (or loads its cache) before the clock runs
+                w = np.concatenate([[0.0], np.cumsum(oc[0, 1:sh.shape[1]])]) if oc.size and not inf else np.zeros(sh.shape[1])
+                floor_fns = [lambda: floors[0](sh, oc, out), lambda: floors[1](sh, out), lambda: floors[2](sh, w, out)]
+                for f in floor_fns[1:]:
+                    f()  # compiles (or loads its cache) before the clock runs
                 times = side_by_side(fns + floor_fns, 5, time.thread_time)
-                floor_cols = [f"{t / bound:.1f}x" for t in times[-2:]]
+                floor_cols = [f"{t / bound:.1f}x" for t in times[-3:]]
             else:
                 times = side_by_side(fns, 5, time.thread_time)
             t_call, _ = best_of(lambda: chain_dp(net.shift[0], net.occ_j[0], formulation), 5)
@@ -493,7 +530,7 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
                          f"{t_mf * 1e3:.3f}", f"{t_mf / t_call:.1f}x", "yes" if sol[3] else "no", t_sw])
     ref_head = [f"{rev} (ms)", f"{rev} / bound", f"{rev} / now"] if ref else []
     print(table(["volume", "(N, m, k_max)", "formulation", "bound (ms)", "numpy DP (ms)", "numpy / bound",
-                 "compiled DP (ms)", "compiled / bound", *ref_head, "traffic floor / bound", "scan floor / bound",
+                 "compiled DP (ms)", "compiled / bound", *ref_head, "traffic floor / bound", "scan floor / bound", "values floor / bound",
                  "peak (MB)", "peak B/node",
                  "chain_dp() with checks (ms)", "PyMaxflow (ms)", "PyMaxflow / chain_dp()", "certified",
                  "sweeps numpy / compiled (s)"], rows))
@@ -506,7 +543,13 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
           "element (a compare and two selects; as branches, or interleaving the two scans, no faster), so two of them "
           "are ~4x the bound by themselves. Numba exposes no in-register (shuffle) scan, so the scans stay scalar. "
           "Against the former kernel (values only, backtrack by argmin): 2x faster at k_max 60, ~0.8x at k_max 5, where "
-          "a column is 10 levels and the per-column work weighs more.\n")
+          "a column is 10 levels and the per-column work weighs more. The values floor is the least a numba kernel of "
+          "this DP does, and it is above 3x on every row by itself (4-6x): its four loops are 0.3-0.6 ns per level each "
+          "when timed alone, but numba's code does not overlap them across a column's dependency. Other layouts measured "
+          "(2026-12-18, all with the same labels and values): three flag bits per level and a backtrack that walks to the "
+          "scan's last new minimum, 0.6-1.2x of this kernel (the walk is long where a free rise keeps the minimum from far "
+          "below); separate vector passes with the coordinates of 8 columns summed side by side, 0.5-1.0x; unsigned "
+          "indices, 0.7-1.0x.\n")
     print()
 
 
