@@ -386,13 +386,22 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, executor:
             elif tasks:
                 render_in_pool(tasks, n_workers, frame_done, block_done)
     except Exception:
-        for w in writers.values():
-            w.abort()
-        raise
+        if not placematch_io.termination_requested():
+            for w in writers.values():
+                w.abort()
+            raise
+        # a SIGTERM that a library (PyOpenGL's bare excepts) turned into its own error: still
+        # a termination, so its partial runs are kept as below, not dropped as after a failure
+        _keep_for_resume(writers)
+        raise placematch_io.Terminated() from None
     except BaseException:
         # Ctrl-C, SIGTERM: partial runs stay on disk and the next run with the same config
         # resumes them; only a frame write the signal cut short is dropped
-        for w in writers.values():
-            w.discard_temporaries()
+        _keep_for_resume(writers)
         raise
     return state["gl"]
+
+
+def _keep_for_resume(writers: dict[str, RunWriter]) -> None:
+    for w in writers.values():
+        w.discard_temporaries()

@@ -292,6 +292,49 @@ def test_sigterm_cleans_up_and_keeps_the_partial_run(tmp_path):
     assert not (out / gen.PID_FILE).exists()
 
 
+def test_a_sigterm_a_library_turned_into_its_error_keeps_the_partial_runs(tmp_path, monkeypatch):
+    # SIGTERM inside a GL call whose bare except raises the library's own error: the command
+    # ends as terminated (cli.main), and the frames already on disk must stay for the resume,
+    # as after any SIGTERM, not be dropped as after a real failure
+    import placematch_io
+
+    real = gen.render_block
+    calls = {"n": 0}
+
+    def render_then_terminated(task):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            return real(task)  # the first block is rendered whole
+        try:
+            placematch_io.request_termination()  # what the SIGTERM handler does
+        except BaseException:
+            pass  # the library's bare except ...
+        raise RuntimeError("GLError: invalid operation")  # ... and its own error
+
+    monkeypatch.setattr(gen, "render_block", render_then_terminated)
+    conf = get_preset("demo", {"size": [32, 24], "frames": 2 * gen.BLOCK_FRAMES, "runs": RUNS, "route": {"length": LENGTH}})
+    try:
+        with pytest.raises(placematch_io.Terminated):
+            gen.main(conf, tmp_path / "ds", workers=1, progress=False)
+    finally:
+        placematch_io.clear_termination()
+    kept = _partial_frames(tmp_path / "ds")
+    assert len(kept) == gen.BLOCK_FRAMES  # the first block's frames, kept for the resume
+    # and a failure that is not a termination still drops them (nothing half-made stays)
+    calls["n"] = 0
+
+    def render_then_fail(task):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            return real(task)
+        raise RuntimeError("GLError: invalid operation")
+
+    monkeypatch.setattr(gen, "render_block", render_then_fail)
+    with pytest.raises(RuntimeError, match="GLError"):
+        gen.main(conf, tmp_path / "ds2", workers=1, progress=False)
+    assert not _partial_frames(tmp_path / "ds2") and not list(gen.partial_runs(tmp_path / "ds2"))
+
+
 @pytest.mark.parametrize("after", ["library error", "checked later"])
 def test_a_sigterm_swallowed_by_a_library_still_ends_the_command_as_terminated(monkeypatch, capsys, after):
     # PyOpenGL has bare excepts: a SIGTERM raised inside a GL call could be swallowed (the
