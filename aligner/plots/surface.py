@@ -19,6 +19,17 @@ from ..atomic import atomic_path
 from . import TITLE_Y
 
 
+def default_title(alignment) -> str:
+    """The parameters of the run: the band's half-width for the velocity formulation (a DP
+    in a band, no flow network), ``k_max`` and the flow value for the graphs."""
+    N, m, K = np.shape(alignment.cost)
+    if getattr(alignment, "band_centre", None) is not None:
+        return (f"velocity alignment: N={N}, m={m}, band +-{(K - 1) // 2} around the coarse path, "
+                f"eta={alignment.eta:g} (median over references)")
+    flow = f", flow {alignment.flow_value:.4g}" if np.isfinite(alignment.flow_value) else ""
+    return f"max-flow alignment: N={N}, m={m}, k_max={(K - 1) // 2}, eta={alignment.eta:g}, {alignment.formulation} graph{flow}"
+
+
 def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = None, title: str | None = None) -> Path:
     """Draw ``alignment``'s matching surface to the PNG ``path`` (written atomically).
 
@@ -79,12 +90,7 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
     ax.set_title("global best match per test frame (score of eq. 8), by reference", fontsize=9, loc="left", y=TITLE_Y)
     if N > 1:
         ax.legend(loc="upper right", fontsize=7, ncol=min(N, 4))
-    fig.suptitle(
-        title
-        or f"max-flow alignment: N={N}, m={m}, k_max={k_max}, eta={alignment.eta:g}, "
-        f"{alignment.formulation} graph, flow {alignment.flow_value:.4g}",
-        fontsize=10,
-    )
+    fig.suptitle(title or default_title(alignment), fontsize=10)
     with atomic_path(path, ".tmp") as tmp:
         fig.savefig(tmp, format="png")
     return path

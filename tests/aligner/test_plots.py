@@ -64,3 +64,19 @@ def test_atomic_path_leaves_nothing_on_failure(tmp_path):
         tmp.write_text("whole")
     assert target.read_text() == "whole" and list(tmp_path.iterdir()) == [target]
     assert target.stat().st_mode & 0o044  # readable by others, like a plain open()
+
+
+def test_surface_default_title_names_what_ran():
+    from types import SimpleNamespace
+
+    from aligner.plots.surface import default_title
+
+    cost = np.zeros((2, 30, 7))
+    velocity = SimpleNamespace(cost=cost, band_centre=np.zeros((2, 30), int), eta=5.0, flow_value=float("nan"),
+                               formulation="velocity")
+    t = default_title(velocity)
+    assert "nan" not in t and "flow" not in t and "band +-3" in t and "N=2, m=30" in t
+    paper = SimpleNamespace(cost=cost, band_centre=None, eta=0.01, flow_value=1.25, formulation="paper")
+    assert default_title(paper) == "max-flow alignment: N=2, m=30, k_max=3, eta=0.01, paper graph, flow 1.25"
+    paper.flow_value = float("inf")  # k_max = 0: every column tied to both terminals, no finite flow
+    assert default_title(paper).endswith("paper graph")
