@@ -73,15 +73,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     main_thread = threading.current_thread() is threading.main_thread()  # signal handlers live there only
     placematch_io.clear_termination()
     previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
+    # Ctrl-C remembered as SIGTERM is; only where Python's own handler is set (an ignored
+    # SIGINT, as under nohup, stays ignored)
+    previous_int = (signal.signal(signal.SIGINT, _interrupt)
+                    if main_thread and signal.getsignal(signal.SIGINT) is signal.default_int_handler else None)
     try:
         module = importlib.import_module(COMMANDS[args.command])
         try:
             return int(module.run(args) or 0)
         except Exception:
-            # SIGTERM raised inside a library that turned it into its own error (or
-            # swallowed it and failed later): still a termination, with its exit code
-            if placematch_io.termination_requested():
-                raise placematch_io.Terminated() from None
+            # SIGTERM or Ctrl-C raised inside a library that turned it into its own error
+            # (or swallowed it and failed later): still that stop, with its exit code
+            stop = placematch_io.pending_stop()
+            if stop is not None:
+                raise stop from None
             raise
     except (ValueError, OSError) as e:
         if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):  # however deep it came from
@@ -97,6 +102,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         placematch_io.clear_termination()  # a request ends with its command (main may run again in-process)
         if main_thread:
             signal.signal(signal.SIGTERM, previous)
+        if previous_int is not None:
+            signal.signal(signal.SIGINT, previous_int)
         warnings.formatwarning = formatwarning
     return 0
 
@@ -106,6 +113,10 @@ _Terminated = placematch_io.Terminated
 
 def _terminate(signum: int, frame: object) -> None:
     placematch_io.request_termination()
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    placematch_io.request_interrupt()
 
 
 if __name__ == "__main__":

@@ -33,7 +33,8 @@ from typing import Any, Iterable, Iterator
 __all__ = [
     "NoSpaceError", "current_umask", "atomic_path", "write_bytes_atomic", "write_text_atomic",
     "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "no_space", "cache_root",
-    "Terminated", "request_termination", "check_terminated", "termination_requested", "clear_termination",
+    "Terminated", "request_termination", "request_interrupt", "pending_stop", "check_terminated",
+    "termination_requested", "interrupt_requested", "clear_termination",
 ]
 
 
@@ -41,7 +42,7 @@ class Terminated(BaseException):
     """SIGTERM as an exception, so the clean-up of ``with`` blocks and ``finally`` runs."""
 
 
-_TERMINATING = {"requested": False}
+_TERMINATING = {"requested": False, "interrupted": False}
 
 
 def request_termination() -> None:
@@ -55,18 +56,42 @@ def request_termination() -> None:
     raise Terminated()
 
 
-def check_terminated() -> None:
-    """Raise :class:`Terminated` if SIGTERM was requested (see :func:`request_termination`)."""
+def request_interrupt() -> None:
+    """The SIGINT handler's body: remember the request, then raise ``KeyboardInterrupt``
+    (what Python's own handler raises), so that a Ctrl-C a library swallows or turns into
+    its own error is still known as one (see :func:`pending_stop`)."""
+    _TERMINATING["interrupted"] = True
+    raise KeyboardInterrupt
+
+
+def pending_stop() -> BaseException | None:
+    """The exception of a SIGTERM (:class:`Terminated`) or Ctrl-C (``KeyboardInterrupt``)
+    that was requested, else None: what an error caught after such a request really is."""
     if _TERMINATING["requested"]:
-        raise Terminated()
+        return Terminated()
+    if _TERMINATING["interrupted"]:
+        return KeyboardInterrupt()
+    return None
+
+
+def check_terminated() -> None:
+    """Raise the requested stop, if any (see :func:`request_termination`, :func:`request_interrupt`)."""
+    stop = pending_stop()
+    if stop is not None:
+        raise stop
 
 
 def termination_requested() -> bool:
     return bool(_TERMINATING["requested"])
 
 
+def interrupt_requested() -> bool:
+    return bool(_TERMINATING["interrupted"])
+
+
 def clear_termination() -> None:
     _TERMINATING["requested"] = False
+    _TERMINATING["interrupted"] = False
 
 
 class NoSpaceError(OSError):

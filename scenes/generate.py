@@ -386,14 +386,15 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, executor:
             elif tasks:
                 render_in_pool(tasks, n_workers, frame_done, block_done)
     except Exception:
-        if not placematch_io.termination_requested():
+        stop = placematch_io.pending_stop()
+        if stop is None:
             for w in writers.values():
                 w.abort()
             raise
-        # a SIGTERM that a library (PyOpenGL's bare excepts) turned into its own error: still
-        # a termination, so its partial runs are kept as below, not dropped as after a failure
+        # a SIGTERM or Ctrl-C that a library (PyOpenGL's bare excepts) turned into its own
+        # error: still a stop, so its partial runs are kept as below, not dropped as after a failure
         _keep_for_resume(writers)
-        raise placematch_io.Terminated() from None
+        raise stop from None
     except BaseException:
         # Ctrl-C, SIGTERM: partial runs stay on disk and the next run with the same config
         # resumes them; only a frame write the signal cut short is dropped

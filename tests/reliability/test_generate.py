@@ -292,11 +292,15 @@ def test_sigterm_cleans_up_and_keeps_the_partial_run(tmp_path):
     assert not (out / gen.PID_FILE).exists()
 
 
-def test_a_sigterm_a_library_turned_into_its_error_keeps_the_partial_runs(tmp_path, monkeypatch):
-    # SIGTERM inside a GL call whose bare except raises the library's own error: the command
-    # ends as terminated (cli.main), and the frames already on disk must stay for the resume,
-    # as after any SIGTERM, not be dropped as after a real failure
+@pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGINT"])
+def test_a_sigterm_a_library_turned_into_its_error_keeps_the_partial_runs(tmp_path, monkeypatch, signal_name):
+    # SIGTERM (or Ctrl-C) inside a GL call whose bare except raises the library's own error:
+    # the command ends as terminated / interrupted (cli.main), and the frames already on disk
+    # must stay for the resume, as after any such signal, not be dropped as after a failure
     import placematch_io
+
+    request, stop = ((placematch_io.request_termination, placematch_io.Terminated) if signal_name == "SIGTERM"
+                     else (placematch_io.request_interrupt, KeyboardInterrupt))
 
     real = gen.render_block
     calls = {"n": 0}
@@ -306,7 +310,7 @@ def test_a_sigterm_a_library_turned_into_its_error_keeps_the_partial_runs(tmp_pa
         if calls["n"] == 1:
             return real(task)  # the first block is rendered whole
         try:
-            placematch_io.request_termination()  # what the SIGTERM handler does
+            request()  # what the signal's handler does (placeenv.cli installs both)
         except BaseException:
             pass  # the library's bare except ...
         raise RuntimeError("GLError: invalid operation")  # ... and its own error
@@ -314,7 +318,7 @@ def test_a_sigterm_a_library_turned_into_its_error_keeps_the_partial_runs(tmp_pa
     monkeypatch.setattr(gen, "render_block", render_then_terminated)
     conf = get_preset("demo", {"size": [32, 24], "frames": 2 * gen.BLOCK_FRAMES, "runs": RUNS, "route": {"length": LENGTH}})
     try:
-        with pytest.raises(placematch_io.Terminated):
+        with pytest.raises(stop):
             gen.main(conf, tmp_path / "ds", workers=1, progress=False)
     finally:
         placematch_io.clear_termination()
@@ -333,6 +337,60 @@ def test_a_sigterm_a_library_turned_into_its_error_keeps_the_partial_runs(tmp_pa
     with pytest.raises(RuntimeError, match="GLError"):
         gen.main(conf, tmp_path / "ds2", workers=1, progress=False)
     assert not _partial_frames(tmp_path / "ds2") and not list(gen.partial_runs(tmp_path / "ds2"))
+
+
+@pytest.mark.parametrize("after", ["library error", "checked later"])
+def test_a_ctrl_c_swallowed_by_a_library_still_ends_the_command_as_interrupted(monkeypatch, capsys, after):
+    import types
+
+    import placematch_io
+    from placeenv import cli
+
+    def run(args):
+        # the handler cli.main installs (it replaces Python's, which only raises)
+        assert signal.getsignal(signal.SIGINT) is cli._interrupt
+        try:
+            signal.getsignal(signal.SIGINT)(signal.SIGINT, None)  # a Ctrl-C landing in a GL call
+        except BaseException:
+            pass  # the library's bare except
+        if after == "library error":
+            raise RuntimeError("GLError: invalid operation")
+        placematch_io.check_terminated()  # the next safe point of a long loop
+        return 0
+
+    fake = types.ModuleType("fake_command")
+    fake.add_arguments = lambda parser: None
+    fake.run = run
+    monkeypatch.setitem(sys.modules, "fake_command", fake)
+    monkeypatch.setitem(cli.COMMANDS, "fake", "fake_command")
+    monkeypatch.setitem(cli.HELP, "fake", "a command that is interrupted")
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert cli.main(["fake"]) == 130
+    assert capsys.readouterr().err.strip() == "placematch fake: interrupted"
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Python's own again
+    assert not placematch_io.interrupt_requested()
+
+
+def test_an_ignored_sigint_stays_ignored(monkeypatch):
+    # under nohup (or a shell's background job) SIGINT is ignored: the command must not
+    # start reacting to it
+    import types
+
+    from placeenv import cli
+
+    seen = []
+    fake = types.ModuleType("fake_command")
+    fake.add_arguments = lambda parser: None
+    fake.run = lambda args: seen.append(signal.getsignal(signal.SIGINT)) or 0
+    monkeypatch.setitem(sys.modules, "fake_command", fake)
+    monkeypatch.setitem(cli.COMMANDS, "fake", "fake_command")
+    monkeypatch.setitem(cli.HELP, "fake", "a command")
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        assert cli.main(["fake"]) == 0
+        assert seen == [signal.SIG_IGN] and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 @pytest.mark.parametrize("after", ["library error", "checked later"])
