@@ -19,7 +19,7 @@ import signal
 import sys
 import threading
 import warnings
-from typing import Sequence
+from typing import Any, Sequence
 
 import placematch_io
 
@@ -69,15 +69,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     formatwarning = warnings.formatwarning
-    warnings.formatwarning = lambda message, *_a, **_k: f"placematch {args.command}: warning: {message}\n"
-    main_thread = threading.current_thread() is threading.main_thread()  # signal handlers live there only
-    placematch_io.clear_termination()
-    previous = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
-    # Ctrl-C remembered as SIGTERM is; only where Python's own handler is set (an ignored
-    # SIGINT, as under nohup, stays ignored)
-    previous_int = (signal.signal(signal.SIGINT, _interrupt)
-                    if main_thread and signal.getsignal(signal.SIGINT) is signal.default_int_handler else None)
+    # The signal handlers (and the process-wide stop requests they record) belong to the
+    # outermost call on the main thread, where handlers live: a call from another thread,
+    # or from inside a command, leaves another command's pending stop alone.
+    owner = threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) is not _terminate
+    replaced: list[tuple[int, Any]] = []  # (signal, the handler it had), to put back
     try:
+        warnings.formatwarning = lambda message, *_a, **_k: f"placematch {args.command}: warning: {message}\n"
+        if owner:
+            placematch_io.clear_termination()
+            replaced.append((signal.SIGTERM, signal.signal(signal.SIGTERM, _terminate)))
+            # Ctrl-C remembered as SIGTERM is; only over Python's own handler (an ignored
+            # SIGINT, as in a background job of a non-interactive shell, stays ignored)
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                replaced.append((signal.SIGINT, signal.signal(signal.SIGINT, _interrupt)))
         module = importlib.import_module(COMMANDS[args.command])
         try:
             return int(module.run(args) or 0)
@@ -99,12 +104,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"placematch {args.command}: terminated", file=sys.stderr)
         return 143
     finally:
-        placematch_io.clear_termination()  # a request ends with its command (main may run again in-process)
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous)
-        if previous_int is not None:
-            signal.signal(signal.SIGINT, previous_int)
         warnings.formatwarning = formatwarning
+        # the handlers first, so that no signal can set a request after it is cleared (None:
+        # a handler set outside Python, which signal.signal cannot put back: the default)
+        for signum, handler in reversed(replaced):
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+        if owner:
+            placematch_io.clear_termination()  # a request ends with its command (main may run again in-process)
     return 0
 
 

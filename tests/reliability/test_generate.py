@@ -364,15 +364,64 @@ def test_a_ctrl_c_swallowed_by_a_library_still_ends_the_command_as_interrupted(m
     monkeypatch.setitem(sys.modules, "fake_command", fake)
     monkeypatch.setitem(cli.COMMANDS, "fake", "fake_command")
     monkeypatch.setitem(cli.HELP, "fake", "a command that is interrupted")
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
-    assert cli.main(["fake"]) == 130
-    assert capsys.readouterr().err.strip() == "placematch fake: interrupted"
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Python's own again
-    assert not placematch_io.interrupt_requested()
+    # Python's own handler, whatever this test process was started with (a background job
+    # of a non-interactive shell starts with SIGINT ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        assert cli.main(["fake"]) == 130
+        assert capsys.readouterr().err.strip() == "placematch fake: interrupted"
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Python's own again
+        assert not placematch_io.interrupt_requested()
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_a_command_run_from_a_thread_or_a_command_leaves_the_pending_stop_alone(monkeypatch):
+    # the stop requests are process-wide: only the outermost call on the main thread (which
+    # owns the signal handlers) clears them, so a nested or threaded call cannot lose a SIGTERM
+    import threading
+    import types
+
+    import placematch_io
+    from placeenv import cli
+
+    inner = types.ModuleType("inner_command")
+    inner.add_arguments = lambda parser: None
+    inner.run = lambda args: 0
+    monkeypatch.setitem(sys.modules, "inner_command", inner)
+    monkeypatch.setitem(cli.COMMANDS, "inner", "inner_command")
+    monkeypatch.setitem(cli.HELP, "inner", "a command run from another")
+    seen = {}
+
+    def outer_run(args):
+        try:
+            placematch_io.request_termination()  # a SIGTERM whose exception a library swallowed
+        except BaseException:
+            pass
+        assert cli.main(["inner"]) == 0  # a command run from this one ...
+        seen["after nested"] = placematch_io.termination_requested()
+        t = threading.Thread(target=lambda: seen.setdefault("thread", cli.main(["inner"])))
+        t.start()
+        t.join()  # ... and one from another thread
+        seen["after thread"] = placematch_io.termination_requested()
+        seen["handler"] = signal.getsignal(signal.SIGTERM)
+        placematch_io.check_terminated()
+        return 0
+
+    outer = types.ModuleType("outer_command")
+    outer.add_arguments = lambda parser: None
+    outer.run = outer_run
+    monkeypatch.setitem(sys.modules, "outer_command", outer)
+    monkeypatch.setitem(cli.COMMANDS, "outer", "outer_command")
+    monkeypatch.setitem(cli.HELP, "outer", "a command that runs another")
+    before = signal.getsignal(signal.SIGTERM)
+    assert cli.main(["outer"]) == 143
+    assert seen == {"after nested": True, "thread": 0, "after thread": True, "handler": cli._terminate}
+    assert signal.getsignal(signal.SIGTERM) is before and not placematch_io.termination_requested()
 
 
 def test_an_ignored_sigint_stays_ignored(monkeypatch):
-    # under nohup (or a shell's background job) SIGINT is ignored: the command must not
+    # in a background job of a non-interactive shell SIGINT is ignored: the command must not
     # start reacting to it
     import types
 
