@@ -339,10 +339,22 @@ def test_a_sigterm_a_library_turned_into_its_error_keeps_the_partial_runs(tmp_pa
     assert not _partial_frames(tmp_path / "ds2") and not list(gen.partial_runs(tmp_path / "ds2"))
 
 
-@pytest.mark.parametrize("after", ["library error", "checked later"])
-def test_a_ctrl_c_swallowed_by_a_library_still_ends_the_command_as_interrupted(monkeypatch, capsys, after):
+def _command(monkeypatch, name: str, run, help_text: str = "a test command") -> None:
+    """Register ``run`` as the CLI command ``name`` (in a module of its own, as the real ones are)."""
     import types
 
+    from placeenv import cli
+
+    module = types.ModuleType(f"{name}_command")
+    module.add_arguments = lambda parser: None
+    module.run = run
+    monkeypatch.setitem(sys.modules, module.__name__, module)
+    monkeypatch.setitem(cli.COMMANDS, name, module.__name__)
+    monkeypatch.setitem(cli.HELP, name, help_text)
+
+
+@pytest.mark.parametrize("after", ["library error", "checked later"])
+def test_a_ctrl_c_swallowed_by_a_library_still_ends_the_command_as_interrupted(monkeypatch, capsys, after):
     import placematch_io
     from placeenv import cli
 
@@ -358,12 +370,7 @@ def test_a_ctrl_c_swallowed_by_a_library_still_ends_the_command_as_interrupted(m
         placematch_io.check_terminated()  # the next safe point of a long loop
         return 0
 
-    fake = types.ModuleType("fake_command")
-    fake.add_arguments = lambda parser: None
-    fake.run = run
-    monkeypatch.setitem(sys.modules, "fake_command", fake)
-    monkeypatch.setitem(cli.COMMANDS, "fake", "fake_command")
-    monkeypatch.setitem(cli.HELP, "fake", "a command that is interrupted")
+    _command(monkeypatch, "fake", run, "a command that is interrupted")
     # Python's own handler, whatever this test process was started with (a background job
     # of a non-interactive shell starts with SIGINT ignored)
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -380,17 +387,11 @@ def test_a_command_run_from_a_thread_or_a_command_leaves_the_pending_stop_alone(
     # the stop requests are process-wide: only the outermost call on the main thread (which
     # owns the signal handlers) clears them, so a nested or threaded call cannot lose a SIGTERM
     import threading
-    import types
 
     import placematch_io
     from placeenv import cli
 
-    inner = types.ModuleType("inner_command")
-    inner.add_arguments = lambda parser: None
-    inner.run = lambda args: 0
-    monkeypatch.setitem(sys.modules, "inner_command", inner)
-    monkeypatch.setitem(cli.COMMANDS, "inner", "inner_command")
-    monkeypatch.setitem(cli.HELP, "inner", "a command run from another")
+    _command(monkeypatch, "inner", lambda args: 0, "a command run from another")
     seen = {}
 
     def outer_run(args):
@@ -408,12 +409,7 @@ def test_a_command_run_from_a_thread_or_a_command_leaves_the_pending_stop_alone(
         placematch_io.check_terminated()
         return 0
 
-    outer = types.ModuleType("outer_command")
-    outer.add_arguments = lambda parser: None
-    outer.run = outer_run
-    monkeypatch.setitem(sys.modules, "outer_command", outer)
-    monkeypatch.setitem(cli.COMMANDS, "outer", "outer_command")
-    monkeypatch.setitem(cli.HELP, "outer", "a command that runs another")
+    _command(monkeypatch, "outer", outer_run, "a command that runs another")
     before = signal.getsignal(signal.SIGTERM)
     assert cli.main(["outer"]) == 143
     assert seen == {"after nested": True, "thread": 0, "after thread": True, "handler": cli._terminate}
@@ -423,17 +419,10 @@ def test_a_command_run_from_a_thread_or_a_command_leaves_the_pending_stop_alone(
 def test_an_ignored_sigint_stays_ignored(monkeypatch):
     # in a background job of a non-interactive shell SIGINT is ignored: the command must not
     # start reacting to it
-    import types
-
     from placeenv import cli
 
     seen = []
-    fake = types.ModuleType("fake_command")
-    fake.add_arguments = lambda parser: None
-    fake.run = lambda args: seen.append(signal.getsignal(signal.SIGINT)) or 0
-    monkeypatch.setitem(sys.modules, "fake_command", fake)
-    monkeypatch.setitem(cli.COMMANDS, "fake", "fake_command")
-    monkeypatch.setitem(cli.HELP, "fake", "a command")
+    _command(monkeypatch, "fake", lambda args: seen.append(signal.getsignal(signal.SIGINT)) or 0)
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         assert cli.main(["fake"]) == 0
@@ -446,8 +435,6 @@ def test_an_ignored_sigint_stays_ignored(monkeypatch):
 def test_a_sigterm_swallowed_by_a_library_still_ends_the_command_as_terminated(monkeypatch, capsys, after):
     # PyOpenGL has bare excepts: a SIGTERM raised inside a GL call could be swallowed (the
     # command then ran to the end, exit 0) or turned into the library's own error (exit 1)
-    import types
-
     import placematch_io
     from placeenv import cli
 
@@ -461,12 +448,7 @@ def test_a_sigterm_swallowed_by_a_library_still_ends_the_command_as_terminated(m
         placematch_io.check_terminated()  # the next safe point of a long loop
         return 0
 
-    fake = types.ModuleType("fake_command")
-    fake.add_arguments = lambda parser: None
-    fake.run = run
-    monkeypatch.setitem(sys.modules, "fake_command", fake)
-    monkeypatch.setitem(cli.COMMANDS, "fake", "fake_command")
-    monkeypatch.setitem(cli.HELP, "fake", "a command that is terminated")
+    _command(monkeypatch, "fake", run, "a command that is terminated")
     assert cli.main(["fake"]) == 143
     assert capsys.readouterr().err.strip() == "placematch fake: terminated"
     # the request ends with its command: later work in this process is not terminated
