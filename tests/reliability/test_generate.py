@@ -353,36 +353,6 @@ def _command(monkeypatch, name: str, run, help_text: str = "a test command") -> 
     monkeypatch.setitem(cli.HELP, name, help_text)
 
 
-@pytest.mark.parametrize("after", ["library error", "checked later"])
-def test_a_ctrl_c_swallowed_by_a_library_still_ends_the_command_as_interrupted(monkeypatch, capsys, after):
-    import placematch_io
-    from placeenv import cli
-
-    def run(args):
-        # the handler cli.main installs (it replaces Python's, which only raises)
-        assert signal.getsignal(signal.SIGINT) is cli._interrupt
-        try:
-            signal.getsignal(signal.SIGINT)(signal.SIGINT, None)  # a Ctrl-C landing in a GL call
-        except BaseException:
-            pass  # the library's bare except
-        if after == "library error":
-            raise RuntimeError("GLError: invalid operation")
-        placematch_io.check_terminated()  # the next safe point of a long loop
-        return 0
-
-    _command(monkeypatch, "fake", run, "a command that is interrupted")
-    # Python's own handler, whatever this test process was started with (a background job
-    # of a non-interactive shell starts with SIGINT ignored)
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        assert cli.main(["fake"]) == 130
-        assert capsys.readouterr().err.strip() == "placematch fake: interrupted"
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Python's own again
-        assert not placematch_io.interrupt_requested()
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 def test_a_command_run_from_a_thread_or_a_command_leaves_the_pending_stop_alone(monkeypatch):
     # the stop requests are process-wide: only the outermost call on the main thread (which
     # owns the signal handlers) clears them, so a nested or threaded call cannot lose a SIGTERM
@@ -431,16 +401,21 @@ def test_an_ignored_sigint_stays_ignored(monkeypatch):
         signal.signal(signal.SIGINT, previous)
 
 
+@pytest.mark.parametrize("signum, code, word", [(signal.SIGTERM, 143, "terminated"), (signal.SIGINT, 130, "interrupted")])
 @pytest.mark.parametrize("after", ["library error", "checked later"])
-def test_a_sigterm_swallowed_by_a_library_still_ends_the_command_as_terminated(monkeypatch, capsys, after):
-    # PyOpenGL has bare excepts: a SIGTERM raised inside a GL call could be swallowed (the
-    # command then ran to the end, exit 0) or turned into the library's own error (exit 1)
+def test_a_signal_swallowed_by_a_library_still_ends_the_command_as_that_signal(monkeypatch, capsys, after, signum,
+                                                                                 code, word):
+    # PyOpenGL has bare excepts: a SIGTERM or Ctrl-C raised inside a GL call could be
+    # swallowed (the command then ran to the end, exit 0) or turned into the library's own
+    # error (exit 1)
     import placematch_io
     from placeenv import cli
 
     def run(args):
+        # the handler cli.main installs (for SIGINT it replaces Python's, which only raises)
+        assert signal.getsignal(signum) is (cli._terminate if signum == signal.SIGTERM else cli._interrupt)
         try:
-            placematch_io.request_termination()  # what the SIGTERM handler does
+            signal.getsignal(signum)(signum, None)  # the signal landing in a GL call
         except BaseException:
             pass  # the library's bare except
         if after == "library error":
@@ -448,9 +423,16 @@ def test_a_sigterm_swallowed_by_a_library_still_ends_the_command_as_terminated(m
         placematch_io.check_terminated()  # the next safe point of a long loop
         return 0
 
-    _command(monkeypatch, "fake", run, "a command that is terminated")
-    assert cli.main(["fake"]) == 143
-    assert capsys.readouterr().err.strip() == "placematch fake: terminated"
-    # the request ends with its command: later work in this process is not terminated
-    assert not placematch_io.termination_requested()
-    placematch_io.check_terminated()
+    _command(monkeypatch, "fake", run, f"a command that is {word}")
+    # Python's own SIGINT handler, whatever this test process was started with (a background
+    # job of a non-interactive shell starts with SIGINT ignored)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        assert cli.main(["fake"]) == code
+        assert capsys.readouterr().err.strip() == f"placematch fake: {word}"
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # Python's own again
+        # the request ends with its command: later work in this process is not stopped
+        assert not placematch_io.termination_requested() and not placematch_io.interrupt_requested()
+        placematch_io.check_terminated()
+    finally:
+        signal.signal(signal.SIGINT, previous)
