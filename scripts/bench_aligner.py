@@ -390,7 +390,7 @@ def _ref_cols(t_now: float, t_ref: float | None, bound: float) -> list[str]:
 
 
 def _dp_floors():
-    """Two floors of the chain DP that no kernel of its present API can go under, timed beside it.
+    """Three floors of the chain DP, timed beside it: the first two no kernel of its present API can go under, the third none compiled by numba.
 
     - traffic: one numpy pass that reads ``shift`` and ``occ`` and writes a gaps-sized array.
       The DP must read both inputs (~8 B per node each) and writes one choice per node (2 B;
@@ -475,8 +475,8 @@ def bench_dp_limits(stream: float, ref: dict | None, rev: str) -> None:
           "best of 5 by the thread's CPU time, run in turns; the compiled kernel's first call (loading its cache) is warmed up. `uniform "
           "noise`: the paper certificate fails and the relaxation sweeps run. Peak: RSS growth of one "
           f"compiled call (freed heap memory handed back first, so its arrays are mapped anew).{' `' + rev + '`: the same kernel at that revision, same inputs, same run.' if ref else ''} "
-          "`traffic floor`: a numpy pass reading shift and occ and writing a gaps-sized array (the DP's inputs and "
-          "output: three arrays where the bound counts one); `scan floor`: the forward pass's two dependent running "
+          "`traffic floor`: a numpy pass reading shift and occ and writing a gaps-sized array (the DP's two inputs, where the "
+          "bound counts one read, and more); `scan floor`: the forward pass's two dependent running "
           "minima per column compiled alone; `values floor`: the whole forward pass as numba compiles it, values only (no "
           "coordinates per column, no arguments, no backtrack; see `_dp_floors`); all three timed in turns with the kernel.\n")
     floors = _dp_floors()
