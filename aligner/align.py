@@ -29,12 +29,18 @@ from .surface import read_surface, surface_from_levels
 from .velocity import VelocityError
 from .windows import WindowError
 
-#: formulations align() takes: the tuning-free default and the paper's two graphs
-ALIGN_FORMULATIONS = ("velocity",) + FORMULATIONS
+#: formulations align() takes: the default (one exact search over the whole matrix), the
+#: previous round's velocity chain, and the paper's two graphs
+ALIGN_FORMULATIONS = ("global", "velocity") + FORMULATIONS
+#: the descriptor every command uses by default (chosen on the suite's tuning half:
+#: :mod:`aligner.global_align`)
+DEFAULT_DESCRIPTOR = "hog"
 
 #: Named configurations (hloc style); ``align(..., **confs["exact"])`` etc.
 confs: dict[str, dict[str, Any]] = {
-    # The default: no tuning (coarse-to-fine band, normalised costs, velocity prior, eta from the data).
+    # The default: sequence costs over the whole matrix, one exact search with no-match states.
+    "global": {"k_max": None, "eta": None, "formulation": "global", "solver": "auto", "descriptor": DEFAULT_DESCRIPTOR},
+    # The previous round's default: no tuning (coarse-to-fine band, normalised costs, velocity prior, eta from the data).
     "velocity": {"k_max": "auto", "eta": "auto", "formulation": "velocity", "solver": "auto", "descriptor": "hog"},
     # The paper: its directed graph, eta = 0.01, its HOG (50-bin cells, ~32 cells across).
     "paper": {"k_max": None, "eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": "hog-paper"},
@@ -265,9 +271,9 @@ def align(
     *,
     k_max: int | str | None = None,
     eta: float | str | None = None,
-    formulation: str = "velocity",
+    formulation: str = "global",
     solver: str = "auto",
-    descriptor: str = "hog",
+    descriptor: str = DEFAULT_DESCRIPTOR,
     descriptor_conf: dict[str, Any] | None = None,
     size: tuple[int, int] | None = None,
     couple_references: bool | None = None,
@@ -315,8 +321,20 @@ def align(
     if formulation not in ALIGN_FORMULATIONS:
         raise AlignError(f"unknown formulation {formulation!r}; choose from {', '.join(ALIGN_FORMULATIONS)}")
     velocity_path = formulation == "velocity"
+    global_path = formulation == "global"
     check_solver(solver)
-    if velocity_path:
+    if global_path:
+        # nothing to tune: no band, no shift, no smoothness weight
+        for name, value, unset in (("k_max", k_max, None), ("eta", eta, None), ("velocity", velocity, None),
+                                   ("direction", direction, "forward")):
+            if value != unset:
+                raise AlignError(f"{name} does not apply to formulation='global' (it has no {name}); "
+                                 "use formulation='velocity', 'paper' or 'exact' for it")
+        if solver not in ("auto", "dp"):
+            raise AlignError(f"solver {solver!r} does not solve formulation='global'; it is one exact dynamic program (auto or dp)")
+        if couple_references is not None and couple_references is not True:
+            raise AlignError("formulation='global' searches every reference at once (couple_references must be None or True)")
+    elif velocity_path:
         eta, k_max = _check_velocity_args(eta, k_max, solver, couple_references, velocity, direction)
     else:
         if velocity is not None or direction != "forward":
@@ -332,7 +350,7 @@ def align(
     refs_in = list(references)
     if not refs_in:
         raise AlignError("references: no reference sequences given")
-    if not velocity_path:
+    if not velocity_path and not global_path:
         if not isinstance(couple_references, (bool, np.bool_)):
             raise AlignError(f"couple_references must be True or False, got {couple_references!r}")
         resolve_solver(solver, 1 if not couple_references and solver in ("auto", "dp") else len(refs_in))
@@ -340,9 +358,17 @@ def align(
     kinds = {"descriptors" if i.kind == "descriptors" else "images" for i in inputs}
     if len(kinds) > 1:
         raise AlignError("inputs mix descriptors and images: give all as (n, D) descriptors or all as images")
-    if k_max is None:
+    if k_max is None and not global_path:
         k_max = min(i.length for i in inputs[1:]) // 2
-    if k_max != "auto":
+    if global_path:
+        from .global_align import MAX_CELLS
+
+        cells = inputs[0].length * sum(i.length for i in inputs[1:])
+        if cells > MAX_CELLS:
+            raise AlignError(f"{inputs[0].length} test frames x {sum(i.length for i in inputs[1:])} reference frames = "
+                             f"{cells:,} cells: more than the whole-matrix search takes ({MAX_CELLS:,}); "
+                             "align shorter stretches (placematch localise tiles them)")
+    elif k_max != "auto":
         try:
             k_max = check_k_max(k_max)
         except CostError as e:
@@ -371,7 +397,7 @@ def align(
                 raise AlignError(f"size must be (width, height) with positive integers, got {size!r}")
             size = (int(size[0]), int(size[1]))
 
-    if not velocity_path:
+    if not velocity_path and not global_path:
         # The memory the network will take, known from the sizes alone: an impossible
         # size fails here, before a frame is read, not as a killed process later.
         N, K = len(refs_in), 2 * k_max + 1
@@ -395,7 +421,15 @@ def align(
         seconds["descriptors"] = time.perf_counter() - t
         names = [s.names for s in seqs]
     t = time.perf_counter()
-    if velocity_path:
+    if global_path:
+        from .global_align import align_global
+        from .sequence_costs import SequenceCostError
+
+        try:
+            result = align_global(descs[0], descs[1:])
+        except SequenceCostError as e:
+            raise AlignError(str(e)) from None
+    elif velocity_path:
         try:
             from .velocity_align import align_velocity
 

@@ -181,6 +181,24 @@ def check(est: Estimate, what: str = "this alignment", hint: str = "use a smalle
     return est
 
 
+#: bytes per cell (test frame x reference frame) of the default's whole-matrix search at its
+#: peak (the sequence filter of one reference: its int32 costs, prefix sums, line sums and
+#: output; then the search: the side-by-side costs, their reversed copy, the backward values
+#: and one byte of choice), measured by tests/aligner/test_global.py against peak RSS
+BYTES_PER_CELL_GLOBAL = 20
+
+
+def estimate_global(test_frames: int, ref_frames: Sequence[int], size: tuple[int, int]) -> Estimate:
+    """Bytes the default (``formulation="global"``) will need: frames, descriptors, and the
+    whole ``m x sum(ref_frames)`` matrix at :data:`BYTES_PER_CELL_GLOBAL`."""
+    w, h = int(size[0]), int(size[1])
+    frames = int(test_frames) + sum(int(n) for n in ref_frames)
+    pixels = frames * w * h
+    cells = int(test_frames) * sum(int(n) for n in ref_frames)
+    return Estimate(frames, (w, h), pixels, int(pixels * DESCRIPTOR_BYTES_PER_PIXEL), cells, 0,
+                    cells * BYTES_PER_CELL_GLOBAL)
+
+
 def check_folders(
     test: str | os.PathLike,
     refs: Sequence[str | os.PathLike],

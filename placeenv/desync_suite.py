@@ -110,6 +110,20 @@ def accuracy(m: Matches, gt: GroundTruth) -> float:
     return float(np.mean(ok))
 
 
+def nearest_whole(case: Case) -> Matches:
+    """Single-frame nearest neighbour over every whole reference on the default's own node
+    costs (before the sequence lines and the search): exactly what those two add."""
+    from aligner.sequence_costs import centred_unit, node_costs
+
+    t = centred_unit(case.test_desc, "test")
+    z = [node_costs(t, centred_unit(r, "reference")) for r in case.ref_descs]
+    fr = np.stack([np.argmin(c, axis=1) for c in z])
+    cost = np.stack([c[np.arange(len(t)), f] for c, f in zip(z, fr)]).astype(np.float64)
+    best = np.argmin(cost, axis=0)
+    cols = np.arange(len(t))
+    return Matches("nearest", best, fr[best, cols], cost[best, cols], fr, cost)
+
+
 def nearest_in_band(result: Any) -> Matches:
     """Single-frame nearest neighbour restricted to the default's band, picked on the
     same normalised costs: exactly what the sequence prior adds."""
@@ -131,7 +145,8 @@ def run_case(case: Case, grid: Sequence[tuple[str, float, Any]] = GRID) -> dict[
     row: dict[str, float] = {}
     default = align(case.test_desc, list(case.ref_descs))
     row["default"] = accuracy(default, case.gt)
-    row["nearest_band"] = accuracy(nearest_in_band(default), case.gt)
+    row["nearest_band"] = accuracy(nearest_whole(case) if default.formulation == "global" else nearest_in_band(default),
+                                   case.gt)
     row["dag"] = accuracy(dag.match(case.test_desc, list(case.ref_descs)), case.gt)
     for form, eta, k in grid:
         res = align(case.test_desc, list(case.ref_descs), formulation=form, eta=eta, k_max=k)

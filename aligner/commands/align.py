@@ -59,6 +59,8 @@ from aligner.sequences import (SequenceError, check_images, image_size, list_ima
 from aligner.solvers import SOLVERS, resolve_solver
 
 OUTPUTS = ("matches.csv", "surface.png", "alignment.json")
+#: matches.csv's reason for a frame the default does not match
+NO_MATCH_REASON = "no reference frame in reach stands out of its background (the path is hidden here)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -88,8 +90,10 @@ def add_alignment_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eta", default=None,
                         help="'auto' (velocity default: chosen by held-out prediction) or a number: normalised-cost "
                              "units (velocity), the occlusion weight in [0, inf] (paper/exact default 0.01)")
-    parser.add_argument("--formulation", choices=ALIGN_FORMULATIONS, default="velocity",
-                        help="velocity (default, tuning-free), paper (the paper's graph, eqs. 2-5) or exact")
+    parser.add_argument("--formulation", choices=ALIGN_FORMULATIONS, default="global",
+                        help="global (default: sequence costs over the whole matrix, one exact search with "
+                             "no-match states; nothing to tune), velocity (the previous default), paper (the "
+                             "paper's graph, eqs. 2-5) or exact")
     parser.add_argument("--velocity", type=float, default=None,
                         help="velocity only: reference frames per test frame (default: estimated from the data)")
     parser.add_argument("--direction", choices=("forward", "backward"), default="forward",
@@ -141,8 +145,11 @@ def matches_csv(result: Alignment, ref_names: Sequence[str], correct: np.ndarray
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     N = result.num_references
+    # the default abstains where its path goes hidden: say so per frame, and why
+    matched = getattr(result, "matched", None)
     w.writerow(
         ["test_frame", "test_name", "best_ref", "best_ref_name", "best_frame", "best_frame_name", "cost"]
+        + (["matched", "reason"] if matched is not None else [])
         + [f"ref{i}_{c}" for i in range(N) for c in ("frame", "cost")]
         + (["correct"] if correct is not None else [])
     )
@@ -157,6 +164,8 @@ def matches_csv(result: Alignment, ref_names: Sequence[str], correct: np.ndarray
             result.ref_names[r][f] if r >= 0 and f >= 0 and result.ref_names else "",
             repr(float(result.score[j])),
         ]
+        if matched is not None:
+            row += [int(matched[j]), "" if matched[j] else NO_MATCH_REASON]
         for i in range(N):
             row += [int(result.local_frame[i, j]), repr(float(result.local_cost[i, j]))]
         if correct is not None:
@@ -197,7 +206,8 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
                 solver=conf["solver"],
                 descriptor=conf["descriptor"],
                 size=conf.get("size"),
-                couple_references=(None if conf["formulation"] == "velocity" else not conf.get("uncoupled", False)),
+                couple_references=(None if conf["formulation"] in ("velocity", "global")
+                                   else not conf.get("uncoupled", False)),
                 **({"velocity": conf.get("velocity"), "direction": conf.get("direction", "forward")}
                    if conf["formulation"] == "velocity" else {}),
             )
@@ -346,12 +356,15 @@ def _write_outputs(out: Path, conf: dict[str, Any], result: Alignment, test: Pat
             "features": [str(f) for f in conf.get("feature_files", [])] if features else None,
             "size": result.info.get("size"),
             **{k: result.info[k] for k in ("eta_per_reference", "velocity_per_reference", "band_half_width",
-                                           "d_max_per_reference", "coarse_stride_per_reference", "direction")
+                                           "d_max_per_reference", "coarse_stride_per_reference", "direction",
+                                           "d_max", "hidden_cost", "jump_cost", "line_half_length", "slopes")
                if k in result.info},
             "native_size": None if features else list(image_size(test)),
         },
         "flow_value": result.flow_value,
         "double_cut_columns": result.double_cut_columns,
+        **({k: result.info[k] for k in ("energy", "matched_frames", "hidden_frames", "jumps")}
+           if result.formulation == "global" else {}),
         "seconds": result.info["seconds"],
         "descriptor_cache": result.info.get("descriptor_cache"),
         **({"scores": result.info["scores"]} if gt is not None else {}),
@@ -415,14 +428,18 @@ def summary(result: Alignment, names: Sequence[str], out: Path, wall: dict[str, 
     finite = np.isfinite(result.score)
     if finite.any():
         lo, med, hi = _percentiles(result.score[finite], (5, 50, 95))
-        kind = "normalised cost z" if result.formulation == "velocity" else "1 - cos"
+        kind = ("margin to the best path that does not match the frame, z" if result.formulation == "global" else
+                "normalised cost z" if result.formulation == "velocity" else "1 - cos")
         score = f"; score ({kind}) median {format_score(med)}, 5-95% {format_score(lo)}..{format_score(hi)}"
     else:
         score = "; no match"
     lines = [
         f"aligned {result.num_queries} test frames to {N} reference(s) "
         f"({', '.join(f'{n}: {L}' for n, L in zip(names, result.ref_lengths))}); "
-        + (f"k_max={result.k_max}, eta={result.eta:g}, {result.formulation} graph, solver {result.solver}"
+        + (f"global search over the whole matrix: {result.info['matched_frames']} frames matched, "
+           f"{result.info['hidden_frames']} no match, {result.info['jumps']} jumps"
+           if result.formulation == "global" else
+           f"k_max={result.k_max}, eta={result.eta:g}, {result.formulation} graph, solver {result.solver}"
            if result.formulation != "velocity" else
            f"velocity formulation: band ±{result.k_max} around a coarse pass, eta "
            f"{', '.join(f'{e:g}' for e in result.info['eta_per_reference'])} ({result.info['eta']}), velocity "
@@ -430,7 +447,7 @@ def summary(result: Alignment, names: Sequence[str], out: Path, wall: dict[str, 
         + (f", frames {result.info['size'][0]}x{result.info['size'][1]}" if result.info.get("size") else ""),
         f"time {s['total']:.2f} s {'wall ' if wall else ''}({parts})"
         + (f"; flow value {result.flow_value:.6g}; columns cut twice: {result.double_cut_columns}"
-           if result.formulation != "velocity" else ""),
+           if result.formulation not in ("velocity", "global") else ""),
         "global best from: " + ", ".join(f"{n} {c}" for n, c in zip(names, counts)) + score,
     ]
     sc = result.info.get("scores")
@@ -466,6 +483,17 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
     args.descriptor = args.descriptor or conf["descriptor"]
     conf["descriptor"] = args.descriptor
     velocity_path = args.formulation == "velocity"
+    global_path = args.formulation == "global"
+    if global_path:
+        for flag, given in (("--k-max", args.k_max is not None), ("--eta", args.eta is not None),
+                            ("--velocity", args.velocity is not None), ("--direction", args.direction != "forward"),
+                            ("--uncoupled", args.uncoupled)):
+            if given:
+                raise AlignError(f"{flag} does not apply to the default (--formulation global: one exact search over "
+                                 "the whole matrix, nothing to tune); give --formulation velocity, paper or exact")
+        if args.solver not in ("auto", "dp"):
+            raise AlignError(f"--solver {args.solver} does not solve --formulation global (one exact dynamic program: "
+                             "auto or dp)")
     if args.k_max is not None:
         if args.k_max == "auto":
             if not velocity_path:
@@ -510,7 +538,7 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
     if velocity_path:
         if args.solver not in ("auto", "dp", "maxflow", "networkx"):
             raise AlignError(f"--solver {args.solver} does not solve the velocity formulation; use auto, dp, maxflow or networkx")
-    else:
+    elif not global_path:
         resolve_solver(args.solver, 1 if args.uncoupled and args.solver in ("auto", "dp") else len(args.ref))
     no_cache = getattr(args, "no_cache", False)
     if args.features and no_cache:
@@ -555,7 +583,16 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
     size = conf["size"]
     if size is None:
         size = working_size(*image_size(args.test), max_width=DEFAULT_WIDTH)
-    if velocity_path and conf["k_max"] == "auto":
+    if global_path:
+        from aligner.global_align import MAX_CELLS
+
+        m, ms = runs[0][1], [n for _, n in runs[1:]]
+        if m * sum(ms) > MAX_CELLS:
+            raise AlignError(f"{m} test frames x {sum(ms)} reference frames = {m * sum(ms):,} cells: more than the "
+                             f"whole-matrix search takes ({MAX_CELLS:,}); use placematch localise, which tiles them")
+        resources.check(resources.estimate_global(m, ms, size), "align",
+                        hint="align shorter runs, or use placematch localise, which tiles them")
+    elif velocity_path and conf["k_max"] == "auto":
         # the velocity path's network is its band, not the whole reference: estimate that
         from aligner.velocity_align import common_half_width
 

@@ -39,6 +39,10 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
         ref_names: one display name per reference (default ``ref 0``, ``ref 1``...).
         title: figure title (default: parameters of the run).
     """
+    if getattr(alignment, "formulation", None) == "global":  # a whole matrix, not a volume of shifts
+        from .global_surface import plot_global
+
+        return plot_global(alignment, path, ref_names, title)
     cost = np.asarray(alignment.cost)
     N, m, K = cost.shape
     k_max = (K - 1) // 2

@@ -121,10 +121,12 @@ D = np.ones((10, 4))
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(test=D, references=[D], k_max=-1), "k_max must be >= 0"),
-        (dict(test=D, references=[D], k_max=2.5), "k_max must be a non-negative integer"),
-        (dict(test=D, references=[D], eta=-0.1), "eta must be in"),
-        (dict(test=D, references=[D], eta=float("nan")), "eta must be in"),
+        (dict(test=D, references=[D], k_max=-1, formulation="paper"), "k_max must be >= 0"),
+        (dict(test=D, references=[D], k_max=2.5, formulation="paper"), "k_max must be a non-negative integer"),
+        (dict(test=D, references=[D], k_max=2), "k_max does not apply to formulation='global'"),
+        (dict(test=D, references=[D], eta=-0.1, formulation="paper"), "eta must be in"),
+        (dict(test=D, references=[D], eta=float("nan"), formulation="exact"), "eta must be in"),
+        (dict(test=D, references=[D], solver="maxflow"), "does not solve formulation='global'"),
         (dict(test=D, references=[D], formulation="ishikawa"), "unknown formulation"),
         (dict(test=D, references=[D], solver="cplex"), "unknown solver"),
         (dict(test=D, references=[D, D], solver="dp", formulation="paper"), "one reference only"),
@@ -193,7 +195,8 @@ def test_gardens_point_beats_a_random_guess(gardens_point):
     m, k_max, tol = 200, 5, 3
     p = random_guess_accuracy(m, k_max, tol)
     assert 0.63 < p < 0.66
-    a = align(gardens_point / "day_left", [gardens_point / "day_right", gardens_point / "night_right"], k_max=k_max)
+    a = align(gardens_point / "day_left", [gardens_point / "day_right", gardens_point / "night_right"], k_max=k_max,
+              formulation="paper")
     assert a.cost.shape == (2, m, 11) and a.info["size"] == [320, 180]
     j = np.arange(m)
     correct = lambda r: float(((r.best_frame >= 0) & (np.abs(r.best_frame - j) <= tol)).mean())

@@ -36,7 +36,7 @@ def test_register_a_function_with_options(clean_registry):
         get_extractor("stripes", {"bins2": 4})
     # the aligner uses it like a built-in descriptor
     stack = np.random.default_rng(1).integers(0, 255, (12, 16, 32), dtype=np.uint8)
-    result = aligner.align(stack, [stack], k_max=2, descriptor="stripes")
+    result = aligner.align(stack, [stack], descriptor="stripes")
     assert result.info["descriptor"] == "stripes"
     np.testing.assert_array_equal(result.best_frame, np.arange(12))
 

@@ -226,7 +226,7 @@ def test_default_finds_half_speed():
     ref = place + rng.normal(size=place.shape)
     idx = retime(200, "half_speed")
     test = place[idx] + rng.normal(size=(len(idx), place.shape[1]))
-    a = align(test, [ref])
+    a = align(test, [ref], formulation="velocity")
     assert a.info["velocity_per_reference"][0] == pytest.approx(0.5, abs=0.05)
     assert np.mean(np.abs(a.best_frame - idx) <= 2) > 0.95
 
@@ -258,7 +258,7 @@ def test_default_aligns_a_double_speed_run_that_the_paper_window_cannot_reach():
     ref = place + rng.normal(size=place.shape)
     idx = retime(300, "double_speed")[:120]
     test = place[idx] + rng.normal(size=(len(idx), place.shape[1]))
-    a = align(test, [ref])
+    a = align(test, [ref], formulation="velocity")
     assert a.formulation == "velocity" and a.info["eta"] == "auto"
     assert a.info["velocity_per_reference"][0] == pytest.approx(2.0, abs=0.1)
     assert np.mean(np.abs(a.best_frame - idx) <= 2) > 0.95
@@ -271,9 +271,9 @@ def test_every_order_of_the_references_gives_the_same_matches():
     place = _route(rng, 200)
     refs = [place + s * rng.normal(size=place.shape) for s in (1.0, 2.0, 3.0)]
     test = place[retime(200, "variable_speed")] + rng.normal(size=(len(retime(200, "variable_speed")), 64))
-    base = align(test, refs)
+    base = align(test, refs, formulation="velocity")
     for order in itertools.permutations(range(3)):
-        a = align(test, [refs[i] for i in order])
+        a = align(test, [refs[i] for i in order], formulation="velocity")
         np.testing.assert_array_equal(np.asarray(order)[a.best_ref], base.best_ref)
         np.testing.assert_array_equal(a.best_frame, base.best_frame)
         np.testing.assert_array_equal(a.score, base.score)
@@ -302,9 +302,9 @@ def test_backward_reference_and_fixed_velocity():
     place = _route(rng, 150)
     ref = (place + rng.normal(size=place.shape))[::-1]  # driven the other way
     test = place[:100] + rng.normal(size=(100, 64))
-    a = align(test, [ref], direction="backward")
+    a = align(test, [ref], direction="backward", formulation="velocity")
     assert np.mean(np.abs(a.best_frame - (149 - np.arange(100))) <= 2) > 0.95
-    b = align(test, [place + rng.normal(size=place.shape)], velocity=1.0, eta=0.5)
+    b = align(test, [place + rng.normal(size=place.shape)], velocity=1.0, eta=0.5, formulation="velocity")
     assert b.info["velocity_per_reference"] == [1.0] and b.info["eta_per_reference"] == [0.5]
 
 
@@ -313,8 +313,8 @@ def test_the_maxflow_solver_gives_the_dp_s_matches():
     place = _route(rng, 120)
     refs = [place + rng.normal(size=place.shape) for _ in range(2)]
     test = place[retime(120, "stop_and_go")] + rng.normal(size=(len(retime(120, "stop_and_go")), 64))
-    dp = align(test, refs, eta=1.0)
-    mf = align(test, refs, eta=1.0, solver="maxflow")
+    dp = align(test, refs, eta=1.0, formulation="velocity")
+    mf = align(test, refs, eta=1.0, solver="maxflow", formulation="velocity")
     assert mf.solver == "maxflow"
     # the same optimum; the labelling may differ only where two labellings tie
     assert np.mean(dp.local_frame == mf.local_frame) > 0.98
@@ -339,7 +339,7 @@ def test_the_maxflow_solver_gives_the_dp_s_matches():
 def test_bad_velocity_arguments_fail_before_any_work(kwargs, match):
     d = np.ones((20, 8), dtype=np.float32)
     with pytest.raises(AlignError, match=match):
-        align(d, [d], **kwargs)
+        align(d, [d], **{"formulation": "velocity", **kwargs})
 
 
 def test_compiled_kernel_equals_its_numpy_twin_bit_for_bit():

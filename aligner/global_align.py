@@ -1,0 +1,179 @@
+"""The default alignment: sequence costs over the whole matrix, one exact global search.
+
+``formulation="global"`` of :func:`aligner.align` (the default) runs this:
+
+1. node costs per reference (:mod:`aligner.sequence_costs`): centred exact cosines, a
+   robust z-score along each test frame's row, integers, the mean along the cheapest
+   straight line through each node;
+2. one chain over the test frames whose states are every frame of every reference plus a
+   hidden "no match" state, searched exactly over the whole matrix
+   (:mod:`aligner.global_dp`): free start and end, advances ``0 .. D_MAX`` per frame, jumps
+   (a test that skips ahead or changes reference), hidden stretches;
+3. per frame the optimum path's state, and confidences from min-marginals:
+   - ``score`` (lower is better, what the PR threshold sweeps): the optimum minus the
+     cheapest path that does *not* match this frame within ``TOLERANCE`` frames of the
+     pick (it goes hidden, or elsewhere). Negative means the data prefers the pick;
+   - ``matched``: the optimum path matches the frame (it is not hidden there);
+   - ``no_match_evidence``: the cheapest path through a match minus the cheapest path
+     through hidden at this frame (positive: the frame is better explained as no match).
+
+No velocity is estimated and no band is fixed before the search: nothing is committed
+before all the evidence is in. Constants (:data:`HIDDEN_COST` and the line length in
+:mod:`aligner.sequence_costs`) were chosen on the tuning half of ``placematch suite``.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+from .global_dp import path_energy, search
+from .sequence_costs import HALF_LENGTH, SCALE, SLOPES, centred_unit, node_costs, sequence_filter
+
+#: the descriptor of the default (chosen on the tuning half of the suite)
+DEFAULT_DESCRIPTOR = "hog"
+#: the largest advance per test frame (reference frames): a test at up to 4x the reference's speed
+D_MAX = 4
+#: the cost of a hidden frame, in z units of the sequence costs: a stretch is "no match"
+#: where no line in reach stands out of its frames' background by more than this. Tuning
+#: half (line half-length 20, 55 cases): -1.0 -> 0.943 mean share within +-2 (no-match AUC
+#: 0.941), -0.5 -> 0.948 (0.948)
+HIDDEN_COST = -0.5
+#: the cost of a jump (skip ahead, go back, change reference), in z units (tuning half:
+#: 0.5 -> 0.948, 2.0 -> 0.949)
+JUMP_COST = 2.0
+#: frames either side of the pick that count as "the same match" for the score
+TOLERANCE = 2
+#: the search runs whole up to this many cells (m x all reference frames)
+MAX_CELLS = 2 * 10**8
+
+
+class GlobalAlignError(ValueError):
+    """Inputs the global alignment cannot take; the message names them."""
+
+
+def model_conf() -> dict[str, Any]:
+    """The model's constants, as recorded with every result."""
+    return {"d_max": D_MAX, "hidden_cost": HIDDEN_COST, "jump_cost": JUMP_COST, "line_half_length": HALF_LENGTH,
+            "slopes": [str(s) for s in SLOPES], "scale": SCALE}
+
+
+def global_costs(test_desc: np.ndarray, ref_descs: Sequence[np.ndarray], half: int = HALF_LENGTH) -> np.ndarray:
+    """``(m, S)`` int32 sequence costs of the references side by side."""
+    test = centred_unit(test_desc, "test")
+    parts = [sequence_filter(node_costs(test, centred_unit(r, f"reference {i}")), SLOPES, half)
+             for i, r in enumerate(ref_descs)]
+    return np.ascontiguousarray(np.concatenate(parts, axis=1))
+
+
+def energy_of(cost: np.ndarray, lengths: Sequence[int], ref: np.ndarray, frame: np.ndarray,
+              hidden: float = HIDDEN_COST, jump: float = JUMP_COST) -> int:
+    """The model's energy of a path given as (reference, frame) per test frame (-1: no match)."""
+    offsets = np.cumsum((0,) + tuple(lengths))[:-1]
+    ref = np.asarray(ref, dtype=np.int64)
+    state = np.where(ref >= 0, offsets[np.maximum(ref, 0)] + np.asarray(frame, dtype=np.int64), -1)
+    return path_energy(cost, tuple(lengths), state, d_max=D_MAX, hidden=int(round(hidden * SCALE)),
+                       jump=int(round(jump * SCALE)))
+
+
+def align_global(
+    test_desc: np.ndarray,
+    ref_descs: Sequence[np.ndarray],
+    *,
+    hidden_cost: float = HIDDEN_COST,
+    jump_cost: float = JUMP_COST,
+    half_length: int = HALF_LENGTH,
+    keep_costs: bool = True,
+) -> Any:
+    """The global formulation for ready descriptors -> :class:`aligner.align.Alignment`."""
+    from .align import Alignment
+
+    lengths = tuple(len(r) for r in ref_descs)
+    m = len(test_desc)
+    if m * sum(lengths) > MAX_CELLS:
+        raise GlobalAlignError(
+            f"{m} test frames x {sum(lengths)} reference frames = {m * sum(lengths):,} cells is more than the "
+            f"whole-matrix search takes ({MAX_CELLS:,}); align shorter stretches (placematch localise tiles them)")
+    t0 = time.perf_counter()
+    cost = global_costs(test_desc, ref_descs, half_length)
+    t1 = time.perf_counter()
+    h, J = int(round(hidden_cost * SCALE)), int(round(jump_cost * SCALE))
+    gp = search(cost, lengths, d_max=D_MAX, hidden=h, jump=J, window=TOLERANCE)
+    t2 = time.perf_counter()
+    N = len(lengths)
+    offsets = np.cumsum((0,) + lengths)[:-1]
+    block = np.searchsorted(offsets, np.arange(sum(lengths)), side="right") - 1
+
+    def split(state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ok = state >= 0
+        s = np.maximum(state, 0)
+        return np.where(ok, block[s], -1), np.where(ok, s - offsets[block[s]], -1)
+
+    path_ref, path_frame = split(gp.state)
+    matched = gp.state >= 0
+    # the pick: the optimum path's state where it matches, else the best match state by marginal
+    pick_state = np.where(matched, gp.state, gp.best_state)
+    best_ref, best_frame = split(pick_state)
+    alt = np.minimum(gp.far_marginal, gp.hidden_marginal)
+    score = np.where(matched, gp.value - alt, gp.best_marginal - gp.value).astype(np.float64) / SCALE
+    no_match_evidence = (gp.best_marginal - gp.hidden_marginal).astype(np.float64) / SCALE
+    local_frame = gp.block_state - offsets[:, None]
+    # a reference's local score: how much worse the best path through its best frame is
+    local_cost = (gp.block_marginal - gp.value).astype(np.float64) / SCALE
+    order = np.argsort(local_cost.T, axis=1, kind="stable")
+    ranked_ref = order
+    ranked_frame = np.take_along_axis(local_frame.T, order, axis=1)
+    # the global pick first in the ranking (it is the best reference wherever it matches)
+    energy = int(gp.value)
+    info: dict[str, Any] = {
+        "formulation": "global",
+        **model_conf(),
+        "hidden_cost": float(hidden_cost),
+        "jump_cost": float(jump_cost),
+        "line_half_length": int(half_length),
+        "energy": energy / SCALE,
+        "matched_frames": int(matched.sum()),
+        "hidden_frames": int((~matched).sum()),
+        "jumps": int(_jumps(gp.state, block, offsets)),
+        "couple_references": True,
+        "solver": "dp",
+        "seconds": {"costs": t1 - t0, "search": t2 - t1},
+    }
+    result = Alignment(
+        method="maxflow",
+        best_ref=best_ref,
+        best_frame=best_frame,
+        score=score,
+        local_frame=local_frame,
+        local_cost=local_cost,
+        ranked_ref=ranked_ref,
+        ranked_frame=ranked_frame,
+        info=info,
+        cost=(cost[None] if keep_costs else None),
+        shift=np.where(local_frame >= 0, local_frame - np.arange(m)[None, :], 0),
+        source_side=None,
+        cuts_per_column=np.ones((N, m), dtype=np.int64),
+        flow_value=float("nan"),
+        k_max=0,
+        eta=float("nan"),
+        formulation="global",
+        solver="dp",
+        ref_lengths=lengths,
+    )
+    result.matched = matched
+    result.no_match_evidence = no_match_evidence
+    result.path_ref, result.path_frame = path_ref, path_frame
+    return result
+
+
+def _jumps(state: np.ndarray, block: np.ndarray, offsets: np.ndarray) -> int:
+    a, b = state[:-1], state[1:]
+    both = (a >= 0) & (b >= 0)
+    adv = b - a
+    same = (block[np.maximum(a, 0)] == block[np.maximum(b, 0)]) & (adv >= 0) & (adv <= D_MAX)
+    return int((both & ~same).sum())
+
+
+__all__ = ["align_global", "global_costs", "energy_of", "model_conf", "GlobalAlignError", "HIDDEN_COST", "JUMP_COST",
+           "D_MAX", "TOLERANCE"]
