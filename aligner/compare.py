@@ -241,7 +241,10 @@ def _run_maxflow(inputs: Inputs, refs: list[int], mconf: dict[str, Any], k_max: 
     from .align import align
 
     opts = {k: v for k, v in mconf.items() if k != "k_max"}
-    if k_max is None:
+    if opts.get("formulation", "global") == "global":
+        # the default searches every whole reference at once: a window is not its to take
+        k_max = None
+    elif k_max is None:
         # the whole reference: the velocity path's own band ("auto"); the paper's rule
         # (half the shortest reference) for the paper's graphs
         k_max = "auto" if opts.get("formulation", "velocity") == "velocity" else None

@@ -20,8 +20,11 @@ METHODS = ("maxflow", "seqslam", "ablem", "nearest", "dag", "random", "diagonal"
 #: methods that use ``--features`` instead of describing frames (the others need images)
 FEATURE_METHODS = ("maxflow", "nearest", "dag")
 
-#: the descriptor of max-flow and nearest neighbour: the paper's HOG (aligner.descriptors.hog)
-DESCRIPTOR = "hog-paper"
+#: the descriptor of max-flow, the DAG and nearest neighbour: align's default (one default
+#: descriptor in every command, chosen on the suite's tuning half); the paper's row keeps
+#: the paper's HOG
+DESCRIPTOR = "hog"
+PAPER_DESCRIPTOR = "hog-paper"
 
 
 class CompareError(ValueError):
@@ -122,10 +125,11 @@ _BASE: dict[str, Any] = {
     "size": None,
     "seed": 0,
     "methods": {
-        # the aligner's tuning-free default (velocity prior, eta auto) inside the same range
-        "maxflow": {"eta": "auto", "formulation": "velocity", "solver": "auto", "descriptor": DESCRIPTOR},
+        # the aligner's default, as align runs it (one exact search over every whole reference:
+        # it has no window)
+        "maxflow": {"formulation": "global", "solver": "auto", "descriptor": DESCRIPTOR},
         # the paper's settings, always their own labelled row
-        "maxflow:paper": {"eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": DESCRIPTOR},
+        "maxflow:paper": {"eta": 0.01, "formulation": "paper", "solver": "auto", "descriptor": PAPER_DESCRIPTOR},
         "dag": {"k_max": "same", "descriptor": DESCRIPTOR},
         "seqslam": {"k_max": "same"},
         "ablem": {"k_max": "same"},

@@ -130,7 +130,16 @@ def _segment(total: int, length: int, rng: np.random.Generator) -> np.ndarray:
 
 
 def _case_indices(kind: str, total: int, rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
-    """(test source frames, [reference source frames ...]) of one case."""
+    """(test source frames, [reference source frames ...]) of one case: the kind's re-timing
+    of a seeded stretch of the route (at least 70 % of it), so that no two seeds, and no two
+    halves, share a case."""
+    keep = int(total * rng.uniform(0.7, 1.0))
+    start = int(rng.integers(0, total - keep + 1))
+    test, refs = _case_stretch(kind, keep, rng)
+    return test + start, [r + start for r in refs]
+
+
+def _case_stretch(kind: str, total: int, rng: np.random.Generator) -> tuple[np.ndarray, list[np.ndarray]]:
     full = np.arange(total)
     if kind == "sync":
         return full, [full]
@@ -378,7 +387,9 @@ def model_check(case: Case, t_desc: np.ndarray, r_descs: list[np.ndarray], resul
     path_ref = getattr(result, "path_ref", result.best_ref)
     path_frame = getattr(result, "path_frame", result.best_frame)
     e_found = energy_of(cost, lengths, path_ref, path_frame)
-    return {"energy_truth": e_truth, "energy_found": e_found,
+    from .sequence_costs import SCALE
+
+    return {"energy_truth": e_truth, "energy_found": e_found, "gap_per_frame": (e_truth - e_found) / SCALE / m,
             "verdict": "model error" if e_found < e_truth else ("search error" if e_truth < e_found else "truth optimal")}
 
 
@@ -401,11 +412,11 @@ def run_case(case: Case, method: Method, store: DescriptorStore, check_model: bo
 
 
 def run_suite(cases: Sequence[Case], method_specs: Sequence[str], store: DescriptorStore | None = None,
-              progress: bool = True) -> list[CaseResult]:
+              progress: bool = True, data_root: Path | None = None) -> list[CaseResult]:
     """Every method on every case; the model check for the default."""
     from tqdm import tqdm
 
-    store = store or DescriptorStore()
+    store = store or DescriptorStore(data_root)
     ms = [resolve_method(s) for s in method_specs]
     out = []
     with tqdm(total=len(cases) * len(ms), desc="suite", unit="run", disable=not progress) as bar:
@@ -432,22 +443,24 @@ def table(results: Sequence[CaseResult]) -> str:
         if not cs:
             continue
         lines += [f"### {h} half ({len(cs)} cases): share within +-{TOLERANCE} frames", "",
-                  "| case | frames | " + " | ".join(methods_) + " | no-match AUC | model check |",
+                  "| case | frames | " + " | ".join(methods_) + " | no-match AUC | model check (truth - found, z/frame) |",
                   "|---|---:|" + "---:|" * len(methods_) + "---:|---|"]
         for c in cs:
             row = [by[(c, m)] for m in methods_ if (c, m) in by]
             d = by.get((c, methods_[0]))
             auc = "" if d is None or d.no_match_auc is None else f"{d.no_match_auc:.3f}"
-            mc = d.model.get("verdict", "") if d is not None else ""
+            mc = f"{d.model['verdict']} ({d.model['gap_per_frame']:+.3f})" if d is not None and d.model else ""
             lines.append(f"| {c} | {row[0].frames} | " + " | ".join(f"{r.accuracy:.3f}" for r in row) + f" | {auc} | {mc} |")
         means = [np.nanmean([by[(c, m)].accuracy for c in cs if (c, m) in by]) for m in methods_]
         lines.append("| **mean** | | " + " | ".join(f"**{v:.3f}**" for v in means) + " | | |")
         checked = [by[(c, methods_[0])].model for c in cs if by[(c, methods_[0])].model]
         if checked:
             errs = sum(1 for x in checked if x["verdict"] == "model error")
+            gap = float(np.mean([x["gap_per_frame"] for x in checked]))
             lines.append("")
             lines.append(f"Model check ({methods_[0]}): the model ranks a wrong path below the truth in {errs} of "
-                         f"{len(checked)} cases (the exact search never misses the model's optimum).")
+                         f"{len(checked)} cases, by {gap:.3f} z per frame on average (the exact search never misses "
+                         "the model's optimum, so every miss is the model's).")
         lines.append("")
     return "\n".join(lines)
 

@@ -8,9 +8,9 @@ matches without being forced onto a wrong frame. Edges go from query ``j`` to qu
 may start and end anywhere. The shortest path is found by dynamic programming over the
 queries (a DAG: no cycles), exact and ``O(m n v_max)``.
 
-Differences from the paper, stated: Naseer weights edges by ``1 / similarity`` of
-whole-image HOG; here the cost is the same ``1 - cos`` as every other method in this
-project, so the comparison isolates the graph. The hidden cost defaults to ``"auto"``:
+As published, a node costs ``1 / similarity`` (``cost="inverse"``, the default: ``1 / cos``,
+cosines below 1e-3 clipped there); ``cost="cosine"`` gives the ``1 - cos`` of every other
+method of this project instead, to isolate the graph. The hidden cost defaults to ``"auto"``:
 the median over queries of the median cost of the query's row — the cost of a typical
 non-match, so a hidden node wins only where nothing in reach is better than that.
 
@@ -36,6 +36,7 @@ default_conf: dict[str, Any] = {
     "k_max": None,
     "v_max": 4,
     "hidden_cost": "auto",
+    "cost": "inverse",
     "top_k": 1,
 }
 
@@ -84,6 +85,8 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     h = conf["hidden_cost"]
     if h != "auto" and (isinstance(h, bool) or not isinstance(h, (int, float)) or not np.isfinite(h)):
         raise BaselineError(f"baseline 'dag': hidden_cost must be 'auto' or a finite number, got {h!r}")
+    if conf["cost"] not in ("inverse", "cosine"):
+        raise BaselineError(f"baseline 'dag': cost must be 'inverse' (Naseer's 1 / similarity) or 'cosine', got {conf['cost']!r}")
     refs = as_reference_list(references, "dag")
     extractor = get_extractor(conf["descriptor"], conf["descriptor_conf"])
     if extractor.binary:
@@ -96,6 +99,8 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     hidden_used = []
     for i, y in enumerate(ys):
         c = cosine_cost(x, y).T  # (m, n)
+        if conf["cost"] == "inverse":
+            c = 1.0 / np.maximum(1.0 - c, 1e-3)
         c = np.where(window_mask(len(y), m, conf["k_max"]).T, c, np.inf)
         hidden = auto_hidden_cost(c) if h == "auto" else float(h)
         frame, matched = shortest_path(c, int(v), hidden)
@@ -106,7 +111,7 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     score = local_cost[best_ref, np.arange(m)]
     found = np.isfinite(score)
     info = {
-        "k_max": conf["k_max"], "v_max": int(v), "hidden_cost": hidden_used,
+        "k_max": conf["k_max"], "v_max": int(v), "hidden_cost": hidden_used, "cost": conf["cost"],
         "descriptor": conf["descriptor"] if isinstance(conf["descriptor"], str) else conf["descriptor"].name,
         "describe_seconds": t_desc, "match_seconds": time.perf_counter() - t0,
     }

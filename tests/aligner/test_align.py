@@ -251,7 +251,7 @@ def test_cli_writes_its_files(small_run, tmp_path, capsys):
 def test_cli_writes_the_experience_graph(small_run, tmp_path):
     test, r1, r2 = small_run
     out = tmp_path / "out"
-    args = ["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--size", "64x48"]
+    args = ["align", "--formulation", "velocity", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--size", "64x48"]
     assert cli_main([*args, "--out", str(out), "--graph"]) == 0
     g = nx.read_graphml(out / "experience.graphml")
     assert g.number_of_nodes() == 30 + 30 + 25
@@ -266,7 +266,7 @@ def test_cli_writes_the_experience_graph(small_run, tmp_path):
 def test_cli_uncoupled(small_run, tmp_path):
     test, r1, r2 = small_run
     out = tmp_path / "out"
-    args = ["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--size", "64x48"]
+    args = ["align", "--formulation", "velocity", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--size", "64x48"]
     assert cli_main([*args, "--solver", "dp", "--uncoupled", "--out", str(out)]) == 0
     params = json.loads((out / "alignment.json").read_text())["params"]
     assert params["couple_references"] is False and params["solver"] == "dp"
@@ -275,9 +275,12 @@ def test_cli_uncoupled(small_run, tmp_path):
 @pytest.mark.parametrize(
     "extra, message",
     [
-        (["--k-max", "-1"], "--k-max must be >= 0"),
-        (["--eta", "nan"], "--eta: eta must be in [0, inf], got nan"),
-        (["--eta", "-2"], "--eta: eta must be in"),
+        (["--formulation", "paper", "--k-max", "-1"], "--k-max must be >= 0"),
+        (["--formulation", "paper", "--eta", "nan"], "--eta: eta must be in [0, inf], got nan"),
+        (["--formulation", "exact", "--eta", "-2"], "--eta: eta must be in"),
+        (["--k-max", "3"], "--k-max does not apply to the default"),
+        (["--eta", "0.5"], "--eta does not apply to the default"),
+        (["--solver", "maxflow"], "does not solve --formulation global"),
         (["--solver", "dp", "--formulation", "paper"], "one reference only"),
         (["--size", "wide"], "size 'wide' is not WIDTHxHEIGHT"),
         (["--descriptor", "sift"], "--descriptor 'sift' is unknown"),
@@ -319,9 +322,9 @@ def test_cli_bad_folders_and_outputs(small_run, tmp_path, capsys):
 def test_no_plot_writes_no_png_and_never_imports_matplotlib_networkx_or_gymnasium(small_run, tmp_path):
     test, r1, r2 = small_run
     plotted = tmp_path / "plotted"
-    assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--out", str(plotted)]) == 0
+    assert cli_main(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--out", str(plotted)]) == 0
     out = tmp_path / "lean"
-    args = ["align", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--no-plot", "--out", str(out)]
+    args = ["align", "--formulation", "velocity", "--test", str(test), "--ref", str(r1), "--ref", str(r2), "--k-max", "3", "--no-plot", "--out", str(out)]
     code = ("import sys; from placeenv.cli import main; rc = main(sys.argv[1:]); "
             "print('LOADED', [m for m in ('matplotlib', 'networkx', 'gymnasium') if m in sys.modules]); sys.exit(rc)")
     done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=120)
@@ -339,9 +342,9 @@ def test_cli_as_a_subprocess(small_run, tmp_path):
     out = tmp_path / "sub"
     done = subprocess.run(cmd + ["align", "--test", str(test), "--ref", str(r1), "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
-    assert "solver dp" in done.stdout  # N = 1: auto picks the DP
+    assert "global search over the whole matrix" in done.stdout  # the default
     assert (out / "matches.csv").exists() and (out / "surface.png").exists() and (out / "alignment.json").exists()
-    bad = subprocess.run(cmd + ["align", "--test", str(test), "--ref", str(r1), "--k-max", "-1", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    bad = subprocess.run(cmd + ["align", "--formulation", "velocity", "--test", str(test), "--ref", str(r1), "--k-max", "-1", "--out", str(out)], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "placematch align: error: --k-max must be >= 0" in bad.stderr
 
 
@@ -393,7 +396,7 @@ def test_couple_references_must_be_a_bool():
 
 def test_cli_paper_formulation_uses_the_papers_descriptor_unless_one_is_named(small_run, tmp_path):
     test, r1, _ = small_run
-    base = ["align", "--test", str(test), "--ref", str(r1), "--k-max", "3", "--size", "64x48", "--no-plot"]
+    base = ["align", "--formulation", "velocity", "--test", str(test), "--ref", str(r1), "--k-max", "3", "--size", "64x48", "--no-plot"]
     used = {}
     for name, extra in {"paper": ["--formulation", "paper"], "paper+hog": ["--formulation", "paper", "--descriptor", "hog"],
                         "exact": ["--formulation", "exact"]}.items():

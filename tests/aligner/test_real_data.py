@@ -170,11 +170,11 @@ def test_no_upsampling_of_small_frames_and_size_recorded(tmp_path):
     test = write_frames(tmp_path / "test", [4 * k for k in range(M)], gain=0.8, seed=2)
     assert working_size(64, 32) == (64, 32) and working_size(960, 540) == (320, 180)
     out = tmp_path / "a"
-    assert run_cli(["align", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--out", str(out)]) == 0
+    assert run_cli(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--out", str(out)]) == 0
     params = json.loads((out / "alignment.json").read_text())["params"]
     assert params["size"] == [64, 32] and params["native_size"] == [64, 32]
     out2 = tmp_path / "b"
-    assert run_cli(["align", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--size", "128x64",
+    assert run_cli(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--size", "128x64",
                     "--out", str(out2)]) == 0  # enlarged only when asked
     assert json.loads((out2 / "alignment.json").read_text())["params"]["size"] == [128, 64]
 
@@ -214,8 +214,8 @@ def test_features_give_the_builtin_descriptors_matches(gardens_point, tmp_path):
         np.save(tmp_path / f"{name}.npy", hog(load_sequence(folder, size).images))
         files.append(tmp_path / f"{name}.npy")
     a, b = tmp_path / "builtin", tmp_path / "features"
-    assert run_cli(["align", "--test", str(test), "--ref", str(ref), "--k-max", "5", "--out", str(a)]) == 0
-    assert run_cli(["align", "--test", str(test), "--ref", str(ref), "--k-max", "5", "--out", str(b),
+    assert run_cli(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "5", "--out", str(a)]) == 0
+    assert run_cli(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "5", "--out", str(b),
                     "--features", str(files[0]), "--features", str(files[1])]) == 0
     assert (a / "matches.csv").read_text() == (b / "matches.csv").read_text()
     params = json.loads((b / "alignment.json").read_text())["params"]
@@ -235,7 +235,7 @@ def test_features_give_the_builtin_descriptors_matches(gardens_point, tmp_path):
     np.save(files[0], np.random.default_rng(0).random((60, 16)).astype(np.float32))
     np.save(files[1], np.random.default_rng(1).random((60, 16)).astype(np.float32))
     c = tmp_path / "random"
-    assert run_cli(["align", "--test", str(test), "--ref", str(ref), "--k-max", "5", "--out", str(c),
+    assert run_cli(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "5", "--out", str(c),
                     "--features", str(files[0]), "--features", str(files[1])]) == 0
     assert (c / "matches.csv").read_text() != (a / "matches.csv").read_text()
 
@@ -280,6 +280,7 @@ def test_compare_method_options_and_flags(tmp_path, capsys):
     out = tmp_path / "out"
     assert run_cli(["compare", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--methods",
                     "maxflow,maxflow:eta=0.3,formulation=exact,nearest", "--descriptor", "seqslam", "--eta", "0.05",
+                    "--formulation", "velocity",
                     "--out", str(out), "--quiet"]) == 0
     data = table(out)
     # "maxflow" brings its labelled paper row along (the paper's settings, fixed: --eta leaves it)
@@ -305,7 +306,7 @@ def test_align_with_truth_scores_and_readable_scores(tmp_path, capsys):
     truth.write_text("test_frame,ref_frame\n" + "".join(f"{k},{2 * k}\n" for k in range(M // 2)))
     out = tmp_path / "out"
     # the paper's formulation prints raw costs (the default's are normalised z-scores)
-    assert run_cli(["align", "--test", str(test), "--ref", str(ref), "--k-max", "15", "--descriptor", "seqslam",
+    assert run_cli(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "15", "--descriptor", "seqslam",
                     "--formulation", "paper", "--truth", str(truth), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     record = json.loads((out / "alignment.json").read_text())

@@ -41,7 +41,7 @@ def test_a_truncated_jpeg_is_refused_naming_the_file(jpeg_frames, tmp_path):
     test, ref = jpeg_frames
     _truncate(test / "000007.jpg")
     out = tmp_path / "out"
-    p = run_cli("align", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--out", str(out))
+    p = run_cli("align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--out", str(out))
     assert p.returncode == 2 and "--test: image file" in p.stderr and "000007.jpg cannot be read as an image: it is truncated" in p.stderr
     assert not out.exists()
     with pytest.raises(SequenceError, match="000007.jpg cannot be read as an image: it is truncated"):
@@ -90,12 +90,12 @@ def test_mixed_frame_sizes_are_an_explicit_warning(tmp_path):
 
 def test_test_folder_given_as_reference_is_warned(frames, tmp_path):
     test, ref = frames
-    p = run_cli("align", "--test", str(test), "--ref", str(test), "--k-max", "2", "--out", str(tmp_path / "o"))
+    p = run_cli("align", "--formulation", "velocity", "--test", str(test), "--ref", str(test), "--k-max", "2", "--out", str(tmp_path / "o"))
     assert p.returncode == 0, p.stderr
     warning = [line for line in p.stderr.splitlines() if "warning" in line]
     assert len(warning) == 1 and warning[0].startswith("placematch align: warning: --ref")
     assert "same folder as --test" in warning[0] and "match itself" in warning[0]
-    p = run_cli("align", "--test", str(test), "--ref", str(ref), "--k-max", "2", "--out", str(tmp_path / "p"))
+    p = run_cli("align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "2", "--out", str(tmp_path / "p"))
     assert p.returncode == 0 and "warning" not in p.stderr
 
 

@@ -24,7 +24,7 @@ def _files(root: Path) -> dict[str, bytes]:
 
 
 def _align(test: Path, ref: Path, out: Path, *extra: str) -> int:
-    return cli_main(["align", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--out", str(out), *extra])
+    return cli_main(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--out", str(out), *extra])
 
 
 def test_a_failed_align_leaves_the_previous_set_intact(frames, tmp_path, monkeypatch, capsys):

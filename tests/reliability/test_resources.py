@@ -24,7 +24,9 @@ from reliability_helpers import run_cli, write_frames
 def test_huge_k_max_and_size_exit_2_at_once_with_nothing_written(frames, tmp_path, command, extra, message, capsys):
     test, ref = frames
     out = tmp_path / "out"
-    args = [command, "--test", str(test), "--ref", str(ref), "--out", str(out), *extra]
+    # --k-max is the velocity/paper formulations' (the default has none)
+    form = ["--formulation", "velocity"] if command == "align" and "--k-max" in extra else []
+    args = [command, *form, "--test", str(test), "--ref", str(ref), "--out", str(out), *extra]
     p = run_cli(*args)
     assert p.returncode == 2, p.stderr
     assert message in p.stderr and "Traceback" not in p.stderr
@@ -42,7 +44,7 @@ def test_huge_k_max_and_size_exit_2_at_once_with_nothing_written(frames, tmp_pat
 
 def test_k_max_in_scientific_notation_is_refused_by_the_parser(frames, tmp_path):
     test, ref = frames
-    p = run_cli("align", "--test", str(test), "--ref", str(ref), "--out", str(tmp_path / "o"), "--k-max", "1e9")
+    p = run_cli("align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--out", str(tmp_path / "o"), "--k-max", "1e9")
     assert p.returncode == 2 and "--k-max" in p.stderr and not (tmp_path / "o").exists()
 
 
@@ -50,7 +52,7 @@ def test_memory_limit_names_the_arguments(monkeypatch, frames, tmp_path, capsys)
     test, ref = frames
     monkeypatch.setenv("PLACEMATCH_MAX_MEMORY", "1M")
     with pytest.raises(SystemExit) as e:
-        cli_main(["align", "--test", str(test), "--ref", str(ref), "--ref", str(write_frames(tmp_path / "r2", 20)), "--k-max", "19",
+        cli_main(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--ref", str(write_frames(tmp_path / "r2", 20)), "--k-max", "19",
                   "--size", "320x240", "--out", str(tmp_path / "o")])
     assert e.value.code == 2
     err = capsys.readouterr().err
@@ -61,7 +63,7 @@ def test_memory_limit_names_the_arguments(monkeypatch, frames, tmp_path, capsys)
 def test_large_k_max_is_clamped_with_a_note(frames, tmp_path, capsys):
     test, ref = frames
     out = tmp_path / "out"
-    assert cli_main(["align", "--test", str(test), "--ref", str(ref), "--k-max", "100000", "--out", str(out)]) == 0
+    assert cli_main(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "100000", "--out", str(out)]) == 0
     captured = capsys.readouterr()
     assert "--k-max 100000 lowered to 19" in captured.err
     assert json.loads((out / "alignment.json").read_text())["params"]["k_max"] == 19

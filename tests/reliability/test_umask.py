@@ -69,7 +69,7 @@ def test_generated_dataset_is_readable_by_all(tmp_path, umask_022):
 def test_align_output_set_is_readable_by_all(frames, tmp_path, umask_022):
     test, ref = frames
     out = tmp_path / "out"
-    assert cli_main(["align", "--test", str(test), "--ref", str(ref), "--k-max", "2", "--out", str(out)]) == 0
+    assert cli_main(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "2", "--out", str(out)]) == 0
     _assert_umask_modes(out)
 
 

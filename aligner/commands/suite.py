@@ -1,0 +1,92 @@
+"""run matchers on the held-out suite: long re-timed, partial and multi-reference cases, tuning and check halves
+
+    placematch suite --out DIR [--methods default,dag,seqslam] [--method module:function]
+                     [--seeds 0,1] [--sources nordland,gardens] [--kinds sync,double,...] [--quick]
+
+The cases (:mod:`aligner.suite`) are built from the real runs in ``../shared/data`` (or
+``--data DIR``) by indexing their descriptors: exact truth, no frame copied. Even seeds
+are the tuning half, odd seeds the check half; the table shows both, side by side, with
+the default's model check (is the truth's energy the lowest?). Writes, atomically,
+``suite.md`` (the table), ``suite.json`` (every row, with the seed and the configuration)
+and ``suite.png`` (every case's accuracy per method, both halves).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from ..atomic import OutputSet, check_output_folder, write_text_atomic
+from ..suite import KINDS, SHARED_DATA, SOURCES, SuiteError, build_cases, figure, resolve_method, run_suite, table, to_json
+
+OUTPUTS = ("suite.md", "suite.json", "suite.png")
+#: the methods of a plain ``placematch suite``
+DEFAULT_METHODS = "default,dag,dag-no-hidden,seqslam,nearest"
+#: ``--quick``: a few cases of both halves (what ``make test`` runs)
+QUICK = {"sources": "gardens", "kinds": "double,stop_go,detour,multi_ref", "seeds": "0,1"}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    parser.add_argument("--methods", default=None, help=f"comma-separated registered matchers (default {DEFAULT_METHODS})")
+    parser.add_argument("--method", action="append", default=[], metavar="MODULE:FUNCTION",
+                        help="also run FUNCTION(test_desc, [ref_desc, ...]) -> Matches from MODULE (repeat)")
+    parser.add_argument("--seeds", default="0,1", help="case seeds (even: tuning half, odd: check half)")
+    parser.add_argument("--sources", default=",".join(SOURCES), help=f"case sources ({', '.join(SOURCES)})")
+    parser.add_argument("--kinds", default=",".join(KINDS), help=f"case kinds ({', '.join(KINDS)})")
+    parser.add_argument("--data", type=Path, default=None, help=f"the real data's folder (default {SHARED_DATA})")
+    parser.add_argument("--quick", action="store_true", help="a few Gardens Point cases of both halves")
+    parser.add_argument("--no-plot", action="store_true", help="write no suite.png")
+
+
+def _list(text: str, flag: str) -> list[str]:
+    items = [x.strip() for x in text.split(",") if x.strip()]
+    if not items:
+        raise SuiteError(f"{flag}: give at least one name")
+    return items
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.quick:
+        for k, v in QUICK.items():
+            setattr(args, k, v)
+    methods = _list(args.methods or DEFAULT_METHODS, "--methods") + list(args.method)
+    for m in methods:
+        resolve_method(m)  # unknown names fail here, before any frame is read
+    try:
+        seeds = [int(s) for s in _list(args.seeds, "--seeds")]
+    except ValueError:
+        raise SuiteError(f"--seeds must be comma-separated non-negative integers, got {args.seeds!r}") from None
+    if any(s < 0 for s in seeds):
+        raise SuiteError(f"--seeds must be non-negative, got {args.seeds!r}")
+    sources = _list(args.sources, "--sources")
+    for s in sources:
+        if s not in SOURCES:
+            raise SuiteError(f"--sources: unknown source {s!r}; known: {', '.join(SOURCES)}")
+    kinds = _list(args.kinds, "--kinds")
+    for k in kinds:
+        if k not in KINDS:
+            raise SuiteError(f"--kinds: unknown kind {k!r}; known: {', '.join(KINDS)}")
+    root = args.data if args.data is not None else SHARED_DATA
+    for s in sources:
+        folder = root / SOURCES[s][0]
+        if not folder.is_dir():
+            raise SuiteError(f"--data: {folder} does not exist (the suite's real runs; see ../shared/data/README.md)")
+    check_output_folder(args.out, "--out")
+    cases = build_cases(sources, seeds, kinds, data_root=root)
+    results = run_suite(cases, methods, progress=True, data_root=root)
+    text = table(results)
+    record = {"methods": methods, "seeds": seeds, "sources": sources, "kinds": kinds,
+              "halves": {"tuning": "even seeds", "check": "odd seeds"}, "rows": json.loads(to_json(results))}
+    from ..global_align import model_conf
+
+    record["default_model"] = model_conf()
+    outputs = [o for o in OUTPUTS if not (args.no_plot and o.endswith(".png"))]
+    with OutputSet(args.out, OUTPUTS, "--out") as tmp:
+        write_text_atomic(tmp / "suite.md", text + "\n")
+        write_text_atomic(tmp / "suite.json", json.dumps(record, indent=1) + "\n")
+        if not args.no_plot:
+            figure(results, tmp / "suite.png")
+    print(text)
+    print("wrote " + ", ".join(str(args.out / o) for o in outputs))
+    return 0
