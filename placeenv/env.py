@@ -152,8 +152,8 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     `render_mode` (not part of the configuration, as in Gymnasium): `None`, `"rgb_array"`
     (`render()` returns the test frame, the chosen frame and the true frame side by side)
     or `"human"` (that picture in a pygame window, drawn at every reset and step at
-    `metadata["render_fps"]`; needs a display, else the constructor raises a ValueError
-    saying so; `SDL_VIDEODRIVER=dummy` gives a hidden window).
+    `metadata["render_fps"]`; without a display the window is hidden, with one warning,
+    so Gymnasium's `check_env` passes headless; `SDL_VIDEODRIVER=dummy` hides it on purpose).
 
     ## Vectorized environment
 
@@ -174,8 +174,10 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     "has_match": bool}`; only an oracle should read it). Reset adds `map`, `start_frame`
     and `episode_length`. Step adds `decision` about the frame just answered:
     `test_run`, `test_frame`, `s`, `reference`, `frame` (-1 if none), `abstain`,
-    `confidence` (NaN if none), `error_m` (NaN if no guess), `correct`, `has_match`,
-    `outcome`. On the last step the observation is the answered frame again.
+    `confidence` (only when the action gave one), `error_m` (only when there is a guess),
+    `correct`, `has_match`, `outcome`; every value is finite, so two infos of the same
+    seed and actions compare equal. On the last step the observation is the answered
+    frame again.
 
     ## Version History
 
@@ -419,12 +421,16 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             "reference": ref,
             "frame": frame,
             "abstain": bool(abstain),
-            "confidence": confidence,
-            "error_m": error,
             "correct": bool(correct),
             "has_match": has_match,
             "outcome": outcome,
         }
+        # a value that is not there is left out, not NaN: NaN != NaN, so Gymnasium's
+        # determinism check (and any comparison of two infos) fails on it
+        if not math.isnan(confidence):
+            decision["confidence"] = confidence
+        if not math.isnan(error):
+            decision["error_m"] = error
         self._last = decision
         terminated = j + 1 >= self._end
         if terminated:

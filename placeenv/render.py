@@ -86,17 +86,36 @@ def show(window: Any, clock: Any, frame: np.ndarray, fps: int) -> tuple[Any, Any
     return window, clock
 
 
+#: set once the hidden-window fallback has been announced (one warning per process)
+_HIDDEN_WINDOW_WARNED = False
+
+
 def check_display() -> None:
-    """render_mode="human" needs somewhere to draw: fail before any work if there is none."""
-    if os.environ.get("SDL_VIDEODRIVER") in ("dummy", "offscreen"):
-        return  # a hidden window, on purpose
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise ValueError("render_mode 'human' needs a display (DISPLAY and WAYLAND_DISPLAY are unset); "
-                         "use render_mode='rgb_array', or set SDL_VIDEODRIVER=dummy for a hidden window")
+    """render_mode="human" needs somewhere to draw: pygame, and a display or a hidden window.
+
+    Without a display (headless Linux: DISPLAY and WAYLAND_DISPLAY unset) the window is
+    drawn off screen (SDL's "offscreen" driver, as pygame itself falls back to) with one
+    warning, rather than an error: Gymnasium's ``check_env`` makes every declared render
+    mode, and CartPole or highway-env pass it headless the same way. Without pygame the
+    constructor fails before any work, naming it.
+    """
+    global _HIDDEN_WINDOW_WARNED
     try:
         import pygame  # noqa: F401  (highway-env brings it)
     except ImportError as e:
         raise ValueError(f"render_mode 'human' needs pygame ({e}); use render_mode='rgb_array'") from e
+    if os.environ.get("SDL_VIDEODRIVER") in ("dummy", "offscreen"):
+        return  # a hidden window, on purpose
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        # SDL reads the driver when the display is initialised (at the first reset), so
+        # this choice holds for that window; a user's own SDL_VIDEODRIVER is never replaced
+        os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+        if not _HIDDEN_WINDOW_WARNED:
+            _HIDDEN_WINDOW_WARNED = True
+            from gymnasium import logger
+
+            logger.warn("render_mode 'human': no display (DISPLAY and WAYLAND_DISPLAY are unset), so the window is "
+                        "hidden (SDL_VIDEODRIVER=offscreen); use render_mode='rgb_array' for the picture itself")
 
 
 __all__ = ["RENDER_MIN_HEIGHT", "decision_panels", "show", "check_display"]

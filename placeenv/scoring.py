@@ -22,6 +22,8 @@ LOG_FIELDS = (
     "episode", "step", "test_run", "test_frame", "s", "reference", "frame", "abstain",
     "confidence", "error_m", "correct", "has_match", "outcome", "reward",
 )
+#: keys of ``info["decision"]`` that the env leaves out when it has no value for them
+_OPTIONAL_DECISION_KEYS = ("confidence", "error_m")
 #: the "share within X m" figures of a summary
 WITHIN_M = (5.0, 10.0, 15.0)
 
@@ -187,7 +189,10 @@ class LocalisationScore(gym.Wrapper):
         d = info.get("decision")
         if d is None:
             raise RuntimeError("LocalisationScore needs a PlaceMatch environment (info['decision'] missing)")
-        self.rows.append({**{k: d[k] for k in LOG_FIELDS if k in d}, "episode": self._episode, "step": self._step, "reward": float(reward)})
+        # the env leaves out a confidence or an error it does not have; the log and the
+        # figures read NaN for them (a row has every column)
+        row = {k: d.get(k, math.nan) for k in LOG_FIELDS if k in d or k in _OPTIONAL_DECISION_KEYS}
+        self.rows.append({**row, "episode": self._episode, "step": self._step, "reward": float(reward)})
         self._step += 1
         if terminated or truncated:
             summary = {"episode": self._episode, **self._summarise(self.rows[self._episode_start :])}

@@ -78,6 +78,42 @@ def test_check_env(synthetic_dataset: Path, obs_type: str) -> None:
     e.close()
 
 
+_REGISTERED_IDS = sorted(i for i, spec in gym.registry.items()
+                         if isinstance(spec.entry_point, str) and spec.entry_point.startswith("placeenv."))
+
+
+def test_every_id_is_checked() -> None:
+    # the parametrisation below reads the registry: a new id is checked without editing it
+    assert set(_REGISTERED_IDS) >= {placeenv.ENV_ID, placeenv.DISCRETE_ENV_ID, placeenv.WINDOWED_ENV_ID}
+
+
+@pytest.mark.parametrize("env_id", _REGISTERED_IDS)
+def test_check_env_on_every_registered_id_headless(synthetic_dataset: Path, env_id: str,
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    # as a user makes it (gym.make, default render_mode and observations), on a machine
+    # without a display, and without skip_render_check: check_env also makes the env with
+    # every declared render mode, "human" included, and compares two seeded steps' infos
+    from placeenv import render
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "")  # so that the fallback's setting is undone afterwards
+    for var in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setattr(render, "_HIDDEN_WINDOW_WARNED", False)
+    e = gym.make(env_id, dataset=synthetic_dataset, episode_length=8)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as log:
+        warnings.simplefilter("always")
+        check_env(e)
+    e.close()
+    msgs = [str(w.message) for w in log if not issubclass(w.category, DeprecationWarning)]
+    # the only warnings: gym.make's wrappers (check_env advises .unwrapped, a user passes
+    # what gym.make returned) and, once, the hidden window
+    unexpected = [m for m in msgs if "different from the unwrapped version" not in m and "the window is hidden" not in m]
+    assert not unexpected, unexpected
+    assert sum("the window is hidden" in m for m in msgs) == 1
+
+
 class _no_gym_warnings:
     """check_env reports problems as warnings too: none may appear."""
 
@@ -169,9 +205,12 @@ def test_rewards_and_outcomes(synthetic_dataset: Path) -> None:
     far = int(np.argmin(np.abs(m.s[0] - (info2["s"] + 60.0))))
     _, r, _, _, info3 = e.step(match_action(0, far))
     assert r == -3.0 and info3["decision"]["outcome"] == "FP"
-    assert info3["decision"]["error_m"] > 50 and np.isnan(info3["decision"]["confidence"])
+    # no confidence given: the key is left out (NaN would make two equal infos unequal)
+    assert info3["decision"]["error_m"] > 50 and "confidence" not in info3["decision"]
+    assert info2["decision"]["confidence"] == pytest.approx(0.9)
     _, r, _, _, info4 = e.step({"abstain": 1})
     assert r == 0.5 and info4["decision"]["outcome"] == "FN" and info4["decision"]["reference"] == -1
+    assert "error_m" not in info4["decision"]  # no guess, no error
 
 
 def test_invalid_actions(synthetic_dataset: Path) -> None:

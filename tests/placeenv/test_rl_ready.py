@@ -3,6 +3,7 @@ highway-env-style configuration, spec, human rendering, contains() == step(), ve
 envs with the optional keys, strict reset options, and the discrete wrappers' spaces."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -116,10 +117,38 @@ def test_human_render_draws_a_window(synthetic_dataset: Path, monkeypatch: pytes
     assert e.unwrapped._window is None
 
 
-def test_human_render_without_a_display_is_a_clear_error(synthetic_dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_human_render_without_a_display_draws_a_hidden_window(synthetic_dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # headless, as in CI: Gymnasium's check_env makes every declared render mode, so
+    # "human" must work (hidden), say once that nothing shows, and never replace a
+    # driver the user chose
+    from placeenv import render
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "")  # recorded, so that the fallback is undone afterwards
     for var in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
         monkeypatch.delenv(var, raising=False)
-    with pytest.raises(ValueError, match="render_mode 'human' needs a display"):
+    monkeypatch.setattr(render, "_HIDDEN_WINDOW_WARNED", False)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as log:
+        warnings.simplefilter("always")
+        e = PlaceMatchEnv(dataset=synthetic_dataset, obs_type="descriptor", render_mode="human")
+        e.reset(seed=0)
+        e.step(match_action(0, 3))
+        e.close()
+        PlaceMatchEnv(dataset=synthetic_dataset, obs_type="descriptor", render_mode="human").close()
+    hidden = [str(w.message) for w in log if "the window is hidden" in str(w.message)]
+    assert len(hidden) == 1 and "DISPLAY" in hidden[0]
+    import os
+
+    assert os.environ["SDL_VIDEODRIVER"] == "offscreen"
+    monkeypatch.setenv("SDL_VIDEODRIVER", "x11")
+    render.check_display()
+    assert os.environ["SDL_VIDEODRIVER"] == "x11"
+
+
+def test_human_render_without_pygame_is_a_clear_error(synthetic_dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "pygame", None)  # import pygame then raises ImportError
+    with pytest.raises(ValueError, match="render_mode 'human' needs pygame"):
         PlaceMatchEnv(dataset=synthetic_dataset, render_mode="human")
 
 
