@@ -114,10 +114,13 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
 
     ## Episode End
 
-    Termination after the last frame of the episode (the end of the test run, or
-    `episode_length` frames). The registered spec's `max_episode_steps` is
-    `MAX_EPISODE_STEPS` (100,000), a cap no test run reaches, so `gym.make` truncates
-    only beyond it. Stepping a finished episode raises `gymnasium.error.ResetNeeded`;
+    Termination (`terminated=True`) after the last frame of the test run: the route is
+    done. Truncation (`truncated=True`, `terminated=False`) after `episode_length`
+    frames when the run goes on beyond them: a time limit, as Gymnasium's `TimeLimit`
+    and highway-env report it, so RL libraries still bootstrap the value of the frames
+    not seen. An episode that reaches the run's end at `episode_length` terminates. The
+    registered spec's `max_episode_steps` is `MAX_EPISODE_STEPS` (100,000), a cap no
+    test run reaches, so `gym.make` truncates only beyond it. Stepping a finished episode raises `gymnasium.error.ResetNeeded`;
     vector envs reset it automatically.
 
     ## Arguments (the configuration)
@@ -397,7 +400,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         if self._test is None:
             raise ResetNeeded("Cannot call step() before reset()")
         if self._done:
-            raise ResetNeeded("The episode has ended (terminated=True): call reset() before step()")
+            raise ResetNeeded("The episode has ended (terminated or truncated): call reset() before step()")
         abstain, ref, frame, confidence = self._parse_action(action)
         t, j = self._test, self._j
         has_match = bool(t["has_match"][j])
@@ -432,8 +435,13 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         if not math.isnan(error):
             decision["error_m"] = error
         self._last = decision
-        terminated = j + 1 >= self._end
-        if terminated:
+        # Gymnasium's convention, which value bootstrapping relies on: the end of the test
+        # run is the task's end (terminated); `episode_length` is a time limit (truncated:
+        # the frames after it still have a value)
+        finished = j + 1 >= self._end
+        terminated = finished and self._end >= len(t["s"])
+        truncated = finished and not terminated
+        if finished:
             self._done = True
         else:
             self._j = j + 1
@@ -441,7 +449,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         info["decision"] = dict(decision)
         if self.render_mode == "human":
             self._render_human()
-        return self._observation(), float(reward), terminated, False, info
+        return self._observation(), float(reward), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -46,8 +46,8 @@ def test_summary_counts_by_hand(synthetic_dataset: Path) -> None:
         else:
             a = match_action(0, tf, 0.7)  # TP
         actions.append(a)
-        _, _, done, _, info = env.step(a)
-    assert done
+        _, _, terminated, truncated, info = env.step(a)
+    assert truncated and not terminated  # episode_length is a time limit: the run goes on
     s = info["localisation"]
     assert (s["tp"], s["fp"], s["fn"], s["tn"]) == (2, 1, 1, 0)
     assert s["precision"] == pytest.approx(2 / 3) and s["recall"] == pytest.approx(2 / 4)
@@ -170,8 +170,8 @@ def test_maxflow_agent_config_and_modes(synthetic_moderate: Path) -> None:
         a = agent.act(obs, info)
         assert a["abstain"] == 1 and a["frame"] < agent.map.lengths[a["reference"]]  # max_cost 0: abstains, names a guess
         modes.append(agent.last["mode"])
-        obs, _, done, _, info = env.step(a)
-        if done:
+        obs, _, terminated, truncated, info = env.step(a)
+        if terminated or truncated:
             break
     # global until the window is full, then tracking (with periodic global checks)
     assert modes[:5] == ["global"] * 5 and "track" in modes[5:]
@@ -192,8 +192,8 @@ def test_maxflow_agent_velocity_default_abstains_above_max_cost(synthetic_modera
         a = agent.act(obs, info)
         assert a["abstain"] == 1 and 0 <= a["frame"] < agent.map.lengths[a["reference"]]
         assert agent.last["mode"] in ("global", "track", "checked", "relocalised") and 0.0 <= float(a["confidence"]) <= 1.0
-        obs, _, done, _, info = env.step(a)
-        if done:
+        obs, _, terminated, truncated, info = env.step(a)
+        if terminated or truncated:
             break
     assert info["localisation"]["answered"] == 0 and info["localisation"]["auc"] > 0.5
 

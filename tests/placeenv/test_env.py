@@ -160,7 +160,8 @@ def test_same_seed_same_episode_different_seeds_differ(synthetic_dataset: Path) 
         frames, truths, s = [obs], [info["truth"]["frame"]], [info["s"]]
         done = False
         while not done:
-            obs, _, done, _, info = e.step(e.action_space.sample())
+            obs, _, terminated, truncated, info = e.step(e.action_space.sample())
+            done = terminated or truncated
             frames.append(obs)
             truths.append(info["truth"]["frame"])
             s.append(info["s"])
@@ -242,13 +243,30 @@ def test_invalid_actions(synthetic_dataset: Path) -> None:
     assert info["decision"]["test_frame"] == start
 
 
+def test_the_end_of_the_test_run_terminates_a_time_limit_truncates(synthetic_dataset: Path) -> None:
+    e = PlaceMatchEnv(dataset=synthetic_dataset, obs_type="descriptor", start="first")
+    e.reset(seed=0)
+    m = len(e._tests["night"]["s"])
+    ends = [e.step(match_action(0, 0))[2:4] for _ in range(m)]
+    assert ends[-1] == (True, False) and set(ends[:-1]) == {(False, False)}
+    # a time limit that ends exactly at the run's end: the run is done, so terminated
+    e.reset(seed=0, options={"start": m - 2})
+    e.configure({"episode_length": 2})
+    e.reset(seed=0, options={"start": m - 2})
+    assert [e.step(match_action(0, 0))[2:4] for _ in range(2)] == [(False, False), (True, False)]
+    e.reset(seed=0, options={"start": 0})
+    assert [e.step(match_action(0, 0))[2:4] for _ in range(2)] == [(False, False), (False, True)]
+    e.close()
+
+
 def test_step_before_reset_and_after_end(synthetic_dataset: Path) -> None:
     e = PlaceMatchEnv(dataset=synthetic_dataset, obs_type="descriptor", episode_length=3)
     with pytest.raises(ResetNeeded):
         e.step(match_action(0, 0))
     e.reset(seed=0)
-    done = [e.step(match_action(0, 0))[2] for _ in range(3)]
-    assert done == [False, False, True]
+    ends = [e.step(match_action(0, 0))[2:4] for _ in range(3)]
+    # episode_length is a time limit: truncated, not terminated (Gymnasium's convention)
+    assert ends == [(False, False), (False, False), (False, True)]
     with pytest.raises(ResetNeeded, match="episode has ended"):
         e.step(match_action(0, 0))
     e.reset()

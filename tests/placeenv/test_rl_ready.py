@@ -294,7 +294,8 @@ def test_windowed_match_offsets_around_the_proposal(synthetic_dataset: Path) -> 
         assert feats[len(PROPOSAL_FEATURES) + prop["reference"]] == 1.0 and feats[-n_ref:].sum() == 1.0
         assert np.isclose(feats[0], expected["confidence"], atol=1e-6)
         a = [w, 0, 2 * w, 2 * w + 1][step % 4]  # the proposal, -w, +w, abstain
-        obs, _, done, _, info2 = e.step(a)
+        obs, _, terminated, truncated, info2 = e.step(a)
+        done = terminated or truncated
         d = info2["decision"]
         length = LENGTHS[prop["reference"]]
         assert d["reference"] == prop["reference"]
