@@ -1,6 +1,6 @@
 """Max-flow against every baseline on the same data, one table and one PR figure.
 
-``main(confs["same-window"], test, references, gt, out)`` runs the max-flow aligner on all
+``main(confs["whole"], test, references, gt, out)`` runs the max-flow aligner on all
 references at once and every baseline (SeqSLAM and ABLE-M over all references and on each
 reference alone, nearest neighbour, the random-within-window floor and the trivial
 ``diagonal``), scores them all with the same ground truth and writes ``table.md``,
@@ -9,7 +9,11 @@ reference alone, nearest neighbour, the random-within-window floor and the trivi
 **Every method searches the same range** (``j + k``, ``|k| <= k_max``) in every named
 configuration; a run over another range is its own, labelled row (``seqslam:whole``):
 
-- ``same-window``: every method inside ``±k_max`` (default ``k_max = 5``, the paper's);
+- ``whole`` (the default, :data:`DEFAULT_CONF`): every method over the whole reference,
+  VPR-Bench's retrieval setting (max-flow's velocity default finds its own band);
+- ``same-window``: every method inside ``±k_max`` (default ``k_max = 5``, the paper's); on
+  synchronised data the window gives the answer away, and where the truth lies outside
+  it :func:`window_warnings` says so before the run;
 - ``paper``: the paper's Fig. 11 setting (``k_max = 5``, eta = 0.01, the paper's graph and
   its HOG, ``hog-paper``), every method inside ``±5``, plus SeqSLAM and ABLE-M as published
   (OpenSeqSLAM / OpenABLE search the whole reference) as the labelled rows
@@ -42,6 +46,7 @@ column is deterministic for a given seed.
 from __future__ import annotations
 
 import platform
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -53,7 +58,7 @@ from tqdm import tqdm
 from . import atomic
 from .atomic import write_text_atomic
 from .baselines import get_baseline, load_colour
-from .compare_confs import (DESCRIPTOR, FEATURE_METHODS, METHODS, CompareError, base_method, check_conf, confs,
+from .compare_confs import (DEFAULT_CONF, DESCRIPTOR, FEATURE_METHODS, METHODS, CompareError, base_method, check_conf, confs,
                             method_keywords, parse_method_spec, parse_value, select_methods, split_method_list)
 from .matches import Matches
 from .metrics import GroundTruth, GroundTruthError, pr_curve, summary
@@ -276,6 +281,50 @@ def _run_baseline(name: str, inputs: Inputs, refs: list[int], mconf: dict[str, A
     return get_baseline(name).match(inputs.test, [inputs.references[i] for i in refs], opts)
 
 
+def truth_in_window(gt: GroundTruth, ref_lengths: Sequence[int], k: int) -> np.ndarray:
+    """``(m,)`` bool: some correct frame of some reference lies in test frame ``j``'s window ``j ± k``."""
+    m = gt.num_queries
+    j = np.arange(m)
+    inside = np.zeros(m, dtype=bool)
+    for i, n in enumerate(ref_lengths):
+        ref = np.full(m, i, dtype=np.int64)
+        for off in range(-int(k), int(k) + 1):
+            f = j + off
+            valid = (f >= 0) & (f < n)
+            inside |= valid & gt.is_correct(ref, np.clip(f, 0, n - 1))
+    return inside
+
+
+def window_warnings(conf: Mapping[str, Any], gt: GroundTruth, ref_lengths: Sequence[int]) -> list[str]:
+    """One line per window of ``conf`` that leaves test frames' true matches outside it.
+
+    A method searching ``j ± k`` cannot match a frame whose truth lies elsewhere (a
+    desynchronised run, a reference that starts later): without this line the table would
+    only show zeros ("Same for every row ...") and leave the reader to guess why. The
+    diagonal (``k = 0``, a floor by design) is not checked.
+    """
+    conf = check_conf(conf)
+    windows: dict[int, list[str]] = {}
+    for key, mconf in conf["methods"].items():
+        if base_method(key) == "diagonal":
+            continue
+        k = _resolve_k((mconf or {}).get("k_max", "same"), conf["k_max"], key)
+        if k is not None:
+            windows.setdefault(k, []).append(key)
+    positives = gt.has_true_match()
+    n_pos = int(positives.sum())
+    out = []
+    for k, keys in sorted(windows.items()):
+        if k >= max(ref_lengths) + gt.num_queries:
+            continue  # the window covers every reference frame of every test frame
+        outside = int((positives & ~truth_in_window(gt, ref_lengths, k)).sum())
+        if outside:
+            out.append(f"compare: warning: {outside} of {n_pos} test frames have no true match within ±{k} frames of "
+                       f"the diagonal, so {', '.join(keys)} cannot match them (at most R@1 "
+                       f"{(n_pos - outside) / n_pos:.3f}); search the whole reference (--conf whole, no --k-max)")
+    return out
+
+
 def run_methods(conf: Mapping[str, Any], inputs: Inputs, progress: bool = True) -> Comparison:
     """Run every configured method (and the per-reference runs) on the loaded inputs."""
     conf = check_conf(conf)
@@ -383,7 +432,11 @@ def main(
         )
     if not gt.has_true_match().any():
         raise GroundTruthError("compare: ground truth is empty (no test frame has a true match)")
+    warnings = window_warnings(conf, gt, [len(r) for r in inputs.references])
+    for line in warnings:
+        print(line, file=sys.stderr)
     comparison = run_methods(conf, inputs, progress)
+    comparison.info["window_warnings"] = warnings
     if out is not None:
         rows = write_outputs(out, comparison, gt, title)
     else:
@@ -400,6 +453,6 @@ __all__ = [
     "METHODS", "confs", "CompareError", "Comparison", "Inputs", "Run", "check_conf", "select_methods",
     "load_inputs", "run_methods", "format_table", "write_outputs", "main", "count_frames",
     # re-exported from compare_confs / tables, where they live
-    "DESCRIPTOR", "FEATURE_METHODS", "base_method", "parse_value", "split_method_list", "parse_method_spec",
+    "DEFAULT_CONF", "DESCRIPTOR", "FEATURE_METHODS", "base_method", "truth_in_window", "window_warnings", "parse_value", "split_method_list", "parse_method_spec",
     "method_keywords", "TABLE_COLUMNS", "table_columns", "window_label",
 ]

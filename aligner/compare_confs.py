@@ -150,6 +150,9 @@ def _variant(k_max: int = 5, whole: Sequence[str] = ()) -> dict[str, Any]:
 
 #: named configurations (see the module docstring)
 confs: dict[str, dict[str, Any]] = {
+    # every method inside ±5 frames of the diagonal (the paper's Fig. 11 window): on
+    # synchronised data the window gives the answer away (a random guess in it scores
+    # ~0.4, the diagonal 1.0), so it is a labelled choice, not the default
     "same-window": _variant(),
     "paper": _variant(whole=("seqslam", "ablem")),
     "wide": _variant(k_max=100, whole=("seqslam", "ablem", "nearest", "random")),
@@ -158,6 +161,9 @@ confs: dict[str, dict[str, Any]] = {
     # paper's rule, k_max = half the shortest reference)
     "whole": _variant(k_max=None),
 }
+#: the configuration ``compare`` runs unless told otherwise: VPR-Bench's retrieval over the
+#: whole reference, so a score says how well a method matches, not how small the window is
+DEFAULT_CONF = "whole"
 
 
 def check_conf(conf: Mapping[str, Any]) -> dict[str, Any]:
@@ -217,5 +223,5 @@ def _merge(base: Mapping[str, Any] | None, opts: Mapping[str, Any]) -> dict[str,
     return out
 
 
-__all__ = ["METHODS", "FEATURE_METHODS", "DESCRIPTOR", "CompareError", "confs", "base_method", "parse_value",
+__all__ = ["METHODS", "FEATURE_METHODS", "DESCRIPTOR", "CompareError", "confs", "DEFAULT_CONF", "base_method", "parse_value",
            "split_method_list", "method_keywords", "parse_method_spec", "check_conf", "select_methods"]

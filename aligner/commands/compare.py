@@ -22,7 +22,7 @@ from pathlib import Path
 from .. import resources
 from ..align import ALIGN_FORMULATIONS
 from ..atomic import OutputSet, check_output_folder
-from ..compare import METHODS, CompareError, confs, count_frames, default_size, main, select_methods, split_method_list
+from ..compare import DEFAULT_CONF, METHODS, CompareError, confs, count_frames, default_size, main, select_methods, split_method_list
 from ..datasets import SYNCHRONISED, DatasetRuns, open_dataset
 from ..features import resolve_features
 from ..metrics import GroundTruth
@@ -48,11 +48,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                      help="your own (frames, D) descriptors for maxflow and nearest: one .npy per run (the test's "
                           "first, then each reference's) or one folder holding <run>.npy")
     parser.add_argument("--out", type=Path, required=True, help="output folder for table.md/json and pr.png")
-    parser.add_argument("--conf", choices=sorted(confs), default="same-window",
-                        help="every method searches ±k_max; same-window: k_max 5; paper: k_max 5, plus SeqSLAM/ABLE-M "
-                             "over the whole reference as labelled rows; wide: k_max 100, plus every baseline over "
-                             "the whole reference as labelled rows")
-    parser.add_argument("--k-max", type=int, default=None, help="max-flow's shift range (default: the conf's)")
+    parser.add_argument("--conf", choices=sorted(confs), default=DEFAULT_CONF,
+                        help=f"which range every method searches (default {DEFAULT_CONF}): whole: the whole reference, "
+                             "as VPR-Bench retrieves; same-window: ±5 frames around the diagonal (the paper's window; "
+                             "on synchronised data it gives the answer away); paper: ±5, plus SeqSLAM/ABLE-M over the "
+                             "whole reference as labelled rows; wide: ±100, plus every baseline over the whole "
+                             "reference as labelled rows")
+    parser.add_argument("--k-max", type=int, default=None,
+                        help="search every method within ±K frames of the diagonal (default: the conf's; whole: none)")
     parser.add_argument("--tolerance", type=float, default=None,
                         help=f"frames (default {DEFAULT_TOLERANCE_FRAMES:g}, the common ±2 of VPR-Bench; "
                              "0 extra for VPR-Bench lists, which hold every correct frame)")

@@ -294,3 +294,41 @@ def test_gardens_point_claims_are_checked_in_the_same_window_too():
             "diagonal"} <= rivals
     # the floor on synchronised data: the diagonal is right everywhere, max-flow cannot beat it
     assert not any(c["holds"] for c in claims if c["rival"] == "diagonal")
+
+
+def test_compare_searches_the_whole_reference_by_default(folders, tmp_path):
+    # VPR-Bench's retrieval setting: a window around the diagonal would give synchronised data away
+    out = tmp_path / "out"
+    assert cli(["compare", "--test", str(folders["test"]), "--ref", str(folders["bright"]), "--methods",
+                "nearest,random,diagonal", "--tolerance", "1", "--out", str(out), "--quiet"]) == 0
+    data = json.loads((out / "table.json").read_text())
+    assert data["conf"]["k_max"] is None
+    assert {r["name"]: r["window"] for r in data["rows"]} == {"nearest": "whole", "random": "whole", "diagonal": "k=0"}
+    rows = {r["name"]: r for r in data["rows"]}
+    assert rows["random"]["recall@1"] < 0.3  # 3 of 36 frames right, not the window's 3 of 7
+    # the window is still there, by name and labelled
+    out2 = tmp_path / "out2"
+    assert cli(["compare", "--test", str(folders["test"]), "--ref", str(folders["bright"]), "--methods", "nearest",
+                "--conf", "same-window", "--tolerance", "1", "--out", str(out2), "--quiet"]) == 0
+    assert [r["window"] for r in json.loads((out2 / "table.json").read_text())["rows"]] == ["±5"]
+
+
+def test_compare_warns_when_the_truth_lies_outside_the_window(tmp_path, capsys):
+    # the reference starts 40 m (20 frames) later: within ±5 frames of the diagonal only the
+    # last frames' truth is reachable, which a table of zeros would not say
+    root = write_dataset(tmp_path / "ds", s_offset=40.0)
+    out = tmp_path / "out"
+    assert cli(["compare", "--dataset", str(root), "--methods", "nearest,random,diagonal", "--conf", "same-window",
+                "--tolerance-m", "1", "--out", str(out), "--quiet"]) == 0
+    err = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(err) == 1, err
+    # only test frames 20..35 (s 40..70 m) have a true match, reference frames 0..15: 20 frames off
+    data = json.loads((out / "table.json").read_text())
+    n_pos = data["rows"][0]["with_true_match"]
+    assert f"{n_pos} of {n_pos} test frames have no true match within ±5 frames" in err[0]
+    assert "so nearest, random cannot match them (at most R@1 0.000)" in err[0] and "--conf whole" in err[0]
+    assert data["inputs"]["window_warnings"] == err
+    # over the whole reference there is nothing to warn about
+    assert cli(["compare", "--dataset", str(root), "--methods", "nearest", "--tolerance-m", "1",
+                "--out", str(tmp_path / "o2"), "--quiet"]) == 0
+    assert "warning" not in capsys.readouterr().err
