@@ -43,6 +43,28 @@ from .matches import Matches
 #: the paper's Table I error thresholds, metres
 ERROR_THRESHOLDS_M = (7.0, 10.0, 15.0)
 
+#: the one name of every figure, in every command's output (``compare``'s table, ``align``'s
+#: and ``run-agent``'s summaries): two different P@100R exist, so neither is ever bare
+METRIC_LABELS = {
+    "auc": "AUC",
+    "p_at_100r": "P@100R (VPR_Tutorial)",
+    "p_at_100r_paper": "P@100R (paper)",
+    "r_at_100p": "R@100P",
+    "recall@1": "R@1",
+    "recall@5": "R@5",
+    "recall@10": "R@10",
+}
+#: one line per label: what it means (the footnote of ``compare``'s table, the README)
+METRIC_DEFINITIONS = {
+    "auc": "AUC: area under the PR curve (threshold swept over the match scores; VPR_Tutorial's).",
+    "p_at_100r": "P@100R (VPR_Tutorial): best precision at recall 1, where a wrong best match is a miss; "
+                 "0 unless every query with a true match is matched correctly.",
+    "p_at_100r_paper": "P@100R (paper): precision with every matched query accepted (the paper's section V-A: "
+                       "only a rejected query is a miss); equals R@1 when every query is matched and has a true match.",
+    "r_at_100p": "R@100P: largest recall at precision 1.",
+    "recall@K": "R@K: share of queries with a true match that have a correct match among their K best candidates.",
+}
+
 
 @dataclass(frozen=True)
 class PRCurve:
@@ -195,6 +217,8 @@ def summary(matches: Matches, gt: GroundTruth, ks: Sequence[int] = (1, 5, 10)) -
 
 __all__ = [
     "ERROR_THRESHOLDS_M",
+    "METRIC_LABELS",
+    "METRIC_DEFINITIONS",
     "GroundTruth",
     "GroundTruthError",
     "PRCurve",

@@ -7,6 +7,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any, Mapping, Sequence
 
 from .compare_confs import base_method
+from .metrics import METRIC_DEFINITIONS, METRIC_LABELS
 
 if TYPE_CHECKING:
     from .compare import Run
@@ -18,11 +19,20 @@ if TYPE_CHECKING:
 #: the table.
 TABLE_COLUMNS = (
     ("name", "method"), ("window", "window"),
-    ("p_at_100r_paper", "P@100R (paper)"), ("auc", "AUC"), ("r_at_100p", "R@100P"),
-    ("p_at_100r", "P@100R (VPR_Tutorial)"),
-    ("recall@1", "R@1"), ("recall@5", "R@5"), ("recall@10", "R@10"),
+    *((k, METRIC_LABELS[k]) for k in ("p_at_100r_paper", "auc", "r_at_100p", "p_at_100r", "recall@1", "recall@5",
+                                     "recall@10")),
     ("seconds", "seconds"),
 )
+
+
+def definitions(keys: Sequence[str]) -> list[str]:
+    """The definition lines (:data:`METRIC_DEFINITIONS`) of the metrics among ``keys``, in order, once each."""
+    out: list[str] = []
+    for k in keys:
+        d = METRIC_DEFINITIONS.get("recall@K" if k.startswith("recall@") else k)
+        if d is not None and d not in out:
+            out.append(d)
+    return out
 
 
 def _cell(key: str, v: Any) -> str:
@@ -67,6 +77,9 @@ def format_table(rows: Sequence[Mapping[str, Any]], title: str | None = None) ->
         lines.append("| " + " | ".join(_cell(k, r.get(k)) for k, _ in cols) + " |")
     if notes:
         lines += [""] + notes
+    # the definitions one glance away: two different P@100R exist, and R@1 is easy to confuse with them
+    present = [k for k, _ in TABLE_COLUMNS if any(k in r for r in rows)]
+    lines += ["", "Definitions:"] + [f"- {d}" for d in definitions(present)]
     return "\n".join(lines) + "\n"
 
 
@@ -80,4 +93,4 @@ def window_label(run: Run) -> str:
     return "whole" if run.k_max is None else f"±{run.k_max}"
 
 
-__all__ = ["TABLE_COLUMNS", "table_columns", "format_table", "window_label"]
+__all__ = ["TABLE_COLUMNS", "table_columns", "format_table", "window_label", "definitions"]

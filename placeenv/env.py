@@ -178,8 +178,9 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     and `episode_length`. Step adds `decision` about the frame just answered:
     `test_run`, `test_frame`, `s`, `reference`, `frame` (-1 if none), `abstain`,
     `confidence` (only when the action gave one), `error_m` (only when there is a guess),
-    `correct`, `has_match`, `outcome`; every value is finite, so two infos of the same
-    seed and actions compare equal. On the last step the observation is the answered
+    `correct`, `has_match`, `outcome`; no value is NaN, so two infos of the same seed
+    and actions compare equal. `error_m` is in `env.unwrapped.error_unit`: metres, or
+    frames on real runs whose truth lists frames. On the last step the observation is the answered
     frame again.
 
     ## Version History
@@ -298,6 +299,12 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         if len(shapes) > 1:
             raise ScenarioError(f"test runs {self.test_runs} have frames of different sizes {sorted(shapes)}")
         self.frame_shape: tuple[int, int, int] = shapes.pop()
+        first = self._tests[self.test_runs[0]]
+        #: the unit of `error_m` and of the tolerance that decides correctness: "m", or
+        #: "frames" for real runs whose truth is frame lists (VPR-Bench, correspondence CSV)
+        self.error_unit: str = first["error_unit"]
+        #: that tolerance, in `error_unit` (`tolerance_m`, or the truth's own ±frames)
+        self.truth_tolerance: float = first["tolerance"]
 
         if obs_type == "image":
             self.observation_space = spaces.Box(0, 255, shape=self.frame_shape, dtype=np.uint8)
@@ -320,6 +327,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         for i, s_ref in enumerate(self.map.s):
             frames[:, i], errors[:, i] = _nearest(s_ref, s)
         has_match, judge = errors.min(axis=1) <= self.tolerance_m, None
+        unit, tolerance = "m", float(self.tolerance_m)
         if self._real is not None:
             from functools import partial
 
@@ -330,6 +338,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             gt = truth_for(self._real, run.name, self.map.names, self.tolerance_m)
             frames, errors, has_match = gt.true_frame.T.copy(), truth_errors(gt), gt.has_true_match()
             judge = partial(judge_one, gt)
+            unit, tolerance = ("m" if gt.is_metric else "frames"), float(gt.tolerance)
         test: dict[str, Any] = {
             "run": run,
             "s": _readonly(s.copy()),
@@ -337,6 +346,8 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             "truth_error": _readonly(errors),
             "has_match": _readonly(has_match),
             "judge": judge,
+            "error_unit": unit,
+            "tolerance": tolerance,
         }
         if self.obs_type == "image":
             test["obs"] = _readonly(run.images())

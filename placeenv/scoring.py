@@ -28,7 +28,8 @@ _OPTIONAL_DECISION_KEYS = ("confidence", "error_m")
 WITHIN_M = (5.0, 10.0, 15.0)
 
 
-def summarise(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tolerance_m: float) -> dict[str, Any]:
+def summarise(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tolerance_m: float,
+              error_unit: str = "m", tolerance: float | None = None) -> dict[str, Any]:
     """Localisation figures of a list of per-step decisions (rows of :data:`LOG_FIELDS`).
 
     Precision = TP / committed answers; recall = TP / frames that have a true match (the
@@ -36,6 +37,9 @@ def summarise(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], toler
     over committed answers. When every answered frame carries a confidence, the PR curve
     sweeps it (accept when confidence >= threshold) over the agent's best guesses,
     abstentions included, with :mod:`aligner.metrics`; its thresholds are confidences.
+    ``error_unit`` is the errors' unit ("m", or "frames" for a frame-list truth: the
+    ``*_m`` keys keep their names for old readers) and ``tolerance`` the tolerance that
+    decided correctness, in it (default ``tolerance_m``); both are part of the summary.
     """
     n = len(rows)
     outcome = np.array([r["outcome"] for r in rows], dtype=object)
@@ -55,6 +59,8 @@ def summarise(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], toler
         "median_error_m": float(np.median(err_c)) if len(err_c) else math.nan,
         "reward": float(sum(r["reward"] for r in rows)),
         "tolerance_m": float(tolerance_m),
+        "error_unit": error_unit,
+        "tolerance": float(tolerance_m if tolerance is None else tolerance),
     }
     for x in WITHIN_M:
         out[f"within_{x:g}m"] = float((err_c <= x).mean()) if len(err_c) else math.nan
@@ -63,7 +69,10 @@ def summarise(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], toler
 
 
 def pr_summary(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tolerance_m: float) -> dict[str, Any]:
-    """PR curve, AUC, P@100R and R@100P over the agent's confidences (empty if any is missing)."""
+    """PR curve, AUC, P@100R (VPR_Tutorial's) and R@100P over the agent's confidences (empty if any is missing).
+
+    ``ref_s`` gives the number of references; correctness is the rows' own verdicts.
+    """
     conf = np.array([r["confidence"] for r in rows], dtype=np.float64)
     if len(rows) == 0 or not np.isfinite(conf).all():
         return {}
@@ -72,7 +81,6 @@ def pr_summary(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tole
 
     ref = np.array([r["reference"] for r in rows], dtype=np.int64)
     frame = np.array([r["frame"] for r in rows], dtype=np.int64)
-    s = np.array([r["s"] for r in rows], dtype=np.float64)
     m, n_ref = len(rows), len(ref_s)
     local_frame = np.full((n_ref, m), -1, dtype=np.int64)
     local_cost = np.full((n_ref, m), np.inf)
@@ -80,8 +88,19 @@ def pr_summary(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tole
     local_frame[ref[guessed], np.flatnonzero(guessed)] = frame[guessed]
     local_cost[ref[guessed], np.flatnonzero(guessed)] = 1.0 - conf[guessed]
     matches = Matches("agent", ref, frame, np.where(guessed, 1.0 - conf, np.inf), local_frame, local_cost)
+    # the truth is the env's own verdicts (``correct``, ``has_match``), re-encoded as frame
+    # truth with tolerance 0: the same as arc-length truth on a generated dataset, and
+    # right on real runs too, whose truth (VPR-Bench lists, a correspondence CSV) is not
+    # arc length (an arc-length truth found no match there, so no curve at all)
+    correct = np.array([bool(r["correct"]) for r in rows], dtype=bool)
+    has_match = np.array([bool(r["has_match"]) for r in rows], dtype=bool)
+    true_frame = np.full((n_ref, m), -1, dtype=np.int64)
+    cols = np.flatnonzero(guessed)
+    true_frame[ref[cols], cols] = np.where(correct[cols], frame[cols], frame[cols] + 1)  # +1: a wrong guess misses
+    unguessed = np.flatnonzero(has_match & ~guessed)
+    true_frame[0, unguessed] = 0  # a true match exists, nothing was guessed: a miss at every threshold
     try:
-        curve = pr_curve(matches, GroundTruth.from_arclength(s, ref_s, tolerance_m))
+        curve = pr_curve(matches, GroundTruth.from_frames(true_frame, 0))
     except GroundTruthError:
         return {}  # no frame had a true match: recall is undefined
     return {
@@ -207,7 +226,9 @@ class LocalisationScore(gym.Wrapper):
 
     def _summarise(self, rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         base = self.env.unwrapped
-        return summarise(rows, base.map.s, base.tolerance_m)
+        # a frame-list truth judges in frames, with its own tolerance
+        return summarise(rows, base.map.s, base.tolerance_m, getattr(base, "error_unit", "m"),
+                         getattr(base, "truth_tolerance", None))
 
     def _write_log(self) -> None:
         """Bring the log file up to ``self.rows`` (a fresh file first, then appends)."""

@@ -11,7 +11,7 @@
 - with ``--graph``, ``experience.graphml``: the connected experiences (one node per frame
   of every run, temporal edges within runs, match edges with their cost);
 - with ``--truth FILE`` (correspondence CSV, VPR-Bench ``ground_truth_new.npy`` or
-  positions CSV, see :mod:`aligner.truth`), ``pr.png`` and the scores (AUC, P@100R,
+  positions CSV, see :mod:`aligner.truth`), ``pr.png`` and the scores (R@1, P@100R (paper), AUC, P@100R (VPR_Tutorial),
   R@100P, R@K) in ``alignment.json`` and the summary; a ``correct`` column in ``matches.csv``;
 - with ``--features FILE.npy`` (one per run, the test's first, or one folder of
   ``<run>.npy``), your own ``(frames, D)`` descriptors instead of ``--descriptor``
@@ -70,7 +70,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(repeat: the test's first, then each --ref's) or one folder holding <run>.npy")
     parser.add_argument("--truth", type=Path, default=None,
                         help="ground truth to score the matches: correspondence CSV, VPR-Bench ground_truth_new.npy "
-                             "or positions CSV (x,y metres or lat,lon); adds pr.png and the scores")
+                             "or positions CSV (x,y metres or lat,lon); or 'synchronised': frame j is the same place "
+                             "in every run (one length); adds pr.png and the scores")
     parser.add_argument("--tolerance", type=float, default=None,
                         help="frames, with --truth (default 2 for a correspondence CSV, 0 for VPR-Bench lists)")
     parser.add_argument("--tolerance-m", type=float, default=None, help="metres, with a positions --truth (default 5)")
@@ -436,9 +437,12 @@ def summary(result: Alignment, names: Sequence[str], out: Path, wall: dict[str, 
     sc = result.info.get("scores")
     if sc:
         unit = sc["ground_truth"]["unit"]
-        lines.append(f"scores (tolerance {sc['ground_truth']['tolerance']:g} {unit}): AUC {sc['auc']:.3f}, "
-                     f"P@100R {sc['p_at_100r']:.3f}, R@100P {sc['r_at_100p']:.3f}, R@1 {sc['recall@1']:.3f}, "
-                     f"R@5 {sc['recall@5']:.3f}")
+        from ..metrics import METRIC_LABELS
+
+        # compare's names (the two P@100R are different figures), defined under compare's table
+        keys = [k for k in ("recall@1", "p_at_100r_paper", "auc", "r_at_100p", "p_at_100r", "recall@5") if k in sc]
+        lines.append(f"scores (tolerance {sc['ground_truth']['tolerance']:g} {unit}): "
+                     + ", ".join(f"{METRIC_LABELS[k]} {sc[k]:.3f}" for k in keys))
     lines.append("wrote " + ", ".join(str(out / f) for f in result.info.get("outputs", OUTPUTS)))
     return "\n".join(lines)
 
@@ -543,7 +547,24 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
     for flag, v in (("--tolerance", args.tolerance), ("--tolerance-m", args.tolerance_m)):
         if v is not None and not (math.isfinite(v) and v >= 0):
             raise AlignError(f"{flag} must be a finite number >= 0, got {v}")
-    if args.truth is not None:
+    from aligner.datasets import SYNCHRONISED
+
+    if args.truth is not None and str(args.truth) == SYNCHRONISED:
+        # as in compare: frame j is the same place in every run (Gardens Point, Nordland)
+        from aligner.metrics import GroundTruth
+        from aligner.truth import DEFAULT_TOLERANCE_FRAMES
+
+        if args.tolerance_m is not None:
+            raise AlignError(f"--tolerance-m is for positions; --truth {SYNCHRONISED} judges in frames (--tolerance)")
+        m = runs[0][1]
+        for r, (_, n) in zip(args.ref, runs[1:]):
+            if n != m:
+                raise AlignError(f"--truth {SYNCHRONISED}: --ref {r} has {n} frames but --test {args.test} has {m}; "
+                                 "synchronised runs have one length (give a truth file instead)")
+        tol = DEFAULT_TOLERANCE_FRAMES if args.tolerance is None else args.tolerance
+        conf["truth"] = GroundTruth.identity(m, len(args.ref), tol)
+        conf["truth_file"] = SYNCHRONISED
+    elif args.truth is not None:
         from aligner.truth import RunFrames, load_truth
 
         rf = [RunFrames(name, tuple(p.name for p in frames[f])) for (name, _), f in zip(runs, [args.test, *args.ref])]

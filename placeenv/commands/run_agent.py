@@ -7,17 +7,21 @@ import math
 from pathlib import Path
 from typing import Any
 
-#: rows of the printed table: (summary key, label, format)
+from aligner.metrics import METRIC_DEFINITIONS, METRIC_LABELS
+
+#: rows of the printed table: (summary key, label, format); ``{unit}`` is the errors' unit
+#: (metres, or frames on a frame-list truth); the metric names are compare's (aligner.metrics)
 TABLE_ROWS = (
     ("precision", "precision", "{:.3f}"),
     ("recall", "recall", "{:.3f}"),
-    ("auc", "PR AUC", "{:.3f}"),
-    ("precision_at_full_recall", "P@100R", "{:.3f}"),
-    ("mean_error_m", "mean error (m)", "{:.2f}"),
-    ("median_error_m", "median error (m)", "{:.2f}"),
-    ("within_5m", "within 5 m", "{:.3f}"),
-    ("within_10m", "within 10 m", "{:.3f}"),
-    ("within_15m", "within 15 m", "{:.3f}"),
+    ("auc", METRIC_LABELS["auc"], "{:.3f}"),
+    ("precision_at_full_recall", METRIC_LABELS["p_at_100r"], "{:.3f}"),
+    ("recall_at_full_precision", METRIC_LABELS["r_at_100p"], "{:.3f}"),
+    ("mean_error_m", "mean error ({unit})", "{:.2f}"),
+    ("median_error_m", "median error ({unit})", "{:.2f}"),
+    ("within_5m", "within 5 {unit}", "{:.3f}"),
+    ("within_10m", "within 10 {unit}", "{:.3f}"),
+    ("within_15m", "within 15 {unit}", "{:.3f}"),
     ("tp", "TP", "{:d}"),
     ("fp", "FP", "{:d}"),
     ("fn", "FN", "{:d}"),
@@ -49,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episode-length", type=int, default=None, help="frames per episode (default: to the end)")
     parser.add_argument("--obs-type", choices=("auto", "image", "descriptor"), default="auto",
                         help="observation type; auto = descriptor unless an agent needs images")
-    parser.add_argument("--tolerance", type=float, default=10.0, help="a match is correct within this many metres (default 10)")
+    parser.add_argument("--tolerance", type=float, default=10.0, help="a match is correct within this many metres (default 10); a dataset whose truth lists frames "
+                             "(VPR-Bench, correspondence CSV) judges by its own ±frames")
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="AGENT.KEY=VALUE",
                         help="agent option, e.g. maxflow.window=12 (value parsed as JSON when it can be)")
     parser.add_argument("--out", type=Path, default=None,
@@ -135,8 +140,9 @@ def main(
              "seed": seed, "agents": {n: made[n].config for n in made}, "results": _json_safe(results)},
         )
         where = Path(kwargs["dataset"]).name if kwargs.get("dataset") else kwargs.get("scenario", "demo")
-        tol = kwargs.get("tolerance_m", 10.0)
-        plot_pr_curves(results, out / "pr_curves.png", title=f"PlaceMatch-v0: {where}, tolerance {tol:g} m")
+        first = next(iter(results.values()))
+        tol, unit = first.get("tolerance", kwargs.get("tolerance_m", 10.0)), first.get("error_unit", "m")
+        plot_pr_curves(results, out / "pr_curves.png", title=f"PlaceMatch-v0: {where}, tolerance {tol:g} {unit}")
     return results
 
 
@@ -154,15 +160,21 @@ def _json_safe(v: Any) -> Any:
 def format_table(results: dict[str, dict[str, Any]]) -> str:
     """The summaries as a text table: one row per figure, one column per agent."""
     names = list(results)
-    label_w = max(len(r[1]) for r in TABLE_ROWS)
+    units = {r.get("error_unit", "m") for r in results.values()}
+    unit = units.pop() if len(units) == 1 else "m or frames"
+    rows = [(key, label.format(unit=unit), fmt) for key, label, fmt in TABLE_ROWS]
+    label_w = max(len(r[1]) for r in rows)
     col_w = max(10, *(len(n) for n in names))
     lines = [" " * label_w + "".join(f"  {n:>{col_w}}" for n in names)]
-    for key, label, fmt in TABLE_ROWS:
+    for key, label, fmt in rows:
         cells = []
         for n in names:
             v = results[n].get(key)
             cells.append("-" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
         lines.append(f"{label:<{label_w}}" + "".join(f"  {c:>{col_w}}" for c in cells))
+    tol = {r.get("tolerance") for r in results.values()} - {None}
+    if len(tol) == 1:
+        lines.append(f"a match is correct within {tol.pop():g} {unit}; {METRIC_DEFINITIONS['p_at_100r']}")
     return "\n".join(lines)
 
 

@@ -245,6 +245,26 @@ def test_cli_writes_its_files(small_run, tmp_path, capsys):
     assert not (out / "experience.graphml").exists()  # only with --graph
 
 
+def test_cli_scores_use_compares_metric_names(small_run, tmp_path, capsys):
+    # align and compare print the same figures under the same names: two P@100R exist
+    test, r1, _ = small_run
+    out = tmp_path / "out"
+    assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--truth", "synchronised", "--size", "64x48",
+                     "--no-plot", "--out", str(out)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("scores"))
+    for name in ("R@1 ", "P@100R (paper) ", "P@100R (VPR_Tutorial) ", "AUC ", "R@100P "):
+        assert name in line, (name, line)
+    assert line.count("P@100R") == 2
+    # --truth synchronised, as compare takes it (it was "a file that does not exist")
+    assert line.startswith("scores (tolerance 2 frames)")
+    assert json.loads((out / "alignment.json").read_text())["scores"]["truth_file"] == "synchronised"
+    _, _, night = small_run  # 25 frames against the test's 30
+    with pytest.raises(SystemExit) as e:
+        cli_main(["align", "--test", str(test), "--ref", str(night), "--truth", "synchronised", "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    assert f"--ref {night} has 25 frames but --test {test} has 30" in capsys.readouterr().err
+
+
 def test_cli_writes_the_experience_graph(small_run, tmp_path):
     test, r1, r2 = small_run
     out = tmp_path / "out"

@@ -332,3 +332,17 @@ def test_compare_warns_when_the_truth_lies_outside_the_window(tmp_path, capsys):
     assert cli(["compare", "--dataset", str(root), "--methods", "nearest", "--tolerance-m", "1",
                 "--out", str(tmp_path / "o2"), "--quiet"]) == 0
     assert "warning" not in capsys.readouterr().err
+
+
+def test_table_names_both_p_at_100r_and_defines_every_metric_shown():
+    rows = [{"name": "a", "window": "whole", "auc": 0.5, "p_at_100r": 0.0, "p_at_100r_paper": 0.9, "r_at_100p": 0.1,
+             "recall@1": 0.9, "candidates": 1},
+            {"name": "b", "window": "whole", "auc": 0.4, "p_at_100r": 0.1, "p_at_100r_paper": 0.8, "r_at_100p": 0.2,
+             "recall@1": 0.8, "candidates": 1}]
+    text = format_table(rows)
+    head = [h.strip() for h in text.splitlines()[0].strip("|").split("|")]
+    assert "P@100R (paper)" in head and "P@100R (VPR_Tutorial)" in head and "P@100R" not in head
+    foot = text.split("Definitions:", 1)[1]
+    for name in ("P@100R (paper):", "P@100R (VPR_Tutorial):", "AUC:", "R@100P:", "R@K:"):
+        assert f"- {name}" in foot, name
+    assert "equals R@1" in foot

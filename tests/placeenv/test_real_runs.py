@@ -129,3 +129,24 @@ def test_synchronised_runs_folder_in_the_env(tmp_path, vpr):
     assert info["decision"]["correct"]
     _, _, _, _, info = env.step(match_action(0, 4, 1.0))  # frame 1 answered 4: off by 3
     assert not info["decision"]["correct"] and info["decision"]["error_m"] == 3.0
+
+
+def test_run_agent_on_frame_truth_reports_frames_not_metres(vpr, capsys):
+    # VPR-Bench lists frames: errors and their "within" shares are in frames, and the
+    # tolerance said is the truth's own (±2 frames), not --tolerance's metres
+    from placeenv.cli import main as cli
+
+    assert cli(["run-agent", "oracle", "nearest", "--dataset", str(vpr)]) == 0
+    text = capsys.readouterr().out
+    labels = [line.rsplit(None, 2)[0].strip() for line in text.splitlines()[1:-1]]
+    assert "mean error (frames)" in labels and "within 5 frames" in labels
+    assert not any(label.endswith(" m") or "(m)" in label for label in labels)
+    assert "P@100R (VPR_Tutorial)" in labels and "P@100R" not in labels
+    # VPR-Bench's lists hold every correct frame: no extra tolerance
+    assert text.splitlines()[-1].startswith("a match is correct within 0 frames; P@100R (VPR_Tutorial): ")
+    # the PR curve is judged by the same truth (it used arc length, which finds no match here: "-")
+    auc = next(line for line in text.splitlines() if line.startswith("AUC")).split()
+    assert auc[2] != "-" and 0.0 <= float(auc[2]) <= 1.0
+    env = gym.make("PlaceMatch-v0", dataset=vpr, obs_type="descriptor").unwrapped
+    assert env.error_unit == "frames"
+    env.close()
