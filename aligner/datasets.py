@@ -170,7 +170,19 @@ def open_dataset(
         ds.truth_file = truth_path
     if synchronised:
         ds.truth_file, ds.run_positions, ds.arc_length, ds.synchronised = None, {}, None, True
+    own_test = ds.test_name
     _select(ds, test_run, references)
+    if truth_path is None and ds.truth_file is not None and ds.test_name != own_test:
+        from .truth import detect_format
+
+        # a frame-pair file found in the folder (correspondence CSV, VPR-Bench lists) pairs
+        # the layout's own test run with the others: read for another test run it would
+        # score against the wrong frames without a word (positions fit any run)
+        if detect_format(ds.truth_file) in ("correspondence", "vprbench"):
+            raise DatasetLayoutError(
+                f"dataset {root}: {ds.truth_file.name} pairs the frames of test run {own_test!r} with the other "
+                f"runs, so it cannot score test run {test_run!r}; give a truth file for {test_run!r} with "
+                f"--truth FILE (or positions, or --truth {SYNCHRONISED})")
     return ds
 
 

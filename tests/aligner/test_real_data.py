@@ -100,6 +100,26 @@ def test_runs_folder_with_positions_and_correspondence(tmp_path):
     assert ds2.ground_truth().kind == "sets" and ds2.ground_truth().tolerance == 2
 
 
+def test_a_root_correspondence_file_is_not_read_for_another_test_run(tmp_path):
+    # correspondence.csv pairs the layout's test run ("query") with the others: for
+    # --test-run day it would score against the wrong frames, so it is refused, named
+    root = tmp_path / "runs"
+    write_frames(root / "day", [4 * k for k in range(M)], seed=1)
+    write_frames(root / "dusk", [4 * k for k in range(M)], gain=0.9, seed=3)
+    write_frames(root / "query", [8 * k for k in range(M // 2)], gain=0.8, seed=2)
+    (root / "correspondence.csv").write_text(
+        "test_frame,ref_frame,ref\n" + "".join(f"{k},{2 * k},{r}\n" for k in range(M // 2) for r in ("day", "dusk")))
+    assert open_dataset(root).ground_truth().kind == "sets"  # its own test run: read
+    assert open_dataset(root, test_run="query").test_name == "query"
+    with pytest.raises(DatasetLayoutError, match=r"correspondence.csv pairs the frames of test run 'query'.*'day'"):
+        open_dataset(root, test_run="day")
+    # a truth file given for that test run is the user's statement: taken
+    mine = tmp_path / "day_truth.csv"
+    mine.write_text("test_frame,ref_frame,ref\n0,0,dusk\n")
+    assert open_dataset(root, truth=mine, test_run="day").ground_truth().has_true_match().sum() == 1
+    assert open_dataset(root, truth="synchronised", test_run="day").test_name == "day"
+
+
 def test_layout_errors_name_the_folder(tmp_path):
     write_frames(tmp_path / "only", [0, 4, 8])
     with pytest.raises(DatasetLayoutError, match="no known layout"):
