@@ -40,7 +40,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a policy saved by scripts/train_agent.py, run as agent 'ppo' (needs the [rl] extra)")
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--scenario", default=None, help="scenes preset, generated on first use and cached (default: demo)")
-    src.add_argument("--dataset", type=Path, default=None, help="a dataset folder written by scenes")
+    src.add_argument("--dataset", type=Path, default=None,
+                     help="a dataset folder written by scenes, a VPR-Bench folder, or a folder of run folders")
+    parser.add_argument("--truth", default=None,
+                        help="with --dataset: its ground truth, as in compare: a correspondence CSV, VPR-Bench "
+                             "ground_truth_new.npy or positions CSV, or 'synchronised' (frame j is the same place "
+                             "in every run); default: the folder's own")
     parser.add_argument("--scenario-seed", type=int, default=0, help="seed of the scenario (default 0)")
     parser.add_argument("--size", default=None, help="frame size WxH of a generated scenario (preset default)")
     parser.add_argument("--references", nargs="+", default=None, metavar="RUN",
@@ -48,8 +53,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-run", default=None, metavar="RUN", help="the test run (default: the dataset's)")
     parser.add_argument("--episodes", type=int, default=1, help="episodes per agent (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="episode e is reset with seed SEED+e (default 0)")
-    parser.add_argument("--start", choices=("first", "random"), default="first",
-                        help="episode start: the first test frame (a full traversal, default) or a seeded random one")
+    parser.add_argument("--start", choices=("first", "random"), default=None,
+                        help="episode start: the first test frame (a full traversal) or a seeded random one; default: "
+                             "first for one episode, random for several (episode e seeded SEED+e: different starts, "
+                             "the same ones every time)")
     parser.add_argument("--episode-length", type=int, default=None, help="frames per episode (default: to the end)")
     parser.add_argument("--obs-type", choices=("auto", "image", "descriptor"), default="auto",
                         help="observation type; auto = descriptor unless an agent needs images")
@@ -139,7 +146,8 @@ def main(
             {"env": {k: str(v) if isinstance(v, Path) else v for k, v in kwargs.items()}, "episodes": episodes,
              "seed": seed, "agents": {n: made[n].config for n in made}, "results": _json_safe(results)},
         )
-        where = Path(kwargs["dataset"]).name if kwargs.get("dataset") else kwargs.get("scenario", "demo")
+        ds = kwargs.get("dataset")
+        where = Path(ds["root"] if isinstance(ds, dict) else ds).name if ds else kwargs.get("scenario", "demo")
         first = next(iter(results.values()))
         tol, unit = first.get("tolerance", kwargs.get("tolerance_m", 10.0)), first.get("error_unit", "m")
         plot_pr_curves(results, out / "pr_curves.png", title=f"PlaceMatch-v0: {where}, tolerance {tol:g} {unit}")
@@ -221,13 +229,24 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--dataset {args.dataset} is not a folder")
     env_kwargs: dict[str, Any] = {
         "obs_type": args.obs_type,
-        "start": args.start,
+        # several episodes from frame 0 would replay one traversal N times
+        "start": args.start or ("first" if args.episodes == 1 else "random"),
         "episode_length": args.episode_length,
         "tolerance_m": args.tolerance,
         "references": args.references,
         "test_run": args.test_run,
     }
-    if args.dataset is not None:
+    if args.truth is not None and args.dataset is None:
+        raise ValueError("--truth goes with --dataset (a generated scenario has its own exact truth)")
+    if args.truth is not None:
+        from aligner.datasets import SYNCHRONISED
+
+        if args.truth != SYNCHRONISED and not Path(args.truth).is_file():
+            raise ValueError(f"--truth {args.truth} does not exist (a truth file, or '{SYNCHRONISED}')")
+        # the env's real-runs form: the folder and the truth that judges it (placeenv.realdata)
+        truth = args.truth if args.truth == SYNCHRONISED else str(Path(args.truth).absolute())
+        env_kwargs["dataset"] = {"root": str(args.dataset.absolute()), "truth": truth}
+    elif args.dataset is not None:
         env_kwargs["dataset"] = args.dataset
     else:
         env_kwargs.update(scenario=args.scenario or "demo", scenario_seed=args.scenario_seed, size=args.size)

@@ -360,3 +360,41 @@ def test_window_blocks_are_never_another_maps(monkeypatch: pytest.MonkeyPatch):
         w = maxflow.WindowSimilarities(stacked, np.array([0, n]), window=4)
         want = maxflow.block_edges(stacked)
         assert want is not None and np.array_equal(w.edges, want)
+
+
+def test_run_agent_episodes_start_at_different_seeded_frames(synthetic_dataset: Path, tmp_path: Path) -> None:
+    # three episodes from frame 0 were one traversal three times
+    starts = []
+    for out in (tmp_path / "a", tmp_path / "b"):
+        assert cli(["run-agent", "nearest", "--dataset", str(synthetic_dataset), "--episodes", "3", "--out", str(out)]) == 0
+        rows = list(csv.DictReader((out / "nearest.csv").open()))
+        starts.append([next(int(r["test_frame"]) for r in rows if r["episode"] == str(e)) for e in range(3)])
+    assert len(set(starts[0])) == 3 and starts[0] == starts[1]  # different starts, the same every run
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["env"]["start"] == "random"
+    # one episode is still the full traversal
+    assert cli(["run-agent", "nearest", "--dataset", str(synthetic_dataset), "--out", str(tmp_path / "c")]) == 0
+    assert next(csv.DictReader((tmp_path / "c" / "nearest.csv").open()))["test_frame"] == "0"
+
+
+def test_run_agent_takes_a_truth(synthetic_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    # a folder of run folders judged as synchronised, as compare --truth synchronised does
+    import shutil
+
+    root = tmp_path / "runs"
+    for run in ("day", "dusk"):  # one length (100 frames): synchronised truth needs it
+        (root / run).mkdir(parents=True)
+        for p in sorted((synthetic_dataset / run / "frames").iterdir())[:100]:
+            shutil.copy(p, root / run / p.name)
+    with pytest.raises(SystemExit):
+        cli(["run-agent", "oracle", "--dataset", str(root)])
+    assert "--truth synchronised" in capsys.readouterr().err  # what the error recommends now exists
+    with pytest.raises(SystemExit):
+        cli(["run-agent", "oracle", "--truth", "synchronised"])
+    assert "--truth goes with --dataset" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli(["run-agent", "oracle", "--dataset", str(root), "--truth", str(tmp_path / "nope.csv")])
+    assert "nope.csv does not exist" in capsys.readouterr().err
+    assert cli(["run-agent", "oracle", "--dataset", str(root), "--truth", "synchronised", "--test-run", "dusk",
+                "--references", "day"]) == 0
+    text = capsys.readouterr().out
+    assert "mean error (frames)" in text and "a match is correct within 2 frames" in text
