@@ -1,7 +1,7 @@
 """localise many test runs against a map of reference runs, one task per test run
 
-``placematch localise --map DIR --test DIR [--test DIR ...] --out DIR [--workers N |
---scheduler ADDRESS|local]`` aligns every test run against all the map's references, each
+``placematch localise --map DIR [--map DIR ...] [--hold-out RUN] --test DIR [--test DIR ...]
+--out DIR [--truth FILE|synchronised] [--workers N | --scheduler ADDRESS|local]`` aligns every test run against all the map's references, each
 run as one task on the executor (:mod:`placematch_io.execution`: local processes by
 default, or a Dask cluster), and writes:
 
@@ -9,13 +9,16 @@ default, or a Dask cluster), and writes:
   writes with the same arguments (``matches.csv``, ``alignment.json``, ``surface.png``
   unless ``--no-plot``), byte for byte the same matches;
 - ``OUT/summary.csv`` and ``OUT/summary.md``: one row per test run (frames, how many of its
-  global best matches come from each reference, the score's median and 5-95 %, seconds).
+  global best matches come from each reference, with ``--truth`` R@1, P@100R (paper) and
+  AUC, the score's median and 5-95 %, seconds).
 
-A *run* is a folder of frames, or a folder holding ``frames/`` (a generated run). ``--map``
+A *run* is a folder of frames, or a folder holding ``frames/`` (a generated run). Each ``--map``
 is a folder of runs (every run in it is a reference; a generated dataset gives its
 reference runs, not its test run), or one run. Each ``--test`` is one run or a folder of
 runs (every run in it that is not in the map: so ``--map DS --test DS`` localises a
-generated dataset's test run against its references). The alignment arguments are
+generated dataset's test run against its references); ``--hold-out RUN`` leaves a run out
+of the map (``--map DS --hold-out day --test DS/day``: one run against the others, no
+symlinked copy needed). The alignment arguments are
 ``align``'s. Every argument and every run is checked (exit code 2) before any image is
 read; on a cluster every worker must see the folders at the same paths.
 """
@@ -45,10 +48,19 @@ class LocaliseError(AlignError):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--map", required=True, type=Path,
-                        help="folder of reference runs (each a folder of frames or holding frames/), or one run")
+    parser.add_argument("--map", required=True, type=Path, action="append",
+                        help="folder of reference runs (each a folder of frames or holding frames/), or one run "
+                             "(repeat: the map is every folder's runs)")
+    parser.add_argument("--hold-out", action="append", default=[], metavar="RUN",
+                        help="leave the run named RUN out of the map (repeat), e.g. to localise it against the others")
     parser.add_argument("--test", required=True, type=Path, action="append",
                         help="a test run, or a folder of test runs (repeat)")
+    parser.add_argument("--truth", default=None,
+                        help="ground truth to score every test run, as align takes it: a positions CSV (with a run "
+                             "column), 'synchronised', or, for one test run, a correspondence CSV or VPR-Bench "
+                             "ground_truth_new.npy; adds R@1, P@100R (paper) and AUC to the summary")
+    parser.add_argument("--tolerance", type=float, default=None, help="frames, with --truth (as in align)")
+    parser.add_argument("--tolerance-m", type=float, default=None, help="metres, with a positions --truth (as in align)")
     parser.add_argument("--out", required=True, type=Path, help="output folder: one subfolder per test run + summary")
     align_cmd.add_alignment_arguments(parser)
     execution.add_arguments(parser, what="test runs")
@@ -94,6 +106,25 @@ def find_runs(folder: Path, flag: str, *, references_only: bool = False) -> list
     return runs
 
 
+def map_runs(maps: Sequence[Path], hold_out: Sequence[str] = ()) -> list[Path]:
+    """The references of every ``--map`` (each run once, in order), less the ``--hold-out`` runs."""
+    refs: list[Path] = []
+    seen: set[str] = set()
+    for m in maps:
+        for r in find_runs(m, "--map", references_only=True):
+            if os.path.realpath(r) not in seen:
+                seen.add(os.path.realpath(r))
+                refs.append(r)
+    names = [align_cmd.display_name(r) for r in refs]
+    unknown = sorted(set(hold_out) - set(names))
+    if unknown:
+        raise LocaliseError(f"--hold-out {unknown[0]!r} is not a run of the map; its runs: {names}")
+    kept = [r for r, n in zip(refs, names) if n not in set(hold_out)]
+    if not kept:
+        raise LocaliseError(f"--hold-out leaves no reference in the map (its runs: {names})")
+    return kept
+
+
 def test_runs(tests: Sequence[Path], refs: Sequence[Path]) -> list[Path]:
     """Every ``--test``'s runs, without the map's own runs; each run once, names distinct."""
     ref_ids = {os.path.realpath(r) for r in refs}
@@ -132,6 +163,12 @@ def localise_run(task: tuple[dict[str, Any], str, list[str], str]) -> dict[str, 
     row: dict[str, Any] = {"test": align_cmd.display_name(Path(test)), "frames": int(result.num_queries),
                            "matched": int((result.best_frame >= 0).sum())}
     row.update({f"best from {n}": int(c) for n, c in zip(names, counts)})
+    sc = result.info.get("scores")
+    if sc:
+        from aligner.metrics import METRIC_LABELS
+
+        # compare's names and definitions (aligner.metrics)
+        row.update({METRIC_LABELS[k]: float(sc[k]) for k in ("recall@1", "p_at_100r_paper", "auc")})
     row.update({"score median": float(med), "score p5": float(lo), "score p95": float(hi),
                 "seconds": float(result.info["seconds"].get("total", np.nan)),
                 "matches": f"{Path(out).name}/matches.csv"})
@@ -157,16 +194,37 @@ def summary_tables(rows: list[dict[str, Any]]) -> tuple[str, str]:
 
 # --------------------------------------------------------------------------- the command
 
+def _check_truth(truth: str | None, n_tests: int) -> str | Path | None:
+    """``--truth`` as align takes it; a file that pairs one test run's frames is refused for several."""
+    if truth is None:
+        return None
+    from aligner.datasets import SYNCHRONISED
+
+    if truth == SYNCHRONISED:
+        return truth
+    path = Path(truth)
+    if not path.is_file():
+        raise LocaliseError(f"--truth {truth} does not exist (a truth file, or '{SYNCHRONISED}')")
+    from aligner.truth import detect_format
+
+    fmt = detect_format(path)
+    if fmt in ("correspondence", "vprbench") and n_tests > 1:
+        raise LocaliseError(f"--truth {path}: a {fmt} file pairs the frames of one test run, but {n_tests} test runs "
+                            "are localised; give positions (a run column) or localise one test run")
+    return path
+
+
 def run(args: argparse.Namespace) -> int:
     executor = execution.Executor.from_args(args)
-    refs = find_runs(args.map, "--map", references_only=True)
+    refs = map_runs(args.map, args.hold_out)
     tests = test_runs(args.test, refs)
     check_output_folder(args.out, "--out")
+    truth = _check_truth(args.truth, len(tests))
     tasks = []
     for t in tests:
         out = Path(args.out) / align_cmd.display_name(t)
         ns = argparse.Namespace(**{**vars(args), "test": t, "ref": list(refs), "out": out, "features": [],
-                                   "truth": None, "tolerance": None, "tolerance_m": None, "graph": False})
+                                   "truth": truth, "graph": False})
         try:
             conf = align_cmd.conf_from_args(ns)  # align's own checks, for every run before any work
         except AlignError as e:

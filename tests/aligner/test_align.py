@@ -432,3 +432,33 @@ def test_summary_percentiles_are_numpys_to_the_bit():
             if n > 3:
                 x[: n // 3] = x[0]  # ties
             assert np.array_equal(np.array(_percentiles(x, (5, 50, 95))), np.percentile(x, [5, 50, 95]))
+
+
+def test_localise_takes_several_maps_a_held_out_run_and_a_truth(tmp_path, capsys):
+    # two map folders, one run held out and localised against the rest, scored as synchronised
+    maps = tmp_path / "maps"
+    write_folder(maps / "a" / "day", route_frames(20, seed=1, noise=0.03))
+    write_folder(maps / "a" / "dusk", route_frames(20, seed=2, gain=0.8, noise=0.03))
+    write_folder(maps / "b" / "winter", route_frames(20, seed=3, gain=0.7, noise=0.04))
+    out = tmp_path / "out"
+    assert cli_main(["localise", "--map", str(maps / "a"), "--map", str(maps / "b"), "--hold-out", "dusk",
+                     "--test", str(maps / "a" / "dusk"), "--truth", "synchronised", "--size", "64x48",
+                     "--no-plot", "--workers", "1", "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "summary.csv").open()))
+    assert [r["test"] for r in rows] == ["dusk"]
+    assert {"best from day", "best from winter"} <= set(rows[0]) and "best from dusk" not in rows[0]
+    assert float(rows[0]["R@1"]) >= 0.9 and "P@100R (paper)" in rows[0] and "AUC" in rows[0]
+    record = json.loads((out / "dusk" / "alignment.json").read_text())
+    assert [r["name"] for r in record["references"]] == ["day", "winter"]
+    capsys.readouterr()
+    # a name that is not in the map, and a one-test-run truth file for several runs, are named
+    for extra, message in ((["--hold-out", "spring"], "--hold-out 'spring' is not a run of the map"),):
+        with pytest.raises(SystemExit):
+            cli_main(["localise", "--map", str(maps / "a"), *extra, "--test", str(maps / "b"), "--out", str(tmp_path / "x")])
+        assert message in capsys.readouterr().err
+    corr = tmp_path / "c.csv"
+    corr.write_text("test_frame,ref_frame\n0,0\n")
+    with pytest.raises(SystemExit):
+        cli_main(["localise", "--map", str(maps / "b"), "--test", str(maps / "a"), "--truth", str(corr),
+                  "--out", str(tmp_path / "y")])
+    assert "pairs the frames of one test run, but 2 test runs" in capsys.readouterr().err
