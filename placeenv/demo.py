@@ -117,6 +117,24 @@ def threshold_at_recall(matches, gt: GroundTruth, recall: float) -> float:
     return float(curve.thresholds[hit[0]]) if len(hit) else float("inf")
 
 
+def route_map_title(test: str, target: float, threshold: float, accepted: np.ndarray, correct: np.ndarray,
+                    has_true: np.ndarray, tolerance_m: float) -> str:
+    """The route map's title, from what the map shows: the recall reached at the threshold.
+
+    When no threshold reaches ``target`` recall (``threshold`` inf) every match is accepted
+    and the map shows that, so the title says so rather than "at 70 % recall (threshold inf)"
+    above a legend with FN = 0.
+    """
+    tp = int((np.asarray(accepted) & np.asarray(correct)).sum())
+    n = int(np.asarray(has_true).sum())
+    recall = tp / n if n else float("nan")
+    if np.isfinite(threshold):
+        at = f"score <= {threshold:.3f}, recall {recall:.0%} (the first threshold reaching {target:.0%})"
+    else:
+        at = f"every match accepted: recall {recall:.0%}, {target:.0%} is never reached"
+    return f"max-flow on {test}, outcome per frame (right: within {tolerance_m:g} m)\n{at}"
+
+
 def main(conf: dict[str, Any], out_dir: str | Path, *, progress: bool = True) -> dict[str, Any]:
     """Run the demo with ``conf`` (see :data:`confs`), write everything to ``out_dir``.
 
@@ -151,15 +169,14 @@ def main(conf: dict[str, Any], out_dir: str | Path, *, progress: bool = True) ->
     plot_match_sheet(
         alignment, colour[0], colour[1:], out / "match_sheet.png",
         rows=conf["sheet_rows"], names=[ds.test, *names], correct=correct,
-        title=f"max-flow matches, {ds.test} against {', '.join(names)} (green: right within "
-              f"{conf['tolerance_m']:g} m, red: wrong)",
+        title=f"max-flow matches, {ds.test} against {', '.join(names)} (right: within {conf['tolerance_m']:g} m)",
     )
     thr = threshold_at_recall(alignment, gt, conf["route_map_recall"])
     accepted = np.isfinite(alignment.score) & (alignment.score <= thr)
     plot_route_map(
         test.xy, accepted, correct, gt.has_true_match(), out / "route_map.png",
-        title=f"max-flow on {ds.test}: outcome per frame at {conf['route_map_recall']:.0%} recall "
-              f"(threshold {thr:.3f}, tolerance {conf['tolerance_m']:g} m)",
+        title=route_map_title(ds.test, conf["route_map_recall"], thr, accepted, correct, gt.has_true_match(),
+                              conf["tolerance_m"]),
     )
     write_text_atomic(out / "matches.csv", matches_csv(alignment, names))
     positions = {r.name: np.c_[r.xy, r.s] for r in [test, *refs]}

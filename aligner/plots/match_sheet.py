@@ -1,8 +1,9 @@
 """Matched frames side by side (the idea of the paper's Figs. 9 and 12).
 
 One row per chosen test frame: the test frame, then its best local match in every
-reference with that reference's shift ``k``, the global best outlined (green when it is
-correct, red when not, if the ground truth is given).
+reference with that reference's shift ``k``; only the global best (the reference picked)
+gets a border (green when it is correct, red when not, if the ground truth is given; blue
+without), and the title says so.
 """
 from __future__ import annotations
 
@@ -82,7 +83,10 @@ def plot_match_sheet(
                 if colour is not None:
                     spine.set_edgecolor(colour)
                     spine.set_linewidth(3)
-    fig.suptitle(title or f"{matches.method}: test frames and their best local match in every reference "
-                 "(outlined: global best)", fontsize=8)
+    # the border is the one thing a reader must decode: say which frame gets one, and why
+    legend = ("border: only the picked (global best) reference's frame"
+              + ("" if correct is None else "; green right, red wrong"))
+    fig.suptitle((title or f"{matches.method}: test frames and their best local match in every reference")
+                 + "\n" + legend, fontsize=8)
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)

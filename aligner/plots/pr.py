@@ -6,7 +6,6 @@ Fig. 11 layout, one panel per scenario. Files are written to a temporary name an
 """
 from __future__ import annotations
 
-import zlib
 from pathlib import Path
 from typing import Mapping
 
@@ -18,33 +17,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 from ..atomic import save_figure  # noqa: E402
 from ..metrics import PRCurve, auc  # noqa: E402
 from . import TITLE_Y  # noqa: E402
-
-# one fixed colour and line style per method family, so every figure reads the same way
-_STYLE = {
-    "maxflow": ("tab:red", "-"),
-    "seqslam": ("tab:blue", "-"),
-    "ablem": ("tab:green", "-"),
-    "nearest": ("tab:purple", "-"),
-    "random": ("tab:gray", ":"),
-}
-_PER_REF_STYLES = ("--", "-.", (0, (1, 1)), (0, (5, 1)))
-
-
-def _style(name: str) -> tuple[str | None, object, float]:
-    """Colour by method family, dash by reference, thinner line for a ``method:variant``."""
-    head, _, ref = name.partition("[")
-    base, _, variant = head.partition(":")
-    colour, style = _STYLE.get(base, (None, "-"))
-    if ref:  # per-reference runs of one method share its colour, one dash each
-        # crc32, not hash(): str hashes change between processes, figures must not
-        style = _PER_REF_STYLES[zlib.crc32(ref.encode()) % len(_PER_REF_STYLES)]
-    return colour, style, (0.9 if variant else 1.6)
-
+from .styles import method_style  # noqa: E402
 
 def draw_pr(ax, curves: Mapping[str, PRCurve], title: str | None = None) -> None:
     """Draw the curves into one matplotlib axes (legend shows each method's AUC)."""
+    # the references of the per-reference runs, in order of appearance: one dash each
+    refs = list(dict.fromkeys(n.partition("[")[2].rstrip("]") for n in curves if "[" in n))
     for name, c in curves.items():
-        colour, style, width = _style(name)
+        colour, style, width = method_style(name, refs)
         ax.plot(c.recall, c.precision, color=colour, linestyle=style, linewidth=width,
                 label=f"{name} (AUC {auc(c):.2f})", drawstyle="default")
     ax.set_xlim(0, 1)

@@ -19,12 +19,12 @@ from ..atomic import atomic_path
 from . import TITLE_Y
 
 
-def default_title(alignment) -> str:
+def default_title(alignment: object) -> str:
     """The parameters of the run: the band's half-width for the velocity formulation (a DP
     in a band, no flow network), ``k_max`` and the flow value for the graphs."""
     N, m, K = np.shape(alignment.cost)
     if getattr(alignment, "band_centre", None) is not None:
-        return (f"velocity alignment: N={N}, m={m}, band +-{(K - 1) // 2} around the coarse path, "
+        return (f"velocity alignment: N={N}, m={m}, band ±{(K - 1) // 2} frames around the coarse match, "
                 f"eta={alignment.eta:g} (median over references)")
     flow = f", flow {alignment.flow_value:.4g}" if np.isfinite(alignment.flow_value) else ""
     return f"max-flow alignment: N={N}, m={m}, k_max={(K - 1) // 2}, eta={alignment.eta:g}, {alignment.formulation} graph{flow}"
@@ -46,12 +46,15 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
     if len(names) != N:
         raise ValueError(f"ref_names has {len(names)} names for {N} references")
     path = Path(path)
-    height = 1.9 * N + 2.2
+    height = 1.9 * N + 2.5
     fig = Figure(figsize=(10, height), dpi=110)
     FigureCanvasAgg(fig)
     # Fixed margins (inches) rather than constrained layout, which took half the time
     # of drawing; the colour bars sit in inset axes so every panel keeps the same width.
-    fig.subplots_adjust(left=0.75 / 10, right=1 - 1.0 / 10, bottom=0.5 / height, top=1 - 0.45 / height, hspace=0.32)
+    # The top margin holds the figure title (two lines at most) above the first panel's
+    # own title, which sits on the panel's top edge: 0.45 in let them overlap.
+    top_in = 0.85
+    fig.subplots_adjust(left=0.75 / 10, right=1 - 1.0 / 10, bottom=0.5 / height, top=1 - top_in / height, hspace=0.32)
     axes = fig.subplots(N + 1, 1, sharex=True, squeeze=False)[:, 0]
     j = np.arange(m)
     # A banded alignment (formulation "velocity") stores its volume around the coarse
@@ -59,7 +62,9 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
     band = getattr(alignment, "band_centre", None)
     level = (np.where(alignment.local_frame >= 0, alignment.local_frame - band, 0) if band is not None
              else np.asarray(alignment.shift))
-    ylabel = "frame - coarse path" if band is not None else "shift k"
+    # in the user's terms: where the match lies in the reference, in frames, relative to
+    # the reference frame of the coarse pass (banded) or to the test frame's own index
+    ylabel = "ref. frame − coarse\nmatch (frames)" if band is not None else "shift k = ref. frame\n− test frame"
     colours = [f"C{i % 10}" for i in range(N)]
     # Nodes outside a reference carry the worst cost (2.0): grey them out so the colour
     # scale is spent on the real costs.
@@ -90,7 +95,8 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
     ax.set_title("global best match per test frame (score of eq. 8), by reference", fontsize=9, loc="left", y=TITLE_Y)
     if N > 1:
         ax.legend(loc="upper right", fontsize=7, ncol=min(N, 4))
-    fig.suptitle(title or default_title(alignment), fontsize=10)
+    # anchored in inches from the top, so its distance to the first panel is the same for any N
+    fig.suptitle(title or default_title(alignment), fontsize=10, y=1 - 0.12 / height, va="top", wrap=True)
     with atomic_path(path, ".tmp") as tmp:
         fig.savefig(tmp, format="png")
     return path

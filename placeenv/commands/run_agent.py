@@ -196,12 +196,16 @@ def plot_pr_curves(results: dict[str, dict[str, Any]], path: Path, title: str = 
     from aligner.atomic import save_figure
 
     fig, ax = plt.subplots(figsize=(5, 4), dpi=120)
+    from aligner.plots.styles import method_style
+
     for name, r in results.items():
         pr = r.get("pr_curve")
+        colour, style, width = method_style(name)  # the same look as in compare's figures
         if pr:
-            ax.plot(pr["recall"], pr["precision"], label=f"{name} (AUC {r['auc']:.2f})", drawstyle="steps-post")
+            ax.plot(pr["recall"], pr["precision"], label=f"{name} (AUC {r['auc']:.2f})", drawstyle="steps-post",
+                    color=colour, linestyle=style, linewidth=width)
         elif not math.isnan(r.get("precision", math.nan)):
-            ax.plot([r["recall"]], [r["precision"]], "o", label=f"{name} (no confidence)")
+            ax.plot([r["recall"]], [r["precision"]], "o", color=colour, label=f"{name} (no confidence)")
     ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1.01), ylim=(0, 1.02), title=title)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower left", fontsize=8)
