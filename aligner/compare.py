@@ -48,6 +48,7 @@ from __future__ import annotations
 import platform
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -342,11 +343,18 @@ def run_methods(conf: Mapping[str, Any], inputs: Inputs, progress: bool = True) 
         name = base_method(key)
         k = _resolve_k(mconf.get("k_max", "same"), conf["k_max"], key)
         t0 = time.perf_counter()
-        if name == "maxflow":
-            m = _run_maxflow(inputs, refs, mconf, k)
-        else:
-            m = _run_baseline(name, inputs, refs, mconf, k, int(conf["seed"]))
-        runs.append(Run(label, key, refs, k, time.perf_counter() - t0, m))
+        # a library's warning (numpy's "All-NaN slice encountered" from the DAG's hidden
+        # cost) names no method: caught per run and said again with the run's label
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            if name == "maxflow":
+                m = _run_maxflow(inputs, refs, mconf, k)
+            else:
+                m = _run_baseline(name, inputs, refs, mconf, k, int(conf["seed"]))
+        seconds = time.perf_counter() - t0
+        for text in dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught):
+            print(f"compare: {label}: {text}", file=sys.stderr)
+        runs.append(Run(label, key, refs, k, seconds, m))
         used_features = inputs.features is not None and name in FEATURE_METHODS
         frame_sizes[label] = "features" if used_features else list(m.info.get("size") or inputs.test.size)
     return Comparison(runs, list(inputs.names), conf, {"test_frames": len(inputs.test),
@@ -432,11 +440,11 @@ def main(
         )
     if not gt.has_true_match().any():
         raise GroundTruthError("compare: ground truth is empty (no test frame has a true match)")
-    warnings = window_warnings(conf, gt, [len(r) for r in inputs.references])
-    for line in warnings:
+    window_notes = window_warnings(conf, gt, [len(r) for r in inputs.references])
+    for line in window_notes:
         print(line, file=sys.stderr)
     comparison = run_methods(conf, inputs, progress)
-    comparison.info["window_warnings"] = warnings
+    comparison.info["window_warnings"] = window_notes
     if out is not None:
         rows = write_outputs(out, comparison, gt, title)
     else:

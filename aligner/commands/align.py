@@ -123,18 +123,11 @@ def check_out_dir(out: Path) -> None:
 
 
 def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.integer,)):
-        return int(x)
-    if isinstance(x, (float, np.floating)):
-        x = float(x)
-        return x if math.isfinite(x) else str(x)  # "inf" / "nan": JSON has no infinity
-    if isinstance(x, Path):
-        return str(x)
-    return x
+    # the project's one converter: a non-finite float is null ("flow_value": "nan" was a
+    # string where a reader expects a number or nothing)
+    from aligner.atomic import jsonable
+
+    return jsonable(x)
 
 
 def matches_csv(result: Alignment, ref_names: Sequence[str], correct: np.ndarray | None = None) -> str:
@@ -404,6 +397,14 @@ def process_seconds() -> float | None:
         return None
 
 
+def _velocity_window(result: Alignment) -> str:
+    """Where the velocity formulation searched: its own band around the coarse pass
+    (``k_max`` auto), or the given ``--k-max`` window around the diagonal."""
+    if result.info.get("k_max", "auto") == "auto":
+        return f"band ±{result.k_max} frames around a coarse pass"
+    return f"window ±{result.k_max} frames around the diagonal (--k-max)"
+
+
 def summary(result: Alignment, names: Sequence[str], out: Path, wall: dict[str, float] | None = None) -> str:
     """A few lines for the terminal; ``wall``: ``startup``/``checks`` seconds and the ``total``
     wall time (else the aligner's own total)."""
@@ -425,7 +426,7 @@ def summary(result: Alignment, names: Sequence[str], out: Path, wall: dict[str, 
         f"({', '.join(f'{n}: {L}' for n, L in zip(names, result.ref_lengths))}); "
         + (f"k_max={result.k_max}, eta={result.eta:g}, {result.formulation} graph, solver {result.solver}"
            if result.formulation != "velocity" else
-           f"velocity formulation: band ±{result.k_max} around a coarse pass, eta "
+           f"velocity formulation: {_velocity_window(result)}, eta "
            f"{', '.join(f'{e:g}' for e in result.info['eta_per_reference'])} ({result.info['eta']}), velocity "
            f"{', '.join(f'{v:g}' for v in result.info['velocity_per_reference'])}, solver {result.solver}")
         + (f", frames {result.info['size'][0]}x{result.info['size'][1]}" if result.info.get("size") else ""),

@@ -24,10 +24,16 @@ def default_title(alignment: object) -> str:
     in a band, no flow network), ``k_max`` and the flow value for the graphs."""
     N, m, K = np.shape(alignment.cost)
     if getattr(alignment, "band_centre", None) is not None:
-        return (f"velocity alignment: N={N}, m={m}, band ±{(K - 1) // 2} frames around the coarse match, "
+        where = "the diagonal" if _diagonal(alignment) else "the coarse match"
+        return (f"velocity alignment: N={N}, m={m}, band ±{(K - 1) // 2} frames around {where}, "
                 f"eta={alignment.eta:g} (median over references)")
     flow = f", flow {alignment.flow_value:.4g}" if np.isfinite(alignment.flow_value) else ""
     return f"max-flow alignment: N={N}, m={m}, k_max={(K - 1) // 2}, eta={alignment.eta:g}, {alignment.formulation} graph{flow}"
+
+
+def _diagonal(alignment: object) -> bool:
+    """A banded (velocity) alignment given an integer ``k_max``: its band is the diagonal window."""
+    return (getattr(alignment, "info", None) or {}).get("k_max", "auto") != "auto"
 
 
 def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = None, title: str | None = None) -> Path:
@@ -64,7 +70,10 @@ def plot_surface(alignment, path: str | Path, ref_names: Sequence[str] | None = 
              else np.asarray(alignment.shift))
     # in the user's terms: where the match lies in the reference, in frames, relative to
     # the reference frame of the coarse pass (banded) or to the test frame's own index
-    ylabel = "ref. frame − coarse\nmatch (frames)" if band is not None else "shift k = ref. frame\n− test frame"
+    if band is not None and not _diagonal(alignment):
+        ylabel = "ref. frame − coarse\nmatch (frames)"
+    else:
+        ylabel = "shift k = ref. frame\n− test frame"
     colours = [f"C{i % 10}" for i in range(N)]
     # Nodes outside a reference carry the worst cost (2.0): grey them out so the colour
     # scale is spent on the real costs.

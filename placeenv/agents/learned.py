@@ -37,6 +37,23 @@ def load_sb3(algorithm: str) -> Any:
     return getattr(stable_baselines3, ALGORITHMS[algorithm])
 
 
+def training_record(model: Path) -> dict[str, Any]:
+    """How ``model`` was trained: its sidecar JSON, or for a plain SB3 zip (no sidecar) the
+    defaults of ``PlaceMatchWindowed-v0``: PPO in :class:`~placeenv.wrappers.WindowedMatch`
+    around the default max-flow proposer, the window read from the model's action space
+    (``wrapper["window"]`` is then None until the model is loaded)."""
+    side = sidecar_path(model)
+    if not side.is_file():
+        return {"algorithm": "ppo", "wrapper": {"window": None, "proposer": "maxflow", "proposer_config": {}},
+                "sidecar": None}
+    try:
+        record = json.loads(side.read_text())
+        record["wrapper"]["proposer"]  # noqa: B018  (a record names its proposer)
+    except (ValueError, KeyError, TypeError) as e:
+        raise ValueError(f"agent 'ppo': {side} is not a training record ({e})") from e
+    return record
+
+
 class LearnedAgent(Agent):
     """A policy trained in :class:`~placeenv.wrappers.WindowedMatch` (descriptor observations).
 
@@ -48,7 +65,8 @@ class LearnedAgent(Agent):
     sweeps.
 
     Config: ``model`` (path of the saved ``.zip``; its sidecar ``.json`` written by
-    ``scripts/train_agent.py`` says how it was trained), ``deterministic`` (True: the
+    ``scripts/train_agent.py`` says how it was trained; a plain SB3 zip without one is
+    taken as PPO on ``PlaceMatchWindowed-v0``'s defaults, see :func:`training_record`), ``deterministic`` (True: the
     most probable action; False: sampled, seeded by ``seed``).
     """
 
@@ -68,19 +86,22 @@ class LearnedAgent(Agent):
             path = path.with_suffix(".zip")
         if not path.is_file():
             raise ValueError(f"agent 'ppo': model {path} does not exist")
-        side = sidecar_path(path)
-        if not side.is_file():
-            raise ValueError(f"agent 'ppo': {side} is missing (the training record saved beside the model)")
-        try:
-            self.trained = json.loads(side.read_text())
-            wrapper = self.trained["wrapper"]
-            algorithm = self.trained.get("algorithm", "ppo")
-        except (ValueError, KeyError, TypeError) as e:
-            raise ValueError(f"agent 'ppo': {side} is not a training record ({e})") from e
-        cls = load_sb3(algorithm)
-        self.window = int(wrapper["window"])
+        self.trained = training_record(path)
+        wrapper = self.trained["wrapper"]
+        cls = load_sb3(self.trained.get("algorithm", "ppo"))
         self._proposer_args = (wrapper["proposer"], wrapper.get("proposer_config") or {})
         self.model = cls.load(str(path), device="cpu")
+        n_actions = getattr(self.model.action_space, "n", None)
+        if wrapper.get("window") is None:
+            # a plain SB3 zip: WindowedMatch's Discrete(2w + 2) says w
+            if n_actions is None or int(n_actions) < 2 or int(n_actions) % 2:
+                raise ValueError(f"agent 'ppo': model {path} has action space {self.model.action_space}, not "
+                                 "WindowedMatch's Discrete(2w + 2); save its model.json beside it")
+            wrapper["window"] = (int(n_actions) - 2) // 2
+        self.window = int(wrapper["window"])
+        if n_actions is not None and int(n_actions) != 2 * self.window + 2:
+            raise ValueError(f"agent 'ppo': model {path} has {n_actions} actions, its record says window "
+                             f"{self.window} ({2 * self.window + 2} actions)")
         self._rng = np.random.default_rng(self.config["seed"])
 
     def reset(self, map_info: ReferenceMap, info: dict[str, Any] | None = None) -> None:

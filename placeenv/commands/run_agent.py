@@ -37,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("agents", nargs="*", metavar="AGENT", help=f"agents to run: {', '.join(AGENTS)}")
     parser.add_argument("--model", type=Path, default=None, metavar="PATH.zip",
-                        help="a policy saved by scripts/train_agent.py, run as agent 'ppo' (needs the [rl] extra)")
+                        help="a policy saved by scripts/train_agent.py, or a plain SB3 PPO zip trained on PlaceMatchWindowed-v0 (its defaults), run as agent 'ppo' (needs the [rl] extra)")
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--scenario", default=None, help="scenes preset, generated on first use and cached (default: demo)")
     src.add_argument("--dataset", type=Path, default=None,

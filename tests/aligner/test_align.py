@@ -252,6 +252,9 @@ def test_cli_scores_use_compares_metric_names(small_run, tmp_path, capsys):
     assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--truth", "synchronised", "--size", "64x48",
                      "--no-plot", "--out", str(out)]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("scores"))
+    # the velocity default has no flow network: its flow value is null in the JSON, not "nan"
+    text = (out / "alignment.json").read_text()
+    assert json.loads(text)["flow_value"] is None and '"nan"' not in text and "NaN" not in text
     for name in ("R@1 ", "P@100R (paper) ", "P@100R (VPR_Tutorial) ", "AUC ", "R@100P "):
         assert name in line, (name, line)
     assert line.count("P@100R") == 2
@@ -263,6 +266,20 @@ def test_cli_scores_use_compares_metric_names(small_run, tmp_path, capsys):
         cli_main(["align", "--test", str(test), "--ref", str(night), "--truth", "synchronised", "--out", str(tmp_path / "o")])
     assert e.value.code == 2
     assert f"--ref {night} has 25 frames but --test {test} has 30" in capsys.readouterr().err
+
+
+def test_cli_velocity_with_k_max_logs_the_diagonal_window(small_run, tmp_path, capsys):
+    # an integer --k-max gives the velocity formulation the paper's window around the
+    # diagonal, not its band around a coarse pass: the log says which
+    test, r1, _ = small_run
+    assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--formulation", "velocity", "--k-max", "4",
+                     "--size", "64x48", "--no-plot", "--out", str(tmp_path / "a")]) == 0
+    said = capsys.readouterr().out
+    assert "window ±4 frames around the diagonal (--k-max)" in said and "coarse pass" not in said
+    assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--size", "64x48", "--no-plot",
+                     "--out", str(tmp_path / "b")]) == 0
+    said = capsys.readouterr().out
+    assert "frames around a coarse pass" in said and "diagonal" not in said
 
 
 def test_cli_writes_the_experience_graph(small_run, tmp_path):

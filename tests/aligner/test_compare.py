@@ -346,3 +346,24 @@ def test_table_names_both_p_at_100r_and_defines_every_metric_shown():
     for name in ("P@100R (paper):", "P@100R (VPR_Tutorial):", "AUC:", "R@100P:", "R@K:"):
         assert f"- {name}" in foot, name
     assert "equals R@1" in foot
+
+
+def test_a_library_warning_names_the_method_that_raised_it(folders, monkeypatch, capsys):
+    # numpy's "All-NaN slice encountered" came out of the DAG's hidden cost with no method named
+    import warnings
+
+    from aligner import compare as compare_module
+
+    real = compare_module._run_baseline
+
+    def noisy(name, *a, **k):
+        if name == "nearest":
+            warnings.warn("All-NaN slice encountered", RuntimeWarning)
+            warnings.warn("All-NaN slice encountered", RuntimeWarning)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(compare_module, "_run_baseline", noisy)
+    main(select_methods(confs["whole"], ["nearest", "random"]), folders["test"], [folders["bright"]], tolerance=1,
+         progress=False)
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["compare: nearest: RuntimeWarning: All-NaN slice encountered"]  # once, named, random silent

@@ -327,6 +327,45 @@ def test_learned_agent_without_the_rl_extra_is_a_clear_error(synthetic_dataset: 
     with pytest.raises(SystemExit) as e:
         cli(["run-agent", "--model", str(model), "--dataset", str(synthetic_dataset)])
     assert e.value.code == 2 and "[rl]" in capsys.readouterr().err
+    # a plain SB3 zip (no model.json) is no longer refused for its missing record: it gets
+    # as far as needing SB3
     (tmp_path / "model.json").unlink()
-    with pytest.raises(ValueError, match="model.json is missing"):
+    with pytest.raises(ImportError, match=r"pip install -e '\.\[rl\]'"):
         make_agent("ppo", {"model": str(model)})
+
+
+def test_learned_agent_takes_a_plain_sb3_zip(synthetic_dataset: Path, tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    # no model.json beside it: PPO on PlaceMatchWindowed-v0's defaults, the window read from
+    # the model's Discrete(2w + 2) (SB3 itself is faked: it is not part of `make test`)
+    from placeenv.agents import learned
+
+    class FakeModel:
+        def __init__(self, n: int) -> None:
+            self.action_space = spaces.Discrete(n)
+
+    loaded = {}
+
+    class FakePPO:
+        @staticmethod
+        def load(path: str, device: str) -> FakeModel:
+            loaded["path"] = path
+            return FakeModel(loaded["n"])
+
+    monkeypatch.setattr(learned, "load_sb3", lambda algorithm: FakePPO if algorithm == "ppo" else None)
+    model = tmp_path / "plain.zip"
+    model.write_bytes(b"PK")
+    loaded["n"] = 2 * 3 + 2
+    agent = make_agent("ppo", {"model": str(model)})
+    assert agent.window == 3 and agent._proposer_args == ("maxflow", {}) and loaded["path"] == str(model)
+    assert learned.training_record(model)["sidecar"] is None
+    loaded["n"] = 7  # not 2w + 2: not a WindowedMatch policy, said so
+    with pytest.raises(ValueError, match="not WindowedMatch's Discrete"):
+        make_agent("ppo", {"model": str(model)})
+    # with a record, the record's window must agree with the model
+    (tmp_path / "plain.json").write_text('{"algorithm": "ppo", "wrapper": {"window": 2, "proposer": "maxflow"}}')
+    loaded["n"] = 8
+    with pytest.raises(ValueError, match="its record says window 2"):
+        make_agent("ppo", {"model": str(model)})
+    loaded["n"] = 6
+    assert make_agent("ppo", {"model": str(model)}).window == 2
