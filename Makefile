@@ -1,5 +1,6 @@
 # Two entry points, both safe on a fresh machine: `make demo` and `make test`.
 # `setup` creates .venv and installs the project; it re-runs only when pyproject.toml changes.
+# pip runs without --quiet: a cold install is minutes of downloads, which must not look like a hang.
 # The editable install is setuptools' compat mode (a path in a .pth file): its default
 # mode imports a finder in every Python process, 20-50 ms of each command's start.
 PYTHON ?= python3
@@ -25,8 +26,9 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml scripts/setup_system.sh Makefile
 	bash scripts/setup_system.sh
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]' --config-settings editable_mode=compat
+	@echo "setup: installing placematch and its dependencies into $(VENV) (a few minutes on a fresh machine; pip shows its progress)"
+	$(BIN)/python -m pip install --progress-bar on --upgrade pip
+	$(BIN)/python -m pip install --progress-bar on -e '.[test]' --config-settings editable_mode=compat
 	touch $(STAMP)
 
 demo: setup
@@ -39,9 +41,10 @@ setup-rl: $(RL_STAMP)
 
 $(RL_STAMP): pyproject.toml Makefile
 	$(PYTHON) -m venv $(RL_VENV)
-	$(RL_BIN)/python -m pip install --quiet --upgrade pip
-	$(RL_BIN)/python -m pip install --quiet $(TORCH_INDEX) '$(TORCH)'
-	$(RL_BIN)/python -m pip install --quiet -e '.[test,rl]' --config-settings editable_mode=compat
+	@echo "setup-rl: installing torch and stable-baselines3 into $(RL_VENV) (large downloads; pip shows its progress)"
+	$(RL_BIN)/python -m pip install --progress-bar on --upgrade pip
+	$(RL_BIN)/python -m pip install --progress-bar on $(TORCH_INDEX) '$(TORCH)'
+	$(RL_BIN)/python -m pip install --progress-bar on -e '.[test,rl]' --config-settings editable_mode=compat
 	touch $(RL_STAMP)
 
 test-rl: setup-rl

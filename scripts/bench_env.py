@@ -18,7 +18,7 @@ descriptors are cached too.
 
     .venv/bin/python scripts/bench_env.py [--scenario demo [--size 320x240] | --dataset DIR] [--steps 5000]
     .venv/bin/python scripts/bench_env.py --velocity-only --agent-steps 2000   # the velocity agent's table alone
-    /work/venv-rl/bin/python scripts/bench_env.py --ppo-steps 2048   # with the PPO rows
+    .venv-rl/bin/python scripts/bench_env.py --ppo-steps 2048   # with the PPO rows (make setup-rl first)
 """
 from __future__ import annotations
 

@@ -27,7 +27,8 @@ agent that abstains). Writes into ``--out``:
 - ``eval/<scenario>/`` run-agent outputs (summary.json, per-step CSVs, pr_curves.png);
 - ``report.json`` and ``report.md`` (the table).
 
-    /work/venv-rl/bin/python scripts/train_agent.py --conf demo --out runs/train_agent
+    make setup-rl    # once: the [rl] extra in its own .venv-rl (see the Makefile)
+    .venv-rl/bin/python scripts/train_agent.py --conf demo --out runs/train_agent
 """
 from __future__ import annotations
 
