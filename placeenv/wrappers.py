@@ -7,6 +7,10 @@
   proposal (the online max-flow agent's answer by default) plus abstain, and the
   proposal's features appended to the observation; the action space stays small on
   long maps.
+- :class:`CompactObservation`: the descriptor part of the observation projected onto
+  ``dim`` fixed directions (seeded random projection or the map's PCA), so a policy's
+  input is tens of numbers, not thousands (``gym.make("PlaceMatchDiscrete-v0",
+  compact_obs=64)``).
 
 Both discrete wrappers keep to the spaces SB3 supports (``Discrete`` actions; a flat
 ``Box`` or a ``Dict`` of ``Box`` observations), and are registered as
@@ -270,6 +274,100 @@ class WindowedMatch(gym.Wrapper):
         return self._observe(obs, info), reward, terminated, truncated, info
 
 
+# --------------------------------------------------------------------------- compact observations
+
+#: how :class:`CompactObservation` may project a descriptor
+COMPACT_METHODS = ("random", "pca")
+
+
+class CompactObservation(gym.ObservationWrapper):
+    """Descriptor observations projected onto ``dim`` fixed directions: a small policy input.
+
+    A descriptor observation is ``D``-dimensional (HOG on the demo: 6,912), which makes an
+    MLP policy's first layer, and so PPO on two cores, slow. This wrapper replaces the
+    descriptor part of the observation with ``y = P x``, ``P`` a fixed ``(dim, D)`` matrix
+    with orthonormal rows, so ``|y| <= |x| = 1`` and every entry stays in ``[-1, 1]``:
+
+    - ``method="random"`` (default): a seeded random projection (the orthonormalised
+      columns of a ``(D, dim)`` standard normal matrix, ``numpy.random.default_rng(seed)``);
+      by Johnson-Lindenstrauss it keeps cosines between descriptors to about
+      ``1 / sqrt(dim)``, whatever the data;
+    - ``method="pca"``: the ``dim`` principal directions of the *map's* descriptors (the
+      reference runs, which the agent may know; never the test run), centred for the
+      fit, applied uncentred so the bound above holds. Deterministic for a given map.
+
+    The projection is made once from the map (at construction, and again at a reset
+    whose map changed through ``configure()``). Whatever follows the descriptor in the
+    observation (:class:`WindowedMatch`'s proposal features) is kept as it is.
+
+    ## Observation Space
+
+    ``Box(-1, 1, (dim + F,), float32)``, ``F`` the entries after the descriptor (0 for
+    PlaceMatch-v0 and PlaceMatchDiscrete-v0). Actions, rewards and info are unchanged.
+
+    Args:
+        env: PlaceMatch-v0 with ``obs_type="descriptor"``, possibly wrapped by
+            :class:`DiscreteMatch` or :class:`WindowedMatch` (a flat ``Box`` observation).
+        dim: output dimensions of the descriptor part, ``1 <= dim <= D`` (and, for PCA,
+            at most the number of map frames).
+        method: one of :data:`COMPACT_METHODS`.
+        seed: the random projection's seed (unused by PCA).
+    """
+
+    def __init__(self, env: gym.Env, dim: int = 64, method: str = "random", seed: int = 0) -> None:
+        if isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or dim < 1:
+            raise ValueError(f"compact observation dim {dim!r} must be a positive integer")
+        if method not in COMPACT_METHODS:
+            raise ValueError(f"compact observation method {method!r} must be one of {COMPACT_METHODS}")
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"compact observation seed {seed!r} must be an integer")
+        super().__init__(env)
+        self.dim, self.method, self.seed = int(dim), method, int(seed)
+        self._define(_base(env).map)
+
+    def _define(self, map_info: Any) -> None:
+        inner = self.env.observation_space
+        d = int(map_info.descriptor_dim)
+        if not isinstance(inner, spaces.Box) or len(inner.shape) != 1 or inner.shape[0] < d:
+            raise TypeError(f"CompactObservation needs flat descriptor observations (obs_type='descriptor'), "
+                            f"got {inner}")
+        if self.dim > d:
+            raise ValueError(f"compact observation dim {self.dim} is more than the descriptor's {d}")
+        self._map, self._d, self._rest = map_info, d, inner.shape[0] - d
+        self.projection = self._fit(map_info)
+        self.observation_space = spaces.Box(-1.0, 1.0, shape=(self.dim + self._rest,), dtype=np.float32)
+
+    def _fit(self, map_info: Any) -> np.ndarray:
+        if self.method == "random":
+            g = np.random.default_rng(self.seed).standard_normal((self._d, self.dim))
+            q, _ = np.linalg.qr(g)  # (D, dim), orthonormal columns
+            return np.ascontiguousarray(q.T, dtype=np.float32)
+        x = np.asarray(map_info.stacked_descriptors(), dtype=np.float64)
+        if self.dim > len(x):
+            raise ValueError(f"compact observation dim {self.dim}: PCA of the map has at most {len(x)} directions "
+                             f"({len(x)} map frames); use method='random' or a smaller dim")
+        _, _, vt = np.linalg.svd(x - x.mean(axis=0), full_matrices=False)
+        # a component's sign is arbitrary: fix it (largest entry positive) so the map decides alone
+        signs = np.sign(vt[np.arange(len(vt)), np.abs(vt).argmax(axis=1)])
+        return np.ascontiguousarray((vt * signs[:, None])[: self.dim], dtype=np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        if info["map"] is not self._map:
+            self._define(info["map"])
+        return self.observation(obs), info
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        x = np.asarray(observation, dtype=np.float32)
+        y = self.projection @ x[: self._d]
+        # rounding may step a hair outside [-1, 1]; the space promises inside
+        return np.concatenate([np.clip(y, -1.0, 1.0), x[self._d :]]).astype(np.float32, copy=False)
+
+
+def _compact(env: gym.Env, compact_obs: int | None, compact_method: str, compact_seed: int) -> gym.Env:
+    return env if compact_obs is None else CompactObservation(env, compact_obs, compact_method, compact_seed)
+
+
 def _env_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
     # the discrete ids default to descriptor observations (an MLP's input), however given
     if "obs_type" not in kwargs and "obs_type" not in (kwargs.get("config") or {}):
@@ -277,22 +375,36 @@ def _env_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
     return kwargs
 
 
-def make_discrete_env(**kwargs: Any) -> DiscreteMatch:
-    """Entry point of ``PlaceMatchDiscrete-v0``: the env's keyword arguments / ``config``."""
+def make_discrete_env(compact_obs: int | None = None, compact_method: str = "random", compact_seed: int = 0,
+                      **kwargs: Any) -> gym.Env:
+    """Entry point of ``PlaceMatchDiscrete-v0``: the env's keyword arguments / ``config``;
+    ``compact_obs=dim`` adds :class:`CompactObservation` (``compact_method``, ``compact_seed``)."""
     from .env import PlaceMatchEnv
 
-    return DiscreteMatch(PlaceMatchEnv(**_env_kwargs(kwargs)))
+    _check_compact(compact_obs, compact_method)
+    return _compact(DiscreteMatch(PlaceMatchEnv(**_env_kwargs(kwargs))), compact_obs, compact_method, compact_seed)
 
 
 def make_windowed_env(window: int = 5, proposer: str = "maxflow", proposer_config: Mapping[str, Any] | None = None,
-                      features: bool = True, **kwargs: Any) -> WindowedMatch:
-    """Entry point of ``PlaceMatchWindowed-v0``: the wrapper's arguments, then the env's."""
+                      features: bool = True, compact_obs: int | None = None, compact_method: str = "random",
+                      compact_seed: int = 0, **kwargs: Any) -> gym.Env:
+    """Entry point of ``PlaceMatchWindowed-v0``: the wrapper's arguments, then the env's;
+    ``compact_obs=dim`` adds :class:`CompactObservation` (the proposal features kept)."""
     from .env import PlaceMatchEnv
 
     # the wrapper's arguments are checked before the env loads anything
     _check_window(window)
+    _check_compact(compact_obs, compact_method)
     made = Proposer(proposer, proposer_config)
-    return WindowedMatch(PlaceMatchEnv(**_env_kwargs(kwargs)), window, made, features=features)
+    env = WindowedMatch(PlaceMatchEnv(**_env_kwargs(kwargs)), window, made, features=features)
+    return _compact(env, compact_obs, compact_method, compact_seed)
+
+
+def _check_compact(dim: Any, method: Any) -> None:
+    if dim is not None and (isinstance(dim, bool) or not isinstance(dim, (int, np.integer)) or dim < 1):
+        raise ValueError(f"compact_obs {dim!r} must be a positive integer or None")
+    if method not in COMPACT_METHODS:
+        raise ValueError(f"compact_method {method!r} must be one of {COMPACT_METHODS}")
 
 
 def _check_window(window: Any) -> None:
@@ -301,6 +413,6 @@ def _check_window(window: Any) -> None:
 
 
 __all__ = [
-    "LocalisationScore", "DiscreteMatch", "WindowedMatch", "Proposer", "PROPOSAL_FEATURES", "SPREAD_SCALE_M", "offset_action",
+    "LocalisationScore", "DiscreteMatch", "WindowedMatch", "CompactObservation", "COMPACT_METHODS", "Proposer", "PROPOSAL_FEATURES", "SPREAD_SCALE_M", "offset_action",
     "make_discrete_env", "make_windowed_env", "summarise", "pr_summary", "write_log_csv", "LOG_FIELDS", "WITHIN_M",
 ]

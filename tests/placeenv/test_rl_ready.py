@@ -369,3 +369,63 @@ def test_learned_agent_takes_a_plain_sb3_zip(synthetic_dataset: Path, tmp_path: 
         make_agent("ppo", {"model": str(model)})
     loaded["n"] = 6
     assert make_agent("ppo", {"model": str(model)}).window == 2
+
+
+# --------------------------------------------------------------------------- compact observations
+
+
+def test_compact_observation_projects_the_descriptor_and_keeps_the_features(synthetic_dataset: Path) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    from placeenv.wrappers import CompactObservation
+
+    base = _descriptor_env(synthetic_dataset, start="first", episode_length=6)
+    d = base.map.descriptor_dim
+    e = CompactObservation(base, dim=16, seed=3)
+    assert e.observation_space == spaces.Box(-1.0, 1.0, (16,), np.float32)
+    obs, _ = e.reset(seed=0)
+    raw = base._observation()
+    assert obs in e.observation_space and np.allclose(obs, e.projection @ raw, atol=1e-6)
+    # orthonormal rows: the projection never lengthens a descriptor (so the Box holds)
+    assert np.allclose(e.projection @ e.projection.T, np.eye(16), atol=1e-5)
+    # fixed by the seed: another instance with the same seed projects alike, another seed not
+    again = CompactObservation(_descriptor_env(synthetic_dataset), dim=16, seed=3)
+    other = CompactObservation(_descriptor_env(synthetic_dataset), dim=16, seed=4)
+    assert np.array_equal(again.projection, e.projection) and not np.allclose(other.projection, e.projection)
+    # PCA of the map keeps more of the map's spread in 16 numbers than a random projection
+    pca = CompactObservation(_descriptor_env(synthetic_dataset), dim=16, method="pca")
+    x = base.map.stacked_descriptors().astype(np.float64)
+    x = x - x.mean(axis=0)
+    assert np.linalg.norm(x @ pca.projection.T) > np.linalg.norm(x @ e.projection.T)
+    check_env(CompactObservation(_descriptor_env(synthetic_dataset, episode_length=6), dim=8), skip_render_check=True)
+    # behind the windowed wrapper: the proposal's features stay as they were, after the projection
+    w = WindowedMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=6), window=2)
+    cw = CompactObservation(WindowedMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=6), window=2),
+                            dim=8)
+    wo, _ = w.reset(seed=0)
+    co, _ = cw.reset(seed=0)
+    assert co.shape == (8 + len(wo) - d,) and np.array_equal(co[8:], wo[d:])
+    for bad, message in (({"dim": 0}, "positive integer"), ({"dim": d + 1}, "more than the descriptor"),
+                         ({"method": "ica"}, "must be one of"), ({"dim": 10_000, "method": "pca"}, "dim 10000")):
+        with pytest.raises(ValueError, match=message):
+            CompactObservation(_descriptor_env(synthetic_dataset), **bad)
+    with pytest.raises(TypeError, match="flat descriptor observations"):
+        CompactObservation(PlaceMatchEnv(dataset=synthetic_dataset, obs_type="image"))
+
+
+def test_registered_discrete_ids_take_a_compact_observation(synthetic_dataset: Path) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    e = gym.make(placeenv.DISCRETE_ENV_ID, dataset=synthetic_dataset, episode_length=5, compact_obs=32,
+                 compact_method="pca")
+    assert e.observation_space.shape == (32,)
+    check_env(e, skip_render_check=True)  # the render modes are checked per id in test_env
+    e.close()
+    # the windowed id (its proposer makes check_env slow here: test_env checks that id as made by default)
+    e = gym.make(placeenv.WINDOWED_ENV_ID, dataset=synthetic_dataset, episode_length=3, compact_obs=32)
+    obs, _ = e.reset(seed=0)
+    assert obs.shape == e.observation_space.shape and obs.shape[0] < 64 and obs in e.observation_space
+    assert e.step(e.action_space.sample())[0] in e.observation_space
+    e.close()
+    with pytest.raises(ValueError, match="compact_obs"):
+        gym.make(placeenv.DISCRETE_ENV_ID, dataset=synthetic_dataset, compact_obs=-1)
