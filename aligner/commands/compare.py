@@ -9,6 +9,9 @@ or a positions CSV, see :mod:`aligner.truth`; lengths may differ); without it, w
 Gardens Point; equal lengths needed). ``--dataset`` takes a folder in any layout of
 :mod:`aligner.datasets`: generated (metric truth from ``poses.csv``), VPR-Bench
 (``query/``, ``ref/``, ``ground_truth_new.npy``) or run folders plus a truth file.
+Every method searches the whole reference by default (``--conf whole``, VPR-Bench's
+retrieval); ``--conf same-window`` is the paper's ±5 frames around the diagonal, and a
+warning names the test frames whose truth lies outside such a window.
 Methods may carry their configuration: ``--methods maxflow:eta=0.3,formulation=exact,seqslam``.
 Writes ``table.md``, ``table.json`` and ``pr.png`` to ``--out``.
 """
