@@ -169,19 +169,23 @@ def plot(rows: list[dict[str, Any]], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from aligner.plots.styles import method_style
+
     names = list(dict.fromkeys(r["scenario"] for r in rows))
     fig, axes = plt.subplots(1, len(names), figsize=(5.0 * len(names), 3.6), squeeze=False)
     for ax, name in zip(axes[0], names):
         sel = [r for r in rows if r["scenario"] == name]
         feats = list(dict.fromkeys(r["feature"] for r in sel if r["method"] == "maxflow"))
         x = np.arange(len(feats))
-        for off, method, colour in ((-0.2, "maxflow", "tab:red"), (0.2, "nearest", "tab:purple")):
+        # every method in its colour (and line style) of every other figure (aligner.plots.styles)
+        for off, method in ((-0.2, "maxflow"), (0.2, "nearest")):
             vals = [next((r["p100r_paper"] for r in sel if r["method"] == method and r["feature"] == f), 0) for f in feats]
-            ax.bar(x + off, vals, width=0.4, color=colour, label=f"{method} P@100R")
-        for method, ls in (("seqslam", "--"), ("ablem", ":")):
+            ax.bar(x + off, vals, width=0.4, color=method_style(method).colour, label=f"{method} P@100R (paper)")
+        for method in ("seqslam", "ablem"):
             v = [r["p100r_paper"] for r in sel if r["method"] == method]
             if v:
-                ax.axhline(v[0], color="k", ls=ls, lw=1, label=f"{method} (own features) P@100R")
+                st = method_style(method)
+                ax.axhline(v[0], color=st.colour, ls="--", lw=1, label=f"{method} (own features) P@100R (paper)")
         ax.set_xticks(x)
         ax.set_xticklabels(feats, rotation=30, ha="right", fontsize=7)
         ax.set_ylim(0, 1.02)
