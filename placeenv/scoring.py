@@ -99,6 +99,7 @@ def pr_summary(rows: Sequence[dict[str, Any]], ref_s: Sequence[np.ndarray], tole
     true_frame[ref[cols], cols] = np.where(correct[cols], frame[cols], frame[cols] + 1)  # +1: a wrong guess misses
     unguessed = np.flatnonzero(has_match & ~guessed)
     true_frame[0, unguessed] = 0  # a true match exists, nothing was guessed: a miss at every threshold
+    true_frame[:, ~has_match] = -1  # no true match: never a positive, an accepted guess there is an FP
     try:
         curve = pr_curve(matches, GroundTruth.from_frames(true_frame, 0))
     except GroundTruthError:

@@ -398,3 +398,39 @@ def test_run_agent_takes_a_truth(synthetic_dataset: Path, tmp_path: Path, capsys
                 "--references", "day"]) == 0
     text = capsys.readouterr().out
     assert "mean error (frames)" in text and "a match is correct within 2 frames" in text
+
+
+def test_pr_summary_judges_by_the_envs_verdicts_as_arc_length_does() -> None:
+    # the curve is built from the rows' own correct / has_match (right on real runs, whose
+    # truth is not arc length); on arc-length data it must be the arc-length curve exactly,
+    # rows without a true match included (an FP when accepted, never a positive)
+    from aligner.matches import Matches
+    from aligner.metrics import GroundTruth, auc, pr_curve
+    from placeenv.scoring import pr_summary
+
+    rng = np.random.default_rng(0)
+    ref_s = [np.arange(0.0, 100.0, 2.0), np.arange(0.0, 60.0, 1.5)]
+    rows, tol = [], 3.0
+    for j in range(60):
+        s = float(rng.uniform(0, 130))  # beyond 100 m: no true match in either reference
+        ref = int(rng.integers(-1, 2))
+        frame = int(rng.integers(len(ref_s[ref]))) if ref >= 0 else -1
+        has = bool(min(np.abs(r - s).min() for r in ref_s) <= tol)
+        correct = ref >= 0 and abs(ref_s[ref][frame] - s) <= tol
+        rows.append({"s": s, "reference": ref, "frame": frame, "confidence": float(rng.random()),
+                     "correct": correct, "has_match": has, "abstain": False})
+    assert any(not r["has_match"] and r["reference"] >= 0 for r in rows)  # the case that matters
+    got = pr_summary(rows, ref_s, tol)
+    ref = np.array([r["reference"] for r in rows])
+    frame = np.array([r["frame"] for r in rows])
+    conf = np.array([r["confidence"] for r in rows])
+    lf = np.full((2, 60), -1)
+    lc = np.full((2, 60), np.inf)
+    g = ref >= 0
+    lf[ref[g], np.flatnonzero(g)] = frame[g]
+    lc[ref[g], np.flatnonzero(g)] = 1 - conf[g]
+    m = Matches("agent", ref, frame, np.where(g, 1 - conf, np.inf), lf, lc)
+    want = pr_curve(m, GroundTruth.from_arclength(np.array([r["s"] for r in rows]), ref_s, tol))
+    assert got["auc"] == pytest.approx(auc(want))
+    assert got["pr_curve"]["recall"] == pytest.approx(want.recall.tolist())
+    assert got["pr_curve"]["precision"] == pytest.approx(want.precision.tolist())
