@@ -114,10 +114,13 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
 
     ## Episode End
 
-    Termination after the last frame of the episode (the end of the test run, or
-    `episode_length` frames). The registered spec's `max_episode_steps` is
-    `MAX_EPISODE_STEPS` (100,000), a cap no test run reaches, so `gym.make` truncates
-    only beyond it. Stepping a finished episode raises `gymnasium.error.ResetNeeded`;
+    Termination (`terminated=True`) after the last frame of the test run: the route is
+    done. Truncation (`truncated=True`, `terminated=False`) after `episode_length`
+    frames when the run goes on beyond them: a time limit, as Gymnasium's `TimeLimit`
+    and highway-env report it, so RL libraries still bootstrap the value of the frames
+    not seen. An episode that reaches the run's end at `episode_length` terminates. The
+    registered spec's `max_episode_steps` is `MAX_EPISODE_STEPS` (100,000), a cap no
+    test run reaches, so `gym.make` truncates only beyond it. Stepping a finished episode raises `gymnasium.error.ResetNeeded`;
     vector envs reset it automatically.
 
     ## Arguments (the configuration)
@@ -152,8 +155,8 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     `render_mode` (not part of the configuration, as in Gymnasium): `None`, `"rgb_array"`
     (`render()` returns the test frame, the chosen frame and the true frame side by side)
     or `"human"` (that picture in a pygame window, drawn at every reset and step at
-    `metadata["render_fps"]`; needs a display, else the constructor raises a ValueError
-    saying so; `SDL_VIDEODRIVER=dummy` gives a hidden window).
+    `metadata["render_fps"]`; without a display the window is hidden, with one warning,
+    so Gymnasium's `check_env` passes headless; `SDL_VIDEODRIVER=dummy` hides it on purpose).
 
     ## Vectorized environment
 
@@ -174,8 +177,11 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
     "has_match": bool}`; only an oracle should read it). Reset adds `map`, `start_frame`
     and `episode_length`. Step adds `decision` about the frame just answered:
     `test_run`, `test_frame`, `s`, `reference`, `frame` (-1 if none), `abstain`,
-    `confidence` (NaN if none), `error_m` (NaN if no guess), `correct`, `has_match`,
-    `outcome`. On the last step the observation is the answered frame again.
+    `confidence` (only when the action gave one), `error_m` (only when there is a guess),
+    `correct`, `has_match`, `outcome`; no value is NaN, so two infos of the same seed
+    and actions compare equal. `error_m` is in `env.unwrapped.error_unit`: metres, or
+    frames on real runs whose truth lists frames. On the last step the observation is the answered
+    frame again.
 
     ## Version History
 
@@ -293,6 +299,12 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         if len(shapes) > 1:
             raise ScenarioError(f"test runs {self.test_runs} have frames of different sizes {sorted(shapes)}")
         self.frame_shape: tuple[int, int, int] = shapes.pop()
+        first = self._tests[self.test_runs[0]]
+        #: the unit of `error_m` and of the tolerance that decides correctness: "m", or
+        #: "frames" for real runs whose truth is frame lists (VPR-Bench, correspondence CSV)
+        self.error_unit: str = first["error_unit"]
+        #: that tolerance, in `error_unit` (`tolerance_m`, or the truth's own ±frames)
+        self.truth_tolerance: float = first["tolerance"]
 
         if obs_type == "image":
             self.observation_space = spaces.Box(0, 255, shape=self.frame_shape, dtype=np.uint8)
@@ -315,6 +327,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         for i, s_ref in enumerate(self.map.s):
             frames[:, i], errors[:, i] = _nearest(s_ref, s)
         has_match, judge = errors.min(axis=1) <= self.tolerance_m, None
+        unit, tolerance = "m", float(self.tolerance_m)
         if self._real is not None:
             from functools import partial
 
@@ -325,6 +338,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             gt = truth_for(self._real, run.name, self.map.names, self.tolerance_m)
             frames, errors, has_match = gt.true_frame.T.copy(), truth_errors(gt), gt.has_true_match()
             judge = partial(judge_one, gt)
+            unit, tolerance = ("m" if gt.is_metric else "frames"), float(gt.tolerance)
         test: dict[str, Any] = {
             "run": run,
             "s": _readonly(s.copy()),
@@ -332,6 +346,8 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             "truth_error": _readonly(errors),
             "has_match": _readonly(has_match),
             "judge": judge,
+            "error_unit": unit,
+            "tolerance": tolerance,
         }
         if self.obs_type == "image":
             test["obs"] = _readonly(run.images())
@@ -395,7 +411,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         if self._test is None:
             raise ResetNeeded("Cannot call step() before reset()")
         if self._done:
-            raise ResetNeeded("The episode has ended (terminated=True): call reset() before step()")
+            raise ResetNeeded("The episode has ended (terminated or truncated): call reset() before step()")
         abstain, ref, frame, confidence = self._parse_action(action)
         t, j = self._test, self._j
         has_match = bool(t["has_match"][j])
@@ -419,15 +435,24 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
             "reference": ref,
             "frame": frame,
             "abstain": bool(abstain),
-            "confidence": confidence,
-            "error_m": error,
             "correct": bool(correct),
             "has_match": has_match,
             "outcome": outcome,
         }
+        # a value that is not there is left out, not NaN: NaN != NaN, so Gymnasium's
+        # determinism check (and any comparison of two infos) fails on it
+        if not math.isnan(confidence):
+            decision["confidence"] = confidence
+        if not math.isnan(error):
+            decision["error_m"] = error
         self._last = decision
-        terminated = j + 1 >= self._end
-        if terminated:
+        # Gymnasium's convention, which value bootstrapping relies on: the end of the test
+        # run is the task's end (terminated); `episode_length` is a time limit (truncated:
+        # the frames after it still have a value)
+        finished = j + 1 >= self._end
+        terminated = finished and self._end >= len(t["s"])
+        truncated = finished and not terminated
+        if finished:
             self._done = True
         else:
             self._j = j + 1
@@ -435,7 +460,7 @@ class PlaceMatchEnv(gym.Env[np.ndarray, dict]):
         info["decision"] = dict(decision)
         if self.render_mode == "human":
             self._render_human()
-        return self._observation(), float(reward), terminated, False, info
+        return self._observation(), float(reward), terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

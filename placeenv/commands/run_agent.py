@@ -7,17 +7,21 @@ import math
 from pathlib import Path
 from typing import Any
 
-#: rows of the printed table: (summary key, label, format)
+from aligner.metrics import METRIC_DEFINITIONS, METRIC_LABELS
+
+#: rows of the printed table: (summary key, label, format); ``{unit}`` is the errors' unit
+#: (metres, or frames on a frame-list truth); the metric names are compare's (aligner.metrics)
 TABLE_ROWS = (
     ("precision", "precision", "{:.3f}"),
     ("recall", "recall", "{:.3f}"),
-    ("auc", "PR AUC", "{:.3f}"),
-    ("precision_at_full_recall", "P@100R", "{:.3f}"),
-    ("mean_error_m", "mean error (m)", "{:.2f}"),
-    ("median_error_m", "median error (m)", "{:.2f}"),
-    ("within_5m", "within 5 m", "{:.3f}"),
-    ("within_10m", "within 10 m", "{:.3f}"),
-    ("within_15m", "within 15 m", "{:.3f}"),
+    ("auc", METRIC_LABELS["auc"], "{:.3f}"),
+    ("precision_at_full_recall", METRIC_LABELS["p_at_100r"], "{:.3f}"),
+    ("recall_at_full_precision", METRIC_LABELS["r_at_100p"], "{:.3f}"),
+    ("mean_error_m", "mean error ({unit})", "{:.2f}"),
+    ("median_error_m", "median error ({unit})", "{:.2f}"),
+    ("within_5m", "within 5 {unit}", "{:.3f}"),
+    ("within_10m", "within 10 {unit}", "{:.3f}"),
+    ("within_15m", "within 15 {unit}", "{:.3f}"),
     ("tp", "TP", "{:d}"),
     ("fp", "FP", "{:d}"),
     ("fn", "FN", "{:d}"),
@@ -33,10 +37,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
     parser.add_argument("agents", nargs="*", metavar="AGENT", help=f"agents to run: {', '.join(AGENTS)}")
     parser.add_argument("--model", type=Path, default=None, metavar="PATH.zip",
-                        help="a policy saved by scripts/train_agent.py, run as agent 'ppo' (needs the [rl] extra)")
+                        help="a policy saved by scripts/train_agent.py, or a plain SB3 PPO zip trained on PlaceMatchWindowed-v0 (its defaults), run as agent 'ppo' (needs the [rl] extra)")
     src = parser.add_mutually_exclusive_group()
     src.add_argument("--scenario", default=None, help="scenes preset, generated on first use and cached (default: demo)")
-    src.add_argument("--dataset", type=Path, default=None, help="a dataset folder written by scenes")
+    src.add_argument("--dataset", type=Path, default=None,
+                     help="a dataset folder written by scenes, a VPR-Bench folder, or a folder of run folders")
+    parser.add_argument("--truth", default=None,
+                        help="with --dataset: its ground truth, as in compare: a correspondence CSV, VPR-Bench "
+                             "ground_truth_new.npy or positions CSV, or 'synchronised' (frame j is the same place "
+                             "in every run); default: the folder's own")
     parser.add_argument("--scenario-seed", type=int, default=0, help="seed of the scenario (default 0)")
     parser.add_argument("--size", default=None, help="frame size WxH of a generated scenario (preset default)")
     parser.add_argument("--references", nargs="+", default=None, metavar="RUN",
@@ -44,12 +53,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--test-run", default=None, metavar="RUN", help="the test run (default: the dataset's)")
     parser.add_argument("--episodes", type=int, default=1, help="episodes per agent (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="episode e is reset with seed SEED+e (default 0)")
-    parser.add_argument("--start", choices=("first", "random"), default="first",
-                        help="episode start: the first test frame (a full traversal, default) or a seeded random one")
+    parser.add_argument("--start", choices=("first", "random"), default=None,
+                        help="episode start: the first test frame (a full traversal) or a seeded random one; default: "
+                             "first for one episode, random for several (episode e seeded SEED+e: different starts, "
+                             "the same ones every time)")
     parser.add_argument("--episode-length", type=int, default=None, help="frames per episode (default: to the end)")
     parser.add_argument("--obs-type", choices=("auto", "image", "descriptor"), default="auto",
                         help="observation type; auto = descriptor unless an agent needs images")
-    parser.add_argument("--tolerance", type=float, default=10.0, help="a match is correct within this many metres (default 10)")
+    parser.add_argument("--tolerance", type=float, default=10.0, help="a match is correct within this many metres (default 10); a dataset whose truth lists frames "
+                             "(VPR-Bench, correspondence CSV) judges by its own ±frames")
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="AGENT.KEY=VALUE",
                         help="agent option, e.g. maxflow.window=12 (value parsed as JSON when it can be)")
     parser.add_argument("--out", type=Path, default=None,
@@ -134,9 +146,11 @@ def main(
             {"env": {k: str(v) if isinstance(v, Path) else v for k, v in kwargs.items()}, "episodes": episodes,
              "seed": seed, "agents": {n: made[n].config for n in made}, "results": _json_safe(results)},
         )
-        where = Path(kwargs["dataset"]).name if kwargs.get("dataset") else kwargs.get("scenario", "demo")
-        tol = kwargs.get("tolerance_m", 10.0)
-        plot_pr_curves(results, out / "pr_curves.png", title=f"PlaceMatch-v0: {where}, tolerance {tol:g} m")
+        ds = kwargs.get("dataset")
+        where = Path(ds["root"] if isinstance(ds, dict) else ds).name if ds else kwargs.get("scenario", "demo")
+        first = next(iter(results.values()))
+        tol, unit = first.get("tolerance", kwargs.get("tolerance_m", 10.0)), first.get("error_unit", "m")
+        plot_pr_curves(results, out / "pr_curves.png", title=f"PlaceMatch-v0: {where}, tolerance {tol:g} {unit}")
     return results
 
 
@@ -154,15 +168,21 @@ def _json_safe(v: Any) -> Any:
 def format_table(results: dict[str, dict[str, Any]]) -> str:
     """The summaries as a text table: one row per figure, one column per agent."""
     names = list(results)
-    label_w = max(len(r[1]) for r in TABLE_ROWS)
+    units = {r.get("error_unit", "m") for r in results.values()}
+    unit = units.pop() if len(units) == 1 else "m or frames"
+    rows = [(key, label.format(unit=unit), fmt) for key, label, fmt in TABLE_ROWS]
+    label_w = max(len(r[1]) for r in rows)
     col_w = max(10, *(len(n) for n in names))
     lines = [" " * label_w + "".join(f"  {n:>{col_w}}" for n in names)]
-    for key, label, fmt in TABLE_ROWS:
+    for key, label, fmt in rows:
         cells = []
         for n in names:
             v = results[n].get(key)
             cells.append("-" if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v))
         lines.append(f"{label:<{label_w}}" + "".join(f"  {c:>{col_w}}" for c in cells))
+    tol = {r.get("tolerance") for r in results.values()} - {None}
+    if len(tol) == 1:
+        lines.append(f"a match is correct within {tol.pop():g} {unit}; {METRIC_DEFINITIONS['p_at_100r']}")
     return "\n".join(lines)
 
 
@@ -176,12 +196,16 @@ def plot_pr_curves(results: dict[str, dict[str, Any]], path: Path, title: str = 
     from aligner.atomic import save_figure
 
     fig, ax = plt.subplots(figsize=(5, 4), dpi=120)
+    from aligner.plots.styles import method_style
+
     for name, r in results.items():
         pr = r.get("pr_curve")
+        colour, style, width = method_style(name)  # the same look as in compare's figures
         if pr:
-            ax.plot(pr["recall"], pr["precision"], label=f"{name} (AUC {r['auc']:.2f})", drawstyle="steps-post")
+            ax.plot(pr["recall"], pr["precision"], label=f"{name} (AUC {r['auc']:.2f})", drawstyle="steps-post",
+                    color=colour, linestyle=style, linewidth=width)
         elif not math.isnan(r.get("precision", math.nan)):
-            ax.plot([r["recall"]], [r["precision"]], "o", label=f"{name} (no confidence)")
+            ax.plot([r["recall"]], [r["precision"]], "o", color=colour, label=f"{name} (no confidence)")
     ax.set(xlabel="recall", ylabel="precision", xlim=(0, 1.01), ylim=(0, 1.02), title=title)
     ax.grid(alpha=0.3)
     ax.legend(loc="lower left", fontsize=8)
@@ -209,13 +233,24 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--dataset {args.dataset} is not a folder")
     env_kwargs: dict[str, Any] = {
         "obs_type": args.obs_type,
-        "start": args.start,
+        # several episodes from frame 0 would replay one traversal N times
+        "start": args.start or ("first" if args.episodes == 1 else "random"),
         "episode_length": args.episode_length,
         "tolerance_m": args.tolerance,
         "references": args.references,
         "test_run": args.test_run,
     }
-    if args.dataset is not None:
+    if args.truth is not None and args.dataset is None:
+        raise ValueError("--truth goes with --dataset (a generated scenario has its own exact truth)")
+    if args.truth is not None:
+        from aligner.datasets import SYNCHRONISED
+
+        if args.truth != SYNCHRONISED and not Path(args.truth).is_file():
+            raise ValueError(f"--truth {args.truth} does not exist (a truth file, or '{SYNCHRONISED}')")
+        # the env's real-runs form: the folder and the truth that judges it (placeenv.realdata)
+        truth = args.truth if args.truth == SYNCHRONISED else str(Path(args.truth).absolute())
+        env_kwargs["dataset"] = {"root": str(args.dataset.absolute()), "truth": truth}
+    elif args.dataset is not None:
         env_kwargs["dataset"] = args.dataset
     else:
         env_kwargs.update(scenario=args.scenario or "demo", scenario_seed=args.scenario_seed, size=args.size)

@@ -248,6 +248,43 @@ def test_cli_writes_its_files(small_run, tmp_path, capsys):
     assert not (out / "experience.graphml").exists()  # only with --graph
 
 
+def test_cli_scores_use_compares_metric_names(small_run, tmp_path, capsys):
+    # align and compare print the same figures under the same names: two P@100R exist
+    test, r1, _ = small_run
+    out = tmp_path / "out"
+    assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--truth", "synchronised", "--size", "64x48",
+                     "--no-plot", "--out", str(out)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("scores"))
+    # the velocity default has no flow network: its flow value is null in the JSON, not "nan"
+    text = (out / "alignment.json").read_text()
+    assert json.loads(text)["flow_value"] is None and '"nan"' not in text and "NaN" not in text
+    for name in ("R@1 ", "P@100R (paper) ", "P@100R (VPR_Tutorial) ", "AUC ", "R@100P "):
+        assert name in line, (name, line)
+    assert line.count("P@100R") == 2
+    # --truth synchronised, as compare takes it (it was "a file that does not exist")
+    assert line.startswith("scores (tolerance 2 frames)")
+    assert json.loads((out / "alignment.json").read_text())["scores"]["truth_file"] == "synchronised"
+    _, _, night = small_run  # 25 frames against the test's 30
+    with pytest.raises(SystemExit) as e:
+        cli_main(["align", "--test", str(test), "--ref", str(night), "--truth", "synchronised", "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    assert f"--ref {night} has 25 frames but --test {test} has 30" in capsys.readouterr().err
+
+
+def test_cli_velocity_with_k_max_logs_the_diagonal_window(small_run, tmp_path, capsys):
+    # an integer --k-max gives the velocity formulation the paper's window around the
+    # diagonal, not its band around a coarse pass: the log says which
+    test, r1, _ = small_run
+    assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--formulation", "velocity", "--k-max", "4",
+                     "--size", "64x48", "--no-plot", "--out", str(tmp_path / "a")]) == 0
+    said = capsys.readouterr().out
+    assert "window ±4 frames around the diagonal (--k-max)" in said and "coarse pass" not in said
+    assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--size", "64x48", "--no-plot",
+                     "--out", str(tmp_path / "b")]) == 0
+    said = capsys.readouterr().out
+    assert "frames around a coarse pass" in said and "diagonal" not in said
+
+
 def test_cli_writes_the_experience_graph(small_run, tmp_path):
     test, r1, r2 = small_run
     out = tmp_path / "out"
@@ -418,3 +455,33 @@ def test_summary_percentiles_are_numpys_to_the_bit():
             if n > 3:
                 x[: n // 3] = x[0]  # ties
             assert np.array_equal(np.array(_percentiles(x, (5, 50, 95))), np.percentile(x, [5, 50, 95]))
+
+
+def test_localise_takes_several_maps_a_held_out_run_and_a_truth(tmp_path, capsys):
+    # two map folders, one run held out and localised against the rest, scored as synchronised
+    maps = tmp_path / "maps"
+    write_folder(maps / "a" / "day", route_frames(20, seed=1, noise=0.03))
+    write_folder(maps / "a" / "dusk", route_frames(20, seed=2, gain=0.8, noise=0.03))
+    write_folder(maps / "b" / "winter", route_frames(20, seed=3, gain=0.7, noise=0.04))
+    out = tmp_path / "out"
+    assert cli_main(["localise", "--map", str(maps / "a"), "--map", str(maps / "b"), "--hold-out", "dusk",
+                     "--test", str(maps / "a" / "dusk"), "--truth", "synchronised", "--size", "64x48",
+                     "--no-plot", "--workers", "1", "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "summary.csv").open()))
+    assert [r["test"] for r in rows] == ["dusk"]
+    assert {"best from day", "best from winter"} <= set(rows[0]) and "best from dusk" not in rows[0]
+    assert float(rows[0]["R@1"]) >= 0.9 and "P@100R (paper)" in rows[0] and "AUC" in rows[0]
+    record = json.loads((out / "dusk" / "alignment.json").read_text())
+    assert [r["name"] for r in record["references"]] == ["day", "winter"]
+    capsys.readouterr()
+    # a name that is not in the map, and a one-test-run truth file for several runs, are named
+    for extra, message in ((["--hold-out", "spring"], "--hold-out 'spring' is not a run of the map"),):
+        with pytest.raises(SystemExit):
+            cli_main(["localise", "--map", str(maps / "a"), *extra, "--test", str(maps / "b"), "--out", str(tmp_path / "x")])
+        assert message in capsys.readouterr().err
+    corr = tmp_path / "c.csv"
+    corr.write_text("test_frame,ref_frame\n0,0\n")
+    with pytest.raises(SystemExit):
+        cli_main(["localise", "--map", str(maps / "b"), "--test", str(maps / "a"), "--truth", str(corr),
+                  "--out", str(tmp_path / "y")])
+    assert "pairs the frames of one test run, but 2 test runs" in capsys.readouterr().err

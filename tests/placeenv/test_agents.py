@@ -46,8 +46,8 @@ def test_summary_counts_by_hand(synthetic_dataset: Path) -> None:
         else:
             a = match_action(0, tf, 0.7)  # TP
         actions.append(a)
-        _, _, done, _, info = env.step(a)
-    assert done
+        _, _, terminated, truncated, info = env.step(a)
+    assert truncated and not terminated  # episode_length is a time limit: the run goes on
     s = info["localisation"]
     assert (s["tp"], s["fp"], s["fn"], s["tn"]) == (2, 1, 1, 0)
     assert s["precision"] == pytest.approx(2 / 3) and s["recall"] == pytest.approx(2 / 4)
@@ -170,8 +170,8 @@ def test_maxflow_agent_config_and_modes(synthetic_moderate: Path) -> None:
         a = agent.act(obs, info)
         assert a["abstain"] == 1 and a["frame"] < agent.map.lengths[a["reference"]]  # max_cost 0: abstains, names a guess
         modes.append(agent.last["mode"])
-        obs, _, done, _, info = env.step(a)
-        if done:
+        obs, _, terminated, truncated, info = env.step(a)
+        if terminated or truncated:
             break
     # global until the window is full, then tracking (with periodic global checks)
     assert modes[:5] == ["global"] * 5 and "track" in modes[5:]
@@ -192,8 +192,8 @@ def test_maxflow_agent_velocity_default_abstains_above_max_cost(synthetic_modera
         a = agent.act(obs, info)
         assert a["abstain"] == 1 and 0 <= a["frame"] < agent.map.lengths[a["reference"]]
         assert agent.last["mode"] in ("global", "track", "checked", "relocalised") and 0.0 <= float(a["confidence"]) <= 1.0
-        obs, _, done, _, info = env.step(a)
-        if done:
+        obs, _, terminated, truncated, info = env.step(a)
+        if terminated or truncated:
             break
     assert info["localisation"]["answered"] == 0 and info["localisation"]["auc"] > 0.5
 
@@ -360,3 +360,77 @@ def test_window_blocks_are_never_another_maps(monkeypatch: pytest.MonkeyPatch):
         w = maxflow.WindowSimilarities(stacked, np.array([0, n]), window=4)
         want = maxflow.block_edges(stacked)
         assert want is not None and np.array_equal(w.edges, want)
+
+
+def test_run_agent_episodes_start_at_different_seeded_frames(synthetic_dataset: Path, tmp_path: Path) -> None:
+    # three episodes from frame 0 were one traversal three times
+    starts = []
+    for out in (tmp_path / "a", tmp_path / "b"):
+        assert cli(["run-agent", "nearest", "--dataset", str(synthetic_dataset), "--episodes", "3", "--out", str(out)]) == 0
+        rows = list(csv.DictReader((out / "nearest.csv").open()))
+        starts.append([next(int(r["test_frame"]) for r in rows if r["episode"] == str(e)) for e in range(3)])
+    assert len(set(starts[0])) == 3 and starts[0] == starts[1]  # different starts, the same every run
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["env"]["start"] == "random"
+    # one episode is still the full traversal
+    assert cli(["run-agent", "nearest", "--dataset", str(synthetic_dataset), "--out", str(tmp_path / "c")]) == 0
+    assert next(csv.DictReader((tmp_path / "c" / "nearest.csv").open()))["test_frame"] == "0"
+
+
+def test_run_agent_takes_a_truth(synthetic_dataset: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    # a folder of run folders judged as synchronised, as compare --truth synchronised does
+    import shutil
+
+    root = tmp_path / "runs"
+    for run in ("day", "dusk"):  # one length (100 frames): synchronised truth needs it
+        (root / run).mkdir(parents=True)
+        for p in sorted((synthetic_dataset / run / "frames").iterdir())[:100]:
+            shutil.copy(p, root / run / p.name)
+    with pytest.raises(SystemExit):
+        cli(["run-agent", "oracle", "--dataset", str(root)])
+    assert "--truth synchronised" in capsys.readouterr().err  # what the error recommends now exists
+    with pytest.raises(SystemExit):
+        cli(["run-agent", "oracle", "--truth", "synchronised"])
+    assert "--truth goes with --dataset" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli(["run-agent", "oracle", "--dataset", str(root), "--truth", str(tmp_path / "nope.csv")])
+    assert "nope.csv does not exist" in capsys.readouterr().err
+    assert cli(["run-agent", "oracle", "--dataset", str(root), "--truth", "synchronised", "--test-run", "dusk",
+                "--references", "day"]) == 0
+    text = capsys.readouterr().out
+    assert "mean error (frames)" in text and "a match is correct within 2 frames" in text
+
+
+def test_pr_summary_judges_by_the_envs_verdicts_as_arc_length_does() -> None:
+    # the curve is built from the rows' own correct / has_match (right on real runs, whose
+    # truth is not arc length); on arc-length data it must be the arc-length curve exactly,
+    # rows without a true match included (an FP when accepted, never a positive)
+    from aligner.matches import Matches
+    from aligner.metrics import GroundTruth, auc, pr_curve
+    from placeenv.scoring import pr_summary
+
+    rng = np.random.default_rng(0)
+    ref_s = [np.arange(0.0, 100.0, 2.0), np.arange(0.0, 60.0, 1.5)]
+    rows, tol = [], 3.0
+    for j in range(60):
+        s = float(rng.uniform(0, 130))  # beyond 100 m: no true match in either reference
+        ref = int(rng.integers(-1, 2))
+        frame = int(rng.integers(len(ref_s[ref]))) if ref >= 0 else -1
+        has = bool(min(np.abs(r - s).min() for r in ref_s) <= tol)
+        correct = ref >= 0 and abs(ref_s[ref][frame] - s) <= tol
+        rows.append({"s": s, "reference": ref, "frame": frame, "confidence": float(rng.random()),
+                     "correct": correct, "has_match": has, "abstain": False})
+    assert any(not r["has_match"] and r["reference"] >= 0 for r in rows)  # the case that matters
+    got = pr_summary(rows, ref_s, tol)
+    ref = np.array([r["reference"] for r in rows])
+    frame = np.array([r["frame"] for r in rows])
+    conf = np.array([r["confidence"] for r in rows])
+    lf = np.full((2, 60), -1)
+    lc = np.full((2, 60), np.inf)
+    g = ref >= 0
+    lf[ref[g], np.flatnonzero(g)] = frame[g]
+    lc[ref[g], np.flatnonzero(g)] = 1 - conf[g]
+    m = Matches("agent", ref, frame, np.where(g, 1 - conf, np.inf), lf, lc)
+    want = pr_curve(m, GroundTruth.from_arclength(np.array([r["s"] for r in rows]), ref_s, tol))
+    assert got["auc"] == pytest.approx(auc(want))
+    assert got["pr_curve"]["recall"] == pytest.approx(want.recall.tolist())
+    assert got["pr_curve"]["precision"] == pytest.approx(want.precision.tolist())

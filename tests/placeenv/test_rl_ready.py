@@ -3,6 +3,7 @@ highway-env-style configuration, spec, human rendering, contains() == step(), ve
 envs with the optional keys, strict reset options, and the discrete wrappers' spaces."""
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -116,10 +117,38 @@ def test_human_render_draws_a_window(synthetic_dataset: Path, monkeypatch: pytes
     assert e.unwrapped._window is None
 
 
-def test_human_render_without_a_display_is_a_clear_error(synthetic_dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_human_render_without_a_display_draws_a_hidden_window(synthetic_dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # headless, as in CI: Gymnasium's check_env makes every declared render mode, so
+    # "human" must work (hidden), say once that nothing shows, and never replace a
+    # driver the user chose
+    from placeenv import render
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "")  # recorded, so that the fallback is undone afterwards
     for var in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
         monkeypatch.delenv(var, raising=False)
-    with pytest.raises(ValueError, match="render_mode 'human' needs a display"):
+    monkeypatch.setattr(render, "_HIDDEN_WINDOW_WARNED", False)
+    import warnings
+
+    with warnings.catch_warnings(record=True) as log:
+        warnings.simplefilter("always")
+        e = PlaceMatchEnv(dataset=synthetic_dataset, obs_type="descriptor", render_mode="human")
+        e.reset(seed=0)
+        e.step(match_action(0, 3))
+        e.close()
+        PlaceMatchEnv(dataset=synthetic_dataset, obs_type="descriptor", render_mode="human").close()
+    hidden = [str(w.message) for w in log if "the window is hidden" in str(w.message)]
+    assert len(hidden) == 1 and "DISPLAY" in hidden[0]
+    import os
+
+    assert os.environ["SDL_VIDEODRIVER"] == "offscreen"
+    monkeypatch.setenv("SDL_VIDEODRIVER", "x11")
+    render.check_display()
+    assert os.environ["SDL_VIDEODRIVER"] == "x11"
+
+
+def test_human_render_without_pygame_is_a_clear_error(synthetic_dataset: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "pygame", None)  # import pygame then raises ImportError
+    with pytest.raises(ValueError, match="render_mode 'human' needs pygame"):
         PlaceMatchEnv(dataset=synthetic_dataset, render_mode="human")
 
 
@@ -265,7 +294,8 @@ def test_windowed_match_offsets_around_the_proposal(synthetic_dataset: Path) -> 
         assert feats[len(PROPOSAL_FEATURES) + prop["reference"]] == 1.0 and feats[-n_ref:].sum() == 1.0
         assert np.isclose(feats[0], expected["confidence"], atol=1e-6)
         a = [w, 0, 2 * w, 2 * w + 1][step % 4]  # the proposal, -w, +w, abstain
-        obs, _, done, _, info2 = e.step(a)
+        obs, _, terminated, truncated, info2 = e.step(a)
+        done = terminated or truncated
         d = info2["decision"]
         length = LENGTHS[prop["reference"]]
         assert d["reference"] == prop["reference"]
@@ -297,6 +327,105 @@ def test_learned_agent_without_the_rl_extra_is_a_clear_error(synthetic_dataset: 
     with pytest.raises(SystemExit) as e:
         cli(["run-agent", "--model", str(model), "--dataset", str(synthetic_dataset)])
     assert e.value.code == 2 and "[rl]" in capsys.readouterr().err
+    # a plain SB3 zip (no model.json) is no longer refused for its missing record: it gets
+    # as far as needing SB3
     (tmp_path / "model.json").unlink()
-    with pytest.raises(ValueError, match="model.json is missing"):
+    with pytest.raises(ImportError, match=r"pip install -e '\.\[rl\]'"):
         make_agent("ppo", {"model": str(model)})
+
+
+def test_learned_agent_takes_a_plain_sb3_zip(synthetic_dataset: Path, tmp_path: Path,
+                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    # no model.json beside it: PPO on PlaceMatchWindowed-v0's defaults, the window read from
+    # the model's Discrete(2w + 2) (SB3 itself is faked: it is not part of `make test`)
+    from placeenv.agents import learned
+
+    class FakeModel:
+        def __init__(self, n: int) -> None:
+            self.action_space = spaces.Discrete(n)
+
+    loaded = {}
+
+    class FakePPO:
+        @staticmethod
+        def load(path: str, device: str) -> FakeModel:
+            loaded["path"] = path
+            return FakeModel(loaded["n"])
+
+    monkeypatch.setattr(learned, "load_sb3", lambda algorithm: FakePPO if algorithm == "ppo" else None)
+    model = tmp_path / "plain.zip"
+    model.write_bytes(b"PK")
+    loaded["n"] = 2 * 3 + 2
+    agent = make_agent("ppo", {"model": str(model)})
+    assert agent.window == 3 and agent._proposer_args == ("maxflow", {}) and loaded["path"] == str(model)
+    assert learned.training_record(model)["sidecar"] is None
+    loaded["n"] = 7  # not 2w + 2: not a WindowedMatch policy, said so
+    with pytest.raises(ValueError, match="not WindowedMatch's Discrete"):
+        make_agent("ppo", {"model": str(model)})
+    # with a record, the record's window must agree with the model
+    (tmp_path / "plain.json").write_text('{"algorithm": "ppo", "wrapper": {"window": 2, "proposer": "maxflow"}}')
+    loaded["n"] = 8
+    with pytest.raises(ValueError, match="its record says window 2"):
+        make_agent("ppo", {"model": str(model)})
+    loaded["n"] = 6
+    assert make_agent("ppo", {"model": str(model)}).window == 2
+
+
+# --------------------------------------------------------------------------- compact observations
+
+
+def test_compact_observation_projects_the_descriptor_and_keeps_the_features(synthetic_dataset: Path) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    from placeenv.wrappers import CompactObservation
+
+    base = _descriptor_env(synthetic_dataset, start="first", episode_length=6)
+    d = base.map.descriptor_dim
+    e = CompactObservation(base, dim=16, seed=3)
+    assert e.observation_space == spaces.Box(-1.0, 1.0, (16,), np.float32)
+    obs, _ = e.reset(seed=0)
+    raw = base._observation()
+    assert obs in e.observation_space and np.allclose(obs, e.projection @ raw, atol=1e-6)
+    # orthonormal rows: the projection never lengthens a descriptor (so the Box holds)
+    assert np.allclose(e.projection @ e.projection.T, np.eye(16), atol=1e-5)
+    # fixed by the seed: another instance with the same seed projects alike, another seed not
+    again = CompactObservation(_descriptor_env(synthetic_dataset), dim=16, seed=3)
+    other = CompactObservation(_descriptor_env(synthetic_dataset), dim=16, seed=4)
+    assert np.array_equal(again.projection, e.projection) and not np.allclose(other.projection, e.projection)
+    # PCA of the map keeps more of the map's spread in 16 numbers than a random projection
+    pca = CompactObservation(_descriptor_env(synthetic_dataset), dim=16, method="pca")
+    x = base.map.stacked_descriptors().astype(np.float64)
+    x = x - x.mean(axis=0)
+    assert np.linalg.norm(x @ pca.projection.T) > np.linalg.norm(x @ e.projection.T)
+    check_env(CompactObservation(_descriptor_env(synthetic_dataset, episode_length=6), dim=8), skip_render_check=True)
+    # behind the windowed wrapper: the proposal's features stay as they were, after the projection
+    w = WindowedMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=6), window=2)
+    cw = CompactObservation(WindowedMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=6), window=2),
+                            dim=8)
+    wo, _ = w.reset(seed=0)
+    co, _ = cw.reset(seed=0)
+    assert co.shape == (8 + len(wo) - d,) and np.array_equal(co[8:], wo[d:])
+    for bad, message in (({"dim": 0}, "positive integer"), ({"dim": d + 1}, "more than the descriptor"),
+                         ({"method": "ica"}, "must be one of"), ({"dim": 10_000, "method": "pca"}, "dim 10000")):
+        with pytest.raises(ValueError, match=message):
+            CompactObservation(_descriptor_env(synthetic_dataset), **bad)
+    with pytest.raises(TypeError, match="flat descriptor observations"):
+        CompactObservation(PlaceMatchEnv(dataset=synthetic_dataset, obs_type="image"))
+
+
+def test_registered_discrete_ids_take_a_compact_observation(synthetic_dataset: Path) -> None:
+    from gymnasium.utils.env_checker import check_env
+
+    e = gym.make(placeenv.DISCRETE_ENV_ID, dataset=synthetic_dataset, episode_length=5, compact_obs=32,
+                 compact_method="pca")
+    assert e.observation_space.shape == (32,)
+    check_env(e, skip_render_check=True)  # the render modes are checked per id in test_env
+    e.close()
+    # the windowed id (its proposer makes check_env slow here: test_env checks that id as made by default)
+    e = gym.make(placeenv.WINDOWED_ENV_ID, dataset=synthetic_dataset, episode_length=3, compact_obs=32)
+    obs, _ = e.reset(seed=0)
+    assert obs.shape == e.observation_space.shape and obs.shape[0] < 64 and obs in e.observation_space
+    assert e.step(e.action_space.sample())[0] in e.observation_space
+    e.close()
+    with pytest.raises(ValueError, match="compact_obs"):
+        gym.make(placeenv.DISCRETE_ENV_ID, dataset=synthetic_dataset, compact_obs=-1)
