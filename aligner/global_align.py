@@ -37,9 +37,11 @@ DEFAULT_DESCRIPTOR = "hog"
 D_MAX = 4
 #: the cost of a hidden frame, in z units of the sequence costs: a stretch is "no match"
 #: where no line in reach stands out of its frames' background by more than this. Tuning
-#: half (line half-length 20, 55 cases): -1.0 -> 0.943 mean share within +-2 (no-match AUC
-#: 0.941), -0.5 -> 0.948 (0.948)
-HIDDEN_COST = -0.5
+#: half (55 cases, line half-length 20, a frame right when matched within +-2 or, without a
+#: true match, not matched): -0.5 -> 0.867, -1.0 -> 0.896, -1.5 -> 0.855. (A second robust
+#: z-score of the line costs along each row, hidden at -2 / -3 / -4 of those: 0.874 / 0.846
+#: / 0.768.)
+HIDDEN_COST = -1.0
 #: the cost of a jump (skip ahead, go back, change reference), in z units (tuning half:
 #: 0.5 -> 0.948, 2.0 -> 0.949)
 JUMP_COST = 2.0

@@ -330,10 +330,11 @@ class CaseResult:
 
 
 def accuracy(case: Case, result: Matches, tol: int = TOLERANCE) -> float:
-    """Share of test frames with a true match whose global pick shows a place within ``tol``
-    frames of the test frame's (in source frames: the re-timed frames' own spacing). A frame
-    not matched (abstained), or picked in a reference that does not cover it, is wrong;
-    frames without any true match are not counted."""
+    """Share of test frames answered right: a frame with a true match is right when its
+    global pick shows a place within ``tol`` frames of the test frame's (in source frames:
+    the re-timed frames' own spacing), a frame without one when the matcher abstains (its
+    ``matched`` is False; a matcher that never abstains is wrong on every such frame). A
+    frame not matched, or picked in a reference that does not cover it, is wrong."""
     truth = case.truth()
     has = (truth >= 0).any(axis=0)
     matched = getattr(result, "matched", None)
@@ -347,7 +348,8 @@ def accuracy(case: Case, result: Matches, tol: int = TOLERANCE) -> float:
         sel = ok & (r == i) & (f < len(idx)) & (truth[i] >= 0)
         src[sel] = idx[f[sel]]
     ok &= np.abs(src - case.test_index) <= tol
-    return float(ok[has].mean()) if has.any() else float("nan")
+    abstained = ~np.asarray(matched, bool) if matched is not None else (r < 0) | (f < 0)
+    return float(np.where(has, ok, abstained).mean())
 
 
 def roc_auc(scores: np.ndarray, positive: np.ndarray) -> float | None:

@@ -1,0 +1,210 @@
+"""The default formulation: its whole-matrix DP (exact, its min-marginals), its sequence
+costs (kernel = twin, bit for bit), the pipeline's contracts, and the suite it was chosen on."""
+from __future__ import annotations
+
+import itertools
+import json
+import textwrap
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import aligner
+from aligner import global_dp, jit, sequence_costs, suite
+from aligner.global_align import align_global, energy_of, global_costs
+
+
+def _paths(S: int, m: int):
+    return itertools.product(range(-1, S), repeat=m)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_dp_optimum_and_min_marginals_equal_brute_force(seed):
+    rng = np.random.default_rng(seed)
+    m = int(rng.integers(1, 5))
+    lens = (int(rng.integers(1, 4)), int(rng.integers(1, 3)))
+    S = sum(lens)
+    c = rng.integers(-20, 20, size=(m, S)).astype(np.int32)
+    kw = dict(d_max=int(rng.integers(0, 3)), hidden=int(rng.integers(-10, 10)), jump=int(rng.integers(0, 30)))
+    energies = {p: global_dp.path_energy(c, lens, np.array(p), **kw) for p in _paths(S, m)}
+    with jit.using("never"):
+        twin = global_dp.search(c, lens, window=1, **kw)
+    with jit.using("always"):
+        kernel = global_dp.search(c, lens, window=1, **kw)
+    for f in twin.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(twin, f), getattr(kernel, f), err_msg=f)
+    assert twin.value == min(energies.values())
+    assert global_dp.path_energy(c, lens, twin.state, **kw) == twin.value
+    for j in range(m):
+        assert twin.hidden_marginal[j] == min(e for p, e in energies.items() if p[j] == -1)
+        assert twin.best_marginal[j] == min(e for p, e in energies.items() if p[j] >= 0)
+        for b, (lo, n) in enumerate(zip((0, lens[0]), lens)):
+            assert twin.block_marginal[b, j] == min(e for p, e in energies.items() if lo <= p[j] < lo + n)
+
+
+def test_dp_refuses_what_it_cannot_sum_exactly():
+    with pytest.raises(global_dp.GlobalDPError, match="int32"):
+        global_dp.search(np.zeros((3, 3)), (3,), d_max=2, hidden=0, jump=0, window=1)
+    with pytest.raises(global_dp.GlobalDPError, match="sum to"):
+        global_dp.search(np.zeros((3, 3), np.int32), (2,), d_max=2, hidden=0, jump=0, window=1)
+    with pytest.raises(global_dp.GlobalDPError, match="d_max"):
+        global_dp.search(np.zeros((3, 3), np.int32), (3,), d_max=300, hidden=0, jump=0, window=1)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_sequence_filter_kernel_equals_the_direct_taps_twin(seed):
+    rng = np.random.default_rng(100 + seed)
+    m, n = int(rng.integers(1, 40)), int(rng.integers(1, 40))
+    q = rng.integers(-512, 512, size=(m, n)).astype(np.int32)
+    half = int(rng.integers(0, 8))
+    slopes = tuple(Fraction(x) for x in ("1/2", "3/4", "1", "3/2", "2", "3", "4", "1/4", "0"))[: int(rng.integers(1, 10))]
+    with jit.using("never"):
+        a = sequence_costs.sequence_filter(q, slopes, half)
+    with jit.using("always"):
+        b = sequence_costs.sequence_filter(q, slopes, half)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_sequence_filter_is_the_mean_along_the_cheapest_line():
+    q = np.full((21, 30), 100, np.int32)
+    for t in range(21):  # a line of slope 1/2 through (10, 15), cost 0 on it
+        q[t, 15 + (2 * (t - 10) + 2) // 4] = 0
+    f = sequence_costs.sequence_filter(q, (Fraction(1, 2), Fraction(1)), 10)
+    assert f[10, 15] == 0
+    assert f[10, 25] == 100  # far from the line: every line there costs 100
+
+
+def test_centred_rows_are_overflow_safe_and_scale_free():
+    rng = np.random.default_rng(0)
+    x = rng.random((20, 16)).astype(np.float32)
+    a = sequence_costs.centred_unit(x)
+    b = sequence_costs.centred_unit(x * np.float32(1e20))
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    assert np.isfinite(b).all()
+    with pytest.raises(sequence_costs.SequenceCostError, match="NaN"):
+        sequence_costs.centred_unit(np.full((3, 4), np.nan))
+
+
+def _route(rng: np.random.Generator, n: int, dim: int = 64) -> np.ndarray:
+    # a place field: each place's descriptor changes over a few frames along the route
+    from scipy.ndimage import gaussian_filter1d
+
+    return gaussian_filter1d(rng.normal(size=(n, dim)), 2.0, axis=0) * 3
+
+
+def test_default_follows_a_double_speed_run_and_abstains_on_a_detour():
+    rng = np.random.default_rng(3)
+    place = _route(rng, 400)
+    ref = place + rng.normal(size=place.shape)
+    detour = _route(np.random.default_rng(99), 60)  # places the reference never saw
+    test = np.concatenate([place[0:200:2], detour, place[200:400:2]]) + rng.normal(size=(260, 64))
+    a = aligner.align(test, [ref])
+    assert a.formulation == "global"
+    truth = np.concatenate([np.arange(0, 200, 2), np.full(60, -1), np.arange(200, 400, 2)])
+    has = truth >= 0
+    ok = a.matched & (np.abs(a.best_frame - truth) <= 2)
+    assert ok[has].mean() > 0.95
+    # the detour is told from the route by its confidence (an abstention threshold at the
+    # default's hidden cost leaves about half of this noise-like detour unmatched: 0.53)
+    assert suite.roc_auc(a.no_match_evidence, ~has) > 0.95
+    assert (~a.matched[100:160]).mean() > 0.4
+    assert a.matched[has].mean() > 0.95
+
+
+def test_default_is_the_same_in_any_order_of_references_and_run_to_run():
+    rng = np.random.default_rng(5)
+    place = _route(rng, 200)
+    refs = [place + rng.normal(size=place.shape) for _ in range(3)]
+    test = place[::2] + rng.normal(size=(100, 64))
+    base = aligner.align(test, refs)
+    again = aligner.align(test, refs)
+    np.testing.assert_array_equal(base.best_frame, again.best_frame)
+    np.testing.assert_array_equal(base.score, again.score)
+    for order in ((2, 0, 1), (1, 2, 0)):
+        other = aligner.align(test, [refs[i] for i in order])
+        np.testing.assert_array_equal(np.asarray(order)[other.best_ref], base.best_ref)
+        np.testing.assert_array_equal(other.best_frame, base.best_frame)
+
+
+def test_energy_of_the_returned_path_is_the_optimum():
+    rng = np.random.default_rng(8)
+    place = _route(rng, 150)
+    ref = place + rng.normal(size=place.shape)
+    test = place[20:120] + rng.normal(size=(100, 64))
+    a = align_global(test, [ref])
+    cost = global_costs(test, [ref])
+    e = energy_of(cost, [150], a.path_ref, a.path_frame)
+    assert e == round(a.info["energy"] * 64)
+    truth = energy_of(cost, [150], np.zeros(100, int), np.arange(20, 120))
+    assert e <= truth
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(k_max=3), "k_max does not apply to formulation='global'"),
+    (dict(eta=0.1), "eta does not apply"),
+    (dict(velocity=2.0), "velocity does not apply"),
+    (dict(solver="maxflow"), "does not solve formulation='global'"),
+    (dict(couple_references=False), "couple_references"),
+])
+def test_global_arguments_refused_before_any_work(kwargs, match):
+    d = np.random.default_rng(0).random((10, 4))
+    with pytest.raises(ValueError, match=match):
+        aligner.align(d, [d], **kwargs)
+
+
+def test_suite_cases_have_exact_truth_and_halves_by_seed(tmp_path):
+    cases = suite.build_cases(("gardens",), seeds=(0, 1))
+    assert {c.half for c in cases} == {"tuning", "check"}
+    assert len({(tuple(c.test_index), tuple(map(tuple, c.ref_index))) for c in cases}) == len(cases)  # no case twice
+    for c in cases:
+        truth = c.truth()
+        for i, idx in enumerate(c.ref_index):
+            ok = truth[i] >= 0
+            # the true frame shows the nearest source frame, inside the reference's stretch
+            gap = np.abs(idx[truth[i][ok]] - c.test_index[ok])
+            assert (gap <= 1).all() or c.kind == "multi_ref"
+    detour = next(c for c in cases if c.kind == "detour")
+    assert not detour.covered().all()
+
+
+def test_suite_command_quick_writes_both_halves_and_plugs_in_a_method(tmp_path, monkeypatch, gardens_point):
+    (tmp_path / "mymatcher.py").write_text(textwrap.dedent('''
+        import numpy as np
+        from aligner.matches import Matches
+        DESCRIPTOR = "hog"
+        def diagonal(test, refs):
+            m = len(test)
+            f = np.minimum(np.arange(m), len(refs[0]) - 1)
+            return Matches("diag", np.zeros(m, int), f, np.zeros(m), f[None], np.zeros((1, m)))
+    '''))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from placeenv.cli import main
+
+    out = tmp_path / "out"
+    assert main(["suite", "--quick", "--kinds", "double,detour", "--methods", "default,dag", "--method",
+                 "mymatcher:diagonal", "--out", str(out), "--data", str(gardens_point.parent)]) == 0
+    rows = json.loads((out / "suite.json").read_text())["rows"]
+    by = {(r["case"], r["method"]): r for r in rows}
+    assert {r["half"] for r in rows} == {"tuning", "check"}
+    for (case, method), r in by.items():
+        if method == "default":
+            # the default at or above the faithful DAG on every case, and far above the diagonal
+            assert r["accuracy"] >= by[(case, "dag")]["accuracy"], case
+            assert r["accuracy"] >= by[(case, "mymatcher:diagonal")]["accuracy"], case
+            assert r["model"]["verdict"] in ("model error", "truth optimal")  # never a search error
+            if r["no_match_frames"]:
+                assert r["no_match_auc"] > 0.8, case  # measured: 0.835 and up (issue 24 asks 0.95: not met)
+    assert (out / "suite.png").stat().st_size > 10_000 and "check half" in (out / "suite.md").read_text()
+
+
+def test_suite_bad_arguments_exit_2(tmp_path, capsys):
+    from placeenv.cli import main
+
+    for args, message in ((["--methods", "magic"], "unknown method 'magic'"), (["--kinds", "warp"], "unknown kind"),
+                          (["--seeds", "-1"], "--seeds"), (["--method", "nomodule_xyz:f"], "cannot import")):
+        with pytest.raises(SystemExit) as e:
+            main(["suite", "--out", str(tmp_path / "o"), *args])
+        assert e.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
