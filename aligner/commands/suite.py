@@ -31,9 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--methods", default=None, help=f"comma-separated registered matchers (default {DEFAULT_METHODS})")
     parser.add_argument("--method", action="append", default=[], metavar="MODULE:FUNCTION",
                         help="also run FUNCTION(test_desc, [ref_desc, ...]) -> Matches from MODULE (repeat)")
-    parser.add_argument("--seeds", default="0,1", help="case seeds (even: tuning half, odd: check half)")
-    parser.add_argument("--sources", default=",".join(SOURCES), help=f"case sources ({', '.join(SOURCES)})")
-    parser.add_argument("--kinds", default=",".join(KINDS), help=f"case kinds ({', '.join(KINDS)})")
+    parser.add_argument("--seeds", default=None, help="case seeds (even: tuning half, odd: check half; default 0,1)")
+    parser.add_argument("--sources", default=None, help=f"case sources ({', '.join(SOURCES)}; default all)")
+    parser.add_argument("--kinds", default=None, help=f"case kinds ({', '.join(KINDS)}; default all)")
     parser.add_argument("--data", type=Path, default=None, help=f"the real data's folder (default {SHARED_DATA})")
     parser.add_argument("--quick", action="store_true", help="a few Gardens Point cases of both halves")
     parser.add_argument("--no-plot", action="store_true", help="write no suite.png")
@@ -47,8 +47,9 @@ def _list(text: str, flag: str) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.quick:
-        for k, v in QUICK.items():
+    full = {"sources": ",".join(SOURCES), "kinds": ",".join(KINDS), "seeds": "0,1"}
+    for k, v in (QUICK if args.quick else full).items():  # what is given wins over --quick
+        if getattr(args, k) is None:
             setattr(args, k, v)
     methods = _list(args.methods or DEFAULT_METHODS, "--methods") + list(args.method)
     for m in methods:

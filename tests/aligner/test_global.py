@@ -174,25 +174,25 @@ def test_suite_command_quick_writes_both_halves_and_plugs_in_a_method(tmp_path, 
         import numpy as np
         from aligner.matches import Matches
         DESCRIPTOR = "hog"
-        def diagonal(test, refs):
+        def backwards(test, refs):  # every frame matched to the reference driven the other way
             m = len(test)
-            f = np.minimum(np.arange(m), len(refs[0]) - 1)
-            return Matches("diag", np.zeros(m, int), f, np.zeros(m), f[None], np.zeros((1, m)))
+            f = np.maximum(len(refs[0]) - 1 - np.arange(m), 0)
+            return Matches("backwards", np.zeros(m, int), f, np.zeros(m), f[None], np.zeros((1, m)))
     '''))
     monkeypatch.syspath_prepend(str(tmp_path))
     from placeenv.cli import main
 
     out = tmp_path / "out"
     assert main(["suite", "--quick", "--kinds", "double,detour", "--methods", "default,dag", "--method",
-                 "mymatcher:diagonal", "--out", str(out), "--data", str(gardens_point.parent)]) == 0
+                 "mymatcher:backwards", "--out", str(out), "--data", str(gardens_point.parent)]) == 0
     rows = json.loads((out / "suite.json").read_text())["rows"]
     by = {(r["case"], r["method"]): r for r in rows}
     assert {r["half"] for r in rows} == {"tuning", "check"}
     for (case, method), r in by.items():
         if method == "default":
-            # the default at or above the faithful DAG on every case, and far above the diagonal
+            # the default at or above the faithful DAG on every case, and far above a wrong matcher
             assert r["accuracy"] >= by[(case, "dag")]["accuracy"], case
-            assert r["accuracy"] >= by[(case, "mymatcher:diagonal")]["accuracy"], case
+            assert r["accuracy"] > by[(case, "mymatcher:backwards")]["accuracy"] + 0.3, case
             assert r["model"]["verdict"] in ("model error", "truth optimal")  # never a search error
             if r["no_match_frames"]:
                 assert r["no_match_auc"] > 0.8, case  # measured: 0.835 and up (issue 24 asks 0.95: not met)
