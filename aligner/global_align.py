@@ -64,9 +64,11 @@ def model_conf() -> dict[str, Any]:
 def global_costs(test_desc: np.ndarray, ref_descs: Sequence[np.ndarray], half: int = HALF_LENGTH) -> np.ndarray:
     """``(m, S)`` int32 sequence costs of the references side by side."""
     test = centred_unit(test_desc, "test")
-    parts = [sequence_filter(node_costs(test, centred_unit(r, f"reference {i}")), SLOPES, half)
+    # each reference's costs filtered in place (one (m, n) array of them at a time, and no
+    # copy to join them when there is one reference)
+    parts = [sequence_filter(node_costs(test, centred_unit(r, f"reference {i}")), SLOPES, half, in_place=True)
              for i, r in enumerate(ref_descs)]
-    return np.ascontiguousarray(np.concatenate(parts, axis=1))
+    return parts[0] if len(parts) == 1 else np.ascontiguousarray(np.concatenate(parts, axis=1))
 
 
 def energy_of(cost: np.ndarray, lengths: Sequence[int], ref: np.ndarray, frame: np.ndarray,

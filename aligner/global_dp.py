@@ -307,7 +307,7 @@ def search(cost: np.ndarray, lengths: tuple[int, ...], *, d_max: int, hidden: in
     # the reversed problem: frames reversed, and every reference reversed in place, so that
     # "advance" keeps its meaning; reversing the whole state axis reverses the references'
     # order too, which is harmless (the moves between references are symmetric)
-    rev = np.ascontiguousarray(cost[::-1, ::-1])
+    rev = cost[::-1, ::-1]  # a view: the kernels read any strides
     lo_rev = np.repeat(np.cumsum((0,) + tuple(lengths[::-1]))[:-1], lengths[::-1]).astype(np.int64)
     back_vals = np.empty((m, S), np.int32)
     compiled = HAVE_NUMBA and jit.wanted(twin_seconds(m, S, d_max))

@@ -32,6 +32,9 @@ from .products import cosines, quantise
 
 HAVE_NUMBA = jit.available()
 njit = jit.kernel
+#: the line sums' rows run on every core when compiled (each row is its own: no order to
+#: change a bit); numba's prange is put here when the kernels are compiled
+prange = range
 
 #: z-score units per cost unit
 SCALE = 64
@@ -167,9 +170,23 @@ def _edge_mean(P, p, d, j, r, m, n, half, min_taps):  # pragma: no cover - compi
     return (2 * s + c) // (2 * c)
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _interior_rows(P, ends, k, best, j_lo, j_hi, r_lo, r_hi):  # pragma: no cover - compiled
+    for j in prange(j_lo, j_hi + 1):
+        for r in range(r_lo, r_hi + 1):
+            s = np.int64(0)
+            for e in range(k):
+                s += P[j + ends[e, 0], r + ends[e, 1]]
+                j0, r0 = j + ends[e, 2], r + ends[e, 3]
+                if j0 >= 0 and r0 >= 0:
+                    s -= P[j0, r0]
+            if s < best[j, r]:
+                best[j, r] = s
+
+
 @njit(cache=True, nogil=True)
 def _filter_kernel(q, pq, min_taps, half, P, best, out):  # pragma: no cover - compiled
-    # (best holds sums of at most 2 half + 1 costs of |z| <= Z_CLIP: int32, 2**30 = none yet)
+    # (best holds sums of at most 2 half + 1 costs of |z| <= Z_CLIP; its dtype's max = none yet)
     # Taps of a line of slope p/d whose t are one residue mod d lie on one lattice line of
     # direction (d, p) (offsets round(p t / d) step by exactly p per d rows), so their sum
     # is a difference of two prefix sums along it: O(d) per node and slope instead of
@@ -179,6 +196,7 @@ def _filter_kernel(q, pq, min_taps, half, P, best, out):  # pragma: no cover - c
     m, n = q.shape
     V = pq.shape[0]
     c_full = 2 * half + 1
+    none = np.iinfo(best.dtype).max
     r_lo, r_hi = 0, n - 1
     for v in range(V):
         p, d = pq[v, 0], pq[v, 1]
@@ -188,7 +206,7 @@ def _filter_kernel(q, pq, min_taps, half, P, best, out):  # pragma: no cover - c
     interior = c_full >= min_taps and j_lo <= j_hi and r_lo <= r_hi
     for j in range(m):
         for r in range(n):
-            best[j, r] = 2**30
+            best[j, r] = none
     for v in range(V):
         p, d = pq[v, 0], pq[v, 1]
         for j in range(m):
@@ -205,29 +223,23 @@ def _filter_kernel(q, pq, min_taps, half, P, best, out):  # pragma: no cover - c
             ends[k, 0], ends[k, 1] = t_last, (2 * p * t_last + d) // (2 * d)
             ends[k, 2], ends[k, 3] = t_first - d, (2 * p * t_first + d) // (2 * d) - p
             k += 1
+        if interior:
+            _interior_rows(P, ends, k, best, j_lo, j_hi, r_lo, r_hi)
         for j in range(m):
             inner_row = interior and j_lo <= j <= j_hi
             for r in range(n):
                 if inner_row and r_lo <= r <= r_hi:
-                    s = np.int64(0)
-                    for e in range(k):
-                        s += P[j + ends[e, 0], r + ends[e, 1]]
-                        j0, r0 = j + ends[e, 2], r + ends[e, 3]
-                        if j0 >= 0 and r0 >= 0:
-                            s -= P[j0, r0]
-                    if s < best[j, r]:
-                        best[j, r] = s
-                else:
-                    mean = _edge_mean(P, p, d, j, r, m, n, half, min_taps)
-                    if mean != -(2**40) and mean < best[j, r]:
-                        best[j, r] = mean
+                    continue
+                mean = _edge_mean(P, p, d, j, r, m, n, half, min_taps)
+                if mean != -(2**40) and mean < best[j, r]:
+                    best[j, r] = mean
     for j in range(m):
         inner_row = interior and j_lo <= j <= j_hi
         for r in range(n):
             b = best[j, r]
             if inner_row and r_lo <= r <= r_hi:
                 out[j, r] = (2 * b + c_full) // (2 * c_full)
-            elif b == 2**30:
+            elif b == none:
                 out[j, r] = q[j, r]
             else:
                 out[j, r] = b
@@ -259,24 +271,34 @@ def _filter_numpy(q: np.ndarray, offs: np.ndarray, min_taps: int, out: np.ndarra
     out[...] = np.where(found, best, q)
 
 
-def sequence_filter(q: np.ndarray, slopes: Sequence[Fraction] = SLOPES, half: int = HALF_LENGTH) -> np.ndarray:
+def sequence_filter(q: np.ndarray, slopes: Sequence[Fraction] = SLOPES, half: int = HALF_LENGTH,
+                    in_place: bool = False) -> np.ndarray:
     """``(m, n)`` int32 node costs -> the mean along the cheapest line through each node
     (module docstring, step 4). Lines with fewer than ``half + 1`` taps inside the matrix
-    are not taken; a node with none keeps its own cost."""
+    are not taken; a node with none keeps its own cost. ``in_place``: write the result over
+    ``q`` (an int32 C array), which each node's cost is last read by its own result."""
+    if not (in_place and isinstance(q, np.ndarray) and q.dtype == np.int32 and q.flags.c_contiguous):
+        in_place = False
     q = np.ascontiguousarray(q, dtype=np.int32)
     if q.ndim != 2 or 0 in q.shape:
         raise SequenceCostError(f"costs must be a non-empty (m, n) array, got shape {q.shape}")
     if half < 0:
         raise SequenceCostError(f"the half length of the lines must be >= 0, got {half}")
     offs = line_offsets(slopes, half)
-    out = np.empty_like(q)
+    out = q if in_place else np.empty_like(q)
     min_taps = min(half + 1, q.shape[0])
     if HAVE_NUMBA and jit.wanted(filter_twin_seconds(*q.shape, offs.size)):
+        global prange
+        from numba import prange
+
         jit.compile_module(__name__)
         pq = np.array([(s.numerator, s.denominator) for s in slopes], dtype=np.int64).reshape(-1, 2)
         # prefix sums stay far inside int32 while the costs do (|z| <= Z_CLIP)
-        wide = np.int64 if int(np.abs(q).max(initial=0)) * q.shape[0] >= 2**31 else np.int32
-        _filter_kernel(q, pq, min_taps, half, np.empty(q.shape, wide), np.empty(q.shape, np.int32), out)
+        peak = int(np.abs(q).max(initial=0))
+        wide = np.int64 if peak * q.shape[0] >= 2**31 else np.int32
+        # a line's sum, and the "none yet" mark 2**15 - 1, fit int16 at the default's sizes
+        narrow = np.int16 if peak * (2 * half + 1) < 2**15 - 1 else np.int32
+        _filter_kernel(q, pq, min_taps, half, np.empty(q.shape, wide), np.empty(q.shape, narrow), out)
     else:
         with jit.renting():
             _filter_numpy(q, offs, min_taps, out)

@@ -60,14 +60,14 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", default="3600,10000")
     args = ap.parse_args()
-    print("| m x n | method | wall s | CPU s | peak RSS MB | costs s | search s | within +-2 |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    print("| m x n | method | wall s | CPU s | peak RSS MB | RSS before MB | costs s | search s | within +-2 |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for m in (int(x) for x in args.sizes.split(",")):
         for method in (("global", "velocity") if m <= 3600 else ("global",)):
             r = row(m, method)
             s = r["seconds"]
             print(f"| {m} x {m} | {'default (global)' if method == 'global' else 'previous default (velocity)'} | "
-                  f"{r['wall']:.2f} | {r['cpu']:.2f} | {r['peak_mb']:.0f} | {s.get('costs', float('nan')):.2f} | "
+                  f"{r['wall']:.2f} | {r['cpu']:.2f} | {r['peak_mb']:.0f} | {r['before_mb']:.0f} | {s.get('costs', float('nan')):.2f} | "
                   f"{s.get('search', float('nan')):.2f} | {r['accuracy']:.3f} |", flush=True)
 
 
