@@ -26,6 +26,7 @@ Formats (:func:`load_truth` tells them apart by suffix and header):
 from __future__ import annotations
 
 import csv
+import pickle
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -175,6 +176,119 @@ def read_correspondence(
     return _sets_truth(sets, tolerance, path)
 
 
+class _Token:
+    """Stands for ``numpy.ndarray`` inside a truth pickle: an argument of ``_reconstruct``,
+    never callable (``ndarray(shape)`` from a file could allocate any size)."""
+
+    def __reduce__(self):  # pragma: no cover - never pickled
+        raise TypeError("not picklable")
+
+
+_NDARRAY = _Token()
+#: dtype kinds an element array may have: bool, integers, floats, objects (lists) -- no
+#: structured, string or void dtypes, whose setstate paths are not needed for truth files
+_DTYPE_KINDS = frozenset("biufO")
+
+
+def _safe_reconstruct(subtype: object, shape: object, code: object) -> np.ndarray:
+    """``numpy._core.multiarray._reconstruct`` only as ``ndarray.__reduce__`` calls it: an
+    empty array that the pickle's BUILD then fills (its data bounded by the file's size)."""
+    if subtype is not _NDARRAY or shape != (0,) or code != b"b":
+        raise pickle.UnpicklingError(f"_reconstruct{(subtype, shape, code)!r} is not how numpy pickles an array")
+    return np.ndarray((0,), dtype=np.uint8)
+
+
+def _safe_dtype(spec: object, align: object = False, copy: object = True) -> np.dtype:
+    if not isinstance(spec, str) or len(spec) > 8:
+        raise pickle.UnpicklingError(f"dtype {spec!r} is not a plain numeric or object dtype")
+    try:
+        dt = np.dtype(spec)
+    except TypeError:
+        raise pickle.UnpicklingError(f"dtype {spec!r} is not a dtype") from None
+    if dt.kind not in _DTYPE_KINDS or dt.fields is not None or dt.subdtype is not None:
+        raise pickle.UnpicklingError(f"dtype {spec!r} is not a plain numeric or object dtype")
+    return np.dtype(spec, align=bool(align), copy=bool(copy))
+
+
+#: every global a truth pickle may name; numpy 1.x writes numpy.core, numpy 2.x numpy._core
+_ALLOWED_GLOBALS: dict[tuple[str, str], object] = {
+    ("numpy.core.multiarray", "_reconstruct"): _safe_reconstruct,
+    ("numpy._core.multiarray", "_reconstruct"): _safe_reconstruct,
+    ("numpy", "ndarray"): _NDARRAY,
+    ("numpy", "dtype"): _safe_dtype,
+}
+
+
+class _TruthUnpickler(pickle.Unpickler):
+    """Builds only numpy arrays and the plain values pickle makes without a global (lists,
+    ints, floats, strings): nothing in the file can name a function to call."""
+
+    def find_class(self, module: str, name: str) -> object:
+        try:
+            return _ALLOWED_GLOBALS[(module, name)]
+        except KeyError:
+            raise pickle.UnpicklingError(
+                f"it names {module}.{name}, and only numpy arrays of lists and integers are read") from None
+
+
+def load_npy_restricted(path: str | Path) -> np.ndarray:
+    """A ``.npy`` file as an array, never running code from it.
+
+    Numeric arrays are read as ``np.load(allow_pickle=False)`` reads them, after checking
+    that the file holds the bytes its header claims (a forged header cannot allocate more
+    than the file's size). Object arrays (VPR-Bench's lists) go through
+    :class:`_TruthUnpickler`. Any other file is a :class:`TruthFileError` naming it.
+    """
+    path = Path(path)
+    fmt = np.lib.format
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            version = fmt.read_magic(f)
+            if version == (1, 0):
+                shape, fortran, dtype = fmt.read_array_header_1_0(f)
+            elif version == (2, 0):
+                shape, fortran, dtype = fmt.read_array_header_2_0(f)
+            else:
+                raise ValueError(f"unsupported .npy format version {version}")
+            if not dtype.hasobject:
+                count = int(np.prod(shape, dtype=object))
+                if count * dtype.itemsize > size - f.tell():
+                    raise ValueError(f"its header claims shape {shape} of {dtype}, more than the file holds")
+                f.seek(0)
+                return fmt.read_array(f, allow_pickle=False)
+            if dtype != np.dtype(object):
+                raise ValueError(f"dtype {dtype} mixes objects with other fields")
+            arr = _TruthUnpickler(f).load()
+    except (pickle.UnpicklingError, ValueError, TypeError, EOFError, OverflowError, KeyError, IndexError,
+            AttributeError, MemoryError, RecursionError, SyntaxError, UnicodeDecodeError) as e:
+        raise TruthFileError(f"truth file {path} is not a readable .npy file: {e}") from None
+    except OSError as e:
+        raise TruthFileError(f"truth file {path} cannot be read: {e.strerror or e}") from None
+    if not isinstance(arr, np.ndarray) or arr.shape != tuple(shape):
+        raise TruthFileError(f"truth file {path} is not a readable .npy file: its data is not the array its header describes")
+    return arr
+
+
+def _int_list(value: object, where: str, what: str) -> list[int]:
+    """A truth cell as integers: an int, or a flat list / tuple / 1-d array of them."""
+    if isinstance(value, np.ndarray):
+        if value.ndim > 1:
+            raise TruthFileError(f"{where}: {what} {value.tolist()!r:.80} is not a flat list of integers")
+        value = value.tolist()
+    items = list(value) if isinstance(value, (list, tuple)) else [value]
+    out = []
+    for v in items:
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise TruthFileError(f"{where}: {what} {value!r:.80} are not numbers")
+        if isinstance(v, float) and not (np.isfinite(v) and v == int(v)):
+            raise TruthFileError(f"{where}: {what} {value!r:.80} are not integers")
+        out.append(int(v))
+    return out
+
+
 def read_vprbench(
     path: str | Path, test: RunFrames, refs: Sequence[RunFrames], tolerance: float = 0.0
 ) -> GroundTruth:
@@ -182,13 +296,9 @@ def read_vprbench(
     path = Path(path)
     if len(refs) != 1:
         raise TruthFileError(f"truth file {path}: VPR-Bench ground truth is for one reference, got {len(refs)}")
-    import pickle
-
-    try:
-        # VPR-Bench stores lists in an object array: it needs pickle (a file the user chose)
-        data = np.load(path, allow_pickle=True)
-    except (OSError, ValueError, EOFError, pickle.UnpicklingError) as e:
-        raise TruthFileError(f"truth file {path} is not a readable .npy file: {e}") from None
+    # VPR-Bench stores lists in an object array, which np.load reads only with pickle (and
+    # so runs whatever the file names); the restricted reader admits arrays and lists only
+    data = load_npy_restricted(path)
     if data.ndim == 2 and data.shape[1] == 2:
         pairs = [(data[r, 0], data[r, 1]) for r in range(len(data))]
     elif data.ndim == 1:
@@ -202,22 +312,17 @@ def read_vprbench(
     n_ref = len(refs[0])
     for r, (q, matches) in enumerate(pairs):
         where = f"truth file {path}, row {r}"
-        try:
-            qf = float(q)
-        except (TypeError, ValueError):
-            raise TruthFileError(f"{where}: query index {q!r} is not a number") from None
-        if qf != int(qf) or not 0 <= int(qf) < len(test):
+        qs = _int_list(q, where, "query index") if not isinstance(q, (list, tuple, np.ndarray)) else None
+        if qs is None or len(qs) != 1:
+            raise TruthFileError(f"{where}: query index {q!r:.80} is not a number")
+        if not 0 <= qs[0] < len(test):
             raise TruthFileError(f"{where}: query index {q!r} is outside the test run (0..{len(test) - 1})")
-        arr = np.atleast_1d(np.asarray(matches, dtype=object)).ravel()
-        try:
-            vals = np.array([float(v) for v in arr])
-        except (TypeError, ValueError):
-            raise TruthFileError(f"{where}: reference indices {matches!r} are not numbers") from None
-        if len(vals) and (np.any(vals != np.round(vals)) or vals.min() < 0 or vals.max() >= n_ref):
+        vals = _int_list(matches, where, "reference indices")
+        if vals and (min(vals) < 0 or max(vals) >= n_ref):
             raise TruthFileError(
-                f"{where}: reference indices {vals.astype(int).tolist()[:8]} are not all integers in 0..{n_ref - 1}"
+                f"{where}: reference indices {vals[:8]} are not all integers in 0..{n_ref - 1}"
             )
-        sets[int(qf)].extend(int(v) for v in vals)
+        sets[qs[0]].extend(vals)
     return _sets_truth([sets], tolerance, path)
 
 
@@ -375,6 +480,6 @@ def load_truth(
 
 __all__ = [
     "DEFAULT_TOLERANCE_FRAMES", "DEFAULT_TOLERANCE_M", "Positions", "RunFrames", "TruthFileError",
-    "detect_format", "judge_one", "load_truth", "truth_errors", "positions_truth", "read_correspondence", "read_positions",
+    "detect_format", "judge_one", "load_npy_restricted", "load_truth", "truth_errors", "positions_truth", "read_correspondence", "read_positions",
     "read_vprbench", "to_metres",
 ]

@@ -172,7 +172,7 @@ def run_features(run_path: Path) -> np.ndarray:
     if not f.is_file():
         raise ValueError(f"descriptor {FEATURES!r}: run {Path(run_path).name} has no given features; make the env with "
                          "dataset={'root': ..., 'features': DIR or [test.npy, ref.npy, ...]}")
-    return np.load(f, mmap_mode="r")
+    return np.load(f, mmap_mode="r", allow_pickle=False)
 
 
 def truth_for(spec: dict[str, Any], test: str, refs: Sequence[str], tolerance_m: float) -> GroundTruth:

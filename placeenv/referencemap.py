@@ -138,7 +138,7 @@ class ReferenceMap:
     def __setstate__(self, state: dict[str, Any]) -> None:
         descs = []
         for kind, value in state.pop("descriptors"):
-            descs.append(np.load(value, mmap_mode="r") if kind == "mmap" else _readonly(value))
+            descs.append(np.load(value, mmap_mode="r", allow_pickle=False) if kind == "mmap" else _readonly(value))
         self.__dict__.update(state)
         self.descriptors = tuple(descs)
         self._init_caches()

@@ -283,7 +283,7 @@ def run_descriptors(
     path = cache_root() / "descriptors" / f"{run.name}-{descriptor}-{_digest(key, 16)}.npy"
     if cache and path.is_file():
         try:
-            arr = np.load(path, mmap_mode="r")
+            arr = np.load(path, mmap_mode="r", allow_pickle=False)
             if arr.ndim == 2 and len(arr) == len(run):
                 return arr
         except (OSError, ValueError):
@@ -298,7 +298,7 @@ def run_descriptors(
         from scenes.dataset import write_json_atomic
 
         write_json_atomic(meta, key)
-        return np.load(path, mmap_mode="r")
+        return np.load(path, mmap_mode="r", allow_pickle=False)
     except OSError as e:
         warnings.warn(f"descriptor cache {path.parent} not writable ({e}); computing in memory", stacklevel=2)
         desc.setflags(write=False)

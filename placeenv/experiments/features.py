@@ -108,7 +108,7 @@ def run_features(run: Run, feature: str | Mapping[str, Any] = "hog", *, cache: b
     path = cache_root() / "experiments" / "features" / f"{run.name}-{spec['extractor']}-{_digest(key, 16)}.npy"
     if cache and path.is_file():
         try:
-            arr = np.load(path)
+            arr = np.load(path, allow_pickle=False)
             if len(arr) == len(run):
                 return arr
         except (OSError, ValueError):
