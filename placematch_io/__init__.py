@@ -10,7 +10,8 @@ they share, so there is one writer and not one per package:
 - :class:`OutputSet`: a whole folder of outputs written into a temporary sibling and
   renamed into place at the end (a failed command leaves the previous set untouched;
   temporaries of killed runs are removed by the next run);
-- :func:`check_output_folder`: is an output folder usable, without creating anything;
+- :func:`check_output_folder`: is an output folder usable, without creating anything, and
+  (with the names a command writes) may the command write there (its manifest, its inputs);
 - :func:`cache_root`: the one cache folder (generated scenarios, described frames);
 - a full disk is reported as :class:`NoSpaceError` ("no space left on the device of X").
 
@@ -20,9 +21,11 @@ make them private (0600 / 0700); every one gets ``0666 & ~umask`` (files) or
 """
 from __future__ import annotations
 
+import argparse
 import contextlib
 import ctypes
 import errno
+import hashlib
 import json
 import os
 import shutil
@@ -32,7 +35,8 @@ from typing import Any, Iterable, Iterator
 
 __all__ = [
     "NoSpaceError", "current_umask", "atomic_path", "write_bytes_atomic", "write_text_atomic",
-    "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "no_space", "cache_root",
+    "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "MANIFEST",
+    "output_path", "file_record", "read_manifest", "write_manifest", "written_here", "no_space", "cache_root",
     "Terminated", "request_termination", "request_interrupt", "pending_stop", "check_terminated",
     "termination_requested", "interrupt_requested", "clear_termination",
 ]
@@ -207,16 +211,107 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def check_output_folder(out: str | Path, flag: str = "output folder") -> Path:
+#: in every output folder a command wrote: the names and contents of the files it wrote, so
+#: that a later command replaces or removes only those (see :class:`OutputSet`)
+MANIFEST = ".placematch-manifest.json"
+
+
+def output_path(text: str) -> Path:
+    """``argparse`` type of ``--out``: a path, never the empty string (which would be the
+    working folder, written into without the user naming it)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path is not an output folder (it would be the working folder)")
+    return Path(text)
+
+
+def _plain_name(name: object) -> bool:
+    return isinstance(name, str) and name not in ("", ".", "..", MANIFEST) and "/" not in name and "\0" not in name
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def file_record(path: Path) -> dict[str, Any]:
+    """What a manifest records of a file a command wrote: its size and SHA-256."""
+    return {"size": path.stat().st_size, "sha256": _sha256(path)}
+
+
+def read_manifest(out: str | Path) -> dict[str, dict[str, Any]] | None:
+    """``name -> {"size", "sha256"}`` of the files a command wrote in ``out``; None when
+    ``out`` has no readable manifest. Entries that are not plain file names are ignored
+    (a forged ``../x`` never makes a path outside ``out`` count as written)."""
+    try:
+        data = json.loads((Path(out) / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    files = data.get("files") if isinstance(data, dict) else None
+    if not isinstance(files, dict):
+        return None
+    return {n: r for n, r in files.items() if _plain_name(n) and isinstance(r, dict)
+            and isinstance(r.get("size"), int) and isinstance(r.get("sha256"), str)}
+
+
+def written_here(out: Path, name: str, manifest: dict[str, dict[str, Any]] | None) -> bool:
+    """Is ``out/name`` a file a command wrote, unchanged since (size and SHA-256 as recorded)?
+    A folder counts when it holds a manifest of its own (an output set inside, e.g. one
+    ``localise`` run)."""
+    p = out / name
+    if p.is_symlink():
+        return False
+    if p.is_dir():
+        return manifest is not None and name in manifest and (p / MANIFEST).is_file()
+    rec = (manifest or {}).get(name)
+    if rec is None or not p.is_file():
+        return False
+    try:
+        return rec.get("folder") is not True and p.stat().st_size == rec["size"] and _sha256(p) == rec["sha256"]
+    except OSError:
+        return False
+
+
+def write_manifest(out: str | Path, files: dict[str, dict[str, Any]]) -> None:
+    write_json_atomic(Path(out) / MANIFEST, {"files": files, "written_by": "placematch"})
+
+
+def _refuse_input_overlap(out: Path, flag: str, inputs: Iterable[tuple[str, str | Path]]) -> None:
+    ro = out.resolve()
+    if ro == Path(ro.anchor):
+        raise PermissionError(f"{flag} {out} is the root of the file system; choose a folder for the outputs")
+    for iflag, path in inputs:
+        if path is None:
+            continue
+        ri = Path(path).resolve()
+        if ro == ri or ri in ro.parents:
+            raise ValueError(
+                f"{flag} {out} is {'the same folder as' if ro == ri else 'inside'} {iflag} {path}: outputs there "
+                "would be read as inputs by the next run; choose a folder outside the inputs")
+
+
+def check_output_folder(out: str | Path, flag: str = "output folder", known: Iterable[str] | None = None,
+                        force: bool = False, inputs: Iterable[tuple[str, str | Path]] = ()) -> Path:
     """Check that ``out`` can become an output folder, creating nothing.
 
     ``out`` must be a folder or not exist; the nearest existing folder above it must be
     writable (a probe file is made and removed there). Raises ``NotADirectoryError`` /
     ``PermissionError`` naming ``flag`` and the path.
+
+    With ``known`` (the names a command may write) the output rules apply too: ``out`` is
+    not ``/`` nor equal to or inside one of ``inputs`` (``(flag, path)`` pairs); an
+    existing non-empty ``out`` without a manifest (a folder no command wrote) is refused
+    unless ``force``; a file of a ``known`` name that a command did not write (or that
+    changed since) is refused unless ``force``; a folder of a ``known`` name that no
+    command made is refused always (it is never removed).
     """
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"{flag} {out} exists and is not a folder")
+    if known is not None:
+        _refuse_input_overlap(out, flag, inputs)
     parent = out.absolute().parent
     while not parent.exists():
         parent = parent.parent
@@ -230,6 +325,28 @@ def check_output_folder(out: str | Path, flag: str = "output folder") -> Path:
                 pass
     except OSError as e:
         raise PermissionError(f"{flag} {out} is not a writable folder ({e.strerror or e})") from None
+    if known is None or not out.is_dir():
+        return out
+    manifest = read_manifest(out)
+    try:
+        entries = sorted(p.name for p in out.iterdir() if p.name != MANIFEST)
+    except OSError as e:
+        raise PermissionError(f"{flag} {out} cannot be listed ({e.strerror or e})") from None
+    if manifest is None and entries and not force:
+        shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        raise FileExistsError(
+            f"{flag} {out} is a non-empty folder that placematch did not write ({shown}); choose a new or empty "
+            "folder, or give --force to write beside those files")
+    for name in sorted(set(known)):
+        p = out / name
+        if not (p.exists() or p.is_symlink()) or written_here(out, name, manifest):
+            continue
+        if p.is_dir() and not p.is_symlink():
+            raise IsADirectoryError(f"{flag} {out}: {p} is a folder placematch did not make; not replacing it "
+                                    "(move it, or choose another --out)")
+        if not force:
+            raise FileExistsError(f"{flag} {out}: {p} was not written by placematch (or was changed since); "
+                                  "not replacing it: move it, or give --force")
     return out
 
 
@@ -249,21 +366,27 @@ def _exchange(a: Path, b: Path) -> bool:
 class OutputSet:
     """A folder of outputs that appears whole: written in a temporary sibling, renamed at the end.
 
-    ``known`` names every file the command may write. On success the temporary folder
-    replaces ``out`` in one rename (an atomic exchange on Linux) when ``out`` holds only
-    such files; when it also holds other files (a shared results folder), those are kept
-    and each output is renamed in on its own, and outputs of the previous set that this
-    one did not write are removed. On an exception nothing in ``out`` changes. Entering
-    removes the temporaries of earlier runs whose process is gone (``kill -9``)::
+    ``known`` names every file the command may write. The set carries a manifest
+    (:data:`MANIFEST`: each file's size and SHA-256), and a later set replaces or removes
+    only files that manifest proves were written by a command and are unchanged. On
+    success the temporary folder replaces ``out`` in one rename (an atomic exchange on
+    Linux) when ``out`` holds only such files; otherwise (a shared results folder, given
+    ``--force``) each output is renamed in on its own and everything else is kept. The
+    rules of :func:`check_output_folder` are checked on entering, before any work. On an
+    exception nothing in ``out`` changes. Entering removes the temporaries of earlier runs
+    whose process is gone (``kill -9``)::
 
         with OutputSet(out, ("matches.csv", "surface.png")) as tmp:
             write_text_atomic(tmp / "matches.csv", text)
     """
 
-    def __init__(self, out: str | Path, known: Iterable[str], flag: str = "output folder") -> None:
+    def __init__(self, out: str | Path, known: Iterable[str], flag: str = "output folder", force: bool = False,
+                 inputs: Iterable[tuple[str, str | Path]] = ()) -> None:
         self.out = Path(out)
         self.known = set(known)
         self.flag = flag
+        self.force = force
+        self.inputs = list(inputs)
         self.tmp: Path | None = None
 
     def _prefix(self, kind: str) -> str:
@@ -284,7 +407,7 @@ class OutputSet:
         return removed
 
     def __enter__(self) -> Path:
-        check_output_folder(self.out, self.flag)
+        check_output_folder(self.out, self.flag, self.known, self.force, self.inputs)
         if self.out.is_symlink():  # replace the folder it points to, not the link
             self.out = self.out.resolve()
         self.out.absolute().parent.mkdir(parents=True, exist_ok=True)
@@ -311,11 +434,15 @@ class OutputSet:
 
     def _commit(self) -> None:
         tmp, out = self.tmp, self.out
+        written = sorted(p.name for p in tmp.iterdir() if p.name != MANIFEST)
+        write_manifest(tmp, {n: file_record(tmp / n) for n in written if (tmp / n).is_file()})
         if not out.exists():
             os.rename(tmp, out)
             return
-        foreign = [p for p in out.iterdir() if p.name not in self.known]
-        if not foreign:
+        previous = read_manifest(out)
+        entries = [p.name for p in out.iterdir() if p.name != MANIFEST]
+        if previous is not None and all(written_here(out, n, previous) for n in entries):
+            # every file there is a command's own: the whole set is exchanged in one step
             if _exchange(tmp, out):
                 shutil.rmtree(tmp, ignore_errors=True)  # now the previous set
                 return
@@ -324,13 +451,20 @@ class OutputSet:
             os.rename(tmp, out)
             shutil.rmtree(old, ignore_errors=True)
             return
-        written = {p.name for p in tmp.iterdir()}
-        for name in sorted(written):
+        # checked again here, before anything is replaced: the folder may have changed during the work
+        ours = {n for n in (*written, *(previous or {})) if written_here(out, n, previous)}
+        for name in written:
+            target = out / name
+            if name in ours or not (target.exists() or target.is_symlink()):
+                continue
+            if target.is_dir() and not target.is_symlink():
+                raise IsADirectoryError(f"{self.flag} {out}: {target} is a folder placematch did not make; not replacing it")
+            if not self.force:
+                raise FileExistsError(f"{self.flag} {out}: {target} appeared during the run; not replacing it")
+        for name in written:
             os.replace(tmp / name, out / name)
-        for name in self.known - written:
-            stale = out / name
-            if stale.is_dir() and not stale.is_symlink():
-                shutil.rmtree(stale)
-            else:
-                stale.unlink(missing_ok=True)
+        for name in sorted(set(previous or {}) - set(written)):
+            if name in ours and (out / name).is_file():
+                (out / name).unlink()  # an output of the previous set this one did not write
+        os.replace(tmp / MANIFEST, out / MANIFEST)
         tmp.rmdir()

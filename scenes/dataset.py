@@ -15,6 +15,7 @@ only accepts folders whose ``run.json`` says ``"complete": true``.
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import os
@@ -246,6 +247,10 @@ class RunWriter:
     def __enter__(self) -> "RunWriter":
         self.root.mkdir(parents=True, exist_ok=True)
         tmp = self.partial_dir
+        if (tmp.exists() or tmp.is_symlink()) and not is_our_partial(tmp):
+            # a folder of that name that no RunWriter made (the user's): never deleted
+            raise DatasetError(f"{tmp} exists but is not a partial run placematch made (no {PARTIAL_FILE} in it); "
+                               "not deleting it: move it away to generate run " + repr(self.name))
         if tmp.exists() and not (self.resume and self._same_meta(tmp)):
             shutil.rmtree(tmp)
         if not tmp.exists():
@@ -300,7 +305,10 @@ class RunWriter:
     def __exit__(self, exc_type, exc, tb) -> None:
         assert self.tmp is not None
         if exc_type is not None:
-            shutil.rmtree(self.tmp, ignore_errors=True)
+            if is_no_space(exc):
+                self.discard_temporaries()  # whole frames stay: the resume after freeing space needs only the rest
+            else:
+                shutil.rmtree(self.tmp, ignore_errors=True)
             return
         try:
             if self._poses is None or len(self._poses) != self._count:
@@ -316,9 +324,34 @@ class RunWriter:
             if self.final.exists():
                 shutil.rmtree(self.final)
             os.replace(self.tmp, self.final)
-        except BaseException:
-            shutil.rmtree(self.tmp, ignore_errors=True)
+        except BaseException as e:
+            if is_no_space(e) and (self.tmp / PARTIAL_FILE).is_file():
+                self.discard_temporaries()  # the disk filled while finishing: the frames stay for a resume
+            else:
+                shutil.rmtree(self.tmp, ignore_errors=True)
             raise
+
+
+def is_no_space(e: BaseException | None) -> bool:
+    """Is ``e`` (or what it was raised from) a full disk or quota?"""
+    seen = 0
+    while e is not None and seen < 10:
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        e, seen = e.__cause__ or e.__context__, seen + 1
+    return False
+
+
+def is_our_partial(folder: Path) -> bool:
+    """A temporary run folder a :class:`RunWriter` made: a real folder holding a
+    ``partial.json`` object (written before the folder got its name). Anything else of a
+    matching name is someone else's and is never deleted."""
+    if folder.is_symlink() or not folder.is_dir():
+        return False
+    try:
+        return isinstance(json.loads((folder / PARTIAL_FILE).read_text()), dict)
+    except (OSError, ValueError):
+        return False
 
 
 def partial_runs(root: Path) -> Iterator[Path]:
@@ -326,4 +359,4 @@ def partial_runs(root: Path) -> Iterator[Path]:
     :class:`RunWriter` with ``resume=True``)."""
     root = Path(root)
     for pattern in (".*.partial", ".*.partial-*", ".*.new-*"):
-        yield from root.glob(pattern)
+        yield from (p for p in root.glob(pattern) if is_our_partial(p))

@@ -49,7 +49,8 @@ from placematch_io.execution import Executor
 
 from . import camera as camera_mod
 from . import speed as speed_mod
-from .dataset import DATASET_FILE, RUN_FILE, RunWriter, is_complete_run, partial_runs, write_json_atomic
+from .dataset import (DATASET_FILE, RUN_FILE, RunWriter, is_complete_run, is_no_space, is_our_partial, partial_runs,
+                      write_json_atomic)
 from .frozen import thaw
 from .plan import (MAX_ROUTE_LENGTH, MAX_SIZE, MIN_SIZE, DatasetPlan, GenerateError,  # noqa: F401
                    check_route_extent, check_size, derive_seed, resolve)
@@ -82,11 +83,31 @@ def check_config(conf: dict[str, Any]) -> dict[str, Any]:
     return thaw(resolve(conf))
 
 
-def check_out_dir(out_dir: Path) -> Path:
-    """Create ``out_dir`` if needed and check that it is a writable folder."""
+def _written_by_generate(out: Path) -> bool:
+    """Does ``out`` hold a trace of a generation (its dataset.json, its lock's pid file, a
+    complete run, a partial run)? Such a folder is resumed; any other non-empty one is the user's."""
+    if (out / DATASET_FILE).is_file() or (out / PID_FILE).exists():
+        return True
+    return any(is_complete_run(p) or is_our_partial(p) for p in out.iterdir())
+
+
+def check_out_dir(out_dir: Path, force: bool = False) -> Path:
+    """Create ``out_dir`` if needed and check that it is a writable folder: not ``/``, and
+    not a non-empty folder no generation wrote, unless ``force``."""
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise GenerateError(f"output folder {out} exists and is not a folder")
+    if out.resolve() == Path(out.resolve().anchor):
+        raise GenerateError(f"output folder {out} is the root of the file system; choose a folder for the dataset")
+    if out.is_dir() and not force:
+        try:
+            entries = sorted(p.name for p in out.iterdir())
+        except OSError as e:
+            raise GenerateError(f"output folder {out} cannot be listed: {e.strerror or e}") from None
+        if entries and not _written_by_generate(out):
+            shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+            raise GenerateError(f"output folder {out} is a non-empty folder that no generate wrote ({shown}); "
+                                "choose a new or empty folder, or give --force to generate beside those files")
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / f".write-test-{os.getpid()}"
@@ -238,13 +259,21 @@ def check_disk_space(out: Path, plans: list[RunPlan], size: list[int]) -> None:
     free = shutil.disk_usage(out).free
     if need > free:
         raise GenerateError(f"no space left for this dataset in {out}: {frames} frames of {size[0]}x{size[1]} need "
-                            f"about {need / 1e9:.2f} GB, {free / 1e9:.2f} GB are free")
+                            f"about {human_bytes(need)}, {human_bytes(free)} are free")
+
+
+def human_bytes(n: float) -> str:
+    """``3_000_000`` -> ``"3.0 MB"``: a unit that keeps the digits that matter (never "0.00 GB")."""
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{int(n)} bytes"
 
 
 # --------------------------------------------------------------------------- main
 
 def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, progress: bool = True,
-         scheduler: str | None = None, executor: Executor | None = None) -> Path:
+         scheduler: str | None = None, executor: Executor | None = None, force: bool = False) -> Path:
     """Generate (or resume) the dataset ``conf`` into ``out_dir``; returns the folder.
 
     Args:
@@ -259,6 +288,7 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
             several machines); the client finalises each run when all its blocks report.
         executor: an :class:`~placematch_io.execution.Executor` to use instead of
             ``workers``/``scheduler`` (e.g. one shared by the command's other steps).
+        force: generate into a non-empty folder that no generation wrote (its files are kept).
 
     Raises:
         GenerateError: bad config or output folder, the folder in use by another
@@ -272,7 +302,7 @@ def main(conf: dict[str, Any], out_dir: Path, *, workers: int | None = None, pro
         raise GenerateError(f"workers must be a positive integer, got {workers!r}")
     if executor is None:
         executor = Executor(workers=workers, scheduler=scheduler)
-    out = check_out_dir(Path(out_dir))
+    out = check_out_dir(Path(out_dir), force)
     # the scheduler is reached (or the LocalCluster started) before any run folder is touched
     with output_lock(out), executor:
         return _generate_locked(conf, out, executor, progress, tqdm)
@@ -385,8 +415,13 @@ def _render_runs(conf: dict[str, Any], todo: list[RunPlan], out: Path, executor:
                         block_done(t["id"], gl)
             elif tasks:
                 render_in_pool(tasks, n_workers, frame_done, block_done)
-    except Exception:
+    except Exception as e:
         stop = placematch_io.pending_stop()
+        if stop is None and is_no_space(e):
+            # a full disk: the whole frames stay, as after a signal, so that the same command
+            # after freeing space renders only the rest (the error names the device)
+            _keep_for_resume(writers)
+            raise
         if stop is None:
             for w in writers.values():
                 w.abort()

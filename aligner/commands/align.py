@@ -50,6 +50,7 @@ import numpy as np
 from aligner.align import ALIGN_FORMULATIONS, DEFAULT_WIDTH, PROGRESS_MIN_FRAMES, Alignment, AlignError, align, confs
 from aligner.costs import check_k_max
 from aligner.atomic import OutputSet, check_output_folder, write_text_atomic
+from placematch_io import output_path
 from aligner import resources
 from aligner.descriptors import available, get_extractor, known
 from aligner.features import FeatureCache, FrameDigests, cache_folder, cached_descriptors, resolve_features
@@ -74,7 +75,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tolerance", type=float, default=None,
                         help="frames, with --truth (default 2 for a correspondence CSV, 0 for VPR-Bench lists)")
     parser.add_argument("--tolerance-m", type=float, default=None, help="metres, with a positions --truth (default 5)")
-    parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    parser.add_argument("--out", required=True, type=output_path,
+                        help="output folder (created; an existing one only if placematch wrote it, or with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out that placematch did not write, replacing files of the "
+                             "output names (other files, and folders, are never touched)")
     parser.add_argument("--graph", action="store_true",
                         help="also write experience.graphml: every frame of every run, temporal and match edges")
 
@@ -116,9 +121,18 @@ def display_name(folder: Path) -> str:
     return folder.parent.name if folder.name == "frames" and folder.parent.name else folder.name
 
 
-def check_out_dir(out: Path) -> None:
-    """Prove ``out`` can receive the outputs (OSError otherwise), before any work; creates nothing."""
-    check_output_folder(out, "--out")
+KNOWN_OUTPUTS = (*OUTPUTS, "pr.png", "experience.graphml")
+
+
+def _inputs(test: Path, refs: Sequence[Path]) -> list[tuple[str, Path]]:
+    return [("--test", Path(test))] + [("--ref", Path(r)) for r in refs]
+
+
+def check_out_dir(out: Path, force: bool = False, test: Path | None = None, refs: Sequence[Path] = ()) -> None:
+    """Prove ``out`` can receive the outputs (OSError otherwise), before any work; creates
+    nothing. The output rules of :func:`placematch_io.check_output_folder`: not inside an
+    input, and only an output folder placematch wrote unless ``force``."""
+    check_output_folder(out, "--out", KNOWN_OUTPUTS, force, _inputs(test, refs) if test is not None else ())
 
 
 def _jsonable(x: Any) -> Any:
@@ -169,7 +183,7 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     """Run the alignment with ``conf`` (keys of :data:`aligner.align.confs`, plus optional
     ``features``: ready descriptors of the test and every reference, and ``truth``: a
     :class:`~aligner.metrics.GroundTruth` to score with) and write the outputs."""
-    check_out_dir(out)
+    check_out_dir(out, conf.get("force", False), test, refs)
     features = conf.get("features")
     plot = conf.get("plot", True)
     cached = not features and conf.get("cache") is not None
@@ -218,7 +232,7 @@ def main(conf: dict[str, Any], test: Path, refs: Sequence[Path], out: Path) -> A
     result.info["outputs"] = outputs
     # the whole set is written beside --out and renamed into place at the end: a failure
     # leaves the previous set as it was, never a new matches.csv beside an old surface.png
-    with OutputSet(out, (*OUTPUTS, "pr.png", "experience.graphml"), "--out") as tmp:
+    with OutputSet(out, KNOWN_OUTPUTS, "--out", conf.get("force", False), _inputs(test, refs)) as tmp:
         _write_outputs(tmp, conf, result, test, refs, names, outputs, t_out)
     result.info["seconds"]["outputs"] = time.perf_counter() - t_out
     return result
@@ -569,5 +583,6 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
             couple_references=False if velocity_path else not args.uncoupled)
         if note:
             print(note, file=sys.stderr)
-    check_out_dir(args.out)
+    conf["force"] = bool(getattr(args, "force", False))
+    check_out_dir(args.out, conf["force"], args.test, args.ref)
     return conf

@@ -20,6 +20,8 @@ import sys
 from pathlib import Path
 
 from .. import resources
+from placematch_io import output_path
+
 from ..align import ALIGN_FORMULATIONS
 from ..atomic import OutputSet, check_output_folder
 from ..compare import METHODS, CompareError, confs, count_frames, default_size, main, select_methods, split_method_list
@@ -47,7 +49,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--features", type=Path, action="append", default=[], metavar="FILE.npy",
                      help="your own (frames, D) descriptors for maxflow and nearest: one .npy per run (the test's "
                           "first, then each reference's) or one folder holding <run>.npy")
-    parser.add_argument("--out", type=Path, required=True, help="output folder for table.md/json and pr.png")
+    parser.add_argument("--out", type=output_path, required=True,
+                        help="output folder for table.md/json and pr.png (an existing one only if placematch wrote it, "
+                             "or with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out that placematch did not write, replacing files of the "
+                             "output names (other files, and folders, are never touched)")
     parser.add_argument("--conf", choices=sorted(confs), default="same-window",
                         help="every method searches ±k_max; same-window: k_max 5; paper: k_max 5, plus SeqSLAM/ABLE-M "
                              "over the whole reference as labelled rows; wide: k_max 100, plus every baseline over "
@@ -145,7 +152,9 @@ def run(args: argparse.Namespace) -> int:
     conf = build_conf(args)
     _check_tolerance("--tolerance", args.tolerance)
     _check_tolerance("--tolerance-m", args.tolerance_m)
-    check_output_folder(args.out, "--out")  # a file as --out is an error now, not after the work
+    inputs = [("--dataset", args.dataset), ("--test", args.test)] + [("--ref", r) for r in args.ref or []]
+    # a file as --out, a folder of the user's or one inside an input: an error now, not after the work
+    check_output_folder(args.out, "--out", OUTPUTS, args.force, inputs)
     if args.dataset is not None:
         if args.test is not None or args.ref:
             raise CompareError("give either --dataset or --test/--ref, not both")
@@ -205,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
             conf["k_max"] = k_checked
         if note:
             print(note, file=sys.stderr)
-    with OutputSet(args.out, OUTPUTS, "--out") as tmp:  # the previous set stays whole until this one is
+    with OutputSet(args.out, OUTPUTS, "--out", args.force, inputs) as tmp:  # the previous set stays whole until this one is
         _, rows = main(conf, test, refs, gt=gt, out=tmp, names=ref_names, title=title, progress=not args.quiet,
                        features=features)
     print((args.out / "table.md").read_text(), end="")

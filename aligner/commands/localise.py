@@ -29,7 +29,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
+import placematch_io
 from aligner.atomic import check_output_folder, write_text_atomic
+from placematch_io import output_path
 from aligner.commands import align as align_cmd
 from aligner.inputs import AlignError
 from aligner.sequences import IMAGE_SUFFIXES
@@ -49,7 +51,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="folder of reference runs (each a folder of frames or holding frames/), or one run")
     parser.add_argument("--test", required=True, type=Path, action="append",
                         help="a test run, or a folder of test runs (repeat)")
-    parser.add_argument("--out", required=True, type=Path, help="output folder: one subfolder per test run + summary")
+    parser.add_argument("--out", required=True, type=output_path,
+                        help="output folder: one subfolder per test run + summary (an existing one only if "
+                             "placematch wrote it, or with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out that placematch did not write, replacing files of the "
+                             "output names (other files, and folders, are never touched)")
     align_cmd.add_alignment_arguments(parser)
     execution.add_arguments(parser, what="test runs")
 
@@ -161,7 +168,9 @@ def run(args: argparse.Namespace) -> int:
     executor = execution.Executor.from_args(args)
     refs = find_runs(args.map, "--map", references_only=True)
     tests = test_runs(args.test, refs)
-    check_output_folder(args.out, "--out")
+    names = [align_cmd.display_name(t) for t in tests]
+    inputs = [("--map", args.map)] + [("--test", t) for t in args.test]
+    check_output_folder(args.out, "--out", ("summary.csv", "summary.md", *names), args.force, inputs)
     tasks = []
     for t in tests:
         out = Path(args.out) / align_cmd.display_name(t)
@@ -180,6 +189,11 @@ def run(args: argparse.Namespace) -> int:
     # whole) only once every run has reported
     write_text_atomic(Path(args.out) / "summary.csv", csv_text)
     write_text_atomic(Path(args.out) / "summary.md", md)
+    # the manifest that lets the next localise replace these (each run folder holds its own)
+    out = Path(args.out)
+    files = {n: placematch_io.file_record(out / n) for n in ("summary.csv", "summary.md")}
+    files.update({n: {"folder": True, "size": 0, "sha256": ""} for n in names})
+    placematch_io.write_manifest(out, {**(placematch_io.read_manifest(out) or {}), **files})
     print(md, end="")
     print(f"localised {len(rows)} test run(s) against {len(refs)} reference(s) on the {executor.describe()}; "
           f"wrote {Path(args.out) / 'summary.csv'}")

@@ -4,12 +4,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from placematch_io import output_path
+
 from ..demo import check_conf, confs, main
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     d = confs["default"]
-    parser.add_argument("--out", type=Path, default=Path("placematch-demo"), help="output folder (default ./placematch-demo)")
+    parser.add_argument("--out", type=output_path, default=Path("placematch-demo"), help="output folder (default ./placematch-demo)")
     parser.add_argument("--scenario", default=d["scenario"], help=f"scenes preset (default {d['scenario']})")
     parser.add_argument("--seed", type=int, default=d["seed"], help="scenario seed")
     parser.add_argument("--k-max", type=int, default=d["k_max"],

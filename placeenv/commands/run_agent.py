@@ -5,6 +5,8 @@ import argparse
 import json
 import math
 from pathlib import Path
+
+from placematch_io import output_path
 from typing import Any
 
 #: rows of the printed table: (summary key, label, format)
@@ -52,7 +54,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tolerance", type=float, default=10.0, help="a match is correct within this many metres (default 10)")
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="AGENT.KEY=VALUE",
                         help="agent option, e.g. maxflow.window=12 (value parsed as JSON when it can be)")
-    parser.add_argument("--out", type=Path, default=None,
+    parser.add_argument("--out", type=output_path, default=None,
                         help="folder for summary.json, one per-step CSV log per agent and pr_curves.png")
 
 

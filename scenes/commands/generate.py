@@ -16,7 +16,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from placematch_io import execution
+from placematch_io import execution, output_path
 from scenes.generate import GenerateError, check_out_dir, check_size, main
 from scenes.plan import DatasetPlan, resolve
 from scenes.presets import PRESETS
@@ -32,7 +32,11 @@ def parse_size(text: str) -> list[int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("preset", help=f"one of: {', '.join(PRESETS)}")
-    parser.add_argument("--out", required=True, type=Path, help="dataset folder (created; resumed if present)")
+    parser.add_argument("--out", required=True, type=output_path,
+                        help="dataset folder (created; resumed if present; a non-empty folder no generate wrote "
+                             "only with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="generate into a non-empty folder that no generate wrote (its files are kept)")
     parser.add_argument("--seed", type=int, default=None, help="world/route/jitter/speed seed (default: the preset's)")
     parser.add_argument("--frames", type=int, default=None, help="cap on frames per run (default: the whole route)")
     parser.add_argument("--size", default=None, help="frame size WxH (default: the preset's, e.g. 320x240)")
@@ -75,8 +79,8 @@ def run(args: argparse.Namespace) -> int:
     conf = config_from_args(args)
     # the scheduler is reached (or a LocalCluster started) before the output folder is made
     with execution.Executor.from_args(args) as executor:
-        check_out_dir(args.out)
-        out = main(conf, args.out, progress=not args.no_progress, executor=executor)
+        check_out_dir(args.out, args.force)
+        out = main(conf, args.out, progress=not args.no_progress, executor=executor, force=args.force)
     runs = ", ".join(conf["runs"])
     print(f"dataset {out}: runs {runs}; test {conf['test']}; {conf['size'][0]}x{conf['size'][1]}")
     return 0

@@ -12,13 +12,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from placematch_io import output_path
+
 from scenes.show import main
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", type=Path,
                         help="a dataset folder written by `placematch generate`, a folder of frames, or of run folders")
-    parser.add_argument("--out", required=True, type=Path, help="contact sheet PNG")
+    parser.add_argument("--out", required=True, type=output_path, help="contact sheet PNG")
     parser.add_argument("--speed-out", type=Path, default=None, help="speed plot PNG (default: <out>_speed.png)")
     parser.add_argument("--places", type=int, default=6, help="columns: places along the route (default 6)")
 

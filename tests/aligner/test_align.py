@@ -18,6 +18,7 @@ from aligner.align import AlignError, Alignment, align, align_costs
 from aligner.costs import cost_volume
 from aligner.matches import Matches
 from placeenv.cli import main as cli_main
+from placematch_io import MANIFEST
 
 # `aligner.align` is the function (it shadows its module), so fetch the module itself.
 align_module = importlib.import_module("aligner.align")
@@ -241,7 +242,7 @@ def test_cli_writes_its_files(small_run, tmp_path, capsys):
     assert record["flow_value"] > 0 and record["seconds"]["total"] > 0
     png = (out / "surface.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temp files left
+    assert [p.name for p in out.iterdir() if p.name.startswith(".")] == [MANIFEST]  # no temp files left
     assert not (out / "experience.graphml").exists()  # only with --graph
 
 
@@ -324,7 +325,7 @@ def test_no_plot_writes_no_png_and_never_imports_matplotlib_networkx_or_gymnasiu
     done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "LOADED []" in done.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["alignment.json", "matches.csv"]
+    assert sorted(p.name for p in out.iterdir()) == [MANIFEST, "alignment.json", "matches.csv"]
     assert json.loads((out / "alignment.json").read_text())["outputs"] == ["matches.csv", "alignment.json"]
     assert (out / "matches.csv").read_bytes() == (plotted / "matches.csv").read_bytes()  # same results
 

@@ -14,6 +14,7 @@ from aligner.compare import CompareError, _resolve_k, check_conf, confs, format_
 from aligner.matches import Matches
 from aligner.metrics import GroundTruth, paper_precision_at_full_recall, summary
 from placeenv.cli import main as cli
+from placematch_io import MANIFEST
 
 M = 36  # frames per sequence
 
@@ -81,7 +82,7 @@ def test_cli_writes_table_json_and_figure(folders, tmp_path, capsys):
     assert data["ground_truth"] == {"kind": "frames", "tolerance": 1.0, "unit": "frames"}
     assert data["seed"] == 0 and data["conf"]["k_max"] == 3
     assert (out / "pr.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert sorted(p.name for p in out.iterdir()) == ["pr.png", "table.json", "table.md"]  # no temp files left
+    assert sorted(p.name for p in out.iterdir()) == [MANIFEST, "pr.png", "table.json", "table.md"]  # no temp files left
     # the easy synthetic route: the sequence methods must beat the random floor of the window
     rows = {r["name"]: r for r in data["rows"]}
     assert rows["maxflow"]["auc"] > rows["random"]["auc"]
@@ -123,14 +124,14 @@ def test_dataset_gives_metric_truth(tmp_path):
 
 
 def test_bad_input_exits_2_with_a_named_error(folders, tmp_path, capsys):
-    short = write_run(tmp_path / "short", 1.0, 0.0, 4, n=M - 5)
+    short = write_run(tmp_path / "data" / "short", 1.0, 0.0, 4, n=M - 5)  # --out (tmp_path / "o") outside it
     cases = [
         (["--test", str(folders["test"]), "--ref", str(short)], f"--ref {short} has {M - 5} frames"),
         (["--test", str(folders["test"]), "--ref", str(folders["bright"]), "--methods", "maxflow,seqslim"],
          "unknown method(s) ['seqslim']"),
         (["--test", str(folders["test"])], "at least one --ref"),
         (["--test", str(tmp_path / "nowhere"), "--ref", str(folders["bright"])], "does not exist"),
-        (["--dataset", str(tmp_path)], "has no dataset.json"),
+        (["--dataset", str(short.parent)], "has no dataset.json"),
         (["--dataset", str(write_dataset(tmp_path / "far", s_offset=500.0)), "--methods", "nearest"],
          "ground truth is empty"),
     ]

@@ -248,7 +248,9 @@ def test_a_real_full_disk_says_no_space_left(tiny_disk, monkeypatch):
     monkeypatch.setattr(gen, "check_disk_space", lambda *a: None)
     with pytest.raises(placematch_io.NoSpaceError, match="no space left on the device of"):
         gen.main(get_preset("demo", {"size": [160, 120], "frames": 20}), tiny_disk / "b", workers=1, progress=False)
-    assert not list(gen.partial_runs(tiny_disk / "b")) and not (tiny_disk / "b" / "dataset.json").exists()
+    # the frames written before the disk filled are kept for the resume (as after a signal) ...
+    assert list(gen.partial_runs(tiny_disk / "b")) and not (tiny_disk / "b" / "dataset.json").exists()
+    assert not list((tiny_disk / "b").glob(".*.partial/frames/.*"))  # ... and no half-written temporary
 
 
 def test_ctrl_c_exits_130_with_one_line_and_stops_the_workers(tmp_path):

@@ -14,7 +14,7 @@ import pytest
 import aligner.experience_graph as experience_graph
 from aligner.sequences import SequenceWarning
 from placeenv.cli import main as cli_main
-from placematch_io import OutputSet, write_text_atomic
+from placematch_io import MANIFEST, OutputSet, write_text_atomic
 
 from reliability_helpers import run_cli
 
@@ -32,7 +32,7 @@ def test_a_failed_align_leaves_the_previous_set_intact(frames, tmp_path, monkeyp
     out = tmp_path / "out"
     assert _align(test, ref, out) == 0
     before = _files(out)
-    assert set(before) == {"matches.csv", "surface.png", "alignment.json"}
+    assert set(before) == {"matches.csv", "surface.png", "alignment.json", MANIFEST}
 
     def full_disk(*a, **k):
         raise OSError(errno.ENOSPC, "No space left on device")
@@ -52,7 +52,7 @@ def test_a_new_set_replaces_the_old_one_whole(frames, tmp_path):
     assert _align(test, ref, out, "--graph") == 0
     assert (out / "experience.graphml").is_file()
     assert _align(test, ref, out) == 0
-    assert sorted(p.name for p in out.iterdir()) == ["alignment.json", "matches.csv", "surface.png"]
+    assert sorted(p.name for p in out.iterdir()) == [MANIFEST, "alignment.json", "matches.csv", "surface.png"]
 
 
 def test_other_files_in_the_output_folder_are_kept(frames, tmp_path):
@@ -60,10 +60,10 @@ def test_other_files_in_the_output_folder_are_kept(frames, tmp_path):
     out = tmp_path / "out"
     out.mkdir()
     (out / "notes.txt").write_text("mine")
-    assert _align(test, ref, out, "--graph") == 0
-    assert _align(test, ref, out) == 0
+    assert _align(test, ref, out, "--graph", "--force") == 0  # a folder placematch did not write: --force
+    assert _align(test, ref, out) == 0  # now it holds a manifest
     assert (out / "notes.txt").read_text() == "mine"
-    assert sorted(p.name for p in out.iterdir()) == ["alignment.json", "matches.csv", "notes.txt", "surface.png"]
+    assert sorted(p.name for p in out.iterdir()) == [MANIFEST, "alignment.json", "matches.csv", "notes.txt", "surface.png"]
 
 
 def test_duplicate_run_names_with_graph_fail_before_anything_is_written(frames, tmp_path, capsys):
@@ -92,7 +92,7 @@ def test_compare_writes_its_set_whole(frames, tmp_path):
     p = run_cli("compare", "--test", str(test), "--ref", str(ref), "--out", str(out), "--quiet",
                 "--methods", "maxflow,nearest")
     assert p.returncode == 0, p.stderr
-    assert sorted(q.name for q in out.iterdir()) == ["pr.png", "table.json", "table.md"]
+    assert sorted(q.name for q in out.iterdir()) == [MANIFEST, "pr.png", "table.json", "table.md"]
     assert not [q for q in tmp_path.iterdir() if q.name.startswith(".")]
 
 

@@ -1,0 +1,7 @@
+"""The issue-25 tests share the reliability tests' helpers (small frame folders, a CLI runner)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "reliability"))
