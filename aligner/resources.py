@@ -15,8 +15,10 @@ reference, so those levels add nodes but no possible match. A ``k_max`` above
 :data:`MAX_K_MAX` is refused outright as a typo (no sequence this tool can hold is
 that long).
 
-Everything here is arithmetic on the arguments: it reads no image and allocates nothing,
-so ``--k-max 1e9`` or ``--size 100000x100000`` is an error in milliseconds.
+Everything here is arithmetic on the arguments and on image headers: it decodes no image
+and allocates nothing, so ``--k-max 1e9`` or ``--size 100000x100000`` is an error in
+milliseconds. :func:`check_folders` counts the decoding too: frames are decoded at their
+native size (read from the first frame's header) before they are resized.
 """
 from __future__ import annotations
 
@@ -35,6 +37,8 @@ MEMORY_FRACTION = 0.8
 #: RSS / nodes) and rounded up: dp ~80, PyMaxflow 380-480 (exact graph the higher), scipy ~650,
 #: networkx ~4200. They include the cost volume, the cut and the surface.
 BYTES_PER_NODE = {"dp": 100, "maxflow": 600, "scipy": 800, "networkx": 5000}
+#: images alive per decoding thread at the native size: the decoded one and its conversion
+DECODE_COPIES = 2
 #: descriptor bytes per pixel of the working size (HOG: 9 float32 per 100 px; thumbnails are smaller)
 DESCRIPTOR_BYTES_PER_PIXEL = 1.0
 
@@ -150,6 +154,8 @@ def estimate(
     formulation: str = "paper",
     couple_references: bool = True,
     colour: bool = False,
+    native: tuple[int, int] | None = None,
+    threads: int = 1,
 ) -> Estimate:
     """Bytes an alignment of these sequences will need (see the module docstring).
 
@@ -159,11 +165,17 @@ def estimate(
         k_max: the shift range (an int; clamp it first).
         solver: as given to :func:`aligner.align` ("auto" resolves as it does).
         colour: also count RGB copies of the frames (``compare``'s ABLE-M).
+        native: the largest native ``(width, height)`` of a frame file (from its header):
+            the frames are decoded at that size before they are resized, ``threads`` at a
+            time, each decoded image and its converted copy (:data:`DECODE_COPIES`) at
+            3 bytes a pixel (colour) or 1 (grey).
     """
     w, h = int(size[0]), int(size[1])
     frames = int(test_frames) + sum(int(n) for n in ref_frames)
     pixels = frames * w * h
     frame_bytes = pixels * (4 if colour else 1)
+    if native is not None:
+        frame_bytes += max(1, int(threads)) * int(native[0]) * int(native[1]) * (3 if colour else 1) * DECODE_COPIES
     nodes, arcs = network_size(len(ref_frames), test_frames, k_max, formulation, couple_references)
     if solver == "auto":
         solver = "dp" if len(ref_frames) == 1 or not couple_references else "maxflow"
@@ -197,10 +209,15 @@ def check_folders(
     returned as None; a non-int (e.g. ``"auto"``) at the largest useful shift, returned as
     given. ``kwargs`` go to :func:`estimate`. Returns ``(k_max, note)``.
     """
-    from .sequences import list_images
+    from .sequences import frame_threads, image_size, list_images
 
     m = len(list_images(test))
     ms = [len(list_images(r)) for r in refs]
+    # decoding happens at the native size (a 30000x30000 PNG is 8 MB on disk, 2.7 GB decoded):
+    # the first frame's header of every folder, read without decoding
+    natives = [image_size(f) for f in (test, *refs)]
+    kwargs.setdefault("native", max(natives, key=lambda wh: wh[0] * wh[1]))
+    kwargs.setdefault("threads", frame_threads())
     note = None
     if k_max is None:
         k_est = min(ms) // 2

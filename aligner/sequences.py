@@ -6,9 +6,11 @@ results can point back at files.
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import os
 import re
+import stat
 import warnings
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -74,16 +76,123 @@ def _incomplete(data: bytes) -> str | None:
     return None
 
 
-def _whole_bytes(path: Path) -> bytes:
-    """The bytes of an image file, or a SequenceError naming it (unreadable, empty, truncated,
-    or not of the format its ``.jpg``/``.png`` suffix says)."""
+#: the most pixels one frame may have: 50 Mpixel (an 8660x5773 photo). A 30000x30000 PNG is
+#: 8 MB on disk and 2.7 GB decoded; its header says so, and it is refused before decoding.
+#: ``$PLACEMATCH_MAX_PIXELS`` overrides it.
+MAX_PIXELS = 50_000_000
+#: bytes on disk per allowed pixel: 8 covers uncompressed 16-bit RGBA (TIFF, PPM); a larger
+#: file cannot be a frame within the pixel bound, and is refused before it is read
+FILE_BYTES_PER_PIXEL = 8
+PIXELS_ENV = "PLACEMATCH_MAX_PIXELS"
+
+
+def max_pixels() -> int:
+    """The pixel bound per frame: ``$PLACEMATCH_MAX_PIXELS`` (e.g. ``200M``, ``1e8``) or :data:`MAX_PIXELS`."""
+    env = os.environ.get(PIXELS_ENV)
+    if not env:
+        return MAX_PIXELS
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][0-9]+)?)\s*([kKmMgG]?)\s*", env)
+    value = float(m.group(1)) * {"": 1, "k": 1e3, "m": 1e6, "g": 1e9}[m.group(2).lower()] if m else 0
+    if not value >= 1 or value > 1e12:
+        raise SequenceError(f"{PIXELS_ENV}={env!r} is not a number of pixels such as 50M or 2e8")
+    return int(value)
+
+
+def _human(n: float) -> str:
+    for unit, scale in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if n >= scale:
+            return f"{n / scale:.1f} {unit}"
+    return f"{int(n)} bytes"
+
+
+def _kind(mode: int) -> str:
+    return next((k for test, k in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                                   (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"),
+                                   (stat.S_ISDIR, "a folder")) if test(mode)), "not a regular file")
+
+
+def _read_frame_file(path: Path) -> bytes:
+    """A frame file's bytes, after proving it a regular file of a size a frame can have.
+
+    Opened without blocking (a FIFO has no writer) and checked on the open file (fstat),
+    so it cannot be swapped for a device between the check and the read; read to at most
+    its size then, so a file growing meanwhile is refused rather than read on.
+    """
+    limit = max_pixels() * FILE_BYTES_PER_PIXEL + (1 << 20)
     try:
-        data = path.read_bytes()
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as e:
+        why = "it is a symbolic link loop" if e.errno == errno.ELOOP else (e.strerror or str(e))
+        raise SequenceError(f"image file {path} cannot be read: {why}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise SequenceError(f"image file {path} is {_kind(st.st_mode)}, not a regular file: frames must be files")
+        if st.st_size > limit:
+            raise SequenceError(
+                f"image file {path} is {_human(st.st_size)} on disk, more than a frame of at most {max_pixels():,} "
+                f"pixels takes ({_human(limit)}); refused before reading it (raise {PIXELS_ENV} for larger frames)")
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "rb", closefd=True) as f:
+            fd = -1
+            data = f.read(st.st_size + 1)  # read(n) allocates n: the size on disk, not the bound
     except OSError as e:
         raise SequenceError(f"image file {path} cannot be read: {e.strerror or e}") from None
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    if len(data) > st.st_size:
+        raise SequenceError(f"image file {path} grew while being read (is something writing it?)")
+    return data
+
+
+def _pil_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from the header by Pillow (lazy: nothing is decoded), for the formats
+    :func:`header_size` does not parse; None if Pillow cannot tell."""
+    import io
+
+    try:
+        from PIL import Image
+    except ImportError:  # pragma: no cover - matplotlib brings Pillow
+        return None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # DecompressionBombWarning: the bound below decides
+            with Image.open(io.BytesIO(data)) as im:
+                return int(im.size[0]), int(im.size[1])
+    except Image.DecompressionBombError as e:
+        m = re.search(r"\((\d+) pixels", str(e))
+        return (int(m.group(1)), 1) if m else (2**31, 1)
+    except Exception:  # noqa: BLE001 - any header Pillow cannot read: the decoder then judges the file
+        return None
+
+
+def check_pixels(path: Path, data: bytes) -> tuple[int, int] | None:
+    """The frame's (width, height) from its header, refused (naming the file) above
+    :func:`max_pixels`: before the decoder allocates what the header claims."""
+    wh = header_size(data) or _pil_size(data)
+    if wh is not None:
+        pixels, bound = wh[0] * wh[1], max_pixels()
+        if wh[0] <= 0 or wh[1] <= 0:
+            raise SequenceError(f"image file {path} cannot be read as an image: its header says {wh[0]}x{wh[1]}")
+        if pixels > bound:
+            shown = f"{wh[0]}x{wh[1]}" if wh[1] > 1 else f"{pixels:,} pixels"
+            raise SequenceError(
+                f"image file {path} is {shown} ({pixels / 1e6:.0f} Mpixel) by its header: more than the "
+                f"{bound / 1e6:g} Mpixel a frame may have (decoded it would take {_human(pixels * 3)}); "
+                f"set {PIXELS_ENV} to allow it")
+    return wh
+
+
+def _whole_bytes(path: Path) -> bytes:
+    """The bytes of an image file, or a SequenceError naming it (not a regular file, too
+    large on disk or by its header, unreadable, empty, truncated, or not of the format its
+    ``.jpg``/``.png`` suffix says)."""
+    data = _read_frame_file(path)
     problem = _mismatch(path, data)
     if problem:
         raise SequenceError(f"image file {path} cannot be read as an image: it is {problem}")
+    check_pixels(path, data)
     return data
 
 
@@ -98,7 +207,14 @@ def read_image(path: str | Path, colour: bool = False) -> np.ndarray:
 
 
 def _decode(path: Path, data: bytes, colour: bool = False) -> np.ndarray:
-    im = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR if colour else cv2.IMREAD_GRAYSCALE)
+    try:
+        im = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR if colour else cv2.IMREAD_GRAYSCALE)
+    except cv2.error as e:  # e.g. a header OpenCV refuses (its own size limit): named, not a traceback
+        msg = str(e).strip().splitlines()[-1] if str(e).strip() else "decoder error"
+        raise SequenceError(f"image file {path} cannot be read as an image ({msg})") from None
+    except MemoryError:
+        raise SequenceError(f"image file {path} cannot be read as an image: decoding it needs more memory than "
+                            "there is (see PLACEMATCH_MAX_PIXELS)") from None
     if im is None:
         raise SequenceError(f"image file {path} cannot be read as an image")
     return im
@@ -263,6 +379,13 @@ def resize(gray: np.ndarray, size: tuple[int, int] | None) -> np.ndarray:
     return cv2.resize(gray, tuple(int(v) for v in size), interpolation=cv2.INTER_AREA)
 
 
+def _entry_is_file(entry: os.DirEntry) -> bool:
+    try:
+        return entry.is_file()
+    except OSError:  # a link loop: not a file; named below if it is named like a frame
+        return False
+
+
 def list_images(folder: Path) -> list[Path]:
     """Image files of a folder in natural order; errors name the folder."""
     folder = Path(folder)
@@ -272,8 +395,26 @@ def list_images(folder: Path) -> list[Path]:
         raise SequenceError(f"sequence folder {folder} is not a folder")
     # scandir: the entry's type comes with the listing (no stat per file); one command lists
     # each folder several times (checks, sizes, memory estimate, loading)
-    with os.scandir(folder) as entries:
-        files = [e.name for e in entries if not e.name.startswith(".") and e.is_file()]
+    try:
+        with os.scandir(folder) as entries:
+            listed = [(e.name, _entry_is_file(e)) for e in entries if not e.name.startswith(".")]
+    except OSError as e:
+        raise SequenceError(f"sequence folder {folder} cannot be listed: {e.strerror or e}") from None
+    files = [n for n, is_file in listed if is_file]
+    for name, is_file in listed:
+        if os.path.splitext(name)[1].lower() not in IMAGE_SUFFIXES:
+            continue
+        try:
+            name.encode("utf-8")
+        except UnicodeEncodeError:
+            # refused here, not after the work when the results are written as UTF-8
+            raise SequenceError(f"sequence folder {folder}: the file name {os.fsencode(name)!r} is not valid UTF-8; "
+                                "rename it") from None
+        if not is_file:
+            # a FIFO, a device (/dev/zero), a dangling link or a link loop named like a frame:
+            # refused, not skipped (a frame missing from the sequence shifts every index after it)
+            _read_frame_file(folder / name)
+            raise SequenceError(f"image file {folder / name} is not a regular file")  # pragma: no cover
     images = sorted((n for n in files if os.path.splitext(n)[1].lower() in IMAGE_SUFFIXES), key=natural_key)
     if not images:
         others = f" (it holds {len(files)} other files, e.g. {min(files, key=natural_key)})" if files else ""
