@@ -209,14 +209,15 @@ def check_folders(
     returned as None; a non-int (e.g. ``"auto"``) at the largest useful shift, returned as
     given. ``kwargs`` go to :func:`estimate`. Returns ``(k_max, note)``.
     """
-    from .sequences import frame_threads, image_size, list_images
+    from .sequences import frame_threads, header_dims, list_images
 
     m = len(list_images(test))
     ms = [len(list_images(r)) for r in refs]
     # decoding happens at the native size (a 30000x30000 PNG is 8 MB on disk, 2.7 GB decoded):
-    # the first frame's header of every folder, read without decoding
-    natives = [image_size(f) for f in (test, *refs)]
-    kwargs.setdefault("native", max(natives, key=lambda wh: wh[0] * wh[1]))
+    # the first frame's header of every folder, read without decoding (nor reading it whole)
+    natives = [wh for wh in (header_dims(f) for f in (test, *refs)) if wh is not None]
+    if natives:
+        kwargs.setdefault("native", max(natives, key=lambda wh: wh[0] * wh[1]))
     kwargs.setdefault("threads", frame_threads())
     note = None
     if k_max is None:

@@ -184,6 +184,24 @@ def check_pixels(path: Path, data: bytes) -> tuple[int, int] | None:
     return wh
 
 
+#: bytes read for a header alone: JPEG's size comes after its EXIF/ICC segments (<64 kB each)
+HEAD_BYTES = 256 * 1024
+
+
+def header_dims(folder: str | Path) -> tuple[int, int] | None:
+    """(width, height) of a folder's first frame from the head of its file alone (nothing
+    decoded, the file not read whole), or None when its header does not tell."""
+    first = list_images(Path(folder))[0]
+    try:
+        with open(first, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                return None
+            head = f.read(HEAD_BYTES)
+    except OSError:
+        return None
+    return header_size(head) or _pil_size(head)
+
+
 def _whole_bytes(path: Path) -> bytes:
     """The bytes of an image file, or a SequenceError naming it (not a regular file, too
     large on disk or by its header, unreadable, empty, truncated, or not of the format its
