@@ -33,6 +33,12 @@ for and its shape fits; otherwise it is recomputed and rewritten, with a warning
 built-in extractors are cached (their code is known); a registered function or a
 third-party class is described every time.
 
+The cache is trusted only as far as it is private: a cache folder (or its ``frames``
+index folder) owned by another user or writable by group or others is refused, as ssh
+refuses such a key folder, with the command that fixes it; an entry file that is not a
+regular file owned by the user and unwritable by others, or that holds a non-finite
+value, is recomputed with a warning. A new cache folder is made 0700.
+
 Where: ``$PLACEMATCH_FEATURE_CACHE`` (a folder, or ``off``), else
 ``<cache root>/features`` (:func:`placematch_io.cache_root`: ``$PLACEMATCH_CACHE``, else
 ``~/.cache/placematch``); ``--no-cache`` turns it off for one command. Remove the folder to
@@ -43,6 +49,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import stat
 import time
 import warnings
 import zipfile
@@ -136,15 +143,54 @@ def cache_folder(enabled: bool = True) -> Path | None:
     if env is None:
         folder = cache_root() / "features"
         try:
-            return check_output_folder(folder, "descriptor cache")
+            check_output_folder(folder, "descriptor cache")
         except OSError as e:  # the default place is a convenience: without it, work uncached
             warnings.warn(f"{e}; descriptors are not cached (set {CACHE_ENV})", FeatureCacheWarning, stacklevel=2)
             return None
+        return check_private_folder(folder)
     if not env.strip():
         raise FeaturesError(f"{CACHE_ENV} is set but empty: give the cache's folder, or 'off' to disable it")
     if env.strip().lower() in _OFF:
         return None
-    return check_output_folder(Path(env).expanduser(), CACHE_ENV)
+    return check_private_folder(check_output_folder(Path(env).expanduser(), CACHE_ENV), CACHE_ENV)
+
+
+def _not_private(st: os.stat_result, writable_matters: bool = True) -> str | None:
+    """Why a cache file or folder with this ``stat`` could hold what another user put there,
+    or None. ``writable_matters=False`` for a file inside a checked folder: others cannot
+    reach it through a folder only its owner may write (whatever the umask gave the file)."""
+    if st.st_uid != os.geteuid():
+        return f"it is owned by uid {st.st_uid}, not by you (uid {os.geteuid()})"
+    if writable_matters and st.st_mode & 0o022:
+        return f"it is writable by group or others (mode {st.st_mode & 0o777:o})"
+    return None
+
+
+def check_private_folder(folder: Path, what: str = "descriptor cache") -> Path:
+    """Refuse a cache folder another user could write into, as ssh refuses such a key folder:
+    what is read from it is trusted (descriptors decide every match). A folder that does
+    not exist yet is made private (0700) by :meth:`FeatureCache.store`."""
+    folder = Path(folder)
+    for f in (folder, folder / "frames"):
+        try:
+            st = os.stat(f)
+        except FileNotFoundError:
+            continue
+        except OSError as e:
+            raise FeaturesError(f"{what} {f} cannot be checked: {e.strerror or e}") from None
+        why = _not_private(st)
+        if why:
+            raise FeaturesError(
+                f"{what} {f} is not private: {why}; another user could plant descriptors there. Fix it with "
+                f"`chown -R {os.geteuid()} {f} && chmod -R go-w {f}`, or remove it, or use --no-cache")
+    return folder
+
+
+def _make_private(folder: Path) -> None:
+    """Create ``folder`` (and missing parents) for the cache; the folder itself 0700."""
+    if not folder.is_dir():
+        folder.mkdir(parents=True, exist_ok=True)
+        os.chmod(folder, 0o700)
 
 
 def _code_version(extractor: Any) -> str | None:
@@ -204,6 +250,18 @@ class FeatureCache:
         a warning, the caller recomputes and :meth:`store` replaces it)."""
         path = self.path(key)
         try:
+            st = os.lstat(path)
+        except FileNotFoundError:
+            return None
+        except OSError:
+            st = None
+        why = "it is not a regular file" if st is not None and not stat.S_ISREG(st.st_mode) else (
+            _not_private(st, writable_matters=False) if st is not None else None)
+        if why:
+            warnings.warn(f"descriptor cache entry {path} is not trusted ({why}); recomputed", FeatureCacheWarning,
+                          stacklevel=2)
+            return None
+        try:
             with np.load(path, allow_pickle=False) as z:
                 stored = json.loads(str(z["key"]))
                 desc = z["descriptors"]  # reading the member whole checks its CRC-32
@@ -218,6 +276,11 @@ class FeatureCache:
             warnings.warn(f"descriptor cache entry {path} is not the one asked for (shape {desc.shape}, "
                           f"dtype {desc.dtype}); recomputed", FeatureCacheWarning, stacklevel=2)
             return None
+        if 0 in desc.shape or not np.isfinite(desc).all():
+            # NaN or inf would fail every later command with a message about costs, not the cache
+            warnings.warn(f"descriptor cache entry {path} holds non-finite values (or none); recomputed",
+                          FeatureCacheWarning, stacklevel=2)
+            return None
         return desc
 
     def store(self, key: dict[str, Any], desc: np.ndarray) -> Path | None:
@@ -225,7 +288,7 @@ class FeatureCache:
         (full disk, no permission) is a warning, never the command's failure."""
         path = self.path(key)
         try:
-            self.folder.mkdir(parents=True, exist_ok=True)
+            _make_private(self.folder)
             with atomic_path(path, ".npz") as tmp:
                 with open(tmp, "wb") as f:
                     np.savez(f, descriptors=np.ascontiguousarray(desc, dtype=np.float32),
@@ -298,7 +361,7 @@ class FrameDigests:
             files = {p.name: [*st, d.hex()] for p, st, d in zip(paths, stamps, digests)
                      if st[1] < recent and st[2] < recent}
             try:
-                self.folder.mkdir(parents=True, exist_ok=True)
+                _make_private(self.folder)
                 write_text_atomic(self._index(folder), json.dumps(
                     {"version": self.VERSION, "folder": str(Path(folder).absolute()), "files": files}))
             except OSError:
@@ -342,4 +405,4 @@ def cached_descriptors(
 
 
 __all__ = ["FeaturesError", "load_features", "resolve_features", "CACHE_ENV", "FeatureCache", "FeatureCacheWarning",
-           "cache_folder", "cached_descriptors"]
+           "cache_folder", "cached_descriptors", "check_private_folder"]
