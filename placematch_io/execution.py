@@ -65,6 +65,14 @@ DEFAULT_RETRIES = 3
 #: PLACEMATCH_SCHEDULER_TIMEOUT overrides it, e.g. for a scheduler that is slow to start)
 CONNECT_TIMEOUT = 10.0
 
+#: seconds the first bytes of a scheduler's handshake may take (a scheduler sends them at
+#: once; at most the connect timeout): with Dask's own connect, a refusal within 10 s
+HANDSHAKE_TIMEOUT = 3.0
+#: seconds a cluster without workers is waited for before it is refused (a worker may be
+#: starting); environment PLACEMATCH_WORKER_WAIT overrides it
+WORKER_WAIT = 30.0
+WORKER_WAIT_ENV = "PLACEMATCH_WORKER_WAIT"
+
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _ADDRESS = re.compile(r"^(?:(tcp|tls|inproc|ucx|ws|wss)://)?(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+)(?::(\d+))?/?$")
 
@@ -101,6 +109,41 @@ def check_scheduler(address: Any, flag: str = "--scheduler") -> str | None:
     if m.group(3) is not None and not 0 < int(m.group(3)) < 65536:
         raise ExecutionError(f"{flag} {address!r}: port {m.group(3)} is not in 1..65535")
     return address if m.group(1) else f"tcp://{address}"
+
+
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """Refuse a TCP address that is not a Dask scheduler, within ``timeout`` seconds.
+
+    A Dask scheduler sends its handshake as soon as a connection is accepted; Dask's own
+    connect then waits for that reply with no deadline, so an HTTP server (the dashboard's
+    port, a web proxy) held the command forever. Here the first bytes must arrive within
+    ``timeout`` and must not be a reply of another protocol. Other transports (tls, ucx,
+    inproc) are left to Dask.
+    """
+    import socket
+    import time
+
+    m = _ADDRESS.match(address)
+    if not m or m.group(1) not in (None, "tcp") or m.group(3) is None:
+        return
+    host, port = m.group(2).strip("[]"), int(m.group(3))
+    timeout = min(timeout, HANDSHAKE_TIMEOUT)
+    deadline = time.monotonic() + timeout
+    try:
+        with socket.create_connection((host, port), timeout=timeout) as sock:
+            sock.settimeout(max(0.05, deadline - time.monotonic()))
+            first = sock.recv(16)
+    except socket.timeout:
+        raise ExecutionError(f"--scheduler {address}: something accepts connections there but sent no Dask "
+                             f"handshake within {timeout:g} s: it is not a Dask scheduler (is it a web server, "
+                             "e.g. the dashboard's port?)") from None
+    except OSError as e:
+        raise ExecutionError(f"--scheduler {address}: no Dask scheduler answered there within {timeout:g} s "
+                             f"({e.strerror or e}); start one with `dask scheduler` or use --scheduler local") from None
+    if not first or first[:4] in (b"HTTP", b"SSH-") or first[:1] == b"<":
+        what = "closed the connection" if not first else f"answered {first[:12]!r}"
+        raise ExecutionError(f"--scheduler {address}: the server there {what}, which is not a Dask scheduler's "
+                             "handshake; give the scheduler's address (tcp://HOST:8786 by default)")
 
 
 def add_arguments(parser: argparse.ArgumentParser, *, default_workers: int | None = None,
@@ -300,6 +343,8 @@ class Executor:
             self.close()
 
     def _connect(self) -> None:
+        if self.scheduler != LOCAL:
+            _probe_scheduler(self.scheduler, self.connect_timeout)  # before Dask's ~1 s import
         import logging
 
         import dask
@@ -323,6 +368,27 @@ class Executor:
             raise ExecutionError(f"--scheduler {self.scheduler}: no Dask scheduler answered there within "
                                  f"{self.connect_timeout:g} s ({type(e).__name__}: {e}); start one with "
                                  "`dask scheduler` or use --scheduler local") from None
+        self._wait_for_workers()
+
+    def _wait_for_workers(self) -> None:
+        """A cluster without workers would hold every task forever: say so, wait
+        :data:`WORKER_WAIT` seconds (``$PLACEMATCH_WORKER_WAIT``) for one, then refuse."""
+        if self.cluster_workers() > 0:
+            return
+        text = os.environ.get(WORKER_WAIT_ENV, "")
+        try:
+            wait = float(text) if text else WORKER_WAIT
+        except ValueError:
+            raise ExecutionError(f"{WORKER_WAIT_ENV} must be a number of seconds, got {text!r}") from None
+        print(f"placematch: the Dask cluster at {self.scheduler} has no workers yet; waiting up to {wait:g} s "
+              f"for one (start them with `dask worker {self.scheduler}`)", file=sys.stderr, flush=True)
+        try:
+            self.client.wait_for_workers(1, timeout=wait)
+        except (TimeoutError, OSError):
+            self.close()
+            raise ExecutionError(f"--scheduler {self.scheduler}: the cluster has no workers after {wait:g} s; "
+                                 f"start some with `dask worker {self.scheduler}` (or set {WORKER_WAIT_ENV} "
+                                 "to wait longer)") from None
 
     def close(self) -> None:
         if self.client is not None:
