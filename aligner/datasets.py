@@ -26,6 +26,8 @@ from typing import Sequence
 
 import numpy as np
 
+import placematch_io
+
 from .metrics import GroundTruth
 from .sequences import SequenceError, list_images
 from .truth import (
@@ -213,27 +215,28 @@ def _runs(root: Path, truth: Path | None, synchronised: bool = False) -> Dataset
 
 
 def _generated(root: Path) -> DatasetRuns:
-    meta_file = root / "dataset.json"
     try:
-        meta = json.loads(meta_file.read_text())
-    except ValueError as e:
-        raise DatasetLayoutError(f"{meta_file} is not valid JSON: {e}") from e
-    runs = list(meta.get("runs", []))
-    test = meta.get("test")
-    if test not in runs:
-        raise DatasetLayoutError(f"dataset {root}: test run {test!r} is not among its runs {runs}")
+        meta = placematch_io.read_dataset_meta(root)  # the one schema every reader checks
+    except placematch_io.DatasetSchemaError as e:
+        raise DatasetLayoutError(str(e)) from None
+    runs, test = list(meta["runs"]), meta["test"]
+    for r in runs:
+        if (root / r).exists() and not placematch_io.inside(root, root / r):
+            raise DatasetLayoutError(f"{root / 'dataset.json'}: run {r!r} is a link outside the dataset; not reading it")
     refs = [r for r in runs if r != test]
     if not refs:
         raise DatasetLayoutError(f"dataset {root}: only the test run {test!r}, no reference")
-    s = {r: _arc_length(root / r) for r in runs}
+    # a converted real dataset (``real``) leaves s NaN where its source does not tell
+    s = {r: _arc_length(root / r, unknown_ok="real" in meta) for r in runs}
     return DatasetRuns(root, "generated", test, root / test / "frames", refs, [root / r / "frames" for r in refs],
                        arc_length=(s[test], [s[r] for r in refs]))
 
 
-def _arc_length(run_dir: Path) -> np.ndarray:
+def _arc_length(run_dir: Path, unknown_ok: bool = False) -> np.ndarray:
     info = run_dir / "run.json"
     try:
-        complete = json.loads(info.read_text()).get("complete")
+        record = json.loads(info.read_text(encoding="utf-8"))
+        complete = isinstance(record, dict) and record.get("complete") is True
     except (OSError, ValueError):
         complete = False
     if not complete:
@@ -243,8 +246,12 @@ def _arc_length(run_dir: Path) -> np.ndarray:
         with open(poses, newline="") as f:
             rows = list(csv.DictReader(f))
         s = np.array([float(r["s"]) for r in rows])
-    except (OSError, KeyError, ValueError) as e:
-        raise DatasetLayoutError(f"poses file {poses} cannot be read (needs an 's' column): {e}") from e
+    except (OSError, KeyError, ValueError, TypeError, UnicodeDecodeError, csv.Error) as e:
+        raise DatasetLayoutError(f"poses file {poses} cannot be read (needs an 's' column): {e}") from None
+    bad = np.flatnonzero(~(np.isfinite(s) | (unknown_ok & np.isnan(s))))
+    if bad.size:
+        raise DatasetLayoutError(f"poses file {poses}, line {int(bad[0]) + 2}: s is {rows[bad[0]]['s'].strip()!r}, "
+                                 "not a finite number")
     n = len(list_images(run_dir / "frames"))
     if n != len(s):
         raise DatasetLayoutError(f"run {run_dir}: {n} frames but {len(s)} rows in poses.csv")

@@ -260,11 +260,11 @@ def load_npy_restricted(path: str | Path) -> np.ndarray:
             if dtype != np.dtype(object):
                 raise ValueError(f"dtype {dtype} mixes objects with other fields")
             arr = _TruthUnpickler(f).load()
-    except (pickle.UnpicklingError, ValueError, TypeError, EOFError, OverflowError, KeyError, IndexError,
-            AttributeError, MemoryError, RecursionError, SyntaxError, UnicodeDecodeError) as e:
-        raise TruthFileError(f"truth file {path} is not a readable .npy file: {e}") from None
     except OSError as e:
         raise TruthFileError(f"truth file {path} cannot be read: {e.strerror or e}") from None
+    except Exception as e:  # noqa: BLE001 - numpy's header parser (tokenize, ast) and ndarray's
+        # setstate raise many types on a damaged file; each is this file's fault, named as such
+        raise TruthFileError(f"truth file {path} is not a readable .npy file: {e or type(e).__name__}") from None
     if not isinstance(arr, np.ndarray) or arr.shape != tuple(shape):
         raise TruthFileError(f"truth file {path} is not a readable .npy file: its data is not the array its header describes")
     return arr

@@ -33,6 +33,7 @@ import numpy as np
 from aligner.datasets import DatasetRuns, open_dataset
 from aligner.metrics import GroundTruth
 from aligner.sequences import working_size
+import placematch_io
 from scenes.dataset import DATASET_FILE, POSE_FIELDS, RunWriter, write_json_atomic
 
 #: bump when the layout of the converted copy changes
@@ -184,7 +185,7 @@ def truth_for(spec: dict[str, Any], test: str, refs: Sequence[str], tolerance_m:
 def load_spec(dataset_root: Path) -> dict[str, Any] | None:
     """For a converted copy, where it came from (else None: a generated dataset)."""
     f = Path(dataset_root) / DATASET_FILE
-    real = json.loads(f.read_text()).get("real") if f.is_file() else None
+    real = placematch_io.read_dataset_meta(dataset_root).get("real") if f.is_file() else None
     if not real:
         return None
     return {"root": real["root"], "truth": real.get("truth_file")}

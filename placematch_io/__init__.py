@@ -36,7 +36,7 @@ from typing import Any, Iterable, Iterator
 __all__ = [
     "NoSpaceError", "current_umask", "atomic_path", "write_bytes_atomic", "write_text_atomic",
     "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "MANIFEST",
-    "output_path", "file_record", "read_manifest", "write_manifest", "written_here", "no_space", "cache_root",
+    "output_path", "file_record", "DATASET_FILE", "DatasetSchemaError", "read_dataset_meta", "inside", "read_manifest", "write_manifest", "written_here", "no_space", "cache_root",
     "Terminated", "request_termination", "request_interrupt", "pending_stop", "check_terminated",
     "termination_requested", "interrupt_requested", "clear_termination",
 ]
@@ -292,6 +292,20 @@ def _refuse_input_overlap(out: Path, flag: str, inputs: Iterable[tuple[str, str 
                 "would be read as inputs by the next run; choose a folder outside the inputs")
 
 
+def _refuse_broken_link(out: Path, flag: str) -> None:
+    """A link to nothing (or a loop) as an output folder: refused, naming it, rather than
+    replaced by the outputs or failing later with a bare Errno 40."""
+    try:
+        os.stat(out)
+    except FileNotFoundError:
+        if os.path.islink(out):
+            raise NotADirectoryError(f"{flag} {out} is a symbolic link to a missing place ({os.readlink(out)})") from None
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise NotADirectoryError(f"{flag} {out} is a symbolic link loop") from None
+        raise PermissionError(f"{flag} {out} cannot be checked ({e.strerror or e})") from None
+
+
 def check_output_folder(out: str | Path, flag: str = "output folder", known: Iterable[str] | None = None,
                         force: bool = False, inputs: Iterable[tuple[str, str | Path]] = ()) -> Path:
     """Check that ``out`` can become an output folder, creating nothing.
@@ -308,6 +322,7 @@ def check_output_folder(out: str | Path, flag: str = "output folder", known: Ite
     command made is refused always (it is never removed).
     """
     out = Path(out)
+    _refuse_broken_link(out, flag)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"{flag} {out} exists and is not a folder")
     if known is not None:
@@ -348,6 +363,99 @@ def check_output_folder(out: str | Path, flag: str = "output folder", known: Ite
             raise FileExistsError(f"{flag} {out}: {p} was not written by placematch (or was changed since); "
                                   "not replacing it: move it, or give --force")
     return out
+
+
+# --------------------------------------------------------------------------- dataset.json
+
+DATASET_FILE = "dataset.json"
+
+
+class DatasetSchemaError(ValueError):
+    """A ``dataset.json`` that does not follow :func:`read_dataset_meta`'s schema; the
+    message names the file and the field."""
+
+
+def _run_name_problem(name: object) -> str | None:
+    if not isinstance(name, str):
+        return f"is {type(name).__name__} {name!r:.40}, not a run name (a string)"
+    if not name or name in (".", ".."):
+        return f"{name!r} is not a run name"
+    if "/" in name or "\\" in name or "\0" in name or os.path.isabs(name):
+        return f"{name!r} is a path, not a folder name inside the dataset"
+    if name.startswith("."):
+        return f"{name!r} is hidden (a generation's temporary), not a run"
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return f"{name!r} is not valid UTF-8"
+    return None
+
+
+def read_dataset_meta(root: str | Path) -> dict[str, Any]:
+    """``<root>/dataset.json``, checked against the one schema every reader uses.
+
+    Required: an object with ``runs`` (a non-empty list of distinct run names, each a
+    plain folder name inside ``root``: no ``/``, ``..``, absolute path or hidden name) and
+    ``test`` (one of them). Optional, checked when present: ``synchronised`` (bool),
+    ``seed`` (int), ``fps`` (finite number > 0), ``size`` ([width, height] positive ints),
+    ``config`` and ``real`` (objects). Other fields are kept as they are. Raises
+    :class:`DatasetSchemaError` naming the file and the field; never reads anything but
+    that file.
+    """
+    f = Path(root) / DATASET_FILE
+    try:
+        text = f.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DatasetSchemaError(f"{f} is not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except OSError as e:
+        raise DatasetSchemaError(f"{f} cannot be read: {e.strerror or e}") from None
+    try:
+        # NaN / Infinity are not JSON: refused rather than carried into a configuration
+        meta = json.loads(text, parse_constant=_no_constant)
+    except (ValueError, RecursionError) as e:
+        raise DatasetSchemaError(f"{f} is not valid JSON: {e}") from None
+    if not isinstance(meta, dict):
+        raise DatasetSchemaError(f"{f}: the top level must be an object with the fields 'runs' and 'test', got {type(meta).__name__}")
+    runs = meta.get("runs")
+    if not isinstance(runs, list) or not runs:
+        got = "nothing" if "runs" not in meta else f"{json.dumps(runs)[:60]}"
+        raise DatasetSchemaError(f"{f}: field 'runs' must be a non-empty list of run folder names, got {got}")
+    seen: set[str] = set()
+    for k, name in enumerate(runs):
+        problem = _run_name_problem(name)
+        if problem:
+            raise DatasetSchemaError(f"{f}: field 'runs[{k}]' {problem}")
+        if name in seen:
+            raise DatasetSchemaError(f"{f}: field 'runs[{k}]' repeats run {name!r}")
+        seen.add(name)
+    test = meta.get("test")
+    if not isinstance(test, str) or test not in seen:
+        raise DatasetSchemaError(f"{f}: field 'test' must name one of the runs {runs}, got {test!r:.60}")
+    checks = {
+        "synchronised": (lambda v: isinstance(v, bool), "true or false"),
+        "seed": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+        "fps": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < float("inf"),
+                "a number > 0"),
+        "size": (lambda v: isinstance(v, list) and len(v) == 2
+                 and all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v), "[width, height]"),
+        "config": (lambda v: isinstance(v, dict), "an object"),
+        "real": (lambda v: isinstance(v, dict), "an object"),
+    }
+    for field_name, (ok, what) in checks.items():
+        if field_name in meta and not ok(meta[field_name]):
+            raise DatasetSchemaError(f"{f}: field {field_name!r} must be {what}, got {json.dumps(meta[field_name])[:60]}")
+    return meta
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON value")
+
+
+def inside(root: str | Path, path: str | Path) -> bool:
+    """Does ``path`` (links resolved) lie inside ``root``? A run folder that is a link out of
+    its dataset is not read through it."""
+    r, p = Path(root).resolve(), Path(path).resolve()
+    return p == r or r in p.parents
 
 
 def _exchange(a: Path, b: Path) -> bool:

@@ -22,7 +22,7 @@ import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Iterator, Sequence
 
 import numpy as np
 
@@ -70,19 +70,52 @@ def write_poses(path: Path, poses: np.ndarray) -> None:
     placematch_io.write_text_atomic(path, buf.getvalue())
 
 
-def read_poses(path: Path) -> np.ndarray:
-    """Read a ``poses.csv`` into an ``(n, 8)`` float array (column order :data:`POSE_FIELDS`)."""
+#: columns a converted real dataset (``dataset.json`` with ``real``) leaves NaN where its
+#: source does not tell (route coordinate, position); see :mod:`placeenv.realdata`
+UNKNOWN_IN_REAL = ("s", "x", "y")
+
+
+def read_poses(path: Path, unknown: Sequence[str] = ()) -> np.ndarray:
+    """Read a ``poses.csv`` into an ``(n, 8)`` float array (column order :data:`POSE_FIELDS`).
+
+    Every value must be a finite number (NaN would silently change every table computed
+    from the poses), except NaN in the ``unknown`` columns, and the ``frame`` column the
+    indices 0, 1, ... in order; an error names the file, the line and the column.
+    """
     path = Path(path)
+    rows = []
     try:
-        with open(path, newline="") as f:
+        with open(path, newline="", encoding="utf-8") as f:
             reader = csv.reader(f)
             header = next(reader)
-            rows = [list(map(float, r)) for r in reader if r]
-    except (OSError, StopIteration, ValueError) as e:
-        raise DatasetError(f"poses file {path} cannot be read: {e}") from e
-    if tuple(header) != POSE_FIELDS:
-        raise DatasetError(f"poses file {path} has columns {header}, expected {list(POSE_FIELDS)}")
+            if tuple(header) != POSE_FIELDS:
+                raise DatasetError(f"poses file {path} has columns {header}, expected {list(POSE_FIELDS)}")
+            for r in reader:
+                if not r:
+                    continue
+                where = f"poses file {path}, line {reader.line_num}"
+                if len(r) != len(POSE_FIELDS):
+                    raise DatasetError(f"{where}: {len(r)} fields, expected {len(POSE_FIELDS)}")
+                row = []
+                for name, cell in zip(POSE_FIELDS, r):
+                    try:
+                        v = float(cell)
+                    except ValueError:
+                        raise DatasetError(f"{where}: {name} {cell!r:.30} is not a number") from None
+                    if not np.isfinite(v) and not (np.isnan(v) and name in unknown):
+                        raise DatasetError(f"{where}: {name} is {cell.strip()!r}, not a finite number")
+                    row.append(v)
+                if row[0] != len(rows):
+                    raise DatasetError(f"{where}: frame {cell_text(r[0])} where frame {len(rows)} was expected "
+                                       "(frames are numbered 0, 1, ... in order)")
+                rows.append(row)
+    except (OSError, StopIteration, UnicodeDecodeError, csv.Error) as e:
+        raise DatasetError(f"poses file {path} cannot be read: {e}") from None
     return np.asarray(rows, dtype=np.float64).reshape(-1, len(POSE_FIELDS))
+
+
+def cell_text(cell: str) -> str:
+    return repr(cell.strip())[:30]
 
 
 @dataclass(frozen=True)
@@ -153,19 +186,28 @@ def is_complete_run(path: Path) -> bool:
     if not f.is_file():
         return False
     try:
-        return bool(json.loads(f.read_text()).get("complete"))
+        meta = json.loads(f.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return False
+    return isinstance(meta, dict) and meta.get("complete") is True
 
 
-def load_run(path: Path) -> Run:
-    """Load one complete run folder; an incomplete or broken one is an error naming it."""
+def load_run(path: Path, unknown: Sequence[str] = ()) -> Run:
+    """Load one complete run folder; an incomplete or broken one is an error naming it
+    (``unknown``: pose columns that may be NaN, see :func:`read_poses`)."""
     path = Path(path)
     if not is_complete_run(path):
         raise DatasetError(f"run folder {path} is not a complete run (no run.json marked complete)")
-    meta = json.loads((path / RUN_FILE).read_text())
-    poses = read_poses(path / POSES_FILE)
-    n = int(meta.get("num_frames", len(poses)))
+    try:
+        meta = json.loads((path / RUN_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise DatasetError(f"run file {path / RUN_FILE} cannot be read: {e}") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(f"run file {path / RUN_FILE}: expected a JSON object")
+    poses = read_poses(path / POSES_FILE, unknown)
+    n = meta.get("num_frames", len(poses))
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise DatasetError(f"run file {path / RUN_FILE}: field 'num_frames' must be a count of frames, got {n!r:.30}")
     if len(poses) != n:
         raise DatasetError(f"run {path}: poses.csv has {len(poses)} rows, run.json says {n} frames")
     missing = [p.name for p in Run(path.name, path, meta, poses).frame_paths() if not p.is_file()]
@@ -189,14 +231,15 @@ def load_dataset(root: str | Path) -> Dataset:
         hint = " (its generation has not finished: run the same `placematch generate` again to resume)" if started else ""
         raise DatasetError(f"dataset folder {root} has no {DATASET_FILE}{hint}")
     try:
-        meta = json.loads(f.read_text())
-    except ValueError as e:
-        raise DatasetError(f"{f} is not valid JSON: {e}") from e
-    runs = {name: load_run(root / name) for name in meta.get("runs", [])}
-    if not runs:
-        raise DatasetError(f"dataset {root} lists no runs")
-    if meta.get("test") not in runs:
-        raise DatasetError(f"dataset {root}: test run {meta.get('test')!r} is not among its runs")
+        meta = placematch_io.read_dataset_meta(root)  # the one schema every reader checks
+    except placematch_io.DatasetSchemaError as e:
+        raise DatasetError(str(e)) from None
+    for name in meta["runs"]:
+        if (root / name).exists() and not placematch_io.inside(root, root / name):
+            raise DatasetError(f"{f}: run {name!r} is a link to {(root / name).resolve()}, outside the dataset; "
+                               "not reading it")
+    unknown = UNKNOWN_IN_REAL if "real" in meta else ()
+    runs = {name: load_run(root / name, unknown) for name in meta["runs"]}
     return Dataset(root, meta, runs)
 
 

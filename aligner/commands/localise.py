@@ -89,10 +89,13 @@ def find_runs(folder: Path, flag: str, *, references_only: bool = False) -> list
     manifest = folder / DATASET_FILE
     if manifest.is_file():
         try:
-            meta = json.loads(manifest.read_text())
-            names = [str(r) for r in meta["runs"] if not (references_only and r == meta.get("test"))]
-        except (ValueError, KeyError, TypeError) as e:
-            raise LocaliseError(f"{flag} {folder}: {DATASET_FILE} does not list its runs ({e})") from None
+            meta = placematch_io.read_dataset_meta(folder)  # the one schema every reader checks
+        except placematch_io.DatasetSchemaError as e:
+            raise LocaliseError(f"{flag} {folder}: {e}") from None
+        names = [r for r in meta["runs"] if not (references_only and r == meta["test"])]
+        outside = [n for n in names if (folder / n).exists() and not placematch_io.inside(folder, folder / n)]
+        if outside:
+            raise LocaliseError(f"{flag} {folder}: run {outside[0]!r} is a link outside the dataset; not reading it")
     else:
         names = sorted(p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
     runs = [f for f in (_frames(folder / n) for n in names) if f is not None]
