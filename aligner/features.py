@@ -65,6 +65,10 @@ class FeaturesError(ValueError):
     """A descriptor file that cannot be used; the message names it and says why."""
 
 
+class FeaturesWarning(UserWarning):
+    """A descriptor file that is used after a harmless repair (rows rescaled); named."""
+
+
 def load_features(path: str | Path, frames: int | None = None, run: str | None = None) -> np.ndarray:
     """One run's ``(m, D)`` descriptors from a ``.npy`` file (memory-mapped), checked.
 
@@ -92,7 +96,32 @@ def load_features(path: str | Path, frames: int | None = None, run: str | None =
     finite = np.isfinite(arr).all(axis=1)
     if not finite.all():
         raise FeaturesError(f"{who}: row {int(np.flatnonzero(~finite)[0])} has a non-finite value")
-    return np.asarray(arr, dtype=np.float32)
+    return scale_extreme_rows(np.asarray(arr, dtype=np.float32), who)
+
+
+#: rows whose largest magnitude lies outside this range are rescaled: float32 squares of
+#: 1e20 overflow (the cosine became inf/inf, every cost 0 and the answer the diagonal), of
+#: 1e-20 underflow; within it a D = 10^6 row's squared norm stays finite and nonzero
+SAFE_MAGNITUDE = (1e-15, 1e15)
+
+
+def scale_extreme_rows(desc: np.ndarray, who: str = "features") -> np.ndarray:
+    """``desc`` with each row of extreme magnitude divided by its largest absolute value.
+
+    The costs are cosines, which a row's scale does not change, so this changes no cost;
+    rows already in :data:`SAFE_MAGNITUDE` are left bit for bit as they are. A warning
+    names the file when any row was rescaled.
+    """
+    peak = np.abs(desc).max(axis=1) if desc.size else np.zeros(len(desc), np.float32)
+    lo, hi = SAFE_MAGNITUDE
+    extreme = (peak > hi) | ((peak < lo) & (peak > 0))
+    if extreme.any():
+        desc = np.array(desc, dtype=np.float32, copy=True)
+        desc[extreme] /= peak[extreme, None]
+        warnings.warn(f"{who}: {int(extreme.sum())} row(s) of magnitude outside {lo:g}..{hi:g} (e.g. row "
+                      f"{int(np.flatnonzero(extreme)[0])}: {float(peak[extreme][0]):.3g}) rescaled, which changes "
+                      "no cosine cost: float32 would overflow or underflow on them", FeaturesWarning, stacklevel=3)
+    return desc
 
 
 def resolve_features(specs: Sequence[str | Path], runs: Sequence[tuple[str, int]]) -> list[np.ndarray]:
@@ -404,5 +433,5 @@ def cached_descriptors(
     return desc, False
 
 
-__all__ = ["FeaturesError", "load_features", "resolve_features", "CACHE_ENV", "FeatureCache", "FeatureCacheWarning",
+__all__ = ["FeaturesError", "FeaturesWarning", "SAFE_MAGNITUDE", "scale_extreme_rows", "load_features", "resolve_features", "CACHE_ENV", "FeatureCache", "FeatureCacheWarning",
            "cache_folder", "cached_descriptors", "check_private_folder"]

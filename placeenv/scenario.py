@@ -191,6 +191,10 @@ def resolve_dataset(
 def normalise_rows(x: np.ndarray) -> np.ndarray:
     """Rows scaled to unit L2 norm (all-zero rows stay zero), float32."""
     x = np.asarray(x, dtype=np.float32)
+    # divided by each row's largest magnitude first: the squares of x1e20 overflow float32
+    # (the norm became inf and the row zero); of 1e-30, underflow to 0
+    peak = np.abs(x).max(axis=1, keepdims=True) if x.size else np.zeros((len(x), 1), np.float32)
+    x = np.divide(x, peak, out=np.zeros_like(x), where=peak > 0)
     n = np.linalg.norm(x, axis=1, keepdims=True)
     out = np.divide(x, n, out=np.zeros_like(x), where=n > 0)
     # rounding may leave a lone component a hair above 1: keep inside the observation Box
