@@ -51,7 +51,20 @@ def _mismatch(path: Path, data: bytes) -> str | None:
         return f"not a JPEG file (it starts with {data[:8]!r})"
     if suffix == ".png" and not data.startswith(_PNG):
         return f"not a PNG file (it starts with {data[:8]!r})"
+    # the other formats' signatures: a bad file is named by the check before any work, not
+    # by the decoder after the other folders were read
+    for suffixes, ok, what in _SIGNATURES:
+        if suffix in suffixes and not ok(data):
+            return f"not a {what} file (it starts with {data[:8]!r})"
     return None
+
+
+_SIGNATURES = (
+    ((".webp",), lambda d: d[:4] == b"RIFF" and d[8:12] == b"WEBP", "WebP"),
+    ((".bmp",), lambda d: d[:2] == b"BM", "BMP"),
+    ((".tif", ".tiff"), lambda d: d[:4] in (b"II*\0", b"MM\0*", b"II+\0", b"MM\0+"), "TIFF"),
+    ((".ppm", ".pgm"), lambda d: len(d) > 1 and d[:1] == b"P" and d[1:2] in b"123456", "PNM"),
+)
 
 
 def _incomplete(data: bytes) -> str | None:
@@ -407,9 +420,15 @@ def _entry_is_file(entry: os.DirEntry) -> bool:
 def list_images(folder: Path) -> list[Path]:
     """Image files of a folder in natural order; errors name the folder."""
     folder = Path(folder)
-    if not folder.exists():
-        raise SequenceError(f"sequence folder {folder} does not exist")
-    if not folder.is_dir():
+    try:
+        st = os.stat(folder)
+    except FileNotFoundError:
+        link = " (a symbolic link to a missing place)" if os.path.islink(folder) else ""
+        raise SequenceError(f"sequence folder {folder} does not exist{link}") from None
+    except OSError as e:
+        why = "is a symbolic link loop" if e.errno == errno.ELOOP else f"cannot be read: {e.strerror or e}"
+        raise SequenceError(f"sequence folder {folder} {why}") from None
+    if not stat.S_ISDIR(st.st_mode):
         raise SequenceError(f"sequence folder {folder} is not a folder")
     # scandir: the entry's type comes with the listing (no stat per file); one command lists
     # each folder several times (checks, sizes, memory estimate, loading)

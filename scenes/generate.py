@@ -95,6 +95,10 @@ def check_out_dir(out_dir: Path, force: bool = False) -> Path:
     """Create ``out_dir`` if needed and check that it is a writable folder: not ``/``, and
     not a non-empty folder no generation wrote, unless ``force``."""
     out = Path(out_dir)
+    try:
+        placematch_io.check_output_folder(out, "output folder")  # a link loop, a dangling link: named
+    except OSError as e:
+        raise GenerateError(str(e)) from None
     if out.exists() and not out.is_dir():
         raise GenerateError(f"output folder {out} exists and is not a folder")
     if out.resolve() == Path(out.resolve().anchor):

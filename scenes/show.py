@@ -49,8 +49,7 @@ def _label(name: str, run: Any, test: str) -> str:
 
 def contact_sheet(ds: Dataset, out: Path, *, n_places: int = 6, thumb_width: float = 1.9) -> Path:
     """Draw a grid: rows = runs (test last), columns = places; write a PNG atomically."""
-    if n_places < 1:
-        raise ValueError(f"n_places must be >= 1, got {n_places}")
+    check_places(n_places, "n_places")
     order = ds.references + [ds.test]
     s_places = places(ds, n_places)
     rows = []
@@ -93,8 +92,7 @@ def _natural(name: str) -> list:
 
 def frames_sheet(folder: Path, out: Path, *, n_places: int = 6, thumb_width: float = 1.9) -> Path:
     """Contact sheet of a plain folder of frames: one row per run, columns at equal fractions."""
-    if n_places < 1:
-        raise ValueError(f"n_places must be >= 1, got {n_places}")
+    check_places(n_places, "n_places")
     runs = frame_runs(folder)
     fractions = np.linspace(0.0, 1.0, n_places)
     rows = []
@@ -190,10 +188,23 @@ def default_speed_path(sheet: Path) -> Path:
     return sheet.with_name(f"{sheet.stem}_speed.png")
 
 
+#: the most columns a contact sheet has: 50 thumbnails are a 9500-pixel-wide figure already
+#: (2000 took 3.9 GB and 5 minutes); more places than that cannot be told apart on a sheet
+MAX_PLACES = 50
+
+
+def check_places(n: object, flag: str = "--places") -> int:
+    """``n`` as a number of contact-sheet columns, 1..:data:`MAX_PLACES`; else ValueError naming ``flag``."""
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_PLACES:
+        raise ValueError(f"{flag} must be a number of places from 1 to {MAX_PLACES}, got {n!r}")
+    return n
+
+
 def main(dataset_dir: Path, out: Path, *, speed_out: Path | None = None, n_places: int = 6) -> tuple[Path, Path | None]:
     """Draw the contact sheet to ``out`` and, for a generated dataset (poses known), the
     speed plot to ``speed_out`` (default: ``<out stem>_speed.png`` beside it). Returns both
     paths; the second is ``None`` for a plain folder of frames."""
+    check_places(n_places)
     out = Path(out)
     if out.suffix.lower() != ".png":
         raise ValueError(f"output {out} must be a .png file")

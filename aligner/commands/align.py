@@ -122,6 +122,9 @@ def display_name(folder: Path) -> str:
 
 
 KNOWN_OUTPUTS = (*OUTPUTS, "pr.png", "experience.graphml")
+#: the largest finite --eta: its products with costs (about 1) stay far from overflow, and
+#: beyond it the smoothness term alone decides (1e308 overflowed: "eta = inf")
+MAX_ETA = 1e12
 
 
 def _inputs(test: Path, refs: Sequence[Path]) -> list[tuple[str, Path]]:
@@ -277,7 +280,7 @@ def _cached_descriptors(conf: dict[str, Any], test: Path, refs: Sequence[Path]
         return run
 
     descs, hits = [], []
-    for flag, folder in [("test", test)] + [(f"reference {i}", r) for i, r in enumerate(refs)]:
+    for flag, folder in [("--test", test)] + [("--ref", r) for r in refs]:  # the flags the user typed
         t = time.perf_counter()
         load_before = seconds["load"]
         desc, hit = cached_descriptors(cache, Path(folder), digests.get(str(Path(folder).absolute())), extractor, size, describe(flag))
@@ -505,6 +508,10 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
                 raise AlignError(f"--eta: {e}") from None
             if velocity_path and not np.isfinite(conf["eta"]):
                 raise AlignError("--eta must be finite with --formulation velocity")
+            if np.isfinite(conf["eta"]) and conf["eta"] > MAX_ETA:
+                # eta times a cost overflowed to inf ("eta = inf"), or made every cost vanish beside it
+                raise AlignError(f"--eta {args.eta} is too large: at most {MAX_ETA:g} (costs are about 1), or inf "
+                                 "where the formulation takes it")
     if not velocity_path and (args.velocity is not None or args.direction != "forward"):
         raise AlignError("--velocity and --direction apply to --formulation velocity only")
     if velocity_path and args.uncoupled:

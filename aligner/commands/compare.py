@@ -118,6 +118,8 @@ def build_conf(args: argparse.Namespace) -> dict:
     from ..compare import method_keywords
 
     conf = select_methods(confs[args.conf], split_method_list(args.methods))
+    if args.seed < 0:
+        raise CompareError(f"--seed must be a non-negative integer (the random floor's seed), got {args.seed}")
     conf["seed"] = int(args.seed)
     conf["size"] = args.size
     if args.k_max is not None:

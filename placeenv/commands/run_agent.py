@@ -209,6 +209,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     if args.dataset is not None and not args.dataset.is_dir():
         raise ValueError(f"--dataset {args.dataset} is not a folder")
+    if args.dataset is not None and args.size is not None:
+        # a dataset's frames are on disk at their size: --size would be silently ignored
+        raise ValueError(f"--size goes with a generated --scenario; the frames of --dataset {args.dataset} are "
+                         "used at the size they were written")
+    if args.dataset is not None and args.scenario_seed != 0:
+        raise ValueError("--scenario-seed goes with --scenario, not with --dataset")
     env_kwargs: dict[str, Any] = {
         "obs_type": args.obs_type,
         "start": args.start,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 from placematch_io import output_path
 
-from scenes.show import main
+from scenes.show import MAX_PLACES, check_places, main
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,12 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a dataset folder written by `placematch generate`, a folder of frames, or of run folders")
     parser.add_argument("--out", required=True, type=output_path, help="contact sheet PNG")
     parser.add_argument("--speed-out", type=Path, default=None, help="speed plot PNG (default: <out>_speed.png)")
-    parser.add_argument("--places", type=int, default=6, help="columns: places along the route (default 6)")
+    parser.add_argument("--places", type=int, default=6, help=f"columns: places along the route (default 6, at most {MAX_PLACES})")
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.places < 1:
-        raise ValueError(f"--places must be >= 1, got {args.places}")
+    check_places(args.places)  # before anything is read: 2000 columns took 3.9 GB
     sheet, speed = main(args.dataset, args.out, speed_out=args.speed_out, n_places=args.places)
     print(f"wrote {sheet} and {speed}" if speed is not None else f"wrote {sheet} (no poses: no speed plot)")
     return 0
