@@ -4,6 +4,7 @@ byte-identical for any worker count, a locked output folder, bounded route lengt
 disk reported as such, Ctrl-C as one line and exit code 130."""
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -253,20 +254,46 @@ def test_a_real_full_disk_says_no_space_left(tiny_disk, monkeypatch):
     assert not list((tiny_disk / "b").glob(".*.partial/frames/.*"))  # ... and no half-written temporary
 
 
+def _catches(pid: int, signum: int) -> bool:
+    """Has process ``pid`` a handler for ``signum`` (its SigCgt mask in /proc)?"""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (signum - 1) & 1)
+    return False
+
+
+def _sigint_as_in_a_terminal() -> None:
+    # a terminal's job starts with SIGINT at its default; a test process may have it ignored
+    # (a background job of a non-interactive shell, some runners' workers), which the child
+    # would inherit and keep (cli.main leaves an ignored SIGINT ignored): exit 0, not 130
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_exits_130_with_one_line_and_stops_the_workers(tmp_path):
     out = tmp_path / "ds"
-    proc = _start(out, workers=2, start_new_session=True)  # its own process group, like a terminal's job
+    # its own process group, like a terminal's job; a run that cannot finish while the test
+    # waits, however loaded the machine (1000 frames, as the SIGTERM test)
+    proc = _start(out, workers=2, frames=1000, length=600.0, start_new_session=True,
+                  preexec_fn=_sigint_as_in_a_terminal)
     workers: set[int] = set()
     try:
         def rendering() -> bool:
             workers.update(children(proc.pid))
-            return len(_partial_frames(out)) >= 3
+            return len(_partial_frames(out)) >= 3 and bool(workers) and _catches(proc.pid, signal.SIGINT)
 
         _wait_for(rendering, proc)
+        # the state, not the time: the whole group stopped, checked still rendering (its
+        # handler installed, workers alive, partial frames), then Ctrl-C queued and delivered
+        # on SIGCONT, so nothing can finish between the check and the signal
+        os.killpg(proc.pid, signal.SIGSTOP)
+        assert proc.poll() is None and _partial_frames(out) and any(alive(p) for p in workers)
         os.killpg(proc.pid, signal.SIGINT)  # Ctrl-C reaches the whole group
-        _, err = proc.communicate(timeout=20)
+        os.killpg(proc.pid, signal.SIGCONT)
+        _, err = proc.communicate(timeout=30)
     finally:
         if proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGCONT)
             proc.kill()
     assert proc.returncode == 130
     assert err.strip().splitlines() == ["placematch generate: interrupted"]
