@@ -22,7 +22,6 @@ nearest reference frame (metres); for frame truth, the first reference's frame i
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 from pathlib import Path

@@ -106,7 +106,7 @@ def read_poses(path: Path, unknown: Sequence[str] = ()) -> np.ndarray:
                         raise DatasetError(f"{where}: {name} is {cell.strip()!r}, not a finite number")
                     row.append(v)
                 if row[0] != len(rows):
-                    raise DatasetError(f"{where}: frame {cell_text(r[0])} where frame {len(rows)} was expected "
+                    raise DatasetError(f"{where}: frame {_cell_text(r[0])} where frame {len(rows)} was expected "
                                        "(frames are numbered 0, 1, ... in order)")
                 rows.append(row)
     except (OSError, StopIteration, UnicodeDecodeError, csv.Error) as e:
@@ -114,7 +114,7 @@ def read_poses(path: Path, unknown: Sequence[str] = ()) -> np.ndarray:
     return np.asarray(rows, dtype=np.float64).reshape(-1, len(POSE_FIELDS))
 
 
-def cell_text(cell: str) -> str:
+def _cell_text(cell: str) -> str:
     return repr(cell.strip())[:30]
 
 

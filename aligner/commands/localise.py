@@ -22,7 +22,6 @@ read; on a cluster every worker must see the folders at the same paths.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from pathlib import Path
 from typing import Any, Sequence

@@ -6,7 +6,6 @@ from __future__ import annotations
 import io
 import os
 import warnings
-import zipfile
 from pathlib import Path
 
 import numpy as np

@@ -4,7 +4,6 @@ run-agent --size beside --dataset)."""
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import pytest
 
