@@ -303,7 +303,7 @@ def _refuse_broken_link(out: Path, flag: str) -> None:
     except OSError as e:
         if e.errno == errno.ELOOP:
             raise NotADirectoryError(f"{flag} {out} is a symbolic link loop") from None
-        raise PermissionError(f"{flag} {out} cannot be checked ({e.strerror or e})") from None
+        # anything else (a file on the way, no permission) is the checks' below to name
 
 
 def check_output_folder(out: str | Path, flag: str = "output folder", known: Iterable[str] | None = None,
