@@ -129,3 +129,35 @@ def test_generate_keeps_the_users_partial_looking_folders(tmp_path, capsys):
     with pytest.raises(ValueError, match="not a partial run placematch made"):
         RunWriter(out, "newrun", {"a": 1}).__enter__()
     assert (theirs / "keep.txt").read_text() == "mine"
+
+
+def test_localise_refuses_a_folder_it_did_not_write_and_an_out_inside_the_map(tmp_path, capsys):
+    runs = tmp_path / "map"
+    write_frames(runs / "day", 8)
+    write_frames(runs / "night", 8)
+    test = write_frames(tmp_path / "walk", 8)
+    out = tmp_path / "loc"
+    out.mkdir()
+    (out / "summary.csv").write_text("my own summary")
+    err = _refused(capsys, cli, ["localise", "--map", str(runs), "--test", str(test), "--out", str(out),
+                                 "--workers", "1"])
+    assert "non-empty folder that placematch did not write" in err
+    assert (out / "summary.csv").read_text() == "my own summary"
+    err = _refused(capsys, cli, ["localise", "--map", str(runs), "--test", str(test), "--out",
+                                 str(runs / "results"), "--workers", "1"])
+    assert f"is inside --map {runs}" in err and not (runs / "results").exists()
+
+
+def test_localise_runs_again_over_its_own_output(tmp_path, capsys):
+    runs = tmp_path / "map"
+    write_frames(runs / "day", 8)
+    write_frames(runs / "night", 8)
+    test = write_frames(tmp_path / "walk", 8)
+    out = tmp_path / "loc"
+    argv = ["localise", "--map", str(runs), "--test", str(test), "--out", str(out), "--workers", "1", "--k-max", "2"]
+    assert cli(argv) == 0
+    first = (out / "walk" / "matches.csv").read_bytes()
+    manifest = json.loads((out / MANIFEST).read_text())["files"]
+    assert set(manifest) == {"summary.csv", "summary.md", "walk"} and (out / "walk" / MANIFEST).is_file()
+    assert cli(argv) == 0  # its own folder: no --force needed
+    assert (out / "walk" / "matches.csv").read_bytes() == first and (out / "summary.csv").is_file()
