@@ -180,10 +180,18 @@ def _pil_size(data: bytes) -> tuple[int, int] | None:
         return None
 
 
+def _bmp_size(data: bytes) -> tuple[int, int] | None:
+    """A BMP's (width, |height|) from its BITMAPINFOHEADER (or later), for the pixel bound
+    only (Pillow's lazy open costs ~3 ms a frame; a negative height is a top-down bitmap)."""
+    if data[:2] != b"BM" or len(data) < 26 or int.from_bytes(data[14:18], "little") < 40:
+        return None
+    return (int.from_bytes(data[18:22], "little", signed=True), abs(int.from_bytes(data[22:26], "little", signed=True)))
+
+
 def check_pixels(path: Path, data: bytes) -> tuple[int, int] | None:
     """The frame's (width, height) from its header, refused (naming the file) above
     :func:`max_pixels`: before the decoder allocates what the header claims."""
-    wh = header_size(data) or _pil_size(data)
+    wh = header_size(data) or _bmp_size(data) or _pil_size(data)
     if wh is not None:
         pixels, bound = wh[0] * wh[1], max_pixels()
         if wh[0] <= 0 or wh[1] <= 0:
