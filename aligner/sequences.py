@@ -472,13 +472,9 @@ _JPEG_SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xC
 
 
 def header_size(data: bytes) -> tuple[int, int] | None:
-    """(width, height) of a JPEG, PNG or BMP from its header, without decoding (nor importing
+    """(width, height) of a JPEG or PNG from its header, without decoding (nor importing
     OpenCV); None when the header does not settle it: another format, or EXIF data (an
     orientation tag would make the decoded frame's size the header's turned by 90°)."""
-    if data[:2] == b"BM" and len(data) >= 26 and int.from_bytes(data[14:18], "little") >= 40:
-        # BITMAPINFOHEADER or later: width, then height (negative: stored top-down)
-        return (int.from_bytes(data[18:22], "little", signed=True),
-                abs(int.from_bytes(data[22:26], "little", signed=True)))
     if data.startswith(_PNG):
         idat = data.find(b"IDAT")
         if len(data) < 24 or data[12:16] != b"IHDR" or b"eXIf" in data[: idat if idat >= 0 else len(data)]:
