@@ -191,7 +191,7 @@ def _bmp_size(data: bytes) -> tuple[int, int] | None:
 def check_pixels(path: Path, data: bytes) -> tuple[int, int] | None:
     """The frame's (width, height) from its header, refused (naming the file) above
     :func:`max_pixels`: before the decoder allocates what the header claims."""
-    wh = header_size(data) or _bmp_size(data) or _pil_size(data)
+    wh = _header_dims(data, exif_ok=True) or _bmp_size(data) or _pil_size(data)
     if wh is not None:
         pixels, bound = wh[0] * wh[1], max_pixels()
         if wh[0] <= 0 or wh[1] <= 0:
@@ -475,9 +475,16 @@ def header_size(data: bytes) -> tuple[int, int] | None:
     """(width, height) of a JPEG or PNG from its header, without decoding (nor importing
     OpenCV); None when the header does not settle it: another format, or EXIF data (an
     orientation tag would make the decoded frame's size the header's turned by 90°)."""
+    return _header_dims(data, exif_ok=False)
+
+
+def _header_dims(data: bytes, exif_ok: bool) -> tuple[int, int] | None:
+    """:func:`header_size`; with ``exif_ok`` the stored (width, height) even beside EXIF
+    data (an orientation turns the frame, not its pixel count: enough for the pixel bound)."""
     if data.startswith(_PNG):
         idat = data.find(b"IDAT")
-        if len(data) < 24 or data[12:16] != b"IHDR" or b"eXIf" in data[: idat if idat >= 0 else len(data)]:
+        if len(data) < 24 or data[12:16] != b"IHDR" or (
+                not exif_ok and b"eXIf" in data[: idat if idat >= 0 else len(data)]):
             return None
         return int.from_bytes(data[16:20], "big"), int.from_bytes(data[20:24], "big")
     if not data.startswith(_JPEG):
@@ -494,7 +501,7 @@ def header_size(data: bytes) -> tuple[int, int] | None:
             i += 2
             continue
         length = int.from_bytes(data[i + 2 : i + 4], "big")
-        if marker == 0xE1 and data[i + 4 : i + 8] == b"Exif":
+        if marker == 0xE1 and data[i + 4 : i + 8] == b"Exif" and not exif_ok:
             return None
         if marker in _JPEG_SOF:
             if i + 9 > len(data):
