@@ -37,6 +37,7 @@ import os
 import pickle
 import re
 import signal
+import stat
 import sys
 import uuid
 from pathlib import Path
@@ -261,8 +262,29 @@ class TaskCache:
     def path(self, key: str) -> Path:
         return self.folder / key[:2] / f"{key}.pkl"
 
+    def _trusted(self, p: Path) -> bool:
+        """Unpickling runs what the file names: only an entry that is the user's own regular
+        file, in folders (the entry's and the cache's) that only the user may write, is read.
+        Anything else is a miss, computed again and replaced."""
+        uid = os.geteuid()
+        try:
+            st = os.lstat(p)
+            if not stat.S_ISREG(st.st_mode) or st.st_uid != uid:
+                return False
+            for folder in (p.parent, self.folder):
+                fs = os.stat(folder)
+                if fs.st_uid != uid or fs.st_mode & 0o022:
+                    return False
+        except OSError:
+            return False
+        return True
+
     def get(self, key: str) -> tuple[bool, Any]:
         p = self.path(key)
+        if not p.exists():
+            return False, None
+        if not self._trusted(p):
+            return False, None
         try:
             return True, pickle.loads(p.read_bytes())
         except FileNotFoundError:
@@ -271,7 +293,12 @@ class TaskCache:
             return False, None  # unreadable (e.g. written by other code): computed again
 
     def put(self, key: str, result: Any) -> None:
-        write_bytes_atomic(self.path(key), pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+        p = self.path(key)
+        for folder in (self.folder, p.parent):  # private (0700), whatever the umask: see _trusted
+            if not folder.is_dir():
+                folder.mkdir(parents=True, exist_ok=True)
+                os.chmod(folder, 0o700)
+        write_bytes_atomic(p, pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
 
 
 # --------------------------------------------------------------------------- the executor

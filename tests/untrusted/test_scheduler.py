@@ -61,3 +61,27 @@ def test_a_cluster_without_workers_is_reported_after_the_stated_wait(monkeypatch
                 pass
         assert time.perf_counter() - t0 < 10
     assert "has no workers yet; waiting up to 1.5 s" in capsys.readouterr().err
+
+
+def test_the_task_cache_unpickles_only_the_users_own_private_entries(tmp_path):
+    from placematch_io.execution import TaskCache
+
+    cache = TaskCache(tmp_path / "cache")
+    key = cache.key(len, [1, 2])
+    cache.put(key, {"result": 1})
+    assert cache.get(key) == (True, {"result": 1})
+    assert (tmp_path / "cache").stat().st_mode & 0o777 == 0o700
+    # a planted entry in a folder others may write: never unpickled (a miss, recomputed)
+    marker = tmp_path / "PWNED"
+    evil = b"cbuiltins\nopen\n(" + pickle_str(marker) + b"S'w'\ntR."
+    cache.path(key).write_bytes(evil)
+    (tmp_path / "cache").chmod(0o777)
+    assert cache.get(key) == (False, None) and not marker.exists()
+    if os.geteuid() == 0:
+        (tmp_path / "cache").chmod(0o700)
+        os.chown(cache.path(key), 65534, 65534)  # another user's file
+        assert cache.get(key) == (False, None) and not marker.exists()
+
+
+def pickle_str(path: Path) -> bytes:
+    return b"S'" + str(path).encode() + b"'\n"
