@@ -8,6 +8,7 @@ import networkx as nx
 import pytest
 
 from placeenv.cli import main as cli
+from placematch_io import MANIFEST
 
 pytestmark = pytest.mark.slow
 
@@ -32,7 +33,7 @@ def demo_out(cache: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 def test_demo_writes_every_output(demo_out: Path) -> None:
     assert OUTPUTS <= {p.name for p in demo_out.iterdir()}
-    assert not [p for p in demo_out.iterdir() if p.name.startswith(".")]  # no temp files left
+    assert [p.name for p in demo_out.iterdir() if p.name.startswith(".")] == [MANIFEST]  # no temp files left
     record = json.loads((demo_out / "demo.json").read_text())
     assert set(record["outputs"]) == OUTPUTS
     rows = {r["name"]: r for r in record["rows"]}

@@ -4,9 +4,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import placematch_io
 from placematch_io import output_path
 
 from ..demo import check_conf, confs, main
+
+
+#: every file the demo writes into --out (its manifest lists them)
+OUTPUTS = ("table.md", "table.json", "pr.png", "surface.png", "match_sheet.png", "route_map.png", "matches.csv",
+           "experience.graphml", "demo.json")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--formulation", choices=("velocity", "paper", "exact"), default=d["formulation"])
     parser.add_argument("--tolerance-m", type=float, default=d["tolerance_m"], help="true-match tolerance in metres")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out that placematch did not write, replacing files of the "
+                             "output names (other files, and folders, are never touched)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -33,7 +42,13 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--scenario {conf['scenario']!r} is unknown; known: {', '.join(sorted(PRESETS))}")
     if args.out.exists() and not args.out.is_dir():
         raise ValueError(f"--out {args.out} exists and is not a folder")
+    # the output rules of align/compare (placematch_io.check_output_folder), before any work:
+    # only a folder a demo wrote, or --force; never a file of an output's name it cannot prove its own
+    placematch_io.check_output_folder(args.out, "--out", OUTPUTS, args.force)
     main(conf, args.out, progress=not args.quiet)
+    out = Path(args.out)
+    written = {n: placematch_io.file_record(out / n) for n in OUTPUTS if (out / n).is_file()}
+    placematch_io.write_manifest(out, written)
     return 0
 
 

@@ -161,3 +161,12 @@ def test_localise_runs_again_over_its_own_output(tmp_path, capsys):
     assert set(manifest) == {"summary.csv", "summary.md", "walk"} and (out / "walk" / MANIFEST).is_file()
     assert cli(argv) == 0  # its own folder: no --force needed
     assert (out / "walk" / "matches.csv").read_bytes() == first and (out / "summary.csv").is_file()
+
+
+def test_demo_refuses_a_folder_it_did_not_write(tmp_path, capsys):
+    out = tmp_path / "placematch-demo"
+    out.mkdir()
+    (out / "pr.png").write_bytes(b"my figure")
+    err = _refused(capsys, cli, ["demo", "--out", str(out), "--quiet"])
+    assert "non-empty folder that placematch did not write" in err and "--force" in err
+    assert (out / "pr.png").read_bytes() == b"my figure"
