@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import placematch_io
 from placematch_io import output_path
 from typing import Any
 
@@ -55,7 +56,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="AGENT.KEY=VALUE",
                         help="agent option, e.g. maxflow.window=12 (value parsed as JSON when it can be)")
     parser.add_argument("--out", type=output_path, default=None,
-                        help="folder for summary.json, one per-step CSV log per agent and pr_curves.png")
+                        help="folder for summary.json, one per-step CSV log per agent and pr_curves.png (an existing "
+                             "one only if placematch wrote it, or with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out that placematch did not write, replacing files of the "
+                             "output names (other files, and folders, are never touched)")
 
 
 def parse_settings(settings: list[str], agents: list[str]) -> dict[str, dict[str, Any]]:
@@ -230,7 +235,15 @@ def run(args: argparse.Namespace) -> int:
     configs = parse_settings(args.settings, agents)
     if args.model is not None:
         configs["ppo"].setdefault("model", str(args.model))
+    outputs = ("summary.json", "pr_curves.png", *(f"{a}.csv" for a in agents))
+    if args.out is not None:
+        # the output rules of align/compare, before any episode: only a folder placematch
+        # wrote, or --force; a file of an output's name replaced only when proven its own
+        placematch_io.check_output_folder(args.out, "--out", outputs, args.force)
     results = main(agents, env_kwargs, episodes=args.episodes, seed=args.seed, agent_configs=configs, out=args.out)
+    if args.out is not None:
+        out = Path(args.out)
+        placematch_io.write_manifest(out, {n: placematch_io.file_record(out / n) for n in outputs if (out / n).is_file()})
     print(format_table(results))
     if args.out is not None:
         print(f"\nwrote {args.out / 'summary.json'}, per-step logs and {args.out / 'pr_curves.png'}")

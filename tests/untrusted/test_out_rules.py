@@ -170,3 +170,12 @@ def test_demo_refuses_a_folder_it_did_not_write(tmp_path, capsys):
     err = _refused(capsys, cli, ["demo", "--out", str(out), "--quiet"])
     assert "non-empty folder that placematch did not write" in err and "--force" in err
     assert (out / "pr.png").read_bytes() == b"my figure"
+
+
+def test_run_agent_refuses_a_folder_it_did_not_write(tmp_path, capsys):
+    out = tmp_path / "agents"
+    out.mkdir()
+    (out / "nearest.csv").write_text("my log")
+    err = _refused(capsys, cli, ["run-agent", "nearest", "--out", str(out)])
+    assert "non-empty folder that placematch did not write" in err
+    assert (out / "nearest.csv").read_text() == "my log"
