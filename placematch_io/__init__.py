@@ -549,8 +549,9 @@ class OutputSet:
             return
         previous = read_manifest(out)
         entries = [p.name for p in out.iterdir() if p.name != MANIFEST]
-        if previous is not None and all(written_here(out, n, previous) for n in entries):
-            # every file there is a command's own: the whole set is exchanged in one step
+        if previous is not None and all((out / n).is_file() and written_here(out, n, previous) for n in entries):
+            # every entry there is a file a command wrote, unchanged: the whole set is exchanged
+            # in one step (a folder, even one with its own manifest, is never swapped away)
             if _exchange(tmp, out):
                 shutil.rmtree(tmp, ignore_errors=True)  # now the previous set
                 return
