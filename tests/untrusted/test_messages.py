@@ -89,3 +89,20 @@ def test_run_agent_size_beside_dataset_is_refused(tmp_path, capsys):
     (tmp_path / "ds").mkdir()
     err = _exit2(capsys, ["run-agent", "nearest", "--dataset", str(tmp_path / "ds"), "--size", "64x48"])
     assert "--size goes with a generated --scenario" in err
+
+
+def test_an_unlistable_folder_is_named_even_as_root(tmp_path, capsys, monkeypatch):
+    # chmod 000 does not stop root; the same error from the listing, as a user meets it
+    import os
+
+    test, ref = write_frames(tmp_path / "t", 6), write_frames(tmp_path / "r", 6)
+    real = os.scandir
+
+    def scandir(path="."):
+        if os.fspath(path) == str(test):
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path)
+
+    monkeypatch.setattr(os, "scandir", scandir)
+    err = _exit2(capsys, ["align", "--test", str(test), "--ref", str(ref), "--out", str(tmp_path / "o")])
+    assert f"--test: sequence folder {test} cannot be listed: Permission denied" in err

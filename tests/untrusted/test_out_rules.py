@@ -179,3 +179,34 @@ def test_run_agent_refuses_a_folder_it_did_not_write(tmp_path, capsys):
     err = _refused(capsys, cli, ["run-agent", "nearest", "--out", str(out)])
     assert "non-empty folder that placematch did not write" in err
     assert (out / "nearest.csv").read_text() == "my log"
+
+
+def test_a_full_disk_during_generate_keeps_the_whole_frames_for_the_resume(tmp_path, monkeypatch):
+    import errno
+
+    import placematch_io
+
+    conf = get_preset("demo", {"size": [32, 24], "frames": 6})
+    out = tmp_path / "ds"
+    real_open, written = open, []
+
+    def filling(path, mode="r", *a, **k):
+        if "w" in mode and str(path).endswith(".png"):
+            if len(written) >= 4:  # the disk fills after four frames
+                raise OSError(errno.ENOSPC, "No space left on device", str(path))
+            written.append(path)
+        return real_open(path, mode, *a, **k)
+
+    monkeypatch.setattr(placematch_io, "open", filling, raising=False)
+    with pytest.raises(placematch_io.NoSpaceError, match="no space left on the device of"):
+        gen.main(conf, out, workers=1, progress=False)
+    kept = sorted(p for p in out.glob(".*.partial/frames/*.png") if not p.name.startswith("."))
+    assert len(kept) == 4  # as after a signal: not deleted, so the resume starts from them
+    assert not list(out.glob(".*.partial/frames/.*"))  # no half-written temporary
+    monkeypatch.setattr(placematch_io, "open", real_open, raising=False)
+    rendered = []
+    real_block = gen.render_block
+    monkeypatch.setattr(gen, "render_block", lambda t: rendered.append(len(t["view"])) or real_block(t))
+    gen.main(conf, out, workers=1, progress=False)  # space freed: the same command resumes
+    assert (out / "dataset.json").is_file()
+    assert sum(rendered) == 4 * 6 - 4  # only the missing frames of the four runs
