@@ -36,7 +36,7 @@ from typing import Any, Iterable, Iterator
 __all__ = [
     "NoSpaceError", "current_umask", "atomic_path", "write_bytes_atomic", "write_text_atomic",
     "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "MANIFEST",
-    "output_path", "file_record", "DATASET_FILE", "DatasetSchemaError", "read_dataset_meta", "inside", "read_manifest", "write_manifest", "written_here", "no_space", "cache_root",
+    "output_path", "refuse_broken_link", "file_record", "DATASET_FILE", "DatasetSchemaError", "read_dataset_meta", "inside", "read_manifest", "write_manifest", "written_here", "no_space", "cache_root",
     "Terminated", "request_termination", "request_interrupt", "pending_stop", "check_terminated",
     "termination_requested", "interrupt_requested", "clear_termination",
 ]
@@ -292,7 +292,7 @@ def _refuse_input_overlap(out: Path, flag: str, inputs: Iterable[tuple[str, str 
                 "would be read as inputs by the next run; choose a folder outside the inputs")
 
 
-def _refuse_broken_link(out: Path, flag: str) -> None:
+def refuse_broken_link(out: Path, flag: str) -> None:
     """A link to nothing (or a loop) as an output folder: refused, naming it, rather than
     replaced by the outputs or failing later with a bare Errno 40."""
     try:
@@ -322,7 +322,7 @@ def check_output_folder(out: str | Path, flag: str = "output folder", known: Ite
     command made is refused always (it is never removed).
     """
     out = Path(out)
-    _refuse_broken_link(out, flag)
+    refuse_broken_link(out, flag)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"{flag} {out} exists and is not a folder")
     if known is not None:

@@ -96,7 +96,7 @@ def check_out_dir(out_dir: Path, force: bool = False) -> Path:
     not a non-empty folder no generation wrote, unless ``force``."""
     out = Path(out_dir)
     try:
-        placematch_io.check_output_folder(out, "output folder")  # a link loop, a dangling link: named
+        placematch_io.refuse_broken_link(out, "output folder")  # a link loop, a dangling link: named
     except OSError as e:
         raise GenerateError(str(e)) from None
     if out.exists() and not out.is_dir():
