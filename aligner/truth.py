@@ -227,8 +227,10 @@ class _TruthUnpickler(pickle.Unpickler):
         try:
             return _ALLOWED_GLOBALS[(module, name)]
         except KeyError:
+            hint = (" (numpy scalars inside the lists: save them as plain ints, e.g. "
+                    "[int(i) for i in refs], or as arrays)") if name == "scalar" else ""
             raise pickle.UnpicklingError(
-                f"it names {module}.{name}, and only numpy arrays of lists and integers are read") from None
+                f"it names {module}.{name}, and only numpy arrays of lists and integers are read{hint}") from None
 
 
 def load_npy_restricted(path: str | Path) -> np.ndarray:
