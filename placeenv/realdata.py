@@ -22,7 +22,6 @@ nearest reference frame (metres); for frame truth, the first reference's frame i
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import shutil
 from pathlib import Path
@@ -33,6 +32,7 @@ import numpy as np
 from aligner.datasets import DatasetRuns, open_dataset
 from aligner.metrics import GroundTruth
 from aligner.sequences import working_size
+import placematch_io
 from scenes.dataset import DATASET_FILE, POSE_FIELDS, RunWriter, write_json_atomic
 
 #: bump when the layout of the converted copy changes
@@ -172,7 +172,7 @@ def run_features(run_path: Path) -> np.ndarray:
     if not f.is_file():
         raise ValueError(f"descriptor {FEATURES!r}: run {Path(run_path).name} has no given features; make the env with "
                          "dataset={'root': ..., 'features': DIR or [test.npy, ref.npy, ...]}")
-    return np.load(f, mmap_mode="r")
+    return np.load(f, mmap_mode="r", allow_pickle=False)
 
 
 def truth_for(spec: dict[str, Any], test: str, refs: Sequence[str], tolerance_m: float) -> GroundTruth:
@@ -184,7 +184,7 @@ def truth_for(spec: dict[str, Any], test: str, refs: Sequence[str], tolerance_m:
 def load_spec(dataset_root: Path) -> dict[str, Any] | None:
     """For a converted copy, where it came from (else None: a generated dataset)."""
     f = Path(dataset_root) / DATASET_FILE
-    real = json.loads(f.read_text()).get("real") if f.is_file() else None
+    real = placematch_io.read_dataset_meta(dataset_root).get("real") if f.is_file() else None
     if not real:
         return None
     return {"root": real["root"], "truth": real.get("truth_file")}

@@ -191,6 +191,10 @@ def resolve_dataset(
 def normalise_rows(x: np.ndarray) -> np.ndarray:
     """Rows scaled to unit L2 norm (all-zero rows stay zero), float32."""
     x = np.asarray(x, dtype=np.float32)
+    # divided by each row's largest magnitude first: the squares of x1e20 overflow float32
+    # (the norm became inf and the row zero); of 1e-30, underflow to 0
+    peak = np.abs(x).max(axis=1, keepdims=True) if x.size else np.zeros((len(x), 1), np.float32)
+    x = np.divide(x, peak, out=np.zeros_like(x), where=peak > 0)
     n = np.linalg.norm(x, axis=1, keepdims=True)
     out = np.divide(x, n, out=np.zeros_like(x), where=n > 0)
     # rounding may leave a lone component a hair above 1: keep inside the observation Box
@@ -283,7 +287,7 @@ def run_descriptors(
     path = cache_root() / "descriptors" / f"{run.name}-{descriptor}-{_digest(key, 16)}.npy"
     if cache and path.is_file():
         try:
-            arr = np.load(path, mmap_mode="r")
+            arr = np.load(path, mmap_mode="r", allow_pickle=False)
             if arr.ndim == 2 and len(arr) == len(run):
                 return arr
         except (OSError, ValueError):
@@ -298,7 +302,7 @@ def run_descriptors(
         from scenes.dataset import write_json_atomic
 
         write_json_atomic(meta, key)
-        return np.load(path, mmap_mode="r")
+        return np.load(path, mmap_mode="r", allow_pickle=False)
     except OSError as e:
         warnings.warn(f"descriptor cache {path.parent} not writable ({e}); computing in memory", stacklevel=2)
         desc.setflags(write=False)

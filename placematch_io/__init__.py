@@ -10,7 +10,8 @@ they share, so there is one writer and not one per package:
 - :class:`OutputSet`: a whole folder of outputs written into a temporary sibling and
   renamed into place at the end (a failed command leaves the previous set untouched;
   temporaries of killed runs are removed by the next run);
-- :func:`check_output_folder`: is an output folder usable, without creating anything;
+- :func:`check_output_folder`: is an output folder usable, without creating anything, and
+  (with the names a command writes) may the command write there (its manifest, its inputs);
 - :func:`cache_root`: the one cache folder (generated scenarios, described frames);
 - a full disk is reported as :class:`NoSpaceError` ("no space left on the device of X").
 
@@ -20,9 +21,11 @@ make them private (0600 / 0700); every one gets ``0666 & ~umask`` (files) or
 """
 from __future__ import annotations
 
+import argparse
 import contextlib
 import ctypes
 import errno
+import hashlib
 import json
 import os
 import shutil
@@ -32,7 +35,8 @@ from typing import Any, Iterable, Iterator
 
 __all__ = [
     "NoSpaceError", "current_umask", "atomic_path", "write_bytes_atomic", "write_text_atomic",
-    "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "no_space", "cache_root",
+    "write_json_atomic", "save_figure", "make_temp_dir", "check_output_folder", "OutputSet", "MANIFEST",
+    "output_path", "refuse_broken_link", "file_record", "DATASET_FILE", "DatasetSchemaError", "read_dataset_meta", "inside", "read_manifest", "write_manifest", "written_here", "no_space", "cache_root",
     "Terminated", "request_termination", "request_interrupt", "pending_stop", "check_terminated",
     "termination_requested", "interrupt_requested", "clear_termination",
 ]
@@ -207,16 +211,122 @@ def _pid_alive(pid: int) -> bool:
     return True
 
 
-def check_output_folder(out: str | Path, flag: str = "output folder") -> Path:
+#: in every output folder a command wrote: the names and contents of the files it wrote, so
+#: that a later command replaces or removes only those (see :class:`OutputSet`)
+MANIFEST = ".placematch-manifest.json"
+
+
+def output_path(text: str) -> Path:
+    """``argparse`` type of ``--out``: a path, never the empty string (which would be the
+    working folder, written into without the user naming it)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("an empty path is not an output folder (it would be the working folder)")
+    return Path(text)
+
+
+def _plain_name(name: object) -> bool:
+    return isinstance(name, str) and name not in ("", ".", "..", MANIFEST) and "/" not in name and "\0" not in name
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def file_record(path: Path) -> dict[str, Any]:
+    """What a manifest records of a file a command wrote: its size and SHA-256."""
+    return {"size": path.stat().st_size, "sha256": _sha256(path)}
+
+
+def read_manifest(out: str | Path) -> dict[str, dict[str, Any]] | None:
+    """``name -> {"size", "sha256"}`` of the files a command wrote in ``out``; None when
+    ``out`` has no readable manifest. Entries that are not plain file names are ignored
+    (a forged ``../x`` never makes a path outside ``out`` count as written)."""
+    try:
+        data = json.loads((Path(out) / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    files = data.get("files") if isinstance(data, dict) else None
+    if not isinstance(files, dict):
+        return None
+    return {n: r for n, r in files.items() if _plain_name(n) and isinstance(r, dict)
+            and isinstance(r.get("size"), int) and isinstance(r.get("sha256"), str)}
+
+
+def written_here(out: Path, name: str, manifest: dict[str, dict[str, Any]] | None) -> bool:
+    """Is ``out/name`` a file a command wrote, unchanged since (size and SHA-256 as recorded)?
+    A folder counts when it holds a manifest of its own (an output set inside, e.g. one
+    ``localise`` run)."""
+    p = out / name
+    if p.is_symlink():
+        return False
+    if p.is_dir():
+        return manifest is not None and name in manifest and (p / MANIFEST).is_file()
+    rec = (manifest or {}).get(name)
+    if rec is None or not p.is_file():
+        return False
+    try:
+        return rec.get("folder") is not True and p.stat().st_size == rec["size"] and _sha256(p) == rec["sha256"]
+    except OSError:
+        return False
+
+
+def write_manifest(out: str | Path, files: dict[str, dict[str, Any]]) -> None:
+    write_json_atomic(Path(out) / MANIFEST, {"files": files, "written_by": "placematch"})
+
+
+def _refuse_input_overlap(out: Path, flag: str, inputs: Iterable[tuple[str, str | Path]]) -> None:
+    ro = out.resolve()
+    if ro == Path(ro.anchor):
+        raise PermissionError(f"{flag} {out} is the root of the file system; choose a folder for the outputs")
+    for iflag, path in inputs:
+        if path is None:
+            continue
+        ri = Path(path).resolve()
+        if ro == ri or ri in ro.parents:
+            raise ValueError(
+                f"{flag} {out} is {'the same folder as' if ro == ri else 'inside'} {iflag} {path}: outputs there "
+                "would be read as inputs by the next run; choose a folder outside the inputs")
+
+
+def refuse_broken_link(out: Path, flag: str) -> None:
+    """A link to nothing (or a loop) as an output folder: refused, naming it, rather than
+    replaced by the outputs or failing later with a bare Errno 40."""
+    try:
+        os.stat(out)
+    except FileNotFoundError:
+        if os.path.islink(out):
+            raise NotADirectoryError(f"{flag} {out} is a symbolic link to a missing place ({os.readlink(out)})") from None
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise NotADirectoryError(f"{flag} {out} is a symbolic link loop") from None
+        # anything else (a file on the way, no permission) is the checks' below to name
+
+
+def check_output_folder(out: str | Path, flag: str = "output folder", known: Iterable[str] | None = None,
+                        force: bool = False, inputs: Iterable[tuple[str, str | Path]] = ()) -> Path:
     """Check that ``out`` can become an output folder, creating nothing.
 
     ``out`` must be a folder or not exist; the nearest existing folder above it must be
     writable (a probe file is made and removed there). Raises ``NotADirectoryError`` /
     ``PermissionError`` naming ``flag`` and the path.
+
+    With ``known`` (the names a command may write) the output rules apply too: ``out`` is
+    not ``/`` nor equal to or inside one of ``inputs`` (``(flag, path)`` pairs); an
+    existing non-empty ``out`` without a manifest (a folder no command wrote) is refused
+    unless ``force``; a file of a ``known`` name that a command did not write (or that
+    changed since) is refused unless ``force``; a folder of a ``known`` name that no
+    command made is refused always (it is never removed).
     """
     out = Path(out)
+    refuse_broken_link(out, flag)
     if out.exists() and not out.is_dir():
         raise NotADirectoryError(f"{flag} {out} exists and is not a folder")
+    if known is not None:
+        _refuse_input_overlap(out, flag, inputs)
     parent = out.absolute().parent
     while not parent.exists():
         parent = parent.parent
@@ -230,7 +340,122 @@ def check_output_folder(out: str | Path, flag: str = "output folder") -> Path:
                 pass
     except OSError as e:
         raise PermissionError(f"{flag} {out} is not a writable folder ({e.strerror or e})") from None
+    if known is None or not out.is_dir():
+        return out
+    manifest = read_manifest(out)
+    try:
+        entries = sorted(p.name for p in out.iterdir() if p.name != MANIFEST)
+    except OSError as e:
+        raise PermissionError(f"{flag} {out} cannot be listed ({e.strerror or e})") from None
+    if manifest is None and entries and not force:
+        shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        raise FileExistsError(
+            f"{flag} {out} is a non-empty folder that placematch did not write ({shown}); choose a new or empty "
+            "folder, or give --force to write beside those files")
+    for name in sorted(set(known)):
+        p = out / name
+        if not (p.exists() or p.is_symlink()) or written_here(out, name, manifest):
+            continue
+        if p.is_dir() and not p.is_symlink():
+            raise IsADirectoryError(f"{flag} {out}: {p} is a folder placematch did not make; not replacing it "
+                                    "(move it, or choose another --out)")
+        if not force:
+            raise FileExistsError(f"{flag} {out}: {p} was not written by placematch (or was changed since); "
+                                  "not replacing it: move it, or give --force")
     return out
+
+
+# --------------------------------------------------------------------------- dataset.json
+
+DATASET_FILE = "dataset.json"
+
+
+class DatasetSchemaError(ValueError):
+    """A ``dataset.json`` that does not follow :func:`read_dataset_meta`'s schema; the
+    message names the file and the field."""
+
+
+def _run_name_problem(name: object) -> str | None:
+    if not isinstance(name, str):
+        return f"is {type(name).__name__} {name!r:.40}, not a run name (a string)"
+    if not name or name in (".", ".."):
+        return f"{name!r} is not a run name"
+    if "/" in name or "\\" in name or "\0" in name or os.path.isabs(name):
+        return f"{name!r} is a path, not a folder name inside the dataset"
+    if name.startswith("."):
+        return f"{name!r} is hidden (a generation's temporary), not a run"
+    try:
+        name.encode("utf-8")
+    except UnicodeEncodeError:
+        return f"{name!r} is not valid UTF-8"
+    return None
+
+
+def read_dataset_meta(root: str | Path) -> dict[str, Any]:
+    """``<root>/dataset.json``, checked against the one schema every reader uses.
+
+    Required: an object with ``runs`` (a non-empty list of distinct run names, each a
+    plain folder name inside ``root``: no ``/``, ``..``, absolute path or hidden name) and
+    ``test`` (one of them). Optional, checked when present: ``synchronised`` (bool),
+    ``seed`` (int), ``fps`` (finite number > 0), ``size`` ([width, height] positive ints),
+    ``config`` and ``real`` (objects). Other fields are kept as they are. Raises
+    :class:`DatasetSchemaError` naming the file and the field; never reads anything but
+    that file.
+    """
+    f = Path(root) / DATASET_FILE
+    try:
+        text = f.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DatasetSchemaError(f"{f} is not UTF-8 text ({e.reason} at byte {e.start})") from None
+    except OSError as e:
+        raise DatasetSchemaError(f"{f} cannot be read: {e.strerror or e}") from None
+    try:
+        # NaN / Infinity are not JSON: refused rather than carried into a configuration
+        meta = json.loads(text, parse_constant=_no_constant)
+    except (ValueError, RecursionError) as e:
+        raise DatasetSchemaError(f"{f} is not valid JSON: {e}") from None
+    if not isinstance(meta, dict):
+        raise DatasetSchemaError(f"{f}: the top level must be an object with the fields 'runs' and 'test', got {type(meta).__name__}")
+    runs = meta.get("runs")
+    if not isinstance(runs, list) or not runs:
+        got = "nothing" if "runs" not in meta else f"{json.dumps(runs)[:60]}"
+        raise DatasetSchemaError(f"{f}: field 'runs' must be a non-empty list of run folder names, got {got}")
+    seen: set[str] = set()
+    for k, name in enumerate(runs):
+        problem = _run_name_problem(name)
+        if problem:
+            raise DatasetSchemaError(f"{f}: field 'runs[{k}]' {problem}")
+        if name in seen:
+            raise DatasetSchemaError(f"{f}: field 'runs[{k}]' repeats run {name!r}")
+        seen.add(name)
+    test = meta.get("test")
+    if not isinstance(test, str) or test not in seen:
+        raise DatasetSchemaError(f"{f}: field 'test' must name one of the runs {runs}, got {test!r:.60}")
+    checks = {
+        "synchronised": (lambda v: isinstance(v, bool), "true or false"),
+        "seed": (lambda v: isinstance(v, int) and not isinstance(v, bool), "an integer"),
+        "fps": (lambda v: isinstance(v, (int, float)) and not isinstance(v, bool) and 0 < v < float("inf"),
+                "a number > 0"),
+        "size": (lambda v: isinstance(v, list) and len(v) == 2
+                 and all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in v), "[width, height]"),
+        "config": (lambda v: isinstance(v, dict), "an object"),
+        "real": (lambda v: isinstance(v, dict), "an object"),
+    }
+    for field_name, (ok, what) in checks.items():
+        if field_name in meta and not ok(meta[field_name]):
+            raise DatasetSchemaError(f"{f}: field {field_name!r} must be {what}, got {json.dumps(meta[field_name])[:60]}")
+    return meta
+
+
+def _no_constant(name: str) -> Any:
+    raise ValueError(f"{name} is not a JSON value")
+
+
+def inside(root: str | Path, path: str | Path) -> bool:
+    """Does ``path`` (links resolved) lie inside ``root``? A run folder that is a link out of
+    its dataset is not read through it."""
+    r, p = Path(root).resolve(), Path(path).resolve()
+    return p == r or r in p.parents
 
 
 def _exchange(a: Path, b: Path) -> bool:
@@ -249,21 +474,27 @@ def _exchange(a: Path, b: Path) -> bool:
 class OutputSet:
     """A folder of outputs that appears whole: written in a temporary sibling, renamed at the end.
 
-    ``known`` names every file the command may write. On success the temporary folder
-    replaces ``out`` in one rename (an atomic exchange on Linux) when ``out`` holds only
-    such files; when it also holds other files (a shared results folder), those are kept
-    and each output is renamed in on its own, and outputs of the previous set that this
-    one did not write are removed. On an exception nothing in ``out`` changes. Entering
-    removes the temporaries of earlier runs whose process is gone (``kill -9``)::
+    ``known`` names every file the command may write. The set carries a manifest
+    (:data:`MANIFEST`: each file's size and SHA-256), and a later set replaces or removes
+    only files that manifest proves were written by a command and are unchanged. On
+    success the temporary folder replaces ``out`` in one rename (an atomic exchange on
+    Linux) when ``out`` holds only such files; otherwise (a shared results folder, given
+    ``--force``) each output is renamed in on its own and everything else is kept. The
+    rules of :func:`check_output_folder` are checked on entering, before any work. On an
+    exception nothing in ``out`` changes. Entering removes the temporaries of earlier runs
+    whose process is gone (``kill -9``)::
 
         with OutputSet(out, ("matches.csv", "surface.png")) as tmp:
             write_text_atomic(tmp / "matches.csv", text)
     """
 
-    def __init__(self, out: str | Path, known: Iterable[str], flag: str = "output folder") -> None:
+    def __init__(self, out: str | Path, known: Iterable[str], flag: str = "output folder", force: bool = False,
+                 inputs: Iterable[tuple[str, str | Path]] = ()) -> None:
         self.out = Path(out)
         self.known = set(known)
         self.flag = flag
+        self.force = force
+        self.inputs = list(inputs)
         self.tmp: Path | None = None
 
     def _prefix(self, kind: str) -> str:
@@ -284,7 +515,7 @@ class OutputSet:
         return removed
 
     def __enter__(self) -> Path:
-        check_output_folder(self.out, self.flag)
+        check_output_folder(self.out, self.flag, self.known, self.force, self.inputs)
         if self.out.is_symlink():  # replace the folder it points to, not the link
             self.out = self.out.resolve()
         self.out.absolute().parent.mkdir(parents=True, exist_ok=True)
@@ -311,11 +542,16 @@ class OutputSet:
 
     def _commit(self) -> None:
         tmp, out = self.tmp, self.out
+        written = sorted(p.name for p in tmp.iterdir() if p.name != MANIFEST)
+        write_manifest(tmp, {n: file_record(tmp / n) for n in written if (tmp / n).is_file()})
         if not out.exists():
             os.rename(tmp, out)
             return
-        foreign = [p for p in out.iterdir() if p.name not in self.known]
-        if not foreign:
+        previous = read_manifest(out)
+        entries = [p.name for p in out.iterdir() if p.name != MANIFEST]
+        if previous is not None and all((out / n).is_file() and written_here(out, n, previous) for n in entries):
+            # every entry there is a file a command wrote, unchanged: the whole set is exchanged
+            # in one step (a folder, even one with its own manifest, is never swapped away)
             if _exchange(tmp, out):
                 shutil.rmtree(tmp, ignore_errors=True)  # now the previous set
                 return
@@ -324,13 +560,20 @@ class OutputSet:
             os.rename(tmp, out)
             shutil.rmtree(old, ignore_errors=True)
             return
-        written = {p.name for p in tmp.iterdir()}
-        for name in sorted(written):
+        # checked again here, before anything is replaced: the folder may have changed during the work
+        ours = {n for n in (*written, *(previous or {})) if written_here(out, n, previous)}
+        for name in written:
+            target = out / name
+            if name in ours or not (target.exists() or target.is_symlink()):
+                continue
+            if target.is_dir() and not target.is_symlink():
+                raise IsADirectoryError(f"{self.flag} {out}: {target} is a folder placematch did not make; not replacing it")
+            if not self.force:
+                raise FileExistsError(f"{self.flag} {out}: {target} appeared during the run; not replacing it")
+        for name in written:
             os.replace(tmp / name, out / name)
-        for name in self.known - written:
-            stale = out / name
-            if stale.is_dir() and not stale.is_symlink():
-                shutil.rmtree(stale)
-            else:
-                stale.unlink(missing_ok=True)
+        for name in sorted(set(previous or {}) - set(written)):
+            if name in ours and (out / name).is_file():
+                (out / name).unlink()  # an output of the previous set this one did not write
+        os.replace(tmp / MANIFEST, out / MANIFEST)
         tmp.rmdir()

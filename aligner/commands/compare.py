@@ -23,6 +23,8 @@ import sys
 from pathlib import Path
 
 from .. import resources
+from placematch_io import output_path
+
 from ..align import ALIGN_FORMULATIONS
 from ..atomic import OutputSet, check_output_folder
 from ..compare import DEFAULT_CONF, METHODS, CompareError, confs, count_frames, default_size, main, select_methods, split_method_list
@@ -50,7 +52,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     src.add_argument("--features", type=Path, action="append", default=[], metavar="FILE.npy",
                      help="your own (frames, D) descriptors for maxflow and nearest: one .npy per run (the test's "
                           "first, then each reference's) or one folder holding <run>.npy")
-    parser.add_argument("--out", type=Path, required=True, help="output folder for table.md/json and pr.png")
+    parser.add_argument("--out", type=output_path, required=True,
+                        help="output folder for table.md/json and pr.png (an existing one only if placematch wrote it, "
+                             "or with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out that placematch did not write, replacing files of the "
+                             "output names (other files, and folders, are never touched)")
     parser.add_argument("--conf", choices=sorted(confs), default=DEFAULT_CONF,
                         help=f"which range every method searches (default {DEFAULT_CONF}): whole: the whole reference, "
                              "as VPR-Bench retrieves; same-window: ±5 frames around the diagonal (the paper's window; "
@@ -117,6 +124,8 @@ def build_conf(args: argparse.Namespace) -> dict:
     from ..compare import method_keywords
 
     conf = select_methods(confs[args.conf], split_method_list(args.methods))
+    if args.seed < 0:
+        raise CompareError(f"--seed must be a non-negative integer (the random floor's seed), got {args.seed}")
     conf["seed"] = int(args.seed)
     conf["size"] = args.size
     if args.k_max is not None:
@@ -151,7 +160,9 @@ def run(args: argparse.Namespace) -> int:
     conf = build_conf(args)
     _check_tolerance("--tolerance", args.tolerance)
     _check_tolerance("--tolerance-m", args.tolerance_m)
-    check_output_folder(args.out, "--out")  # a file as --out is an error now, not after the work
+    inputs = [("--dataset", args.dataset), ("--test", args.test)] + [("--ref", r) for r in args.ref or []]
+    # a file as --out, a folder of the user's or one inside an input: an error now, not after the work
+    check_output_folder(args.out, "--out", OUTPUTS, args.force, inputs)
     if args.dataset is not None:
         if args.test is not None or args.ref:
             raise CompareError("give either --dataset or --test/--ref, not both")
@@ -211,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
             conf["k_max"] = k_checked
         if note:
             print(note, file=sys.stderr)
-    with OutputSet(args.out, OUTPUTS, "--out") as tmp:  # the previous set stays whole until this one is
+    with OutputSet(args.out, OUTPUTS, "--out", args.force, inputs) as tmp:  # the previous set stays whole until this one is
         _, rows = main(conf, test, refs, gt=gt, out=tmp, names=ref_names, title=title, progress=not args.quiet,
                        features=features)
     print((args.out / "table.md").read_text(), end="")

@@ -25,14 +25,15 @@ read; on a cluster every worker must see the folders at the same paths.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
+import placematch_io
 from aligner.atomic import check_output_folder, write_text_atomic
+from placematch_io import output_path
 from aligner.commands import align as align_cmd
 from aligner.inputs import AlignError
 from aligner.sequences import IMAGE_SUFFIXES
@@ -61,7 +62,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "ground_truth_new.npy; adds R@1, P@100R (paper) and AUC to the summary")
     parser.add_argument("--tolerance", type=float, default=None, help="frames, with --truth (as in align)")
     parser.add_argument("--tolerance-m", type=float, default=None, help="metres, with a positions --truth (as in align)")
-    parser.add_argument("--out", required=True, type=Path, help="output folder: one subfolder per test run + summary")
+    parser.add_argument("--out", required=True, type=output_path,
+                        help="output folder: one subfolder per test run + summary (an existing one only if "
+                             "placematch wrote it, or with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out that placematch did not write, replacing files of the "
+                             "output names (other files, and folders, are never touched)")
     align_cmd.add_alignment_arguments(parser)
     execution.add_arguments(parser, what="test runs")
 
@@ -94,10 +100,13 @@ def find_runs(folder: Path, flag: str, *, references_only: bool = False) -> list
     manifest = folder / DATASET_FILE
     if manifest.is_file():
         try:
-            meta = json.loads(manifest.read_text())
-            names = [str(r) for r in meta["runs"] if not (references_only and r == meta.get("test"))]
-        except (ValueError, KeyError, TypeError) as e:
-            raise LocaliseError(f"{flag} {folder}: {DATASET_FILE} does not list its runs ({e})") from None
+            meta = placematch_io.read_dataset_meta(folder)  # the one schema every reader checks
+        except placematch_io.DatasetSchemaError as e:
+            raise LocaliseError(f"{flag} {folder}: {e}") from None
+        names = [r for r in meta["runs"] if not (references_only and r == meta["test"])]
+        outside = [n for n in names if (folder / n).exists() and not placematch_io.inside(folder, folder / n)]
+        if outside:
+            raise LocaliseError(f"{flag} {folder}: run {outside[0]!r} is a link outside the dataset; not reading it")
     else:
         names = sorted(p.name for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
     runs = [f for f in (_frames(folder / n) for n in names) if f is not None]
@@ -218,7 +227,9 @@ def run(args: argparse.Namespace) -> int:
     executor = execution.Executor.from_args(args)
     refs = map_runs(args.map, args.hold_out)
     tests = test_runs(args.test, refs)
-    check_output_folder(args.out, "--out")
+    names = [align_cmd.display_name(t) for t in tests]
+    inputs = [("--map", m) for m in args.map] + [("--test", t) for t in args.test]
+    check_output_folder(args.out, "--out", ("summary.csv", "summary.md", *names), args.force, inputs)
     truth = _check_truth(args.truth, len(tests))
     tasks = []
     for t in tests:
@@ -238,6 +249,11 @@ def run(args: argparse.Namespace) -> int:
     # whole) only once every run has reported
     write_text_atomic(Path(args.out) / "summary.csv", csv_text)
     write_text_atomic(Path(args.out) / "summary.md", md)
+    # the manifest that lets the next localise replace these (each run folder holds its own)
+    out = Path(args.out)
+    files = {n: placematch_io.file_record(out / n) for n in ("summary.csv", "summary.md")}
+    files.update({n: {"folder": True, "size": 0, "sha256": ""} for n in names})
+    placematch_io.write_manifest(out, {**(placematch_io.read_manifest(out) or {}), **files})
     print(md, end="")
     print(f"localised {len(rows)} test run(s) against {len(refs)} reference(s) on the {executor.describe()}; "
           f"wrote {Path(args.out) / 'summary.csv'}")

@@ -5,6 +5,9 @@ import argparse
 import json
 import math
 from pathlib import Path
+
+import placematch_io
+from placematch_io import output_path
 from typing import Any
 
 from aligner.metrics import METRIC_DEFINITIONS, METRIC_LABELS
@@ -64,8 +67,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(VPR-Bench, correspondence CSV) judges by its own ±frames")
     parser.add_argument("--set", dest="settings", action="append", default=[], metavar="AGENT.KEY=VALUE",
                         help="agent option, e.g. maxflow.window=12 (value parsed as JSON when it can be)")
-    parser.add_argument("--out", type=Path, default=None,
-                        help="folder for summary.json, one per-step CSV log per agent and pr_curves.png")
+    parser.add_argument("--out", type=output_path, default=None,
+                        help="folder for summary.json, one per-step CSV log per agent and pr_curves.png (an existing "
+                             "one only if placematch wrote it, or with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out that placematch did not write, replacing files of the "
+                             "output names (other files, and folders, are never touched)")
 
 
 def parse_settings(settings: list[str], agents: list[str]) -> dict[str, dict[str, Any]]:
@@ -231,6 +238,12 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     if args.dataset is not None and not args.dataset.is_dir():
         raise ValueError(f"--dataset {args.dataset} is not a folder")
+    if args.dataset is not None and args.size is not None:
+        # a dataset's frames are on disk at their size: --size would be silently ignored
+        raise ValueError(f"--size goes with a generated --scenario; the frames of --dataset {args.dataset} are "
+                         "used at the size they were written")
+    if args.dataset is not None and args.scenario_seed != 0:
+        raise ValueError("--scenario-seed goes with --scenario, not with --dataset")
     env_kwargs: dict[str, Any] = {
         "obs_type": args.obs_type,
         # several episodes from frame 0 would replay one traversal N times
@@ -257,7 +270,15 @@ def run(args: argparse.Namespace) -> int:
     configs = parse_settings(args.settings, agents)
     if args.model is not None:
         configs["ppo"].setdefault("model", str(args.model))
+    outputs = ("summary.json", "pr_curves.png", *(f"{a}.csv" for a in agents))
+    if args.out is not None:
+        # the output rules of align/compare, before any episode: only a folder placematch
+        # wrote, or --force; a file of an output's name replaced only when proven its own
+        placematch_io.check_output_folder(args.out, "--out", outputs, args.force)
     results = main(agents, env_kwargs, episodes=args.episodes, seed=args.seed, agent_configs=configs, out=args.out)
+    if args.out is not None:
+        out = Path(args.out)
+        placematch_io.write_manifest(out, {n: placematch_io.file_record(out / n) for n in outputs if (out / n).is_file()})
     print(format_table(results))
     if args.out is not None:
         print(f"\nwrote {args.out / 'summary.json'}, per-step logs and {args.out / 'pr_curves.png'}")
