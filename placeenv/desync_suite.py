@@ -145,8 +145,12 @@ def run_case(case: Case, grid: Sequence[tuple[str, float, Any]] = GRID) -> dict[
     row: dict[str, float] = {}
     default = align(case.test_desc, list(case.ref_descs))
     row["default"] = accuracy(default, case.gt)
-    row["nearest_band"] = accuracy(nearest_whole(case) if default.formulation == "global" else nearest_in_band(default),
-                                   case.gt)
+    row["nearest"] = accuracy(nearest_whole(case), case.gt)
+    # the previous round's default, the velocity chain, and nearest neighbour in its band:
+    # the claims this suite was built for
+    velocity = align(case.test_desc, list(case.ref_descs), formulation="velocity")
+    row["velocity_default"] = accuracy(velocity, case.gt)
+    row["nearest_band"] = accuracy(nearest_in_band(velocity), case.gt)
     row["dag"] = accuracy(dag.match(case.test_desc, list(case.ref_descs)), case.gt)
     for form, eta, k in grid:
         res = align(case.test_desc, list(case.ref_descs), formulation=form, eta=eta, k_max=k)
@@ -158,8 +162,10 @@ def summarise(rows: dict[str, dict[str, float]]) -> dict[str, Any]:
     """Per case: best of grid and the default's gap to it; over all: the means."""
     out = {}
     for name, r in rows.items():
-        grid = {k: v for k, v in r.items() if k not in ("default", "nearest_band", "dag")}
+        grid = {k: v for k, v in r.items() if k not in ("default", "nearest", "velocity_default", "nearest_band", "dag")}
         best_k = max(grid, key=grid.get)
         out[name] = {"default": r["default"], "best_grid": grid[best_k], "best_setting": best_k,
-                     "gap": r["default"] - grid[best_k], "nearest_band": r["nearest_band"], "dag": r["dag"]}
+                     "gap": r["default"] - grid[best_k], "velocity_default": r["velocity_default"],
+                     "velocity_gap": r["velocity_default"] - grid[best_k], "nearest": r["nearest"],
+                     "nearest_band": r["nearest_band"], "dag": r["dag"]}
     return out

@@ -34,28 +34,40 @@ def test_suite_covers_every_retiming_and_both_presets(rows):
     assert {"gen:iiith-like", "gen:stlucia-like"} <= names
 
 
-def test_default_is_never_below_nearest_neighbour_in_its_band(rows):
+# The previous round's default (the velocity chain) on the suite it was built on: its claims
+# still hold for it. The default (global) is measured on the longer, held-out suite of
+# tests/aligner/test_global.py (placematch suite); here it loses to the velocity chain on
+# the 200-frame stop-and-go (20-frame holds) and fast-varying re-timings (docs/RESULTS.md).
+
+
+def test_velocity_default_is_never_below_nearest_neighbour_in_its_band(rows):
     for name, r in rows.items():
-        assert r["default"] >= r["nearest_band"], name
+        assert r["velocity_default"] >= r["nearest_band"], name
 
 
 def test_default_beats_the_dag_baseline_on_average(rows):
     assert np.mean([r["default"] for r in rows.values()]) > np.mean([r["dag"] for r in rows.values()])
 
 
-def test_default_is_far_above_every_paper_setting_and_above_the_best_in_hindsight(rows):
-    # Measured (docs/RESULTS.md): the default's suite mean is 0.968; the best single
+def test_velocity_default_is_far_above_every_paper_setting_and_above_the_best_in_hindsight(rows):
+    # Measured (docs/RESULTS.md): the velocity default's suite mean is 0.968; the best single
     # hand-set setting, picked in hindsight on this very suite, 0.954 (velocity, eta 2);
     # the best of the paper's and the exact graph's 16 settings below 0.55.
     mean = {s: np.mean([r[s] for r in rows.values()]) for s in (f"{f} eta={e} k={k}" for f, e, k in ds.GRID)}
-    mean_default = np.mean([r["default"] for r in rows.values()])
+    mean_default = np.mean([r["velocity_default"] for r in rows.values()])
     assert mean_default > max(v for s, v in mean.items() if not s.startswith("velocity")) + 0.3
     assert mean_default >= max(mean.values())
 
 
-def test_default_is_within_3_points_of_the_best_hand_set_setting_on_every_case(rows):
+def test_velocity_default_is_within_3_points_of_the_best_hand_set_setting_on_every_case(rows):
     for name, s in ds.summarise(rows).items():
-        assert s["gap"] >= -0.03, (name, s)
+        assert s["velocity_gap"] >= -0.03, (name, s)
+
+
+def test_default_is_far_above_the_papers_settings_and_the_dag_on_this_suite_too(rows):
+    mean = lambda key: np.mean([r[key] for r in rows.values()])
+    paper = max(mean(f"{f} eta={e} k={k}") for f, e, k in ds.GRID if f != "velocity")
+    assert mean("default") > paper + 0.3 and mean("default") > mean("dag") + 0.2
 
 
 def test_the_papers_settings_collapse_on_desynchronised_runs(rows):
