@@ -62,7 +62,13 @@ def model_conf() -> dict[str, Any]:
 
 
 def global_costs(test_desc: np.ndarray, ref_descs: Sequence[np.ndarray], half: int = HALF_LENGTH) -> np.ndarray:
-    """``(m, S)`` int32 sequence costs of the references side by side."""
+    """``(m, S)`` int32 sequence costs of the references side by side.
+
+    A line is at most a quarter of the shorter run long (``half`` shrinks for short runs):
+    on a 10-frame pair a 41-frame line has too few taps inside the matrix, and the true
+    match's line, which leaves it wherever the test starts elsewhere, was not taken."""
+    shortest = min([len(test_desc)] + [len(r) for r in ref_descs])
+    half = min(int(half), max(0, (shortest - 1) // 4))
     test = centred_unit(test_desc, "test")
     # each reference's costs filtered in place (one (m, n) array of them at a time, and no
     # copy to join them when there is one reference)

@@ -280,8 +280,8 @@ def test_cli_velocity_with_k_max_logs_the_diagonal_window(small_run, tmp_path, c
                      "--size", "64x48", "--no-plot", "--out", str(tmp_path / "a")]) == 0
     said = capsys.readouterr().out
     assert "window ±4 frames around the diagonal (--k-max)" in said and "coarse pass" not in said
-    assert cli_main(["align", "--test", str(test), "--ref", str(r1), "--size", "64x48", "--no-plot",
-                     "--out", str(tmp_path / "b")]) == 0
+    assert cli_main(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(r1), "--size", "64x48",
+                     "--no-plot", "--out", str(tmp_path / "b")]) == 0
     said = capsys.readouterr().out
     assert "frames around a coarse pass" in said and "diagonal" not in said
 

@@ -83,7 +83,7 @@ def test_a_cache_folder_writable_by_others_is_refused_with_the_fix(tmp_path, mon
         cache_folder()
     test, ref = write_frames(tmp_path / "t", 6), write_frames(tmp_path / "r", 6)
     with pytest.raises(SystemExit) as e:
-        cli(["align", "--test", str(test), "--ref", str(ref), "--k-max", "2", "--out", str(tmp_path / "out")])
+        cli(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "2", "--out", str(tmp_path / "out")])
     assert e.value.code == 2 and "is not private" in capsys.readouterr().err
     shared.chmod(0o700)
     assert cache_folder() == shared

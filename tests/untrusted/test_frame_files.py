@@ -32,7 +32,7 @@ def bomb_png(path: Path, w: int, h: int) -> Path:
 
 
 def _align(test: Path, ref: Path, out: Path) -> list[str]:
-    return ["align", "--test", str(test), "--ref", str(ref), "--k-max", "2", "--out", str(out)]
+    return ["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "2", "--out", str(out)]
 
 
 def _exit2(capsys, argv) -> str:

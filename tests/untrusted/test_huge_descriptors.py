@@ -41,7 +41,7 @@ def test_x1e20_descriptors_align_as_the_unscaled_ones(tmp_path):
     for scale in (1.0, 1e20, 1e-25):
         ft, fr = _features(tmp_path, scale)
         args = ["align", "--test", str(test), "--ref", str(ref), "--features", str(ft), "--features", str(fr),
-                "--k-max", "5", "--no-plot", "--out", str(tmp_path / f"out{scale:g}")]
+                "--no-plot", "--out", str(tmp_path / f"out{scale:g}")]
         if scale == 1.0:
             assert cli(args) == 0
         else:

@@ -20,7 +20,7 @@ KNOWN = ("matches.csv", "surface.png", "pr.png", "alignment.json", "experience.g
 
 
 def _align(test: Path, ref: Path, out: str, *extra: str) -> int:
-    return cli(["align", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--out", out, *extra])
+    return cli(["align", "--formulation", "velocity", "--test", str(test), "--ref", str(ref), "--k-max", "3", "--out", out, *extra])
 
 
 def _refused(capsys, fn, *args) -> str:
@@ -154,7 +154,8 @@ def test_localise_runs_again_over_its_own_output(tmp_path, capsys):
     write_frames(runs / "night", 8)
     test = write_frames(tmp_path / "walk", 8)
     out = tmp_path / "loc"
-    argv = ["localise", "--map", str(runs), "--test", str(test), "--out", str(out), "--workers", "1", "--k-max", "2"]
+    argv = ["localise", "--map", str(runs), "--test", str(test), "--out", str(out), "--workers", "1",
+            "--formulation", "velocity", "--k-max", "2"]
     assert cli(argv) == 0
     first = (out / "walk" / "matches.csv").read_bytes()
     manifest = json.loads((out / MANIFEST).read_text())["files"]
