@@ -208,3 +208,18 @@ def test_suite_bad_arguments_exit_2(tmp_path, capsys):
             main(["suite", "--out", str(tmp_path / "o"), *args])
         assert e.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_compare_and_align_give_the_same_default_matches(gardens_point):
+    """One default in every command: compare's max-flow row is align's default, bit for bit."""
+    from aligner.compare import DEFAULT_CONF, confs, main, select_methods
+
+    test, refs = gardens_point / "day_left", [gardens_point / "day_right", gardens_point / "night_right"]
+    conf = select_methods(confs[DEFAULT_CONF], ["maxflow"])
+    comparison, _ = main(conf, test, refs, progress=False)
+    row = next(r for r in comparison.runs if r.name == "maxflow")
+    direct = aligner.align(test, refs)
+    assert direct.info["descriptor"] == row.matches.info["descriptor"] == "hog"
+    np.testing.assert_array_equal(row.matches.best_ref, direct.best_ref)
+    np.testing.assert_array_equal(row.matches.best_frame, direct.best_frame)
+    np.testing.assert_array_equal(row.matches.score, direct.score)
