@@ -269,6 +269,7 @@ EXPLANATIONS = """### Why (the mechanisms, with the diagnostic that shows each)
 #: sections written by other scripts, included as they are: (path under results/, how to make it)
 INCLUDED_SECTIONS = (
     ("desync/section.md", "`.venv/bin/python scripts/desync_suite.py`"),
+    ("suite/section.md", "`.venv/bin/python scripts/suite_report.py`"),
     ("learned_agent/section.md", "`scripts/train_agent.py` runs (the `[rl]` extra), reported by hand"),
 )
 

@@ -16,6 +16,8 @@ import argparse
 import json
 from pathlib import Path
 
+from placematch_io import output_path
+
 from ..atomic import OutputSet, check_output_folder, write_text_atomic
 from ..suite import KINDS, SHARED_DATA, SOURCES, SuiteError, build_cases, figure, resolve_method, run_suite, table, to_json
 
@@ -27,7 +29,11 @@ QUICK = {"sources": "gardens", "kinds": "double,stop_go,detour,multi_ref", "seed
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", required=True, type=Path, help="output folder (created)")
+    parser.add_argument("--out", required=True, type=output_path,
+                        help="output folder (created; an existing one only if placematch wrote it, or with --force)")
+    parser.add_argument("--force", action="store_true",
+                        help="write into a non-empty --out that placematch did not write, replacing files of the "
+                             "output names (other files, and folders, are never touched)")
     parser.add_argument("--methods", default=None, help=f"comma-separated registered matchers (default {DEFAULT_METHODS})")
     parser.add_argument("--method", action="append", default=[], metavar="MODULE:FUNCTION",
                         help="also run FUNCTION(test_desc, [ref_desc, ...]) -> Matches from MODULE (repeat)")
@@ -73,7 +79,8 @@ def run(args: argparse.Namespace) -> int:
         folder = root / SOURCES[s][0]
         if not folder.is_dir():
             raise SuiteError(f"--data: {folder} does not exist (the suite's real runs; see ../shared/data/README.md)")
-    check_output_folder(args.out, "--out")
+    inputs = [("--data", root)]
+    check_output_folder(args.out, "--out", OUTPUTS, args.force, inputs)
     cases = build_cases(sources, seeds, kinds, data_root=root)
     results = run_suite(cases, methods, progress=True, data_root=root)
     text = table(results)
@@ -83,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
     record["default_model"] = model_conf()
     outputs = [o for o in OUTPUTS if not (args.no_plot and o.endswith(".png"))]
-    with OutputSet(args.out, OUTPUTS, "--out") as tmp:
+    with OutputSet(args.out, OUTPUTS, "--out", args.force, inputs) as tmp:
         write_text_atomic(tmp / "suite.md", text + "\n")
         write_text_atomic(tmp / "suite.json", json.dumps(record, indent=1) + "\n")
         if not args.no_plot:
