@@ -83,9 +83,32 @@ def _incomplete(data: bytes) -> str | None:
         eoi = data.rfind(b"\xff\xd9")
         if eoi < 2 or data.find(b"\xff\xda", eoi) >= 0:
             return f"truncated ({len(data)} bytes, no JPEG end-of-image marker after its image data)"
+        return _jpeg_damage(data)
     elif data.startswith(_PNG):
         if data.rfind(b"IEND") < 0:
             return f"truncated ({len(data)} bytes, no PNG IEND chunk)"
+    return None
+
+
+def _jpeg_damage(data: bytes) -> str | None:
+    """Why a JPEG's entropy-coded data is not whole (cut short, an end marker appended), or None.
+
+    The markers cannot tell: the scan's length is known only by decoding it. libjpeg-turbo
+    decodes it at 1/8 scale in ``strict`` mode (simplejpeg), which turns libjpeg's "Corrupt
+    JPEG data: premature end of data segment" warning, ignored by OpenCV and Pillow, into an
+    error: about 1 ms for a 960x540 frame (every scan's Huffman data is read; the IDCT of
+    1/8 of the pixels is what the scale saves)."""
+    import simplejpeg
+
+    try:
+        simplejpeg.decode_jpeg(data, strict=True, colorspace="GRAY", min_height=1, min_width=1)
+    except ValueError as e:
+        # damage only: a JPEG libjpeg-turbo cannot read for another reason (an unusual
+        # colour space, lossless coding) is left to OpenCV, which may read it
+        if "corrupt" in str(e).lower() or "premature" in str(e).lower():
+            return f"damaged JPEG data ({e})"
+    except Exception:  # noqa: BLE001 - see above
+        return None
     return None
 
 

@@ -155,3 +155,27 @@ def test_small_real_frames_still_load(tmp_path):
     folder = write_frames(tmp_path / "ok", 5, ext=".jpg")
     seq = load_sequence(folder)
     assert seq.images.shape == (5, 30, 40) and np.isfinite(seq.images).all()
+
+
+def test_a_truncated_jpeg_with_an_end_marker_appended_is_refused_up_front(tmp_path, capsys):
+    """Its markers are whole (SOI ... EOI), so only decoding the scan can tell; OpenCV and
+    Pillow decode it without a word (the missing part grey)."""
+    import cv2
+
+    test = tmp_path / "t"
+    test.mkdir()
+    rng = np.random.default_rng(0)
+    for k in range(4):
+        ok, buf = cv2.imencode(".jpg", (rng.random((48, 64, 3)) * 255).astype(np.uint8))
+        (test / f"{k:06d}.jpg").write_bytes(buf.tobytes())
+    whole = (test / "000002.jpg").read_bytes()
+    bad = test / "000002.jpg"
+    bad.write_bytes(whole[: len(whole) // 2] + b"\xff\xd9")
+    assert cv2.imdecode(np.frombuffer(bad.read_bytes(), np.uint8), cv2.IMREAD_COLOR) is not None  # OpenCV takes it
+    with pytest.raises(SequenceError, match=r"000002\.jpg.*damaged JPEG data"):
+        check_images(test)
+    ref = write_frames(tmp_path / "r", 4)
+    err = _exit2(capsys, ["align", "--test", str(test), "--ref", str(ref), "--out", str(tmp_path / "o")])
+    assert "000002.jpg" in err and "damaged JPEG" in err and not (tmp_path / "o").exists()
+    bad.write_bytes(whole)  # the whole file passes
+    assert len(check_images(test)) == 4
