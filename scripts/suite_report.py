@@ -69,6 +69,13 @@ def section(record: dict) -> str:
               "check by a wide margin on a 1,000-frame pair (issue 24: -6136 found against -4625 truth, about 1.5 "
               "z per frame); the row-only background with sequence costs leaves about 0.09 z per frame, mostly in "
               "stretches where the right line and a neighbouring one are nearly as cheap.", ""]
+    bench = OUT / "bench.md"
+    if bench.is_file():
+        lines += ["Speed and memory (`scripts/bench_global.py`, its table as printed, in `docs/results/suite/bench.md`; "
+                  "each row a fresh process, the synthetic place field, 2 shared cores):", "", bench.read_text().strip(), ""]
+    old = OUT / "desync_old_suite.md"
+    if old.is_file():
+        lines += [old.read_text().strip(), ""]
     return "\n".join(lines)
 
 
