@@ -131,6 +131,11 @@ def align_global(
     local_frame = gp.block_state - offsets[:, None]
     # a reference's local score: how much worse the best path through its best frame is
     local_cost = (gp.block_marginal - gp.value).astype(np.float64) / SCALE
+    # where several paths are optimal (integer costs tie) the picked reference's local match
+    # is the pick itself, not another state of the same marginal
+    cols = np.arange(m)
+    local_frame[best_ref, cols] = best_frame
+    local_cost[best_ref, cols] = np.where(matched, 0.0, local_cost[best_ref, cols])
     order = np.argsort(local_cost.T, axis=1, kind="stable")
     ranked_ref = order
     ranked_frame = np.take_along_axis(local_frame.T, order, axis=1)

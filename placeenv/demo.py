@@ -20,10 +20,11 @@ also over the whole reference as published, in the labelled rows ``seqslam:whole
 - ``experience.graphml``: the connected experiences (one node per frame of every run);
 - ``demo.json``: the configuration, seed, dataset and every figure above.
 
-Max-flow runs with the aligner's defaults — the tuning-free velocity formulation, which
-finds its own band with a coarse pass over every whole reference and chooses eta from
-the data — and every other method searches the whole reference too, so no row wins by
-its window. The paper's settings (its graph, eta = 0.01, its HOG, k_max by its rule,
+Max-flow runs with the aligner's defaults — the global formulation, one exact search over
+every whole reference with no-match states and nothing to tune (the previous default,
+``formulation="velocity"``, finds a band with a coarse pass and chooses eta from the
+data) — and every other method searches the whole reference too, so no row wins by its
+window. The paper's settings (its graph, eta = 0.01, its HOG, k_max by its rule,
 half the shortest reference) are the row ``maxflow:paper``; ``maxflow:exact,uncoupled``
 is the exact graph without the edges between references, beyond the paper. ``--k-max N``
 puts every method in the window ``+-N`` around the diagonal instead.
@@ -67,7 +68,11 @@ def _compare_conf(k_max: int | None, eta: float | str, formulation: str) -> dict
     conf = copy.deepcopy(compare_confs["whole" if k_max is None else "paper"])
     conf["k_max"] = k_max
     methods = conf["methods"]
-    methods["maxflow"].update(eta=eta, formulation=formulation)
+    if formulation == "global":  # the default: nothing to tune (no eta, no window of its own)
+        methods["maxflow"] = {k: v for k, v in methods["maxflow"].items() if k != "eta"}
+        methods["maxflow"]["formulation"] = "global"
+    else:
+        methods["maxflow"].update(eta=eta, formulation=formulation)
     variants = {"maxflow": methods["maxflow"]}
     # the paper's own settings (its graph, eta 0.01, its HOG), always its own row
     variants["maxflow:paper"] = methods["maxflow:paper"]
@@ -86,8 +91,8 @@ confs: dict[str, dict[str, Any]] = {
         "size": None,  # the preset's own (160x120)
         "tolerance_m": 5.0,
         "k_max": None,  # the whole reference, for every method
-        "eta": "auto",
-        "formulation": "velocity",
+        "eta": None,  # the default formulation has none; velocity's "auto", the graphs' a number
+        "formulation": "global",
         "sheet_rows": 6,
         "route_map_recall": 0.7,
     },

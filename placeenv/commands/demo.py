@@ -22,8 +22,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=d["seed"], help="scenario seed")
     parser.add_argument("--k-max", type=int, default=d["k_max"],
                         help="every method's window +-k_max around the diagonal (default: the whole reference)")
-    parser.add_argument("--eta", default=d["eta"], help=f"max-flow's smoothness weight: auto or a number (default {d['eta']})")
-    parser.add_argument("--formulation", choices=("velocity", "paper", "exact"), default=d["formulation"])
+    parser.add_argument("--eta", default=d["eta"],
+                        help="max-flow's smoothness weight, for --formulation velocity (auto or a number; default "
+                             "auto) or paper/exact (a number; default 0.01); the default formulation has none")
+    parser.add_argument("--formulation", choices=("global", "velocity", "paper", "exact"), default=d["formulation"],
+                        help=f"max-flow's formulation (default {d['formulation']}, align's default)")
     parser.add_argument("--tolerance-m", type=float, default=d["tolerance_m"], help="true-match tolerance in metres")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--force", action="store_true",
@@ -31,9 +34,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "output names (other files, and folders, are never touched)")
 
 
+def _eta(text: str | None, formulation: str) -> float | str | None:
+    if formulation == "global":
+        if text is not None:
+            raise ValueError("--eta does not apply to the default formulation (global: nothing to tune); "
+                             "give --formulation velocity, paper or exact")
+        return None
+    if text is None:
+        return "auto" if formulation == "velocity" else 0.01
+    return text if text == "auto" else _number(text)
+
+
 def run(args: argparse.Namespace) -> int:
     conf = check_conf({
-        "scenario": args.scenario, "seed": args.seed, "k_max": args.k_max, "eta": args.eta if args.eta == "auto" else _number(args.eta),
+        "scenario": args.scenario, "seed": args.seed, "k_max": args.k_max,
+        "eta": _eta(args.eta, args.formulation),
         "formulation": args.formulation, "tolerance_m": args.tolerance_m,
     })
     from scenes.presets import PRESETS
