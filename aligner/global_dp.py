@@ -62,6 +62,11 @@ class GlobalPath:
         hidden_marginal: ``(m,)`` the hidden state's min-marginal.
         block_state, block_marginal: ``(N, m)`` per reference its best match state and
             min-marginal.
+        cand_state, cand_marginal: ``(m, candidates)`` the match states of lowest
+            min-marginal with suppression, best first: each more than ``window`` frames
+            from every earlier one in its reference (ties: the lower state); -1 / the
+            int64 maximum where fewer states are left. ``cand_state[:, 0]`` is
+            ``best_state`` and ``cand_marginal[:, 1]`` is ``far_marginal``.
     """
 
     state: np.ndarray
@@ -72,6 +77,8 @@ class GlobalPath:
     hidden_marginal: np.ndarray
     block_state: np.ndarray
     block_marginal: np.ndarray
+    cand_state: np.ndarray
+    cand_marginal: np.ndarray
 
 
 def twin_seconds(m: int, S: int, d_max: int) -> float:
@@ -120,11 +127,18 @@ def _values_kernel(cost, lo, d_max, hidden, jump, out):  # pragma: no cover - co
 @njit(cache=True, nogil=True)
 def _forward_kernel(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block_of, n_blocks, window,
                     choice, prev_best, hidden_from, best_state, best_marg, far_marg, hid_marg,
-                    block_state, block_marg):  # pragma: no cover - compiled
+                    block_state, block_marg, cand_state, cand_marg):  # pragma: no cover - compiled
     m, S = cost.shape
     F = np.empty(S, np.int64)
     G = np.empty(S, np.int64)
     FH = np.int64(hidden)
+    # the candidates: greedy suppression visits the states in (marginal, state) order and
+    # each pick suppresses at most 2 * window others, so the n_cand picks lie among the
+    # n_cand * (2 * window + 1) lowest: a sorted buffer of those, filled in one scan
+    n_cand = cand_state.shape[1]
+    B = min(S, n_cand * (2 * window + 1))
+    bv = np.empty(B, np.int64)
+    bst = np.empty(B, np.int64)
     for s in range(S):
         F[s] = cost[0, s]
     for j in range(m):
@@ -167,6 +181,7 @@ def _forward_kernel(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block
         for b in range(n_blocks):
             block_marg[b, j] = np.iinfo(np.int64).max
             block_state[b, j] = -1
+        nb = 0
         for s in range(S):
             mm = F[s] + back_vals[jb, S - 1 - s] - cost[j, s]
             if s == 0 or mm < bm:
@@ -176,6 +191,36 @@ def _forward_kernel(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block
             if mm < block_marg[b, j]:
                 block_marg[b, j] = mm
                 block_state[b, j] = s
+            # into the buffer if it beats its last (a tie ranks after: its state is higher)
+            if nb < B or mm < bv[nb - 1]:
+                p = nb if nb < B else B - 1
+                while p > 0 and bv[p - 1] > mm:
+                    if p < B:
+                        bv[p] = bv[p - 1]
+                        bst[p] = bst[p - 1]
+                    p -= 1
+                bv[p] = mm
+                bst[p] = s
+                if nb < B:
+                    nb += 1
+        nc = 0
+        for q in range(nb):
+            s = bst[q]
+            free = True
+            for c in range(nc):
+                t = cand_state[j, c]
+                if block_of[t] == block_of[s] and abs(t - s) <= window:
+                    free = False
+                    break
+            if free:
+                cand_state[j, nc] = s
+                cand_marg[j, nc] = bv[q]
+                nc += 1
+                if nc == n_cand:
+                    break
+        for c in range(nc, n_cand):
+            cand_state[j, c] = -1
+            cand_marg[j, c] = np.iinfo(np.int64).max
         best_state[j] = bs
         best_marg[j] = bm
         fm = np.iinfo(np.int64).max
@@ -220,8 +265,10 @@ def _values_numpy(cost: np.ndarray, lo: np.ndarray, d_max: int, hidden: int, jum
 
 
 def _forward_numpy(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block_of, n_blocks, window,
-                   choice, prev_best, hidden_from, best_state, best_marg, far_marg, hid_marg, block_state, block_marg):
+                   choice, prev_best, hidden_from, best_state, best_marg, far_marg, hid_marg, block_state, block_marg,
+                   cand_state, cand_marg):
     m, S = cost.shape
+    n_cand = cand_state.shape[1]
     F = cost[0].astype(np.int64)
     FH = np.int64(hidden)
     reach = np.arange(S) - lo
@@ -269,6 +316,18 @@ def _forward_numpy(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block_
             block_marg[b, j] = mm[a + k]
         near = (block_of == block_of[bs]) & (np.abs(idx - bs) <= window)
         far_marg[j] = mm[~near].min() if (~near).any() else big
+        # the candidates by plain greedy suppression over the whole row (argmin: the lowest
+        # state among equal marginals, the kernel's tie rule)
+        alive = np.ones(S, bool)
+        cand_state[j] = -1
+        cand_marg[j] = big
+        for c in range(n_cand):
+            if not alive.any():
+                break
+            t = int(np.argmin(np.where(alive, mm, big)))
+            cand_state[j, c] = t
+            cand_marg[j, c] = mm[t]
+            alive &= ~((block_of == block_of[t]) & (np.abs(idx - t) <= window))
         hid_marg[j] = FH + back_hidden[jb] - hidden
     return FH
 
@@ -296,9 +355,13 @@ def check_costs(cost: np.ndarray, lengths: tuple[int, ...], d_max: int, hidden: 
     return cost
 
 
-def search(cost: np.ndarray, lengths: tuple[int, ...], *, d_max: int, hidden: int, jump: int, window: int) -> GlobalPath:
+def search(cost: np.ndarray, lengths: tuple[int, ...], *, d_max: int, hidden: int, jump: int, window: int,
+           candidates: int = 12) -> GlobalPath:
     """The optimum path through ``(m, S)`` int32 costs of references of ``lengths`` frames
-    side by side, and every frame's min-marginals (module docstring)."""
+    side by side, every frame's min-marginals (module docstring) and its ``candidates``
+    best states by min-marginal, suppressed within ``window`` (:class:`GlobalPath`)."""
+    if int(candidates) < 1 or int(window) < 0:
+        raise GlobalDPError(f"need candidates >= 1 and window >= 0, got {candidates}, {window}")
     cost = check_costs(cost, tuple(int(v) for v in lengths), int(d_max), int(hidden), int(jump))
     m, S = cost.shape
     N = len(lengths)
@@ -315,6 +378,7 @@ def search(cost: np.ndarray, lengths: tuple[int, ...], *, d_max: int, hidden: in
         choice=np.zeros((m, S), np.uint8), prev_best=np.zeros(m, np.int64), hidden_from=np.zeros(m, np.uint8),
         best_state=np.zeros(m, np.int64), best_marg=np.zeros(m, np.int64), far_marg=np.zeros(m, np.int64),
         hid_marg=np.zeros(m, np.int64), block_state=np.zeros((N, m), np.int64), block_marg=np.zeros((N, m), np.int64),
+        cand_state=np.zeros((m, int(candidates)), np.int64), cand_marg=np.zeros((m, int(candidates)), np.int64),
     )
     args = (int(d_max), np.int64(hidden), np.int64(jump))
     if compiled:
@@ -330,7 +394,8 @@ def search(cost: np.ndarray, lengths: tuple[int, ...], *, d_max: int, hidden: in
     state = _backtrack(cost, outs["choice"], outs["prev_best"], outs["hidden_from"], int(FH), outs, lo)
     return GlobalPath(state=state, value=value, best_state=outs["best_state"], best_marginal=outs["best_marg"],
                       far_marginal=outs["far_marg"], hidden_marginal=outs["hid_marg"],
-                      block_state=outs["block_state"], block_marginal=outs["block_marg"])
+                      block_state=outs["block_state"], block_marginal=outs["block_marg"],
+                      cand_state=outs["cand_state"], cand_marginal=outs["cand_marg"])
 
 
 def _backtrack(cost, choice, prev_best, hidden_from, FH, outs, lo) -> np.ndarray:

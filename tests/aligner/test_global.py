@@ -28,11 +28,12 @@ def test_dp_optimum_and_min_marginals_equal_brute_force(seed):
     S = sum(lens)
     c = rng.integers(-20, 20, size=(m, S)).astype(np.int32)
     kw = dict(d_max=int(rng.integers(0, 3)), hidden=int(rng.integers(-10, 10)), jump=int(rng.integers(0, 30)))
+    window = int(rng.integers(0, 3))
     energies = {p: global_dp.path_energy(c, lens, np.array(p), **kw) for p in _paths(S, m)}
     with jit.using("never"):
-        twin = global_dp.search(c, lens, window=1, **kw)
+        twin = global_dp.search(c, lens, window=window, candidates=4, **kw)
     with jit.using("always"):
-        kernel = global_dp.search(c, lens, window=1, **kw)
+        kernel = global_dp.search(c, lens, window=window, candidates=4, **kw)
     for f in twin.__dataclass_fields__:
         np.testing.assert_array_equal(getattr(twin, f), getattr(kernel, f), err_msg=f)
     assert twin.value == min(energies.values())
@@ -42,6 +43,41 @@ def test_dp_optimum_and_min_marginals_equal_brute_force(seed):
         assert twin.best_marginal[j] == min(e for p, e in energies.items() if p[j] >= 0)
         for b, (lo, n) in enumerate(zip((0, lens[0]), lens)):
             assert twin.block_marginal[b, j] == min(e for p, e in energies.items() if lo <= p[j] < lo + n)
+        # the candidates: greedy suppression over the brute-force marginals, lowest
+        # (marginal, state) first, each more than `window` from earlier picks in its reference
+        marg = {s: min(e for p, e in energies.items() if p[j] == s) for s in range(S)}
+        block = [0] * lens[0] + [1] * lens[1]
+        left, want = set(range(S)), []
+        while left and len(want) < 4:
+            t = min(left, key=lambda s: (marg[s], s))
+            want.append(t)
+            left -= {s for s in left if block[s] == block[t] and abs(s - t) <= window}
+        got = [int(s) for s in twin.cand_state[j] if s >= 0]
+        assert got == want
+        assert twin.cand_marginal[j, : len(got)].tolist() == [marg[s] for s in got]
+        assert (twin.cand_state[j, len(got):] == -1).all()
+    # the first candidate is the best match state, the second the best "far" one
+    np.testing.assert_array_equal(twin.cand_state[:, 0], twin.best_state)
+    np.testing.assert_array_equal(twin.cand_marginal[:, 1], twin.far_marginal)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_dp_candidates_kernel_equals_twin_past_the_kernels_buffer(seed):
+    # many states (the kernel keeps only candidates * (2 * window + 1) of them a frame) and
+    # costs from a few values (ties everywhere: the tie rule must be the twin's)
+    rng = np.random.default_rng(500 + seed)
+    lens = tuple(int(v) for v in rng.integers(20, 150, size=int(rng.integers(1, 4))))
+    c = rng.integers(-3, 4, size=(int(rng.integers(5, 40)), sum(lens))).astype(np.int32)
+    kw = dict(d_max=int(rng.integers(0, 5)), hidden=int(rng.integers(-4, 4)), jump=int(rng.integers(0, 10)),
+              window=int(rng.integers(0, 4)), candidates=int(rng.integers(1, 13)))
+    with jit.using("never"):
+        twin = global_dp.search(c, lens, **kw)
+    with jit.using("always"):
+        kernel = global_dp.search(c, lens, **kw)
+    for f in twin.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(twin, f), getattr(kernel, f), err_msg=f)
+    assert (twin.cand_state >= 0).all()  # enough states for every rank
+    assert (np.diff(twin.cand_marginal, axis=1) >= 0).all()
 
 
 def test_dp_refuses_what_it_cannot_sum_exactly():
