@@ -32,6 +32,7 @@ from typing import Any, Sequence, Union
 import numpy as np
 
 from ..descriptors import Extractor, get_extractor
+from ..candidates import suppressed_top_k
 from ..matches import Matches
 from ..sequences import ImageSequence, list_images, load_sequence, read_frames, resize
 from .. import lazy
@@ -196,12 +197,17 @@ def matches_from_scores(
     k_max: int | None,
     top_k: int,
     info: dict[str, Any],
+    rank_scores: Sequence[np.ndarray] | None = None,
 ) -> Matches:
     """:class:`Matches` from per-reference candidate scores ``(m_i, m)`` (lower is better).
 
     Within each reference the best candidate inside the window is the local match; the
     lowest local score over references is the global best ("best over references");
-    ``ranked_*`` holds the ``top_k`` best candidates over all references.
+    ``ranked_*`` holds the ``top_k`` best candidates over all references, the best match
+    first and every later one more than :data:`aligner.candidates.TOLERANCE` frames from
+    the earlier ones in its reference (:func:`aligner.candidates.suppressed_top_k`).
+    ``rank_scores`` (same shapes, default ``scores``) rank the candidates after the best
+    match, for a method whose own scores name too few (the diagonal's one per reference).
     """
     m = scores[0].shape[1]
     n = len(scores)
@@ -223,18 +229,11 @@ def matches_from_scores(
     best_frame = np.where(found, local_frame[best_ref, np.arange(m)], -1)
     best_ref = np.where(found, best_ref, -1)
 
-    # candidates of all references stacked: row offset of reference i is sum of earlier m_i
-    stacked = np.concatenate(masked, axis=0)
-    owner = np.concatenate([np.full(s.shape[0], i) for i, s in enumerate(masked)])
-    frame = np.concatenate([np.arange(s.shape[0]) for s in masked])
-    k = min(int(top_k), stacked.shape[0])
-    # a stable sort ranks ties by reference then frame, the same order argmin breaks them in,
-    # so ranked[:, 0] is always the best match
-    idx = np.argsort(stacked, axis=0, kind="stable")[:k].T  # (m, k)
-    vals = np.take_along_axis(stacked, idx.T, axis=0).T
-    fin = np.isfinite(vals)
-    ranked_ref = np.where(fin, owner[idx], -1)
-    ranked_frame = np.where(fin, frame[idx], -1)
+    # the best match forced first (bit for bit today's), then the rest of the top_k by score
+    # with suppression (:mod:`aligner.candidates`): K different places, not K neighbours
+    if rank_scores is not None:
+        masked = [np.where(window_mask(r.shape[0], m, k_max), r, np.inf) for r in rank_scores]
+    ranked_ref, ranked_frame = suppressed_top_k(masked, best_ref, best_frame, int(top_k))
     return Matches(method, best_ref, best_frame, score, local_frame, local_cost, ranked_ref, ranked_frame, info)
 
 

@@ -25,6 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..descriptors import get_extractor
+from ..candidates import suppressed_top_k
 from ..matches import Matches
 from . import BaselineError, SequenceLike, as_reference_list, describe_all, merge_conf, window_mask
 from .nearest import cosine_cost
@@ -37,7 +38,7 @@ default_conf: dict[str, Any] = {
     "v_max": 4,
     "hidden_cost": "auto",
     "cost": "inverse",
-    "top_k": 1,
+    "top_k": 10,
 }
 
 
@@ -96,7 +97,7 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     m = len(x)
     local_frame = np.full((len(ys), m), -1, dtype=np.int64)
     local_cost = np.full((len(ys), m), np.inf)
-    hidden_used = []
+    hidden_used, rank = [], []
     for i, y in enumerate(ys):
         c = cosine_cost(x, y).T  # (m, n)
         if conf["cost"] == "inverse":
@@ -107,6 +108,7 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
         local_frame[i] = np.where(matched, frame, -1)
         local_cost[i] = np.where(matched, c[np.arange(m), frame], np.inf)
         hidden_used.append(hidden)
+        rank.append(c.T)
     best_ref = np.argmin(local_cost, axis=0)
     score = local_cost[best_ref, np.arange(m)]
     found = np.isfinite(score)
@@ -115,13 +117,11 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
         "descriptor": conf["descriptor"] if isinstance(conf["descriptor"], str) else conf["descriptor"].name,
         "describe_seconds": t_desc, "match_seconds": time.perf_counter() - t0,
     }
+    best_ref = np.where(found, best_ref, -1)
+    best_frame = np.where(found, local_frame[np.maximum(best_ref, 0), np.arange(m)], -1)
+    # candidates: the path's match first, then the best frames of the DAG's node costs (its
+    # own score matrix, inside the window) with suppression; a hidden query's start with
+    # its cheapest node
+    ranked_ref, ranked_frame = suppressed_top_k(rank, best_ref, best_frame, int(conf["top_k"]))
     info["seconds"] = t_desc + info["match_seconds"]
-    return Matches(
-        "dag",
-        np.where(found, best_ref, -1),
-        np.where(found, local_frame[best_ref, np.arange(m)], -1),
-        score,
-        local_frame,
-        local_cost,
-        info=info,
-    )
+    return Matches("dag", best_ref, best_frame, score, local_frame, local_cost, ranked_ref, ranked_frame, info)

@@ -263,7 +263,8 @@ def test_matches_from_scores_handles_empty_windows_and_lengths():
     b = np.array([[0.3, 0.05]])  # shorter reference
     m = matches_from_scores("x", [a, b], None, 3, {})
     assert m.best_ref.tolist() == [0, 1] and m.best_frame.tolist() == [1, 0]
-    assert m.ranked_ref[1].tolist() == [1, 0, 0] and m.ranked_frame[1].tolist() == [0, 0, 1]
+    # reference 0's frame 1 is within the suppression tolerance of its frame 0: no third place
+    assert m.ranked_ref[1].tolist() == [1, 0, -1] and m.ranked_frame[1].tolist() == [0, 0, -1]
     none = matches_from_scores("x", [np.full((2, 2), np.inf)], None, 1, {})
     assert none.best_ref.tolist() == [-1, -1] and np.all(np.isinf(none.score))
 
