@@ -15,7 +15,11 @@
      pick (it goes hidden, or elsewhere). Negative means the data prefers the pick;
    - ``matched``: the optimum path matches the frame (it is not hidden there);
    - ``no_match_evidence``: the cheapest path through a match minus the cheapest path
-     through hidden at this frame (positive: the frame is better explained as no match).
+     through hidden at this frame (positive: the frame is better explained as no match);
+   - ``ranked_ref`` / ``ranked_frame`` (recall@K): the pick, then the reference frames of
+     lowest min-marginal (the cost of the best path forced through them), each more than
+     ``TOLERANCE`` frames from the earlier ones in its reference (any frame of another
+     reference counts), :data:`CANDIDATES` of them.
 
 No velocity is estimated and no band is fixed before the search: nothing is committed
 before all the evidence is in. Constants (:data:`HIDDEN_COST` and the line length in
@@ -47,6 +51,8 @@ HIDDEN_COST = -1.0
 JUMP_COST = 2.0
 #: frames either side of the pick that count as "the same match" for the score
 TOLERANCE = 2
+#: ranked candidates per frame (recall@K up to 10, VPR-Bench's)
+CANDIDATES = 10
 #: the search runs whole up to this many cells (m x all reference frames)
 MAX_CELLS = 2 * 10**8
 
@@ -103,7 +109,9 @@ def align_global(
     cost = global_costs(test_desc, ref_descs, half_length)
     t1 = time.perf_counter()
     h, J = int(round(hidden_cost * SCALE)), int(round(jump_cost * SCALE))
-    gp = search(cost, lengths, d_max=D_MAX, hidden=h, jump=J, window=TOLERANCE)
+    # two spare candidates: where the pick is not the first (a tie of the optimum's marginal)
+    # it may suppress up to two of them (they are > TOLERANCE apart)
+    gp = search(cost, lengths, d_max=D_MAX, hidden=h, jump=J, window=TOLERANCE, candidates=CANDIDATES + 2)
     t2 = time.perf_counter()
     N = len(lengths)
     offsets = np.cumsum((0,) + lengths)[:-1]
@@ -125,10 +133,7 @@ def align_global(
     local_frame = gp.block_state - offsets[:, None]
     # a reference's local score: how much worse the best path through its best frame is
     local_cost = (gp.block_marginal - gp.value).astype(np.float64) / SCALE
-    order = np.argsort(local_cost.T, axis=1, kind="stable")
-    ranked_ref = order
-    ranked_frame = np.take_along_axis(local_frame.T, order, axis=1)
-    # the global pick first in the ranking (it is the best reference wherever it matches)
+    ranked_ref, ranked_frame = split(_ranked_states(gp.cand_state, pick_state, block))
     energy = int(gp.value)
     info: dict[str, Any] = {
         "formulation": "global",
@@ -169,6 +174,24 @@ def align_global(
     result.no_match_evidence = no_match_evidence
     result.path_ref, result.path_frame = path_ref, path_frame
     return result
+
+
+def _ranked_states(cand: np.ndarray, pick: np.ndarray, block: np.ndarray) -> np.ndarray:
+    """``(m, CANDIDATES)`` states: the pick, then the DP's candidates it does not suppress.
+
+    The DP's first candidate is the lowest-marginal match state; the pick is the optimum
+    path's state, which ties it wherever the path matches, so the two differ only in a tie
+    (or nowhere). Where they differ, the candidates within TOLERANCE of the pick give way.
+    """
+    m = len(pick)
+    c = np.maximum(cand, 0)
+    near = (cand < 0) | ((block[c] == block[pick][:, None]) & (np.abs(cand - pick[:, None]) <= TOLERANCE))
+    order = np.argsort(near, axis=1, kind="stable")  # the free candidates first, in their order
+    rest = np.take_along_axis(np.where(near, -1, cand), order, axis=1)
+    out = np.concatenate([pick[:, None], rest[:, : CANDIDATES - 1]], axis=1)
+    same = cand[:, 0] == pick
+    out[same] = cand[same, :CANDIDATES]
+    return out.reshape(m, CANDIDATES)
 
 
 def _jumps(state: np.ndarray, block: np.ndarray, offsets: np.ndarray) -> int:
