@@ -444,6 +444,16 @@ def align(
         seconds["cost_volume"] = time.perf_counter() - t
         result = align_costs(cost, eta=eta, formulation=formulation, solver=solver,
                              ref_lengths=[len(d) for d in descs[1:]], couple_references=couple_references)
+    if not global_path:
+        # recall@K: the paper's graphs and the velocity chain pick one frame per reference;
+        # their candidates after the pick are the band's best frames, then the reference's
+        # (:func:`aligner.candidates.band_then_reference`)
+        from .candidates import band_then_reference
+
+        t = time.perf_counter()
+        result.ranked_ref, result.ranked_frame = band_then_reference(
+            descs[0], descs[1:], result.best_ref, result.best_frame, result.band_centre, (result.cost.shape[2] - 1) // 2)
+        result.info["seconds"]["candidates"] = time.perf_counter() - t
     result.info["seconds"] = {**seconds, **result.info["seconds"], "total": time.perf_counter() - t0}
     result.info["descriptor"] = None if as_descriptors else descriptor
     result.info["descriptor_conf"] = None if as_descriptors else dict(extractor.conf)

@@ -89,3 +89,34 @@ def check_ranking(ranked_ref: np.ndarray, ranked_frame: np.ndarray, tolerance: i
 
 
 __all__ = ["K", "TOLERANCE", "suppressed_top_k", "check_ranking"]
+
+
+def band_then_reference(
+    test_desc: np.ndarray,
+    ref_descs: Sequence[np.ndarray],
+    best_ref: np.ndarray,
+    best_frame: np.ndarray,
+    centre: np.ndarray | None,
+    half_width: int,
+    k: int = K,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Candidates of a method that searches a band: its best match, then the frames of
+    lowest ``1 - cos`` (eq. 1) inside the band (``|frame - centre[i, j]| <= half_width``;
+    ``centre`` ``(N, m)``, ``None``: the diagonal), then the rest of the reference by the
+    same cost, so a narrow band (the paper's ``±5`` holds at most four suppressed picks)
+    still offers ``k`` places. Memory: one ``(n_i, m)`` cost matrix per reference.
+    """
+    from .baselines.nearest import cosine_cost  # the baselines import this module
+
+    m = len(test_desc)
+    scores = []
+    for i, ref in enumerate(ref_descs):
+        c = cosine_cost(test_desc, ref)  # (n_i, m), in [0, 2]
+        mid = np.arange(m)[None, :] if centre is None else np.asarray(centre)[i][None, :]
+        inside = np.abs(np.arange(len(ref))[:, None] - mid) <= int(half_width)
+        # every band frame (cost <= 2) ranks before every frame outside it (cost >= 3)
+        scores.append(np.where(inside, c, c + 3.0))
+    return suppressed_top_k(scores, best_ref, best_frame, k)
+
+
+__all__ += ["band_then_reference"]

@@ -15,6 +15,8 @@ import pytest
 
 import aligner
 from aligner.align import AlignError, Alignment, align, align_costs
+from aligner.baselines.nearest import cosine_cost
+from aligner.candidates import check_ranking
 from aligner.costs import cost_volume
 from aligner.matches import Matches
 from placeenv.cli import main as cli_main
@@ -76,19 +78,28 @@ def test_result_arrays_are_consistent():
     np.testing.assert_array_equal(a.local_frame, np.where(inside, frame, -1))
     chosen = np.take_along_axis(a.cost, (a.shift + 3)[..., None], -1)[..., 0]
     np.testing.assert_array_equal(a.local_cost, np.where(inside, chosen, np.inf))
-    # global best = the reference of lowest local cost; ranked = all references by cost
+    # global best = the reference of lowest local cost
     np.testing.assert_array_equal(a.score, a.local_cost.min(axis=0))
     best = np.where(np.isfinite(a.score), a.local_cost.argmin(axis=0), -1)
     np.testing.assert_array_equal(a.best_ref, best)
-    assert a.ranked_ref.shape == (m, N)
+    # ranked: the best match, then the band's frames of lowest cost, then the rest (suppressed)
+    assert a.ranked_ref.shape == (m, 10) and (a.ranked_ref >= 0).all()
     np.testing.assert_array_equal(a.ranked_ref[:, 0], a.best_ref)
-    rc = np.where(a.ranked_ref >= 0, a.local_cost[np.clip(a.ranked_ref, 0, None), np.arange(m)[:, None]], np.inf)
-    assert (np.diff(rc, axis=1)[np.isfinite(rc[:, 1:])] >= 0).all()
-    assert set(a.info["seconds"]) >= {"cost_volume", "build", "solve", "surface", "total"}
-    # the same pipeline from the cost volume
+    np.testing.assert_array_equal(a.ranked_frame[:, 0], a.best_frame)
+    check_ranking(a.ranked_ref, a.ranked_frame)
+    in_band = np.abs(a.ranked_frame - np.arange(m)[:, None]) <= 3
+    assert not (in_band[:, 2:] & ~in_band[:, 1:-1]).any()  # no band frame after one outside it
+    cos = [cosine_cost(test, r) for r in refs]
+    rc = np.array([[cos[r][f, j] for r, f in zip(a.ranked_ref[j], a.ranked_frame[j])] for j in range(m)])
+    band_costs = np.where(in_band[:, 1:], rc[:, 1:], np.inf)
+    assert (np.diff(band_costs, axis=1)[np.isfinite(band_costs[:, 1:])] >= 0).all()
+    assert set(a.info["seconds"]) >= {"cost_volume", "build", "solve", "surface", "candidates", "total"}
+    # the same pipeline from the cost volume (no descriptors: one candidate per reference)
     b = align_costs(cost_volume(test, refs, 3), solver="maxflow", ref_lengths=[25, 40])
     np.testing.assert_array_equal(a.best_frame, b.best_frame)
     assert a.flow_value == pytest.approx(b.flow_value)
+    assert b.ranked_ref.shape == (m, N)
+    np.testing.assert_array_equal(b.ranked_ref[:, 0], b.best_ref)
 
 
 def test_default_k_max_is_half_the_shortest_reference():
