@@ -10,7 +10,9 @@ import pytest
 from scipy.ndimage import gaussian_filter
 
 from aligner.baselines import run_baseline
-from aligner.compare import CompareError, _resolve_k, check_conf, confs, format_table, main, select_methods, table_columns
+from aligner.candidates import check_ranking
+from aligner.compare import (METHODS, CompareError, _resolve_k, base_method, check_conf, confs, format_table, main,
+                             select_methods, table_columns)
 from aligner.matches import Matches
 from aligner.metrics import GroundTruth, paper_precision_at_full_recall, summary
 from placeenv.cli import main as cli
@@ -218,8 +220,9 @@ def test_diagonal_scores_one_on_a_synchronised_generated_pair(tmp_path):
     assert d["auc"] == 1.0 and d["recall@1"] == 1.0 and d["p_at_100r_paper"] == 1.0 and d["r_at_100p"] == 1.0
     assert rows["random"]["recall@1"] < 0.5  # 2 m per frame, 1 m tolerance: 1 in 11 candidates right
     assert "| diagonal | k=0 |" in (out / "table.md").read_text()
-    assert d["candidates"] == 1  # one guess per reference: R@5 would not be comparable
-    assert "R@5, R@10 not shown" in (out / "table.md").read_text()
+    # the guess, then the frames nearest the diagonal; random in its +-5 window holds four places
+    assert d["candidates"] == 10 and rows["random"]["candidates"] == 4
+    assert "R@10 not shown: some method offers only 4 candidate(s)" in (out / "table.md").read_text()
     # desynchronised (the reference started 6 m later): the diagonal is only as good as the drift allows
     shifted = run_baseline("diagonal", 36, [36])
     gt = GroundTruth.from_arclength(2.0 * np.arange(36), [2.0 * np.arange(36) + 6.0], 1.0)
@@ -368,3 +371,50 @@ def test_a_library_warning_names_the_method_that_raised_it(folders, monkeypatch,
          progress=False)
     err = capsys.readouterr().err.splitlines()
     assert err == ["compare: nearest: RuntimeWarning: All-NaN slice encountered"]  # once, named, random silent
+
+
+LONG = 80  # frames: room for ten places 3 frames apart after SeqSLAM's unscored ends
+
+
+@pytest.fixture(scope="module")
+def long_folders(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("long")
+    rng = np.random.default_rng(7)
+    pano = gaussian_filter(rng.random((48, 80 + 8 * LONG, 3)), sigma=(2, 2, 0))
+    pano = (pano - pano.min()) / (pano.max() - pano.min())
+    out = {}
+    for name, gain, noise, seed, shift in (("test", 1.0, 0.08, 1, 0), ("bright", 0.9, 0.03, 2, 1), ("dim", 0.6, 0.05, 3, -1)):
+        folder = root / name
+        folder.mkdir()
+        noise_rng = np.random.default_rng(seed)
+        for j in range(LONG):
+            x = 8 * j + shift + 2
+            im = pano[:, x : x + 64] * gain + noise * noise_rng.standard_normal((48, 64, 3))
+            cv2.imwrite(str(folder / f"{j:06d}.png"), np.clip(im * 255, 0, 255).astype(np.uint8)[..., ::-1])
+        out[name] = folder
+    return out
+
+
+def test_every_method_offers_ten_candidates_and_compare_shows_recall_at_5_and_10(long_folders):
+    # the default conf (whole references), every method, two references
+    f = long_folders
+    comp, rows = main(confs["whole"], f["test"], [f["bright"], f["dim"]], tolerance=1, progress=False)
+    table = format_table(rows)
+    assert "| R@1 | R@5 | R@10 |" in table.splitlines()[0] and "not shown" not in table
+    gt = GroundTruth.identity(LONG, 2, 1)
+    assert {base_method(r.method) for r in comp.runs} == set(METHODS)
+    for run, row in zip(comp.runs, rows):
+        mt = run.matches
+        assert row["candidates"] >= 10, run.name
+        assert mt.ranked_ref.shape[1] >= 10 and (mt.ranked_ref[:, 1:] >= 0).all(), run.name
+        check_ranking(mt.ranked_ref, mt.ranked_frame)
+        # the first candidate is the best match, bit for bit, so R@1 is what it was without a ranking
+        ok = mt.best_ref >= 0
+        np.testing.assert_array_equal(mt.ranked_ref[:, 0], np.where(ok, mt.best_ref, -1), err_msg=run.name)
+        np.testing.assert_array_equal(mt.ranked_frame[:, 0][ok], mt.best_frame[ok], err_msg=run.name)
+        alone = Matches(mt.method, mt.best_ref, mt.best_frame, mt.score, mt.local_frame, mt.local_cost)
+        g = gt if len(run.references) == 2 else gt.subset(run.references)
+        assert summary(alone, g)["recall@1"] == row["recall@1"], run.name
+        assert row["recall@1"] <= row["recall@5"] <= row["recall@10"], run.name
+    # on this easy route the ranking finds what the best match misses somewhere
+    assert any(r["recall@10"] > r["recall@1"] for r in rows)
