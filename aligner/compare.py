@@ -39,7 +39,7 @@ re-exported here.
 
 Tables (:func:`format_table`) follow the rules of :data:`TABLE_COLUMNS`: the paper's P@100R
 (named so), VPR_Tutorial's AUC, R@100P and P@100R, recall@K only for the K every row's
-method offers candidates for (max-flow offers one per reference), and no column that is the
+method offers candidates for (ten each, fewer in a narrow window), and no column that is the
 same for every row (those are named under the table). Everything except the ``seconds``
 column is deterministic for a given seed.
 """
@@ -97,7 +97,8 @@ class Comparison:
         """One JSON-friendly row per run: both P@100R, AUC, R@100P, R@1/5/10, candidates, seconds, window.
 
         ``candidates`` is how many ranked matches per query the method offers (recall@K beyond
-        it is only its R@candidates): max-flow offers one per reference, the baselines ``top_k``.
+        it is only its R@candidates): ten for every method (:mod:`aligner.candidates`), fewer
+        where the window holds fewer suppressed places.
         """
         rows = []
         for run in self.runs:

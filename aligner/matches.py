@@ -25,7 +25,8 @@ class Matches:
         score: ``(m,)`` float, lower is better; the PR threshold sweeps it.
         local_frame: ``(N, m)`` int, the best local match in every reference.
         local_cost: ``(N, m)`` float, its score.
-        ranked_ref, ranked_frame: optional ``(m, K)`` candidates best first (for recall@K).
+        ranked_ref, ranked_frame: optional ``(m, K)`` candidates best first (for recall@K);
+            every method offers ``K = 10`` (:mod:`aligner.candidates`), the best match first.
         info: parameters and timings (seconds) of the run, JSON-friendly.
     """
 

@@ -62,7 +62,7 @@ def table_columns(rows: Sequence[Mapping[str, Any]]) -> tuple[list[tuple[str, st
         out.append("Same for every row: " + ", ".join(notes) + ".")
     if hidden_k:
         out.append(f"{', '.join(hidden_k)} not shown: some method offers only {offered} candidate(s) per query "
-                   "(max-flow: one per reference).")
+                   "(candidates are more than 2 frames apart: a narrow window holds few).")
     return shown, out
 
 

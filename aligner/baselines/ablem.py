@@ -23,6 +23,10 @@ a full sum has ``L + 1`` terms.
 ABLE-M assumes equal speeds (one diagonal); ``velocities`` (default ``(1.0,)``) adds
 trajectories ``H[r - round(v t), j - t]`` and keeps the lowest, for experiments.
 ``k_max`` restricts the match to ``|r - j| <= k_max``; ``None`` searches the whole reference.
+
+Candidates for recall@K (``top_k = 10``): the match, then the reference frames of lowest
+sequence distance of the query, each more than two frames from the earlier ones in its
+reference (:mod:`aligner.candidates`).
 """
 from __future__ import annotations
 

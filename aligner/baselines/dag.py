@@ -16,6 +16,11 @@ non-match, so a hidden node wins only where nothing in reach is better than that
 
 Queries on hidden nodes are reported as no match (frame -1, score inf): they are never
 accepted, as in the paper. Per reference one path; the global pick is the lowest cost.
+
+Candidates for recall@K (``top_k = 10``): the path's match, then the query's cheapest
+nodes (the node costs, inside the window), each more than two frames from the earlier ones
+in its reference (:mod:`aligner.candidates`). A query on a hidden node keeps rank 1 empty
+(no match, as above) and gets its cheapest nodes from rank 2.
 """
 from __future__ import annotations
 

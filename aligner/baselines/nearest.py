@@ -5,6 +5,10 @@ difference between the two is exactly what the flow network adds. Binary descrip
 compared by Hamming distance (bit counts) instead. ``k_max`` restricts the search to
 reference frames ``j + k``, ``|k| <= k_max`` (the aligner's range); ``None`` searches the
 whole reference.
+
+Candidates for recall@K (``top_k = 10``): the frames of lowest cost, each more than two
+frames from the earlier ones in its reference (:mod:`aligner.candidates`), VPR-Bench's
+retrieval with non-maximum suppression.
 """
 from __future__ import annotations
 

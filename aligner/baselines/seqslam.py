@@ -32,6 +32,10 @@ Choices where OpenSeqSLAM says nothing or cannot apply here, all documented:
 
 The sequence search is vectorised: one shifted-array addition per (velocity, step) pair,
 ``(m_i, m)`` at a time; no Python loop over frames.
+
+Candidates for recall@K (``top_k = 10``): the match, then the reference frames of lowest
+ratio score of the query (its own score matrix, every reference), each more than two
+frames from the earlier ones in its reference (:mod:`aligner.candidates`).
 """
 from __future__ import annotations
 
