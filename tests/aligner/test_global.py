@@ -244,3 +244,20 @@ def test_suite_bad_arguments_exit_2(tmp_path, capsys):
             main(["suite", "--out", str(tmp_path / "o"), *args])
         assert e.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_a_pick_that_ties_the_first_candidate_leads_and_its_neighbours_give_way():
+    from aligner.global_align import CANDIDATES, _ranked_states
+
+    block = np.repeat([0, 1], 100)
+    spare = CANDIDATES + 2
+    cand = np.array([[10, 40, 12, 60, 8, 70, 80, 90, 150, 160, 170, 180][:spare],
+                     [10, 40, 12, 60, 8, 70, 80, 90, 150, 160, 170, 180][:spare]])
+    pick = np.array([11, 10])  # a tie: the path's state is not the DP's first candidate / it is
+    out = _ranked_states(cand, pick, block)
+    # 10 and 12 are within TOLERANCE of 11; 8 is not; the two spares fill the ranks
+    assert out[0].tolist() == [11, 40, 60, 8, 70, 80, 90, 150, 160, 170]
+    assert out[1].tolist() == cand[1, :CANDIDATES].tolist()
+    # a state of the other reference is never suppressed by the pick
+    out = _ranked_states(np.array([[99, 101, 100 + 3, 50, 20, 30, 60, 70, 80, 90, 10, 40]]), np.array([100]), block)
+    assert out[0].tolist() == [100, 99, 103, 50, 20, 30, 60, 70, 80, 90]
