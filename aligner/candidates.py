@@ -106,12 +106,15 @@ def band_then_reference(
     same cost, so a narrow band (the paper's ``±5`` holds at most four suppressed picks)
     still offers ``k`` places. Memory: one ``(n_i, m)`` cost matrix per reference.
     """
-    from .baselines.nearest import cosine_cost  # the baselines import this module
+    from .windows import unit_rows
 
     m = len(test_desc)
+    # float32 products (as the velocity chain's): ranks after the first need no more, and
+    # float64 copies of long descriptors (the paper's HOG) cost seconds on 200 frames
+    test_u = unit_rows(test_desc)
     scores = []
     for i, ref in enumerate(ref_descs):
-        c = cosine_cost(test_desc, ref)  # (n_i, m), in [0, 2]
+        c = 1.0 - (unit_rows(ref) @ test_u.T).astype(np.float64)  # (n_i, m), in [0, 2]; a zero row costs 1
         mid = np.arange(m)[None, :] if centre is None else np.asarray(centre)[i][None, :]
         inside = np.abs(np.arange(len(ref))[:, None] - mid) <= int(half_width)
         # every band frame (cost <= 2) ranks before every frame outside it (cost >= 3)

@@ -15,10 +15,10 @@ import pytest
 
 import aligner
 from aligner.align import AlignError, Alignment, align, align_costs
-from aligner.baselines.nearest import cosine_cost
 from aligner.candidates import check_ranking
 from aligner.costs import cost_volume
 from aligner.matches import Matches
+from aligner.windows import unit_rows
 from placeenv.cli import main as cli_main
 from placematch_io import MANIFEST
 
@@ -89,7 +89,7 @@ def test_result_arrays_are_consistent():
     check_ranking(a.ranked_ref, a.ranked_frame)
     in_band = np.abs(a.ranked_frame - np.arange(m)[:, None]) <= 3
     assert not (in_band[:, 2:] & ~in_band[:, 1:-1]).any()  # no band frame after one outside it
-    cos = [cosine_cost(test, r) for r in refs]
+    cos = [1.0 - (unit_rows(r) @ unit_rows(test).T).astype(np.float64) for r in refs]  # the ranking's 1 - cos
     rc = np.array([[cos[r][f, j] for r, f in zip(a.ranked_ref[j], a.ranked_frame[j])] for j in range(m)])
     band_costs = np.where(in_band[:, 1:], rc[:, 1:], np.inf)
     assert (np.diff(band_costs, axis=1)[np.isfinite(band_costs[:, 1:])] >= 0).all()
