@@ -75,6 +75,21 @@ def suppressed_top_k(
     return ranked_ref, ranked_frame
 
 
+def window_first(scores: Sequence[np.ndarray], inside: Sequence[np.ndarray]) -> list[np.ndarray]:
+    """Scores that rank every candidate inside its window (``inside``, ``(n_i, m)`` bool)
+    before every one outside it, each tier in the order of ``scores`` (ties: the lower
+    reference, then frame): a windowed method's candidates after its window's places are
+    the rest of the reference by its own score (a ``±5`` window holds at most four)."""
+    clean = [np.where(np.isnan(x), np.inf, np.asarray(x, dtype=np.float64)) for x in scores]
+    stacked = np.concatenate(clean, axis=0)
+    n = stacked.shape[0]
+    rank = np.empty_like(stacked)
+    order = np.argsort(stacked, axis=0, kind="stable")
+    np.put_along_axis(rank, order, np.arange(n, dtype=np.float64)[:, None].repeat(stacked.shape[1], 1), axis=0)
+    rank = np.where(np.isfinite(stacked), rank + np.where(np.concatenate(inside, axis=0), 0.0, float(n)), np.inf)
+    return np.split(rank, np.cumsum([x.shape[0] for x in clean])[:-1], axis=0)
+
+
 def check_ranking(ranked_ref: np.ndarray, ranked_frame: np.ndarray, tolerance: int = TOLERANCE) -> None:
     """Raise ``AssertionError`` unless the picks of every query are > ``tolerance`` apart
     within a reference and the filled ranks come before the unfilled ones, rank 1 aside
@@ -122,4 +137,4 @@ def band_then_reference(
     return suppressed_top_k(scores, best_ref, best_frame, k)
 
 
-__all__ += ["band_then_reference"]
+__all__ += ["band_then_reference", "window_first"]

@@ -32,7 +32,7 @@ from typing import Any, Sequence, Union
 import numpy as np
 
 from ..descriptors import Extractor, get_extractor
-from ..candidates import suppressed_top_k
+from ..candidates import suppressed_top_k, window_first
 from ..matches import Matches
 from ..sequences import ImageSequence, list_images, load_sequence, read_frames, resize
 from .. import lazy
@@ -205,7 +205,8 @@ def matches_from_scores(
     lowest local score over references is the global best ("best over references");
     ``ranked_*`` holds the ``top_k`` best candidates over all references, the best match
     first and every later one more than :data:`aligner.candidates.TOLERANCE` frames from
-    the earlier ones in its reference (:func:`aligner.candidates.suppressed_top_k`).
+    the earlier ones in its reference (:func:`aligner.candidates.suppressed_top_k`); with a
+    window, its places first, then the rest of the reference by the same score.
     ``rank_scores`` (same shapes, default ``scores``) rank the candidates after the best
     match, for a method whose own scores name too few (the diagonal's one per reference).
     """
@@ -233,6 +234,9 @@ def matches_from_scores(
     # with suppression (:mod:`aligner.candidates`): K different places, not K neighbours
     if rank_scores is not None:
         masked = [np.where(window_mask(r.shape[0], m, k_max), r, np.inf) for r in rank_scores]
+    elif k_max is not None:
+        # the window's places first, then the rest of the reference by the same score
+        masked = window_first(scores, [window_mask(s.shape[0], m, k_max) for s in scores])
     ranked_ref, ranked_frame = suppressed_top_k(masked, best_ref, best_frame, int(top_k))
     return Matches(method, best_ref, best_frame, score, local_frame, local_cost, ranked_ref, ranked_frame, info)
 

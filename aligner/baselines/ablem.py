@@ -26,7 +26,8 @@ trajectories ``H[r - round(v t), j - t]`` and keeps the lowest, for experiments.
 
 Candidates for recall@K (``top_k = 10``): the match, then the reference frames of lowest
 sequence distance of the query, each more than two frames from the earlier ones in its
-reference (:mod:`aligner.candidates`).
+reference (:mod:`aligner.candidates`); with ``k_max`` the
+window's frames first, then the rest of the reference.
 """
 from __future__ import annotations
 

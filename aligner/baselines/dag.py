@@ -18,8 +18,8 @@ Queries on hidden nodes are reported as no match (frame -1, score inf): they are
 accepted, as in the paper. Per reference one path; the global pick is the lowest cost.
 
 Candidates for recall@K (``top_k = 10``): the path's match, then the query's cheapest
-nodes (the node costs, inside the window), each more than two frames from the earlier ones
-in its reference (:mod:`aligner.candidates`). A query on a hidden node keeps rank 1 empty
+nodes (the node costs: inside the window, then outside it), each more than two frames from
+the earlier ones in its reference (:mod:`aligner.candidates`). A query on a hidden node keeps rank 1 empty
 (no match, as above) and gets its cheapest nodes from rank 2.
 """
 from __future__ import annotations
@@ -30,7 +30,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..descriptors import get_extractor
-from ..candidates import suppressed_top_k
+from ..candidates import suppressed_top_k, window_first
 from ..matches import Matches
 from . import BaselineError, SequenceLike, as_reference_list, describe_all, merge_conf, window_mask
 from .nearest import cosine_cost
@@ -107,13 +107,14 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
         c = cosine_cost(x, y).T  # (m, n)
         if conf["cost"] == "inverse":
             c = 1.0 / np.maximum(1.0 - c, 1e-3)
-        c = np.where(window_mask(len(y), m, conf["k_max"]).T, c, np.inf)
+        inside = window_mask(len(y), m, conf["k_max"])
+        rank.append((c.T, inside))
+        c = np.where(inside.T, c, np.inf)
         hidden = auto_hidden_cost(c) if h == "auto" else float(h)
         frame, matched = shortest_path(c, int(v), hidden)
         local_frame[i] = np.where(matched, frame, -1)
         local_cost[i] = np.where(matched, c[np.arange(m), frame], np.inf)
         hidden_used.append(hidden)
-        rank.append(c.T)
     best_ref = np.argmin(local_cost, axis=0)
     score = local_cost[best_ref, np.arange(m)]
     found = np.isfinite(score)
@@ -127,6 +128,7 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     # candidates: the path's match first, then the best frames of the DAG's node costs (its
     # own score matrix, inside the window) with suppression; a hidden query's start with
     # its cheapest node
-    ranked_ref, ranked_frame = suppressed_top_k(rank, best_ref, best_frame, int(conf["top_k"]))
+    ranked_ref, ranked_frame = suppressed_top_k(window_first([r for r, _ in rank], [w for _, w in rank]), best_ref,
+                                                best_frame, int(conf["top_k"]))
     info["seconds"] = t_desc + info["match_seconds"]
     return Matches("dag", best_ref, best_frame, score, local_frame, local_cost, ranked_ref, ranked_frame, info)

@@ -8,7 +8,8 @@ whole reference.
 
 Candidates for recall@K (``top_k = 10``): the frames of lowest cost, each more than two
 frames from the earlier ones in its reference (:mod:`aligner.candidates`), VPR-Bench's
-retrieval with non-maximum suppression.
+retrieval with non-maximum suppression; with ``k_max`` the window's frames first, then the
+rest of the reference.
 """
 from __future__ import annotations
 

@@ -5,8 +5,9 @@ synchronised sequences it is right 7 times in 11 (~64 %) without looking at a si
 Every candidate of every reference is equally likely; the score is uniform in [0, 1), so the
 PR curve is flat at the guess's accuracy. Seeded: the same seed gives the same guesses.
 
-Candidates for recall@K (``top_k = 10``): further uniform guesses in the window, each more
-than two frames from the earlier ones in its reference (a ``±5`` window holds at most four).
+Candidates for recall@K (``top_k = 10``): further uniform guesses, in the window first and
+then outside it (a ``±5`` window holds at most four), each more than two frames from the
+earlier ones in its reference.
 """
 from __future__ import annotations
 

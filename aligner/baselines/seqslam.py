@@ -35,7 +35,8 @@ The sequence search is vectorised: one shifted-array addition per (velocity, ste
 
 Candidates for recall@K (``top_k = 10``): the match, then the reference frames of lowest
 ratio score of the query (its own score matrix, every reference), each more than two
-frames from the earlier ones in its reference (:mod:`aligner.candidates`).
+frames from the earlier ones in its reference (:mod:`aligner.candidates`); with ``k_max`` the
+window's frames first, then the rest of the reference.
 """
 from __future__ import annotations
 

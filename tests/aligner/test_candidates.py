@@ -97,3 +97,32 @@ def test_the_defaults_candidates_are_frames_of_low_min_marginal(runs):
     mt = aligner.align(test, refs)
     r = recall_at_k(mt, GroundTruth.identity(len(test), 1, 2), ks=(1, 10))
     assert r[10] > r[1]
+
+
+@pytest.mark.parametrize("name", ["nearest", "dag", "random"])
+def test_a_windowed_method_ranks_its_window_first_then_the_rest_of_the_reference(runs, name):
+    test, refs = runs
+    conf = {"k_max": 5}
+    mt = run_baseline(name, test if name != "random" else len(test), refs if name != "random" else [len(refs[0])], conf)
+    assert (mt.ranked_ref[:, 1:] >= 0).all()  # ten places, though a ±5 window holds at most four
+    check_ranking(mt.ranked_ref, mt.ranked_frame)
+    inside = np.abs(mt.ranked_frame - np.arange(len(test))[:, None]) <= 5
+    declined = mt.ranked_ref[:, 0] < 0  # the DAG's hidden queries: rank 1 empty
+    assert inside[~declined, 0].all()  # the match is the window's
+    inside[declined, 0] = True  # an empty rank 1 is no place outside the window
+    assert not (inside[:, 1:] & ~inside[:, :-1]).any()  # no window frame after one outside it
+    # at most four suppressed places fit in 11 frames (after a declined query's empty rank 1)
+    assert (~inside[~declined, 4:]).all() and (~inside[declined, 5:]).all()
+
+
+def test_window_first_keeps_each_tiers_order_and_ties():
+    from aligner.candidates import window_first
+
+    a = np.array([[3.0], [1.0], [1.0], [np.inf]])
+    b = np.array([[0.0], [2.0]])
+    inside = [np.array([[True], [False], [True], [True]]), np.array([[False], [True]])]
+    ra, rb = window_first([a, b], inside)
+    # inside: a1 (1.0, tie broken by frame over ... a1 is outside), so inside: a2 1.0, b1 2.0, a0 3.0
+    order = sorted([(ra[i, 0], "a", i) for i in range(4) if np.isfinite(ra[i, 0])] + [(rb[i, 0], "b", i) for i in range(2)])
+    assert [(t, i) for _, t, i in order] == [("a", 2), ("b", 1), ("a", 0), ("b", 0), ("a", 1)]
+    assert np.isinf(ra[3, 0])

@@ -220,9 +220,9 @@ def test_diagonal_scores_one_on_a_synchronised_generated_pair(tmp_path):
     assert d["auc"] == 1.0 and d["recall@1"] == 1.0 and d["p_at_100r_paper"] == 1.0 and d["r_at_100p"] == 1.0
     assert rows["random"]["recall@1"] < 0.5  # 2 m per frame, 1 m tolerance: 1 in 11 candidates right
     assert "| diagonal | k=0 |" in (out / "table.md").read_text()
-    # the guess, then the frames nearest the diagonal; random in its +-5 window holds four places
-    assert d["candidates"] == 10 and rows["random"]["candidates"] == 4
-    assert "R@10 not shown: some method offers only 4 candidate(s)" in (out / "table.md").read_text()
+    # the guess, then the frames nearest the diagonal; random: its +-5 window's four places, then the rest
+    assert d["candidates"] == 10 and rows["random"]["candidates"] == 10
+    assert "not shown" not in (out / "table.md").read_text()
     # desynchronised (the reference started 6 m later): the diagonal is only as good as the drift allows
     shifted = run_baseline("diagonal", 36, [36])
     gt = GroundTruth.from_arclength(2.0 * np.arange(36), [2.0 * np.arange(36) + 6.0], 1.0)
