@@ -18,8 +18,8 @@
      through hidden at this frame (positive: the frame is better explained as no match);
    - ``ranked_ref`` / ``ranked_frame`` (recall@K): the pick, then the reference frames of
      lowest min-marginal (the cost of the best path forced through them), each more than
-     ``TOLERANCE`` frames from the earlier ones in its reference (any frame of another
-     reference counts), :data:`CANDIDATES` of them.
+     ``TOLERANCE`` frames from the earlier ones in its reference (a frame of another
+     reference is never suppressed), :data:`CANDIDATES` of them.
 
 No velocity is estimated and no band is fixed before the search: nothing is committed
 before all the evidence is in. Constants (:data:`HIDDEN_COST` and the line length in
