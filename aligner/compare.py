@@ -130,8 +130,8 @@ class Comparison:
 def candidates(matches: Matches) -> int:
     """Ranked candidates a method offers a query (the most any query gets; 1 without a ranking).
 
-    Unfilled ranks (``-1``: fewer candidates than ``top_k``, e.g. the diagonal's one per
-    reference) do not count.
+    Unfilled ranks (``-1``: fewer candidates than ``top_k``, e.g. a reference shorter than
+    ten places 3 frames apart) do not count.
     """
     if matches.ranked_ref is None:
         return 1
