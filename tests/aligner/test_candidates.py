@@ -67,6 +67,9 @@ METHODS = {
     "exact": lambda t, r: aligner.align(t, r, formulation="exact", k_max=5, solver="dp", couple_references=False),
     "velocity": lambda t, r: aligner.align(t, r, formulation="velocity"),
     "nearest": lambda t, r: run_baseline("nearest", t, r),
+    "seqslam": lambda t, r: run_baseline("seqslam", t.astype(np.float32), [x.astype(np.float32) for x in r]),
+    # ABLE-M takes bit-packed binary descriptors: the signs of these
+    "ablem": lambda t, r: run_baseline("ablem", np.packbits(t > 0, axis=1), [np.packbits(x > 0, axis=1) for x in r]),
     "dag": lambda t, r: run_baseline("dag", t, r),
     "random": lambda t, r: run_baseline("random", len(t), [len(x) for x in r], {"k_max": None}),
     "diagonal": lambda t, r: run_baseline("diagonal", len(t), [len(x) for x in r]),
