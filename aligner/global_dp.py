@@ -223,14 +223,18 @@ def _forward_kernel(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block
             cand_marg[j, c] = np.iinfo(np.int64).max
         best_state[j] = bs
         best_marg[j] = bm
-        fm = np.iinfo(np.int64).max
-        for s in range(S):
-            if block_of[s] == block_of[bs] and abs(s - bs) <= window:
-                continue
-            mm = F[s] + back_vals[jb, S - 1 - s] - cost[j, s]
-            if mm < fm:
-                fm = mm
-        far_marg[j] = fm
+        if n_cand >= 2:
+            # the second candidate is the best state outside the first's window: no second scan
+            far_marg[j] = cand_marg[j, 1]
+        else:
+            fm = np.iinfo(np.int64).max
+            for s in range(S):
+                if block_of[s] == block_of[bs] and abs(s - bs) <= window:
+                    continue
+                mm = F[s] + back_vals[jb, S - 1 - s] - cost[j, s]
+                if mm < fm:
+                    fm = mm
+            far_marg[j] = fm
         hid_marg[j] = FH + back_hidden[jb] - hidden
     return FH
 
