@@ -16,6 +16,11 @@ non-match, so a hidden node wins only where nothing in reach is better than that
 
 Queries on hidden nodes are reported as no match (frame -1, score inf): they are never
 accepted, as in the paper. Per reference one path; the global pick is the lowest cost.
+
+Candidates for recall@K (``top_k = 10``): the path's match, then the query's cheapest
+nodes (the node costs: inside the window, then outside it), each more than two frames from
+the earlier ones in its reference (:mod:`aligner.candidates`). A query on a hidden node keeps rank 1 empty
+(no match, as above) and gets its cheapest nodes from rank 2.
 """
 from __future__ import annotations
 
@@ -25,6 +30,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from ..descriptors import get_extractor
+from ..candidates import suppressed_top_k, window_first
 from ..matches import Matches
 from . import BaselineError, SequenceLike, as_reference_list, describe_all, merge_conf, window_mask
 from .nearest import cosine_cost
@@ -37,7 +43,7 @@ default_conf: dict[str, Any] = {
     "v_max": 4,
     "hidden_cost": "auto",
     "cost": "inverse",
-    "top_k": 1,
+    "top_k": 10,
 }
 
 
@@ -96,12 +102,14 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     m = len(x)
     local_frame = np.full((len(ys), m), -1, dtype=np.int64)
     local_cost = np.full((len(ys), m), np.inf)
-    hidden_used = []
+    hidden_used, rank = [], []
     for i, y in enumerate(ys):
         c = cosine_cost(x, y).T  # (m, n)
         if conf["cost"] == "inverse":
             c = 1.0 / np.maximum(1.0 - c, 1e-3)
-        c = np.where(window_mask(len(y), m, conf["k_max"]).T, c, np.inf)
+        inside = window_mask(len(y), m, conf["k_max"])
+        rank.append((c.T, inside))
+        c = np.where(inside.T, c, np.inf)
         hidden = auto_hidden_cost(c) if h == "auto" else float(h)
         frame, matched = shortest_path(c, int(v), hidden)
         local_frame[i] = np.where(matched, frame, -1)
@@ -115,13 +123,12 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
         "descriptor": conf["descriptor"] if isinstance(conf["descriptor"], str) else conf["descriptor"].name,
         "describe_seconds": t_desc, "match_seconds": time.perf_counter() - t0,
     }
+    best_ref = np.where(found, best_ref, -1)
+    best_frame = np.where(found, local_frame[np.maximum(best_ref, 0), np.arange(m)], -1)
+    # candidates: the path's match first, then the best frames of the DAG's node costs (its
+    # own score matrix, inside the window) with suppression; a hidden query's start with
+    # its cheapest node
+    ranked_ref, ranked_frame = suppressed_top_k(window_first([r for r, _ in rank], [w for _, w in rank]), best_ref,
+                                                best_frame, int(conf["top_k"]))
     info["seconds"] = t_desc + info["match_seconds"]
-    return Matches(
-        "dag",
-        np.where(found, best_ref, -1),
-        np.where(found, local_frame[best_ref, np.arange(m)], -1),
-        score,
-        local_frame,
-        local_cost,
-        info=info,
-    )
+    return Matches("dag", best_ref, best_frame, score, local_frame, local_cost, ranked_ref, ranked_frame, info)
