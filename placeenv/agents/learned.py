@@ -48,9 +48,16 @@ def training_record(model: Path) -> dict[str, Any]:
                 "sidecar": None}
     try:
         record = json.loads(side.read_text())
-        record["wrapper"]["proposer"]  # noqa: B018  (a record names its proposer)
-    except (ValueError, KeyError, TypeError) as e:
+        kind = record["wrapper"].get("kind", "windowed")
+        if kind == "windowed":
+            record["wrapper"]["proposer"]  # noqa: B018  (a record names its proposer)
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
         raise ValueError(f"agent 'ppo': {side} is not a training record ({e})") from e
+    if kind != "windowed":
+        # a PlaceMatchDiscrete-v0 policy (train_agent.py --conf discrete-compact) answers map
+        # frames by index on its own projection: not the WindowedMatch policy this agent runs
+        raise ValueError(f"agent 'ppo': {model} was trained in the {kind!r} wrapper; run-agent runs WindowedMatch "
+                         "policies only (score a discrete policy with scripts/train_agent.py's evaluation)")
     return record
 
 
