@@ -429,3 +429,20 @@ def test_registered_discrete_ids_take_a_compact_observation(synthetic_dataset: P
     e.close()
     with pytest.raises(ValueError, match="compact_obs"):
         gym.make(placeenv.DISCRETE_ENV_ID, dataset=synthetic_dataset, compact_obs=-1)
+
+
+def test_bench_sb3_skips_clearly_without_the_rl_extra(monkeypatch: pytest.MonkeyPatch,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    # the benchmark itself never runs here: without stable-baselines3 it must say so and exit 0
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("bench_sb3", root / "scripts" / "bench_sb3.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name in ("stable_baselines3", "torch") else real(name, *a))
+    assert mod.main([]) == 0
+    err = capsys.readouterr().err
+    assert "skipped" in err and "stable-baselines3" in err and "make setup-rl" in err
