@@ -64,8 +64,14 @@ class ReferenceMap:
     # -- all frames as one table (for single-frame search)
     @property
     def offsets(self) -> np.ndarray:
-        """``(N + 1,)`` start of each reference in :meth:`stacked_descriptors`."""
-        return np.concatenate([[0], np.cumsum(self.lengths)]).astype(np.int64)
+        """``(N + 1,)`` start of each reference in :meth:`stacked_descriptors` (read-only)."""
+        # made once per ``lengths``: the proposer and the agents read it several times a step,
+        # and rebuilding it was ~0.1 ms each time (a tenth of PlaceMatchWindowed-v0's step)
+        cached = getattr(self, "_offsets", None)
+        if cached is None or cached[0] is not self.lengths:
+            cached = (self.lengths, _readonly(np.concatenate([[0], np.cumsum(self.lengths)]).astype(np.int64)))
+            self._offsets = cached
+        return cached[1]
 
     def stacked_descriptors(self) -> np.ndarray:
         """``(sum m_i, D)`` descriptors of all references, concatenated in order."""
