@@ -127,7 +127,11 @@ confs: dict[str, dict[str, Any]] = {
         "train": [{"scenario": "demo", "scenario_seed": 0, "test_run": "dusk", "references": ["day"]},
                   {"scenario": "demo", "scenario_seed": 0, "test_run": "winter", "references": ["day"]}],
         "eval": [{"scenario": "demo", "scenario_seed": 0, "test_run": "night", "references": ["day"]}],
-        "env": {"obs_type": "descriptor", "start": "random", "episode_length": 64, "tolerance_m": 10.0},
+        # a wrong answer costs what abstaining does (0): with the env's -1, at 190 actions a
+        # first policy is wrong ~95 % of the time and PPO settled on abstaining everywhere
+        # (R@1 0 from 25k steps to 600k, seed 0); the curve's measure is R@1, which this rewards
+        "env": {"obs_type": "descriptor", "start": "random", "episode_length": 64, "tolerance_m": 10.0,
+                "reward_wrong": 0.0},
         "wrapper": {"kind": "discrete", "compact_obs": 64, "compact_method": "pca", "compact_seed": 0},
         # ~10 minutes on the 2-core machine at ~1,000 steps/s
         "timesteps": 600_000,
@@ -578,7 +582,7 @@ def cli(argv: Sequence[str] | None = None) -> int:
     except (ImportError, OSError, ValueError) as e:
         print(f"{Path(sys.argv[0]).name}: error: {e}", file=sys.stderr)
         return 2
-    print(markdown_report(report))
+    print((args.out / "report.md").read_text())
     print(f"wrote {args.out}")
     return 0
 
