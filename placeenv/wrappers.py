@@ -128,16 +128,39 @@ class Proposer:
     def num_features(self, num_references: int) -> int:
         return len(PROPOSAL_FEATURES) + int(num_references)
 
+    #: test frames whose whole-map similarities :meth:`__call__` keeps (FIFO; ~30 KB each on
+    #: the demo's map): training replays the same test frames episode after episode
+    SIMS_CACHE_SIZE = 1024
+
     def reset(self, map_info: Any, info: dict[str, Any] | None = None) -> None:
+        if map_info is not self.map:
+            self._sims_cache: dict[tuple[Any, int], tuple[np.ndarray, np.ndarray]] = {}
         self.map = map_info
         self.agent.reset(map_info, info)
         self._prev_frame: int | None = None
+
+    def _similarities(self, q: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """``stacked_descriptors() @ q``, kept per test frame: this whole-map product was as
+        long as max-flow's own step (~0.9 ms each on the demo). A kept one is used only for
+        the very same query (compared in full), so the features cannot change."""
+        key = (info.get("test_run"), info.get("test_frame"))
+        if key[1] is None:
+            return self.map.stacked_descriptors() @ q
+        hit = self._sims_cache.get(key)
+        if hit is not None and np.array_equal(hit[0], q):
+            return hit[1]
+        sims = self.map.stacked_descriptors() @ q
+        sims.setflags(write=False)  # shared by later calls
+        if len(self._sims_cache) >= self.SIMS_CACHE_SIZE:
+            self._sims_cache.pop(next(iter(self._sims_cache)))
+        self._sims_cache[key] = (np.array(q, copy=True), sims)
+        return sims
 
     def __call__(self, obs: np.ndarray, info: dict[str, Any]) -> tuple[int, int, np.ndarray]:
         m = self.map
         action = self.agent.act(obs, info)
         q = self.agent.describe(obs)
-        sims = m.stacked_descriptors() @ q
+        sims = self._similarities(q, info)
         best = int(np.argmax(sims))
         nn_ref, nn_frame = (int(x) for x in m.locate(best))
         if action.get("reference") is None:

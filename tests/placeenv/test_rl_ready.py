@@ -311,6 +311,36 @@ def test_windowed_match_offsets_around_the_proposal(synthetic_dataset: Path) -> 
         gym.make("PlaceMatchWindowed-v0", dataset=synthetic_dataset, proposer="sift")
 
 
+def test_proposer_keeps_similarities_per_test_frame_without_changing_a_feature(synthetic_dataset: Path,
+                                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    from placeenv.wrappers import Proposer
+
+    def play(env: WindowedMatch) -> list[np.ndarray]:
+        out = []
+        for seed in (0, 1):  # the second episode replays the first one's test frames
+            obs, _ = env.reset(seed=seed)
+            out.append(obs)
+            for a in range(12):
+                obs, *_ = env.step(a % (2 * env.window + 2))
+                out.append(obs)
+        return out
+
+    kept = WindowedMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=12), window=2)
+    got = play(kept)
+    cache = kept.proposer._sims_cache
+    assert 0 < len(cache) <= 13
+    fresh = WindowedMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=12), window=2)
+    monkeypatch.setattr(Proposer, "_similarities", lambda self, q, info: self.map.stacked_descriptors() @ q)
+    want = play(fresh)
+    assert all(np.array_equal(a, b) for a, b in zip(got, want)) and len(got) == len(want)
+    monkeypatch.undo()
+    # the same frame's key with another query is not served from the cache
+    key = next(iter(cache))
+    q = -cache[key][0]
+    np.testing.assert_array_equal(kept.proposer._similarities(q, {"test_run": key[0], "test_frame": key[1]}),
+                                  kept.unwrapped.map.stacked_descriptors() @ q)
+
+
 def test_learned_agent_without_the_rl_extra_is_a_clear_error(synthetic_dataset: Path, tmp_path: Path,
                                                              monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
     import json
