@@ -6,7 +6,7 @@ included), with descriptor observations as they are (``D`` floats: 6,912 for HOG
 demo) and with :class:`placeenv.wrappers.CompactObservation` (``compact_obs=DIM``, a
 seeded random projection or the map's PCA). This is the environment's side of a
 training step; the policy's side (SB3/torch) is not installed with ``make test`` and is
-not timed here: the wrapper's point is that its first layer reads ``DIM`` numbers, not
+not timed here (``scripts/bench_sb3.py`` times PPO itself, .venv-rl): the wrapper's point is that its first layer reads ``DIM`` numbers, not
 ``D``. Episodes reset automatically; the scenario is generated into the cache if missing
 (not timed).
 
