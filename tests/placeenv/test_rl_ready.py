@@ -311,6 +311,36 @@ def test_windowed_match_offsets_around_the_proposal(synthetic_dataset: Path) -> 
         gym.make("PlaceMatchWindowed-v0", dataset=synthetic_dataset, proposer="sift")
 
 
+def test_proposer_keeps_similarities_per_test_frame_without_changing_a_feature(synthetic_dataset: Path,
+                                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    from placeenv.wrappers import Proposer
+
+    def play(env: WindowedMatch) -> list[np.ndarray]:
+        out = []
+        for seed in (0, 1):  # the second episode replays the first one's test frames
+            obs, _ = env.reset(seed=seed)
+            out.append(obs)
+            for a in range(12):
+                obs, *_ = env.step(a % (2 * env.window + 2))
+                out.append(obs)
+        return out
+
+    kept = WindowedMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=12), window=2)
+    got = play(kept)
+    cache = kept.proposer._sims_cache
+    assert 0 < len(cache) <= 13
+    fresh = WindowedMatch(_descriptor_env(synthetic_dataset, start="first", episode_length=12), window=2)
+    monkeypatch.setattr(Proposer, "_similarities", lambda self, q, info: self.map.stacked_descriptors() @ q)
+    want = play(fresh)
+    assert all(np.array_equal(a, b) for a, b in zip(got, want)) and len(got) == len(want)
+    monkeypatch.undo()
+    # the same frame's key with another query is not served from the cache
+    key = next(iter(cache))
+    q = -cache[key][0]
+    np.testing.assert_array_equal(kept.proposer._similarities(q, {"test_run": key[0], "test_frame": key[1]}),
+                                  kept.unwrapped.map.stacked_descriptors() @ q)
+
+
 def test_learned_agent_without_the_rl_extra_is_a_clear_error(synthetic_dataset: Path, tmp_path: Path,
                                                              monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
     import json
@@ -429,3 +459,20 @@ def test_registered_discrete_ids_take_a_compact_observation(synthetic_dataset: P
     e.close()
     with pytest.raises(ValueError, match="compact_obs"):
         gym.make(placeenv.DISCRETE_ENV_ID, dataset=synthetic_dataset, compact_obs=-1)
+
+
+def test_bench_sb3_skips_clearly_without_the_rl_extra(monkeypatch: pytest.MonkeyPatch,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    # the benchmark itself never runs here: without stable-baselines3 it must say so and exit 0
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("bench_sb3", root / "scripts" / "bench_sb3.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name in ("stable_baselines3", "torch") else real(name, *a))
+    assert mod.main([]) == 0
+    err = capsys.readouterr().err
+    assert "skipped" in err and "stable-baselines3" in err and "make setup-rl" in err
