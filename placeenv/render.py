@@ -94,8 +94,10 @@ def check_display() -> None:
     """render_mode="human" needs somewhere to draw: pygame, and a display or a hidden window.
 
     Without a display (headless Linux: DISPLAY and WAYLAND_DISPLAY unset) the window is
-    drawn off screen (SDL's "offscreen" driver, as pygame itself falls back to) with one
-    warning, rather than an error: Gymnasium's ``check_env`` makes every declared render
+    drawn off screen (SDL's "dummy" driver, a window in memory) with one warning, rather
+    than an error. Not SDL's "offscreen" driver: it runs on EGL, and closing its window
+    terminates the process's EGL display, under pyrender's context too (every later frame
+    the scenes render failed with a GLError in eglMakeCurrent). Gymnasium's ``check_env`` makes every declared render
     mode, and CartPole or highway-env pass it headless the same way. Without pygame the
     constructor fails before any work, naming it.
     """
@@ -109,13 +111,13 @@ def check_display() -> None:
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         # SDL reads the driver when the display is initialised (at the first reset), so
         # this choice holds for that window; a user's own SDL_VIDEODRIVER is never replaced
-        os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
         if not _HIDDEN_WINDOW_WARNED:
             _HIDDEN_WINDOW_WARNED = True
             from gymnasium import logger
 
             logger.warn("render_mode 'human': no display (DISPLAY and WAYLAND_DISPLAY are unset), so the window is "
-                        "hidden (SDL_VIDEODRIVER=offscreen); use render_mode='rgb_array' for the picture itself")
+                        "hidden (SDL_VIDEODRIVER=dummy); use render_mode='rgb_array' for the picture itself")
 
 
 __all__ = ["RENDER_MIN_HEIGHT", "decision_panels", "show", "check_display"]

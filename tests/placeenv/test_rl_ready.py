@@ -140,7 +140,7 @@ def test_human_render_without_a_display_draws_a_hidden_window(synthetic_dataset:
     assert len(hidden) == 1 and "DISPLAY" in hidden[0]
     import os
 
-    assert os.environ["SDL_VIDEODRIVER"] == "offscreen"
+    assert os.environ["SDL_VIDEODRIVER"] == "dummy"
     monkeypatch.setenv("SDL_VIDEODRIVER", "x11")
     render.check_display()
     assert os.environ["SDL_VIDEODRIVER"] == "x11"
@@ -476,3 +476,33 @@ def test_bench_sb3_skips_clearly_without_the_rl_extra(monkeypatch: pytest.Monkey
     assert mod.main([]) == 0
     err = capsys.readouterr().err
     assert "skipped" in err and "stable-baselines3" in err and "make setup-rl" in err
+
+
+def test_a_hidden_human_window_leaves_the_scenes_renderer_working(synthetic_dataset: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """The hidden window must not touch the process's EGL display: SDL's "offscreen" driver
+    terminated it on close, and every later frame of pyrender's (the scenes' renderer, kept
+    per process) failed in eglMakeCurrent (scenes/test_generation.py after this module)."""
+    from scenes import render as scenes_render
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "")
+    for var in ("SDL_VIDEODRIVER", "DISPLAY", "WAYLAND_DISPLAY"):
+        monkeypatch.delenv(var, raising=False)
+    r = scenes_render.offscreen((32, 24))
+    import numpy as np
+    import trimesh
+
+    pyrender = scenes_render._pyrender()
+
+    scene = pyrender.Scene()
+    scene.add(pyrender.Mesh.from_trimesh(trimesh.creation.box()))
+    pose = np.eye(4)
+    pose[2, 3] = 3.0
+    scene.add(pyrender.PerspectiveCamera(yfov=1.0), pose=pose)
+    before, _ = r.render(scene)
+    e = PlaceMatchEnv(dataset=synthetic_dataset, obs_type="descriptor", render_mode="human")
+    e.reset(seed=0)
+    e.step(match_action(0, 3))
+    e.close()
+    after, _ = r.render(scene)  # a GLError here with SDL's offscreen driver
+    np.testing.assert_array_equal(before, after)
