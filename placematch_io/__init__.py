@@ -224,6 +224,16 @@ def output_path(text: str) -> Path:
     return Path(text)
 
 
+#: the help of every command's ``--force`` (the rules are :func:`check_output_folder`'s)
+FORCE_HELP = ("write into a non-empty --out that placematch did not write, replacing files of the output names "
+              "(other files, and folders, are never touched)")
+
+
+def add_force_argument(parser: argparse.ArgumentParser) -> None:
+    """A command's ``--force``: the one exception to the output rules, worded once."""
+    parser.add_argument("--force", action="store_true", help=FORCE_HELP)
+
+
 def _plain_name(name: object) -> bool:
     return isinstance(name, str) and name not in ("", ".", "..", MANIFEST) and "/" not in name and "\0" not in name
 

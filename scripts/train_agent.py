@@ -277,14 +277,14 @@ def precision_at_recall(pr_curve: Mapping[str, Sequence[float]], recall: float) 
     return max(best) if best else math.nan
 
 
-def plot_learning_curve(curve: Mapping[str, Any], path: Path, baselines: Mapping[str, float], title: str) -> Path:
+def _training_panels(curve: Mapping[str, Any]) -> tuple[Any, Any, Any]:
+    """A two-panel figure with the training episodes' reward per step (and its running mean)
+    drawn on the left; the right panel is the caller's."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
-
-    from aligner.atomic import save_figure
 
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
     t, r = np.asarray(curve["train_steps"], float), np.asarray(curve["train_reward_per_step"], float)
@@ -292,6 +292,15 @@ def plot_learning_curve(curve: Mapping[str, Any], path: Path, baselines: Mapping
         ax1.plot(t, r, ".", alpha=0.3, label="training episodes")
         k = max(1, len(r) // 20)
         ax1.plot(t[k - 1:], np.convolve(r, np.ones(k) / k, mode="valid"), label=f"mean of {k}")
+    return fig, ax1, ax2
+
+
+def plot_learning_curve(curve: Mapping[str, Any], path: Path, baselines: Mapping[str, float], title: str) -> Path:
+    import numpy as np
+
+    from aligner.atomic import save_figure
+
+    fig, ax1, ax2 = _training_panels(curve)
     ax1.axhline(baselines.get("maxflow_train_reward_per_step", math.nan), color="k", ls="--", label="max-flow proposal as is")
     ax1.set(xlabel="timesteps", ylabel="reward per step", title="training (reward per step)")
     ax1.legend(fontsize=8)
@@ -453,20 +462,11 @@ def plot_localisation_curve(curve: Mapping[str, Any], maxflow: Mapping[str, Mapp
                             title: str) -> Path:
     """Training reward per step (left); held-apart R@1 and precision per evaluation against
     max-flow's on the same runs (right, dashed)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
 
     from aligner.atomic import save_figure
 
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
-    t, r = np.asarray(curve["train_steps"], float), np.asarray(curve["train_reward_per_step"], float)
-    if len(t):
-        ax1.plot(t, r, ".", alpha=0.3, label="training episodes")
-        k = max(1, len(r) // 20)
-        ax1.plot(t[k - 1:], np.convolve(r, np.ones(k) / k, mode="valid"), label=f"mean of {k}")
+    fig, ax1, ax2 = _training_panels(curve)
     ax1.set(xlabel="timesteps", ylabel="reward per step", title="training runs (reward per step)")
     ax1.legend(fontsize=8)
     ax1.grid(alpha=0.3)

@@ -50,7 +50,7 @@ import numpy as np
 from aligner.align import ALIGN_FORMULATIONS, DEFAULT_WIDTH, PROGRESS_MIN_FRAMES, Alignment, AlignError, align, confs
 from aligner.costs import check_k_max
 from aligner.atomic import OutputSet, check_output_folder, write_text_atomic
-from placematch_io import output_path
+from placematch_io import add_force_argument, output_path
 from aligner import resources
 from aligner.descriptors import available, get_extractor, known
 from aligner.features import FeatureCache, FrameDigests, cache_folder, cached_descriptors, resolve_features
@@ -80,9 +80,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tolerance-m", type=float, default=None, help="metres, with a positions --truth (default 5)")
     parser.add_argument("--out", required=True, type=output_path,
                         help="output folder (created; an existing one only if placematch wrote it, or with --force)")
-    parser.add_argument("--force", action="store_true",
-                        help="write into a non-empty --out that placematch did not write, replacing files of the "
-                             "output names (other files, and folders, are never touched)")
+    add_force_argument(parser)
     parser.add_argument("--graph", action="store_true",
                         help="also write experience.graphml: every frame of every run, temporal and match edges")
 

@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 from .. import resources
-from placematch_io import output_path
+from placematch_io import add_force_argument, output_path
 
 from ..align import ALIGN_FORMULATIONS
 from ..atomic import OutputSet, check_output_folder
@@ -55,9 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=output_path, required=True,
                         help="output folder for table.md/json and pr.png (an existing one only if placematch wrote it, "
                              "or with --force)")
-    parser.add_argument("--force", action="store_true",
-                        help="write into a non-empty --out that placematch did not write, replacing files of the "
-                             "output names (other files, and folders, are never touched)")
+    add_force_argument(parser)
     parser.add_argument("--conf", choices=sorted(confs), default=DEFAULT_CONF,
                         help=f"which range every method searches (default {DEFAULT_CONF}): whole: the whole reference, "
                              "as VPR-Bench retrieves; same-window: ±5 frames around the diagonal (the paper's window; "

@@ -33,7 +33,7 @@ import numpy as np
 
 import placematch_io
 from aligner.atomic import check_output_folder, write_text_atomic
-from placematch_io import output_path
+from placematch_io import add_force_argument, output_path
 from aligner.commands import align as align_cmd
 from aligner.inputs import AlignError
 from aligner.sequences import IMAGE_SUFFIXES
@@ -65,9 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=output_path,
                         help="output folder: one subfolder per test run + summary (an existing one only if "
                              "placematch wrote it, or with --force)")
-    parser.add_argument("--force", action="store_true",
-                        help="write into a non-empty --out that placematch did not write, replacing files of the "
-                             "output names (other files, and folders, are never touched)")
+    add_force_argument(parser)
     align_cmd.add_alignment_arguments(parser)
     execution.add_arguments(parser, what="test runs")
 

@@ -16,7 +16,7 @@ import argparse
 import json
 from pathlib import Path
 
-from placematch_io import output_path
+from placematch_io import add_force_argument, output_path
 
 from ..atomic import OutputSet, check_output_folder, write_text_atomic
 from ..suite import KINDS, SHARED_DATA, SOURCES, SuiteError, build_cases, figure, resolve_method, run_suite, table, to_json
@@ -31,9 +31,7 @@ QUICK = {"sources": "gardens", "kinds": "double,stop_go,detour,multi_ref", "seed
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=output_path,
                         help="output folder (created; an existing one only if placematch wrote it, or with --force)")
-    parser.add_argument("--force", action="store_true",
-                        help="write into a non-empty --out that placematch did not write, replacing files of the "
-                             "output names (other files, and folders, are never touched)")
+    add_force_argument(parser)
     parser.add_argument("--methods", default=None, help=f"comma-separated registered matchers (default {DEFAULT_METHODS})")
     parser.add_argument("--method", action="append", default=[], metavar="MODULE:FUNCTION",
                         help="also run FUNCTION(test_desc, [ref_desc, ...]) -> Matches from MODULE (repeat)")

@@ -5,7 +5,7 @@ import argparse
 from pathlib import Path
 
 import placematch_io
-from placematch_io import output_path
+from placematch_io import add_force_argument, output_path
 
 from ..demo import check_conf, confs, main
 
@@ -29,9 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"max-flow's formulation (default {d['formulation']}, align's default)")
     parser.add_argument("--tolerance-m", type=float, default=d["tolerance_m"], help="true-match tolerance in metres")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    parser.add_argument("--force", action="store_true",
-                        help="write into a non-empty --out that placematch did not write, replacing files of the "
-                             "output names (other files, and folders, are never touched)")
+    add_force_argument(parser)
 
 
 def _eta(text: str | None, formulation: str) -> float | str | None:

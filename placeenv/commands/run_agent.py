@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 import placematch_io
-from placematch_io import output_path
+from placematch_io import add_force_argument, output_path
 from typing import Any
 
 from aligner.metrics import METRIC_DEFINITIONS, METRIC_LABELS
@@ -70,9 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=output_path, default=None,
                         help="folder for summary.json, one per-step CSV log per agent and pr_curves.png (an existing "
                              "one only if placematch wrote it, or with --force)")
-    parser.add_argument("--force", action="store_true",
-                        help="write into a non-empty --out that placematch did not write, replacing files of the "
-                             "output names (other files, and folders, are never touched)")
+    add_force_argument(parser)
 
 
 def parse_settings(settings: list[str], agents: list[str]) -> dict[str, dict[str, Any]]:
