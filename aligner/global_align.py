@@ -32,7 +32,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .global_dp import path_energy, search
+from .global_dp import jump_count, path_energy, search
 from .sequence_costs import HALF_LENGTH, SCALE, SLOPES, centred_unit, node_costs, sequence_filter
 
 #: the descriptor of the default (chosen on the tuning half of the suite)
@@ -67,14 +67,17 @@ def model_conf() -> dict[str, Any]:
             "slopes": [str(s) for s in SLOPES], "scale": SCALE}
 
 
-def global_costs(test_desc: np.ndarray, ref_descs: Sequence[np.ndarray], half: int = HALF_LENGTH) -> np.ndarray:
-    """``(m, S)`` int32 sequence costs of the references side by side.
+def line_half_length(m: int, ref_lengths: Sequence[int], half: int = HALF_LENGTH) -> int:
+    """The half-length of the lines for these runs: at most a quarter of the shorter run (on
+    a 10-frame pair a 41-frame line has too few taps inside the matrix, and the true match's
+    line, which leaves it wherever the test starts elsewhere, was not taken)."""
+    return min(int(half), max(0, (min([int(m), *map(int, ref_lengths)]) - 1) // 4))
 
-    A line is at most a quarter of the shorter run long (``half`` shrinks for short runs):
-    on a 10-frame pair a 41-frame line has too few taps inside the matrix, and the true
-    match's line, which leaves it wherever the test starts elsewhere, was not taken."""
-    shortest = min([len(test_desc)] + [len(r) for r in ref_descs])
-    half = min(int(half), max(0, (shortest - 1) // 4))
+
+def global_costs(test_desc: np.ndarray, ref_descs: Sequence[np.ndarray], half: int = HALF_LENGTH) -> np.ndarray:
+    """``(m, S)`` int32 sequence costs of the references side by side, lines of
+    :func:`line_half_length`."""
+    half = line_half_length(len(test_desc), [len(r) for r in ref_descs], half)
     test = centred_unit(test_desc, "test")
     # each reference's costs filtered in place (one (m, n) array of them at a time, and no
     # copy to join them when there is one reference)
@@ -151,11 +154,11 @@ def align_global(
         **model_conf(),
         "hidden_cost": float(hidden_cost),
         "jump_cost": float(jump_cost),
-        "line_half_length": int(half_length),
+        "line_half_length": line_half_length(m, lengths, half_length),  # as run: short runs shrink it
         "energy": energy / SCALE,
         "matched_frames": int(matched.sum()),
         "hidden_frames": int((~matched).sum()),
-        "jumps": int(_jumps(gp.state, block, offsets)),
+        "jumps": jump_count(lengths, gp.state, D_MAX),
         "couple_references": True,
         "solver": "dp",
         "seconds": {"costs": t1 - t0, "search": t2 - t1},
@@ -205,13 +208,5 @@ def _ranked_states(cand: np.ndarray, pick: np.ndarray, block: np.ndarray) -> np.
     return out.reshape(m, CANDIDATES)
 
 
-def _jumps(state: np.ndarray, block: np.ndarray, offsets: np.ndarray) -> int:
-    a, b = state[:-1], state[1:]
-    both = (a >= 0) & (b >= 0)
-    adv = b - a
-    same = (block[np.maximum(a, 0)] == block[np.maximum(b, 0)]) & (adv >= 0) & (adv <= D_MAX)
-    return int((both & ~same).sum())
-
-
-__all__ = ["align_global", "global_costs", "energy_of", "model_conf", "GlobalAlignError", "HIDDEN_COST", "JUMP_COST",
+__all__ = ["align_global", "global_costs", "line_half_length", "energy_of", "model_conf", "GlobalAlignError", "HIDDEN_COST", "JUMP_COST",
            "D_MAX", "TOLERANCE"]

@@ -160,10 +160,10 @@ def _forward_kernel(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block
                         c = d
                 if FH < best:
                     best = FH
-                    c = 254
+                    c = FROM_HIDDEN
                 if fmin + jump < best:
                     best = fmin + jump
-                    c = 255
+                    c = JUMPED
                 G[s] = best + cost[j, s]
                 choice[j, s] = c
             if FH <= fmin:
@@ -430,16 +430,22 @@ def path_energy(cost: np.ndarray, lengths: tuple[int, ...], state: np.ndarray, *
     jump wherever a move is not an advance within one reference (what the model charges
     for it; a move out of or into hidden is free)."""
     state = np.asarray(state, dtype=np.int64)
-    lo = np.repeat(np.cumsum((0,) + tuple(lengths))[:-1], lengths)
     rows = np.arange(len(state))
     matched = state >= 0
     total = int(cost[rows[matched], state[matched]].astype(np.int64).sum()) + int(hidden) * int((~matched).sum())
+    return total + int(jump) * jump_count(lengths, state, d_max)
+
+
+def jump_count(lengths: tuple[int, ...], state: np.ndarray, d_max: int) -> int:
+    """The moves of a path between two matched frames that are not an advance of ``0 ..
+    d_max`` within one reference: the jumps the model charges for."""
+    state = np.asarray(state, dtype=np.int64)
+    lo = np.repeat(np.cumsum((0,) + tuple(lengths))[:-1], lengths)
     a, b = state[:-1], state[1:]
     both = (a >= 0) & (b >= 0)
     adv = b - a
-    same = both & (lo[np.maximum(a, 0)] == lo[np.maximum(b, 0)]) & (adv >= 0) & (adv <= d_max)
-    total += int(jump) * int((both & ~same).sum())
-    return total
+    same = (lo[np.maximum(a, 0)] == lo[np.maximum(b, 0)]) & (adv >= 0) & (adv <= d_max)
+    return int((both & ~same).sum())
 
 
-__all__ = ["GlobalDPError", "GlobalPath", "search", "path_energy", "FROM_HIDDEN", "JUMPED"]
+__all__ = ["GlobalDPError", "GlobalPath", "search", "path_energy", "jump_count", "FROM_HIDDEN", "JUMPED"]

@@ -228,8 +228,8 @@ def build_cases(sources: Sequence[str] = ("nordland", "gardens"), seeds: Sequenc
 
 
 class DescriptorStore:
-    """Each source run's descriptors, computed once per descriptor name (and cached on disk
-    by :func:`aligner.features.cached_descriptors` where the cache is on)."""
+    """Each source run's descriptors, computed once per descriptor name and kept in memory
+    for every case of the suite (cases index them; no frame is decoded twice)."""
 
     def __init__(self, data_root: Path | None = None) -> None:
         self.root = Path(data_root) if data_root is not None else SHARED_DATA
@@ -368,7 +368,9 @@ def model_check(case: Case, t_desc: np.ndarray, r_descs: list[np.ndarray], resul
     """The default's energy of the truth's path and of the returned path (module docstring)."""
     from .global_align import energy_of, global_costs
 
-    cost = global_costs(t_desc, r_descs)
+    # the costs the default searched, when it kept them (computing them is most of its time)
+    kept = getattr(result, "cost", None)
+    cost = kept[0] if getattr(result, "formulation", None) == "global" and kept is not None else global_costs(t_desc, r_descs)
     lengths = [len(r) for r in r_descs]
     truth = case.truth()
     # the truth's path: per frame the first reference that covers it (the model may pick
