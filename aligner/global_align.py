@@ -78,10 +78,10 @@ def global_costs(test_desc: np.ndarray, ref_descs: Sequence[np.ndarray], half: i
     """``(m, S)`` int32 sequence costs of the references side by side, lines of
     :func:`line_half_length`."""
     half = line_half_length(len(test_desc), [len(r) for r in ref_descs], half)
-    test = centred_unit(test_desc, "test")
+    test = centred_unit(test_desc, "test", np.float32)
     # each reference's costs filtered in place (one (m, n) array of them at a time, and no
     # copy to join them when there is one reference)
-    parts = [sequence_filter(node_costs(test, centred_unit(r, f"reference {i}")), SLOPES, half, in_place=True)
+    parts = [sequence_filter(node_costs(test, centred_unit(r, f"reference {i}", np.float32)), SLOPES, half, in_place=True)
              for i, r in enumerate(ref_descs)]
     return parts[0] if len(parts) == 1 else np.ascontiguousarray(np.concatenate(parts, axis=1))
 

@@ -19,6 +19,15 @@ cosines are computed so that no order can change them:
 
 The price is a float64 product instead of a float32 one (measured: a 200 x 200 product
 at D = 5184 in 24 ms instead of 5-8 ms), and a float64 copy of the rows each product reads.
+
+**Single precision, as exact** (:func:`quantise32`, :func:`products32`: what the default's
+whole-matrix costs use). The same argument holds in float32, whose exact integers stop at
+``2**24``: components rounded to multiples of ``1 / Q`` with ``Q`` just under ``2**12``
+(:func:`scale32`) make every product and every partial sum an integer of magnitude at most
+``|x| |y| Q**2 < 2**24``, so a float32 BLAS product is exact too, at half the memory and
+about twice the speed of the float64 one. The cosines are then resolved to ``1 / Q**2``
+per term, about ``1e-4`` on a typical cosine (the float64 scheme's ``1e-7``): far below the
+spread of a row's background that the default's z-scores divide by (``1e-2``).
 """
 from __future__ import annotations
 
@@ -73,6 +82,36 @@ def quantise(unit: np.ndarray, name: str = "rows") -> np.ndarray:
             (not unit rows) or not finite.
     """
     return rounded(check_unit(unit, name))
+
+
+def scale32(dims: int) -> float:
+    """``Q`` for rows of ``dims`` components: the largest integer such that two rounded rows
+    of length up to :data:`MAX_LENGTH` have ``|x| |y| Q**2 < 2**24`` (rounding a component
+    moves it by at most ``1 / (2 Q)``, so a rounded row's length is at most
+    ``MAX_LENGTH + sqrt(dims) / (2 Q)``)."""
+    return float(np.floor((2.0**12 - np.sqrt(max(int(dims), 1)) / 2) / MAX_LENGTH) - 1)
+
+
+def quantise32(unit: np.ndarray, name: str = "rows") -> tuple[np.ndarray, float]:
+    """``(n, D)`` unit (or zero) rows as float32 integers ``rint(x * Q)`` and ``Q``
+    (:func:`scale32`), for :func:`products32`.
+
+    Raises:
+        ProductError: as :func:`quantise`.
+    """
+    x = check_unit(unit, name)
+    Q = scale32(x.shape[1])
+    q = np.multiply(x, np.float32(Q) if x.dtype == np.float32 else Q, dtype=np.float32)
+    np.rint(q, out=q)
+    return q, Q
+
+
+def products32(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(m, n)`` float32 exact integer dot products of :func:`quantise32`'d rows (cosines
+    times ``Q**2``); both must share ``Q`` (the same number of components)."""
+    if a.dtype != np.float32 or b.dtype != np.float32 or a.shape[1] != b.shape[1]:
+        raise ProductError(f"products32 needs float32 rows of one length, got {a.dtype} {a.shape} and {b.dtype} {b.shape}")
+    return a @ b.T
 
 
 def cosines(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -6,7 +6,8 @@ From descriptors to integer node costs, in four steps, each chosen by the model 
 1. **Centred cosines.** Each sequence's mean descriptor is subtracted before the rows are
    made unit length: what every frame of a run shares (snow, night, the camera's side of
    the road) is the run's condition, not the place, and it otherwise dominates the cosine.
-   The products are exact (:mod:`aligner.products`), so costs do not depend on BLAS.
+   The products are exact (:mod:`aligner.products`' single-precision scheme), so costs do
+   not depend on BLAS, its kernel or its thread count.
 2. **A per-frame background.** ``d = 1 - cos`` is turned into a robust z-score along the
    test frame's row of each reference: (d - median) / (1.4826 MAD). Nearly every frame of a
    row is *not* the place, so the row is the background a match must stand out of. Rows
@@ -28,7 +29,7 @@ from typing import Sequence
 import numpy as np
 
 from . import jit
-from .products import cosines, quantise
+from .products import products32, quantise32
 
 HAVE_NUMBA = jit.available()
 njit = jit.kernel
@@ -58,43 +59,62 @@ class SequenceCostError(ValueError):
     """Inputs the sequence costs cannot take; the message names them."""
 
 
-def centred_unit(desc: np.ndarray, name: str = "descriptors") -> np.ndarray:
-    """Rows minus the sequence's mean, scaled to unit length (zero rows stay zero).
+def centred_unit(desc: np.ndarray, name: str = "descriptors", dtype: type = np.float64) -> np.ndarray:
+    """Rows minus the sequence's mean, scaled to unit length (zero rows stay zero), as ``dtype``.
 
     Overflow-safe: the rows are divided by the largest magnitude first, so descriptors of
     any finite scale (1e20 included) give the same unit rows as the same rows scaled down.
+    Made in blocks of rows: no float64 copy of the whole run is held.
     """
-    x = np.asarray(desc, dtype=np.float64)
+    x = np.asarray(desc)
     if x.ndim != 2 or 0 in x.shape:
         raise SequenceCostError(f"{name}: expected a non-empty (n, D) array, got shape {x.shape}")
-    if not np.isfinite(x).all():
-        raise SequenceCostError(f"{name}: descriptors hold NaN or infinite values")
+    if not np.issubdtype(x.dtype, np.number) or not np.isfinite(x).all():
+        raise SequenceCostError(f"{name}: descriptors hold NaN or infinite values" if np.issubdtype(x.dtype, np.number)
+                                else f"{name}: descriptors must be numbers, got {x.dtype}")
     peak = float(np.abs(x).max())
-    if peak > 0:
-        x = x / peak
-    x = x - x.mean(axis=0)
-    norm = np.linalg.norm(x, axis=1, keepdims=True)
-    return np.divide(x, norm, out=np.zeros_like(x), where=norm > 1e-12)
+    scale = 1.0 / peak if peak > 0 else 1.0
+    blocks = range(0, len(x), CENTRE_BLOCK)
+    mean = np.zeros(x.shape[1])
+    for j in blocks:
+        mean += (np.asarray(x[j:j + CENTRE_BLOCK], dtype=np.float64) * scale).sum(axis=0)
+    mean /= len(x)
+    out = np.empty(x.shape, dtype)
+    for j in blocks:
+        b = np.asarray(x[j:j + CENTRE_BLOCK], dtype=np.float64) * scale - mean
+        norm = np.linalg.norm(b, axis=1, keepdims=True)
+        out[j:j + CENTRE_BLOCK] = np.divide(b, norm, out=np.zeros_like(b), where=norm > 1e-12)
+    return out
+
+
+#: rows per block of :func:`centred_unit`
+CENTRE_BLOCK = 1024
+
+
+def background_columns(n: int, samples: int = BACKGROUND_SAMPLES) -> np.ndarray:
+    """The columns of a row of ``n`` sampled for its background (evenly spaced, every row the same)."""
+    return np.unique(np.linspace(0, n - 1, min(n, samples)).round().astype(np.int64))
 
 
 def row_background(d: np.ndarray, samples: int = BACKGROUND_SAMPLES) -> tuple[np.ndarray, np.ndarray]:
     """Per row of ``d`` the median and the robust spread (1.4826 MAD) of an evenly spaced
     sample of its columns."""
-    n = d.shape[1]
-    cols = np.unique(np.linspace(0, n - 1, min(n, samples)).round().astype(np.int64))
-    sub = d[:, cols]
+    sub = d[:, background_columns(d.shape[1], samples)]
     med = np.median(sub, axis=1)
     mad = np.median(np.abs(sub - med[:, None]), axis=1) * 1.4826
+    return med, np.maximum(mad, _spread_floor(mad))
+
+
+def _spread_floor(mad: np.ndarray) -> float:
     # a row with no spread (a constant frame) says nothing: its costs become 0, the background
-    floor = max(float(np.median(mad)) * 1e-3, 1e-9)
-    return med, np.maximum(mad, floor)
+    return max(float(np.median(mad)) * 1e-3, 1e-9)
 
 
 #: how node costs are normalised: "row" (the default, step 2), or for comparison in the
 #: suite's model check "row+col" (z-scores of the row z-scores along columns) and
 #: "polish" (an additive row and column background, one round of median polish)
 NORMALISATIONS = ("row", "row+col", "polish")
-#: test rows per block of products (the (m, n) float64 matrices are never held whole)
+#: test rows per block of products (the (m, n) matrices are never held whole)
 ROW_BLOCK = 256
 
 
@@ -103,21 +123,78 @@ def _z_block(d: np.ndarray) -> np.ndarray:
     return (d - med[:, None]) / spread[:, None]
 
 
+def z_twin_seconds(m: int, n: int) -> float:
+    return 4e-8 * m * n
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _background_kernel(prod, cols, unscale, med, mad):  # pragma: no cover - compiled
+    k = len(cols)
+    for j in prange(prod.shape[0]):
+        pj = prod[j]
+        sub = np.empty(k)
+        for c in range(k):
+            sub[c] = 1.0 - np.float64(pj[cols[c]]) * unscale
+        # (medians are order statistics: numba's selection and numpy's give the same value,
+        # and both take the two middle values' (a + b) / 2 for an even count)
+        mj = np.median(sub)
+        for c in range(k):
+            sub[c] = abs(sub[c] - mj)
+        med[j] = mj
+        mad[j] = np.median(sub) * 1.4826
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _z_kernel(prod, unscale, med, spread, clip, scale, out):  # pragma: no cover - compiled
+    for j in prange(prod.shape[0]):
+        mj, sj = med[j], spread[j]
+        pj, oj = prod[j], out[j]  # rows indexed by the loop counter: vectorised
+        for r in range(prod.shape[1]):
+            z = ((1.0 - np.float64(pj[r]) * unscale) - mj) / sj
+            z = min(max(z, -clip), clip)
+            oj[r] = np.int32(np.rint(z * scale))
+
+
+def _z_numpy(prod: np.ndarray, unscale: float, out: np.ndarray) -> None:
+    d = 1.0 - prod.astype(np.float64) * unscale
+    med, spread = row_background(d)
+    z = (d - med[:, None]) / spread[:, None]
+    np.clip(z, -Z_CLIP, Z_CLIP, out=z)
+    out[...] = np.rint(z * SCALE)
+
+
 def node_costs(test_unit: np.ndarray, ref_unit: np.ndarray, normalise: str = "row") -> np.ndarray:
     """``(m, n)`` int32: the quantised robust z-score of ``1 - cos`` along each test row
     (module docstring, steps 1-3), made a block of test rows at a time."""
     if normalise not in NORMALISATIONS:
         raise SequenceCostError(f"normalise must be one of {', '.join(NORMALISATIONS)}, got {normalise!r}")
-    a, b = quantise(test_unit, "test"), quantise(ref_unit, "reference")
+    if np.shape(test_unit)[1:] != np.shape(ref_unit)[1:]:
+        raise SequenceCostError(f"test and reference descriptors differ in length: {np.shape(test_unit)} and "
+                                f"{np.shape(ref_unit)}")
+    (a, Q), (b, _) = quantise32(test_unit, "test"), quantise32(ref_unit, "reference")
+    unscale = 1.0 / (Q * Q)
     m, n = len(a), len(b)
     out = np.empty((m, n), np.int32)
     if normalise == "row":
+        compiled = HAVE_NUMBA and jit.wanted(z_twin_seconds(m, n))
+        if compiled:
+            global prange
+            from numba import prange
+
+            jit.compile_module(__name__)
+            cols = background_columns(n)
         for j in range(0, m, ROW_BLOCK):
-            z = _z_block(1.0 - cosines(a[j:j + ROW_BLOCK], b))
-            np.clip(z, -Z_CLIP, Z_CLIP, out=z)
-            out[j:j + ROW_BLOCK] = np.rint(z * SCALE)
+            prod = products32(a[j:j + ROW_BLOCK], b)
+            if compiled:
+                med, mad = np.empty(len(prod)), np.empty(len(prod))
+                _background_kernel(prod, cols, unscale, med, mad)
+                _z_kernel(prod, unscale, med, np.maximum(mad, _spread_floor(mad)), Z_CLIP, float(SCALE),
+                          out[j:j + ROW_BLOCK])
+            else:
+                with jit.renting():
+                    _z_numpy(prod, unscale, out[j:j + ROW_BLOCK])
         return out
-    d = 1.0 - cosines(a, b)
+    d = 1.0 - products32(a, b).astype(np.float64) * unscale
     med, spread = row_background(d)
     if normalise == "row+col":
         z = _z_block(((d - med[:, None]) / spread[:, None]).T).T
@@ -171,47 +248,87 @@ def _edge_mean(P, p, d, j, r, m, n, half, min_taps):  # pragma: no cover - compi
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _interior_rows(P, ends, k, best, j_lo, j_hi, r_lo, r_hi):  # pragma: no cover - compiled
+def _interior_rows(P, ends, k, best, j_lo, j_hi, r_lo, r_hi, two_c, c_full):  # pragma: no cover - compiled
+    # a row at a time, one phase's two prefix rows at a time: the inner loops run along
+    # contiguous rows with fixed offsets, which the compiler vectorises
+    # (slices first: indexing a row at a computed offset checks for negative indices, which
+    # stops the vectorising; a slice indexed by its loop counter does not)
+    w = r_hi - r_lo + 1
     for j in prange(j_lo, j_hi + 1):
-        for r in range(r_lo, r_hi + 1):
-            s = np.int64(0)
-            for e in range(k):
-                s += P[j + ends[e, 0], r + ends[e, 1]]
-                j0, r0 = j + ends[e, 2], r + ends[e, 3]
-                if j0 >= 0 and r0 >= 0:
-                    s -= P[j0, r0]
-            if s < best[j, r]:
-                best[j, r] = s
+        acc = np.zeros(w, P.dtype)
+        for e in range(k):
+            top = P[j + ends[e, 0]][r_lo + ends[e, 1]:r_lo + ends[e, 1] + w]
+            for x in range(w):
+                acc[x] += top[x]
+            j0 = j + ends[e, 2]
+            if j0 < 0:
+                continue  # the line starts inside: nothing before it to subtract
+            c0 = r_lo + ends[e, 3]
+            x0 = max(0, -c0)  # columns before the first: their prefix is 0
+            low = P[j0][c0 + x0:c0 + w]
+            tail = acc[x0:]
+            for x in range(w - x0):
+                tail[x] -= low[x]
+        row = best[j][r_lo:r_lo + w]
+        for x in range(w):
+            # the rounded mean floor((2 s + c) / 2 c) in float64: exact (both integers are
+            # exact, the quotient is correctly rounded, and a non-integer one is >= 1 / 2c
+            # from the next integer), and far cheaper than an integer division
+            mean = np.floor((2.0 * acc[x] + c_full) / two_c)
+            if mean < row[x]:
+                row[x] = mean
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _edge_nodes(P, p, d, best, m, n, half, min_taps, j_lo, j_hi, r_lo, r_hi, interior):  # pragma: no cover - compiled
+    for jj in prange(m):
+        j = np.int64(jj)  # (a parallel loop's index may be unsigned: int64 arithmetic with it would be float)
+        inner_row = interior and j_lo <= j <= j_hi
+        for r in range(n):
+            if inner_row and r_lo <= r <= r_hi:
+                continue
+            mean = _edge_mean(P, p, d, j, r, m, n, half, min_taps)
+            if mean != -(2**40) and mean < best[j, r]:
+                best[j, r] = mean
 
 
 @njit(cache=True, nogil=True)
 def _filter_kernel(q, pq, min_taps, half, P, best, out):  # pragma: no cover - compiled
-    # (best holds sums of at most 2 half + 1 costs of |z| <= Z_CLIP; its dtype's max = none yet)
+    # (best holds rounded line means, |mean| <= Z_CLIP SCALE; its dtype's max = none yet)
     # Taps of a line of slope p/d whose t are one residue mod d lie on one lattice line of
     # direction (d, p) (offsets round(p t / d) step by exactly p per d rows), so their sum
     # is a difference of two prefix sums along it: O(d) per node and slope instead of
-    # O(2 half + 1). Inside the matrix every line has all 2 half + 1 taps, so the cheapest
-    # line is the one of least sum (one division per node, at the end); the nodes near the
-    # border take the general path. All sums are of integers: no order changes a bit.
+    # O(2 half + 1). Where a slope's line lies inside the matrix it has all 2 half + 1
+    # taps (the vectorised rows); the nodes near the border take the general path. The
+    # rounded mean is monotone in the sum, so the least of the rounded means is the
+    # rounded least mean whichever way each was found. All sums are of integers: no
+    # order changes a bit.
     m, n = q.shape
     V = pq.shape[0]
     c_full = 2 * half + 1
     none = np.iinfo(best.dtype).max
-    r_lo, r_hi = 0, n - 1
-    for v in range(V):
-        p, d = pq[v, 0], pq[v, 1]
-        r_lo = max(r_lo, -((-2 * p * half + d) // (2 * d)))
-        r_hi = min(r_hi, n - 1 - (2 * p * half + d) // (2 * d))
     j_lo, j_hi = half, m - 1 - half
-    interior = c_full >= min_taps and j_lo <= j_hi and r_lo <= r_hi
     for j in range(m):
         for r in range(n):
             best[j, r] = none
     for v in range(V):
         p, d = pq[v, 0], pq[v, 1]
+        # this slope's interior columns: every tap's column inside the matrix
+        r_lo = max(0, -((-2 * p * half + d) // (2 * d)))
+        r_hi = min(n - 1, n - 1 - (2 * p * half + d) // (2 * d))
+        interior = c_full >= min_taps and j_lo <= j_hi and r_lo <= r_hi
         for j in range(m):
-            for r in range(n):
-                P[j, r] = q[j, r] + (P[j - d, r - p] if (j >= d and r >= p) else 0)
+            qj, Pj = q[j], P[j]
+            if j < d:
+                for r in range(n):
+                    Pj[r] = qj[r]
+                continue
+            prev = P[j - d][: max(n - p, 0)]
+            for r in range(min(p, n)):
+                Pj[r] = qj[r]
+            qt, Pt = qj[p:], Pj[p:]
+            for r in range(n - p):
+                Pt[r] = qt[r] + prev[r]
         # the interior's line ends, relative to the node, per phase (constants of the slope)
         ends = np.zeros((d, 4), np.int64)
         k = 0
@@ -224,25 +341,12 @@ def _filter_kernel(q, pq, min_taps, half, P, best, out):  # pragma: no cover - c
             ends[k, 2], ends[k, 3] = t_first - d, (2 * p * t_first + d) // (2 * d) - p
             k += 1
         if interior:
-            _interior_rows(P, ends, k, best, j_lo, j_hi, r_lo, r_hi)
-        for j in range(m):
-            inner_row = interior and j_lo <= j <= j_hi
-            for r in range(n):
-                if inner_row and r_lo <= r <= r_hi:
-                    continue
-                mean = _edge_mean(P, p, d, j, r, m, n, half, min_taps)
-                if mean != -(2**40) and mean < best[j, r]:
-                    best[j, r] = mean
+            _interior_rows(P, ends, k, best, j_lo, j_hi, r_lo, r_hi, 2.0 * c_full, c_full)
+        _edge_nodes(P, p, d, best, m, n, half, min_taps, j_lo, j_hi, r_lo, r_hi, interior)
     for j in range(m):
-        inner_row = interior and j_lo <= j <= j_hi
         for r in range(n):
             b = best[j, r]
-            if inner_row and r_lo <= r <= r_hi:
-                out[j, r] = (2 * b + c_full) // (2 * c_full)
-            elif b == none:
-                out[j, r] = q[j, r]
-            else:
-                out[j, r] = b
+            out[j, r] = q[j, r] if b == none else b
 
 
 def _filter_numpy(q: np.ndarray, offs: np.ndarray, min_taps: int, out: np.ndarray) -> None:
@@ -296,8 +400,8 @@ def sequence_filter(q: np.ndarray, slopes: Sequence[Fraction] = SLOPES, half: in
         # prefix sums stay far inside int32 while the costs do (|z| <= Z_CLIP)
         peak = int(np.abs(q).max(initial=0))
         wide = np.int64 if peak * q.shape[0] >= 2**31 else np.int32
-        # a line's sum, and the "none yet" mark 2**15 - 1, fit int16 at the default's sizes
-        narrow = np.int16 if peak * (2 * half + 1) < 2**15 - 1 else np.int32
+        # a line's rounded mean, and the "none yet" mark 2**15 - 1, fit int16
+        narrow = np.int16 if peak + 1 < 2**15 - 1 else np.int32
         _filter_kernel(q, pq, min_taps, half, np.empty(q.shape, wide), np.empty(q.shape, narrow), out)
     else:
         with jit.renting():
