@@ -321,3 +321,30 @@ def test_cost_volume_refuses_a_bad_reference_before_any_tile(monkeypatch, frames
         cost_volume(rng.random((frames, 8)), refs, 3)
     with pytest.raises(AssertionError, match="a tile was multiplied"):  # the patch is on the path it guards
         cost_volume(rng.random((frames, 8)), refs[:2], 3)
+
+
+@pytest.mark.parametrize("dims", [3, 1152, 6912])
+def test_single_precision_products_are_the_exact_integer_sums_in_any_order(dims):
+    """aligner.products' float32 scheme: every partial sum is an exact float32 integer, so
+    the BLAS product equals the int64 sum, and so does a product of the rows reversed in
+    their components (another order of the same sums) and a row-by-row product."""
+    from aligner.products import products32, quantise32, scale32
+
+    rng = np.random.default_rng(dims)
+    x = rng.normal(size=(40, dims))
+    x[:, : max(1, dims // 10)] *= 30  # a few large components: partial sums near the bound
+    unit = (x / np.linalg.norm(x, axis=1, keepdims=True)).astype(np.float32)
+    unit[0] = 0  # a zero row
+    a, Q = quantise32(unit[:20])
+    b, Qb = quantise32(unit[20:])
+    assert Q == Qb == scale32(dims) and Q < 2**12
+    exact = a.astype(np.int64) @ b.astype(np.int64).T
+    assert np.abs(exact).max() < 2**24
+    got = products32(a, b)
+    np.testing.assert_array_equal(got.astype(np.int64), exact)
+    np.testing.assert_array_equal(products32(a[:, ::-1].copy(), b[:, ::-1].copy()), got)
+    np.testing.assert_array_equal(np.stack([products32(a[i:i + 1], b)[0] for i in range(len(a))]), got)
+    cos = got.astype(np.float64) / (Q * Q)
+    np.testing.assert_allclose(cos, unit[:20].astype(np.float64) @ unit[20:].astype(np.float64).T, atol=2e-3)
+    with pytest.raises(Exception, match="float32"):
+        products32(a.astype(np.float64), b)
