@@ -79,7 +79,10 @@ class Case:
     def truth(self) -> np.ndarray:
         """``(N, m)`` the true frame of each test frame in each reference: the reference frame
         nearest in source frames (the first of equals), -1 where the test's source frame lies
-        outside the stretch the reference covers."""
+        outside the stretch the reference covers. A reference's frames sample its stretch
+        at their spacing, so the stretch reaches half a spacing past its first and last
+        frames: a reference at 2x that shows source frames 0, 2, .., 1786 covers 1787 (its
+        frame 1786 is one source frame away), which an earlier version called "no match"."""
         out = np.full((len(self.ref_index), len(self.test_index)), -1, dtype=np.int64)
         for i, idx in enumerate(self.ref_index):
             order = np.argsort(idx, kind="stable")
@@ -87,7 +90,10 @@ class Case:
             pos = np.clip(np.searchsorted(srt, self.test_index), 1, len(srt) - 1) if len(srt) > 1 else np.zeros(len(self.test_index), np.int64)
             left, right = srt[np.maximum(pos - 1, 0)], srt[pos]
             pick = np.where(np.abs(self.test_index - left) <= np.abs(right - self.test_index), order[np.maximum(pos - 1, 0)], order[pos])
-            inside = (self.test_index >= srt[0]) & (self.test_index <= srt[-1])
+            u = np.unique(srt)
+            reach_lo = (u[1] - u[0]) // 2 if len(u) > 1 else 0
+            reach_hi = (u[-1] - u[-2]) // 2 if len(u) > 1 else 0
+            inside = (self.test_index >= u[0] - reach_lo) & (self.test_index <= u[-1] + reach_hi)
             out[i] = np.where(inside, pick, -1)
         return out
 

@@ -205,6 +205,17 @@ def test_suite_cases_have_exact_truth_and_halves_by_seed(tmp_path):
     assert not detour.covered().all()
 
 
+def test_suite_truth_a_reference_covers_half_its_spacing_past_its_ends():
+    """A reference at 2x (source frames 0, 2, .., 8) covers source frame 9 (one from its
+    last frame, half its spacing) but not 10; a reference at 1x (2..6) neither 1 nor 7."""
+    c = suite.Case(name="x", half="check", source="gardens", kind="multi_ref", seed=0, test_run="a", ref_runs=("b", "b"),
+                   test_index=np.arange(12), ref_index=(np.arange(0, 10, 2), np.arange(2, 7)))
+    t = c.truth()
+    assert t[0].tolist() == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4, -1, -1]
+    assert t[1].tolist() == [-1, -1, 0, 1, 2, 3, 4, -1, -1, -1, -1, -1]
+    assert c.covered().tolist() == [True] * 10 + [False] * 2
+
+
 def test_suite_command_quick_writes_both_halves_and_plugs_in_a_method(tmp_path, monkeypatch, gardens_point):
     (tmp_path / "mymatcher.py").write_text(textwrap.dedent('''
         import numpy as np
