@@ -403,6 +403,49 @@ def model_check(case: Case, t_desc: np.ndarray, r_descs: list[np.ndarray], resul
             "verdict": "model error" if e_found < e_truth else ("search error" if e_truth < e_found else "truth optimal")}
 
 
+def velocity_model_check(case: Case, t_desc: np.ndarray, r_descs: list[np.ndarray]) -> dict[str, Any]:
+    """The previous default's (``formulation="velocity"``) energy of the truth's path and of
+    the path it returns: its costs (``1 - cos`` as z-scores on the coarse pass's row *and*
+    column statistics) over the whole reference, plus its velocity prior ``eta |d - v|``
+    with the eta, expected velocities and advance bounds it chose on this case.
+
+    The velocity chain has no hidden state and aligns each reference alone, so this is
+    defined on cases with one reference that covers every test frame (empty otherwise). A
+    truth the prior's bounds exclude has infinite energy (the model cannot represent it: a
+    model error); its search is confined to a band, so unlike the default's it can also
+    miss its own optimum ("search error": the truth cheaper than what it returned).
+    """
+    if len(r_descs) != 1 or not case.covered().all():
+        return {}
+    from .products import cosines, quantise
+    from .velocity_align import match_reference
+    from .windows import OUTSIDE_Z, coarse_costs, unit_rows
+
+    test, ref = unit_rows(t_desc), unit_rows(r_descs[0])
+    m, n = len(test), len(ref)
+    rm = match_reference(test, ref)
+    cc = coarse_costs(test, ref)
+    c = 1.0 - np.clip(cosines(quantise(test, "test"), quantise(ref, "reference")), -1.0, 1.0)
+    frames = np.broadcast_to(np.arange(n), (m, n))
+    z = cc.normalise(c, frames, np.ones((m, n), bool))
+    rows = np.arange(m)
+    found = rm.band.frames()[rows, rm.labels]
+    d_min = min(0, int(np.diff(rm.band.centre).min(initial=0)))
+
+    def energy(path: np.ndarray) -> float:
+        d = np.diff(path)
+        if ((d < d_min) | (d > rm.d_max)).any():
+            return float("inf")
+        inside = (path >= 0) & (path < n)
+        unary = np.where(inside, z[rows, np.clip(path, 0, n - 1)], OUTSIDE_Z)
+        return float(unary.sum() + rm.eta * np.abs(d - rm.expected).sum())
+
+    e_truth, e_found = energy(case.truth()[0]), energy(found)
+    return {"energy_truth": e_truth, "energy_found": e_found,
+            "gap_per_frame": (e_truth - e_found) / m if np.isfinite(e_truth) else float("inf"),
+            "verdict": "model error" if e_found < e_truth else ("search error" if e_truth < e_found else "truth optimal")}
+
+
 def run_case(case: Case, method: Method, store: DescriptorStore, check_model: bool = False) -> CaseResult:
     base_t = store.get(case.source, case.test_run, method.descriptor)
     t_desc = base_t[case.test_index]
@@ -416,7 +459,11 @@ def run_case(case: Case, method: Method, store: DescriptorStore, check_model: bo
     evidence = getattr(result, "no_match_evidence", None)
     if no_match.any() and evidence is not None:
         auc = roc_auc(np.asarray(evidence), no_match)
-    model = model_check(case, t_desc, r_descs, result) if check_model else {}
+    model: dict[str, Any] = {}
+    if check_model and method.fn is _global:
+        model = model_check(case, t_desc, r_descs, result)
+    elif check_model and method.fn is _velocity:
+        model = velocity_model_check(case, t_desc, r_descs)
     return CaseResult(case.name, case.half, method.name, accuracy(case, result), len(case.test_index),
                       int(no_match.sum()), auc, seconds, model)
 
@@ -432,7 +479,7 @@ def run_suite(cases: Sequence[Case], method_specs: Sequence[str], store: Descrip
     with tqdm(total=len(cases) * len(ms), desc="suite", unit="run", disable=not progress) as bar:
         for case in cases:
             for m in ms:
-                out.append(run_case(case, m, store, check_model=(m.fn is _global)))
+                out.append(run_case(case, m, store, check_model=m.fn in (_global, _velocity)))
                 bar.update()
     return out
 

@@ -51,14 +51,14 @@ def section(record: dict) -> str:
         d = [cases[c]["default"] for c in cs]
         ge = sum(1 for c in cs if cases[c]["default"]["accuracy"] >= cases[c]["dag"]["accuracy"]) if "dag" in methods else 0
         aucs = [x["no_match_auc"] for x in d if x["no_match_auc"] is not None]
-        errs = sum(1 for x in d if x["model"]["verdict"] == "model error")
-        gap = np.mean([x["model"]["gap_per_frame"] for x in d])
+        errs = sum(1 for x in d if x["model"] and x["model"]["verdict"] == "model error")
+        gap = np.mean([x["model"]["gap_per_frame"] for x in d if x["model"]])
         lines.append(f"| {h} ({len(cs)}) | " + " | ".join(f"{v:.3f}" for v in means)
                      + f" | {min(x['accuracy'] for x in d):.3f} | {ge} of {len(cs)} | {np.mean(aucs):.3f}, "
                      f"{min(aucs):.3f}, {sum(a >= 0.95 for a in aucs)} of {len(aucs)} | {errs} of {len(cs)} | {gap:.3f} |")
     lines += ["", "Per source (check half, default): " + "; ".join(
         f"{s} {np.mean([v['default']['accuracy'] for c, v in cases.items() if c.startswith(s) and v['default']['half'] == 'check']):.3f}"
-        for s in ("nordland", "gardens")) + ".", ""]
+        for s in record["sources"]) + ".", ""]
     worst = sorted((v["default"] for v in cases.values()), key=lambda x: x["accuracy"])[:5]
     lines += ["The five hardest cases for the default: " + "; ".join(f"{w['case']} ({w['frames']} frames) {w['accuracy']:.3f}"
                                                              for w in worst) + ".", ""]
@@ -69,6 +69,13 @@ def section(record: dict) -> str:
               "check by a wide margin on a 1,000-frame pair (issue 24: -6136 found against -4625 truth, about 1.5 "
               "z per frame); the row-only background with sequence costs leaves about 0.09 z per frame, mostly in "
               "stretches where the right line and a neighbouring one are nearly as cheap.", ""]
+    if "velocity" in methods:
+        lines += before_after(cases)
+    grid = OUT / "grid.md"
+    if grid.is_file():
+        text = grid.read_text().split("\n")
+        lines += ["Against a grid of hand-set settings (`scripts/suite_grid.py`, every case in `docs/results/suite/grid.md`): "
+                  + text[0], ""] + [t for t in text[1:] if t.startswith("**")] + [""]
     bench = OUT / "bench.md"
     if bench.is_file():
         lines += ["Speed and memory (`scripts/bench_global.py`, its table as printed, in `docs/results/suite/bench.md`; "
@@ -77,6 +84,24 @@ def section(record: dict) -> str:
     if old.is_file():
         lines += [old.read_text().strip(), ""]
     return "\n".join(lines)
+
+
+def before_after(cases: dict) -> list[str]:
+    """The model check of the previous default (velocity) beside the default's, on the cases
+    both models can express the truth of (one reference covering every test frame)."""
+    lines = ["The model check before (the previous default, `velocity`: its row-and-column z-scores, its "
+             "velocity prior with the eta and speeds it chose, over the whole reference) and after (the default), "
+             "on the cases both can express the truth of (one reference that covers every test frame; the velocity "
+             "chain has no hidden state). \"Search error\": the truth is cheaper than what the search returned "
+             "(the velocity chain searches a band around its coarse path; the default's search is exact).", "",
+             "| half | cases | before: model errors | before: search errors | after: model errors | after: search errors |",
+             "|---|---:|---:|---:|---:|---:|"]
+    for h in ("tuning", "check"):
+        both = [v for v in cases.values() if v["default"]["half"] == h and v.get("velocity", {}).get("model")]
+        count = lambda key, verdict: sum(1 for v in both if v[key]["model"].get("verdict") == verdict)
+        lines.append(f"| {h} | {len(both)} | {count('velocity', 'model error')} | {count('velocity', 'search error')} | "
+                     f"{count('default', 'model error')} | {count('default', 'search error')} |")
+    return lines + [""]
 
 
 def main() -> None:

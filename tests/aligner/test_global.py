@@ -287,3 +287,29 @@ def test_a_pick_that_ties_the_first_candidate_leads_and_its_neighbours_give_way(
     # a state of the other reference is never suppressed by the pick
     out = _ranked_states(np.array([[99, 101, 100 + 3, 50, 20, 30, 60, 70, 80, 90, 10, 40]]), np.array([100]), block)
     assert out[0].tolist() == [100, 99, 103, 50, 20, 30, 60, 70, 80, 90]
+
+
+def test_velocity_model_check_scores_the_truth_under_the_previous_default():
+    """The 'before' model check: a synchronised pair whose truth the velocity model
+    scores finitely, a test that turns back (advances below the prior's bound of 0: an
+    infinite truth energy, a model error), and cases it cannot express (two references, an
+    uncovered frame) left out."""
+    rng = np.random.default_rng(3)
+    place = np.cumsum(rng.normal(size=(400, 32)), axis=0)
+    desc = (place + 0.3 * rng.normal(size=place.shape)).astype(np.float32)
+    sync = suite.Case(name="s", half="check", source="x", kind="sync", seed=0, test_run="a", ref_runs=("b",),
+                      test_index=np.arange(120), ref_index=(np.arange(120),))
+    got = suite.velocity_model_check(sync, desc[:120], [desc[:120] + 0.05])
+    assert np.isfinite(got["energy_truth"]) and got["verdict"] in ("truth optimal", "model error", "search error")
+    assert got["energy_found"] <= got["energy_truth"] + 1e-9 or got["verdict"] == "search error"
+    back = np.concatenate([np.arange(0, 150), np.arange(149, 60, -1)])
+    turn = suite.Case(name="f", half="check", source="x", kind="sync", seed=0, test_run="a", ref_runs=("b",),
+                      test_index=back, ref_index=(np.arange(150),))
+    got = suite.velocity_model_check(turn, desc[back], [desc[:150]])
+    assert got["energy_truth"] == float("inf") and got["verdict"] == "model error"
+    two = suite.Case(name="t", half="check", source="x", kind="multi_ref", seed=0, test_run="a", ref_runs=("b", "b"),
+                     test_index=np.arange(50), ref_index=(np.arange(50), np.arange(50)))
+    assert suite.velocity_model_check(two, desc[:50], [desc[:50], desc[:50]]) == {}
+    part = suite.Case(name="p", half="check", source="x", kind="test_longer", seed=0, test_run="a", ref_runs=("b",),
+                      test_index=np.arange(80), ref_index=(np.arange(20, 60),))
+    assert suite.velocity_model_check(part, desc[:80], [desc[20:60]]) == {}
