@@ -35,6 +35,13 @@ from . import jit
 
 HAVE_NUMBA = jit.available()
 njit = jit.kernel
+#: the marginals' frames run on every core when compiled (each frame is its own: no order
+#: to change a bit); numba's prange is put here when the kernels are compiled
+prange = range
+#: below this many bytes of forward values (int32 per state and frame) the forward and
+#: backward passes run at once on two cores and the marginals on all; above, one serial
+#: pass that keeps only the current frame's values (memory over time)
+PARALLEL_BYTES = 256 * 2**20
 
 #: choice codes after the advances 0 .. d_max: came from the hidden state, jumped
 FROM_HIDDEN, JUMPED = 254, 255
@@ -125,13 +132,48 @@ def _values_kernel(cost, lo, d_max, hidden, jump, out):  # pragma: no cover - co
 
 
 @njit(cache=True, nogil=True)
-def _forward_kernel(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block_of, n_blocks, window,
-                    choice, prev_best, hidden_from, best_state, best_marg, far_marg, hid_marg,
-                    block_state, block_marg, cand_state, cand_marg):  # pragma: no cover - compiled
+def _forward_step(cost, lo, d_max, hidden, jump, j, F, G, FH, choice, prev_best, hidden_from):  # pragma: no cover - compiled
+    """Frame ``j``'s forward values into ``F`` (from frame ``j - 1``'s), its choices; returns its hidden value."""
+    S = cost.shape[1]
+    fmin = F[0]
+    arg = 0
+    for s in range(1, S):
+        if F[s] < fmin:
+            fmin = F[s]
+            arg = s
+    prev_best[j] = arg
+    for s in range(S):
+        best = F[s]
+        c = 0
+        dd = min(d_max, s - lo[s])
+        for d in range(1, dd + 1):
+            if F[s - d] < best:
+                best = F[s - d]
+                c = d
+        if FH < best:
+            best = FH
+            c = FROM_HIDDEN
+        if fmin + jump < best:
+            best = fmin + jump
+            c = JUMPED
+        G[s] = best + cost[j, s]
+        choice[j, s] = c
+    if FH <= fmin:
+        hidden_from[j] = 0
+        FH = FH + hidden
+    else:
+        hidden_from[j] = 1
+        FH = fmin + hidden
+    for s in range(S):
+        F[s] = G[s]
+    return FH
+
+
+@njit(cache=True, nogil=True)
+def _row_marginals(cost, j, F, FH, hidden, back_vals, back_hidden, block_of, n_blocks, window,
+                   best_state, best_marg, far_marg, hid_marg, block_state, block_marg, cand_state, cand_marg):  # pragma: no cover - compiled
+    """Frame ``j``'s min-marginals (forward ``F`` + backward - node) and candidates."""
     m, S = cost.shape
-    F = np.empty(S, np.int64)
-    G = np.empty(S, np.int64)
-    FH = np.int64(hidden)
     # the candidates: greedy suppression visits the states in (marginal, state) order and
     # each pick suppresses at most 2 * window others, so the n_cand picks lie among the
     # n_cand * (2 * window + 1) lowest: a sorted buffer of those, filled in one scan
@@ -139,104 +181,116 @@ def _forward_kernel(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block
     B = min(S, n_cand * (2 * window + 1))
     bv = np.empty(B, np.int64)
     bst = np.empty(B, np.int64)
+    jb = m - 1 - j
+    bs = 0
+    bm = np.int64(0)
+    for b in range(n_blocks):
+        block_marg[b, j] = np.iinfo(np.int64).max
+        block_state[b, j] = -1
+    nb = 0
+    for s in range(S):
+        mm = np.int64(F[s]) + np.int64(back_vals[jb, S - 1 - s]) - cost[j, s]
+        if s == 0 or mm < bm:
+            bm = mm
+            bs = s
+        b = block_of[s]
+        if mm < block_marg[b, j]:
+            block_marg[b, j] = mm
+            block_state[b, j] = s
+        # into the buffer if it beats its last (a tie ranks after: its state is higher)
+        if nb < B or mm < bv[nb - 1]:
+            p = nb if nb < B else B - 1
+            while p > 0 and bv[p - 1] > mm:
+                if p < B:
+                    bv[p] = bv[p - 1]
+                    bst[p] = bst[p - 1]
+                p -= 1
+            bv[p] = mm
+            bst[p] = s
+            if nb < B:
+                nb += 1
+    nc = 0
+    for q in range(nb):
+        s = bst[q]
+        free = True
+        for c in range(nc):
+            t = cand_state[j, c]
+            if block_of[t] == block_of[s] and abs(t - s) <= window:
+                free = False
+                break
+        if free:
+            cand_state[j, nc] = s
+            cand_marg[j, nc] = bv[q]
+            nc += 1
+            if nc == n_cand:
+                break
+    for c in range(nc, n_cand):
+        cand_state[j, c] = -1
+        cand_marg[j, c] = np.iinfo(np.int64).max
+    best_state[j] = bs
+    best_marg[j] = bm
+    if n_cand >= 2:
+        # the second candidate is the best state outside the first's window: no second scan
+        far_marg[j] = cand_marg[j, 1]
+    else:
+        fm = np.iinfo(np.int64).max
+        for s in range(S):
+            if block_of[s] == block_of[bs] and abs(s - bs) <= window:
+                continue
+            mm = np.int64(F[s]) + np.int64(back_vals[jb, S - 1 - s]) - cost[j, s]
+            if mm < fm:
+                fm = mm
+        far_marg[j] = fm
+    hid_marg[j] = FH + back_hidden[jb] - hidden
+
+
+@njit(cache=True, nogil=True)
+def _forward_kernel(cost, lo, d_max, hidden, jump, back_vals, back_hidden, block_of, n_blocks, window,
+                    choice, prev_best, hidden_from, best_state, best_marg, far_marg, hid_marg,
+                    block_state, block_marg, cand_state, cand_marg):  # pragma: no cover - compiled
+    # the serial pass: each frame's values, then at once its marginals (O(S) memory)
+    m, S = cost.shape
+    F = np.empty(S, np.int64)
+    G = np.empty(S, np.int64)
+    FH = np.int64(hidden)
     for s in range(S):
         F[s] = cost[0, s]
     for j in range(m):
         if j > 0:
-            fmin = F[0]
-            arg = 0
-            for s in range(1, S):
-                if F[s] < fmin:
-                    fmin = F[s]
-                    arg = s
-            prev_best[j] = arg
-            for s in range(S):
-                best = F[s]
-                c = 0
-                dd = min(d_max, s - lo[s])
-                for d in range(1, dd + 1):
-                    if F[s - d] < best:
-                        best = F[s - d]
-                        c = d
-                if FH < best:
-                    best = FH
-                    c = FROM_HIDDEN
-                if fmin + jump < best:
-                    best = fmin + jump
-                    c = JUMPED
-                G[s] = best + cost[j, s]
-                choice[j, s] = c
-            if FH <= fmin:
-                hidden_from[j] = 0
-                FH = FH + hidden
-            else:
-                hidden_from[j] = 1
-                FH = fmin + hidden
-            for s in range(S):
-                F[s] = G[s]
-        # min-marginals of this frame: forward + backward - node
-        jb = m - 1 - j
-        bs = 0
-        bm = np.int64(0)
-        for b in range(n_blocks):
-            block_marg[b, j] = np.iinfo(np.int64).max
-            block_state[b, j] = -1
-        nb = 0
-        for s in range(S):
-            mm = F[s] + back_vals[jb, S - 1 - s] - cost[j, s]
-            if s == 0 or mm < bm:
-                bm = mm
-                bs = s
-            b = block_of[s]
-            if mm < block_marg[b, j]:
-                block_marg[b, j] = mm
-                block_state[b, j] = s
-            # into the buffer if it beats its last (a tie ranks after: its state is higher)
-            if nb < B or mm < bv[nb - 1]:
-                p = nb if nb < B else B - 1
-                while p > 0 and bv[p - 1] > mm:
-                    if p < B:
-                        bv[p] = bv[p - 1]
-                        bst[p] = bst[p - 1]
-                    p -= 1
-                bv[p] = mm
-                bst[p] = s
-                if nb < B:
-                    nb += 1
-        nc = 0
-        for q in range(nb):
-            s = bst[q]
-            free = True
-            for c in range(nc):
-                t = cand_state[j, c]
-                if block_of[t] == block_of[s] and abs(t - s) <= window:
-                    free = False
-                    break
-            if free:
-                cand_state[j, nc] = s
-                cand_marg[j, nc] = bv[q]
-                nc += 1
-                if nc == n_cand:
-                    break
-        for c in range(nc, n_cand):
-            cand_state[j, c] = -1
-            cand_marg[j, c] = np.iinfo(np.int64).max
-        best_state[j] = bs
-        best_marg[j] = bm
-        if n_cand >= 2:
-            # the second candidate is the best state outside the first's window: no second scan
-            far_marg[j] = cand_marg[j, 1]
-        else:
-            fm = np.iinfo(np.int64).max
-            for s in range(S):
-                if block_of[s] == block_of[bs] and abs(s - bs) <= window:
-                    continue
-                mm = F[s] + back_vals[jb, S - 1 - s] - cost[j, s]
-                if mm < fm:
-                    fm = mm
-            far_marg[j] = fm
-        hid_marg[j] = FH + back_hidden[jb] - hidden
+            FH = _forward_step(cost, lo, d_max, hidden, jump, j, F, G, FH, choice, prev_best, hidden_from)
+        _row_marginals(cost, j, F, FH, hidden, back_vals, back_hidden, block_of, n_blocks, window,
+                       best_state, best_marg, far_marg, hid_marg, block_state, block_marg, cand_state, cand_marg)
     return FH
+
+
+@njit(cache=True, nogil=True)
+def _forward_values_kernel(cost, lo, d_max, hidden, jump, fwd_vals, fwd_hidden, choice, prev_best,
+                           hidden_from):  # pragma: no cover - compiled
+    # the forward pass alone, its values kept (while the backward pass runs on another core)
+    m, S = cost.shape
+    F = np.empty(S, np.int64)
+    G = np.empty(S, np.int64)
+    FH = np.int64(hidden)
+    for s in range(S):
+        F[s] = cost[0, s]
+    for j in range(m):
+        if j > 0:
+            FH = _forward_step(cost, lo, d_max, hidden, jump, j, F, G, FH, choice, prev_best, hidden_from)
+        for s in range(S):
+            fwd_vals[j, s] = F[s]
+        fwd_hidden[j] = FH
+    return FH
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _marginals_kernel(cost, fwd_vals, fwd_hidden, hidden, back_vals, back_hidden, block_of, n_blocks, window,
+                      best_state, best_marg, far_marg, hid_marg, block_state, block_marg, cand_state,
+                      cand_marg):  # pragma: no cover - compiled
+    # every frame's marginals are its own: frames on every core
+    for jj in prange(cost.shape[0]):
+        j = np.int64(jj)
+        _row_marginals(cost, j, fwd_vals[j], fwd_hidden[j], hidden, back_vals, back_hidden, block_of, n_blocks,
+                       window, best_state, best_marg, far_marg, hid_marg, block_state, block_marg, cand_state, cand_marg)
 
 
 # --------------------------------------------------------------------------- numpy twins
@@ -360,10 +414,12 @@ def check_costs(cost: np.ndarray, lengths: tuple[int, ...], d_max: int, hidden: 
 
 
 def search(cost: np.ndarray, lengths: tuple[int, ...], *, d_max: int, hidden: int, jump: int, window: int,
-           candidates: int = 12) -> GlobalPath:
+           candidates: int = 12, parallel: bool | None = None) -> GlobalPath:
     """The optimum path through ``(m, S)`` int32 costs of references of ``lengths`` frames
     side by side, every frame's min-marginals (module docstring) and its ``candidates``
-    best states by min-marginal, suppressed within ``window`` (:class:`GlobalPath`)."""
+    best states by min-marginal, suppressed within ``window`` (:class:`GlobalPath`).
+    ``parallel`` (compiled kernels only; default: below :data:`PARALLEL_BYTES`): the two
+    passes at once and the marginals on every core, at 4 more bytes a cell; the same bits."""
     if int(candidates) < 1 or int(window) < 0:
         raise GlobalDPError(f"need candidates >= 1 and window >= 0, got {candidates}, {window}")
     cost = check_costs(cost, tuple(int(v) for v in lengths), int(d_max), int(hidden), int(jump))
@@ -386,9 +442,30 @@ def search(cost: np.ndarray, lengths: tuple[int, ...], *, d_max: int, hidden: in
     )
     args = (int(d_max), np.int64(hidden), np.int64(jump))
     if compiled:
+        global prange
+        from numba import prange
+
         jit.compile_module(__name__)
-        back_hidden = _values_kernel(rev, lo_rev, *args, back_vals)
-        FH = _forward_kernel(cost, lo, *args, back_vals, back_hidden, block_of, N, int(window), *outs.values())
+        if parallel is None:
+            parallel = m * S * 4 <= PARALLEL_BYTES
+        if parallel:
+            from concurrent.futures import ThreadPoolExecutor
+
+            fwd_vals = np.empty((m, S), np.int32)
+            fwd_hidden = np.empty(m, np.int64)
+            with ThreadPoolExecutor(2) as pool:  # the kernels release the GIL
+                back = pool.submit(_values_kernel, rev, lo_rev, *args, back_vals)
+                fwd = pool.submit(_forward_values_kernel, cost, lo, *args, fwd_vals, fwd_hidden, outs["choice"],
+                                  outs["prev_best"], outs["hidden_from"])
+                back_hidden, FH = back.result(), fwd.result()
+            o = outs
+            _marginals_kernel(cost, fwd_vals, fwd_hidden, args[1], back_vals, back_hidden, block_of, N, int(window),
+                              o["best_state"], o["best_marg"], o["far_marg"], o["hid_marg"], o["block_state"],
+                              o["block_marg"], o["cand_state"], o["cand_marg"])
+            del fwd_vals
+        else:
+            back_hidden = _values_kernel(rev, lo_rev, *args, back_vals)
+            FH = _forward_kernel(cost, lo, *args, back_vals, back_hidden, block_of, N, int(window), *outs.values())
     else:
         with jit.renting():
             back_hidden = _values_numpy(rev, lo_rev, *args, back_vals)

@@ -74,8 +74,12 @@ def test_dp_candidates_kernel_equals_twin_past_the_kernels_buffer(seed):
         twin = global_dp.search(c, lens, **kw)
     with jit.using("always"):
         kernel = global_dp.search(c, lens, **kw)
+        # both compiled schedules: the passes at once + marginals on every core, and the serial pass
+        serial = global_dp.search(c, lens, parallel=False, **kw)
+        parallel = global_dp.search(c, lens, parallel=True, **kw)
     for f in twin.__dataclass_fields__:
-        np.testing.assert_array_equal(getattr(twin, f), getattr(kernel, f), err_msg=f)
+        for got in (kernel, serial, parallel):
+            np.testing.assert_array_equal(getattr(twin, f), getattr(got, f), err_msg=f)
     assert (twin.cand_state >= 0).all()  # enough states for every rank
     assert (np.diff(twin.cand_marginal, axis=1) >= 0).all()
 
