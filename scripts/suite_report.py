@@ -67,8 +67,8 @@ def section(record: dict) -> str:
               "than the truth; where it costs less (\"model error\") the model prefers a wrong path, by the mean "
               "gap shown per frame. The previous default's robust z-scores along rows *and* columns failed this "
               "check by a wide margin on a 1,000-frame pair (issue 24: -6136 found against -4625 truth, about 1.5 "
-              "z per frame); the row-only background with sequence costs leaves about 0.09 z per frame, mostly in "
-              "stretches where the right line and a neighbouring one are nearly as cheap.", ""]
+              f"z per frame); the row-only background with sequence costs leaves {_mean_gap(cases):.3f} z per frame "
+              "on average, mostly in stretches where the right line and a neighbouring one are nearly as cheap.", ""]
     if "velocity" in methods:
         lines += before_after(cases)
     grid = OUT / "grid.md"
@@ -84,6 +84,11 @@ def section(record: dict) -> str:
     if old.is_file():
         lines += [old.read_text().strip(), ""]
     return "\n".join(lines)
+
+
+def _mean_gap(cases: dict) -> float:
+    gaps = [v["default"]["model"]["gap_per_frame"] for v in cases.values() if v["default"].get("model")]
+    return float(np.mean(gaps)) if gaps else float("nan")
 
 
 def before_after(cases: dict) -> list[str]:
