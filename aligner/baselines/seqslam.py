@@ -1,36 +1,69 @@
-"""SeqSLAM (Milford & Wyeth 2012) with OpenSeqSLAM's defaults (Suenderhauf et al. 2013).
+"""SeqSLAM (Milford & Wyeth 2012) at OpenSeqSLAM's parameters and steps (Suenderhauf et al. 2013).
 
-Per reference, as published:
+:data:`confs` names the configurations, merged like hloc's: ``"openseqslam"`` (the default,
+OpenSeqSLAM's ``defaultParameters.m`` and ``doFindMatches.m``) and ``"project-previous"``
+(this module's default before it was checked against OpenSeqSLAM's code, kept to reproduce
+older tables). ``match(test, refs, confs["project-previous"])`` runs a named one; any key
+may be overridden on top.
 
-1. descriptors: 64x32 grey thumbnails with 8x8 patch normalisation (extractor ``"seqslam"``);
-2. difference matrix ``D[r, j]``: mean absolute difference (SAD / pixels) between reference
-   frame ``r`` and test frame ``j``;
-3. local contrast enhancement: every ``D[r, j]`` is standardised by the mean and sample
-   standard deviation of ``D[r-5 .. r+5, j]`` (``contrast_window = 10`` rows, clipped at the
-   ends), then the matrix is shifted so that its minimum is 0;
-4. sequence search: for every candidate ``(r, j)`` and velocity ``v`` in 0.8, 0.9, ..., 1.2
-   the trajectory through ``(r, j)`` over the ``ds + 1 = 11`` test frames ``j - 5 .. j + 5``
-   sums ``DD[r + round(v t), j + t]``; the candidate's score is the lowest sum over ``v``;
-5. the match of test frame ``j`` is the candidate of lowest score, and its score is that
-   sum divided by the lowest sum of the same column outside ``+-rwindow / 2 = 5`` frames of it
-   (best / second best; lower is better).
+The ``"openseqslam"`` steps, per reference:
 
-Choices where OpenSeqSLAM says nothing or cannot apply here, all documented:
+1. preprocessing (extractor ``"seqslam"``, :mod:`aligner.descriptors.thumbnail`): grey
+   64x32 thumbnails, every 8x8 patch stored as ``127 + round(z)`` (``normalization.mode = 1``);
+2. difference matrix ``D[r, j]``: sum of absolute differences between reference frame ``r``
+   and test frame ``j`` (divided by the pixel count; a constant scale that no later step sees);
+3. local contrast enhancement (``contrastEnhancement.R = 10``): every ``D[r, j]`` standardised
+   by the mean and sample standard deviation of ``D[r-5 .. r+5, j]`` (clipped at the ends),
+   then the whole matrix shifted so that its minimum is 0;
+4. trajectory search (``matching.ds = 10``, ``vmin = 0.8``, ``vmax = 1.2``): for the test
+   frames ``j - ds/2 .. j + ds/2`` and every start ``s`` in the reference the trajectory
+   visits reference ``s + floor(v t)``, ``t = 0 .. ds``, for ``v`` in ``moves / ds`` with
+   ``moves = vmin*ds, vmin*ds + 1, ..., <= vmax*ds`` (OpenSeqSLAM ignores ``vskip``; at
+   ``ds = 10`` this is 0.8, 0.9, ..., 1.2). A trajectory leaving the reference costs inf
+   (its "penalise running out of data" row). The score of ``s`` is its lowest sum over ``v``
+   and the match is reported at ``s + ds/2`` (the trajectory's middle at ``v = 1``); an odd
+   ``ds`` is made even (``ds + mod(ds, 2)``), as OpenSeqSLAM does;
+5. the first and last ``ds/2`` test frames are left unmatched (``best_frame = -1``);
+6. the match's score is the lowest sum divided by the lowest sum outside
+   ``+-Rwindow/2 = 5`` start frames of it (``Rwindow = 10``; lower is better).
 
-- trajectories are anchored *at* the candidate: OpenSeqSLAM starts them at ``r - ds/2`` and
-  steps ``floor(v t)``, so for ``v != 1`` they pass beside ``(r, j)``, an off-by-one bias at
-  ``v = 1.2``;
-- boundary frames (the first and last ``ds/2`` test frames, which OpenSeqSLAM leaves
-  unmatched) get *clipped* sequences: test frames outside the sequence are dropped from the
-  sum. Reference frames outside the reference cost ``inf`` (OpenSeqSLAM's "penalise running
-  out of data" row). ``sequence="lookback"`` uses the ``ds + 1`` frames ``j - ds .. j`` only
-  (what an online agent can see);
-- ``k_max`` restricts the *match* to ``|r - j| <= k_max``; the second best of the ratio is
-  still searched over the whole reference (outside the ``rwindow`` around the match): in a
-  window of 11 frames a rival outside ``+-5`` frames would not exist;
-- a column with no finite rival gets ratio 1 (no evidence of distinctiveness).
+Where this module departs from OpenSeqSLAM, and why:
 
-The sequence search is vectorised: one shifted-array addition per (velocity, step) pair,
+- the patch normalisation stores a flat patch (standard deviation 0) as 127; OpenSeqSLAM
+  computes ``127 + NaN``, which MATLAB's uint8 cast makes 0, so a flat patch (saturated
+  sky, black borders) differs by 127 per pixel from any textured one: an accident of the
+  cast, not a parameter (the thumbnail extractor's choice, documented there);
+- thumbnails are shrunk with OpenCV's ``INTER_AREA``, not MATLAB's anti-aliased
+  ``imresize(..., 'lanczos3')``, and greyed by OpenCV's weights (0.299, 0.587, 0.114, as
+  ``rgb2gray``'s to 4 digits): the extractor's documented deviation. On the 64x32 Nordland
+  frames no resize happens;
+- OpenSeqSLAM divides the SAD by the number of reference frames (``sum(abs(d))/n``, a slip):
+  here by the pixel count. Both are constants that the contrast enhancement and the ratio
+  cancel; they change only the raw matrix's scale when the enhancement is switched off;
+- a flat contrast window (standard deviation 0) gives 0, not MATLAB's ``NaN``/``inf``;
+- several references: each is matched separately and the lowest ratio wins (OpenSeqSLAM
+  takes one); ``k_max`` restricts the match to ``|r - j| <= k_max`` (the project's window;
+  ``None``, OpenSeqSLAM's whole reference, by default); the rival of the ratio is still
+  searched over the whole reference;
+- a start ``s`` whose middle ``s + ds/2`` lies past the reference's end is no candidate
+  (OpenSeqSLAM would report a frame that does not exist; this happens only for
+  ``v_min < 0.5``, where some trajectory from ``s`` can stay inside the reference);
+- a column with no finite rival gets ratio 1 (no evidence of distinctiveness), a zero
+  rival likewise; ``matching.Rrecent`` is read by no OpenSeqSLAM step and is absent here.
+
+``"project-previous"`` differs from ``"openseqslam"`` in three steps: trajectories anchored
+*at* the candidate (``r + round(v t)``, ``t = -ds/2 .. ds/2``, so every velocity passes
+through ``(r, j)``); *clipped* sequences at the ends instead of unmatched frames (test
+frames off the sequence's ends are dropped from the sum, so every frame is answered); and
+velocities ``v_min, v_min + v_step, ..., v_max``. ``sequence="lookback"`` uses the
+``ds + 1`` frames ``j - ds .. j`` only (what an online agent can see, :mod:`placeenv`).
+
+Measured against TimQuelch/seqslam (a public C++ SeqSLAM with its own ``config.json``):
+docs/results/seqslam/ (``scripts/compare_seqslam.py``). That implementation is not
+OpenSeqSLAM: CLAHE on the images instead of patch normalisation, a 10-row contrast window,
+sequences of 30 frames at 0.9-1.6, and the raw sequence score instead of the ratio.
+
+The sequence search is vectorised: one shifted-array addition per (trajectory, step) pair,
 ``(m_i, m)`` at a time; no Python loop over frames.
 
 Candidates for recall@K (``top_k = 10``): the match, then the reference frames of lowest
@@ -49,22 +82,36 @@ from scipy.spatial.distance import cdist
 from ..matches import Matches
 from . import BaselineError, SequenceLike, as_reference_list, describe_all, matches_from_scores, merge_conf
 
-default_conf: dict[str, Any] = {
+#: the trajectory layouts: OpenSeqSLAM's (start at ``s``, ``floor(v t)``), and the project's
+SEQUENCES = ("openseqslam", "centred", "lookback")
+#: what happens to test frames whose sequence would run off the test's ends
+ENDS = ("unmatched", "clipped")
+
+_COMMON: dict[str, Any] = {
     "descriptor": "seqslam",
     "descriptor_conf": None,
     "size": None,
     "ds": 10,
     "v_min": 0.8,
     "v_max": 1.2,
-    "v_step": 0.1,
     "contrast_window": 10,
     # False skips step 3 (an ablation: on high-frame-rate data the enhancement can hurt)
     "contrast_enhancement": True,
     "rwindow": 10,
-    "sequence": "centred",  # or "lookback"
     "k_max": None,
     "top_k": 10,
 }
+
+#: named configurations (see the module docstring)
+confs: dict[str, dict[str, Any]] = {
+    # defaultParameters.m: ds 10, vmin 0.8, vmax 1.2 (vskip unused: steps of 1/ds),
+    # contrastEnhancement.R 10, Rwindow 10; doFindMatches.m's trajectories and ends
+    "openseqslam": {**_COMMON, "v_step": None, "sequence": "openseqslam", "ends": "unmatched"},
+    # this module's default until it was checked against OpenSeqSLAM's code
+    "project-previous": {**_COMMON, "v_step": 0.1, "sequence": "centred", "ends": "clipped"},
+}
+DEFAULT_CONF = "openseqslam"
+default_conf: dict[str, Any] = confs[DEFAULT_CONF]
 
 
 def difference_matrix(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -92,31 +139,74 @@ def enhance_contrast(d: np.ndarray, window: int) -> np.ndarray:
     return dd - dd.min()
 
 
+def even_ds(ds: int, sequence: str) -> int:
+    """The sequence length used: OpenSeqSLAM makes ``ds`` even (``ds + mod(ds, 2)``)."""
+    return ds + ds % 2 if sequence == "openseqslam" else ds
+
+
 def velocities(conf: dict[str, Any]) -> np.ndarray:
-    """The velocities searched (0.8, 0.9, ..., 1.2 by default)."""
-    lo, hi, st = float(conf["v_min"]), float(conf["v_max"]), float(conf["v_step"])
-    if not (0 < lo <= hi) or st <= 0:
-        raise BaselineError(f"baseline 'seqslam': need 0 < v_min <= v_max and v_step > 0, got {lo}, {hi}, {st}")
+    """The velocities searched (0.8, 0.9, ..., 1.2 by default).
+
+    ``v_step=None`` is OpenSeqSLAM's grid: ``moves / ds`` for ``moves = v_min*ds, v_min*ds + 1,
+    ... <= v_max*ds`` (every distinct trajectory end, whatever ``vskip`` says).
+    """
+    lo, hi, st = float(conf["v_min"]), float(conf["v_max"]), conf.get("v_step")
+    if not (0 < lo <= hi):
+        raise BaselineError(f"baseline 'seqslam': need 0 < v_min <= v_max, got v_min={lo}, v_max={hi}")
+    if st is None:
+        ds = even_ds(int(conf["ds"]), str(conf.get("sequence", "openseqslam")))
+        # MATLAB's colon move_min:move_max, then v = move / ds, as doFindMatches.m computes them
+        moves = lo * ds + np.arange(int(np.floor(hi * ds - lo * ds + 1e-9)) + 1)
+        return moves / ds
+    st = float(st)
+    if st <= 0:
+        raise BaselineError(f"baseline 'seqslam': v_step must be > 0 or None (OpenSeqSLAM's 1/ds), got {st}")
     return np.round(np.arange(lo, hi + st / 2, st), 10)
 
 
 def sequence_offsets(ds: int, sequence: str) -> np.ndarray:
-    """Test-frame offsets ``t`` of one sequence: ``-ds/2 .. ds/2`` centred, ``-ds .. 0`` look-back."""
-    if sequence == "centred":
+    """Test-frame offsets ``t`` of one sequence: ``-ds/2 .. ds/2`` (OpenSeqSLAM's and centred,
+    ``ds`` made even for OpenSeqSLAM's), ``-ds .. 0`` look-back."""
+    if sequence in ("openseqslam", "centred"):
+        ds = even_ds(ds, sequence)
         return np.arange(-(ds // 2), ds - ds // 2 + 1)
     if sequence == "lookback":
         return np.arange(-ds, 1)
-    raise BaselineError(f"baseline 'seqslam': sequence must be 'centred' or 'lookback', got {sequence!r}")
+    raise BaselineError(f"baseline 'seqslam': sequence must be one of {SEQUENCES}, got {sequence!r}")
 
 
-def sequence_scores(dd: np.ndarray, t: np.ndarray, vs: np.ndarray) -> np.ndarray:
-    """``(m_ref, m)``: lowest trajectory sum over ``vs`` through every ``(r, j)``.
+def trajectory_offsets(t: np.ndarray, vs: np.ndarray, sequence: str = "centred") -> np.ndarray:
+    """``(trajectories, len(t))`` reference offsets from the candidate ``r``, one row per distinct
+    trajectory.
 
-    Test frames off the sequence's ends are dropped; reference frames off the reference cost inf.
+    OpenSeqSLAM's: the trajectory starts at ``s = r - ds/2`` and visits ``s + floor(v (t + ds/2))``
+    (so for ``v != 1`` it passes beside ``(r, j)``); centred and look-back: ``r + round(v t)``.
     """
+    t = np.asarray(t)
+    if sequence == "openseqslam":
+        half = -int(t[0])
+        steps = np.floor(vs[:, None] * (t[None, :] + half)).astype(np.int64)
+        offs = steps - half
+    else:
+        offs = np.round(vs[:, None] * t[None, :]).astype(np.int64)
+    # distinct trajectories only: several velocities give the same offsets when ds is small
+    return np.unique(offs, axis=0)
+
+
+def sequence_scores(
+    dd: np.ndarray, t: np.ndarray, vs: np.ndarray, offsets: np.ndarray | None = None, ends: str = "clipped"
+) -> np.ndarray:
+    """``(m_ref, m)``: lowest trajectory sum over ``vs`` for every candidate ``(r, j)``.
+
+    ``offsets`` (default: the centred ``round(v t)``, :func:`trajectory_offsets`) are the
+    trajectories' reference offsets from ``r``. Reference frames off the reference cost inf;
+    test frames off the test's ends are dropped (``ends="clipped"``), or the whole column is
+    inf (``ends="unmatched"``, OpenSeqSLAM's: no match for those frames).
+    """
+    if ends not in ENDS:
+        raise BaselineError(f"baseline 'seqslam': ends must be one of {ENDS}, got {ends!r}")
     m_ref, m = dd.shape
-    # distinct trajectories only: several velocities round to the same offsets when ds is small
-    offs = np.unique(np.round(vs[:, None] * t[None, :]).astype(np.int64), axis=0)
+    offs = trajectory_offsets(t, vs) if offsets is None else np.asarray(offsets, np.int64)
     pr = int(np.abs(offs).max())
     pc = int(np.abs(t).max())
     padded = np.full((m_ref + 2 * pr, m + 2 * pc), np.inf)
@@ -129,13 +219,17 @@ def sequence_scores(dd: np.ndarray, t: np.ndarray, vs: np.ndarray) -> np.ndarray
         for o, dt in zip(row, t):
             acc += padded[pr + o : pr + o + m_ref, pc + dt : pc + dt + m]
         np.minimum(best, acc, out=best)
+    if ends == "unmatched":
+        j = np.arange(m)
+        best[:, (j + t.min() < 0) | (j + t.max() >= m)] = np.inf
     return best
 
 
 def ratio_scores(s: np.ndarray, k_max: int | None, rwindow: int) -> np.ndarray:
     """Scores divided per column by the lowest score outside ``+-rwindow/2`` of the column's best.
 
-    The best is taken within ``|r - j| <= k_max``; the rival over the whole column.
+    The best is taken within ``|r - j| <= k_max``; the rival over the whole column. A column
+    with no finite score (an unmatched frame) stays inf.
     """
     m_ref, m = s.shape
     r = np.arange(m_ref)[:, None]
@@ -150,28 +244,53 @@ def ratio_scores(s: np.ndarray, k_max: int | None, rwindow: int) -> np.ndarray:
     return s / denom[None, :]
 
 
+def check_conf(conf: dict[str, Any]) -> None:
+    """Refuse a bad configuration before any work; the error names the option."""
+    def integer(key: str, low: int) -> int:
+        v = conf[key]
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < low:
+            raise BaselineError(f"baseline 'seqslam': {key} must be an integer >= {low}, got {v!r}")
+        return int(v)
+
+    integer("ds", 1)
+    integer("contrast_window", 2)
+    integer("rwindow", 0)
+    if conf["sequence"] not in SEQUENCES:
+        raise BaselineError(f"baseline 'seqslam': sequence must be one of {SEQUENCES}, got {conf['sequence']!r}")
+    if conf["ends"] not in ENDS:
+        raise BaselineError(f"baseline 'seqslam': ends must be one of {ENDS}, got {conf['ends']!r}")
+    velocities(conf)
+
+
+def conf_name(conf: dict[str, Any]) -> str:
+    """The name of the configuration ``conf`` equals, or ``"custom"``."""
+    return next((name for name, c in confs.items() if c == conf), "custom")
+
+
+def score_matrix(x: np.ndarray, y: np.ndarray, conf: dict[str, Any]) -> dict[str, np.ndarray]:
+    """One reference's steps 2-6 on descriptors: ``D``, enhanced ``DD``, sequence sums and ratios."""
+    d = difference_matrix(x, y)
+    dd = enhance_contrast(d, int(conf["contrast_window"])) if conf["contrast_enhancement"] else d
+    t = sequence_offsets(int(conf["ds"]), conf["sequence"])
+    offs = trajectory_offsets(t, velocities(conf), conf["sequence"])
+    s = sequence_scores(dd, t, None, offs, conf["ends"])
+    return {"D": d, "DD": dd, "S": s, "ratio": ratio_scores(s, conf["k_max"], int(conf["rwindow"]))}
+
+
 def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str, Any] | None = None) -> Matches:
     """SeqSLAM against every reference separately; the lowest ratio over references wins."""
     conf = merge_conf(default_conf, conf, "seqslam")
-    ds = int(conf["ds"])
-    if ds < 1:
-        raise BaselineError(f"baseline 'seqslam': ds must be >= 1, got {conf['ds']}")
-    if int(conf["contrast_window"]) < 2 or int(conf["rwindow"]) < 0:
-        raise BaselineError("baseline 'seqslam': contrast_window must be >= 2 and rwindow >= 0")
-    vs = velocities(conf)
-    t = sequence_offsets(ds, conf["sequence"])
+    check_conf(conf)
     refs = as_reference_list(references, "seqslam")
     x, ys, t_desc = describe_all(test, refs, conf["descriptor"], conf["descriptor_conf"], conf["size"], "seqslam")
     t0 = time.perf_counter()
-    scores = []
-    for y in ys:
-        dd = difference_matrix(x, y)
-        if conf["contrast_enhancement"]:
-            dd = enhance_contrast(dd, int(conf["contrast_window"]))
-        s = sequence_scores(dd, t, vs)
-        scores.append(ratio_scores(s, conf["k_max"], int(conf["rwindow"])))
-    keys = ("ds", "v_min", "v_max", "v_step", "contrast_window", "contrast_enhancement", "rwindow", "sequence", "k_max")
-    info = {k: conf[k] for k in keys}
+    scores = [score_matrix(x, y, conf)["ratio"] for y in ys]
+    keys = ("ds", "v_min", "v_max", "v_step", "contrast_window", "contrast_enhancement", "rwindow", "sequence",
+            "ends", "k_max")
+    info: dict[str, Any] = {k: conf[k] for k in keys}
+    info["conf"] = conf_name(conf)
+    info["ds_used"] = even_ds(int(conf["ds"]), conf["sequence"])
+    info["velocities"] = [float(v) for v in velocities(conf)]
     info["describe_seconds"] = t_desc
     out = matches_from_scores("seqslam", scores, conf["k_max"], conf["top_k"], info)
     out.info["match_seconds"] = time.perf_counter() - t0

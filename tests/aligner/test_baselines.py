@@ -48,13 +48,17 @@ def fitted_line(m, j_true: np.ndarray) -> tuple[float, float]:
 @pytest.mark.parametrize("offset,speed", [(7.0, 1.0), (0.0, 1.2), (3.0, 0.85)])
 def test_seqslam_recovers_offset_and_speed_where_single_frames_fail(offset, speed):
     test, ref, s = traversal(offset, speed, noise=3.0)
-    gt = GroundTruth.from_frames(np.round(s).astype(int)[None], tolerance=2)
-    seq = summary(run_baseline("seqslam", test, [ref]), gt)
-    nn = summary(run_baseline("nearest", test, [ref]), gt)
-    # measured: SeqSLAM 0.92-0.96, nearest neighbour 0.60-0.63
-    assert seq["recall@1"] >= 0.88
-    assert seq["recall@1"] >= nn["recall@1"] + 0.2
-    slope, intercept = fitted_line(run_baseline("seqslam", test, [ref]), s)
+    m = run_baseline("seqslam", test, [ref])
+    # OpenSeqSLAM answers no frame whose sequence runs off the test's ends: ds/2 = 5 at each
+    assert np.all(m.best_frame[:5] < 0) and np.all(m.best_frame[-5:] < 0) and np.all(m.best_frame[5:-5] >= 0)
+    inner = slice(5, -5)
+    gt = GroundTruth.from_frames(np.round(s[inner]).astype(int)[None], tolerance=2)
+    seq = float(np.mean(np.abs(m.best_frame[inner] - np.round(s[inner])) <= 2))
+    nn = summary(run_baseline("nearest", test[inner], [ref]), gt)
+    # measured on the answered frames: SeqSLAM 0.90-0.94, nearest neighbour 0.51-0.62
+    assert seq >= 0.88
+    assert seq >= nn["recall@1"] + 0.2
+    slope, intercept = fitted_line(m, s)
     assert slope == pytest.approx(speed, abs=0.03)
     assert intercept == pytest.approx(offset, abs=1.0)
 
@@ -96,11 +100,12 @@ def test_seqslam_contrast_enhancement_and_ratio():
 def test_seqslam_contrast_enhancement_is_switchable_and_on_by_default():
     assert S.default_conf["contrast_enhancement"] is True  # OpenSeqSLAM's default
     test, ref, _ = traversal(0.0, 1.0, noise=3.0)
-    vs, t = S.velocities(S.default_conf), S.sequence_offsets(10, "centred")
+    t = S.sequence_offsets(10, "openseqslam")
+    offs = S.trajectory_offsets(t, S.velocities(S.default_conf), "openseqslam")
     d = S.difference_matrix(test, ref)
     for on, dd in ((True, S.enhance_contrast(d, 10)), (False, d)):
         m = run_baseline("seqslam", test, [ref], {"contrast_enhancement": on})
-        expect = S.ratio_scores(S.sequence_scores(dd, t, vs), None, 10).min(axis=0)
+        expect = S.ratio_scores(S.sequence_scores(dd, t, None, offs, "unmatched"), None, 10).min(axis=0)
         np.testing.assert_allclose(m.local_cost[0], expect)
 
 
