@@ -66,10 +66,12 @@ sequences of 30 frames at 0.9-1.6, and the raw sequence score instead of the rat
 The sequence search is vectorised: one shifted-array addition per (trajectory, step) pair,
 ``(m_i, m)`` at a time; no Python loop over frames.
 
-Candidates for recall@K (``top_k = 10``): the match, then the reference frames of lowest
-ratio score of the query (its own score matrix, every reference), each more than two
-frames from the earlier ones in its reference (:mod:`aligner.candidates`); with ``k_max`` the
-window's frames first, then the rest of the reference.
+Candidates for recall@K (``top_k = 10``, the project's, not OpenSeqSLAM's): the match, then
+the reference frames of lowest ratio score of the query (its own score matrix, every
+reference), each more than two frames from the earlier ones in its reference
+(:mod:`aligner.candidates`); with ``k_max`` the window's frames first, then the rest of the
+reference. An unmatched end frame has no first candidate; the later ones come from its
+clipped sequence.
 """
 from __future__ import annotations
 
@@ -267,14 +269,43 @@ def conf_name(conf: dict[str, Any]) -> str:
     return next((name for name, c in confs.items() if c == conf), "custom")
 
 
+def declined_frames(m: int, t: np.ndarray, ends: str) -> np.ndarray:
+    """``(m,)`` bool: the test frames left unmatched (OpenSeqSLAM's ends: the sequence runs off)."""
+    j = np.arange(m)
+    if ends == "clipped":
+        return np.zeros(m, dtype=bool)
+    return (j + t.min() < 0) | (j + t.max() >= m)
+
+
 def score_matrix(x: np.ndarray, y: np.ndarray, conf: dict[str, Any]) -> dict[str, np.ndarray]:
-    """One reference's steps 2-6 on descriptors: ``D``, enhanced ``DD``, sequence sums and ratios."""
+    """One reference's steps 2-6 on descriptors: ``D``, enhanced ``DD``, sequence sums ``S`` and
+    ratios (inf in the columns of unmatched frames), and ``rank``: the ratios of clipped
+    sequences in those columns (equal elsewhere), to rank candidates of a declined frame."""
     d = difference_matrix(x, y)
     dd = enhance_contrast(d, int(conf["contrast_window"])) if conf["contrast_enhancement"] else d
     t = sequence_offsets(int(conf["ds"]), conf["sequence"])
     offs = trajectory_offsets(t, velocities(conf), conf["sequence"])
-    s = sequence_scores(dd, t, None, offs, conf["ends"])
-    return {"D": d, "DD": dd, "S": s, "ratio": ratio_scores(s, conf["k_max"], int(conf["rwindow"]))}
+    clipped = sequence_scores(dd, t, None, offs, "clipped")
+    # a column's ratio is its own: where no sequence was clipped the two agree exactly
+    rank = ratio_scores(clipped, conf["k_max"], int(conf["rwindow"]))
+    declined = declined_frames(x.shape[0], t, conf["ends"])
+    s, ratio = clipped.copy(), rank.copy()
+    s[:, declined] = np.inf
+    ratio[:, declined] = np.inf
+    return {"D": d, "DD": dd, "S": s, "ratio": ratio, "rank": rank, "declined": declined}
+
+
+def withhold(out: Matches, declined: np.ndarray) -> Matches:
+    """No match for the ``declined`` test frames; their ranked candidates after the first stay."""
+    out.best_ref[declined] = -1
+    out.best_frame[declined] = -1
+    out.score[declined] = np.inf
+    out.local_frame[:, declined] = -1
+    out.local_cost[:, declined] = np.inf
+    if out.ranked_ref is not None:
+        out.ranked_ref[declined, 0] = -1
+        out.ranked_frame[declined, 0] = -1
+    return out
 
 
 def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str, Any] | None = None) -> Matches:
@@ -284,7 +315,7 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     refs = as_reference_list(references, "seqslam")
     x, ys, t_desc = describe_all(test, refs, conf["descriptor"], conf["descriptor_conf"], conf["size"], "seqslam")
     t0 = time.perf_counter()
-    scores = [score_matrix(x, y, conf)["ratio"] for y in ys]
+    mats = [score_matrix(x, y, conf) for y in ys]
     keys = ("ds", "v_min", "v_max", "v_step", "contrast_window", "contrast_enhancement", "rwindow", "sequence",
             "ends", "k_max")
     info: dict[str, Any] = {k: conf[k] for k in keys}
@@ -292,7 +323,9 @@ def match(test: SequenceLike, references: Sequence[SequenceLike], conf: dict[str
     info["ds_used"] = even_ds(int(conf["ds"]), conf["sequence"])
     info["velocities"] = [float(v) for v in velocities(conf)]
     info["describe_seconds"] = t_desc
-    out = matches_from_scores("seqslam", scores, conf["k_max"], conf["top_k"], info)
+    # candidates ranked on every frame (recall@K), then OpenSeqSLAM's unmatched ends declined
+    out = matches_from_scores("seqslam", [mt["rank"] for mt in mats], conf["k_max"], conf["top_k"], info)
+    withhold(out, mats[0]["declined"])
     out.info["match_seconds"] = time.perf_counter() - t0
     out.info["seconds"] = t_desc + out.info["match_seconds"]
     return out

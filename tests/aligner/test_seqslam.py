@@ -91,6 +91,10 @@ def test_trajectory_scores_and_ratio_match_openseqslams_loop():
     m = run_baseline("seqslam", x, [y])
     assert m.best_frame[:5].tolist() == [-1] * 5 and m.best_frame[20:].tolist() == [-1] * 5
     assert m.best_frame[5:20].tolist() == [expect[n][0] for n in range(5, 20)]
+    # the declined frames still rank candidates (recall@K) from their clipped sequences, after an empty first
+    ends = np.r_[0:5, 20:25]
+    assert np.all(m.ranked_ref[ends, 0] == -1) and np.all(m.ranked_ref[ends, 1:4] >= 0)
+    np.testing.assert_array_equal(m.ranked_frame[5:20, 0], m.best_frame[5:20])
     assert m.info["conf"] == "openseqslam" and m.info["ds_used"] == 10
 
 
