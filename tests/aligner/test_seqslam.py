@@ -150,3 +150,48 @@ def test_bad_parameters_are_refused_by_name(conf, message):
     x = np.zeros((20, 4), np.float32)
     with pytest.raises(BaselineError, match=message):
         run_baseline("seqslam", x, [x], conf)
+
+
+def write_pair(root, n: int = 40, seed: int = 5):
+    """A tiny summer/winter pair of 64x32 PNGs: winter = summer plus noise (truth: same index)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    frames = gaussian_filter1d(rng.random((n + 20, 32, 64)) * 255, 2.0, axis=0)[10:-10]
+    for season, noise in (("summer", 0), ("winter", 25)):
+        (root / season).mkdir(parents=True)
+        for i, f in enumerate(frames):
+            im = np.clip(f + noise * rng.standard_normal(f.shape), 0, 255).astype(np.uint8)
+            cv2.imwrite(str(root / season / f"images-{i:05d}.png"), im)
+
+
+def test_compare_script_reads_the_reference_and_refuses_bad_files(tmp_path):
+    import importlib
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "scripts"))
+    cs = importlib.import_module("compare_seqslam")
+    write_pair(tmp_path / "data")
+    ref = tmp_path / "ref.csv"
+    # 40 frames: the first 10 unanswered (valid 0), 20 right, 10 three frames off -> 20 / 40
+    rows = ["query,source_frame,best_reference,score,valid"]
+    rows += [f"{q},{q},{q if q < 30 else q - 3},0.0,{int(q >= 10)}" for q in range(40)]
+    ref.write_text("\n".join(rows) + "\n")
+    rec = cs.main(tmp_path / "data", tmp_path / "out", [f"C++={ref}"])
+    acc = rec["cases"]["synchronised"]["accuracy"]
+    assert acc["C++ TimQuelch/seqslam: C++"] == 0.5
+    assert rec["cases"]["synchronised"]["unmatched"]["openseqslam (default)"] == 10
+    assert {p.name for p in (tmp_path / "out").iterdir()} == {"results.md", "results.json", "seqslam_paths.png"}
+    bad = tmp_path / "bad.csv"
+    bad.write_text("query,best_reference\n0,0\n")
+    with pytest.raises(cs.CompareError, match="missing column.*source_frame"):
+        cs.main(tmp_path / "data", tmp_path / "out2", [f"x={bad}"])
+    with pytest.raises(cs.CompareError, match="expected LABEL=FILE"):
+        cs.main(tmp_path / "data", tmp_path / "out2", [str(ref)])
+    assert not (tmp_path / "out2").exists()  # refused before any work
+    # OpenSeqSLAM's flat patches: a patch of 127s (z = 0 everywhere) becomes 0, others stay
+    d = np.full((1, 32 * 64), 127.0, np.float32)
+    d[0, 0] = 128.0
+    z = cs.flat_patches_zero(d, (64, 32), 8).reshape(32, 64)
+    assert z[0, 0] == 128.0 and z[0, 1] == 127.0 and np.all(z[:, 8:] == 0) and np.all(z[8:] == 0)
