@@ -32,7 +32,8 @@ Where this module departs from OpenSeqSLAM, and why:
 - the patch normalisation stores a flat patch (standard deviation 0) as 127; OpenSeqSLAM
   computes ``127 + NaN``, which MATLAB's uint8 cast makes 0, so a flat patch (saturated
   sky, black borders) differs by 127 per pixel from any textured one: an accident of the
-  cast, not a parameter (the thumbnail extractor's choice, documented there);
+  cast, not a parameter (the thumbnail extractor's choice). On Nordland 1.6% of the summer
+  patches are flat and OpenSeqSLAM's 0 costs 0.17 of accuracy (0.828 -> 0.655);
 - thumbnails are shrunk with OpenCV's ``INTER_AREA``, not MATLAB's anti-aliased
   ``imresize(..., 'lanczos3')``, and greyed by OpenCV's weights (0.299, 0.587, 0.114, as
   ``rgb2gray``'s to 4 digits): the extractor's documented deviation. On the 64x32 Nordland
@@ -58,10 +59,19 @@ frames off the sequence's ends are dropped from the sum, so every frame is answe
 velocities ``v_min, v_min + v_step, ..., v_max``. ``sequence="lookback"`` uses the
 ``ds + 1`` frames ``j - ds .. j`` only (what an online agent can see, :mod:`placeenv`).
 
-Measured against TimQuelch/seqslam (a public C++ SeqSLAM with its own ``config.json``):
-docs/results/seqslam/ (``scripts/compare_seqslam.py``). That implementation is not
-OpenSeqSLAM: CLAHE on the images instead of patch normalisation, a 10-row contrast window,
-sequences of 30 frames at 0.9-1.6, and the raw sequence score instead of the ratio.
+OpenSeqSLAM's report at ``s + ds/2`` is kept although it is biased for ``v != 1``: the best
+trajectory meets test frame ``j`` at ``s + floor(v ds/2)``. At ds = 10, v <= 1.2 that is at
+most one frame; at ds = 30, v = 1.4 six, which is why the centred layout is kept as a named
+configuration rather than dropped.
+
+Measured against TimQuelch/seqslam (a public C++ SeqSLAM with its own ``config.json``) on
+the first half of the Nordland line, winter against summer, within +-2 frames
+(docs/results/seqslam/, ``scripts/compare_seqslam.py``): this module at ``"openseqslam"``
+0.828, the C++ at OpenSeqSLAM's parameters 0.782, the C++ at its own config 0.926, and
+``"project-previous"`` at the C++'s sequence length and velocities (ds 30, v 0.9-1.6) 0.956.
+The C++ is not OpenSeqSLAM: CLAHE on the images instead of patch normalisation, a 10-row
+contrast window, sequences of 30 frames at 0.9-1.6, and the raw sequence score instead of
+the ratio; its higher number is its longer sequence.
 
 The sequence search is vectorised: one shifted-array addition per (trajectory, step) pair,
 ``(m_i, m)`` at a time; no Python loop over frames.
