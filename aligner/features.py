@@ -124,19 +124,50 @@ def scale_extreme_rows(desc: np.ndarray, who: str = "features") -> np.ndarray:
     return desc
 
 
-def resolve_features(specs: Sequence[str | Path], runs: Sequence[tuple[str, int]]) -> list[np.ndarray]:
-    """Descriptors for every run (``(name, frames)``, the test first) from ``--features`` values."""
+def feature_paths(specs: Sequence[str | Path], runs: Sequence[tuple[str, int]]) -> list[Path]:
+    """The ``.npy`` file of every run (``(name, frames)``, the test first) the ``--features``
+    values name: one per run in order, or one folder holding ``<run name>.npy``."""
     specs = [Path(s) for s in specs]
     if len(specs) == 1 and specs[0].is_dir():
-        paths = [specs[0] / f"{name}.npy" for name, _ in runs]
-    elif len(specs) == len(runs):
-        paths = specs
-    else:
-        names = ", ".join(name for name, _ in runs)
-        raise FeaturesError(
-            f"--features: {len(specs)} file(s) for {len(runs)} runs ({names}); give one .npy per run "
-            "(the test's first, then each reference's) or one folder holding <run name>.npy"
-        )
+        return [specs[0] / f"{name}.npy" for name, _ in runs]
+    if len(specs) == len(runs):
+        return specs
+    names = ", ".join(name for name, _ in runs)
+    raise FeaturesError(
+        f"--features: {len(specs)} file(s) for {len(runs)} runs ({names}); give one .npy per run "
+        "(the test's first, then each reference's) or one folder holding <run name>.npy"
+    )
+
+
+def features_header(path: str | Path, frames: int | None = None, run: str | None = None) -> tuple[int, int]:
+    """``(rows, D)`` of a ``.npy`` descriptor file from its header alone (no row is read),
+    checked as :func:`load_features` checks the shape: for refusing what cannot fit before
+    loading anything. A row count other than the run's frames (a stale file) is an error."""
+    path = Path(path)
+    who = f"features {path}" + (f" (run {run})" if run else "")
+    if not path.is_file():
+        raise FeaturesError(f"{who} does not exist")
+    try:  # memory-mapped: the header is parsed, no row is read
+        arr = np.load(path, mmap_mode="r", allow_pickle=False)
+        shape, dtype = tuple(arr.shape), arr.dtype
+        del arr
+    except (OSError, ValueError, EOFError, SyntaxError, AttributeError) as e:
+        raise FeaturesError(f"{who} has no readable .npy header: {e}") from None
+    if len(shape) != 2:
+        raise FeaturesError(f"{who} must be a 2-D (frames, D) array, got shape {shape}")
+    if not np.issubdtype(dtype, np.floating):
+        raise FeaturesError(f"{who} must be float (frames, D) descriptors, got dtype {dtype}")
+    if 0 in shape:
+        raise FeaturesError(f"{who} is empty (shape {shape})")
+    if frames is not None and shape[0] != frames:
+        raise FeaturesError(f"{who} has {shape[0]} rows but the run has {frames} frames (one row per frame, in order: "
+                            "is it stale, made before frames were added or removed?)")
+    return int(shape[0]), int(shape[1])
+
+
+def resolve_features(specs: Sequence[str | Path], runs: Sequence[tuple[str, int]]) -> list[np.ndarray]:
+    """Descriptors for every run (``(name, frames)``, the test first) from ``--features`` values."""
+    paths = feature_paths(specs, runs)
     out = [load_features(p, n, name) for p, (name, n) in zip(paths, runs)]
     dims = {a.shape[1] for a in out}
     if len(dims) > 1:
@@ -433,5 +464,6 @@ def cached_descriptors(
     return desc, False
 
 
-__all__ = ["FeaturesError", "FeaturesWarning", "SAFE_MAGNITUDE", "scale_extreme_rows", "load_features", "resolve_features", "CACHE_ENV", "FeatureCache", "FeatureCacheWarning",
+__all__ = ["FeaturesError", "FeaturesWarning", "SAFE_MAGNITUDE", "scale_extreme_rows", "load_features", "resolve_features",
+           "feature_paths", "features_header", "CACHE_ENV", "FeatureCache", "FeatureCacheWarning",
            "cache_folder", "cached_descriptors", "check_private_folder"]

@@ -36,7 +36,10 @@ MEMORY_FRACTION = 0.8
 #: peak bytes per network node, measured (align_costs on random costs, 200k-800k nodes, peak
 #: RSS / nodes) and rounded up: dp ~80, PyMaxflow 380-480 (exact graph the higher), scipy ~650,
 #: networkx ~4200. They include the cost volume, the cut and the surface.
-BYTES_PER_NODE = {"dp": 100, "maxflow": 600, "scipy": 800, "networkx": 5000}
+BYTES_PER_NODE = {"dp": 100, "maxflow": 600, "scipy": 800, "networkx": 5000,
+                  # the velocity formulation's band (issue 27: 232-291 B a node measured at 3,576 to 30,000
+                  # frames, where the 100 of "dp" passed a run the kernel then killed)
+                  "velocity": 300}
 #: images alive per decoding thread at the native size: the decoded one and its conversion
 DECODE_COPIES = 2
 #: descriptor bytes per pixel of the working size (HOG: 9 float32 per 100 px; thumbnails are smaller)
@@ -62,6 +65,13 @@ class Estimate:
     @property
     def total_bytes(self) -> int:
         return self.frame_bytes + self.descriptor_bytes + self.network_bytes
+
+    def describe_global(self) -> str:
+        """For :func:`estimate_global`: ``nodes`` are the whole matrix's cells."""
+        frames = (f"{self.frames:,} frames of {self.size[0]}x{self.size[1]}" if self.frame_bytes else
+                  f"the ready descriptors of {self.frames:,} frames")
+        return (f"{frames} ({_gb(self.frame_bytes + self.descriptor_bytes)} with descriptors), a matrix of "
+                f"{self.nodes:,} cells ({_gb(self.network_bytes)} at its peak)")
 
     def describe(self) -> str:
         w, h = self.size
@@ -193,22 +203,266 @@ def check(est: Estimate, what: str = "this alignment", hint: str = "use a smalle
     return est
 
 
-#: bytes per cell (test frame x reference frame) of the default's whole-matrix search at its
-#: peak (the sequence filter of one reference: its int32 costs, prefix sums, line sums and
-#: output; then the search: the side-by-side costs, their reversed copy, the backward values
-#: and one byte of choice), measured by tests/aligner/test_global.py against peak RSS
-BYTES_PER_CELL_GLOBAL = 20
+#: resident bytes numba adds once it runs a kernel (llvmlite, the runtime, the cached
+#: kernels loaded): measured on an alignment of 60 x 60 frames with PLACEMATCH_JIT=always,
+#: peak RSS growth 165 MiB (never: 3 MiB); the default pays it once a call is large enough
+#: for its compiled kernels (:func:`aligner.jit.wanted`)
+JIT_RUNTIME_BYTES = 170 * 2**20
+#: test rows per block of cosines in :func:`aligner.sequence_costs.node_costs` (its ROW_BLOCK)
+_COST_ROW_BLOCK = 256
+#: float64 arrays of one block alive at once in node_costs: the cosines, ``1 - cos``, the
+#: row background's samples, the z-scores and their rounding (6 measured by tracemalloc at
+#: 700 x 700 and 1000 x 3000: 47 and 25 B a cell beyond the unit rows and the int32 costs)
+_COST_BLOCKS = 6
+#: descriptor bytes per pixel when the extractor's length is not known from one blank frame
+#: (a frame above :data:`_DESCRIBE_PROBE_PIXELS`): one float32 per pixel bounds the built-ins
+DESCRIPTOR_BYTES_PER_PIXEL_BOUND = 4.0
+_DESCRIBE_PROBE_PIXELS = 4_000_000
 
 
-def estimate_global(test_frames: int, ref_frames: Sequence[int], size: tuple[int, int]) -> Estimate:
-    """Bytes the default (``formulation="global"``) will need: frames, descriptors, and the
-    whole ``m x sum(ref_frames)`` matrix at :data:`BYTES_PER_CELL_GLOBAL`."""
+def descriptor_length(descriptor: str, size: tuple[int, int], conf: dict | None = None) -> int | None:
+    """The extractor's descriptor length at ``size``, from describing one blank frame (a
+    frame of at most :data:`_DESCRIBE_PROBE_PIXELS`); None when it cannot tell cheaply."""
+    import numpy as np
+
+    from .descriptors import get_extractor
+
     w, h = int(size[0]), int(size[1])
-    frames = int(test_frames) + sum(int(n) for n in ref_frames)
-    pixels = frames * w * h
+    if w * h > _DESCRIBE_PROBE_PIXELS:
+        return None
+    try:
+        return int(get_extractor(descriptor, conf)(np.zeros((1, h, w), np.uint8)).shape[1])
+    except Exception:  # noqa: BLE001 - the alignment itself reports an extractor that fails
+        return None
+
+
+def global_work_bytes(test_frames: int, ref_frames: Sequence[int], descriptor_length: int) -> tuple[int, bool]:
+    """Peak bytes the default's arrays add beyond its input descriptors, and whether its
+    compiled kernels run (then :data:`JIT_RUNTIME_BYTES` is part of the peak).
+
+    Counted from the arrays :func:`aligner.global_align.global_costs` and
+    :func:`aligner.global_dp.search` allocate, phase by phase (``U = 8 D``: a float64 row):
+
+    - centring a run (:func:`~aligner.sequence_costs.centred_unit`): its float64 copy and
+      one more while the next is made, ``2 U n``, beside the test's unit rows ``U m``;
+    - node costs of reference ``i`` (:func:`~aligner.sequence_costs.node_costs`): both runs'
+      unit rows and their quantised copies ``2 U (m + n)``, the int32 ``4 m n``, and a block of
+      256 test rows of float64 cosines with its z-scores (six at a time, ``6 x 8 x 256 n``),
+      which the allocator keeps resident for the rest of the alignment once freed;
+    - the line filter (:func:`~aligner.sequence_costs.sequence_filter`), in place over the
+      int32 costs: compiled, its prefix sums (int32) and best line sums (int16), ``6 m n``;
+      its numpy twin, an int64 copy of the costs, int64 sums, counts and best, the found
+      mask, and the three int64 temporaries of one line's mean beside the last line's
+      mean, ``67 m n``;
+    - the references side by side (more than one): the parts and their join, ``8 m S``;
+    - the search: the costs ``4``, the backward values ``4`` and a choice byte, ``9 m S``
+      (the twins' rows are O(S)).
+
+    The earlier references' filtered costs (``4 m`` per frame) are held through the later
+    ones; numba's runtime (:data:`JIT_RUNTIME_BYTES`) from the first compiled call on. Which path runs is :func:`aligner.jit.wanted`'s rule applied to each call's twin
+    estimate, the twins' seconds counted as they run.
+    """
+    from . import jit
+    from .global_dp import twin_seconds
+    from .sequence_costs import HALF_LENGTH, SLOPES, filter_twin_seconds
+
+    m, ns, D = int(test_frames), [int(n) for n in ref_frames], int(descriptor_length)
+    S, U = sum(ns), 8 * D
+    taps = len(SLOPES) * (2 * HALF_LENGTH + 1)
+    rented, compiled = 0.0, False
+
+    def uses_jit(seconds: float) -> bool:
+        nonlocal rented, compiled
+        if not jit.available():
+            return False
+        if compiled or jit.mode() == "always" or rented + seconds >= jit.START_UP_SECONDS:
+            compiled = True
+            return True
+        rented += seconds
+        return False
+
+    jit_bytes = 0  # numba's runtime, resident from the first compiled call on
+    resident = 0  # the blocks of cosines, kept by the allocator once freed (for the next block)
+
+    def phase(nbytes: int) -> None:
+        nonlocal peak
+        peak = max(peak, int(nbytes) + jit_bytes + resident)
+
+    peak = 0
+    phase(2 * U * m)  # centring the test
+    held = U * m  # the test's unit rows, through every reference
+    for n in ns:
+        block = _COST_BLOCKS * 8 * min(_COST_ROW_BLOCK, m) * n
+        phase(held + 2 * U * n)
+        phase(held + U * m + 2 * U * n + 4 * m * n + block - resident)
+        resident = max(resident, block)
+        fast = uses_jit(filter_twin_seconds(m, n, taps))
+        jit_bytes = JIT_RUNTIME_BYTES if compiled else 0
+        phase(held + (6 if fast else 67) * m * n + 4 * m * n)
+        held += 4 * m * n
+    if len(ns) > 1:
+        phase(U * m + 8 * m * S)
+    uses_jit(twin_seconds(m, S, 4))
+    jit_bytes = JIT_RUNTIME_BYTES if compiled else 0
+    phase(9 * m * S)
+    return peak, compiled
+
+
+def estimate_global(
+    test_frames: int,
+    ref_frames: Sequence[int],
+    size: tuple[int, int] | None,
+    *,
+    descriptor_length: int | None = None,
+    frames: bool = True,
+    native: tuple[int, int] | None = None,
+    threads: int = 1,
+) -> Estimate:
+    """Bytes the default (``formulation="global"``) will need at its peak.
+
+    Args:
+        test_frames, ref_frames: frame counts (from the listing; nothing is read).
+        size: the working ``(width, height)``; None with ready descriptors (``frames=False``).
+        descriptor_length: floats per descriptor (default: :func:`descriptor_length` of
+            hog at ``size``, else :data:`DESCRIPTOR_BYTES_PER_PIXEL_BOUND` per pixel).
+        frames: the frames are decoded (uint8 stacks of every run, held while aligned);
+            False for ready descriptors.
+        native, threads: as for :func:`estimate` (decoding at the native size).
+
+    The float32 descriptors of every run are held throughout; the rest is
+    :func:`global_work_bytes`. ``nodes`` reports the matrix's cells.
+    """
+    count = int(test_frames) + sum(int(n) for n in ref_frames)
+    w, h = (int(size[0]), int(size[1])) if size is not None else (0, 0)
+    if descriptor_length is None:
+        descriptor_length = _hog_length(w, h)
+    D = int(descriptor_length) if descriptor_length is not None else max(1, int(w * h * DESCRIPTOR_BYTES_PER_PIXEL_BOUND / 4))
+    frame_bytes = count * w * h if frames else 0
+    if frames and native is not None:
+        frame_bytes += max(1, int(threads)) * int(native[0]) * int(native[1]) * DECODE_COPIES
+    work, _ = global_work_bytes(test_frames, ref_frames, D)
+    if frames:  # describing a run: its chunks of descriptors and their join
+        work = max(work, max(int(test_frames), *map(int, ref_frames)) * D * 4)
     cells = int(test_frames) * sum(int(n) for n in ref_frames)
-    return Estimate(frames, (w, h), pixels, int(pixels * DESCRIPTOR_BYTES_PER_PIXEL), cells, 0,
-                    cells * BYTES_PER_CELL_GLOBAL)
+    return Estimate(count, (w, h), frame_bytes, count * D * 4, cells, 0, work)
+
+
+def _hog_length(w: int, h: int) -> int | None:
+    return descriptor_length("hog", (w, h)) if w and h else None
+
+
+def _fits(est: Estimate) -> bool:
+    return est.total_bytes <= memory_limit()[0]
+
+
+def global_hint(test_frames: int, ref_frames: Sequence[int], size: tuple[int, int] | None,
+                descriptor_length: int | None, frames: bool, descriptor: str = "hog") -> str:
+    """What to do about a default alignment that does not fit, for these inputs only: a
+    smaller ``--size`` only where frames are described and some size makes it fit; else the
+    longest test stretch that fits beside these references; else fewer references."""
+    m, ns = int(test_frames), [int(n) for n in ref_frames]
+    if frames and size is not None:
+        w, h = size
+        while w >= 16 and h >= 8:
+            w, h = w // 2, h // 2
+            if _fits(estimate_global(m, ns, (w, h), descriptor_length=_length(descriptor, (w, h)), frames=True)):
+                return f"use a smaller --size, e.g. --size {w}x{h} (the frames and descriptors are most of it)"
+    from .global_align import MAX_CELLS
+
+    lo, hi = 0, min(m, MAX_CELLS // max(1, sum(ns)))
+    while lo < hi:  # the longest test stretch that fits, by bisection on the estimate
+        mid = (lo + hi + 1) // 2
+        if _fits(estimate_global(mid, ns, size, descriptor_length=descriptor_length, frames=frames)):
+            lo = mid
+        else:
+            hi = mid - 1
+    if lo >= min(m, 50):
+        return (f"align the test in stretches of at most {lo:,} frames (a folder each) against these references, "
+                f"or give fewer references")
+    return (f"the {len(ns)} references ({sum(ns):,} frames) leave no room for a useful test stretch: give fewer or "
+            "shorter references (a folder each)")
+
+
+def check_global_inputs(
+    test: str | os.PathLike,
+    refs: Sequence[str | os.PathLike],
+    size: tuple[int, int] | None,
+    *,
+    features: Sequence[str | os.PathLike] | None = None,
+    descriptor: str = "hog",
+    max_width: int = 320,
+    what: str = "align",
+) -> tuple[int, list[int]]:
+    """Refuse a default alignment that cannot fit, from the folders' listings and headers
+    alone: no frame is read whole or decoded, no descriptor row is read.
+
+    Frame counts come from :func:`aligner.sequences.count_images`, the frame size from the
+    test's first frame's header (PNG/JPEG parsed, other formats by Pillow's lazy open),
+    the descriptor length from the ``--features`` files' ``.npy`` headers (memory-mapped)
+    or from the extractor on one blank frame. Then the whole matrix against
+    :data:`aligner.global_align.MAX_CELLS` and :func:`estimate_global` against
+    :func:`memory_limit`, each with a hint that applies to these inputs (:func:`global_hint`).
+
+    Returns:
+        ``(test frames, reference frames)``.
+
+    Raises:
+        ResourceError: it cannot fit (the message says what to change).
+        ValueError: a folder or a features file that cannot be used (named).
+    """
+    from .global_align import MAX_CELLS
+    from .sequences import count_images, file_header_dims, image_size, working_size
+
+    counted = []
+    for flag, folder in [("--test", test)] + [("--ref", r) for r in refs]:
+        try:
+            counted.append(count_images(folder))
+        except ValueError as e:
+            raise type(e)(f"{flag}: {e}") from None
+    (m, first), *rest = counted
+    ns = [n for n, _ in rest]
+    D = None
+    if features:
+        from .features import feature_paths, features_header
+
+        names = [_run_name(f) for f in (test, *refs)]
+        heads = [features_header(p, n, name) for p, n, name in
+                 zip(feature_paths(features, list(zip(names, [m, *ns]))), [m, *ns], names)]
+        D = max(d for _, d in heads)
+        size = None
+    elif size is None:
+        wh = file_header_dims(first) or image_size(test)
+        size = working_size(*wh, max_width=max_width)
+    cells = m * sum(ns)
+    if cells > MAX_CELLS:
+        fit = MAX_CELLS // max(1, sum(ns))
+        how = (f"align the test in stretches of at most {fit:,} frames (a folder each) against these references, "
+               "or give fewer references") if fit >= 50 else (
+               f"the {len(ns)} references ({sum(ns):,} frames) leave room for fewer than 50 test frames: give fewer "
+               "or shorter references")
+        raise ResourceError(f"{m:,} test frames x {sum(ns):,} reference frames = {cells:,} cells, more than "
+                            f"the whole-matrix search takes ({MAX_CELLS:,}); {how}")
+    if D is None:
+        D = _length(descriptor, size)
+    est = estimate_global(m, ns, size, descriptor_length=D, frames=not features)
+    limit, why = memory_limit()
+    if est.total_bytes > limit:
+        raise ResourceError(f"{what} would need about {_gb(est.total_bytes)} of memory for {est.describe_global()}; "
+                            f"the limit is {_gb(limit)} ({why}): "
+                            f"{global_hint(m, ns, size, D, not features, descriptor)}")
+    return m, ns
+
+
+def _length(descriptor: str, size: tuple[int, int]) -> int:
+    return descriptor_length(descriptor, size) or max(1, int(size[0] * size[1] * DESCRIPTOR_BYTES_PER_PIXEL_BOUND / 4))
+
+
+def _run_name(folder: str | os.PathLike) -> str:
+    """A run's name as ``align`` names it (its folder, or the run above ``<run>/frames``)."""
+    from pathlib import Path
+
+    p = Path(folder)
+    return p.parent.name if p.name == "frames" and p.parent.name else p.name
 
 
 def check_folders(
@@ -245,7 +499,11 @@ def check_folders(
     else:
         k_max, note = clamp_k_max(k_max, m, ms, name)
         k_est = k_max
-    check(estimate(m, ms, size, min(k_est, useful_k_max(m, ms)), **kwargs), what)
+    est = estimate(m, ms, size, min(k_est, useful_k_max(m, ms)), **kwargs)
+    # only what applies here: --size where the frames are most of it, --k-max where one was given
+    fixes = (["--size"] if est.frame_bytes + est.descriptor_bytes > est.network_bytes else []) + (
+        [name] if isinstance(k_max, int) and not isinstance(k_max, bool) else [])
+    check(est, what, hint=f"use a smaller {' or '.join(fixes)}" if fixes else "align shorter runs (a folder each)")
     return k_max, note
 
 

@@ -233,17 +233,10 @@ HEAD_BYTES = 256 * 1024
 
 
 def header_dims(folder: str | Path) -> tuple[int, int] | None:
-    """(width, height) of a folder's first frame from the head of its file alone (nothing
-    decoded, the file not read whole), or None when its header does not tell."""
-    first = list_images(Path(folder))[0]
-    try:
-        with open(first, "rb") as f:
-            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-                return None
-            head = f.read(HEAD_BYTES)
-    except OSError:
-        return None
-    return header_size(head) or _pil_size(head)
+    """(width, height) of a folder's frame (the first by name, :func:`count_images`) from the
+    head of its file alone (nothing decoded, the file not read whole), or None when its
+    header does not tell."""
+    return file_header_dims(count_images(folder)[1])
 
 
 def _whole_bytes(path: Path) -> bytes:
@@ -488,6 +481,38 @@ def list_images(folder: Path) -> list[Path]:
         others = f" (it holds {len(files)} other files, e.g. {min(files, key=natural_key)})" if files else ""
         raise SequenceError(f"sequence folder {folder} holds no images{others}")
     return [folder / n for n in images]
+
+
+def count_images(folder: str | Path) -> tuple[int, Path]:
+    """How many image files a folder holds, and one of them (the first by name), from its
+    listing alone: no file is opened, and the names are not sorted (natural order costs
+    ~2 s per 10^5 names; counting, 0.1 s), so what cannot fit is refused in seconds.
+
+    Raises:
+        SequenceError: as :func:`list_images` (missing, not a folder, unlistable, no images).
+    """
+    folder = Path(folder)
+    try:
+        # names only (the types and the other checks are list_images', before the frames are read)
+        names = [n for n in os.listdir(folder) if n.lower().endswith(IMAGE_SUFFIXES) and not n.startswith(".")]
+    except OSError:
+        list_images(folder)  # names what is wrong
+        raise
+    if not names:
+        list_images(folder)  # raises: no images (naming what the folder holds)
+    return len(names), folder / min(names)
+
+
+def file_header_dims(path: str | Path) -> tuple[int, int] | None:
+    """(width, height) of one image file from its head alone (nothing decoded), or None."""
+    try:
+        with open(path, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                return None
+            head = f.read(HEAD_BYTES)
+    except OSError:
+        return None
+    return header_size(head) or _pil_size(head)
 
 
 #: JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic): they hold the size

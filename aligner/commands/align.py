@@ -571,6 +571,16 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
     # and goes with the conf, so localise's workers use the folder this command chose
     folder = None if args.features else cache_folder(not no_cache)
     conf["cache"] = str(folder) if folder is not None else None
+    if global_path:
+        # what cannot fit is refused from the listings and headers alone, before any frame
+        # is read (checking and hashing 10^6 frame files took minutes)
+        try:
+            resources.check_global_inputs(args.test, args.ref, conf["size"], features=args.features or None,
+                                          descriptor=args.descriptor, max_width=DEFAULT_WIDTH)
+        except resources.ResourceError:
+            raise
+        except ValueError as e:
+            raise AlignError(str(e)) from None
     frames, digests = {}, {}
     for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:
         try:
@@ -620,27 +630,18 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
         conf["truth_file"] = args.truth
     elif args.tolerance is not None or args.tolerance_m is not None:
         raise AlignError("--tolerance/--tolerance-m need --truth FILE")
-    # memory from the arguments alone (frame counts, size, k_max), before any image is decoded
-    size = conf["size"]
-    if size is None:
-        size = working_size(*image_size(args.test), max_width=DEFAULT_WIDTH)
-    if global_path:
-        from aligner.global_align import MAX_CELLS
-
-        m, ms = runs[0][1], [n for _, n in runs[1:]]
-        if m * sum(ms) > MAX_CELLS:
-            raise AlignError(f"{m} test frames x {sum(ms)} reference frames = {m * sum(ms):,} cells: more than the "
-                             f"whole-matrix search takes ({MAX_CELLS:,}); use placematch localise, which tiles them")
-        resources.check(resources.estimate_global(m, ms, size), "align",
-                        hint="align shorter runs, or use placematch localise, which tiles them")
-    elif velocity_path and conf["k_max"] == "auto":
+    # the other formulations' memory from the arguments alone (frame counts, size, k_max),
+    # before any image is decoded (the default's was checked before any frame was read)
+    if not global_path:
+        size = conf["size"] or working_size(*image_size(args.test), max_width=DEFAULT_WIDTH)
+    if velocity_path and conf["k_max"] == "auto":
         # the velocity path's network is its band, not the whole reference: estimate that
         from aligner.velocity_align import common_half_width
 
         band = common_half_width(runs[0][1], [n for _, n in runs[1:]])
-        resources.check_folders(args.test, args.ref, size, band, what="align", solver="dp",
+        resources.check_folders(args.test, args.ref, size, band, what="align", solver="velocity",
                                 formulation="exact", couple_references=False)
-    else:
+    elif not global_path:
         conf["k_max"], note = resources.check_folders(
             args.test, args.ref, size, conf["k_max"], what="align", solver=args.solver,
             formulation="exact" if velocity_path else args.formulation,
