@@ -646,6 +646,10 @@ def map_in_threads(fn: Callable[[_T], _R], items: _Seq[_T], threads: int, chunk:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+#: most frames per decoding task (fewer when a run has too few for a few tasks per thread)
+FRAME_CHUNK = 32
+
+
 def read_frames(
     paths: _Seq[Path],
     size: tuple[int, int] | None = None,
@@ -699,9 +703,12 @@ def read_frames(
         im = resize(im, target)
         out[i] = cv2.cvtColor(im, cv2.COLOR_BGR2RGB) if rgb else im
 
+    # frames by chunks, a few per thread: a 64x32 PNG is ~0.3 ms of work, and a task per
+    # frame made two threads slower than a plain loop (issue 27: 1.10 vs 0.58 s)
+    chunk = max(1, min(FRAME_CHUNK, len(paths) // (4 * threads)))
     bar = tqdm.tqdm(total=len(paths), desc=desc, unit="frame", leave=False, disable=None if desc else True)
     with bar:
-        for _ in map_in_threads(work, range(len(paths)), threads):
+        for _ in map_in_threads(work, range(len(paths)), threads, chunk):
             bar.update()
     return out, native
 
