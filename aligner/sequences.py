@@ -147,14 +147,15 @@ def _kind(mode: int) -> str:
                                    (stat.S_ISDIR, "a folder")) if test(mode)), "not a regular file")
 
 
-def _read_frame_file(path: Path) -> bytes:
+def _read_frame_file(path: Path, bound: int | None = None) -> bytes:
     """A frame file's bytes, after proving it a regular file of a size a frame can have.
 
     Opened without blocking (a FIFO has no writer) and checked on the open file (fstat),
     so it cannot be swapped for a device between the check and the read; read to at most
     its size then, so a file growing meanwhile is refused rather than read on.
     """
-    limit = max_pixels() * FILE_BYTES_PER_PIXEL + (1 << 20)
+    bound = max_pixels() if bound is None else bound
+    limit = bound * FILE_BYTES_PER_PIXEL + (1 << 20)
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except OSError as e:
@@ -166,7 +167,7 @@ def _read_frame_file(path: Path) -> bytes:
             raise SequenceError(f"image file {path} is {_kind(st.st_mode)}, not a regular file: frames must be files")
         if st.st_size > limit:
             raise SequenceError(
-                f"image file {path} is {_human(st.st_size)} on disk, more than a frame of at most {max_pixels():,} "
+                f"image file {path} is {_human(st.st_size)} on disk, more than a frame of at most {bound:,} "
                 f"pixels takes ({_human(limit)}); refused before reading it (raise {PIXELS_ENV} for larger frames)")
         os.set_blocking(fd, True)
         with os.fdopen(fd, "rb", closefd=True) as f:
@@ -211,12 +212,12 @@ def _bmp_size(data: bytes) -> tuple[int, int] | None:
     return (int.from_bytes(data[18:22], "little", signed=True), abs(int.from_bytes(data[22:26], "little", signed=True)))
 
 
-def check_pixels(path: Path, data: bytes) -> tuple[int, int] | None:
+def check_pixels(path: Path, data: bytes, bound: int | None = None) -> tuple[int, int] | None:
     """The frame's (width, height) from its header, refused (naming the file) above
     :func:`max_pixels`: before the decoder allocates what the header claims."""
     wh = _header_dims(data, exif_ok=True) or _bmp_size(data) or _pil_size(data)
     if wh is not None:
-        pixels, bound = wh[0] * wh[1], max_pixels()
+        pixels, bound = wh[0] * wh[1], max_pixels() if bound is None else bound
         if wh[0] <= 0 or wh[1] <= 0:
             raise SequenceError(f"image file {path} cannot be read as an image: its header says {wh[0]}x{wh[1]}")
         if pixels > bound:
@@ -239,15 +240,15 @@ def header_dims(folder: str | Path) -> tuple[int, int] | None:
     return file_header_dims(count_images(folder)[1])
 
 
-def _whole_bytes(path: Path) -> bytes:
+def _whole_bytes(path: Path, bound: int | None = None) -> bytes:
     """The bytes of an image file, or a SequenceError naming it (not a regular file, too
     large on disk or by its header, unreadable, empty, truncated, or not of the format its
     ``.jpg``/``.png`` suffix says)."""
-    data = _read_frame_file(path)
+    data = _read_frame_file(path, bound)
     problem = _mismatch(path, data)
     if problem:
         raise SequenceError(f"image file {path} cannot be read as an image: it is {problem}")
-    check_pixels(path, data)
+    check_pixels(path, data, bound)
     return data
 
 
@@ -682,15 +683,16 @@ def read_frames(
     """
     _check_size(size)
     threads = frame_threads(threads)
-    paths = list(paths)
+    paths = [Path(p) for p in paths]
     if not paths:
         raise SequenceError("no image files to read")
+    bound = max_pixels()  # once, not twice per frame (its environment lookup was 10 % of a 64x32 frame)
 
     def read(i: int) -> np.ndarray:
-        data = _whole_bytes(Path(paths[i]))
+        data = _whole_bytes(paths[i], bound)
         if on_bytes is not None:
             on_bytes(i, data)
-        return _decode(Path(paths[i]), data, rgb)
+        return _decode(paths[i], data, rgb)
 
     first = read(0)
     target = tuple(size) if size is not None else (first.shape[1], first.shape[0])

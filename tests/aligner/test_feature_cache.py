@@ -304,7 +304,7 @@ def counted_reads(monkeypatch):
 
     reads = []
     real = sequences._whole_bytes
-    monkeypatch.setattr(sequences, "_whole_bytes", lambda p: reads.append(p.name) or real(p))
+    monkeypatch.setattr(sequences, "_whole_bytes", lambda p, *a: reads.append(p.name) or real(p, *a))
     return reads
 
 
