@@ -577,9 +577,7 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
         try:
             resources.check_global_inputs(args.test, args.ref, conf["size"], features=args.features or None,
                                           descriptor=args.descriptor, max_width=DEFAULT_WIDTH)
-        except resources.ResourceError:
-            raise
-        except ValueError as e:
+        except ValueError as e:  # ResourceError included: localise names the test run of an AlignError
             raise AlignError(str(e)) from None
     frames, digests = {}, {}
     for flag, folder in [("--test", args.test)] + [("--ref", r) for r in args.ref]:

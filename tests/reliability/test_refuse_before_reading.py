@@ -155,3 +155,21 @@ def test_unreadable_frame_header_falls_back_to_one_frame(tmp_path):
     for i in range(5):
         cv2.imwrite(str(folder / f"{i}.bmp"), np.full((32, 64), i * 40, np.uint8))
     assert resources.check_global_inputs(folder, [folder], None) == (5, [5])
+
+
+def test_localise_refuses_the_same_before_reading(city, tmp_path, capsys, monkeypatch):
+    """localise runs align's checks for every test run first: the same refusal, naming the run."""
+    _, refs = city
+    mapped = tmp_path / "map"
+    mapped.mkdir()
+    for r in refs:  # (localise counts links to one folder as one reference: 100,000 frames)
+        (mapped / r.name).symlink_to(r, target_is_directory=True)
+    test = _frame_folder(tmp_path / "walk", 2_100)  # 2,100 x 100,000 cells
+    for name in ("_read_frame_file", "_decode", "read_frames"):
+        monkeypatch.setattr(sequences, name, lambda *a, **k: pytest.fail("a frame was read before the refusal"))
+    with pytest.raises(SystemExit) as e:
+        cli_main(["localise", "--map", str(mapped), "--test", str(test), "--out", str(tmp_path / "o")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"test run {test}" in err and f"{2_100 * FRAMES:,} cells" in err, err
+    assert f"stretches of at most {MAX_CELLS // FRAMES:,} frames" in err
