@@ -15,6 +15,13 @@ reference, so those levels add nodes but no possible match. A ``k_max`` above
 :data:`MAX_K_MAX` is refused outright as a typo (no sequence this tool can hold is
 that long).
 
+The default (``formulation="global"``) has its own count, :func:`estimate_global`: the
+whole ``m x S`` matrix and the arrays around it, phase by phase, from the code's own arrays
+(:func:`global_work_bytes`; within 20 % of peak RSS at three sizes,
+``tests/reliability/test_memory_estimate.py``), and :func:`check_global_inputs` refuses
+what cannot fit from the folders' listings and headers alone (the frame counts, one frame's
+header, the ``--features`` files' ``.npy`` headers), before any frame is read.
+
 Everything here is arithmetic on the arguments and on image headers: it decodes no image
 and allocates nothing, so ``--k-max 1e9`` or ``--size 100000x100000`` is an error in
 milliseconds. :func:`check_folders` counts the decoding too: frames are decoded at their
@@ -507,5 +514,6 @@ def check_folders(
     return k_max, note
 
 
-__all__ = ["check_folders", "MAX_K_MAX", "MAX_BYTES", "MEMORY_FRACTION", "ResourceError", "Estimate", "available_memory",
+__all__ = ["check_folders", "check_global_inputs", "estimate_global", "global_work_bytes", "global_hint",
+           "descriptor_length", "JIT_RUNTIME_BYTES", "MAX_K_MAX", "MAX_BYTES", "MEMORY_FRACTION", "ResourceError", "Estimate", "available_memory",
            "memory_limit", "useful_k_max", "clamp_k_max", "network_size", "estimate", "check"]

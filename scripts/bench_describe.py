@@ -47,13 +47,15 @@ def plain_loop(paths: list[Path], size: tuple[int, int]) -> np.ndarray:
     return out
 
 
-def timed(fn, repeats: int) -> tuple[float, object]:
-    times, result = [], None
+def timed(fn, repeats: int) -> tuple[float, float, object]:
+    """Median wall seconds, median CPU seconds (all threads: what a loaded machine cannot hide), result."""
+    times, cpu, result = [], [], None
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         result = fn()
         times.append(time.perf_counter() - t)
-    return statistics.median(times), result
+        cpu.append(time.process_time() - c)
+    return statistics.median(times), statistics.median(cpu), result
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -66,7 +68,9 @@ def main(argv: list[str] | None = None) -> int:
 
     threads = frame_threads()
     print(f"{threads} decoding threads (one per core this process may use, at most 8); median of {args.repeats}")
-    print(f"{'folder':<44} {'plain loop':>10} {'load 1 thr':>10} {'load ' + str(threads) + ' thr':>10} "
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (threads only help on idle ones); "
+          "wall seconds, CPU seconds in brackets")
+    print(f"{'folder':<44} {'plain loop':>16} {'load 1 thread':>16} {'load ' + str(threads) + ' threads':>16} "
           f"{'threaded/plain':>14} {'+ HOG':>8}")
     for name, folder in FOLDERS.items():
         if not folder.is_dir():
@@ -75,15 +79,16 @@ def main(argv: list[str] | None = None) -> int:
         paths = list_images(folder)
         size = working_size(*image_size(folder), max_width=DEFAULT_WIDTH)
         plain_loop(paths[:20], size)  # OpenCV's import and first-call set-up, outside the times
-        t_plain, ref = timed(lambda: plain_loop(paths, size), args.repeats)
-        t_one, one = timed(lambda: load_sequence(folder, size=size, threads=1), args.repeats)
-        t_many, many = timed(lambda: load_sequence(folder, size=size), args.repeats)
+        t_plain, c_plain, ref = timed(lambda: plain_loop(paths, size), args.repeats)
+        t_one, c_one, one = timed(lambda: load_sequence(folder, size=size, threads=1), args.repeats)
+        t_many, c_many, many = timed(lambda: load_sequence(folder, size=size), args.repeats)
         if not (np.array_equal(one.images, ref) and np.array_equal(many.images, ref)):
             print(f"{name}: the stacks differ from the plain loop's", file=sys.stderr)
             return 1
         hog = get_extractor("hog")
-        t_hog, _ = timed(lambda: _describe(many, hog, name), max(1, args.repeats // 2))
-        print(f"{name:<44} {t_plain:>9.3f}s {t_one:>9.3f}s {t_many:>9.3f}s {t_many / t_plain:>14.2f} {t_hog:>7.3f}s")
+        t_hog, _, _ = timed(lambda: _describe(many, hog, name), max(1, args.repeats // 2))
+        cells = [f"{t:.3f}s ({c:.2f})" for t, c in ((t_plain, c_plain), (t_one, c_one), (t_many, c_many))]
+        print(f"{name:<44} {cells[0]:>16} {cells[1]:>16} {cells[2]:>16} {t_many / t_plain:>14.2f} {t_hog:>7.3f}s")
     return 0
 
 
