@@ -372,7 +372,10 @@ def global_hint(test_frames: int, ref_frames: Sequence[int], size: tuple[int, in
         w, h = size
         while w >= 16 and h >= 8:
             w, h = w // 2, h // 2
-            if _fits(estimate_global(m, ns, (w, h), descriptor_length=_length(descriptor, (w, h)), frames=True)):
+            D = descriptor_length(descriptor, (w, h))
+            if D is None:  # the extractor cannot describe frames this small: not a hint that works
+                break
+            if _fits(estimate_global(m, ns, (w, h), descriptor_length=D, frames=True)):
                 return f"use a smaller --size, e.g. --size {w}x{h} (the frames and descriptors are most of it)"
     from .global_align import MAX_CELLS
 
