@@ -483,13 +483,16 @@ def check_folders(
     *,
     what: str,
     name: str = "--k-max",
+    k_given: bool = True,
     **kwargs,
 ) -> tuple[int | None, str | None]:
     """:func:`clamp_k_max` and :func:`check` for folders of frames (counted, not read).
 
     ``k_max=None`` is estimated at the paper's default (half the shortest reference) and
     returned as None; a non-int (e.g. ``"auto"``) at the largest useful shift, returned as
-    given. ``kwargs`` go to :func:`estimate`. Returns ``(k_max, note)``.
+    given. ``k_given=False``: ``k_max`` is the command's own (the velocity band), so the
+    hint does not name ``name`` (an integer --k-max would drop the band). ``kwargs`` go to
+    :func:`estimate`. Returns ``(k_max, note)``.
     """
     from .sequences import frame_threads, header_dims, list_images
 
@@ -512,7 +515,7 @@ def check_folders(
     est = estimate(m, ms, size, min(k_est, useful_k_max(m, ms)), **kwargs)
     # only what applies here: --size where the frames are most of it, --k-max where one was given
     fixes = (["--size"] if est.frame_bytes + est.descriptor_bytes > est.network_bytes else []) + (
-        [name] if isinstance(k_max, int) and not isinstance(k_max, bool) else [])
+        [name] if k_given and isinstance(k_max, int) and not isinstance(k_max, bool) else [])
     check(est, what, hint=f"use a smaller {' or '.join(fixes)}" if fixes else "align shorter runs (a folder each)")
     return k_max, note
 

@@ -637,7 +637,7 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
         from aligner.velocity_align import common_half_width
 
         band = common_half_width(runs[0][1], [n for _, n in runs[1:]])
-        resources.check_folders(args.test, args.ref, size, band, what="align", solver="velocity",
+        resources.check_folders(args.test, args.ref, size, band, what="align", solver="velocity", k_given=False,
                                 formulation="exact", couple_references=False)
     elif not global_path:
         conf["k_max"], note = resources.check_folders(

@@ -173,3 +173,16 @@ def test_localise_refuses_the_same_before_reading(city, tmp_path, capsys, monkey
     err = capsys.readouterr().err
     assert f"test run {test}" in err and f"{2_100 * FRAMES:,} cells" in err, err
     assert f"stretches of at most {MAX_CELLS // FRAMES:,} frames" in err
+
+
+def test_velocity_band_refusal_names_no_k_max(tmp_path, capsys, monkeypatch):
+    """The velocity path's band is its own: an integer --k-max would drop it, so the hint
+    does not offer one (issue 27)."""
+    run = write_frames(tmp_path / "day", 30, size=(64, 32))
+    ref = write_frames(tmp_path / "dusk", 30, size=(64, 32), seed=1)
+    monkeypatch.setenv("PLACEMATCH_MAX_MEMORY", "1K")
+    with pytest.raises(SystemExit) as e:
+        cli_main(["align", "--formulation", "velocity", "--test", str(run), "--ref", str(ref),
+                  "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "would need about" in err and "--k-max" not in err
