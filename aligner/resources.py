@@ -363,7 +363,7 @@ def _fits(est: Estimate) -> bool:
 
 
 def global_hint(test_frames: int, ref_frames: Sequence[int], size: tuple[int, int] | None,
-                descriptor_length: int | None, frames: bool, descriptor: str = "hog") -> str:
+                length: int | None, frames: bool, descriptor: str = "hog") -> str:
     """What to do about a default alignment that does not fit, for these inputs only: a
     smaller ``--size`` only where frames are described and some size makes it fit; else the
     longest test stretch that fits beside these references; else fewer references."""
@@ -372,9 +372,12 @@ def global_hint(test_frames: int, ref_frames: Sequence[int], size: tuple[int, in
         w, h = size
         while w >= 16 and h >= 8:
             w, h = w // 2, h // 2
-            D = descriptor_length(descriptor, (w, h))
-            if D is None:  # the extractor cannot describe frames this small: not a hint that works
-                break
+            if w * h > _DESCRIBE_PROBE_PIXELS:
+                D = _length(descriptor, (w, h))
+            else:
+                D = descriptor_length(descriptor, (w, h))
+                if D is None:  # the extractor cannot describe frames this small: not a hint that works
+                    break
             if _fits(estimate_global(m, ns, (w, h), descriptor_length=D, frames=True)):
                 return f"use a smaller --size, e.g. --size {w}x{h} (the frames and descriptors are most of it)"
     from .global_align import MAX_CELLS
@@ -382,7 +385,7 @@ def global_hint(test_frames: int, ref_frames: Sequence[int], size: tuple[int, in
     lo, hi = 0, min(m, MAX_CELLS // max(1, sum(ns)))
     while lo < hi:  # the longest test stretch that fits, by bisection on the estimate
         mid = (lo + hi + 1) // 2
-        if _fits(estimate_global(mid, ns, size, descriptor_length=descriptor_length, frames=frames)):
+        if _fits(estimate_global(mid, ns, size, descriptor_length=length, frames=frames)):
             lo = mid
         else:
             hi = mid - 1
