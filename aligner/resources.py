@@ -77,8 +77,8 @@ class Estimate:
         """For :func:`estimate_global`: ``nodes`` are the whole matrix's cells."""
         frames = (f"{self.frames:,} frames of {self.size[0]}x{self.size[1]}" if self.frame_bytes else
                   f"the ready descriptors of {self.frames:,} frames")
-        return (f"{frames} ({_gb(self.frame_bytes + self.descriptor_bytes)} with descriptors), a matrix of "
-                f"{self.nodes:,} cells ({_gb(self.network_bytes)} at its peak)")
+        return (f"{frames} ({_gb(self.frame_bytes + self.descriptor_bytes)} with descriptors), and a search over "
+                f"{self.nodes:,} cells whose working arrays take {_gb(self.network_bytes)} at their peak")
 
     def describe(self) -> str:
         w, h = self.size
