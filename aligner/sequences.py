@@ -147,14 +147,15 @@ def _kind(mode: int) -> str:
                                    (stat.S_ISDIR, "a folder")) if test(mode)), "not a regular file")
 
 
-def _read_frame_file(path: Path) -> bytes:
+def _read_frame_file(path: Path, bound: int | None = None) -> bytes:
     """A frame file's bytes, after proving it a regular file of a size a frame can have.
 
     Opened without blocking (a FIFO has no writer) and checked on the open file (fstat),
     so it cannot be swapped for a device between the check and the read; read to at most
     its size then, so a file growing meanwhile is refused rather than read on.
     """
-    limit = max_pixels() * FILE_BYTES_PER_PIXEL + (1 << 20)
+    bound = max_pixels() if bound is None else bound
+    limit = bound * FILE_BYTES_PER_PIXEL + (1 << 20)
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except OSError as e:
@@ -166,7 +167,7 @@ def _read_frame_file(path: Path) -> bytes:
             raise SequenceError(f"image file {path} is {_kind(st.st_mode)}, not a regular file: frames must be files")
         if st.st_size > limit:
             raise SequenceError(
-                f"image file {path} is {_human(st.st_size)} on disk, more than a frame of at most {max_pixels():,} "
+                f"image file {path} is {_human(st.st_size)} on disk, more than a frame of at most {bound:,} "
                 f"pixels takes ({_human(limit)}); refused before reading it (raise {PIXELS_ENV} for larger frames)")
         os.set_blocking(fd, True)
         with os.fdopen(fd, "rb", closefd=True) as f:
@@ -211,12 +212,12 @@ def _bmp_size(data: bytes) -> tuple[int, int] | None:
     return (int.from_bytes(data[18:22], "little", signed=True), abs(int.from_bytes(data[22:26], "little", signed=True)))
 
 
-def check_pixels(path: Path, data: bytes) -> tuple[int, int] | None:
+def check_pixels(path: Path, data: bytes, bound: int | None = None) -> tuple[int, int] | None:
     """The frame's (width, height) from its header, refused (naming the file) above
     :func:`max_pixels`: before the decoder allocates what the header claims."""
     wh = _header_dims(data, exif_ok=True) or _bmp_size(data) or _pil_size(data)
     if wh is not None:
-        pixels, bound = wh[0] * wh[1], max_pixels()
+        pixels, bound = wh[0] * wh[1], max_pixels() if bound is None else bound
         if wh[0] <= 0 or wh[1] <= 0:
             raise SequenceError(f"image file {path} cannot be read as an image: its header says {wh[0]}x{wh[1]}")
         if pixels > bound:
@@ -233,28 +234,21 @@ HEAD_BYTES = 256 * 1024
 
 
 def header_dims(folder: str | Path) -> tuple[int, int] | None:
-    """(width, height) of a folder's first frame from the head of its file alone (nothing
-    decoded, the file not read whole), or None when its header does not tell."""
-    first = list_images(Path(folder))[0]
-    try:
-        with open(first, "rb") as f:
-            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
-                return None
-            head = f.read(HEAD_BYTES)
-    except OSError:
-        return None
-    return header_size(head) or _pil_size(head)
+    """(width, height) of a folder's frame (the first by name, :func:`count_images`) from the
+    head of its file alone (nothing decoded, the file not read whole), or None when its
+    header does not tell."""
+    return file_header_dims(count_images(folder)[1])
 
 
-def _whole_bytes(path: Path) -> bytes:
+def _whole_bytes(path: Path, bound: int | None = None) -> bytes:
     """The bytes of an image file, or a SequenceError naming it (not a regular file, too
     large on disk or by its header, unreadable, empty, truncated, or not of the format its
     ``.jpg``/``.png`` suffix says)."""
-    data = _read_frame_file(path)
+    data = _read_frame_file(path, bound)
     problem = _mismatch(path, data)
     if problem:
         raise SequenceError(f"image file {path} cannot be read as an image: it is {problem}")
-    check_pixels(path, data)
+    check_pixels(path, data, bound)
     return data
 
 
@@ -490,6 +484,38 @@ def list_images(folder: Path) -> list[Path]:
     return [folder / n for n in images]
 
 
+def count_images(folder: str | Path) -> tuple[int, Path]:
+    """How many image files a folder holds, and one of them (the first by name), from its
+    listing alone: no file is opened, and the names are not sorted (natural order costs
+    ~2 s per 10^5 names; counting, 0.1 s), so what cannot fit is refused in seconds.
+
+    Raises:
+        SequenceError: as :func:`list_images` (missing, not a folder, unlistable, no images).
+    """
+    folder = Path(folder)
+    try:
+        # names only (the types and the other checks are list_images', before the frames are read)
+        names = [n for n in os.listdir(folder) if n.lower().endswith(IMAGE_SUFFIXES) and not n.startswith(".")]
+    except OSError:
+        list_images(folder)  # names what is wrong
+        raise
+    if not names:
+        list_images(folder)  # raises: no images (naming what the folder holds)
+    return len(names), folder / min(names)
+
+
+def file_header_dims(path: str | Path) -> tuple[int, int] | None:
+    """(width, height) of one image file from its head alone (nothing decoded), or None."""
+    try:
+        with open(path, "rb") as f:
+            if not stat.S_ISREG(os.fstat(f.fileno()).st_mode):
+                return None
+            head = f.read(HEAD_BYTES)
+    except OSError:
+        return None
+    return header_size(head) or _pil_size(head)
+
+
 #: JPEG start-of-frame markers (baseline, progressive, lossless, arithmetic): they hold the size
 _JPEG_SOF = frozenset((0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF))
 
@@ -621,6 +647,10 @@ def map_in_threads(fn: Callable[[_T], _R], items: _Seq[_T], threads: int, chunk:
         pool.shutdown(wait=True, cancel_futures=True)
 
 
+#: most frames per decoding task (fewer when a run has too few for a few tasks per thread)
+FRAME_CHUNK = 32
+
+
 def read_frames(
     paths: _Seq[Path],
     size: tuple[int, int] | None = None,
@@ -653,15 +683,16 @@ def read_frames(
     """
     _check_size(size)
     threads = frame_threads(threads)
-    paths = list(paths)
+    paths = [Path(p) for p in paths]
     if not paths:
         raise SequenceError("no image files to read")
+    bound = max_pixels()  # once, not twice per frame (its environment lookup was 10 % of a 64x32 frame)
 
     def read(i: int) -> np.ndarray:
-        data = _whole_bytes(Path(paths[i]))
+        data = _whole_bytes(paths[i], bound)
         if on_bytes is not None:
             on_bytes(i, data)
-        return _decode(Path(paths[i]), data, rgb)
+        return _decode(paths[i], data, rgb)
 
     first = read(0)
     target = tuple(size) if size is not None else (first.shape[1], first.shape[0])
@@ -674,9 +705,12 @@ def read_frames(
         im = resize(im, target)
         out[i] = cv2.cvtColor(im, cv2.COLOR_BGR2RGB) if rgb else im
 
+    # frames by chunks, a few per thread: a 64x32 PNG is ~0.3 ms of work, and a task per
+    # frame made two threads slower than a plain loop (issue 27: 1.10 vs 0.58 s)
+    chunk = max(1, min(FRAME_CHUNK, len(paths) // (4 * threads)))
     bar = tqdm.tqdm(total=len(paths), desc=desc, unit="frame", leave=False, disable=None if desc else True)
     with bar:
-        for _ in map_in_threads(work, range(len(paths)), threads):
+        for _ in map_in_threads(work, range(len(paths)), threads, chunk):
             bar.update()
     return out, native
 
