@@ -217,10 +217,13 @@ def check(est: Estimate, what: str = "this alignment", hint: str = "use a smalle
 JIT_RUNTIME_BYTES = 170 * 2**20
 #: test rows per block of cosines in :func:`aligner.sequence_costs.node_costs` (its ROW_BLOCK)
 _COST_ROW_BLOCK = 256
-#: float64 arrays of one block alive at once in node_costs: the cosines, ``1 - cos``, the
-#: row background's samples, the z-scores and their rounding (6 measured by tracemalloc at
-#: 700 x 700 and 1000 x 3000: 47 and 25 B a cell beyond the unit rows and the int32 costs)
-_COST_BLOCKS = 6
+#: float64 arrays of one block alive at once in node_costs' numpy twin (``1 - cos``, the
+#: z-scores and the two temporaries of their rounding: 4.2 blocks measured by tracemalloc
+#: on a 256 x 3000 block)
+_COST_BLOCKS = 4.2
+#: float64 arrays of one block of rows alive at once in centred_unit (the rows as float64,
+#: scaled, centred, divided by their lengths)
+_CENTRE_TEMPS = 4
 #: descriptor bytes per pixel when the extractor's length is not known from one blank frame
 #: (a frame above :data:`_DESCRIBE_PROBE_PIXELS`): one float32 per pixel bounds the built-ins
 DESCRIPTOR_BYTES_PER_PIXEL_BOUND = 4.0
@@ -248,33 +251,38 @@ def global_work_bytes(test_frames: int, ref_frames: Sequence[int], descriptor_le
     compiled kernels run (then :data:`JIT_RUNTIME_BYTES` is part of the peak).
 
     Counted from the arrays :func:`aligner.global_align.global_costs` and
-    :func:`aligner.global_dp.search` allocate, phase by phase (``U = 8 D``: a float64 row):
+    :func:`aligner.global_dp.search` allocate, phase by phase (``V = 4 D``: a float32 row):
 
-    - centring a run (:func:`~aligner.sequence_costs.centred_unit`): its float64 copy and
-      one more while the next is made, ``2 U n``, beside the test's unit rows ``U m``;
-    - node costs of reference ``i`` (:func:`~aligner.sequence_costs.node_costs`): both runs'
-      unit rows and their quantised copies ``2 U (m + n)``, the int32 ``4 m n``, and a block of
-      256 test rows of float64 cosines with its z-scores (six at a time, ``6 x 8 x 256 n``),
-      which the allocator keeps resident for the rest of the alignment once freed;
+    - centring a run (:func:`~aligner.sequence_costs.centred_unit`, to float32): its unit
+      rows ``V n`` and the float64 temporaries of one block of 1024 rows (four at a time),
+      beside the test's unit rows ``V m``;
+    - node costs of reference ``i`` (:func:`~aligner.sequence_costs.node_costs`): the
+      reference's unit rows and both runs' quantised float32 copies ``V (m + 2 n)``, the
+      int32 ``4 m n``, and a block of 256 test rows of float32 products (compiled z-scores)
+      or, on the numpy twin, those products and about four float64 arrays of the block
+      (``1 - cos``, the z-scores, the temporaries of their rounding), which the
+      allocator keeps resident for the rest of the alignment once freed;
     - the line filter (:func:`~aligner.sequence_costs.sequence_filter`), in place over the
-      int32 costs: compiled, its prefix sums (int32) and best line sums (int16), ``6 m n``;
+      int32 costs: compiled, its prefix sums (int32) and best line means (int16), ``6 m n``;
       its numpy twin, an int64 copy of the costs, int64 sums, counts and best, the found
       mask, and the three int64 temporaries of one line's mean beside the last line's
       mean, ``67 m n``;
     - the references side by side (more than one): the parts and their join, ``8 m S``;
-    - the search: the costs ``4``, the backward values ``4`` and a choice byte, ``9 m S``
-      (the twins' rows are O(S)).
+    - the search: the costs ``4``, the backward values ``4`` and a choice byte, ``9 m S``,
+      and compiled below :data:`aligner.global_dp.PARALLEL_BYTES` the forward values too
+      (``4 m S``: the passes run at once) (the twins' rows are O(S)).
 
     The earlier references' filtered costs (``4 m`` per frame) are held through the later
-    ones; numba's runtime (:data:`JIT_RUNTIME_BYTES`) from the first compiled call on. Which path runs is :func:`aligner.jit.wanted`'s rule applied to each call's twin
-    estimate, the twins' seconds counted as they run.
+    ones; numba's runtime (:data:`JIT_RUNTIME_BYTES`) from the first compiled call on. Which
+    path runs is :func:`aligner.jit.wanted`'s rule applied to each call's twin estimate,
+    the twins' seconds counted as they run.
     """
     from . import jit
-    from .global_dp import twin_seconds
-    from .sequence_costs import HALF_LENGTH, SLOPES, filter_twin_seconds
+    from .global_dp import PARALLEL_BYTES, twin_seconds
+    from .sequence_costs import CENTRE_BLOCK, HALF_LENGTH, SLOPES, filter_twin_seconds, z_twin_seconds
 
     m, ns, D = int(test_frames), [int(n) for n in ref_frames], int(descriptor_length)
-    S, U = sum(ns), 8 * D
+    S, V = sum(ns), 4 * D
     taps = len(SLOPES) * (2 * HALF_LENGTH + 1)
     rented, compiled = 0.0, False
 
@@ -289,29 +297,34 @@ def global_work_bytes(test_frames: int, ref_frames: Sequence[int], descriptor_le
         return False
 
     jit_bytes = 0  # numba's runtime, resident from the first compiled call on
-    resident = 0  # the blocks of cosines, kept by the allocator once freed (for the next block)
+    resident = 0  # the blocks of products, kept by the allocator once freed (for the next block)
 
     def phase(nbytes: int) -> None:
         nonlocal peak
         peak = max(peak, int(nbytes) + jit_bytes + resident)
 
+    def centring(n: int) -> int:
+        return V * n + _CENTRE_TEMPS * 8 * min(CENTRE_BLOCK, n) * D
+
     peak = 0
-    phase(2 * U * m)  # centring the test
-    held = U * m  # the test's unit rows, through every reference
+    phase(centring(m))  # centring the test
+    held = V * m  # the test's unit rows, through every reference
     for n in ns:
-        block = _COST_BLOCKS * 8 * min(_COST_ROW_BLOCK, m) * n
-        phase(held + 2 * U * n)
-        phase(held + U * m + 2 * U * n + 4 * m * n + block - resident)
+        phase(held + centring(n))
+        fast_z = uses_jit(z_twin_seconds(m, n))
+        jit_bytes = JIT_RUNTIME_BYTES if compiled else 0
+        block = int((4 if fast_z else 4 + _COST_BLOCKS * 8) * min(_COST_ROW_BLOCK, m) * n)
+        phase(held + V * (m + 2 * n) + 4 * m * n + block - resident)
         resident = max(resident, block)
         fast = uses_jit(filter_twin_seconds(m, n, taps))
         jit_bytes = JIT_RUNTIME_BYTES if compiled else 0
         phase(held + (6 if fast else 67) * m * n + 4 * m * n)
         held += 4 * m * n
     if len(ns) > 1:
-        phase(U * m + 8 * m * S)
-    uses_jit(twin_seconds(m, S, 4))
+        phase(V * m + 8 * m * S)
+    fast = uses_jit(twin_seconds(m, S, 4))
     jit_bytes = JIT_RUNTIME_BYTES if compiled else 0
-    phase(9 * m * S)
+    phase((13 if fast and 4 * m * S <= PARALLEL_BYTES else 9) * m * S)
     return peak, compiled
 
 

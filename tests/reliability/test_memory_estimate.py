@@ -88,10 +88,14 @@ def test_estimate_counts_what_the_code_allocates():
     m = n = 20_000
     work, compiled = resources.global_work_bytes(m, [n], 64)
     assert compiled
-    filt = 8 * 64 * m + 10 * m * n + resources.JIT_RUNTIME_BYTES + resources._COST_BLOCKS * 8 * 256 * n
-    assert work == filt  # the filter (costs, prefix sums, best sums) is the peak: 10 > 9 B a cell
+    # (the test's float32 unit rows, the filter's 10 B a cell, numba, one block of float32 products)
+    filt = 4 * 64 * m + 10 * m * n + resources.JIT_RUNTIME_BYTES + 4 * 256 * n
+    assert work == filt  # the filter (costs, prefix sums, best means) is the peak: 10 > 9 B a cell
+    # small enough for the two passes at once: the search keeps the forward values too, 13 B a cell
+    small, _ = resources.global_work_bytes(3000, [3000], 64)
+    assert small >= 13 * 3000 * 3000 + resources.JIT_RUNTIME_BYTES
     # with a second reference the side-by-side join (8 B a cell of the whole) can be the peak
     work2, _ = resources.global_work_bytes(m, [n, n], 64)
     assert work2 >= 8 * m * 2 * n + resources.JIT_RUNTIME_BYTES
-    # a larger descriptor costs its float64 rows, the same at any matrix size
+    # a larger descriptor costs its rows, the same at any matrix size
     assert resources.global_work_bytes(10, [10], 4096)[0] > resources.global_work_bytes(10, [10], 64)[0]
