@@ -12,6 +12,7 @@ from .base import Agent
 #: agent name -> "module:Class" (imported when made, so listing them stays cheap)
 AGENTS: dict[str, str] = {
     "maxflow": "placeenv.agents.maxflow:MaxFlowAgent",
+    "global": "placeenv.agents.global_align:GlobalAlignAgent",
     "nearest": "placeenv.agents.nearest:NearestNeighbourAgent",
     "seqslam": "placeenv.agents.seqslam:SeqSLAMAgent",
     "oracle": "placeenv.agents.oracle:OracleAgent",
