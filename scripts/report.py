@@ -271,6 +271,7 @@ INCLUDED_SECTIONS = (
     ("desync/section.md", "`.venv/bin/python scripts/desync_suite.py`"),
     ("suite/section.md", "`.venv/bin/python scripts/suite_report.py`"),
     ("learned_agent/section.md", "`scripts/train_agent.py` runs (the `[rl]` extra), reported by hand"),
+    ("agents/global_agent.md", "`.venv/bin/python scripts/compare_agents.py --out docs/results/agents`"),
 )
 
 

@@ -54,10 +54,11 @@ class GlobalAlignAgent(Agent):
     offline one at that frame: matched, the optimum minus the cheapest path that does not
     match this frame within ``TOLERANCE`` (2) frames of the pick (it goes hidden, or
     elsewhere); hidden, the cheapest path through a match minus the optimum (>= 0).
-    Confidence ``1 / (1 + exp(score / confidence_scale))``: in [0, 1], decreasing in the
-    score, so the PR curve ranks answers exactly as the score does (the scale only keeps
-    sure answers apart in the action's float32: scores run to -100 and below, and
-    ``1 / (1 + e^-17)`` is already 1.0 in float32).
+    Confidence ``1 / (1 + exp(score))``: in [0, 1], decreasing in the score, so the PR curve
+    ranks answers exactly as the score does (the max-flow agent's logistic of its ``z``). At
+    the newest frame the cheapest other path differs from the optimum there alone (moves into
+    and out of hidden are free), so the score is one frame's margin in z units, mostly within
+    +-(``Z_CLIP`` 8 + 1): no confidence of it saturates in the action's float32.
 
     ## When it abstains
 
@@ -75,7 +76,6 @@ class GlobalAlignAgent(Agent):
     | ``hidden_cost`` | ``HIDDEN_COST`` (-1.0) | the hidden state's cost per frame, z units |
     | ``jump_cost`` | ``JUMP_COST`` (2.0) | a jump's cost, z units |
     | ``max_score`` | None | abstain also above this score (None: only when hidden) |
-    | ``confidence_scale`` | 8.0 | the score's divisor in the confidence's logistic |
 
     Bad values raise ``ValueError`` naming the key, when the agent is made.
 
@@ -96,7 +96,7 @@ class GlobalAlignAgent(Agent):
         from aligner.sequence_costs import HALF_LENGTH
 
         return {"window": 4 * HALF_LENGTH + 1, "half_length": HALF_LENGTH, "hidden_cost": HIDDEN_COST,
-                "jump_cost": JUMP_COST, "max_score": None, "confidence_scale": 8.0}
+                "jump_cost": JUMP_COST, "max_score": None}
 
     def __init__(self, config: dict[str, Any] | None = None) -> None:
         super().__init__(config)
@@ -112,8 +112,6 @@ class GlobalAlignAgent(Agent):
             raise ValueError(f"agent 'global': jump_cost must be >= 0 (a negative jump makes jumping pay), got {c['jump_cost']!r}")
         if c["max_score"] is not None and not _number(c["max_score"]):
             raise ValueError(f"agent 'global': max_score must be None or a finite number, got {c['max_score']!r}")
-        if not _number(c["confidence_scale"]) or c["confidence_scale"] <= 0:
-            raise ValueError(f"agent 'global': confidence_scale must be a positive number, got {c['confidence_scale']!r}")
 
     def reset(self, map_info: ReferenceMap, info: dict[str, Any] | None = None) -> None:
         super().reset(map_info, info)
@@ -182,7 +180,7 @@ class GlobalAlignAgent(Agent):
             score = (int(gp.best_marginal[-1]) - gp.value) / SCALE
         pick = state if matched else int(gp.best_state[-1])
         ref, frame = (int(v) for v in self.map.locate(pick))
-        confidence = 1.0 / (1.0 + math.exp(min(max(score / float(self.config["confidence_scale"]), -50.0), 50.0)))
+        confidence = 1.0 / (1.0 + math.exp(min(max(score, -50.0), 50.0)))
         max_score = self.config["max_score"]
         abstain = not matched or (max_score is not None and score > max_score)
         self.last = {"mode": "matched" if matched else "hidden", "score": score, "state": state, "pick": pick,

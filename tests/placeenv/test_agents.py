@@ -22,7 +22,7 @@ def scored(dataset: Path, **kwargs) -> LocalisationScore:
 
 
 def test_registry_and_config_errors() -> None:
-    assert set(AGENTS) == {"maxflow", "nearest", "seqslam", "oracle", "random", "ppo"}
+    assert set(AGENTS) == {"maxflow", "global", "nearest", "seqslam", "oracle", "random", "ppo"}
     with pytest.raises(ValueError, match="unknown agent 'sift'"):
         make_agent("sift")
     with pytest.raises(ValueError, match=r"unknown option\(s\) \['windw'\]"):
