@@ -156,7 +156,7 @@ def plot(results: dict[str, dict[str, dict[str, Any]]], path: Path) -> None:
         ax.set_xticks(np.arange(len(cases)) + width * (len(agents) - 1) / 2, cases, rotation=30, ha="right", fontsize=8)
         ax.set(ylim=(0, 1.02), ylabel=label)
         ax.grid(axis="y", alpha=0.3)
-    axes[0].legend(fontsize=8)
+    axes[0].legend(fontsize=8, loc="lower left")
     fig.tight_layout()
     save_figure(fig, path, dpi=fig.dpi)
 
@@ -173,7 +173,7 @@ def write_page(results: dict[str, dict[str, dict[str, Any]]], cases: list[str], 
         "## Online agents: the default alignment online (`global`) against max-flow and nearest neighbour (issue 24)", "",
         f"Written by `scripts/compare_agents.py --out {out}` (seed 0, one full traversal per case, descriptor "
         "observations, each agent at its defaults"
-        + (f"; settings {configs}" if configs else "") + "). Cases:", "",
+        + (f"; settings {configs}" if configs and any(configs.values()) else "") + "). Cases:", "",
         *[f"- `{c}`: {CASES[c][0]}" for c in cases], "",
         "R@1: the top answer (committed or not) correct on frames with a true match; precision and recall: the "
         "committed answers (the env's TP / (TP + FP) and TP / frames with a true match); abstained (no match): the "
