@@ -44,6 +44,7 @@ METHOD_STYLES: dict[str, Style] = {
     # the env's agents that are not compare methods
     "oracle": Style("gold", _SOLID, 1.6),
     "ppo": Style("tab:pink", _SOLID, 1.6),
+    "global": Style("darkcyan", _SOLID, 1.6),
 }
 
 #: dashes for names the table does not hold (none solid: solid is the method's own row)
