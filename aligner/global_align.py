@@ -104,23 +104,35 @@ def align_global(
     jump_cost: float = JUMP_COST,
     half_length: int = HALF_LENGTH,
     keep_costs: bool = True,
+    max_cells: int = MAX_CELLS,
+    beam_conf: dict[str, Any] | None = None,
 ) -> Any:
-    """The global formulation for ready descriptors -> :class:`aligner.align.Alignment`."""
+    """The global formulation for ready descriptors -> :class:`aligner.align.Alignment`.
+
+    Up to ``max_cells`` cells the whole matrix is searched; above, the beam search of
+    :mod:`aligner.beam` (the same model on bands around a few hypotheses, linear in ``m``;
+    ``beam_conf`` over its defaults; no cost matrix is kept). ``info["search"]`` says which ran.
+    """
     from .align import Alignment
 
     lengths = tuple(len(r) for r in ref_descs)
     m = len(test_desc)
-    if m * sum(lengths) > MAX_CELLS:
-        raise GlobalAlignError(
-            f"{m} test frames x {sum(lengths)} reference frames = {m * sum(lengths):,} cells is more than the "
-            f"whole-matrix search takes ({MAX_CELLS:,}); align shorter stretches (placematch localise tiles them)")
-    t0 = time.perf_counter()
-    cost = global_costs(test_desc, ref_descs, half_length)
-    t1 = time.perf_counter()
     h, J = int(round(hidden_cost * SCALE)), int(round(jump_cost * SCALE))
+    whole = m * sum(lengths) <= max_cells
+    t0 = time.perf_counter()
+    if whole:
+        cost = global_costs(test_desc, ref_descs, half_length)
+    t1 = time.perf_counter()
     # two spare candidates: where the pick is not the first (a tie of the optimum's marginal)
     # it may suppress up to two of them (they are > TOLERANCE apart)
-    gp = search(cost, lengths, d_max=D_MAX, hidden=h, jump=J, window=TOLERANCE, candidates=CANDIDATES + 2)
+    if whole:
+        gp = search(cost, lengths, d_max=D_MAX, hidden=h, jump=J, window=TOLERANCE, candidates=CANDIDATES + 2)
+    else:
+        from .beam import beam_search
+
+        cost, keep_costs = None, False
+        gp = beam_search(test_desc, ref_descs, half=line_half_length(m, lengths, half_length), d_max=D_MAX, hidden=h,
+                         jump=J, window=TOLERANCE, candidates=CANDIDATES + 2, conf=beam_conf)
     t2 = time.perf_counter()
     N = len(lengths)
     offsets = np.cumsum((0,) + lengths)[:-1]
@@ -161,8 +173,11 @@ def align_global(
         "jumps": jump_count(lengths, gp.state, D_MAX),
         "couple_references": True,
         "solver": "dp",
+        "search": "whole" if whole else "beam",
         "seconds": {"costs": t1 - t0, "search": t2 - t1},
     }
+    if not whole:
+        info["beam"] = {k: v for k, v in gp.stats.items()}
     result = Alignment(
         method="maxflow",
         best_ref=best_ref,
