@@ -365,27 +365,34 @@ class BeamSearch:
 
     # ------------------------------------------------------------------ the run
 
-    def run(self, progress: bool = False) -> BeamPath:
+    def rows(self, start: int, stop: int, warm_up: int = 0, progress: bool = False) -> dict[str, np.ndarray]:
+        """The outputs of test frames ``start:stop`` (``start`` a multiple of the chunk):
+        the chunks from ``warm_up`` chunks before ``start`` on, only the rows asked kept.
+        The chunk grid and the routine relocalisations are the run's (chunk index = frame
+        // chunk), so a tile of the run sees the chunks the whole run sees."""
         m, N = self.m, len(self.lengths)
         C, O = self.conf["chunk"], self.conf["overlap"]
-        K = self.candidates
-        big = np.iinfo(np.int64).max
-        out = {k: np.empty(m, np.int64) for k in ("state", "best_state", "best_marg", "far_marg", "hid_marg")}
-        out["node"] = np.zeros(m, np.int64)
-        block_state, block_marg = np.full((N, m), -1, np.int64), np.full((N, m), big, np.int64)
-        cand_state, cand_marg = np.full((m, K), -1, np.int64), np.full((m, K), big, np.int64)
-        chunk_value = np.empty(m, np.int64)
+        if start % C or not 0 <= start < stop <= m:
+            raise BeamError(f"rows {start}:{stop} of a {m}-frame run: need 0 <= start < stop <= m, start a multiple "
+                            f"of the chunk ({C})")
+        n, K, big = stop - start, self.candidates, np.iinfo(np.int64).max
+        out = {k: np.empty(n, np.int64) for k in ("state", "best_state", "best_marg", "far_marg", "hid_marg",
+                                                   "node", "chunk_value")}
+        out["block_state"], out["block_marg"] = np.full((N, n), -1, np.int64), np.full((N, n), big, np.int64)
+        out["cand_state"], out["cand_marg"] = np.full((n, K), -1, np.int64), np.full((n, K), big, np.int64)
         prev: Chunk | None = None
+        first = max(0, start - int(warm_up) * C)
         bar = None
         if progress:
             from tqdm import tqdm
 
-            bar = tqdm(total=m, desc="beam search", unit="frame")
-        for n_chunk, a in enumerate(range(0, m, C)):
+            bar = tqdm(total=stop - first, desc="beam search", unit="frame", leave=False)
+        for a in range(first, stop, C):
             b = min(m, a + C)
             r0, r1 = max(0, a - O), min(m, b + O)
             wins = self.continuation(prev, r0, r0, r1) if prev is not None else []
-            fresh = not wins or n_chunk % self.conf["relocalise_every"] == 0 or self.lost(prev, max(prev.r0, a - C), a)
+            fresh = (not wins or (a // C) % self.conf["relocalise_every"] == 0
+                     or self.lost(prev, max(prev.r0, a - C), a))
             if fresh:
                 wins = wins + self.relocalise(r0, r1)
             ch = self.search_chunk(r0, r1, wins)
@@ -393,48 +400,63 @@ class BeamSearch:
                 ch = self.search_chunk(r0, r1, wins + self.relocalise(r0, r1))
                 self.stats["researched"] += 1
             self.stats["chunks"] += 1
-            gp, i0, i1 = ch.path, a - r0, b - r0
-            core = slice(a, b)
-            st = gp.state[i0:i1]
-            out["state"][core] = ch.to_global(st, self.offsets)
-            rows = np.arange(i0, i1)
-            out["node"][core] = np.where(st >= 0, ch.node[rows, np.maximum(st, 0)], self.hidden)
-            out["best_state"][core] = ch.to_global(gp.best_state[i0:i1], self.offsets)
-            out["best_marg"][core] = gp.best_marginal[i0:i1]
-            out["far_marg"][core] = gp.far_marginal[i0:i1]
-            out["hid_marg"][core] = gp.hidden_marginal[i0:i1]
-            chunk_value[core] = gp.value
-            cs = gp.cand_state[i0:i1]
-            cand_state[core] = np.where(cs >= 0, ch.to_global(cs, self.offsets), -1)
-            cand_marg[core] = gp.cand_marginal[i0:i1]
-            # each reference's best state: the best over its windows (none: -1, the maximum)
-            for w, (ref, _, _) in enumerate(ch.windows):
-                bm = gp.block_marginal[w, i0:i1]
-                better = bm < block_marg[ref, core]
-                block_marg[ref, core] = np.where(better, bm, block_marg[ref, core])
-                block_state[ref, core] = np.where(better, ch.to_global(gp.block_state[w, i0:i1], self.offsets),
-                                                  block_state[ref, core])
+            if b > start:
+                self._keep(ch, max(a, start), min(b, stop), start, out)
             ch.node = None
             prev = ch
             if bar is not None:
                 bar.update(b - a)
         if bar is not None:
             bar.close()
-        state = out["state"]
-        value = path_energy_from_nodes(out["node"], state, self.lengths, self.d_max, self.jump)
-        # the chunks' min-marginals re-based on the whole path's energy: differences of
-        # marginals (the confidences) are each chunk's own
-        shift = value - chunk_value
+        return out
 
-        def rebase(x: np.ndarray, s: np.ndarray) -> np.ndarray:
-            return np.where(x == big, big, x + s)
+    def _keep(self, ch: Chunk, a: int, b: int, start: int, out: dict[str, np.ndarray]) -> None:
+        gp, i0, i1 = ch.path, a - ch.r0, b - ch.r0
+        core = slice(a - start, b - start)
+        st = gp.state[i0:i1]
+        out["state"][core] = ch.to_global(st, self.offsets)
+        out["node"][core] = np.where(st >= 0, ch.node[np.arange(i0, i1), np.maximum(st, 0)], self.hidden)
+        out["best_state"][core] = ch.to_global(gp.best_state[i0:i1], self.offsets)
+        out["best_marg"][core] = gp.best_marginal[i0:i1]
+        out["far_marg"][core] = gp.far_marginal[i0:i1]
+        out["hid_marg"][core] = gp.hidden_marginal[i0:i1]
+        out["chunk_value"][core] = gp.value
+        cs = gp.cand_state[i0:i1]
+        out["cand_state"][core] = np.where(cs >= 0, ch.to_global(cs, self.offsets), -1)
+        out["cand_marg"][core] = gp.cand_marginal[i0:i1]
+        # each reference's best state: the best over its windows (none: -1, the maximum)
+        bs, bmg = out["block_state"], out["block_marg"]
+        for w, (ref, _, _) in enumerate(ch.windows):
+            bm = gp.block_marginal[w, i0:i1]
+            better = bm < bmg[ref, core]
+            bmg[ref, core] = np.where(better, bm, bmg[ref, core])
+            bs[ref, core] = np.where(better, ch.to_global(gp.block_state[w, i0:i1], self.offsets), bs[ref, core])
 
-        self.stats["nodes_per_frame"] = self.stats["nodes"] / m
-        return BeamPath(state=state, value=int(value), best_state=out["best_state"],
-                        best_marginal=rebase(out["best_marg"], shift), far_marginal=rebase(out["far_marg"], shift),
-                        hidden_marginal=rebase(out["hid_marg"], shift), block_state=block_state,
-                        block_marginal=rebase(block_marg, shift[None, :]), cand_state=cand_state,
-                        cand_marginal=rebase(cand_marg, shift[:, None]), stats=self.stats)
+    def run(self, progress: bool = False) -> BeamPath:
+        return finish([self.rows(0, self.m, progress=progress)], self.lengths, self.d_max, self.jump, self.stats)
+
+
+def finish(parts: Sequence[dict[str, np.ndarray]], lengths: tuple[int, ...], d_max: int, jump: int,
+           stats: dict[str, Any]) -> BeamPath:
+    """Consecutive :meth:`BeamSearch.rows` outputs -> the run's :class:`BeamPath`: the path's
+    energy, and the chunks' min-marginals re-based on it (differences of marginals, the
+    confidences, are each chunk's own)."""
+    cat = {k: np.concatenate([p[k] for p in parts], axis=1 if k.startswith("block") else 0) for k in parts[0]}
+    state = cat["state"]
+    value = path_energy_from_nodes(cat["node"], state, lengths, d_max, jump)
+    big = np.iinfo(np.int64).max
+    shift = value - cat["chunk_value"]
+
+    def rebase(x: np.ndarray, s: np.ndarray) -> np.ndarray:
+        return np.where(x == big, big, x + s)
+
+    stats = dict(stats)
+    stats["nodes_per_frame"] = stats["nodes"] / len(state)
+    return BeamPath(state=state, value=int(value), best_state=cat["best_state"],
+                    best_marginal=rebase(cat["best_marg"], shift), far_marginal=rebase(cat["far_marg"], shift),
+                    hidden_marginal=rebase(cat["hid_marg"], shift), block_state=cat["block_state"],
+                    block_marginal=rebase(cat["block_marg"], shift[None, :]), cand_state=cat["cand_state"],
+                    cand_marginal=rebase(cat["cand_marg"], shift[:, None]), stats=stats)
 
 
 def path_energy_from_nodes(node: np.ndarray, state: np.ndarray, lengths: tuple[int, ...], d_max: int, jump: int) -> int:
@@ -446,11 +468,17 @@ def path_energy_from_nodes(node: np.ndarray, state: np.ndarray, lengths: tuple[i
 
 
 def beam_search(test_desc: np.ndarray, ref_descs: Sequence[np.ndarray], *, half: int, d_max: int, hidden: int,
-                jump: int, window: int, candidates: int, conf: dict[str, Any] | None = None,
-                progress: bool = False) -> BeamPath:
-    """The beam search of the module docstring: the default's model on one run, linear in ``m``."""
-    return BeamSearch(test_desc, ref_descs, half=half, d_max=d_max, hidden=hidden, jump=jump, window=window,
-                      candidates=candidates, conf=conf).run(progress)
+                jump: int, window: int, candidates: int, conf: dict[str, Any] | None = None, progress: bool = False,
+                tile_frames: int | None = None, executor: Any = None) -> BeamPath:
+    """The beam search of the module docstring: the default's model on one run, linear in
+    ``m``; with ``tile_frames``, in tiles of the run on ``executor`` (:mod:`aligner.tiles`)."""
+    kw = dict(half=half, d_max=d_max, hidden=hidden, jump=jump, window=window, candidates=candidates, conf=conf)
+    if tile_frames is not None:
+        from .tiles import run_tiles
+
+        return run_tiles(test_desc, ref_descs, kw, int(tile_frames), executor=executor, progress=progress)
+    return BeamSearch(test_desc, ref_descs, **kw).run(progress)
 
 
-__all__ = ["BeamError", "BeamPath", "BeamSearch", "BandCosts", "Run", "beam_search", "merge_windows", "check_conf", "CONFS"]
+__all__ = ["BeamError", "BeamPath", "BeamSearch", "BandCosts", "Run", "beam_search", "merge_windows", "check_conf", "finish",
+           "CONFS"]

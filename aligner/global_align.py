@@ -106,12 +106,15 @@ def align_global(
     keep_costs: bool = True,
     max_cells: int = MAX_CELLS,
     beam_conf: dict[str, Any] | None = None,
+    tile_frames: int | None = None,
+    executor: Any = None,
 ) -> Any:
     """The global formulation for ready descriptors -> :class:`aligner.align.Alignment`.
 
     Up to ``max_cells`` cells the whole matrix is searched; above, the beam search of
     :mod:`aligner.beam` (the same model on bands around a few hypotheses, linear in ``m``;
-    ``beam_conf`` over its defaults; no cost matrix is kept). ``info["search"]`` says which ran.
+    ``beam_conf`` over its defaults; no cost matrix is kept; with ``tile_frames``, in tiles
+    of the run on ``executor``, :mod:`aligner.tiles`). ``info["search"]`` says which ran.
     """
     from .align import Alignment
 
@@ -132,7 +135,8 @@ def align_global(
 
         cost, keep_costs = None, False
         gp = beam_search(test_desc, ref_descs, half=line_half_length(m, lengths, half_length), d_max=D_MAX, hidden=h,
-                         jump=J, window=TOLERANCE, candidates=CANDIDATES + 2, conf=beam_conf)
+                         jump=J, window=TOLERANCE, candidates=CANDIDATES + 2, conf=beam_conf,
+                         tile_frames=tile_frames, executor=executor)
     t2 = time.perf_counter()
     N = len(lengths)
     offsets = np.cumsum((0,) + lengths)[:-1]
