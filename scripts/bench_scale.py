@@ -3,6 +3,8 @@
     OPENBLAS_NUM_THREADS=1 python scripts/bench_scale.py [--workers 2] [--frames 120] [--sweep-frames 300]
                                                          [--repeats 3] [--noop 2000] [--out docs/results/scale]
     python scripts/bench_scale.py --sizing
+    OPENBLAS_NUM_THREADS=1 python scripts/bench_scale.py --city 10000 100000 1000000 [--tile-frames 4096]
+    OPENBLAS_NUM_THREADS=1 python scripts/bench_scale.py --agreement
 
 Three measurements, each repeated with the two executors alternating (so both see the same
 machine load; the ratios are the figures, not the seconds): wall time (median and best of
@@ -29,6 +31,15 @@ started once and serves many commands, while the local pool is made afresh by ev
 Writes ``scale.md`` and ``scale.json`` to ``--out`` and prints the table. ``--sizing``
 instead measures the per-frame figures docs/SCALING.md sizes a city-scale study from
 (``sizing.md``).
+
+``--city M ...``: the default alignment beyond the whole-matrix limit, on the synthetic city
+(:mod:`scenes.city`, D = 32): a test run of M frames against 4 references, localised in
+tiles (:mod:`aligner.tiles`) on a fresh 2-worker LocalCluster per row; wall, CPU (this
+process and every worker), peak RSS per worker, nodes per frame, accuracy on the exact
+truth, and the growth exponent of wall and CPU between the rows (``city.md``/``city.json``).
+``--agreement``: the beam search (forced by ``max_cells=0``) against the exact whole-matrix
+search on every case of the suite (``aligner.suite.build_cases``): share of frames whose
+pick differs, the two accuracies, energies (``agreement.md``/``agreement.json``).
 """
 from __future__ import annotations
 
@@ -174,6 +185,109 @@ def sizing(work: Path) -> str:
     return "| figure | measured |\n|---|---|\n" + "\n".join(f"| {a} | {b} |" for a, b in rows) + "\n"
 
 
+def _worker_rss_mb() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def city_rows(sizes: list[int], work: Path, tile_frames: int, workers: int) -> tuple[str, list[dict[str, Any]]]:
+    """One row per test length: the city localised in tiles on a fresh LocalCluster."""
+    import math
+
+    import numpy as np
+
+    from aligner.global_align import align_global
+    from scenes import city
+
+    rows = []
+    for m in sizes:
+        folder = city.generate({"test_frames": int(m)}, work / f"city-{m}", progress=True)
+        test, refs, tpos, rpos = city.load(folder)
+        with Executor(workers=workers, scheduler="local") as ex:
+            ex.client.run(lambda: __import__("aligner.tiles") and None)
+            wall, cpu = measured(lambda: rows.append(align_global(test, refs, max_cells=0, tile_frames=tile_frames, executor=ex)), ex)
+            rss = sorted(ex.client.run(_worker_rss_mb).values())
+        res = rows.pop()
+        acc = city.accuracy(res.best_ref, res.best_frame, np.asarray(res.matched), tpos, rpos)
+        beam = res.info["beam"]
+        rows.append({"m": int(m), "refs": len(refs), "reference frames": int(sum(len(r) for r in refs)),
+                     "tiles": len(beam["tiles"]), "wall s": wall, "cpu s": cpu, "peak rss per worker MB": rss,
+                     "nodes per frame": beam["nodes_per_frame"], "coarse nodes": beam["coarse_nodes"],
+                     "relocalisations": beam["relocalisations"], "accuracy": acc["accuracy"],
+                     "matched accuracy": acc["matched_accuracy"], "search": res.info["search"]})
+        print(f"city m={m}: {wall:.1f} s wall, {cpu:.1f} s CPU, rss {rss}, accuracy {acc['accuracy']:.4f}",
+              file=sys.stderr)
+    md = ["| m | references (frames) | tiles | wall s | CPU s | peak RSS per worker | nodes / frame | relocalisations "
+          "| accuracy | matched accuracy |", "|" + "---:|" * 10]
+    for r in rows:
+        md.append(f"| {r['m']:,} | {r['refs']} ({r['reference frames']:,}) | {r['tiles']} | {r['wall s']:.1f} | "
+                  f"{r['cpu s']:.1f} | {' / '.join(f'{x:.0f} MB' for x in r['peak rss per worker MB'])} | "
+                  f"{r['nodes per frame']:.0f} | {r['relocalisations']} | {r['accuracy']:.4f} | "
+                  f"{r['matched accuracy']:.4f} |")
+    notes = []
+    for a, b in zip(rows, rows[1:]):
+        k = math.log(b["m"] / a["m"])
+        notes.append(f"growth {a['m']:,} -> {b['m']:,}: wall x{b['wall s'] / a['wall s']:.2f} (exponent "
+                     f"{math.log(b['wall s'] / a['wall s']) / k:.3f}), CPU exponent {math.log(b['cpu s'] / a['cpu s']) / k:.3f}, "
+                     f"nodes per frame x{b['nodes per frame'] / a['nodes per frame']:.3f}")
+    if len(rows) > 2:
+        a, b = rows[0], rows[-1]
+        k = math.log(b["m"] / a["m"])
+        notes.append(f"growth {a['m']:,} -> {b['m']:,}: wall exponent {math.log(b['wall s'] / a['wall s']) / k:.3f}, "
+                     f"CPU exponent {math.log(b['cpu s'] / a['cpu s']) / k:.3f} (target <= 1.1)")
+    text = ("\n".join(md) + "\n\n" + "\n".join(f"- {n}" for n in notes) + "\n\n"
+            f"Synthetic city (scenes.city, D = 32, seed 0), 4 references covering 100 / 70 / 70 / 80 % of the route, "
+            f"a detour of 4 % of the test; tiles of {tile_frames} test frames, a fresh {workers}-worker LocalCluster "
+            f"per row on {os.cpu_count()} shared cores (load average {os.getloadavg()[0]:.1f} when done). CPU s = this "
+            "process (client, scheduler, nannies, the stitching) + every worker; peak RSS = each worker process's "
+            "maximum resident set. Accuracy: a frame matched within 3 m of its place, or, off the route or where no "
+            "reference covers it, not matched.\n")
+    return text, rows
+
+
+def agreement(work: Path) -> tuple[str, list[dict[str, Any]]]:
+    """The beam search (forced) against the exact whole-matrix search on the suite's cases."""
+    import numpy as np
+
+    from aligner import suite
+    from aligner.global_align import DEFAULT_DESCRIPTOR, align_global
+
+    cases = suite.build_cases()
+    store = suite.DescriptorStore()
+    rows = []
+    for c in cases:
+        t = store.get(c.source, c.test_run, DEFAULT_DESCRIPTOR)[c.test_index]
+        r = [store.get(c.source, run, DEFAULT_DESCRIPTOR)[idx] for run, idx in zip(c.ref_runs, c.ref_index)]
+        t0 = time.perf_counter()
+        whole = align_global(t, r, keep_costs=False)
+        t1 = time.perf_counter()
+        beam = align_global(t, r, max_cells=0)
+        t2 = time.perf_counter()
+        differ = (whole.best_ref != beam.best_ref) | (whole.best_frame != beam.best_frame)
+        path_differ = (whole.path_ref != beam.path_ref) | (whole.path_frame != beam.path_frame)
+        rows.append({"case": c.name, "half": c.half, "frames": len(t), "pick differs": float(differ.mean()),
+                     "path differs": float(path_differ.mean()), "accuracy whole": suite.accuracy(c, whole),
+                     "accuracy beam": suite.accuracy(c, beam), "energy whole": whole.info["energy"],
+                     "energy beam": beam.info["energy"], "seconds whole": t1 - t0, "seconds beam": t2 - t1})
+        print(f"{c.name}: differs {differ.mean():.4f}, accuracy {rows[-1]['accuracy whole']:.3f} / "
+              f"{rows[-1]['accuracy beam']:.3f}", file=sys.stderr)
+    md = ["| case | frames | pick differs | accuracy whole | accuracy beam | energy beam - whole |",
+          "|---|---:|---:|---:|---:|---:|"]
+    md += [f"| {r['case']} | {r['frames']} | {r['pick differs']:.4f} | {r['accuracy whole']:.3f} | "
+           f"{r['accuracy beam']:.3f} | {r['energy beam'] - r['energy whole']:.2f} |" for r in rows]
+    frames = np.array([r["frames"] for r in rows], float)
+    share = float(np.dot([r["pick differs"] for r in rows], frames) / frames.sum())
+    worse = sum(r["energy beam"] > r["energy whole"] + 1e-9 for r in rows)
+    text = ("\n".join(md) + "\n\n"
+            f"{len(rows)} cases, {int(frames.sum()):,} test frames: the pick differs on {share:.4f} of the frames "
+            f"(frame-weighted); mean accuracy whole {np.mean([r['accuracy whole'] for r in rows]):.4f}, beam "
+            f"{np.mean([r['accuracy beam'] for r in rows]):.4f}; the beam's energy is above the exact optimum on "
+            f"{worse} of {len(rows)} cases (a search error of the beam; never below it, the beam being a subset of "
+            "the states). Beam forced with max_cells=0, its default configuration (aligner.beam.CONFS).\n")
+    return text, rows
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=2, help="local processes = LocalCluster workers (default 2)")
@@ -183,7 +297,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noop", type=int, default=2000, help="no-op tasks for the overhead (default 2000)")
     ap.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "scale")
     ap.add_argument("--sizing", action="store_true", help="only the per-frame figures of docs/SCALING.md (sizing.md)")
+    ap.add_argument("--city", type=int, nargs="+", metavar="M", help="the synthetic-city rows at these test lengths")
+    ap.add_argument("--tile-frames", type=int, default=4096, help="tile length of the city rows (default 4096)")
+    ap.add_argument("--agreement", action="store_true", help="the beam search against the whole-matrix one on the suite")
     args = ap.parse_args(argv)
+    if args.city or args.agreement:
+        work = Path(tempfile.mkdtemp(prefix="bench-city-"))
+        text, rows = (city_rows(args.city, work, args.tile_frames, args.workers) if args.city else agreement(work))
+        name = "city" if args.city else "agreement"
+        print(text)
+        write_text_atomic(args.out / f"{name}.md", text)
+        write_text_atomic(args.out / f"{name}.json", json.dumps(rows, indent=2, sort_keys=True) + "\n")
+        return 0
     if args.sizing:
         text = sizing(Path(tempfile.mkdtemp(prefix="bench-sizing-")))
         print(text)
