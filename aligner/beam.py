@@ -25,8 +25,8 @@ state, jumps and free ends -- on a band of the matrix that follows a few hypothe
    is the model's advance, a move between windows is the model's jump (overlapping windows
    of one reference are merged first, so no free advance is turned into a jump).
 5. **Relocalisation.** At the start, every :data:`RELOCALISE_EVERY` chunks, and when a
-   chunk loses its hypotheses (more than :data:`LOST_HIDDEN` of its core goes hidden, or it
-   has no hypothesis), a coarse global look -- block means of ``s`` frames of the test
+   chunk loses its hypotheses (more than :data:`LOST_HIDDEN` of its core goes hidden
+   or is unsure, see :meth:`BeamSearch.lost`, or it has no hypothesis), a coarse global look -- block means of ``s`` frames of the test
    around the chunk against block means of every reference, the same sequence costs and
    search at ``1/s`` scale, ``s`` chosen so the look stays under :data:`COARSE_CELLS` --
    proposes new hypotheses, and a lost chunk is searched again with them. So a detour, a
@@ -64,8 +64,12 @@ OVERLAP = 32
 MARGIN = 32
 #: hypotheses kept per chunk (and added by a relocalisation)
 BEAMS = 5
-#: a chunk whose core is hidden on more than this share has lost its hypotheses
+#: a chunk whose core is hidden or unsure on more than this share has lost its hypotheses
 LOST_HIDDEN = 0.5
+#: a frame is unsure when its pick beats the paths that do not match it by less than this
+#: (z units; on the synthetic city the 90th percentile of on-route frames' score is -0.17,
+#: the median of off-route frames' +0.03)
+UNSURE = 0.25
 #: chunks between routine relocalisations (a better reference, or a jump the band missed)
 RELOCALISE_EVERY = 4
 #: cells of one coarse look (its stride s is the smallest power of two that fits)
@@ -360,8 +364,13 @@ class BeamSearch:
         return ch
 
     def lost(self, ch: Chunk, a: int, b: int) -> bool:
-        core = ch.path.state[a - ch.r0:b - ch.r0]
-        return bool((core < 0).mean() > self.conf["lost_hidden"])
+        """More than ``lost_hidden`` of the core ``a:b`` is hidden or unsure (its pick beats
+        every path that does not match it by less than :data:`UNSURE` z units: the score of
+        :mod:`aligner.global_align`): the data no longer tells the hypotheses apart."""
+        gp, sl = ch.path, slice(a - ch.r0, b - ch.r0)
+        alt = np.minimum(gp.far_marginal[sl], gp.hidden_marginal[sl])
+        unsure = (gp.state[sl] < 0) | (alt - gp.value < UNSURE * SCALE)
+        return bool(unsure.mean() > self.conf["lost_hidden"])
 
     # ------------------------------------------------------------------ the run
 

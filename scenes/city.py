@@ -159,8 +159,9 @@ def plan_runs(conf: Mapping[str, Any]) -> dict[str, np.ndarray]:
     v = speed_profile(conf, m, conf["test_speed"], 100)
     x = np.concatenate([[0.0], np.cumsum(v[:-1])])
     d = conf["detour"]
-    if d is not None and d["share"] > 0:
-        a, length = int(d["at"] * m), max(1, int(d["share"] * m))
+    if d is not None:
+        # share 0: a plain jump ahead of skip_m metres
+        a, length = int(d["at"] * m), int(d["share"] * m)
         x[a + length:] += d["skip_m"] - (x[min(m - 1, a + length)] - x[a])  # it rejoins skip_m past where it left
         x[a:a + length] = np.nan
     runs = {"test": x}

@@ -191,10 +191,10 @@ def _worker_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def city_rows(sizes: list[int], work: Path, tile_frames: int, workers: int) -> tuple[str, list[dict[str, Any]]]:
-    """One row per test length: the city localised in tiles on a fresh LocalCluster."""
-    import math
-
+def city_rows(sizes: list[int], work: Path, tile_frames: int, workers: int,
+              out: Path | None = None) -> tuple[str, list[dict[str, Any]]]:
+    """One row per test length: the city localised in tiles on a fresh LocalCluster (the
+    table so far written to ``out`` after every row: a long last row may be cut short)."""
     import numpy as np
 
     from aligner.global_align import align_global
@@ -218,6 +218,15 @@ def city_rows(sizes: list[int], work: Path, tile_frames: int, workers: int) -> t
                      "matched accuracy": acc["matched_accuracy"], "search": res.info["search"]})
         print(f"city m={m}: {wall:.1f} s wall, {cpu:.1f} s CPU, rss {rss}, accuracy {acc['accuracy']:.4f}",
               file=sys.stderr)
+        if out is not None:
+            write_text_atomic(out / "city.md", _city_table(rows, tile_frames, workers))
+            write_text_atomic(out / "city.json", json.dumps(rows, indent=2, sort_keys=True) + "\n")
+    return _city_table(rows, tile_frames, workers), rows
+
+
+def _city_table(rows: list[dict[str, Any]], tile_frames: int, workers: int) -> str:
+    import math
+
     md = ["| m | references (frames) | tiles | wall s | CPU s | peak RSS per worker | nodes / frame | relocalisations "
           "| accuracy | matched accuracy |", "|" + "---:|" * 10]
     for r in rows:
@@ -243,17 +252,18 @@ def city_rows(sizes: list[int], work: Path, tile_frames: int, workers: int) -> t
             "process (client, scheduler, nannies, the stitching) + every worker; peak RSS = each worker process's "
             "maximum resident set. Accuracy: a frame matched within 3 m of its place, or, off the route or where no "
             "reference covers it, not matched.\n")
-    return text, rows
+    return text
 
 
-def agreement(work: Path) -> tuple[str, list[dict[str, Any]]]:
-    """The beam search (forced) against the exact whole-matrix search on the suite's cases."""
+def agreement(work: Path, every: int = 1) -> tuple[str, list[dict[str, Any]]]:
+    """The beam search (forced) against the exact whole-matrix search on the suite's cases
+    (every ``every``-th of them, in the suite's order: a spread over sources, kinds, halves)."""
     import numpy as np
 
     from aligner import suite
     from aligner.global_align import DEFAULT_DESCRIPTOR, align_global
 
-    cases = suite.build_cases()
+    cases = suite.build_cases()[::every]
     store = suite.DescriptorStore()
     rows = []
     for c in cases:
@@ -300,10 +310,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--city", type=int, nargs="+", metavar="M", help="the synthetic-city rows at these test lengths")
     ap.add_argument("--tile-frames", type=int, default=4096, help="tile length of the city rows (default 4096)")
     ap.add_argument("--agreement", action="store_true", help="the beam search against the whole-matrix one on the suite")
+    ap.add_argument("--every", type=int, default=1, help="with --agreement: every N-th case of the suite (default 1)")
     args = ap.parse_args(argv)
     if args.city or args.agreement:
         work = Path(tempfile.mkdtemp(prefix="bench-city-"))
-        text, rows = (city_rows(args.city, work, args.tile_frames, args.workers) if args.city else agreement(work))
+        text, rows = (city_rows(args.city, work, args.tile_frames, args.workers, args.out) if args.city
+                      else agreement(work, args.every))
         name = "city" if args.city else "agreement"
         print(text)
         write_text_atomic(args.out / f"{name}.md", text)
