@@ -360,15 +360,8 @@ def align(
         raise AlignError("inputs mix descriptors and images: give all as (n, D) descriptors or all as images")
     if k_max is None and not global_path:
         k_max = min(i.length for i in inputs[1:]) // 2
-    if global_path:
-        from .global_align import MAX_CELLS
-
-        cells = inputs[0].length * sum(i.length for i in inputs[1:])
-        if cells > MAX_CELLS:
-            raise AlignError(f"{inputs[0].length} test frames x {sum(i.length for i in inputs[1:])} reference frames = "
-                             f"{cells:,} cells: more than the whole-matrix search takes ({MAX_CELLS:,}); "
-                             "align shorter stretches (placematch localise tiles them)")
-    elif k_max != "auto":
+    # (the global path takes any size: above global_align.MAX_CELLS cells its beam search runs)
+    if not global_path and k_max != "auto":
         try:
             k_max = check_k_max(k_max)
         except CostError as e:

@@ -53,7 +53,8 @@ JUMP_COST = 2.0
 TOLERANCE = 2
 #: ranked candidates per frame (recall@K up to 10, VPR-Bench's)
 CANDIDATES = 10
-#: the search runs whole up to this many cells (m x all reference frames)
+#: the search runs whole up to this many cells (m x all reference frames); above, the beam
+#: search of aligner.beam (linear in m)
 MAX_CELLS = 2 * 10**8
 
 

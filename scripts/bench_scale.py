@@ -219,9 +219,35 @@ def city_rows(sizes: list[int], work: Path, tile_frames: int, workers: int,
         print(f"city m={m}: {wall:.1f} s wall, {cpu:.1f} s CPU, rss {rss}, accuracy {acc['accuracy']:.4f}",
               file=sys.stderr)
         if out is not None:
+            _city_figure(rows, out / "city.png")
             write_text_atomic(out / "city.md", _city_table(rows, tile_frames, workers))
             write_text_atomic(out / "city.json", json.dumps(rows, indent=2, sort_keys=True) + "\n")
     return _city_table(rows, tile_frames, workers), rows
+
+
+def _city_figure(rows: list[dict[str, Any]], path: Path) -> None:
+    """CPU and wall seconds against m (log-log, beside a slope-1 line), and nodes per frame."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from placematch_io import save_figure
+
+    m = [r["m"] for r in rows]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.5))
+    a.loglog(m, [r["cpu s"] for r in rows], "o-", label="CPU s")
+    a.loglog(m, [r["wall s"] for r in rows], "s--", label="wall s (shared cores)")
+    a.loglog(m, [rows[0]["cpu s"] * x / m[0] for x in m], ":", color="grey", label="linear")
+    a.set_xlabel("test frames m (4 references)")
+    a.legend()
+    b.semilogx(m, [r["nodes per frame"] for r in rows], "o-")
+    b.set_ylim(0, None)
+    b.set_xlabel("test frames m")
+    b.set_ylabel("nodes per test frame")
+    fig.suptitle("beam search in tiles on the synthetic city")
+    fig.tight_layout()
+    save_figure(fig, path)
 
 
 def _city_table(rows: list[dict[str, Any]], tile_frames: int, workers: int) -> str:
@@ -253,6 +279,60 @@ def _city_table(rows: list[dict[str, Any]], tile_frames: int, workers: int) -> s
             "maximum resident set. Accuracy: a frame matched within 3 m of its place, or, off the route or where no "
             "reference covers it, not matched.\n")
     return text
+
+
+def city_sample(m: int, k: int, work: Path, tile_frames: int, workers: int) -> tuple[str, dict[str, Any]]:
+    """``k`` evenly spaced tiles of the ``m``-frame city, each exactly the task the whole run's
+    tiling gives it (the whole run's memory maps, its centring and backgrounds), on a fresh
+    LocalCluster: CPU per frame, peak RSS per worker and accuracy at that length, and the whole
+    run's CPU extrapolated from them (tiles are independent: the run is their sum)."""
+    import numpy as np
+
+    from aligner import tiles
+    from aligner.beam import CONFS as BEAM_CONFS
+    from aligner.global_align import CANDIDATES, D_MAX, HIDDEN_COST, JUMP_COST, TOLERANCE, line_half_length
+    from aligner.sequence_costs import SCALE
+    from scenes import city
+
+    t0 = time.perf_counter()
+    folder = city.generate({"test_frames": int(m)}, work / f"city-{m}", progress=True)
+    gen_s = time.perf_counter() - t0
+    test, refs, tpos, rpos = city.load(folder)
+    half = line_half_length(m, [len(r) for r in refs])
+    kw = dict(half=half, d_max=D_MAX, hidden=int(round(HIDDEN_COST * SCALE)), jump=int(round(JUMP_COST * SCALE)),
+              window=TOLERANCE, candidates=CANDIDATES + 2, conf=None)
+    plan = tiles.plan(m, tile_frames, chunk=BEAM_CONFS["default"]["chunk"], half=half)
+    pick = sorted({int(round(i)) for i in np.linspace(0, len(plan) - 1, k)})
+    tasks = [(plan[i][0], plan[i][1], tiles.WARM_UP) for i in pick]
+    data = {"test": tiles._spec(test), "refs": [tiles._spec(r) for r in refs], "kw": kw, "token": f"sample-{m}"}
+    got: list[Any] = []
+    with Executor(workers=workers, scheduler="local") as ex:
+        wall, cpu = measured(lambda: got.extend(ex.map(tiles._tile_task, tasks, shared=data, desc="tiles")), ex)
+        rss = sorted(ex.client.run(_worker_rss_mb).values())
+    frames = sum(b - a for a, b, _ in tasks)
+    offsets = np.cumsum([0] + [len(r) for r in refs])
+    right = []
+    for (a, b, _), (out, _) in zip(tasks, got):
+        st = out["state"]
+        ref = np.where(st >= 0, np.searchsorted(offsets, np.maximum(st, 0), side="right") - 1, -1)
+        frame = np.where(st >= 0, st - offsets[np.maximum(ref, 0)], -1)
+        acc = city.accuracy(ref, frame, st >= 0, tpos[a:b], rpos)
+        right.append(acc["accuracy"] * (b - a))
+    nodes = sum(s["nodes"] for _, s in got)
+    row = {"m": int(m), "tiles run": len(tasks), "tiles": len(plan), "frames run": frames, "wall s": wall, "cpu s": cpu,
+           "cpu per frame ms": 1e3 * cpu / frames, "extrapolated cpu s": cpu / frames * m,
+           "peak rss per worker MB": rss, "nodes per frame": nodes / frames, "accuracy": sum(right) / frames,
+           "generate s": gen_s, "reference frames": int(sum(len(r) for r in refs))}
+    text = (f"| m | tiles run (of) | frames run | wall s | CPU s | CPU ms / frame | whole run CPU s (extrapolated) "
+            f"| peak RSS per worker | nodes / frame | accuracy (tiles run) |\n|" + "---:|" * 10 + "\n"
+            f"| {m:,} | {len(tasks)} ({len(plan)}) | {frames:,} | {wall:.1f} | {cpu:.1f} | {row['cpu per frame ms']:.2f} "
+            f"| {row['extrapolated cpu s']:.0f} | {' / '.join(f'{x:.0f} MB' for x in rss)} | {row['nodes per frame']:.0f} "
+            f"| {row['accuracy']:.4f} |\n\n"
+            f"{len(tasks)} evenly spaced tiles of {tile_frames} frames of the {m:,}-frame city against 4 references "
+            f"({row['reference frames']:,} frames), each the task the whole run's tiling gives it (warm-up included); "
+            f"city generated in {gen_s:.0f} s; fresh {workers}-worker LocalCluster, load average "
+            f"{os.getloadavg()[0]:.1f} when done.\n")
+    return text, row
 
 
 def agreement(work: Path, every: int = 1) -> tuple[str, list[dict[str, Any]]]:
@@ -309,9 +389,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizing", action="store_true", help="only the per-frame figures of docs/SCALING.md (sizing.md)")
     ap.add_argument("--city", type=int, nargs="+", metavar="M", help="the synthetic-city rows at these test lengths")
     ap.add_argument("--tile-frames", type=int, default=4096, help="tile length of the city rows (default 4096)")
+    ap.add_argument("--sample-tiles", type=int, default=None, metavar="K",
+                    help="with one --city M: run only K evenly spaced tiles of it (city-sample.md)")
     ap.add_argument("--agreement", action="store_true", help="the beam search against the whole-matrix one on the suite")
     ap.add_argument("--every", type=int, default=1, help="with --agreement: every N-th case of the suite (default 1)")
     args = ap.parse_args(argv)
+    if args.sample_tiles:
+        text, row = city_sample(args.city[0], args.sample_tiles, Path(tempfile.mkdtemp(prefix="bench-city-")),
+                                args.tile_frames, args.workers)
+        print(text)
+        write_text_atomic(args.out / "city-sample.md", text)
+        write_text_atomic(args.out / "city-sample.json", json.dumps(row, indent=2, sort_keys=True) + "\n")
+        return 0
     if args.city or args.agreement:
         work = Path(tempfile.mkdtemp(prefix="bench-city-"))
         text, rows = (city_rows(args.city, work, args.tile_frames, args.workers, args.out) if args.city

@@ -628,11 +628,11 @@ def conf_from_args(args: argparse.Namespace) -> dict[str, Any]:
         from aligner.global_align import MAX_CELLS
 
         m, ms = runs[0][1], [n for _, n in runs[1:]]
-        if m * sum(ms) > MAX_CELLS:
-            raise AlignError(f"{m} test frames x {sum(ms)} reference frames = {m * sum(ms):,} cells: more than the "
-                             f"whole-matrix search takes ({MAX_CELLS:,}); use placematch localise, which tiles them")
-        resources.check(resources.estimate_global(m, ms, size), "align",
-                        hint="align shorter runs, or use placematch localise, which tiles them")
+        # above MAX_CELLS the beam search runs (aligner.beam): its bands take O(chunk) memory,
+        # not the whole matrix this estimates
+        if m * sum(ms) <= MAX_CELLS:
+            resources.check(resources.estimate_global(m, ms, size), "align",
+                            hint="align shorter runs, or use placematch localise, which tiles them")
     elif velocity_path and conf["k_max"] == "auto":
         # the velocity path's network is its band, not the whole reference: estimate that
         from aligner.velocity_align import common_half_width
