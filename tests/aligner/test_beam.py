@@ -78,23 +78,25 @@ def test_recovers_after_a_detour_or_a_jump(tmp_path, detour):
 
 
 def test_nodes_and_memory_do_not_grow_with_the_run(tmp_path):
-    conf = {"chunk": 64, "overlap": 20, "beams": 2}
+    # short lines and chunks, so that a band is small beside the reference at both lengths
+    # (a band clipped at the reference's ends would flatter the short run)
+    conf = {"chunk": 16, "overlap": 5, "beams": 2}
     counts = {}
     for m in (1000, 4000):
         test, refs, _, _ = _city(tmp_path / str(m), test_frames=m, references=1, seed=1, detour=None,
                                  coverage=[[0.0, 1.0]])
-        s = beam.BeamSearch(test, refs, half=20, conf=conf, **KW)
+        s = beam.BeamSearch(test, refs, half=5, conf=conf, **KW)
         s.run()
         counts[m] = s.stats
-    rows = 64 + 2 * 20
-    # a chunk's band: at most 2 x beams windows (continuation + relocalisation) of the reach
-    # of D_MAX over its rows, whatever m
+    rows = 16 + 2 * 5
+    # a chunk's band: at most 2 x beams windows (continuation + relocalisation), each the
+    # reach of D_MAX over its rows plus the margins, whatever m
     bound = rows * 2 * 2 * (D_MAX * rows + 2 * (32 + 8) + 1)
     for st in counts.values():
         assert st["peak_chunk_cells"] <= bound
-    per_frame = {m: st["nodes"] / m for m, st in counts.items()}
-    assert per_frame[4000] <= 1.15 * per_frame[1000]
-    assert counts[4000]["peak_chunk_cells"] <= 1.15 * counts[1000]["peak_chunk_cells"]
+    for key in ("nodes", "coarse_nodes"):
+        per_frame = {m: st[key] / m for m, st in counts.items()}
+        assert per_frame[4000] <= 1.15 * per_frame[1000], key
 
 
 @pytest.mark.parametrize("conf, word", [
