@@ -25,24 +25,34 @@ state, jumps and free ends -- on a band of the matrix that follows a few hypothe
    is the model's advance, a move between windows is the model's jump (overlapping windows
    of one reference are merged first, so no free advance is turned into a jump).
 5. **Relocalisation.** At the start, every :data:`RELOCALISE_EVERY` chunks, and when a
-   chunk loses its hypotheses (more than :data:`LOST_HIDDEN` of its core goes hidden
-   or is unsure, see :meth:`BeamSearch.lost`, or it has no hypothesis), a coarse global look -- block means of ``s`` frames of the test
-   around the chunk against block means of every reference, the same sequence costs and
-   search at ``1/s`` scale, ``s`` chosen so the look stays under :data:`COARSE_CELLS` --
-   proposes new hypotheses, and a lost chunk is searched again with them. So a detour, a
-   jump ahead or a change of reference is recovered within the chunk where it happens.
+   chunk loses its hypotheses (more than :data:`LOST_HIDDEN` of its core is hidden or
+   unsure, :meth:`BeamSearch.lost`, or it has no hypothesis), a coarse global look --
+   block means of ``s`` frames of the test around the chunk against block means of every
+   reference, the same sequence costs and search at ``1/s`` scale, ``s`` the smallest power
+   of two that keeps the look under :data:`COARSE_CELLS` -- proposes new hypotheses, and a
+   lost chunk is searched again with them. So a detour, a jump ahead or a change of
+   reference is recovered within the chunk where it happens.
 
-Work and memory per chunk are bounded by ``BEAMS x (D_MAX (CHUNK + 2 OVERLAP) + 2 MARGIN)``
-columns x ``CHUNK + 2 OVERLAP`` rows: the search is O(m) in nodes and O(1) in memory beyond
-the per-frame outputs (a relocalisation adds O(S / s^2) nodes). The counts are in
-:attr:`BeamPath.stats` (``nodes``, ``peak_chunk_cells``).
+Nodes per chunk are at most ``2 BEAMS`` windows of ``D_MAX (CHUNK + 2 OVERLAP) + 2 (MARGIN
++ s) + 1`` columns, times ``CHUNK + 2 OVERLAP`` rows, and a look at most ``COARSE_CELLS``:
+constants, never growing with ``m``, so the search is O(m) in nodes, and its memory is that
+of one chunk plus the per-frame outputs (O(m), ~250 B a frame) and the block means of the
+references (O(S / s)). The counts are in :attr:`BeamPath.stats` (``nodes``,
+``peak_chunk_cells``, ``coarse_nodes``, ``relocalisations``, ``researched``).
 
 Where the band holds the whole matrix's optimum path, the band's optimum is that path (the
-band is a subset of the states, and the path is in it); the confidences (min-marginals)
-are the chunk's, re-based on the whole path's energy. Failure rate against the exact
-whole-matrix search, measured on the suite's cases with the fallback forced
-(``scripts/bench_scale.py --agreement``, docs/results/scale/agreement.md): see
-docs/SCALING.md.
+band is a subset of the states, and the path is in it; a test holds it); elsewhere the
+beam's energy can only be above the optimum. The confidences (min-marginals) are the
+chunk's, re-based on the whole path's energy.
+
+Measured against the exact whole-matrix search on the suite's cases, the beam forced by
+``max_cells=0`` (``scripts/bench_scale.py --agreement --every 4``: 28 cases, 15,934 test
+frames; docs/results/scale/agreement.md): the pick differs on 1.13 % of the frames (frame-
+weighted; on 23 of 28 cases on none), the beam's energy is above the exact optimum on 4 of
+28 cases (stop-and-go, two multi- reference cases, one Gardens Point pair: a search error
+of the beam, at most 9.5 z units over a run) and never below it; mean accuracy within +-2
+frames 0.8975 both (beam - whole per case -0.007 .. +0.006). The stride of 4 picked seed-0
+cases only (the tuning half).
 """
 from __future__ import annotations
 
