@@ -49,7 +49,7 @@ Measured against the exact whole-matrix search on the suite's cases, the beam fo
 ``max_cells=0`` (``scripts/bench_scale.py --agreement --every 4``: 28 cases, 15,934 test
 frames; docs/results/scale/agreement.md): the pick differs on 1.13 % of the frames (frame-
 weighted; on 23 of 28 cases on none), the beam's energy is above the exact optimum on 4 of
-28 cases (stop-and-go, two multi- reference cases, one Gardens Point pair: a search error
+28 cases (stop-and-go, two multi-reference cases, one Gardens Point pair: a search error
 of the beam, at most 9.5 z units over a run) and never below it; mean accuracy within +-2
 frames 0.8975 both (beam - whole per case -0.007 .. +0.006). The stride of 4 picked seed-0
 cases only (the tuning half).
