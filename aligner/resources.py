@@ -77,8 +77,10 @@ class Estimate:
         """For :func:`estimate_global`: ``nodes`` are the whole matrix's cells."""
         frames = (f"{self.frames:,} frames of {self.size[0]}x{self.size[1]}" if self.frame_bytes else
                   f"the ready descriptors of {self.frames:,} frames")
-        return (f"{frames} ({_gb(self.frame_bytes + self.descriptor_bytes)} with descriptors), and a search over "
-                f"{self.nodes:,} cells whose working arrays take {_gb(self.network_bytes)} at their peak")
+        search = (f"a search over {self.nodes:,} cells whose working arrays take {_gb(self.network_bytes)} at their "
+                  "peak") if self.nodes else (f"the beam search (above the whole-matrix limit), whose bands and "
+                                              f"results take {_gb(self.network_bytes)}")
+        return f"{frames} ({_gb(self.frame_bytes + self.descriptor_bytes)} with descriptors), and {search}"
 
     def describe(self) -> str:
         w, h = self.size
@@ -409,6 +411,30 @@ def global_hint(test_frames: int, ref_frames: Sequence[int], size: tuple[int, in
             "shorter references (a folder each)")
 
 
+#: the beam search's working bytes beyond the runs and its per-frame results: one chunk's
+#: bands (up to 2 x BEAMS windows of D_MAX x (CHUNK + 2 OVERLAP) + 2 MARGIN frames over
+#: CHUNK + 2 OVERLAP rows, about 1.6 M cells at ~30 B: costs, filter, search) and the coarse
+#: look (COARSE_CELLS), rounded up; numba's runtime besides
+BEAM_WORK_BYTES = 160 * 2**20
+#: per test frame and reference, the beam's results (state, marginals, candidates, per
+#: reference best states and marginals, all int64)
+BEAM_FRAME_BYTES = 8 * 40
+
+
+def estimate_beam(test_frames: int, ref_frames: Sequence[int], size: tuple[int, int] | None, *,
+                  descriptor_length: int | None = None, frames: bool = True) -> Estimate:
+    """Bytes the default needs above :data:`aligner.global_align.MAX_CELLS`, where the beam
+    search runs: the runs (as :func:`estimate_global` counts them), its bands and coarse
+    look (:data:`BEAM_WORK_BYTES`), numba's runtime and the per-frame results. A bound from
+    the arrays' sizes, not measured at three sizes as the whole-matrix estimate is."""
+    two = estimate_global(1, [1], size, descriptor_length=descriptor_length, frames=frames)  # one frame of each run
+    m, ns = int(test_frames), [int(n) for n in ref_frames]
+    count = m + sum(ns)
+    return Estimate(frames=count, size=two.size, frame_bytes=two.frame_bytes * count // 2,
+                    descriptor_bytes=two.descriptor_bytes * count // 2, nodes=0, arcs=0,
+                    network_bytes=BEAM_WORK_BYTES + JIT_RUNTIME_BYTES + BEAM_FRAME_BYTES * m * max(1, len(ns)))
+
+
 def check_global_inputs(
     test: str | os.PathLike,
     refs: Sequence[str | os.PathLike],
@@ -459,18 +485,14 @@ def check_global_inputs(
     elif size is None:
         wh = file_header_dims(first) or image_size(test)
         size = working_size(*wh, max_width=max_width)
-    cells = m * sum(ns)
-    if cells > MAX_CELLS:
-        fit = MAX_CELLS // max(1, sum(ns))
-        how = (f"align the test in stretches of at most {fit:,} frames (a folder each) against these references, "
-               "or give fewer references") if fit >= 50 else (
-               f"the {len(ns)} references ({sum(ns):,} frames) leave room for fewer than 50 test frames: give fewer "
-               "or shorter references")
-        raise ResourceError(f"{m:,} test frames x {sum(ns):,} reference frames = {cells:,} cells, more than "
-                            f"the whole-matrix search takes ({MAX_CELLS:,}); {how}")
     if D is None:
         D = _length(descriptor, size)
-    est = estimate_global(m, ns, size, descriptor_length=D, frames=not features)
+    if m * sum(ns) > MAX_CELLS:
+        # above the whole-matrix limit the beam search runs (aligner.beam): bands around a few
+        # hypotheses, O(chunk) work, so what must fit is the runs and the per-frame results
+        est = estimate_beam(m, ns, size, descriptor_length=D, frames=not features)
+    else:
+        est = estimate_global(m, ns, size, descriptor_length=D, frames=not features)
     limit, why = memory_limit()
     if est.total_bytes > limit:
         raise ResourceError(f"{what} would need about {_gb(est.total_bytes)} of memory for {est.describe_global()}; "

@@ -64,25 +64,29 @@ def no_frame_read(monkeypatch):
     monkeypatch.setattr(cv2, "imread", fail)
 
 
-def test_ten_references_of_100k_frames_refused_before_any_frame_is_read(city, no_frame_read, tmp_path, capsys):
+def test_ten_references_of_100k_frames_refused_before_any_frame_is_read(city, no_frame_read, tmp_path, capsys,
+                                                                        monkeypatch):
+    """10^11 cells: above the whole-matrix limit the beam search would run, so what must fit
+    is the runs themselves (1.1 M frames and their descriptors: about 7 GB); under a 4 GB
+    limit that is refused from the listing and one header, and the hint is one that works
+    for these inputs (no test stretch helps: the references alone are too big)."""
+    monkeypatch.setenv("PLACEMATCH_MAX_MEMORY", "4G")
     test, refs = city
     args = ["align", "--test", str(test), *(a for r in refs for a in ("--ref", str(r))), "--out", str(tmp_path / "o")]
     with pytest.raises(SystemExit) as e:
         cli_main(args)
     assert e.value.code == 2
     err = capsys.readouterr().err
-    cells = FRAMES * FRAMES * 10
-    assert f"{cells:,} cells" in err and "Traceback" not in err
-    # the hint is one that works for these inputs: a test stretch these references leave room for
-    fit = MAX_CELLS // (10 * FRAMES)
-    assert f"stretches of at most {fit:,} frames" in err
+    assert f"{11 * FRAMES:,} frames of 64x32" in err and "beam search" in err and "Traceback" not in err
+    assert "give fewer or shorter references" in err
     assert "--size" not in err and "--k-max" not in err and "localise" not in err
     assert not (tmp_path / "o").exists()
 
 
-def test_features_of_100k_rows_refused_from_their_headers(city, no_frame_read, tmp_path, capsys):
+def test_features_of_100k_rows_refused_from_their_headers(city, no_frame_read, tmp_path, capsys, monkeypatch):
     """``--features`` files (sparse: 100,000 x 4096 float32, 1.6 GB each, none written) are
     judged by their .npy headers, memory-mapped, not loaded."""
+    monkeypatch.setenv("PLACEMATCH_MAX_MEMORY", "4G")
     test, refs = city
     paths = []
     for name in ["run"] + [f"ref{i}" for i in range(10)]:
@@ -95,7 +99,7 @@ def test_features_of_100k_rows_refused_from_their_headers(city, no_frame_read, t
         cli_main(args)
     assert e.value.code == 2
     err = capsys.readouterr().err
-    assert "cells" in err and "--size" not in err
+    assert f"ready descriptors of {11 * FRAMES:,} frames" in err and "--size" not in err
 
 
 def test_memory_refusal_hint_works_for_the_inputs(tmp_path, monkeypatch, no_frame_read):
@@ -164,15 +168,16 @@ def test_localise_refuses_the_same_before_reading(city, tmp_path, capsys, monkey
     mapped.mkdir()
     for r in refs:  # (localise counts links to one folder as one reference: 100,000 frames)
         (mapped / r.name).symlink_to(r, target_is_directory=True)
-    test = _frame_folder(tmp_path / "walk", 2_100)  # 2,100 x 100,000 cells
+    test = _frame_folder(tmp_path / "walk", 2_100)  # 2,100 x 100,000 cells: the beam search's
+    monkeypatch.setenv("PLACEMATCH_MAX_MEMORY", "300M")  # the runs (0.7 GB) do not fit
     for name in ("_read_frame_file", "_decode", "read_frames"):
         monkeypatch.setattr(sequences, name, lambda *a, **k: pytest.fail("a frame was read before the refusal"))
     with pytest.raises(SystemExit) as e:
         cli_main(["localise", "--map", str(mapped), "--test", str(test), "--out", str(tmp_path / "o")])
     assert e.value.code == 2
     err = capsys.readouterr().err
-    assert f"test run {test}" in err and f"{2_100 * FRAMES:,} cells" in err, err
-    assert f"stretches of at most {MAX_CELLS // FRAMES:,} frames" in err
+    assert f"test run {test}" in err and "beam search" in err, err
+    assert "give fewer or shorter references" in err
 
 
 def test_velocity_band_refusal_names_no_k_max(tmp_path, capsys, monkeypatch):
