@@ -15,7 +15,6 @@ import pytest
 
 import aligner.sequences as sequences
 from aligner import features, resources
-from aligner.global_align import MAX_CELLS
 from placeenv.cli import main as cli_main
 
 from reliability_helpers import write_frames
