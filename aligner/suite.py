@@ -34,16 +34,19 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .matches import Matches
+from .suite_sources import GENERATED
 
 #: test frames within this many frames of the true match are right (VPR-Bench's +-2)
 TOLERANCE = 2
 #: where the real runs live, relative to the project root
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
-#: the sources: name -> (folder below the data root, run names, working size or None)
+#: the sources: name -> (folder below the data root, run names, working size or None); the
+#: generated ones (:mod:`aligner.suite_sources`) live in the suite's cache, rendered on first use
 SOURCES: dict[str, tuple[str, tuple[str, ...], tuple[int, int] | None]] = {
     "nordland": ("nordland_trimmed_first_half", ("summer", "winter"), None),
     "gardens": ("gardens_point_walking", ("day_left", "day_right", "night_right"), (320, 180)),
+    **{name: (f"<cache>/suite/{family}/{variant}", runs, None) for name, (family, variant, runs) in GENERATED.items()},
 }
 
 KINDS = ("sync", "double", "triple", "half", "smooth", "stop_go", "two_speeds", "middle_third", "test_longer",
@@ -201,8 +204,8 @@ def build_cases(sources: Sequence[str] = ("nordland", "gardens"), seeds: Sequenc
     for source in sources:
         if source not in SOURCES:
             raise SuiteError(f"unknown source {source!r}; known: {', '.join(SOURCES)}")
-        folder, runs, _ = SOURCES[source]
-        counts = {r: len(list_images(root / folder / r)) for r in runs}
+        _, runs, _ = SOURCES[source]
+        counts = {r: len(list_images(run_folder(source, r, root))) for r in runs}
         pairs = [(runs[0], runs[1]), (runs[1], runs[0])] if len(runs) == 2 else \
             [(runs[0], runs[2]), (runs[2], runs[1]), (runs[1], runs[0])]
         for kind in kinds:
@@ -227,6 +230,16 @@ def build_cases(sources: Sequence[str] = ("nordland", "gardens"), seeds: Sequenc
 # --------------------------------------------------------------------------- descriptors
 
 
+def run_folder(source: str, run: str, data_root: Path | None = None) -> Path:
+    """The folder of one source run's frames: below the data root, or a generated source's
+    in the suite's cache (rendered there on first use)."""
+    if source in GENERATED:
+        from .suite_sources import run_folder as generated_run
+
+        return generated_run(source, run)
+    return (Path(data_root) if data_root is not None else SHARED_DATA) / SOURCES[source][0] / run
+
+
 class DescriptorStore:
     """Each source run's descriptors, computed once per descriptor name and kept in memory
     for every case of the suite (cases index them; no frame is decoded twice)."""
@@ -241,8 +254,7 @@ class DescriptorStore:
             from .descriptors import get_extractor
             from .sequences import load_sequence
 
-            folder, _, size = SOURCES[source]
-            seq = load_sequence(self.root / folder / run, size=size)
+            seq = load_sequence(run_folder(source, run, self.root), size=SOURCES[source][2])
             self._mem[key] = np.asarray(get_extractor(descriptor)(seq.images), dtype=np.float32)
         return self._mem[key]
 

@@ -191,6 +191,29 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
         },
         "test": "afternoon",
     },
+    "long-route": {
+        "description": (
+            "Long route: a car's forward camera through 7.6 km of suburb (houses, shops, parked "
+            "cars, street lamps, trees, a distant skyline), driven three times, by day, at dusk and "
+            "in winter (snow, overcast), each with its own parked cars. Synchronised (one constant "
+            "12.5 m/s profile at 5 fps: 2.5 m between frames, frame j is the same place in every "
+            "run), 3,000 frames a run: the held-out suite's long generated source "
+            "(aligner.suite_sources), which re-times it by indexing. Winter is the test."
+        ),
+        "fps": 5.0,
+        "frames": 3000,
+        "synchronised": True,
+        "route": {"length": 7600.0},
+        "world": {"far_field": {"skyline": True, "skyline_density": 0.012}},
+        "camera": {"height": 1.5, "fov_deg": 75.0, "lateral_offset": 1.6, "pitch_deg": -2.0},
+        "speed": {"kind": "constant", "speed": 12.5},
+        "runs": {
+            "day": _run({"preset": "day", "dynamic_seed": 1}, {"jitter_seed": 1}),
+            "dusk": _run({"preset": "dusk", "dynamic_seed": 2}, {"jitter_seed": 2}),
+            "winter": _run({"preset": "winter", "dynamic_seed": 3}, {"jitter_seed": 3}),
+        },
+        "test": "winter",
+    },
     "demo": {
         "description": (
             "A small fast scenario for tests and the demo: a 300 m suburban street at 160x120, "

@@ -1,10 +1,13 @@
 """run matchers on the held-out suite: long re-timed, partial and multi-reference cases, tuning and check halves
 
     placematch suite --out DIR [--methods default,dag,seqslam] [--method module:function]
-                     [--seeds 0,1] [--sources nordland,gardens] [--kinds sync,double,...] [--quick]
+                     [--seeds 0,1] [--sources nordland,gardens,generated,generated64] [--kinds sync,double,...]
+                     [--workers N] [--quick]
 
 The cases (:mod:`aligner.suite`) are built from the real runs in ``../shared/data`` (or
-``--data DIR``) by indexing their descriptors: exact truth, no frame copied. Even seeds
+``--data DIR``) and from long generated runs (:mod:`aligner.suite_sources`: 3 x 3,000
+frames, rendered once into the cache on first use with ``--workers`` processes, at their
+native size and at 64x32) by indexing their descriptors: exact truth, no frame copied. Even seeds
 are the tuning half, odd seeds the check half; the table shows both, side by side, with
 the default's model check (is the truth's energy the lowest?). Writes, atomically,
 ``suite.md`` (the table), ``suite.json`` (every row, with the seed and the configuration)
@@ -20,6 +23,7 @@ from placematch_io import add_force_argument, output_path
 
 from ..atomic import OutputSet, check_output_folder, write_text_atomic
 from ..suite import KINDS, SHARED_DATA, SOURCES, SuiteError, build_cases, figure, resolve_method, run_suite, table, to_json
+from ..suite_sources import GENERATED
 
 OUTPUTS = ("suite.md", "suite.json", "suite.png")
 #: the methods of a plain ``placematch suite``
@@ -40,6 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--kinds", default=None, help=f"case kinds ({', '.join(KINDS)}; default all)")
     parser.add_argument("--data", type=Path, default=None, help=f"the real data's folder (default {SHARED_DATA})")
     parser.add_argument("--quick", action="store_true", help="a few Gardens Point cases of both halves")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes rendering a generated source on its first use (default: all cores)")
     parser.add_argument("--no-plot", action="store_true", help="write no suite.png")
 
 
@@ -72,18 +78,24 @@ def run(args: argparse.Namespace) -> int:
     for k in kinds:
         if k not in KINDS:
             raise SuiteError(f"--kinds: unknown kind {k!r}; known: {', '.join(KINDS)}")
+    if args.workers is not None and args.workers < 1:
+        raise SuiteError(f"--workers must be a positive integer, got {args.workers}")
     root = args.data if args.data is not None else SHARED_DATA
-    for s in sources:
+    for s in (s for s in sources if s not in GENERATED):
         folder = root / SOURCES[s][0]
         if not folder.is_dir():
             raise SuiteError(f"--data: {folder} does not exist (the suite's real runs; see ../shared/data/README.md)")
     inputs = [("--data", root)]
     check_output_folder(args.out, "--out", OUTPUTS, args.force, inputs)
+    from ..suite_sources import prepare, provenance
+
+    prepare(sources, workers=args.workers, progress=True)  # rendered once, reused after (the cache's record)
     cases = build_cases(sources, seeds, kinds, data_root=root)
     results = run_suite(cases, methods, progress=True, data_root=root)
     text = table(results)
     record = {"methods": methods, "seeds": seeds, "sources": sources, "kinds": kinds,
-              "halves": {"tuning": "even seeds", "check": "odd seeds"}, "rows": json.loads(to_json(results))}
+              "halves": {"tuning": "even seeds", "check": "odd seeds"}, "generated": provenance(sources),
+              "rows": json.loads(to_json(results))}
     from ..global_align import model_conf
 
     record["default_model"] = model_conf()
