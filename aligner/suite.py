@@ -34,19 +34,22 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .matches import Matches
-from .suite_sources import GENERATED
 
 #: test frames within this many frames of the true match are right (VPR-Bench's +-2)
 TOLERANCE = 2
 #: where the real runs live, relative to the project root
 SHARED_DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 
-#: the sources: name -> (folder below the data root, run names, working size or None); the
-#: generated ones (:mod:`aligner.suite_sources`) live in the suite's cache, rendered on first use
+#: the long generated sources: name -> their runs, in the preset's order. Their frames are in
+#: the suite's cache, rendered on first use by :data:`GENERATOR`, a module of the package that
+#: may import the renderer (``aligner`` does not), reached by name only when one is asked for
+GENERATED: dict[str, tuple[str, ...]] = {"generated": ("day", "dusk", "winter"), "generated64": ("day", "dusk", "winter")}
+GENERATOR = "placeenv.suite_sources"
+#: the sources: name -> (folder below the data root, run names, working size or None)
 SOURCES: dict[str, tuple[str, tuple[str, ...], tuple[int, int] | None]] = {
     "nordland": ("nordland_trimmed_first_half", ("summer", "winter"), None),
     "gardens": ("gardens_point_walking", ("day_left", "day_right", "night_right"), (320, 180)),
-    **{name: (f"<cache>/suite/{family}/{variant}", runs, None) for name, (family, variant, runs) in GENERATED.items()},
+    **{name: (f"<cache>/suite ({GENERATOR})", runs, None) for name, runs in GENERATED.items()},
 }
 
 KINDS = ("sync", "double", "triple", "half", "smooth", "stop_go", "two_speeds", "middle_third", "test_longer",
@@ -230,13 +233,16 @@ def build_cases(sources: Sequence[str] = ("nordland", "gardens"), seeds: Sequenc
 # --------------------------------------------------------------------------- descriptors
 
 
+def generator() -> Any:
+    """The module that renders the generated sources (:data:`GENERATOR`)."""
+    return importlib.import_module(GENERATOR)
+
+
 def run_folder(source: str, run: str, data_root: Path | None = None) -> Path:
     """The folder of one source run's frames: below the data root, or a generated source's
     in the suite's cache (rendered there on first use)."""
     if source in GENERATED:
-        from .suite_sources import run_folder as generated_run
-
-        return generated_run(source, run)
+        return generator().run_folder(source, run)
     return (Path(data_root) if data_root is not None else SHARED_DATA) / SOURCES[source][0] / run
 
 

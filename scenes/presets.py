@@ -198,7 +198,7 @@ _PRESET_OVERRIDES: dict[str, dict[str, Any]] = {
             "in winter (snow, overcast), each with its own parked cars. Synchronised (one constant "
             "12.5 m/s profile at 5 fps: 2.5 m between frames, frame j is the same place in every "
             "run), 3,000 frames a run: the held-out suite's long generated source "
-            "(aligner.suite_sources), which re-times it by indexing. Winter is the test."
+            "(placeenv.suite_sources), which re-times it by indexing. Winter is the test."
         ),
         "fps": 5.0,
         "frames": 3000,

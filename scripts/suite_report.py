@@ -34,7 +34,9 @@ def section(record: dict) -> str:
     lines = ["## 8. The default on the held-out suite (issue 24)", "",
              "Written by `scripts/suite_report.py` (`placematch suite --methods " + ",".join(methods) + "`; every row "
              "in `docs/results/suite/suite.md` and `.json`, the figure `suite.png`). "
-             f"{len(cases)} cases from Nordland (1,788 cross-season frames at 64x32) and Gardens Point, each a seeded "
+             f"{len(cases)} cases from Nordland (1,788 cross-season frames at 64x32), Gardens Point and the long "
+             "generated route (`generated`: three synchronised runs of 3,000 frames, day, dusk and winter, at 320x240; "
+             "`generated64`: the same frames at 64x32), each a seeded "
              "stretch of the route re-timed (2x, 3x, 0.5x, smooth 0.4-2x, stop-and-go, two speeds), cut (a middle "
              "third; the test longer than the reference), with a detour the reference never saw, or against 2-4 "
              "references of different coverage and speed. Even seeds are the tuning half (every constant of the "
@@ -57,8 +59,8 @@ def section(record: dict) -> str:
                      + f" | {min(x['accuracy'] for x in d):.3f} | {ge} of {len(cs)} | {np.mean(aucs):.3f}, "
                      f"{min(aucs):.3f}, {sum(a >= 0.95 for a in aucs)} of {len(aucs)} | {errs} of {len(cs)} | {gap:.3f} |")
     lines += ["", "Per source (check half, default): " + "; ".join(
-        f"{s} {np.mean([v['default']['accuracy'] for c, v in cases.items() if c.startswith(s) and v['default']['half'] == 'check']):.3f}"
-        for s in ("nordland", "gardens")) + ".", ""]
+        f"{s} {np.mean([v['default']['accuracy'] for c, v in cases.items() if c.startswith(s + '/') and v['default']['half'] == 'check']):.3f}"
+        for s in record.get("sources", ("nordland", "gardens"))) + ".", ""]
     worst = sorted((v["default"] for v in cases.values()), key=lambda x: x["accuracy"])[:5]
     lines += ["The five hardest cases for the default: " + "; ".join(f"{w['case']} ({w['frames']} frames) {w['accuracy']:.3f}"
                                                              for w in worst) + ".", ""]

@@ -5,10 +5,10 @@
                      [--workers N] [--quick]
 
 The cases (:mod:`aligner.suite`) are built from the real runs in ``../shared/data`` (or
-``--data DIR``) and from long generated runs (:mod:`aligner.suite_sources`: 3 x 3,000
-frames, rendered once into the cache on first use with ``--workers`` processes, at their
-native size and at 64x32) by indexing their descriptors: exact truth, no frame copied. Even seeds
-are the tuning half, odd seeds the check half; the table shows both, side by side, with
+``--data DIR``) and from long generated runs (3 x 3,000 frames at 320x240 and at 64x32,
+rendered once into the cache on first use with ``--workers`` processes:
+:mod:`placeenv.suite_sources`) by indexing their descriptors: exact truth, no frame copied.
+Even seeds are the tuning half, odd seeds the check half; the table shows both, side by side, with
 the default's model check (is the truth's energy the lowest?). Writes, atomically,
 ``suite.md`` (the table), ``suite.json`` (every row, with the seed and the configuration)
 and ``suite.png`` (every case's accuracy per method, both halves).
@@ -22,8 +22,8 @@ from pathlib import Path
 from placematch_io import add_force_argument, output_path
 
 from ..atomic import OutputSet, check_output_folder, write_text_atomic
-from ..suite import KINDS, SHARED_DATA, SOURCES, SuiteError, build_cases, figure, resolve_method, run_suite, table, to_json
-from ..suite_sources import GENERATED
+from ..suite import (GENERATED, KINDS, SHARED_DATA, SOURCES, SuiteError, build_cases, figure, generator, resolve_method,
+                     run_suite, table, to_json)
 
 OUTPUTS = ("suite.md", "suite.json", "suite.png")
 #: the methods of a plain ``placematch suite``
@@ -87,14 +87,14 @@ def run(args: argparse.Namespace) -> int:
             raise SuiteError(f"--data: {folder} does not exist (the suite's real runs; see ../shared/data/README.md)")
     inputs = [("--data", root)]
     check_output_folder(args.out, "--out", OUTPUTS, args.force, inputs)
-    from ..suite_sources import prepare, provenance
-
-    prepare(sources, workers=args.workers, progress=True)  # rendered once, reused after (the cache's record)
+    generated = [s for s in sources if s in GENERATED]
+    if generated:  # rendered once, reused after (the cache's record)
+        generator().prepare(generated, workers=args.workers, progress=True)
     cases = build_cases(sources, seeds, kinds, data_root=root)
     results = run_suite(cases, methods, progress=True, data_root=root)
     text = table(results)
     record = {"methods": methods, "seeds": seeds, "sources": sources, "kinds": kinds,
-              "halves": {"tuning": "even seeds", "check": "odd seeds"}, "generated": provenance(sources),
+              "halves": {"tuning": "even seeds", "check": "odd seeds"}, "generated": generator().provenance(generated) if generated else {},
               "rows": json.loads(to_json(results))}
     from ..global_align import model_conf
 

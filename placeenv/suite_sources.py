@@ -1,4 +1,8 @@
-"""The suite's generated sources: long routes rendered once, on first use, into a cache the suite owns.
+"""The held-out suite's generated sources: long routes rendered once, on first use, into a cache the suite owns.
+
+Here, not in :mod:`aligner.suite`, because rendering needs :mod:`scenes` and ``aligner`` does
+not import it: the suite reaches this module by name (:data:`aligner.suite.GENERATOR`) only
+when a generated source is asked for.
 
 The real runs of the suite are short (Gardens Point, 200 frames) or few (Nordland, one
 pair). A *family* here is one scenes preset rendered headless (``scenes.generate``, its
@@ -25,27 +29,26 @@ The cache (``placematch_io.cache_root()``, ``$PLACEMATCH_CACHE`` if set):
 """
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import hashlib
 import json
 import os
 import shutil
 import time
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Sequence
 
 import placematch_io
+
+from .scenario import _file_lock
 
 #: the families: a scenes preset (with overrides) and the size of its downsampled copy
 FAMILIES: dict[str, dict[str, Any]] = {
     "long-route": {"preset": "long-route", "overrides": {}, "small_size": (64, 32)},
 }
-#: the suite's generated sources: name -> (family, "native" or "small", the preset's runs in its order:
-#: written out here so that listing the sources imports no renderer; a test checks them against the preset)
-GENERATED: dict[str, tuple[str, str, tuple[str, ...]]] = {
-    "generated": ("long-route", "native", ("day", "dusk", "winter")),
-    "generated64": ("long-route", "small", ("day", "dusk", "winter")),
+#: the suite's generated sources (:data:`aligner.suite.GENERATED` lists their runs): name -> (family, "native" or "small")
+GENERATED: dict[str, tuple[str, str]] = {
+    "generated": ("long-route", "native"),
+    "generated64": ("long-route", "small"),
 }
 #: what the layout of an entry is; a change makes every older entry stale
 FORMAT = 1
@@ -73,11 +76,18 @@ def family_config(family: str) -> dict[str, Any]:
     return check_config(get_preset(fam["preset"], fam["overrides"]))
 
 
+def run_names(source: str) -> tuple[str, ...]:
+    """The runs of a generated source, in its preset's order."""
+    family, _ = _source(source)
+    from scenes.presets import get_preset
+
+    return tuple(get_preset(FAMILIES[family]["preset"], FAMILIES[family]["overrides"])["runs"])
+
+
 def _source(source: str) -> tuple[str, str]:
     if source not in GENERATED:
         raise SourceError(f"unknown generated source {source!r}; known: {', '.join(GENERATED)}")
-    family, variant, _ = GENERATED[source]
-    return family, variant
+    return GENERATED[source]
 
 
 def _small_name(family: str) -> str:
@@ -86,12 +96,15 @@ def _small_name(family: str) -> str:
 
 
 def record(family: str) -> dict[str, Any]:
-    """What determines an entry's frames: family, seed, configuration, small size, format; and its digest."""
+    """The record of an entry: family, seed, configuration, small size, format, and the digest of
+    what of it determines the frames (not the configuration's name or description: a reworded
+    description renders nothing again)."""
     conf = family_config(family)
     fam = FAMILIES[family]
     body = {"family": family, "format": FORMAT, "preset": fam["preset"], "seed": int(conf["seed"]),
             "config": conf, "small_size": [int(v) for v in fam["small_size"]]}
-    text = json.dumps(body, sort_keys=True, separators=(",", ":"))
+    frames = {**body, "config": {k: v for k, v in conf.items() if k not in ("name", "description")}}
+    text = json.dumps(frames, sort_keys=True, separators=(",", ":"))
     return {**body, "digest": hashlib.sha256(text.encode()).hexdigest()}
 
 
@@ -160,17 +173,6 @@ def is_current(folder: Path, digest: str) -> bool:
                for v in rec.get("variants", ()))
 
 
-@contextlib.contextmanager
-def _lock(path: Path) -> Iterator[None]:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a") as f:
-        fcntl.flock(f, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(f, fcntl.LOCK_UN)
-
-
 def ensure_family(family: str, *, workers: int | None = None, progress: bool = True) -> Path:
     """The cache folder of ``family``, rendered and downsampled on first use (or when stale).
 
@@ -182,11 +184,11 @@ def ensure_family(family: str, *, workers: int | None = None, progress: bool = T
     final = entry_dir(family)
     if is_current(final, rec["digest"]):
         return final
-    with _lock(final.with_name(f".{family}.lock")):
+    with _file_lock(final.with_name(f".{family}.lock")):
         if is_current(final, rec["digest"]):  # another process built it while we waited
             return final
-        small = _small_name(family)
-        placematch_io.check_output_folder(final, "generated source cache", (SOURCE_FILE, NATIVE, small))
+        # a folder (or nothing) where something writable can be made; whose files are whose: below
+        placematch_io.check_output_folder(final, "generated source cache")
         if final.exists() or final.is_symlink():
             bad = foreign_entry(final) if final.is_dir() and not final.is_symlink() else final
             if bad is not None:
@@ -228,6 +230,9 @@ def _staging(final: Path, rec: dict[str, Any]) -> Path:
 def _build(staging: Path, family: str, rec: dict[str, Any], workers: int | None, progress: bool) -> None:
     from scenes.generate import main as generate
 
+    # frames an interrupted build left (scenes.generate resumes them): the seconds below are this build's only
+    resumed = sum(1 for _ in (staging / NATIVE).glob("*/frames/*.png")) + \
+        sum(1 for _ in (staging / NATIVE).glob(".*.partial/frames/*.png"))
     t0 = time.perf_counter()
     generate(rec["config"], staging / NATIVE, workers=workers, progress=progress)
     render_seconds = time.perf_counter() - t0
@@ -237,7 +242,8 @@ def _build(staging: Path, family: str, rec: dict[str, Any], workers: int | None,
     downsample_seconds = time.perf_counter() - t0
     (staging / STAGING_FILE).unlink()
     frames = {r: len(list((staging / NATIVE / r / "frames").glob("*.png"))) for r in rec["config"]["runs"]}
-    body = {**rec, "variants": [NATIVE, small], "frames": frames, "written_by": "aligner.suite_sources",
+    body = {**rec, "variants": [NATIVE, small], "frames": frames, "written_by": "placeenv.suite_sources",
+            "resumed_frames": resumed,
             "seconds": {"render": round(render_seconds, 1), "downsample": round(downsample_seconds, 1)}}
     placematch_io.write_json_atomic(staging / SOURCE_FILE, body)
     record_tree(staging)
@@ -285,9 +291,9 @@ def variant_dir(source: str, *, workers: int | None = None, progress: bool = Tru
 
 def run_folder(source: str, run: str, *, workers: int | None = None, progress: bool = True) -> Path:
     """The folder of one generated run's frames."""
-    runs = GENERATED[source][2] if source in GENERATED else ()
+    runs = run_names(source)
     if run not in runs:
-        raise SourceError(f"generated source {source!r} has no run {run!r}; runs: {', '.join(runs) or 'none'}")
+        raise SourceError(f"generated source {source!r} has no run {run!r}; runs: {', '.join(runs)}")
     return variant_dir(source, workers=workers, progress=progress) / run / "frames"
 
 

@@ -12,8 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aligner import suite, suite_sources
-from aligner.suite_sources import FAMILIES, GENERATED, SourceError
+from aligner import suite
+from placeenv import suite_sources
+from placeenv.suite_sources import FAMILIES, SourceError
 
 TINY = {"preset": "long-route", "overrides": {"frames": 24, "size": [80, 60], "route": {"length": 300.0}},
         "small_size": (64, 32)}
@@ -52,7 +53,9 @@ def test_the_long_route_preset_is_three_synchronised_runs_of_3000_frames():
 
     conf = get_preset("long-route")
     plans = plan_runs(conf)
-    assert [p.name for p in plans] == list(GENERATED["generated"][2]) == list(GENERATED["generated64"][2])
+    # aligner.suite lists the runs without importing the renderer: the preset's, in its order
+    assert [p.name for p in plans] == list(suite.GENERATED["generated"]) == list(suite.GENERATED["generated64"])
+    assert set(suite.GENERATED) == set(suite_sources.GENERATED) <= set(suite.SOURCES)
     assert len({json.dumps(p.condition, sort_keys=True) for p in plans}) == 3  # three conditions
     for p in plans:
         assert len(p.poses) == 3000
@@ -100,6 +103,9 @@ def test_the_cache_is_reused_without_rendering(tiny, monkeypatch):
     monkeypatch.setattr(scenes.generate, "main", no_render)
     assert suite_sources.ensure_family("long-route", progress=False) == tiny
     assert suite_sources.variant_dir("generated64", progress=False) == tiny / "64x32"
+    # a reworded description determines no frame: the entry stays current
+    monkeypatch.setitem(FAMILIES, "long-route", {**TINY, "overrides": {**TINY["overrides"], "description": "reworded"}})
+    assert suite_sources.ensure_family("long-route", progress=False) == tiny
     assert (tiny / suite_sources.SOURCE_FILE).stat().st_mtime_ns == before
 
 
@@ -163,3 +169,17 @@ def test_suite_command_runs_a_generated_source_and_records_its_provenance(tiny, 
     gen = record["generated"]["generated64"]
     assert gen["seed"] == 0 and gen["size"] == [64, 32] and gen["folder"] == str(tiny / "64x32")
     assert gen["digest"] == suite_sources.record("long-route")["digest"]
+
+
+def test_a_cache_folder_placematch_did_not_write_is_refused_before_rendering(tmp_path, monkeypatch):
+    import scenes.generate
+
+    monkeypatch.setenv("PLACEMATCH_CACHE", str(tmp_path))
+    monkeypatch.setitem(FAMILIES, "long-route", TINY)
+    monkeypatch.setattr(scenes.generate, "main", lambda *a, **k: pytest.fail("rendered"))
+    mine = tmp_path / "suite" / "long-route"
+    mine.mkdir(parents=True)
+    (mine / "thesis.tex").write_text("mine")
+    with pytest.raises(SourceError, match=r"suite/long-route, which placematch did not write"):
+        suite_sources.ensure_family("long-route", workers=1)
+    assert (mine / "thesis.tex").read_text() == "mine"
