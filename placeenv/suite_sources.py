@@ -16,8 +16,10 @@ synchronised: frame ``j`` is the same place in every run).
 The cache (``placematch_io.cache_root()``, ``$PLACEMATCH_CACHE`` if set):
 
 - ``source.json`` records the family, the seed, the resolved configuration, the small
-  size and their digest; an entry whose digest is the configuration's is reused as it is
-  (nothing rendered, nothing hashed again).
+  size and the digest of what of them determines the frames (not the configuration's name
+  or description); an entry whose digest is the configuration's is reused as it is
+  (nothing rendered, nothing hashed again). The digest does not cover the renderer's code:
+  a change there that alters the pixels is a new :data:`FORMAT`.
 - Every folder of an entry carries the project's output manifest (each file's size and
   SHA-256; sub-folders marked as folders holding their own), so an entry whose digest is
   stale is replaced only when every file in it is one this module wrote, unchanged: a file

@@ -94,8 +94,8 @@ def run(args: argparse.Namespace) -> int:
     results = run_suite(cases, methods, progress=True, data_root=root)
     text = table(results)
     record = {"methods": methods, "seeds": seeds, "sources": sources, "kinds": kinds,
-              "halves": {"tuning": "even seeds", "check": "odd seeds"}, "generated": generator().provenance(generated) if generated else {},
-              "rows": json.loads(to_json(results))}
+              "halves": {"tuning": "even seeds", "check": "odd seeds"},
+              "generated": generator().provenance(generated) if generated else {}, "rows": json.loads(to_json(results))}
     from ..global_align import model_conf
 
     record["default_model"] = model_conf()
