@@ -62,8 +62,8 @@ from typing import Any, Sequence
 import numpy as np
 
 from .global_dp import GlobalPath, search
-from .products import SCALE as PRODUCT_SCALE, cosines, quantise
-from .sequence_costs import (BACKGROUND_SAMPLES, HALF_LENGTH, ROW_BLOCK, SCALE, SLOPES, Z_CLIP, line_offsets,
+from .products import products32, quantise32, scale32
+from .sequence_costs import (BACKGROUND_SAMPLES, CENTRE_BLOCK, HALF_LENGTH, ROW_BLOCK, SCALE, SLOPES, Z_CLIP, line_offsets,
                              node_costs, sequence_filter)
 
 #: test frames per chunk's core
@@ -141,14 +141,19 @@ class Run:
         if desc.ndim != 2 or 0 in desc.shape:
             raise BeamError(f"{name}: expected a non-empty (n, D) array, got shape {desc.shape}")
         self.desc, self.name, self.n = desc, name, len(desc)
-        x = np.asarray(desc, dtype=np.float64)
-        if not np.isfinite(x).all():
-            raise BeamError(f"{name}: descriptors hold NaN or infinite values")
-        self.peak = float(np.abs(x).max())
-        if self.peak > 0:
-            x = x / self.peak
-        self.mean = x.mean(axis=0)  # the same array and order as centred_unit's: the same bits
-        del x
+        # centred_unit's arithmetic exactly: the scale, then the mean summed a block at a time
+        self.peak = 0.0
+        for a in range(0, self.n, CENTRE_BLOCK):
+            x = np.asarray(desc[a:a + CENTRE_BLOCK], dtype=np.float64)
+            if not np.isfinite(x).all():
+                raise BeamError(f"{name}: descriptors hold NaN or infinite values")
+            self.peak = max(self.peak, float(np.abs(x).max()))
+        self.scale = 1.0 / self.peak if self.peak > 0 else 1.0
+        self.mean = np.zeros(desc.shape[1])
+        for a in range(0, self.n, CENTRE_BLOCK):
+            self.mean += (np.asarray(desc[a:a + CENTRE_BLOCK], dtype=np.float64) * self.scale).sum(axis=0)
+        self.mean /= self.n
+        self.Q = scale32(desc.shape[1])
 
     def units(self, lo: int, hi: int, step: int = 1) -> np.ndarray:
         """Quantised unit rows ``lo:hi:step``."""
@@ -168,11 +173,11 @@ class Run:
         return self._unit(np.concatenate(out))
 
     def _unit(self, x: np.ndarray) -> np.ndarray:
-        if self.peak > 0:
-            x = x / self.peak
-        x = x - self.mean
-        norm = np.linalg.norm(x, axis=1, keepdims=True)
-        return quantise(np.divide(x, norm, out=np.zeros_like(x), where=norm > 1e-12), self.name)
+        # per row as centred_unit makes it (float32 unit rows), then quantise32's integers
+        b = np.asarray(x, dtype=np.float64) * self.scale - self.mean
+        norm = np.linalg.norm(b, axis=1, keepdims=True)
+        unit = np.divide(b, norm, out=np.zeros_like(b), where=norm > 1e-12).astype(np.float32)
+        return quantise32(unit, self.name)[0]
 
 
 class BandCosts:
@@ -189,6 +194,7 @@ class BandCosts:
             self.sample_units.append(r._unit(np.asarray(r.desc[cols], dtype=np.float64)))
         self._bg: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self.cells = 0
+        self.unscale = 1.0 / (test.Q * test.Q)
 
     def _background_block(self, ref: int, b: int) -> tuple[np.ndarray, np.ndarray]:
         # node_costs takes the background of ROW_BLOCK rows at a time, and its floor (for
@@ -198,7 +204,7 @@ class BandCosts:
             if len(self._bg) > 64:
                 self._bg.pop(next(iter(self._bg)))
             a = self.test.units(b * ROW_BLOCK, min(self.m, (b + 1) * ROW_BLOCK))
-            sub = 1.0 - cosines(a, self.sample_units[ref])
+            sub = 1.0 - products32(a, self.sample_units[ref]).astype(np.float64) * self.unscale
             med = np.median(sub, axis=1)
             mad = np.median(np.abs(sub - med[:, None]), axis=1) * 1.4826
             floor = max(float(np.median(mad)) * 1e-3, 1e-9)
@@ -219,7 +225,7 @@ class BandCosts:
         pc0, pc1 = max(0, c0 - self.pad), min(n, c1 + self.pad)
         # every tap of every line of an asked cell lies inside the padded block, or outside
         # the whole matrix where the block reaches its edge: the lines see what they see there
-        d = 1.0 - cosines(self.test.units(pr0, pr1), self.refs[ref].units(pc0, pc1))
+        d = 1.0 - products32(self.test.units(pr0, pr1), self.refs[ref].units(pc0, pc1)).astype(np.float64) * self.unscale
         med, spread = self.background(ref, pr0, pr1)
         z = (d - med[:, None]) / spread[:, None]
         np.clip(z, -Z_CLIP, Z_CLIP, out=z)
@@ -329,8 +335,8 @@ class BeamSearch:
         test = self.test._unit(np.stack([np.asarray(self.test.desc[b * s:min(self.m, (b + 1) * s)], np.float64).mean(axis=0)
                                          for b in range(b0, b1)]))
         refs = self._coarse[s]
-        # node_costs quantises unit rows itself: hand it the quantised rows scaled back (exact)
-        test, refs = test / PRODUCT_SCALE, [r / PRODUCT_SCALE for r in refs]
+        # node_costs quantises unit rows itself: hand it the quantised rows scaled back
+        test, refs = test / np.float32(self.test.Q), [r / np.float32(self.test.Q) for r in refs]
         lengths = tuple(len(r) for r in refs)
         # lines of the same span in frames (at least 2 blocks either side)
         half = max(1, min(self.half // s if self.half >= 2 * s else 2, (min(len(test), *lengths) - 1) // 4))

@@ -3,7 +3,7 @@
 the summary (per half and method), the model check and the no-match detection.
 
     python scripts/suite_report.py                      # run the suite into docs/results/suite/
-    python scripts/suite_report.py --reuse DIR          # from a finished `placematch suite --out DIR`
+    python scripts/suite_report.py --reuse DIR [DIR ...]  # from finished `placematch suite --out DIR` runs
 
 Writes ``docs/results/suite/{suite.md,suite.json,suite.png,section.md}``;
 ``scripts/report.py`` includes ``section.md`` in RESULTS.md.
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import sys
 from pathlib import Path
 
@@ -49,18 +48,20 @@ def section(record: dict) -> str:
              "|---|" + "---:|" * len(methods) + "---:|---:|---|---:|---:|"]
     for h in ("tuning", "check"):
         cs = [c for c, v in cases.items() if v["default"]["half"] == h]
-        means = [np.mean([cases[c][m]["accuracy"] for c in cs]) for m in methods]
-        d = [cases[c]["default"] for c in cs]
-        ge = sum(1 for c in cs if cases[c]["default"]["accuracy"] >= cases[c]["dag"]["accuracy"]) if "dag" in methods else 0
-        aucs = [x["no_match_auc"] for x in d if x["no_match_auc"] is not None]
-        errs = sum(1 for x in d if x["model"] and x["model"]["verdict"] == "model error")
-        gap = np.mean([x["model"]["gap_per_frame"] for x in d if x["model"]])
-        lines.append(f"| {h} ({len(cs)}) | " + " | ".join(f"{v:.3f}" for v in means)
-                     + f" | {min(x['accuracy'] for x in d):.3f} | {ge} of {len(cs)} | {np.mean(aucs):.3f}, "
-                     f"{min(aucs):.3f}, {sum(a >= 0.95 for a in aucs)} of {len(aucs)} | {errs} of {len(cs)} | {gap:.3f} |")
-    lines += ["", "Per source (check half, default): " + "; ".join(
-        f"{s} {np.mean([v['default']['accuracy'] for c, v in cases.items() if c.startswith(s + '/') and v['default']['half'] == 'check']):.3f}"
-        for s in record.get("sources", ("nordland", "gardens"))) + ".", ""]
+        lines.append(f"| {h} ({len(cs)}) | " + " | ".join(_mean(cases, cs, m) for m in methods) + " | " + _summary(cases, cs) + " |")
+    lines += ["", "A method's mean is over the cases it ran on (the generated sources' cases ran the default and "
+              "the baselines `dag`, `dag-no-hidden` and `nearest`; `velocity` and `seqslam` ran on Nordland and "
+              "Gardens Point). Per source and half:", "",
+              "| source | half | cases | " + " | ".join(methods) + " | default min | default >= dag | no-match AUC "
+              "(mean, min, >= 0.95) | model errors | truth - found (z/frame) |",
+              "|---|---|---:|" + "---:|" * len(methods) + "---:|---:|---|---:|---:|"]
+    for src in record.get("sources", ("nordland", "gardens")):
+        for h in ("tuning", "check"):
+            cs = [c for c, v in cases.items() if c.startswith(src + "/") and v["default"]["half"] == h]
+            if cs:
+                lines.append(f"| {src} | {h} | {len(cs)} | " + " | ".join(_mean(cases, cs, m) for m in methods) + " | "
+                             + _summary(cases, cs) + " |")
+    lines.append("")
     worst = sorted((v["default"] for v in cases.values()), key=lambda x: x["accuracy"])[:5]
     lines += ["The five hardest cases for the default: " + "; ".join(f"{w['case']} ({w['frames']} frames) {w['accuracy']:.3f}"
                                                              for w in worst) + ".", ""]
@@ -88,6 +89,24 @@ def section(record: dict) -> str:
     return "\n".join(lines)
 
 
+def _mean(cases: dict, cs: list, method: str) -> str:
+    got = [cases[c][method]["accuracy"] for c in cs if method in cases[c]]
+    return f"{np.mean(got):.3f}" if got else "-"
+
+
+def _summary(cases: dict, cs: list) -> str:
+    """The default's min, its count at or above dag, the no-match AUC and the model check, over ``cs``."""
+    d = [cases[c]["default"] for c in cs]
+    with_dag = [c for c in cs if "dag" in cases[c]]
+    ge = sum(1 for c in with_dag if cases[c]["default"]["accuracy"] >= cases[c]["dag"]["accuracy"])
+    aucs = [x["no_match_auc"] for x in d if x["no_match_auc"] is not None]
+    auc = f"{np.mean(aucs):.3f}, {min(aucs):.3f}, {sum(a >= 0.95 for a in aucs)} of {len(aucs)}" if aucs else "-"
+    checked = [x["model"] for x in d if x["model"]]
+    errs = sum(1 for x in checked if x["verdict"] == "model error")
+    gap = f"{np.mean([x['gap_per_frame'] for x in checked]):.3f}" if checked else "-"
+    return (f"{min(x['accuracy'] for x in d):.3f} | {ge} of {len(with_dag)} | {auc} | {errs} of {len(checked)} | {gap}")
+
+
 def _mean_gap(cases: dict) -> float:
     gaps = [v["default"]["model"]["gap_per_frame"] for v in cases.values() if v["default"].get("model")]
     return float(np.mean(gaps)) if gaps else float("nan")
@@ -111,24 +130,46 @@ def before_after(cases: dict) -> list[str]:
     return lines + [""]
 
 
+def combine(dirs: list[Path]) -> dict:
+    """Several `placematch suite --out` records as one: rows of a later folder replace those
+    of an earlier one for the same case and method; methods and sources in order seen."""
+    record: dict = {"methods": [], "sources": [], "rows": []}
+    rows: dict = {}
+    for d in dirs:
+        r = json.loads((d / "suite.json").read_text())
+        for k, v in r.items():
+            if k in ("methods", "sources"):
+                record[k] += [x for x in v if x not in record[k]]
+            elif k != "rows":
+                record.setdefault(k, v)
+        for row in r["rows"]:
+            rows[(row["case"], row["method"])] = row
+    record["rows"] = list(rows.values())
+    return record
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--reuse", type=Path, default=None, help="a finished `placematch suite --out DIR`")
+    ap.add_argument("--reuse", type=Path, nargs="+", default=None,
+                    help="finished `placematch suite --out DIR` folders (later ones win for the same case and method)")
     args = ap.parse_args()
-    src = args.reuse
-    if src is None:
+    dirs = args.reuse
+    if dirs is None:
         from placeenv.cli import main as cli
 
-        src = OUT.parent / ".suite-run"
-        if cli(["suite", "--methods", METHODS, "--out", str(src), "--force"]) != 0:
+        dirs = [OUT.parent / ".suite-run"]
+        if cli(["suite", "--methods", METHODS, "--out", str(dirs[0]), "--force"]) != 0:
             raise SystemExit("the suite failed")
     OUT.mkdir(parents=True, exist_ok=True)
-    for name in ("suite.md", "suite.json", "suite.png"):
-        shutil.copyfile(src / name, OUT / name)
-    record = json.loads((OUT / "suite.json").read_text())
-    tmp = OUT / ".section.md.tmp"
-    tmp.write_text(section(record) + "\n")
-    tmp.replace(OUT / "section.md")
+    record = combine(dirs)
+    from aligner import suite
+    from placematch_io import write_text_atomic
+
+    results = [suite.CaseResult(**{k: row[k] for k in suite.CaseResult.__dataclass_fields__}) for row in record["rows"]]
+    write_text_atomic(OUT / "suite.md", suite.table(results))
+    write_text_atomic(OUT / "suite.json", json.dumps(record, indent=1, default=float) + "\n")
+    suite.figure(results, OUT / "suite.png")
+    write_text_atomic(OUT / "section.md", section(record) + "\n")
     print((OUT / "section.md").read_text())
 
 
