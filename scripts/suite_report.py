@@ -42,7 +42,9 @@ def section(record: dict) -> str:
              "default was chosen there), odd seeds the check half. A frame is right when matched within +-2 frames "
              "or, without a true match, not matched. `dag` is Naseer et al.'s graph as published (node cost "
              "1 / similarity, fan-out 4, hidden nodes at the median row cost), `dag-no-hidden` the same without "
-             "hidden nodes (the 30-line whole-matrix shortest path), `velocity` the previous default.", "",
+             "hidden nodes (the 30-line whole-matrix shortest path), `velocity` the previous default, `seqslam` "
+             "OpenSeqSLAM's algorithm at its parameters (`aligner/baselines/seqslam.py`; its first and last ds/2 "
+             "test frames get no match and count as wrong).", "",
              "| half | " + " | ".join(f"{m} mean" for m in methods) + " | default min | default >= dag | no-match AUC "
              "(mean, min, >= 0.95) | model errors | truth - found (z/frame) |",
              "|---|" + "---:|" * len(methods) + "---:|---:|---|---:|---:|"]
