@@ -58,6 +58,21 @@ CANDIDATES = 10
 MAX_CELLS = 2 * 10**8
 
 
+#: the second look at abstention: where the frames' no-match evidence falls into two
+#: clearly separated populations -- the split of the sorted evidence of greatest Fisher
+#: ratio ``(m1 - m0)^2 / (v0 + v1)`` reaches this, each side holding at least
+#: :data:`SPLIT_MIN_SHARE` of the frames -- the upper population (nearer "no match")
+#: abstains too. The hidden cost is one threshold for every run, but how strongly a true
+#: match stands out differs by place and condition (Gardens Point's cross-condition
+#: matches at about -1 z, the generated route's at -3 z, where its frames past the
+#: reference's end sat at -1 to 0 z: ranked perfectly, AUC 1.000, yet 95 % matched).
+#: Tuning half (121 cases): ratio 16 -> mean 0.936 but 9 cases lower (Gardens Point
+#: synchronised pairs split in two), 20 -> 2 lower, 25 -> 0.929 (from 0.920) with no case
+#: lower, 36 -> 0.924, 64 -> 0.920 (no split taken).
+SPLIT_FISHER = 25.0
+SPLIT_MIN_SHARE = 0.05
+
+
 class GlobalAlignError(ValueError):
     """Inputs the global alignment cannot take; the message names them."""
 
@@ -85,6 +100,27 @@ def global_costs(test_desc: np.ndarray, ref_descs: Sequence[np.ndarray], half: i
     parts = [sequence_filter(node_costs(test, centred_unit(r, f"reference {i}", np.float32)), SLOPES, half, in_place=True)
              for i, r in enumerate(ref_descs)]
     return parts[0] if len(parts) == 1 else np.ascontiguousarray(np.concatenate(parts, axis=1))
+
+
+def evidence_split(evidence: np.ndarray, fisher: float = SPLIT_FISHER, min_share: float = SPLIT_MIN_SHARE) -> float | None:
+    """The threshold between two separated populations of no-match evidence (see
+    :data:`SPLIT_FISHER`), or None where the frames form one population."""
+    x = np.sort(np.asarray(evidence, dtype=np.float64))
+    n = len(x)
+    lo = max(2, int(n * min_share))
+    if n - lo <= lo:
+        return None
+    k = np.arange(lo, n - lo)
+    cs, cs2 = np.cumsum(x), np.cumsum(x * x)
+    m0 = cs[k - 1] / k
+    m1 = (cs[-1] - cs[k - 1]) / (n - k)
+    v0 = cs2[k - 1] / k - m0 * m0
+    v1 = (cs2[-1] - cs2[k - 1]) / (n - k) - m1 * m1
+    ratio = (m1 - m0) ** 2 / (v0 + v1 + 1e-12)
+    best = int(np.argmax(ratio))
+    if not ratio[best] >= fisher:
+        return None
+    return float((x[k[best] - 1] + x[k[best]]) / 2)
 
 
 def energy_of(cost: np.ndarray, lengths: Sequence[int], ref: np.ndarray, frame: np.ndarray,
@@ -149,7 +185,7 @@ def align_global(
         return np.where(ok, block[s], -1), np.where(ok, s - offsets[block[s]], -1)
 
     path_ref, path_frame = split(gp.state)
-    matched = gp.state >= 0
+    matched = gp.state >= 0  # the path's: the picks, scores and local costs follow it
     # the pick: the optimum path's state where it matches, else the best match state by marginal
     pick_state = np.where(matched, gp.state, gp.best_state)
     best_ref, best_frame = split(pick_state)
@@ -204,7 +240,11 @@ def align_global(
         solver="dp",
         ref_lengths=lengths,
     )
-    result.matched = matched
+    threshold = evidence_split(no_match_evidence)
+    abstain = matched & (no_match_evidence >= threshold) if threshold is not None else np.zeros(m, bool)
+    info["evidence_split"] = threshold
+    info["abstained_by_split"] = int(abstain.sum())
+    result.matched = matched & ~abstain
     result.no_match_evidence = no_match_evidence
     result.path_ref, result.path_frame = path_ref, path_frame
     return result
@@ -228,5 +268,5 @@ def _ranked_states(cand: np.ndarray, pick: np.ndarray, block: np.ndarray) -> np.
     return out.reshape(m, CANDIDATES)
 
 
-__all__ = ["align_global", "global_costs", "line_half_length", "energy_of", "model_conf", "GlobalAlignError", "HIDDEN_COST", "JUMP_COST",
+__all__ = ["align_global", "global_costs", "line_half_length", "energy_of", "evidence_split", "model_conf", "GlobalAlignError", "HIDDEN_COST", "JUMP_COST",
            "D_MAX", "TOLERANCE"]

@@ -62,6 +62,8 @@ from aligner.solvers import SOLVERS, resolve_solver
 OUTPUTS = ("matches.csv", "surface.png", "alignment.json")
 #: matches.csv's reason for a frame the default does not match
 NO_MATCH_REASON = "no reference frame in reach stands out of its background (the path is hidden here)"
+SPLIT_REASON = ("its no-match evidence falls in the upper of two separated populations of this run's frames "
+                "(global_align.SPLIT_FISHER): more like the frames without a match than those with one")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -174,7 +176,8 @@ def matches_csv(result: Alignment, ref_names: Sequence[str], correct: np.ndarray
             repr(float(result.score[j])),
         ]
         if matched is not None:
-            row += [int(matched[j]), "" if matched[j] else NO_MATCH_REASON]
+            hidden = getattr(result, "path_ref", None) is None or result.path_ref[j] < 0
+            row += [int(matched[j]), "" if matched[j] else (NO_MATCH_REASON if hidden else SPLIT_REASON)]
         for i in range(N):
             row += [int(result.local_frame[i, j]), repr(float(result.local_cost[i, j]))]
         if correct is not None:

@@ -317,3 +317,48 @@ def test_velocity_model_check_scores_the_truth_under_the_previous_default():
     part = suite.Case(name="p", half="check", source="x", kind="test_longer", seed=0, test_run="a", ref_runs=("b",),
                       test_index=np.arange(80), ref_index=(np.arange(20, 60),))
     assert suite.velocity_model_check(part, desc[:80], [desc[20:60]]) == {}
+
+
+def test_evidence_split_finds_two_separated_populations_and_not_one():
+    """The second look at abstention: two populations far apart (matches at -3 z, frames
+    past the reference at -0.5 z) are split between them; one population, even with a
+    long tail (stops), is not; too small a side is not a population."""
+    from aligner.global_align import evidence_split
+
+    rng = np.random.default_rng(0)
+    two = np.concatenate([rng.normal(-3.0, 0.3, 600), rng.normal(-0.5, 0.3, 400)])
+    t = evidence_split(two)
+    assert t is not None and -2.5 < t < -1.0
+    one = np.concatenate([rng.normal(-2.5, 0.5, 950), rng.uniform(-1.5, 0.0, 50)])
+    assert evidence_split(one) is None
+    few = np.concatenate([rng.normal(-3.0, 0.3, 990), rng.normal(-0.5, 0.1, 10)])
+    assert evidence_split(few) is None
+    assert evidence_split(np.zeros(3)) is None
+
+
+def test_default_abstains_on_the_upper_population_but_keeps_the_path(monkeypatch):
+    """The split's wiring: the frames of the path at or above the threshold abstain, the
+    path and the picks stay what the search found, and matches.csv says which look
+    abstained (the threshold here: the run's median evidence)."""
+    from aligner import global_align
+    from aligner.commands.align import NO_MATCH_REASON, SPLIT_REASON, matches_csv
+
+    rng = np.random.default_rng(5)
+    place = np.cumsum(rng.normal(size=(700, 48)), axis=0)
+    ref = (place[:300] + 0.2 * rng.normal(size=(300, 48))).astype(np.float32)
+    test = (np.concatenate([place[:300], place[400:500]]) + 0.2 * rng.normal(size=(400, 48))).astype(np.float32)
+    plain = aligner.align(test, [ref])
+    monkeypatch.setattr(global_align, "evidence_split", lambda ev: float(np.median(ev)))
+    a = aligner.align(test, [ref])
+    thr = float(np.median(a.no_match_evidence))
+    on_path = a.path_ref >= 0
+    np.testing.assert_array_equal(a.path_frame, plain.path_frame)
+    np.testing.assert_array_equal(a.best_frame, plain.best_frame)
+    np.testing.assert_array_equal(a.matched, on_path & (a.no_match_evidence < thr))
+    assert a.info["abstained_by_split"] == int((on_path & (a.no_match_evidence >= thr)).sum()) > 0
+    import csv
+
+    rows = list(csv.DictReader(matches_csv(a, ["ref"]).splitlines()))
+    for j, row in enumerate(rows):
+        want = "" if a.matched[j] else (SPLIT_REASON if on_path[j] else NO_MATCH_REASON)
+        assert (int(row["matched"]), row["reason"]) == (int(a.matched[j]), want)

@@ -54,9 +54,12 @@ print(json.dumps({"growth": peak - base, "estimate": est.total_bytes,
 """
 
 
-def _measure(m: int, n: int, N: int) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-    env.pop("PLACEMATCH_JIT", None)
+def _measure(m: int, n: int, N: int, compiled: bool) -> dict:
+    # the path pinned (twins or kernels): in "auto" the switch to compiled kernels follows the
+    # twins' measured CPU time, which a loaded machine (CI's two test workers) stretches past
+    # the estimate's prediction, and numba's runtime (165 MiB) then joins a twin-sized run
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+           "PLACEMATCH_JIT": "always" if compiled else "never"}
     p = subprocess.run([sys.executable, "-c", SCRIPT, str(m), str(n), str(N)], capture_output=True, text=True,
                        env=env, cwd=ROOT, timeout=300)
     assert p.returncode == 0, p.stderr
@@ -71,7 +74,7 @@ def _measure(m: int, n: int, N: int) -> dict:
     (1500, 1500, 2, True),    # 4.5 M cells, two references side by side
 ])
 def test_estimate_within_20_percent_of_peak_rss(m, n, N, compiled):
-    r = _measure(m, n, N)
+    r = _measure(m, n, N, compiled)
     assert r["compiled"] is compiled  # the path the estimate modelled is the one asked for
     ratio = r["estimate"] / r["growth"]
     print(f"{m} x {N} x {n}: peak RSS growth {r['growth'] / 2**20:.1f} MiB, estimate "
