@@ -335,7 +335,7 @@ def city_sample(m: int, k: int, work: Path, tile_frames: int, workers: int) -> t
     return text, row
 
 
-def agreement(work: Path, every: int = 1) -> tuple[str, list[dict[str, Any]]]:
+def agreement(work: Path, every: int = 1, sources: str | None = None) -> tuple[str, list[dict[str, Any]]]:
     """The beam search (forced) against the exact whole-matrix search on the suite's cases
     (every ``every``-th of them, in the suite's order: a spread over sources, kinds, halves)."""
     import numpy as np
@@ -343,7 +343,7 @@ def agreement(work: Path, every: int = 1) -> tuple[str, list[dict[str, Any]]]:
     from aligner import suite
     from aligner.global_align import DEFAULT_DESCRIPTOR, align_global
 
-    cases = suite.build_cases()[::every]
+    cases = (suite.build_cases(sources.split(",")) if sources else suite.build_cases())[::every]
     store = suite.DescriptorStore()
     rows = []
     for c in cases:
@@ -393,6 +393,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="with one --city M: run only K evenly spaced tiles of it (city-sample.md)")
     ap.add_argument("--agreement", action="store_true", help="the beam search against the whole-matrix one on the suite")
     ap.add_argument("--every", type=int, default=1, help="with --agreement: every N-th case of the suite (default 1)")
+    ap.add_argument("--sources", default=None, help="with --agreement: the suite's sources (default all)")
     args = ap.parse_args(argv)
     if args.sample_tiles:
         text, row = city_sample(args.city[0], args.sample_tiles, Path(tempfile.mkdtemp(prefix="bench-city-")),
@@ -404,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.city or args.agreement:
         work = Path(tempfile.mkdtemp(prefix="bench-city-"))
         text, rows = (city_rows(args.city, work, args.tile_frames, args.workers, args.out) if args.city
-                      else agreement(work, args.every))
+                      else agreement(work, args.every, args.sources))
         name = "city" if args.city else "agreement"
         print(text)
         write_text_atomic(args.out / f"{name}.md", text)
