@@ -145,8 +145,13 @@ def align_global(
     beam_conf: dict[str, Any] | None = None,
     tile_frames: int | None = None,
     executor: Any = None,
+    costs: np.ndarray | None = None,
 ) -> Any:
     """The global formulation for ready descriptors -> :class:`aligner.align.Alignment`.
+
+    ``costs``: the sequence costs :func:`global_costs` made of these descriptors at this
+    ``half_length`` (a study of the search's settings makes them once per case); whole-matrix
+    searches only.
 
     Up to ``max_cells`` cells the whole matrix is searched; above, the beam search of
     :mod:`aligner.beam` (the same model on bands around a few hypotheses, linear in ``m``;
@@ -160,8 +165,11 @@ def align_global(
     h, J = int(round(hidden_cost * SCALE)), int(round(jump_cost * SCALE))
     whole = m * sum(lengths) <= max_cells
     t0 = time.perf_counter()
+    if costs is not None and (not whole or np.shape(costs) != (m, sum(lengths))):
+        raise GlobalAlignError(f"costs must be the whole ({m}, {sum(lengths)}) matrix of global_costs, got shape "
+                               f"{np.shape(costs)}" + ("" if whole else " (above max_cells the beam search makes its own)"))
     if whole:
-        cost = global_costs(test_desc, ref_descs, half_length)
+        cost = global_costs(test_desc, ref_descs, half_length) if costs is None else costs
     t1 = time.perf_counter()
     # two spare candidates: where the pick is not the first (a tie of the optimum's marginal)
     # it may suppress up to two of them (they are > TOLERANCE apart)

@@ -42,16 +42,12 @@ def run_case(case: Any, store: Any) -> dict[str, float]:
     t = store.get(case.source, case.test_run, global_align.DEFAULT_DESCRIPTOR)[case.test_index]
     rs = [store.get(case.source, r, global_align.DEFAULT_DESCRIPTOR)[i] for r, i in zip(case.ref_runs, case.ref_index)]
     out: dict[str, float] = {}
-    original = global_align.global_costs
-    try:
-        for half in HALVES:
-            cost = original(t, rs, half)
-            global_align.global_costs = lambda *_a, _c=cost, **_k: _c  # the search reads the costs made once
-            for hidden, jump in itertools.product(HIDDEN, JUMP):
-                res = global_align.align_global(t, rs, hidden_cost=hidden, jump_cost=jump, half_length=half, keep_costs=False)
-                out[f"{half}/{hidden}/{jump}"] = suite.accuracy(case, res)
-    finally:
-        global_align.global_costs = original
+    for half in HALVES:
+        cost = global_align.global_costs(t, rs, half)
+        for hidden, jump in itertools.product(HIDDEN, JUMP):
+            res = global_align.align_global(t, rs, hidden_cost=hidden, jump_cost=jump, half_length=half,
+                                            keep_costs=False, costs=cost)
+            out[f"{half}/{hidden}/{jump}"] = suite.accuracy(case, res)
     return out
 
 

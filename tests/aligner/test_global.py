@@ -362,3 +362,21 @@ def test_default_abstains_on_the_upper_population_but_keeps_the_path(monkeypatch
     for j, row in enumerate(rows):
         want = "" if a.matched[j] else (SPLIT_REASON if on_path[j] else NO_MATCH_REASON)
         assert (int(row["matched"]), row["reason"]) == (int(a.matched[j]), want)
+
+
+def test_align_global_takes_costs_made_once():
+    """Costs made by global_costs once give the alignment computed from scratch; a matrix
+    of the wrong shape is refused before the search."""
+    from aligner import global_align
+
+    rng = np.random.default_rng(9)
+    place = np.cumsum(rng.normal(size=(200, 24)), axis=0)
+    t = (place[20:140] + 0.2 * rng.normal(size=(120, 24))).astype(np.float32)
+    r = (place[:160] + 0.2 * rng.normal(size=(160, 24))).astype(np.float32)
+    cost = global_align.global_costs(t, [r], 10)
+    a = global_align.align_global(t, [r], half_length=10, hidden_cost=-1.5)
+    b = global_align.align_global(t, [r], half_length=10, hidden_cost=-1.5, costs=cost)
+    for f in ("best_ref", "best_frame", "score", "matched", "no_match_evidence", "path_frame"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    with pytest.raises(global_align.GlobalAlignError, match="costs must be the whole"):
+        global_align.align_global(t, [r], costs=cost[:-1])
